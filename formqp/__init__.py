@@ -1,0 +1,55 @@
+"""formqp: minimum-energy trajectories for agents that keep a rigid formation.
+
+Every agent is written ``r_i = c + R(θ) d_i``; rigidity then holds by
+construction and the energy is a convex quadratic in (c, θ) alone, solved as a
+sparse QP with 3 unknowns per time node whatever the number of agents.
+"""
+
+from .constraints import (
+    AgentSpeed,
+    CentroidBox,
+    CentroidSpeed,
+    Constraint,
+    HeadingRange,
+    TurnRate,
+    Waypoint,
+)
+from .errors import (
+    FormationError,
+    FormqpError,
+    InfeasibleError,
+    SolverError,
+    SolverUnavailableError,
+)
+from .formation import Formation, make_formation
+from .plan import Plan
+from .planner import InaccurateSolutionWarning, closed_form, plan
+from .solvers import available_solvers
+from .solvers.base import Solution, Status
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AgentSpeed",
+    "CentroidBox",
+    "CentroidSpeed",
+    "Constraint",
+    "Formation",
+    "FormationError",
+    "FormqpError",
+    "HeadingRange",
+    "InaccurateSolutionWarning",
+    "InfeasibleError",
+    "Plan",
+    "Solution",
+    "SolverError",
+    "SolverUnavailableError",
+    "Status",
+    "TurnRate",
+    "Waypoint",
+    "__version__",
+    "available_solvers",
+    "closed_form",
+    "make_formation",
+    "plan",
+]

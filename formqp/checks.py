@@ -1,0 +1,148 @@
+"""Checks on recovered agent paths, independent of the solver and of the QP.
+
+Everything here reads agent positions only (through ``Plan.positions`` and
+``Plan.at``); centroids and headings are re-derived from those positions, not
+taken from the solver's vector.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .constraints import (
+    AgentSpeed,
+    CentroidBox,
+    CentroidSpeed,
+    Constraint,
+    HeadingRange,
+    TurnRate,
+    Waypoint,
+)
+
+if TYPE_CHECKING:
+    from .plan import Plan
+
+__all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_error", "rigid_fit"]
+
+#: Up to this many agents distance_error compares every pair; above it, it is a bound.
+EXACT_PAIRS_LIMIT = 50
+
+
+def rigid_fit(reference: NDArray, points: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Best proper rigid motion (unweighted) taking ``reference`` (N, 2) onto each of
+    ``points`` (..., N, 2): returns ``(angle (...), centroid (..., 2), residual (...))``
+    with residual ``max_i |points_i − (centroid + R(angle)(reference_i − mean))|``."""
+    ref = reference - reference.mean(axis=0)
+    centre = points.mean(axis=-2)
+    moved = points - centre[..., None, :]
+    dot = np.einsum("na,...na->...", ref, moved)
+    cross = np.einsum("n,...n->...", ref[:, 0], moved[..., 1]) - np.einsum(
+        "n,...n->...", ref[:, 1], moved[..., 0])
+    angle = np.arctan2(cross, dot)
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    fitted_x = c * ref[:, 0] - s * ref[:, 1]
+    fitted_y = s * ref[:, 0] + c * ref[:, 1]
+    err = np.hypot(moved[..., 0] - fitted_x, moved[..., 1] - fitted_y)
+    return angle, centre, err.max(axis=-1)
+
+
+def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_PAIRS_LIMIT,
+                   chunk: int = 256) -> float:
+    """Largest change of any pairwise distance over all nodes.
+
+    For ``N <= exact_limit`` every pair at every node is compared. Above it the
+    value is the rigorous O(N·K) bound ``2 max_k ε_k``, where ε_k is how far the
+    positions at node k lie from the best rigid image of the start: if
+    ``r_i = T(s_i) + e_i`` with T rigid, then ``||r_i − r_j| − |s_i − s_j|| <= |e_i| + |e_j|``.
+    """
+    n = start.shape[0]
+    if n < 2:
+        return 0.0
+    if n <= exact_limit:
+        i, j = np.triu_indices(n, 1)
+        d0 = np.linalg.norm(start[i] - start[j], axis=-1)
+        worst = 0.0
+        for lo in range(0, positions.shape[0], chunk):
+            block = positions[lo:lo + chunk]
+            d = np.linalg.norm(block[:, i] - block[:, j], axis=-1)
+            worst = max(worst, float(np.abs(d - d0).max()))
+        return worst
+    worst = 0.0
+    for lo in range(0, positions.shape[0], chunk):
+        worst = max(worst, float(rigid_fit(start, positions[lo:lo + chunk])[2].max()))
+    return 2.0 * worst
+
+
+def _poses(plan: Plan, times: NDArray) -> tuple[NDArray, NDArray]:
+    """Weighted centroid and unwrapped heading re-derived from agent positions at ``times``."""
+    w = plan.formation.weights
+    pts = plan.at(times)
+    centroid = np.einsum("n,...na->...a", w, pts) / w.sum()
+    angle = rigid_fit(plan.formation.start, pts)[0]
+    return centroid, np.unwrap(angle) - (angle[0] if times[0] == 0 else 0.0)
+
+
+def constraint_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
+    """Largest violation (>= 0, in the constraint's units) of each constraint.
+
+    Position constraints are checked at every node in their window and at
+    ``samples`` points inside each interval; rate constraints on chords between
+    nodes (the centroid and heading move linearly there) and, for AgentSpeed, on
+    central differences of the agent positions at the sample points.
+    """
+    times = plan.times
+    h = float(times[1] - times[0])
+    frac = (np.arange(samples) + 0.5) / samples
+    dense = np.sort(np.concatenate([times, (times[:-1, None] + h * frac).ravel()]))
+    centroid, heading = _poses(plan, dense)
+    node_c, node_th = _poses(plan, times)
+    out: dict[str, float] = {}
+    for con in plan.constraints:
+        out[con.label()] = _violation(plan, con, dense, centroid, heading, node_c, node_th, h)
+    return out
+
+
+def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, heading: NDArray,
+               node_c: NDArray, node_th: NDArray, h: float) -> float:
+    times = plan.times
+    if isinstance(con, Waypoint):
+        c, th = _poses(plan, np.array([0.0, con.time]))
+        err = 0.0
+        if con.centroid is not None:
+            err = max(err, float(np.linalg.norm(c[1] - np.asarray(con.centroid))))
+        if con.heading is not None:
+            # Unwrap through the node headings so that whole turns count.
+            node = int(np.clip(np.searchsorted(times, con.time) - 1, 0, times.size - 2))
+            base = node_th[node]
+            turn = np.angle(np.exp(1j * (th[1] - base)))
+            err = max(err, abs(float(base + turn) - con.heading))
+        return err
+    mask = con.node_mask(dense)
+    steps = con.interval_mask(times)
+    if isinstance(con, CentroidBox):
+        c = centroid[mask]
+        lo, hi = np.asarray(con.lower), np.asarray(con.upper)
+        return float(np.maximum(0.0, np.maximum(lo - c, c - hi)).max(initial=0.0))
+    if isinstance(con, HeadingRange):
+        th = heading[mask]
+        return float(np.maximum(0.0, np.maximum(con.lower - th, th - con.upper)).max(initial=0.0))
+    if isinstance(con, CentroidSpeed):
+        speed = np.linalg.norm(np.diff(node_c, axis=0), axis=1)[steps] / h
+        return float(np.maximum(0.0, speed - con.max).max(initial=0.0))
+    if isinstance(con, TurnRate):
+        rate = np.abs(np.diff(node_th))[steps] / h
+        return float(np.maximum(0.0, rate - con.max).max(initial=0.0))
+    if isinstance(con, AgentSpeed):
+        inside = np.zeros(dense.size, dtype=bool)
+        for k in np.flatnonzero(steps):
+            inside |= (dense > times[k]) & (dense < times[k + 1])
+        t = dense[inside]
+        if not t.size:
+            return 0.0
+        delta = 1e-4 * h
+        vel = (plan.at(t + delta) - plan.at(t - delta)) / (2 * delta)
+        return float(np.maximum(0.0, np.linalg.norm(vel, axis=-1).max(axis=-1) - con.max).max())
+    raise TypeError(f"no check for {type(con).__name__}")

@@ -1,0 +1,216 @@
+"""Constraints on the reduced variables (centroid c and heading θ).
+
+Each constraint is plain data, validated on construction. How it becomes rows
+of the QP lives in :mod:`formqp.qp`, how cvxpy models it in
+:mod:`formqp.solvers.cvxpy_backend`, and how it is checked on the recovered
+agent paths in :mod:`formqp.checks`: three independent readings of one
+definition.
+
+Time windows ``[start, end]`` are in seconds; ``None`` means the start or the
+end of the horizon. A constraint on positions applies to the time nodes inside
+the window, one on rates to the whole intervals inside it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import FormqpError
+
+__all__ = [
+    "AgentSpeed",
+    "CentroidBox",
+    "CentroidSpeed",
+    "Constraint",
+    "HeadingRange",
+    "TurnRate",
+    "Waypoint",
+]
+
+# Window edges within this fraction of the duration count as on the edge.
+_TIME_SLACK = 1e-9
+
+
+def _number(owner: str, name: str, value: Any, *, positive: bool = False,
+            allow_inf: bool = False) -> float:
+    if isinstance(value, bool):
+        raise FormqpError(f"{owner}.{name}: expected a number, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise FormqpError(f"{owner}.{name}: expected a number, got {value!r}") from None
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        raise FormqpError(f"{owner}.{name}: expected a finite number, got {value!r}")
+    if positive and not x > 0:
+        raise FormqpError(f"{owner}.{name}: must be > 0, got {value!r}")
+    return x
+
+
+def _pair(owner: str, name: str, value: Any) -> tuple[float, float]:
+    try:
+        items = list(value)
+    except TypeError:
+        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y), got {value!r}") from None
+    if len(items) != 2:
+        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y), got {value!r}")
+    return (_number(owner, name, items[0], allow_inf=True),
+            _number(owner, name, items[1], allow_inf=True))
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """Base class: a constraint active during the window ``[start, end]`` (seconds)."""
+
+    start: float | None = field(default=None, kw_only=True)
+    end: float | None = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        for attr in ("start", "end"):
+            value = getattr(self, attr)
+            if value is not None:
+                object.__setattr__(self, attr, _number(name, attr, value))
+        if self.start is not None and self.end is not None and self.end < self.start:
+            raise FormqpError(f"{name}: window end {self.end} is before its start {self.start}")
+
+    def window(self, duration: float) -> tuple[float, float]:
+        """The window clipped to ``[0, duration]``."""
+        lo = 0.0 if self.start is None else self.start
+        hi = duration if self.end is None else self.end
+        return lo, hi
+
+    def node_mask(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Nodes whose time lies in the window."""
+        lo, hi = self.window(float(times[-1]))
+        slack = _TIME_SLACK * float(times[-1])
+        return (times >= lo - slack) & (times <= hi + slack)
+
+    def interval_mask(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Intervals ``[t_k, t_{k+1}]`` that lie inside the window."""
+        lo, hi = self.window(float(times[-1]))
+        slack = _TIME_SLACK * float(times[-1])
+        return (times[:-1] >= lo - slack) & (times[1:] <= hi + slack)
+
+    def label(self) -> str:
+        """A short human-readable description, used in error messages and reports."""
+        fields = {k: v for k, v in self.__dict__.items() if v is not None}
+        return f"{type(self).__name__}(" + ", ".join(f"{k}={v!r}" for k, v in fields.items()) + ")"
+
+
+@dataclass(frozen=True)
+class CentroidBox(Constraint):
+    """Keep the centroid in the box ``lower <= c <= upper`` (use ±inf for no bound).
+
+    Exact: the centroid moves on straight segments between nodes, so holding at
+    the nodes means holding at all times.
+    """
+
+    lower: tuple[float, float] = (-math.inf, -math.inf)
+    upper: tuple[float, float] = (math.inf, math.inf)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        lo = _pair("CentroidBox", "lower", self.lower)
+        hi = _pair("CentroidBox", "upper", self.upper)
+        for axis in range(2):
+            if lo[axis] > hi[axis]:
+                raise FormqpError(
+                    f"CentroidBox: lower {lo} exceeds upper {hi} on axis {'xy'[axis]}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+
+@dataclass(frozen=True)
+class CentroidSpeed(Constraint):
+    """Limit the centroid speed, ``|dc/dt| <= max`` (Euclidean norm).
+
+    A second-order cone per interval. Backends without cones (OSQP) use the
+    inscribed regular polygon of :data:`formqp.qp.POLYGON_SIDES` sides: an inner
+    approximation, so the plan is still feasible but may be slightly slower.
+    """
+
+    max: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "max", _number("CentroidSpeed", "max", self.max, positive=True))
+
+
+@dataclass(frozen=True)
+class TurnRate(Constraint):
+    """Limit the turn rate, ``|dθ/dt| <= max`` (rad/s)."""
+
+    max: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "max", _number("TurnRate", "max", self.max, positive=True))
+
+
+@dataclass(frozen=True)
+class HeadingRange(Constraint):
+    """Keep the heading, relative to the start heading, in ``[lower, upper]`` (radians)."""
+
+    lower: float = -math.inf
+    upper: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        lo = _number("HeadingRange", "lower", self.lower, allow_inf=True)
+        hi = _number("HeadingRange", "upper", self.upper, allow_inf=True)
+        if lo > hi:
+            raise FormqpError(f"HeadingRange: lower {lo} exceeds upper {hi}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+
+@dataclass(frozen=True)
+class Waypoint(Constraint):
+    """Pass through a pose at ``time``: the centroid ``(x, y)``, the heading (radians,
+    relative to the start heading), or both.
+
+    ``time`` need not be a node: c and θ are linear between nodes, so the pose at
+    any time is an exact linear function of the two neighbouring nodes.
+    """
+
+    time: float = 0.0
+    centroid: tuple[float, float] | None = None
+    heading: float | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "time", _number("Waypoint", "time", self.time))
+        if self.centroid is None and self.heading is None:
+            raise FormqpError("Waypoint: give a centroid, a heading or both")
+        if self.centroid is not None:
+            c = _pair("Waypoint", "centroid", self.centroid)
+            if not all(math.isfinite(v) for v in c):
+                raise FormqpError(f"Waypoint.centroid: expected finite numbers, got {c}")
+            object.__setattr__(self, "centroid", c)
+        if self.heading is not None:
+            object.__setattr__(self, "heading", _number("Waypoint", "heading", self.heading))
+
+
+@dataclass(frozen=True)
+class AgentSpeed(Constraint):
+    """Limit every agent's speed, ``|dr_i/dt| <= max``.
+
+    Not convex in θ as it stands. formqp imposes the conservative convex bound
+    ``|dc/dt| + ρ |dθ/dt| <= max`` with ρ = max_i |d_i| the formation radius
+    about the centroid: since ``dr_i/dt = dc/dt + (dθ/dt) J R(θ) d_i``, every
+    agent then keeps under the limit at every instant. The bound is tight for the
+    agent at distance ρ when it moves along the centroid velocity; elsewhere it
+    is cautious. It is written as two cones per interval,
+    ``|Δc| <= max·h ∓ ρ Δθ``.
+    """
+
+    max: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "max", _number("AgentSpeed", "max", self.max, positive=True))

@@ -1,0 +1,151 @@
+"""The top-level pipeline: formation geometry → QP assembly → solver → recovery and checks."""
+
+from __future__ import annotations
+
+import math
+import numbers
+import warnings
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .constraints import Constraint
+from .errors import FormqpError, InfeasibleError, SolverError
+from .formation import Formation, make_formation
+from .plan import Plan
+from .qp import QP, ReducedProblem, assemble
+from .solvers import get_solver
+from .solvers.base import Solution, Status
+
+__all__ = ["InaccurateSolutionWarning", "closed_form", "plan", "reduced_problem"]
+
+
+class InaccurateSolutionWarning(UserWarning):
+    """The solver stopped, but formqp's residual check did not pass."""
+
+
+def _duration(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise FormqpError(f"duration: expected a number of seconds, got {value!r}")
+    seconds = float(value)
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise FormqpError(f"duration: must be finite and > 0, got {value!r}")
+    return seconds
+
+
+def _integer(name: str, value: Any, minimum: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise FormqpError(f"{name}: expected an integer, got {value!r}")
+    if minimum is not None and int(value) < minimum:
+        raise FormqpError(f"{name}: must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 100,
+                    winding: int = 0, constraints: Iterable[Constraint] = ()) -> ReducedProblem:
+    """Validate the time grid and constraints and pose the :class:`ReducedProblem`."""
+    t_f = _duration(duration)
+    k = _integer("steps", steps, minimum=1)
+    w = _integer("winding", winding)
+    cons = tuple(constraints)
+    for i, con in enumerate(cons):
+        if not isinstance(con, Constraint):
+            raise FormqpError(f"constraints[{i}]: expected a formqp constraint, got {con!r}")
+    heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(w)
+    return ReducedProblem(formation=formation, times=np.linspace(0.0, t_f, k + 1),
+                          heading_change=heading_change, constraints=cons)
+
+
+def recover(qp: QP, solution: Solution) -> Plan:
+    """The :class:`Plan` of an accepted solution; infeasibility and failures are errors."""
+    problem = qp.problem
+    status = solution.status
+    if status is Status.PRIMAL_INFEASIBLE:
+        named = solution.infeasible or tuple(qp.labels[2:])
+        raise InfeasibleError(
+            f"the constraints admit no plan ({solution.solver}: {solution.native_status}); "
+            f"constraints involved: {', '.join(named) or 'start and goal poses'}",
+            constraints=named)
+    if solution.x is None or status not in (Status.OPTIMAL, Status.INACCURATE):
+        raise SolverError(
+            f"{solution.solver} returned no usable plan: status {status.value} "
+            f"({solution.native_status}) after {solution.iterations} iterations")
+    if status is Status.INACCURATE:
+        warnings.warn(
+            f"{solution.solver}: the answer failed formqp's residual check (primal residual "
+            f"{solution.primal_residual:.3g}); the plan's status is 'inaccurate'",
+            InaccurateSolutionWarning, stacklevel=3)
+    centroid, heading = qp.unpack(solution.x)
+    return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
+                heading=heading, solution=solution, constraints=problem.constraints)
+
+
+def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
+         solver: str = "clarabel", constraints: Iterable[Constraint] = (),
+         weights: ArrayLike | None = None, winding: int = 0,
+         settings: Mapping[str, Any] | None = None) -> Plan:
+    """Plan the minimum-energy motion of a rigid formation from ``start`` to ``goal``.
+
+    Parameters
+    ----------
+    start, goal : array_like, shape (N, 2)
+        Agent positions at t = 0 and t = duration; the goal must be the start moved
+        by a proper rigid motion.
+    duration : float
+        t_f in seconds, > 0.
+    steps : int
+        Number K of time intervals, >= 1.
+    solver : str
+        Backend name, see :func:`formqp.available_solvers`.
+    constraints : iterable of Constraint
+        Extra constraints on the centroid, heading and agent speeds.
+    weights : array_like, shape (N,), optional
+        Positive energy weights m_i: J = ½ ∫ Σ m_i |u_i|² dt.
+    winding : int
+        Extra full turns added to the shortest heading change.
+    settings : mapping, optional
+        The backend's own settings; unknown names are an error.
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    FormationError
+        Bad start, goal or weights.
+    InfeasibleError
+        The constraints admit no plan.
+    SolverError
+        Unknown settings, or the backend failed.
+    SolverUnavailableError
+        The backend is not installed.
+    FormqpError
+        Any other bad argument (duration, steps, winding, a constraint).
+    """
+    formation = make_formation(start, goal, weights)
+    problem = reduced_problem(formation, duration, steps, winding, constraints)
+    qp = assemble(problem)
+    solution = get_solver(solver)(qp, **dict(settings or {}))
+    return recover(qp, solution)
+
+
+def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
+                weights: ArrayLike | None = None, winding: int = 0) -> Plan:
+    """The analytic optimum without constraints: c at constant velocity, θ at constant rate,
+    ``J* = (M |Δc|² + I Δθ²) / (2 t_f)``. No solver is involved."""
+    formation = make_formation(start, goal, weights)
+    problem = reduced_problem(formation, duration, steps, winding)
+    s = (problem.times / problem.duration)[:, None]
+    centroid = (1.0 - s) * formation.start_centroid + s * formation.goal_centroid
+    heading = s[:, 0] * problem.heading_change
+    dc = formation.goal_centroid - formation.start_centroid
+    objective = (formation.mass * float(dc @ dc) + formation.inertia * problem.heading_change**2
+                 ) / (2.0 * problem.duration)
+    solution = Solution(solver="closed-form", status=Status.OPTIMAL, native_status="analytic",
+                        x=None, objective=objective, iterations=0, setup_time=0.0,
+                        solve_time=0.0, primal_residual=0.0)
+    return Plan(formation=formation, times=problem.times, centroid=centroid, heading=heading,
+                solution=solution)

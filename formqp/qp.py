@@ -1,0 +1,351 @@
+"""QP assembly: the reduced problem on a time grid, as sparse matrices plus index maps.
+
+Everything here is vectorised and O(K) to build, whatever the number of agents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from .constraints import (
+    AgentSpeed,
+    CentroidBox,
+    CentroidSpeed,
+    Constraint,
+    HeadingRange,
+    TurnRate,
+    Waypoint,
+)
+from .errors import FormqpError
+from .formation import Formation
+
+__all__ = ["QP", "IndexMap", "ReducedProblem", "assemble"]
+
+#: Sides of the inscribed polygon that replaces a 2-D norm cone for backends
+#: without cones (an inner approximation: speeds lose at most 1 − cos(π/64) ≈ 0.12 %).
+POLYGON_SIDES = 64
+
+
+@dataclass(frozen=True, eq=False)
+class ReducedProblem:
+    """The planning problem in the reduced coordinates (centroid c, heading θ).
+
+    Attributes
+    ----------
+    formation : Formation
+        Geometry of the formation and of its start and goal.
+    times : ndarray, shape (K+1,)
+        Uniform time nodes from 0 to the duration.
+    heading_change : float
+        θ(duration) − θ(0): the shortest turn plus the requested winding.
+    constraints : tuple of Constraint
+        Extra constraints, in the order given.
+    """
+
+    formation: Formation
+    times: NDArray[np.float64]
+    heading_change: float
+    constraints: tuple[Constraint, ...]
+
+    @property
+    def steps(self) -> int:
+        return int(self.times.size - 1)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    @property
+    def step(self) -> float:
+        return self.duration / self.steps
+
+    @property
+    def pins_heading(self) -> bool:
+        """True for a point formation (I = 0), whose heading is undefined and is pinned."""
+        return self.formation.inertia == 0.0
+
+
+@dataclass(frozen=True)
+class IndexMap:
+    """Where each reduced variable sits in the QP vector ``z``.
+
+    Nodes are interleaved, ``z = (c_x0, c_y0, θ_0, c_x1, ...)``, which keeps the
+    KKT matrix banded.
+
+    Attributes
+    ----------
+    centroid : ndarray of int, shape (K+1, 2)
+    heading : ndarray of int, shape (K+1,)
+    """
+
+    centroid: NDArray[np.int64]
+    heading: NDArray[np.int64]
+
+    @classmethod
+    def for_steps(cls, steps: int) -> IndexMap:
+        base = 3 * np.arange(steps + 1)
+        return cls(centroid=np.stack([base, base + 1], axis=1), heading=base + 2)
+
+    @property
+    def size(self) -> int:
+        return int(3 * self.heading.size)
+
+
+@dataclass(frozen=True, eq=False)
+class QP:
+    r"""The reduced planning problem as a sparse convex QP with 2-D norm cones.
+
+    .. math::
+
+        \min_{z \in \mathbb{R}^{3(K+1)}} \; \tfrac12 z^\top P z + q^\top z
+        \quad \text{s.t.} \quad l \le A z \le u, \qquad
+        \lVert G_j z + g_j \rVert_2 \le h_j^\top z + \eta_j, \quad j = 1, \dots, p,
+
+    with :math:`z = (c_0, \theta_0, \dots, c_K, \theta_K)`, node spacing
+    :math:`h = t_f / K`, and
+    :math:`\tfrac12 z^\top P z = \tfrac{1}{2h} \sum_k M \lVert c_{k+1} - c_k \rVert^2
+    + I (\theta_{k+1} - \theta_k)^2`,
+    which is exactly :math:`\tfrac12 \int \sum_i m_i \lVert u_i \rVert^2 dt` for
+    piecewise-constant :math:`(\dot c, \dot\theta)`. Equality rows have
+    :math:`l = u`; each :math:`G_j` has two rows. ``q`` is zero for every problem
+    formqp builds today; it is kept so the form is the standard one.
+
+    Attributes
+    ----------
+    P : scipy.sparse.csc_matrix, shape (n, n)
+        Symmetric, positive semidefinite (both triangles stored).
+    q : ndarray, shape (n,)
+    A : scipy.sparse.csc_matrix, shape (m, n)
+    l, u : ndarray, shape (m,)
+        Bounds, ``±inf`` where absent.
+    G : scipy.sparse.csc_matrix, shape (2p, n)
+    g : ndarray, shape (2p,)
+    H : scipy.sparse.csc_matrix, shape (p, n)
+        Row j is :math:`h_j^\top`.
+    eta : ndarray, shape (p,)
+    row_owner, cone_owner : ndarray of int, shapes (m,), (p,)
+        Index into ``labels`` of the constraint each row or cone comes from.
+    labels : tuple of str
+        ``"start pose"``, ``"goal pose"``, then one label per user constraint.
+    index : IndexMap
+    problem : ReducedProblem
+    """
+
+    P: sp.csc_matrix
+    q: NDArray[np.float64]
+    A: sp.csc_matrix
+    l: NDArray[np.float64]  # noqa: E741 - the standard name of the lower bound
+    u: NDArray[np.float64]
+    G: sp.csc_matrix
+    g: NDArray[np.float64]
+    H: sp.csc_matrix
+    eta: NDArray[np.float64]
+    row_owner: NDArray[np.int64]
+    cone_owner: NDArray[np.int64]
+    labels: tuple[str, ...]
+    index: IndexMap
+    problem: ReducedProblem
+
+    @property
+    def n(self) -> int:
+        return int(self.P.shape[0])
+
+    @property
+    def n_cones(self) -> int:
+        return int(self.eta.size)
+
+    @cached_property
+    def scale(self) -> float:
+        """Size of the data, for relative residual tests."""
+        finite = np.concatenate([self.l[np.isfinite(self.l)], self.u[np.isfinite(self.u)],
+                                 self.eta, self.g])
+        return float(max(1.0, np.abs(finite).max(initial=0.0)))
+
+    def objective(self, z: NDArray[np.float64]) -> float:
+        return float(0.5 * z @ (self.P @ z) + self.q @ z)
+
+    def cone_violation(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per-cone violation ``max(0, |G_j z + g_j| − (h_j·z + η_j))``."""
+        if not self.n_cones:
+            return np.zeros(0)
+        v = (self.G @ z + self.g).reshape(-1, 2)
+        return np.maximum(0.0, np.linalg.norm(v, axis=1) - (self.H @ z + self.eta))
+
+    def primal_residual(self, z: NDArray[np.float64]) -> float:
+        """Largest violation of any row or cone at ``z`` (absolute)."""
+        az = self.A @ z
+        lin = np.maximum(self.l - az, az - self.u)
+        return float(max(0.0, lin.max(initial=0.0), self.cone_violation(z).max(initial=0.0)))
+
+    def polyhedral(self, sides: int = POLYGON_SIDES) -> tuple[
+            sp.csc_matrix, NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+        """Rows ``(A, l, u, owner)`` with each cone replaced by its inscribed ``sides``-gon.
+
+        ``|v| <= t`` becomes ``a_s·v <= cos(π/sides) t`` for the ``sides`` unit
+        normals ``a_s``: every point of the polygon lies in the disc.
+        """
+        if not self.n_cones:
+            return self.A, self.l, self.u, self.row_owner
+        ang = 2.0 * np.pi * np.arange(sides) / sides
+        dirs = sp.csr_matrix(np.stack([np.cos(ang), np.sin(ang)], axis=1))
+        shrink = np.cos(np.pi / sides)
+        eye = sp.identity(self.n_cones, format="csr")
+        rows = sp.kron(eye, dirs) @ self.G - shrink * sp.kron(eye, np.ones((sides, 1))) @ self.H
+        upper = shrink * np.repeat(self.eta, sides) - sp.kron(eye, dirs) @ self.g
+        A = sp.vstack([self.A, rows], format="csc")
+        lower = np.concatenate([self.l, np.full(upper.size, -np.inf)])
+        return (A, lower, np.concatenate([self.u, upper]),
+                np.concatenate([self.row_owner, np.repeat(self.cone_owner, sides)]))
+
+    def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Centroid (K+1, 2) and heading (K+1,) from a QP vector."""
+        return z[self.index.centroid], z[self.index.heading]
+
+
+class _Rows:
+    """Collects sparse rows (COO triplets) and 2-D norm cones while assembling."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[NDArray, ...]] = []
+        self.cones: list[tuple[NDArray, ...]] = []
+        self.m = 0
+        self.p = 0
+
+    def add(self, cols: NDArray, vals: NDArray | float, lower: NDArray, upper: NDArray,
+            owner: int) -> None:
+        """Rows ``lower[r] <= Σ_j vals[j] z[cols[r, j]] <= upper[r]``."""
+        cols = np.atleast_2d(cols)
+        r = self.m + np.repeat(np.arange(cols.shape[0]), cols.shape[1])
+        self.rows.append((r, cols.ravel(), np.broadcast_to(vals, cols.shape).ravel(),
+                          np.asarray(lower, float), np.asarray(upper, float),
+                          np.full(cols.shape[0], owner)))
+        self.m += cols.shape[0]
+
+    def add_cones(self, gcols: NDArray, gvals: NDArray, hcols: NDArray, hvals: NDArray,
+                  eta: NDArray, owner: int) -> None:
+        """Cones ``|(gvals·z[gcols[j, 0]], gvals·z[gcols[j, 1]])|``
+        ``<= hvals·z[hcols[j]] + eta[j]``."""
+        p = eta.size
+        gr = 2 * self.p + np.repeat(np.arange(2 * p), gcols.shape[-1])
+        hr = self.p + np.repeat(np.arange(p), hcols.shape[-1])
+        self.cones.append((gr, gcols.ravel(), np.broadcast_to(gvals, gcols.shape).ravel(),
+                           hr, hcols.ravel(), np.broadcast_to(hvals, hcols.shape).ravel(),
+                           np.asarray(eta, float), np.full(p, owner)))
+        self.p += p
+
+    def matrices(self, n: int) -> tuple[sp.csc_matrix, NDArray, NDArray, NDArray,
+                                        sp.csc_matrix, sp.csc_matrix, NDArray, NDArray]:
+        """``A, l, u, row_owner, G, H, eta, cone_owner``."""
+        r, c, v, lower, upper, row_owner = (np.concatenate(x) for x in zip(*self.rows,
+                                                                           strict=True))
+        A = sp.csc_matrix((v, (r, c)), shape=(self.m, n))
+        if not self.cones:
+            empty = sp.csc_matrix((0, n))
+            return A, lower, upper, row_owner, empty, empty, np.zeros(0), np.zeros(0, int)
+        gr, gc, gv, hr, hc, hv, eta, cone_owner = (np.concatenate(x)
+                                                   for x in zip(*self.cones, strict=True))
+        G = sp.csc_matrix((gv, (gr, gc)), shape=(2 * self.p, n))
+        H = sp.csc_matrix((hv, (hr, hc)), shape=(self.p, n))
+        H.eliminate_zeros()
+        return A, lower, upper, row_owner, G, H, eta, cone_owner
+
+
+def _cost_matrix(problem: ReducedProblem, index: IndexMap) -> sp.csc_matrix:
+    """P of ½ zᵀPz = Σ_k (M |Δc_k|² + I Δθ_k²) / (2h): block tridiagonal."""
+    f, h, K = problem.formation, problem.step, problem.steps
+    w = np.array([f.mass, f.mass, f.inertia]) / h
+    n = index.size
+    diag = np.tile(w, K + 1) * np.repeat(np.r_[1.0, np.full(K - 1, 2.0), 1.0], 3)
+    off = np.tile(w, K)
+    P = sp.diags([diag, -off, -off], [0, 3, -3], shape=(n, n), format="csc")
+    P.eliminate_zeros()
+    return P
+
+
+def _node_rows(out: _Rows, index: IndexMap, nodes: NDArray, lower: NDArray, upper: NDArray,
+               owner: int) -> None:
+    """Bounds on (c_x, c_y, θ) at nodes; ``lower``/``upper`` have shape (len(nodes), 3)."""
+    cols = np.concatenate([index.centroid[nodes], index.heading[nodes, None]], axis=1)
+    keep = np.isfinite(lower) | np.isfinite(upper)
+    out.add(cols[keep][:, None], 1.0, lower[keep], upper[keep], owner)
+
+
+def assemble(problem: ReducedProblem) -> QP:
+    """Build the :class:`QP` of a :class:`ReducedProblem` (vectorised, O(K))."""
+    f, times, K, h = problem.formation, problem.times, problem.steps, problem.step
+    index = IndexMap.for_steps(K)
+    out = _Rows()
+    labels = ["start pose", "goal pose"]
+    inf = np.inf
+
+    start = np.r_[f.start_centroid, 0.0][None]
+    goal = np.r_[f.goal_centroid, problem.heading_change][None]
+    _node_rows(out, index, np.array([0]), start, start, 0)
+    _node_rows(out, index, np.array([K]), goal, goal, 1)
+    if problem.pins_heading:
+        labels.append("heading of a point formation (pinned)")
+        line = np.linspace(0.0, problem.heading_change, K + 1)[1:-1]
+        out.add(index.heading[1:-1, None], 1.0, line, line, 2)
+
+    free = np.full(3, inf)
+    for con in problem.constraints:
+        owner = len(labels)
+        labels.append(con.label())
+        nodes = np.flatnonzero(con.node_mask(times))
+        steps = np.flatnonzero(con.interval_mask(times))
+        if isinstance(con, CentroidBox):
+            lo = np.r_[con.lower, -inf]
+            hi = np.r_[con.upper, inf]
+            _node_rows(out, index, nodes, np.tile(lo, (nodes.size, 1)),
+                       np.tile(hi, (nodes.size, 1)), owner)
+        elif isinstance(con, HeadingRange):
+            lo = np.r_[-free[:2], con.lower]
+            hi = np.r_[free[:2], con.upper]
+            _node_rows(out, index, nodes, np.tile(lo, (nodes.size, 1)),
+                       np.tile(hi, (nodes.size, 1)), owner)
+        elif isinstance(con, TurnRate):
+            cols = np.stack([index.heading[steps], index.heading[steps + 1]], axis=1)
+            bound = np.full(steps.size, con.max * h)
+            out.add(cols, np.array([-1.0, 1.0]), -bound, bound, owner)
+        elif isinstance(con, Waypoint):
+            if not 0.0 <= con.time <= problem.duration:
+                raise FormqpError(f"{con.label()}: time {con.time} is outside "
+                                  f"[0, {problem.duration}]")
+            k = min(int(np.searchsorted(times, con.time, side="right")) - 1, K - 1)
+            alpha = (con.time - times[k]) / h
+            pose = [*(con.centroid or (np.nan, np.nan)),
+                    np.nan if con.heading is None else con.heading]
+            for axis, value in enumerate(pose):
+                if np.isnan(value):
+                    continue
+                col = index.centroid[:, axis] if axis < 2 else index.heading
+                out.add(np.array([[col[k], col[k + 1]]]), np.array([1.0 - alpha, alpha]),
+                        np.array([value]), np.array([value]), owner)
+        elif isinstance(con, CentroidSpeed | AgentSpeed):
+            # Δc_k as the two rows of G; for AgentSpeed, two cones |Δc| <= v h ∓ ρ Δθ.
+            c0 = index.centroid[steps]
+            c1 = index.centroid[steps + 1]
+            gcols = np.stack([c0, c1], axis=-1)                       # (s, 2 axes, 2)
+            gvals = np.array([-1.0, 1.0])
+            th = np.stack([index.heading[steps], index.heading[steps + 1]], axis=1)
+            eta = np.full(steps.size, con.max * h)
+            if isinstance(con, CentroidSpeed):
+                out.add_cones(gcols, gvals, th, np.zeros(2), eta, owner)
+            else:
+                rho = f.radius
+                for sign in (-1.0, 1.0):
+                    out.add_cones(gcols, gvals, th, sign * rho * np.array([-1.0, 1.0]),
+                                  eta, owner)
+        else:
+            raise FormqpError(f"{type(con).__name__}: not a constraint formqp knows")
+
+    n = index.size
+    A, lower, upper, row_owner, G, H, eta, cone_owner = out.matrices(n)
+    return QP(P=_cost_matrix(problem, index), q=np.zeros(n), A=A, l=lower, u=upper,
+              G=G, g=np.zeros(G.shape[0]), H=H, eta=eta, row_owner=row_owner,
+              cone_owner=cone_owner, labels=tuple(labels), index=index, problem=problem)

@@ -1,0 +1,91 @@
+"""Clarabel (interior point, native cones) on the matrices formqp assembles."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import SolverError
+from ..qp import QP
+from .base import Solution, Status, certificate_owners, check_settings, judge
+
+NAME = "clarabel"
+DEFAULTS: dict[str, Any] = {"verbose": False}
+VALID = {name for name in dir(clarabel.DefaultSettings()) if not name.startswith("_")}
+
+_STATUS = {
+    "Solved": Status.OPTIMAL,
+    "AlmostSolved": Status.INACCURATE,
+    "PrimalInfeasible": Status.PRIMAL_INFEASIBLE,
+    "AlmostPrimalInfeasible": Status.PRIMAL_INFEASIBLE,
+    "DualInfeasible": Status.DUAL_INFEASIBLE,
+    "AlmostDualInfeasible": Status.DUAL_INFEASIBLE,
+    "MaxIterations": Status.MAX_ITERATIONS,
+    "MaxTime": Status.TIME_LIMIT,
+    "NumericalError": Status.NUMERICAL_ERROR,
+    "InsufficientProgress": Status.NUMERICAL_ERROR,
+}
+
+
+def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, list[Any], np.ndarray]:
+    """``(A, b, cones, owner)`` with ``A z + s = b``, s in zero × nonnegative × SOC(3)^p."""
+    finite_l, finite_u = np.isfinite(qp.l), np.isfinite(qp.u)
+    eq = finite_l & finite_u & (qp.l == qp.u)
+    up = finite_u & ~eq
+    lo = finite_l & ~eq
+    p = qp.n_cones
+    # Each cone's rows in Clarabel's order: (t, v_x, v_y) with s = (h·z + η, G z + g).
+    order = np.stack([np.arange(p), p + 2 * np.arange(p), p + 2 * np.arange(p) + 1], 1).ravel()
+    cone_rows = sp.vstack([qp.H, qp.G], format="csr")[order]
+    cone_b = np.concatenate([qp.eta, qp.g])[order]
+    A = sp.vstack([qp.A[eq], qp.A[up], -qp.A[lo], -cone_rows], format="csc")
+    b = np.concatenate([qp.u[eq], qp.u[up], -qp.l[lo], cone_b])
+    cones: list[Any] = []
+    if eq.any():
+        cones.append(clarabel.ZeroConeT(int(eq.sum())))
+    if up.any() or lo.any():
+        cones.append(clarabel.NonnegativeConeT(int(up.sum() + lo.sum())))
+    cones += [clarabel.SecondOrderConeT(3) for _ in range(p)]
+    owner = np.concatenate([qp.row_owner[eq], qp.row_owner[up], qp.row_owner[lo],
+                            np.repeat(qp.cone_owner, 3)])
+    return A, b, cones, owner
+
+
+def solve(qp: QP, **settings: Any) -> Solution:
+    """Solve ``qp`` with Clarabel; ``settings`` are Clarabel's own (``tol_gap_rel``, ...)."""
+    options = check_settings(NAME, settings, DEFAULTS, VALID)
+    A, b, cones, owner = conic_form(qp)
+    P = sp.triu(qp.P, format="csc")
+    native = clarabel.DefaultSettings()
+    for key, value in options.items():
+        setattr(native, key, value)
+    try:
+        t0 = time.perf_counter()
+        solver = clarabel.DefaultSolver(P, qp.q, A, b, cones, native)
+        t1 = time.perf_counter()
+        result = solver.solve()
+        t2 = time.perf_counter()
+    except Exception as exc:  # the extension raises plain Exceptions on bad data
+        raise SolverError(f"clarabel failed: {exc}") from exc
+    native_status = str(result.status)
+    status = _STATUS.get(native_status, Status.UNSOLVED)
+    x = np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE else None
+    z = np.asarray(result.z, dtype=float)
+    dual_res = gap = None
+    if x is not None and np.all(np.isfinite(x)):
+        dual_res = float(np.abs(qp.P @ x + qp.q + A.T @ z).max(initial=0.0))
+        gap = float(abs(x @ (qp.P @ x) + qp.q @ x + b @ z))
+    else:
+        x = None
+    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap)
+    return Solution(
+        solver=NAME, status=verdict or status, native_status=native_status, x=x,
+        objective=objective, iterations=int(result.iterations), setup_time=t1 - t0,
+        solve_time=t2 - t1, primal_residual=residual, dual_residual=dual_res,
+        duality_gap=gap,
+        infeasible=certificate_owners(qp, owner, z) if status is Status.PRIMAL_INFEASIBLE
+        else (), settings=options)

@@ -1,0 +1,160 @@
+"""A cvxpy model of the reduced problem, built from the constraint objects.
+
+This backend does not read formqp's matrices: it writes the problem again in
+cvxpy's modelling language, so it cross-checks the QP assembly as well as the
+solvers. ``settings={"solver": "CLARABEL" | "OSQP" | ...}`` picks cvxpy's solver;
+any other key is passed to that solver. With a solver that has no second-order
+cones, norm limits use the same inscribed polygon as the OSQP backend.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+from cvxpy.reductions.solvers import defines
+
+from ..constraints import (
+    AgentSpeed,
+    CentroidBox,
+    CentroidSpeed,
+    HeadingRange,
+    TurnRate,
+    Waypoint,
+)
+from ..errors import SolverError
+from ..qp import POLYGON_SIDES, QP
+from .base import Solution, Status, check_settings, judge
+
+NAME = "cvxpy"
+DEFAULT_SOLVER = "CLARABEL"
+
+_STATUS = {
+    cp.OPTIMAL: Status.OPTIMAL,
+    cp.OPTIMAL_INACCURATE: Status.INACCURATE,
+    cp.INFEASIBLE: Status.PRIMAL_INFEASIBLE,
+    cp.INFEASIBLE_INACCURATE: Status.PRIMAL_INFEASIBLE,
+    cp.UNBOUNDED: Status.DUAL_INFEASIBLE,
+    cp.UNBOUNDED_INACCURATE: Status.DUAL_INFEASIBLE,
+    cp.USER_LIMIT: Status.MAX_ITERATIONS,
+    cp.SOLVER_ERROR: Status.NUMERICAL_ERROR,
+}
+
+
+def qp_solvers() -> list[str]:
+    """cvxpy solvers installed here that can take this QP (with or without cones)."""
+    capable = set(defines.QP_SOLVERS) | {
+        name for name, cls in defines.SOLVER_MAP_CONIC.items()
+        if cp.constraints.SOC in cls.SUPPORTED_CONSTRAINTS}
+    return [s for s in cp.installed_solvers() if s in capable]
+
+
+def _has_cones(solver: str) -> bool:
+    cls = defines.SOLVER_MAP_CONIC.get(solver)
+    return cls is not None and cp.constraints.SOC in cls.SUPPORTED_CONSTRAINTS
+
+
+def _norm_le(v: cp.Expression, bound: Any, cones: bool) -> list[cp.Constraint]:
+    """``|v_k| <= bound_k`` row-wise for v of shape (s, 2): a cone, or the inscribed polygon."""
+    if cones:
+        return [cp.norm(v, 2, axis=1) <= bound]
+    ang = 2.0 * np.pi * np.arange(POLYGON_SIDES) / POLYGON_SIDES
+    dirs = np.stack([np.cos(ang), np.sin(ang)])  # (2, sides)
+    return [v @ dirs <= np.cos(np.pi / POLYGON_SIDES) * cp.reshape(bound, (-1, 1), order="C")]
+
+
+def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+    """The cvxpy model ``(problem, centroid (K+1, 2), heading (K+1,))`` of ``qp.problem``."""
+    prob = qp.problem
+    f, times, K, h = prob.formation, prob.times, prob.steps, prob.step
+    c = cp.Variable((K + 1, 2), name="centroid")
+    th = cp.Variable(K + 1, name="heading")
+    dc = c[1:] - c[:-1]
+    dth = th[1:] - th[:-1]
+    cost = (f.mass * cp.sum_squares(dc) + f.inertia * cp.sum_squares(dth)) / (2.0 * h)
+    cons: list[cp.Constraint] = [
+        c[0] == f.start_centroid, th[0] == 0.0,
+        c[K] == f.goal_centroid, th[K] == prob.heading_change,
+    ]
+    if prob.pins_heading:
+        cons.append(th == np.linspace(0.0, prob.heading_change, K + 1))
+    for con in prob.constraints:
+        nodes = np.flatnonzero(con.node_mask(times))
+        steps = np.flatnonzero(con.interval_mask(times))
+        if isinstance(con, CentroidBox):
+            for axis in range(2):
+                if np.isfinite(con.lower[axis]):
+                    cons.append(c[nodes, axis] >= con.lower[axis])
+                if np.isfinite(con.upper[axis]):
+                    cons.append(c[nodes, axis] <= con.upper[axis])
+        elif isinstance(con, HeadingRange):
+            if np.isfinite(con.lower):
+                cons.append(th[nodes] >= con.lower)
+            if np.isfinite(con.upper):
+                cons.append(th[nodes] <= con.upper)
+        elif isinstance(con, TurnRate):
+            cons.append(cp.abs(dth[steps]) <= con.max * h)
+        elif isinstance(con, Waypoint):
+            # c and θ are linear in time between nodes.
+            k = min(int(np.searchsorted(times, con.time, side="right")) - 1, K - 1)
+            a = (con.time - times[k]) / h
+            if con.centroid is not None:
+                cons.append((1 - a) * c[k] + a * c[k + 1] == np.asarray(con.centroid))
+            if con.heading is not None:
+                cons.append((1 - a) * th[k] + a * th[k + 1] == con.heading)
+        elif isinstance(con, CentroidSpeed):
+            cons += _norm_le(dc[steps], np.full(steps.size, con.max * h), cones)
+        elif isinstance(con, AgentSpeed):
+            limit = con.max * h - f.radius * cp.abs(dth[steps])
+            cons += _norm_le(dc[steps], limit, cones)
+        else:
+            raise SolverError(f"cvxpy backend: no model for {type(con).__name__}")
+    return cp.Problem(cp.Minimize(cost), cons), c, th
+
+
+def solve(qp: QP, **settings: Any) -> Solution:
+    """Solve ``qp.problem`` through cvxpy; ``solver`` picks cvxpy's solver, the rest is
+    passed to it (checked against its native names for CLARABEL and OSQP)."""
+    solver = str(settings.pop("solver", DEFAULT_SOLVER)).upper()
+    installed = qp_solvers()
+    if solver not in installed:
+        raise SolverError(f"cvxpy: solver {solver!r} is not installed or cannot take this QP; "
+                          f"installed: {', '.join(installed)}")
+    from . import clarabel_backend, osqp_backend
+
+    native = {"CLARABEL": clarabel_backend, "OSQP": osqp_backend}.get(solver)
+    if native is not None:
+        options = check_settings(f"cvxpy/{solver}", settings, native.DEFAULTS, native.VALID)
+        options.pop("verbose", None)
+    else:
+        options = dict(settings)
+    cones = _has_cones(solver)
+    t0 = time.perf_counter()
+    problem, c, th = build(qp, cones)
+    t1 = time.perf_counter()
+    try:
+        problem.solve(solver=solver, verbose=False, **options)
+    except cp.error.SolverError as exc:
+        raise SolverError(f"cvxpy/{solver} failed: {exc}") from exc
+    except (TypeError, ValueError) as exc:
+        raise SolverError(f"cvxpy/{solver} rejected the settings {options}: {exc}") from exc
+    t2 = time.perf_counter()
+    status = _STATUS.get(problem.status, Status.UNSOLVED)
+    x = None
+    if c.value is not None and th.value is not None:
+        x = np.empty(qp.n)
+        x[qp.index.centroid] = c.value
+        x[qp.index.heading] = th.value
+    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, None, None)
+    compile_time = float(getattr(problem, "compilation_time", 0.0) or 0.0)
+    stats = problem.solver_stats
+    return Solution(
+        solver=f"{NAME}/{solver}", status=verdict or status, native_status=str(problem.status),
+        x=x, objective=objective, iterations=int(getattr(stats, "num_iters", 0) or 0),
+        setup_time=(t1 - t0) + compile_time, solve_time=(t2 - t1) - compile_time,
+        primal_residual=residual,
+        approximation=None if cones or not qp.n_cones
+        else f"inscribed {POLYGON_SIDES}-gon per norm cone",
+        settings={"solver": solver, **options})

@@ -1,0 +1,91 @@
+"""OSQP (ADMM, polyhedral rows only) on the matrices formqp assembles.
+
+OSQP has no cones: each 2-D norm cone is replaced by its inscribed polygon
+(:meth:`formqp.qp.QP.polyhedral`), an inner approximation, and the Solution says so.
+OSQP's own defaults (eps 1e-3) give costs off by ~1e-3 on constrained plans, so
+formqp asks for 1e-9 tolerances with solution polishing; every answer is
+then re-checked by formqp's residuals and downgraded to INACCURATE if it fails.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import osqp
+
+from ..errors import SolverError
+from ..qp import POLYGON_SIDES, QP
+from .base import Solution, Status, certificate_owners, check_settings, judge
+
+NAME = "osqp"
+DEFAULTS: dict[str, Any] = {
+    "verbose": False,
+    "eps_abs": 1e-9,
+    "eps_rel": 1e-9,
+    "polishing": True,
+    "polish_refine_iter": 10,
+    "max_iter": 100_000,
+}
+VALID = {name for name in dir(osqp.ext_builtin.OSQPSettings()) if not name.startswith("_")}
+
+_STATUS = {
+    "solved": Status.OPTIMAL,
+    "solved inaccurate": Status.INACCURATE,
+    "primal infeasible": Status.PRIMAL_INFEASIBLE,
+    "primal infeasible inaccurate": Status.PRIMAL_INFEASIBLE,
+    "dual infeasible": Status.DUAL_INFEASIBLE,
+    "dual infeasible inaccurate": Status.DUAL_INFEASIBLE,
+    "maximum iterations reached": Status.MAX_ITERATIONS,
+    "run time limit reached": Status.TIME_LIMIT,
+    "problem non convex": Status.NUMERICAL_ERROR,
+}
+
+
+def solve(qp: QP, **settings: Any) -> Solution:
+    """Solve ``qp`` with OSQP; ``settings`` are OSQP's own (``eps_abs``, ``max_iter``, ...)."""
+    options = check_settings(NAME, settings, DEFAULTS, VALID)
+    A, lower, upper, owner = qp.polyhedral()
+    # OSQP treats |bound| >= 1e30 as infinite.
+    lower = np.maximum(lower, -osqp.constant("OSQP_INFTY"))
+    upper = np.minimum(upper, osqp.constant("OSQP_INFTY"))
+    try:
+        t0 = time.perf_counter()
+        solver = osqp.OSQP()
+        solver.setup(qp.P.tocsc(), qp.q, A, lower, upper, **options)
+        t1 = time.perf_counter()
+        result = solver.solve(raise_error=False)
+        t2 = time.perf_counter()
+    except Exception as exc:
+        raise SolverError(f"osqp failed: {exc}") from exc
+    native_status = str(result.info.status)
+    status = _STATUS.get(native_status, Status.UNSOLVED)
+    x = y = None
+    dual_res = gap = None
+    if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
+        x = np.asarray(result.x, dtype=float)
+        y = np.asarray(result.y, dtype=float)
+        if np.all(np.isfinite(x)) and np.all(np.isfinite(y)):
+            dual_res = float(np.abs(qp.P @ x + qp.q + A.T @ y).max(initial=0.0))
+            support = (np.where(y > 0, upper, 0.0) @ np.maximum(y, 0.0)
+                       + np.where(y < 0, lower, 0.0) @ np.minimum(y, 0.0))
+            gap = float(abs(x @ (qp.P @ x) + qp.q @ x + support))
+        else:
+            x = None
+    # The polygon rows are in A, so formqp's residual is on the problem OSQP solved.
+    residual = None
+    if x is not None:
+        ax = A @ x
+        residual = float(max(0.0, np.maximum(lower - ax, ax - upper).max(initial=0.0)))
+    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
+                                         residual)
+    cert = np.asarray(result.prim_inf_cert, dtype=float) if status is Status.PRIMAL_INFEASIBLE \
+        else None
+    return Solution(
+        solver=NAME, status=verdict or status, native_status=native_status, x=x,
+        objective=objective, iterations=int(result.info.iter), setup_time=t1 - t0,
+        solve_time=t2 - t1, primal_residual=residual, dual_residual=dual_res,
+        duality_gap=gap,
+        approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
+        infeasible=certificate_owners(qp, owner, cert), settings=options)
