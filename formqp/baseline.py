@@ -85,10 +85,10 @@ def rigidity_edges(points: ArrayLike) -> NDArray[np.int64]:
         length[length == 0.0] = np.inf
         unit = v / length[:, None]
         sine = np.abs(unit[:, None, 0] * unit[None, :, 1] - unit[:, None, 1] * unit[None, :, 0])
-        a, b = np.unravel_index(np.argmax(sine), sine.shape)
+        a, b = (int(x) for x in np.unravel_index(np.argmax(sine), sine.shape))
         if a == b:  # every earlier agent coincides with agent i
             a, b = 0, 1
-        edges += [(int(a), i), (int(b), i)]
+        edges += [(a, i), (b, i)]
     return np.array(edges, dtype=np.int64).reshape(-1, 2)
 
 
@@ -148,7 +148,8 @@ def solve_full(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: 
     if initial == "linear":
         guess = (1.0 - frac) * s + frac * g
     else:
-        c = (1.0 - frac[:, :, 0]) * formation.start_centroid + frac[:, :, 0] * formation.goal_centroid
+        c = ((1.0 - frac[:, :, 0]) * formation.start_centroid
+             + frac[:, :, 0] * formation.goal_centroid)
         guess = formation.place(c, frac[:, 0, 0] * problem.heading_change)
     opti.set_initial(X, guess.reshape(K + 1, 2 * n).T)
     options = {"print_level": 0, "sb": "yes", "tol": 1e-10, **(ipopt_options or {})}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register the ``compare`` subcommand."""
     parser = subparsers.add_parser("compare", help="write the solver comparison report")
     parser.set_defaults(func=run)
