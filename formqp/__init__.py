@@ -24,6 +24,7 @@ from .errors import (
 from .formation import Formation, make_formation
 from .plan import Plan
 from .planner import InaccurateSolutionWarning, closed_form, plan
+from .scenario import Scenario, ScenarioError, ScenarioResult, load_scenario, run_scenario
 from .solvers import available_solvers
 from .solvers.base import Solution, Status
 
@@ -41,6 +42,9 @@ __all__ = [
     "InaccurateSolutionWarning",
     "InfeasibleError",
     "Plan",
+    "Scenario",
+    "ScenarioError",
+    "ScenarioResult",
     "Solution",
     "SolverError",
     "SolverUnavailableError",
@@ -50,6 +54,8 @@ __all__ = [
     "__version__",
     "available_solvers",
     "closed_form",
+    "load_scenario",
     "make_formation",
     "plan",
+    "run_scenario",
 ]

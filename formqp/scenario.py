@@ -1,0 +1,710 @@
+"""Scenario files: TOML cases that name a rigid motion, its constraints and the expected result.
+
+A scenario is validated completely when it is loaded, before any solve; every
+problem is a :class:`ScenarioError` naming the file, the field and, where it
+applies, the agent (numbered from 0, as in the arrays). :func:`run_scenario`
+plans it, checks the ``[expect]`` table and returns a :class:`ScenarioResult`,
+which renders the run's output files (``trajectory.csv``, ``plan.json``, the
+figure and optionally a GIF).
+
+File format (every field but ``name``, ``duration`` and the geometry is optional)::
+
+    name = "pipe"                     # also the output folder's name
+    description = "free text"
+    duration = 1.0                    # seconds
+    steps = 100                       # time intervals K
+    solver = "clarabel"
+    start = [[0, 0], [0, 1]]          # either start and goal (N x 2) ...
+    goal = [[0.5, 0], [1, 0.8660254037844386]]
+    # shape = [[0, 0], [0, 1]]        # ... or a body-frame shape and two poses
+    # start_pose = { x = 0, y = 0, heading = 0 }       # heading in degrees
+    # goal_pose = { x = 5, y = 0, heading = 90 }
+    weights = [1, 1]
+    winding = 0
+    settings = { max_iter = 200 }     # the backend's own settings
+
+    [[constraints]]
+    type = "CentroidSpeed"            # a key of CONSTRAINT_TYPES
+    max = 2.0                         # the constraint class's own fields
+    end = 0.5
+
+    [expect]
+    cost = 0.635526                   # and tolerance = 1e-4 (absolute, the default)
+    # status = "infeasible"           # for a scenario meant to fail
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import difflib
+import hashlib
+import io
+import json
+import math
+import numbers
+import os
+import platform
+import re
+import time
+import tomllib
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import constraints as _constraints
+from .constraints import Constraint
+from .errors import FormationError, FormqpError, InfeasibleError, SolverError
+from .formation import make_formation, rotation_matrix
+from .plan import Plan
+from .planner import InaccurateSolutionWarning, closed_form, plan
+from .solvers import REGISTRY
+
+__all__ = [
+    "CONSTRAINT_TYPES",
+    "DEFAULT_TOLERANCE",
+    "Expect",
+    "Scenario",
+    "ScenarioError",
+    "ScenarioResult",
+    "load_scenario",
+    "parse_scenario",
+    "run_scenario",
+    "write_files",
+]
+
+#: ``type`` value of a ``[[constraints]]`` table -> constraint class. The table's
+#: other keys are the class's dataclass fields, so a new constraint class needs
+#: only its line here.
+CONSTRAINT_TYPES: dict[str, type[Constraint]] = {
+    "CentroidBox": _constraints.CentroidBox,
+    "CentroidSpeed": _constraints.CentroidSpeed,
+    "TurnRate": _constraints.TurnRate,
+    "HeadingRange": _constraints.HeadingRange,
+    "Waypoint": _constraints.Waypoint,
+    "AgentSpeed": _constraints.AgentSpeed,
+}
+
+#: Absolute cost tolerance of ``[expect]`` when the file gives none.
+DEFAULT_TOLERANCE = 1e-4
+
+#: Statuses an ``[expect]`` table may ask for.
+EXPECTABLE_STATUSES = ("optimal", "infeasible")
+
+# A constraint binds when the unconstrained optimum violates it by more than this.
+_BIND_TOL = 1e-7
+
+_REQUIRED = ("name", "duration")
+_KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
+                    "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
+                    "constraints", "expect"})
+_POSE_KEYS = ("x", "y", "heading")
+_EXPECT_KEYS = ("cost", "tolerance", "status")
+# Names become folder names: keep them portable.
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+class ScenarioError(FormqpError):
+    """A scenario file that cannot be read or does not describe a valid problem.
+
+    Attributes
+    ----------
+    source : str
+        The file (or ``"<string>"``).
+    field : str or None
+        The field at fault, e.g. ``"goal"``, ``"start[3]"``, ``"constraints[1].max"``.
+    """
+
+    def __init__(self, source: str, field: str | None, message: str) -> None:
+        where = f"{source}: {field}" if field else source
+        super().__init__(f"{where}: {message}")
+        self.source = source
+        self.field = field
+        self.reason = message
+
+
+@dataclass(frozen=True)
+class Expect:
+    """The ``[expect]`` table: the status a run must end with and, for an optimal
+    one, the cost it must reach within ``tolerance`` (absolute)."""
+
+    status: str = "optimal"
+    cost: float | None = None
+    tolerance: float = DEFAULT_TOLERANCE
+
+    def check(self, status: str, cost: float | None) -> bool:
+        """Whether a run that ended with ``status`` and ``cost`` meets the expectation."""
+        if status != self.status:
+            return False
+        if self.cost is None:
+            return True
+        return cost is not None and abs(cost - self.cost) <= self.tolerance
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario; see the module docstring for the file format.
+
+    ``start`` and ``goal`` are always explicit agent positions, also when the file
+    gave a shape and poses. ``source_hash`` is the SHA-256 of the file's bytes.
+    """
+
+    name: str
+    duration: float
+    start: NDArray[np.float64]
+    goal: NDArray[np.float64]
+    description: str = ""
+    steps: int = 100
+    solver: str | None = None
+    weights: NDArray[np.float64] | None = None
+    winding: int = 0
+    constraints: tuple[Constraint, ...] = ()
+    settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    expect: Expect | None = None
+    source: str = "<string>"
+    source_hash: str = ""
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.start.shape[0])
+
+
+# ---------------------------------------------------------------------------
+# Loading and validation
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML file.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        The file cannot be read, is not valid TOML, or does not describe a valid
+        problem; the message names the file, the field and the agent.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(str(p), None, f"cannot read the file ({exc.strerror})") from None
+    return parse_scenario(data, source=str(p))
+
+
+def parse_scenario(data: bytes | str, source: str = "<string>") -> Scenario:
+    """Validate scenario text (what :func:`load_scenario` does after reading the file).
+
+    Raises
+    ------
+    ScenarioError
+        As :func:`load_scenario`; ``source`` is the name used in messages.
+    """
+    raw = data.encode() if isinstance(data, str) else data
+    try:
+        table = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(source, None, f"not UTF-8 text ({exc.reason})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, None, f"invalid TOML: {exc}") from None
+    return _Validator(source).scenario(table, hashlib.sha256(raw).hexdigest())
+
+
+class _Validator:
+    """Field-by-field checks; every failure names ``source`` and the field."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, field: str | None, message: str) -> ScenarioError:
+        return ScenarioError(self.source, field, message)
+
+    def unknown_keys(self, where: str, keys: Any, known: Any) -> None:
+        for key in keys:
+            if key not in known:
+                close = difflib.get_close_matches(key, list(known), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                field = f"{where}.{key}" if where else key
+                raise self.fail(field, f"unknown key{hint} (known: {', '.join(sorted(known))})")
+
+    def number(self, field: str, value: Any, *, positive: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise self.fail(field, f"expected a number, got {_show(value)}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.fail(field, f"expected a finite number, got {x}")
+        if positive and x <= 0:
+            raise self.fail(field, f"must be > 0, got {value!r}")
+        return x
+
+    def integer(self, field: str, value: Any, minimum: int | None = None) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(field, f"expected an integer, got {_show(value)}")
+        if minimum is not None and value < minimum:
+            raise self.fail(field, f"must be >= {minimum}, got {value}")
+        return value
+
+    def string(self, field: str, value: Any) -> str:
+        if not isinstance(value, str):
+            raise self.fail(field, f"expected a string, got {_show(value)}")
+        return value
+
+    def table(self, field: str, value: Any) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(field, f"expected a table, got {_show(value)}")
+        return value
+
+    def points(self, field: str, value: Any) -> NDArray[np.float64]:
+        if not isinstance(value, list) or not value:
+            raise self.fail(field, f"expected a non-empty list of [x, y] pairs, got {_show(value)}")
+        rows = []
+        for i, row in enumerate(value):
+            if not isinstance(row, list) or len(row) != 2:
+                raise self.fail(f"{field}[{i}]",
+                                f"agent {i}: expected a pair [x, y], got {_show(row)}")
+            rows.append([self.number(f"{field}[{i}][{j}]", v) for j, v in enumerate(row)])
+        return np.array(rows, dtype=float)
+
+    def pose(self, field: str, value: Any) -> tuple[float, float, float]:
+        pose = self.table(field, value)
+        self.unknown_keys(field, pose, _POSE_KEYS)
+        missing = [k for k in _POSE_KEYS if k not in pose]
+        if missing:
+            raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y, heading in "
+                                   f"degrees)")
+        x, y, heading = (self.number(f"{field}.{k}", pose[k]) for k in _POSE_KEYS)
+        return x, y, heading
+
+    def geometry(self, table: dict[str, Any]) -> tuple[NDArray, NDArray]:
+        explicit: list[str] = [k for k in ("start", "goal") if k in table]
+        posed: list[str] = [k for k in ("shape", "start_pose", "goal_pose") if k in table]
+        if explicit and posed:
+            raise self.fail(posed[0], f"give either start and goal, or shape, start_pose and "
+                                      f"goal_pose, not both ({', '.join(explicit + posed)} given)")
+        if posed:
+            missing = [k for k in ("shape", "start_pose", "goal_pose") if k not in table]
+            if missing:
+                raise self.fail(missing[0], "missing field (shape, start_pose and goal_pose "
+                                            "go together)")
+            shape = self.points("shape", table["shape"])
+            return (_place(shape, self.pose("start_pose", table["start_pose"])),
+                    _place(shape, self.pose("goal_pose", table["goal_pose"])))
+        missing = [k for k in ("start", "goal") if k not in table]
+        if missing:
+            raise self.fail(missing[0], "missing field (give start and goal, or shape, "
+                                        "start_pose and goal_pose)")
+        start = self.points("start", table["start"])
+        goal = self.points("goal", table["goal"])
+        if goal.shape != start.shape:
+            raise self.fail("goal", f"has {goal.shape[0]} agents but start has {start.shape[0]}")
+        return start, goal
+
+    def weights(self, value: Any, n: int) -> NDArray[np.float64]:
+        if not isinstance(value, list):
+            raise self.fail("weights", f"expected a list of {n} numbers, got {_show(value)}")
+        if len(value) != n:
+            raise self.fail("weights", f"expected {n} numbers, one per agent, got {len(value)}")
+        return np.array([self.number(f"weights[{i}]", w, positive=True)
+                         for i, w in enumerate(value)])
+
+    def constraint(self, index: int, value: Any) -> Constraint:
+        field = f"constraints[{index}]"
+        spec = dict(self.table(field, value))
+        if "type" not in spec:
+            raise self.fail(f"{field}.type",
+                            f"missing field (one of {', '.join(CONSTRAINT_TYPES)})")
+        kind = self.string(f"{field}.type", spec.pop("type"))
+        cls = CONSTRAINT_TYPES.get(kind)
+        if cls is None:
+            close = difflib.get_close_matches(kind, list(CONSTRAINT_TYPES), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise self.fail(f"{field}.type", f"unknown constraint type {kind!r}{hint} "
+                                             f"(known: {', '.join(CONSTRAINT_TYPES)})")
+        allowed = [f.name for f in dataclasses.fields(cls) if f.init]
+        self.unknown_keys(field, spec, allowed)
+        try:
+            return cls(**spec)
+        except FormqpError as exc:
+            raise self.fail(f"{field} ({kind})", str(exc)) from None
+        except TypeError as exc:
+            raise self.fail(f"{field} ({kind})", f"bad value ({exc})") from None
+
+    def expect(self, value: Any) -> Expect:
+        table = self.table("expect", value)
+        self.unknown_keys("expect", table, _EXPECT_KEYS)
+        status = self.string("expect.status", table.get("status", "optimal"))
+        if status not in EXPECTABLE_STATUSES:
+            raise self.fail("expect.status", f"must be one of {', '.join(EXPECTABLE_STATUSES)}, "
+                                             f"got {status!r}")
+        cost = table.get("cost")
+        if cost is not None:
+            if status != "optimal":
+                raise self.fail("expect.cost", f"a {status} scenario has no cost to expect")
+            cost = self.number("expect.cost", cost)
+        tol = self.number("expect.tolerance", table.get("tolerance", DEFAULT_TOLERANCE),
+                          positive=True)
+        return Expect(status=status, cost=cost, tolerance=tol)
+
+    def scenario(self, table: dict[str, Any], digest: str) -> Scenario:
+        self.unknown_keys("", table, _KNOWN)
+        for key in _REQUIRED:
+            if key not in table:
+                raise self.fail(key, "missing field")
+        name = self.string("name", table["name"])
+        if not _NAME.fullmatch(name):
+            raise self.fail("name", f"{name!r} must start with a letter or digit and use only "
+                                    f"letters, digits, '_', '-' and '.' (it names a folder)")
+        duration = self.number("duration", table["duration"], positive=True)
+        steps = self.integer("steps", table.get("steps", 100), minimum=1)
+        winding = self.integer("winding", table.get("winding", 0))
+        description = self.string("description", table.get("description", ""))
+        solver = None
+        if "solver" in table:
+            solver = self.string("solver", table["solver"]).lower()
+            if solver not in REGISTRY:
+                raise self.fail("solver", f"unknown backend {solver!r} (known: "
+                                          f"{', '.join(REGISTRY)})")
+        settings = self.table("settings", table.get("settings", {}))
+        start, goal = self.geometry(table)
+        weights = None
+        if "weights" in table:
+            weights = self.weights(table["weights"], start.shape[0])
+        try:
+            make_formation(start, goal, weights)
+        except FormationError as exc:
+            # The checks above leave only the congruence test to fail here; its
+            # message starts with the field ("goal: ...") and names the agents.
+            field, _, message = str(exc).partition(": ")
+            raise self.fail(field, message) from None
+        raw_cons = table.get("constraints", [])
+        if not isinstance(raw_cons, list):
+            raise self.fail("constraints", f"expected a list of tables ([[constraints]]), got "
+                                           f"{_show(raw_cons)}")
+        cons = tuple(self.constraint(i, c) for i, c in enumerate(raw_cons))
+        expect = self.expect(table["expect"]) if "expect" in table else None
+        return Scenario(name=name, duration=duration, start=start, goal=goal,
+                        description=description, steps=steps, solver=solver, weights=weights,
+                        winding=winding, constraints=cons, settings=settings, expect=expect,
+                        source=self.source, source_hash=digest)
+
+
+def _show(value: Any) -> str:
+    """A value for an error message: its TOML-ish type and a short repr."""
+    kind = {bool: "boolean", int: "integer", float: "float", str: "string", list: "array",
+            dict: "table"}.get(type(value), type(value).__name__)
+    text = repr(value)
+    return f"{kind} {text if len(text) <= 60 else text[:57] + '...'}"
+
+
+def _place(shape: NDArray, pose: tuple[float, float, float]) -> NDArray[np.float64]:
+    """Positions of the body-frame ``shape`` at ``pose`` (x, y, heading in degrees)."""
+    x, y, heading = pose
+    return np.array([x, y]) + shape @ rotation_matrix(math.radians(heading)).T
+
+
+# ---------------------------------------------------------------------------
+# Running
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioResult:
+    """The outcome of :func:`run_scenario`.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    plan : Plan or None
+        None when the run failed.
+    status : str
+        ``"optimal"``, ``"inaccurate"``, ``"infeasible"`` or ``"solver_error"``.
+    error : str or None
+        The failure's message.
+    solver : str
+        The backend asked for.
+    steps : int
+        K actually used.
+    unconstrained_cost : float
+        The closed-form optimum without constraints: a lower bound, and the cost
+        itself when no constraint binds.
+    constraints_bind : bool
+        Whether the unconstrained optimum violates any of the constraints.
+    wall_time : float
+        Seconds spent in the planner.
+    """
+
+    scenario: Scenario
+    plan: Plan | None
+    status: str
+    error: str | None
+    solver: str
+    steps: int
+    unconstrained_cost: float
+    constraints_bind: bool
+    wall_time: float
+
+    @property
+    def cost(self) -> float | None:
+        return None if self.plan is None else self.plan.cost
+
+    @property
+    def closed_form_cost(self) -> float | None:
+        """The analytic cost, when no constraint binds (else None)."""
+        return None if self.constraints_bind else self.unconstrained_cost
+
+    @property
+    def check(self) -> str:
+        """``"pass"`` or ``"fail"`` against ``[expect]``, ``""`` without one."""
+        exp = self.scenario.expect
+        if exp is None:
+            return ""
+        return "pass" if exp.check(self.status, self.cost) else "fail"
+
+    @property
+    def ok(self) -> bool:
+        """The run did what the scenario expects (an optimal plan when it has no ``[expect]``)."""
+        exp = self.scenario.expect or Expect()
+        return exp.check(self.status, self.cost)
+
+    def row(self) -> dict[str, Any]:
+        """One line of a batch summary, as plain values."""
+        p = self.plan
+        exp = self.scenario.expect
+        return {
+            "name": self.scenario.name, "file": self.scenario.source, "status": self.status,
+            "ok": self.ok, "agents": self.scenario.n_agents, "steps": self.steps,
+            "solver": p.solution.solver if p is not None else self.solver,
+            "cost": self.cost,
+            "expected_cost": None if exp is None else exp.cost,
+            "check": self.check, "closed_form_cost": self.closed_form_cost,
+            "distance_error": None if p is None else p.distance_error,
+            "goal_error": None if p is None else p.goal_error,
+            "solve_time": None if p is None else p.solution.solve_time,
+            "wall_time": self.wall_time, "error": self.error or "",
+        }
+
+    def report(self) -> str:
+        """A short human-readable summary, as ``formqp plan`` prints it."""
+        s = self.scenario
+        lines = [f"{s.name}: {s.n_agents} agents, {self.steps} steps, t_f = {s.duration:g} s, "
+                 f"{len(s.constraints)} constraint(s)"]
+        p = self.plan
+        if p is not None:
+            sol = p.solution
+            lines.append(f"  cost            {p.cost:.6f}")
+            if self.constraints_bind:
+                lines.append(f"  closed form     n/a, constraints bind (unconstrained optimum "
+                             f"{self.unconstrained_cost:.6f})")
+            else:
+                lines.append(f"  closed form     {self.unconstrained_cost:.6f}")
+            bound = " (upper bound)" if p.distance_error_is_bound else ""
+            lines.append(f"  distance error  {p.distance_error:.3g}{bound}")
+            lines.append(f"  goal error      {p.goal_error:.3g}")
+            lines.append(f"  solver          {sol.solver}, status {sol.status.value}, "
+                         f"{sol.iterations} iterations")
+            lines.append(f"  times           setup {sol.setup_time * 1e3:.2f} ms, solve "
+                         f"{sol.solve_time * 1e3:.2f} ms, total {self.wall_time * 1e3:.1f} ms")
+        else:
+            lines.append(f"  status          {self.status}")
+            lines.append(f"  error           {self.error}")
+        if s.expect is not None:
+            want = (f"cost {s.expect.cost:g} ± {s.expect.tolerance:g}" if s.expect.cost is not None
+                    else f"status {s.expect.status}")
+            lines.append(f"  expect          {want}: {self.check}")
+        return "\n".join(lines)
+
+    def files(self, *, plot: bool = True, animate: bool = False,
+              options: Mapping[str, Any] | None = None) -> dict[str, bytes]:
+        """The run's output files, name -> content: ``trajectory.csv`` and the figure
+        ``plan.png`` (and ``plan.gif`` with ``animate``) when there is a plan, and
+        always ``plan.json`` (last, so its presence marks a complete set).
+
+        ``options`` are recorded in ``plan.json`` (how the run was asked for).
+        """
+        out: dict[str, bytes] = {}
+        if self.plan is not None:
+            out["trajectory.csv"] = trajectory_csv(self.plan)
+            if plot or animate:
+                from . import figures  # matplotlib is only loaded for figures
+
+                title = self.scenario.name
+                if plot:
+                    out["plan.png"] = figures.render_figure(self.plan, title=title)
+                if animate:
+                    out["plan.gif"] = figures.render_animation(self.plan, title=title)
+        meta = self.metadata(options)
+        meta["files"] = sorted(out)
+        out["plan.json"] = (json.dumps(meta, indent=2, allow_nan=False, default=_jsonable)
+                            + "\n").encode()
+        return out
+
+    def metadata(self, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """What ``plan.json`` holds: the summary row, the plan's summary, the scenario
+        and the versions of the software that computed it."""
+        s = self.scenario
+        p = self.plan
+        meta: dict[str, Any] = {
+            "format": 1,
+            "result": _finite(self.row()),
+            "scenario": {
+                "name": s.name, "description": s.description, "file": s.source,
+                "sha256": s.source_hash, "duration": s.duration, "steps": self.steps,
+                "agents": s.n_agents, "winding": s.winding,
+                "weights": None if s.weights is None else s.weights.tolist(),
+                "constraints": [c.label() for c in s.constraints],
+                "expect": None if s.expect is None else dataclasses.asdict(s.expect),
+                "start": s.start.tolist(), "goal": s.goal.tolist(),
+            },
+            "options": dict(options or {}),
+            "unconstrained_cost": self.unconstrained_cost,
+            "constraints_bind": self.constraints_bind,
+            "plan": None,
+            "versions": versions(self.solver),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        if p is not None:
+            meta["plan"] = _finite({
+                **p.summary(),
+                "heading_units": "radians, relative to the start heading",
+                "settings": dict(p.solution.settings),
+                "violations": p.violations,
+            })
+        return meta
+
+
+def run_scenario(scenario: Scenario, *, solver: str | None = None,
+                 steps: int | None = None) -> ScenarioResult:
+    """Plan a scenario and check it against its ``[expect]`` table.
+
+    Failures the scenario may meet on purpose (infeasible constraints, a solver
+    that fails or is missing) are reported in the result, not raised.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    solver : str, optional
+        Override the scenario's backend (default: its own, else ``"clarabel"``).
+    steps : int, optional
+        Override the scenario's number of intervals K.
+
+    Returns
+    -------
+    ScenarioResult
+    """
+    backend = (solver or scenario.solver or "clarabel").lower()
+    k = scenario.steps if steps is None else steps
+    unconstrained = closed_form(scenario.start, scenario.goal, scenario.duration, k,
+                                scenario.weights, scenario.winding)
+    bind = False
+    if scenario.constraints:
+        probe = dataclasses.replace(unconstrained, constraints=scenario.constraints)
+        bind = probe.max_violation > _BIND_TOL * max(1.0, probe.formation.radius)
+    began = time.perf_counter()
+    result: Plan | None = None
+    error: str | None = None
+    try:
+        with warnings.catch_warnings():
+            # An inaccurate answer is reported through the status, not as a warning.
+            warnings.simplefilter("ignore", InaccurateSolutionWarning)
+            result = plan(scenario.start, scenario.goal, scenario.duration, k, backend,
+                          scenario.constraints, scenario.weights, scenario.winding,
+                          scenario.settings)
+        status = result.solution.status.value
+    except InfeasibleError as exc:
+        status, error = "infeasible", str(exc)
+    except SolverError as exc:
+        status, error = "solver_error", str(exc)
+    return ScenarioResult(scenario=scenario, plan=result, status=status, error=error,
+                          solver=backend, steps=k, unconstrained_cost=unconstrained.cost,
+                          constraints_bind=bind, wall_time=time.perf_counter() - began)
+
+
+# ---------------------------------------------------------------------------
+# Output files
+
+#: Columns of ``trajectory.csv``.
+TRAJECTORY_COLUMNS = ("node", "time", "agent", "x", "y", "centroid_x", "centroid_y", "heading")
+
+
+def trajectory_csv(p: Plan) -> bytes:
+    """One row per node and agent; floats in full precision (``repr``), so reading the
+    file back gives the plan's positions exactly. ``heading`` is in radians,
+    relative to the start heading."""
+    k1, n = p.positions.shape[:2]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(TRAJECTORY_COLUMNS)
+    pos = p.positions.tolist()
+    cen = p.centroid.tolist()
+    head = p.heading.tolist()
+    times = p.times.tolist()
+    for k in range(k1):
+        cx, cy = cen[k]
+        writer.writerows((k, times[k], i, pos[k][i][0], pos[k][i][1], cx, cy, head[k])
+                         for i in range(n))
+    return buf.getvalue().encode()
+
+
+def write_files(directory: str | Path, files: Mapping[str, bytes]) -> None:
+    """Write ``files`` into ``directory`` atomically, in the given order.
+
+    Each file goes to a temporary name in the same folder and is then renamed
+    over the target, so an interrupt never leaves a half-written file.
+    """
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    for name, content in files.items():
+        atomic_write(d / name, content)
+
+
+def atomic_write(path: Path, content: bytes) -> None:
+    """Replace ``path`` by ``content`` in one rename (temporary file in the same folder)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(content)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def versions(solver: str) -> dict[str, str | None]:
+    """Versions of Python, formqp and the numerical packages a run depends on."""
+    names = ["formqp", "numpy", "scipy", solver]
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in dict.fromkeys(names):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _finite(values: dict[str, Any]) -> dict[str, Any]:
+    """JSON has no inf or nan: write them as strings."""
+    def fix(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return str(v)
+        if isinstance(v, dict):
+            return {k: fix(x) for k, x in v.items()}
+        return v
+    return {k: fix(v) for k, v in values.items()}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
