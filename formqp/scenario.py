@@ -235,7 +235,8 @@ class _Validator:
     def unknown_keys(self, where: str, keys: Any, known: Any) -> None:
         for key in keys:
             if key not in known:
-                close = difflib.get_close_matches(key, list(known), n=1)
+                close = ([k for k in known if k.startswith(key)]
+                         or difflib.get_close_matches(key, list(known), n=1))
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 field = f"{where}.{key}" if where else key
                 raise self.fail(field, f"unknown key{hint} (known: {', '.join(sorted(known))})")
