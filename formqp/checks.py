@@ -21,11 +21,14 @@ from .constraints import (
     TurnRate,
     Waypoint,
 )
+from .formation import rotation_matrix
+from .regions import Corridor, Obstacle, Region, containment_violation, convex_hull, separation
 
 if TYPE_CHECKING:
     from .plan import Plan
 
-__all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_error", "rigid_fit"]
+__all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_error",
+           "geometric_violations", "rigid_fit", "shape_at"]
 
 #: Up to this many agents distance_error compares every pair; above it, it is a bound.
 EXACT_PAIRS_LIMIT = 50
@@ -105,9 +108,54 @@ def constraint_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
     return out
 
 
+def shape_at(plan: Plan, times: NDArray) -> NDArray:
+    """World vertices (T, m, 2) of the convex hull of the agents and the body at ``times``,
+    placed by the best rigid fit of the agent positions ``plan.at(times)`` to the start."""
+    start = plan.formation.start
+    pts = start if plan.body is None else np.concatenate([start, plan.body])
+    hull = convex_hull(pts) - start.mean(axis=0)
+    angle, centre, _ = rigid_fit(start, plan.at(times))
+    return centre[:, None, :] + np.einsum("tab,mb->tma", rotation_matrix(angle), hull)
+
+
+def geometric_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
+    """Largest violation (metres) of each Region, Corridor and Obstacle, at the nodes and
+    ``samples`` points inside each interval, from the agent positions and the body.
+
+    A region is violated by how far a vertex of the shape (the hull of agents and body)
+    pokes out of it; a corridor by that distance from the nearest of its regions; an
+    obstacle by ``clearance`` minus the signed distance between shape and obstacle.
+    """
+    times = plan.times
+    h = float(times[1] - times[0])
+    frac = (np.arange(samples) + 0.5) / samples
+    dense = np.sort(np.concatenate([times, (times[:-1, None] + h * frac).ravel()]))
+    geometric = [c for c in plan.constraints if isinstance(c, Region | Corridor | Obstacle)]
+    if not geometric:
+        return {}
+    shapes = shape_at(plan, dense)
+    return {con.label(): _geometric(con, dense, shapes) for con in geometric}
+
+
+def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
+    mask = con.node_mask(dense)
+    if isinstance(con, Region):
+        return float(containment_violation(shapes[mask], con.array).max(initial=0.0))
+    if isinstance(con, Corridor):
+        out = np.stack([containment_violation(shapes, r.array) for r in con.regions])
+        return float(out.min(axis=0).max(initial=0.0))
+    assert isinstance(con, Obstacle)
+    if not mask.any():
+        return 0.0
+    gap = separation(shapes[mask], con.array)[1]
+    return float(np.maximum(0.0, con.clearance - gap).max())
+
+
 def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, heading: NDArray,
                node_c: NDArray, node_th: NDArray, h: float) -> float:
     times = plan.times
+    if isinstance(con, Region | Corridor | Obstacle):
+        return _geometric(con, dense, shape_at(plan, dense))
     if isinstance(con, Waypoint):
         c, th = _poses(plan, np.array([0.0, con.time]))
         err = 0.0

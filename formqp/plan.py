@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -12,6 +13,9 @@ from .checks import EXACT_PAIRS_LIMIT, constraint_violations, distance_error
 from .constraints import Constraint
 from .formation import Formation, rotation_matrix
 from .solvers.base import Solution
+
+if TYPE_CHECKING:
+    from .scp import SCPInfo
 
 __all__ = ["Plan"]
 
@@ -39,6 +43,16 @@ class Plan:
         The solver result (``solver="closed-form"`` for :func:`formqp.closed_form`).
     constraints : tuple of Constraint
         The constraints the plan was computed under.
+    body : ndarray, shape (M, 2), or None
+        The carried body polygon in start-frame coordinates (None: the convex hull of
+        the agents is the body). Obstacles, regions and corridors apply to the convex
+        hull of the body and the agents.
+    mode : str or None
+        ``"exact"`` or ``"conservative"`` for plans with obstacles, regions or
+        corridors; None otherwise.
+    scp : SCPInfo or None
+        How such a plan was found: convex steps, final trust region, QP time,
+        convergence, corridor nodes per region (see :class:`formqp.scp.SCPInfo`).
     """
 
     formation: Formation
@@ -47,6 +61,9 @@ class Plan:
     heading: NDArray[np.float64]
     solution: Solution
     constraints: tuple[Constraint, ...] = ()
+    body: NDArray[np.float64] | None = None
+    mode: str | None = None
+    scp: SCPInfo | None = None
 
     @property
     def duration(self) -> float:
