@@ -24,7 +24,9 @@ from .errors import (
 from .formation import Formation, make_formation
 from .plan import Plan
 from .planner import InaccurateSolutionWarning, closed_form, plan
+from .regions import Corridor, Obstacle, Region
 from .scenario import Scenario, ScenarioError, ScenarioResult, load_scenario, run_scenario
+from .scp import ConvergenceError, SCPInfo
 from .solvers import available_solvers
 from .solvers.base import Solution, Status
 
@@ -35,13 +37,18 @@ __all__ = [
     "CentroidBox",
     "CentroidSpeed",
     "Constraint",
+    "ConvergenceError",
+    "Corridor",
     "Formation",
     "FormationError",
     "FormqpError",
     "HeadingRange",
     "InaccurateSolutionWarning",
     "InfeasibleError",
+    "Obstacle",
     "Plan",
+    "Region",
+    "SCPInfo",
     "Scenario",
     "ScenarioError",
     "ScenarioResult",

@@ -16,6 +16,7 @@ from .errors import FormqpError, InfeasibleError, SolverError
 from .formation import Formation, make_formation
 from .plan import Plan
 from .qp import QP, ReducedProblem, assemble
+from .scp import GEOMETRIC, MODES, plan_geometric
 from .solvers import get_solver
 from .solvers.base import Solution, Status
 
@@ -85,7 +86,8 @@ def recover(qp: QP, solution: Solution) -> Plan:
 def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
          solver: str = "clarabel", constraints: Iterable[Constraint] = (),
          weights: ArrayLike | None = None, winding: int = 0,
-         settings: Mapping[str, Any] | None = None) -> Plan:
+         settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
+         mode: str = "exact", initial: Any = None) -> Plan:
     """Plan the minimum-energy motion of a rigid formation from ``start`` to ``goal``.
 
     Parameters
@@ -100,13 +102,25 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     solver : str
         Backend name, see :func:`formqp.available_solvers`.
     constraints : iterable of Constraint
-        Extra constraints on the centroid, heading and agent speeds.
+        Extra constraints on the centroid, heading and agent speeds, and
+        :class:`~formqp.Region`, :class:`~formqp.Corridor` and
+        :class:`~formqp.Obstacle` constraints on the formation and its body.
     weights : array_like, shape (N,), optional
         Positive energy weights m_i: J = ½ ∫ Σ m_i |u_i|² dt.
     winding : int
         Extra full turns added to the shortest heading change.
     settings : mapping, optional
         The backend's own settings; unknown names are an error.
+    body : array_like, shape (M, 2), optional
+        The carried body: a convex polygon in start-frame coordinates. Regions,
+        corridors and obstacles apply to the convex hull of the body and the agents
+        (without a body, of the agents: the segment of a two-agent pipe).
+    mode : {"exact", "conservative"}
+        With regions, corridors or obstacles: sequential convex programming on the
+        true constraints, or a single QP that keeps a disc of the body's radius
+        about the centroid clear (see :mod:`formqp.scp`). Recorded in the plan.
+    initial : Plan or (centroid, heading), optional
+        A route to start the exact mode from (default: the unconstrained optimum).
 
     Returns
     -------
@@ -118,6 +132,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         Bad start, goal or weights.
     InfeasibleError
         The constraints admit no plan.
+    ConvergenceError
+        The exact mode did not converge (a :class:`SolverError`).
     SolverError
         Unknown settings, or the backend failed.
     SolverUnavailableError
@@ -127,6 +143,10 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     """
     formation = make_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, constraints)
+    if mode not in MODES:
+        raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
+    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        return plan_geometric(problem, solver, settings, body, mode, initial)
     qp = assemble(problem)
     solution = get_solver(solver)(qp, **dict(settings or {}))
     return recover(qp, solution)

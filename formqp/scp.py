@@ -1,0 +1,852 @@
+r"""Obstacles, regions and corridors: a conservative single QP, or exact sequential
+convex programming (SCP) whose every step is a QP on the usual backends.
+
+The protected shape
+    Every agent and the carried body stay inside the convex hull ``B`` of the
+    agents and of the body polygon, whose vertices in the body frame are ``b_j``.
+    A vertex moves as ``p_j(t) = c(t) + R(θ(t)) b_j``. Keeping every vertex on one
+    side of a line keeps all of ``B`` there.
+
+Between nodes
+    On an interval the centroid moves straight and the heading turns at a constant
+    rate by ``φ_k = θ_{k+1} − θ_k``, so a vertex strays from the chord between its
+    two node positions by at most ``|b_j| (1 − cos(φ_k / 2))`` (the arc's sagitta,
+    :func:`formqp.regions.sagitta`). Every half-plane condition is therefore imposed
+    at both ends of each interval, on the same line, with that margin added:
+
+    .. math:: u \cdot p_j(t_k) + |b_j| (1 - \cos(φ_k/2)) \le γ, \quad k \in \{i, i+1\},
+
+    which is sufficient for the whole swept shape, not only the nodes. A region gives
+    one such line per edge; an obstacle one line per interval, touching the obstacle
+    (``γ = −max_o u·o − clearance`` in the form above).
+
+Exact mode (SCP)
+    Start from the unconstrained optimum (or a given route; a corridor starts on the
+    route through the overlaps of its regions). At each step, for every interval and
+    obstacle take the separating direction between the obstacle and the hull of the
+    shape at the interval's two ends at the current iterate (closest-point direction
+    when apart, least-penetration axis when they overlap); linearise the rotation and
+    the sagitta about the current headings; bound the heading change by a trust
+    region ``|θ_k − θ̄_k| <= Δ``; give each linearised row a slack with an exact
+    L1 penalty ``μ Σ s`` (so every step is feasible, whatever the iterate); and solve
+    the QP. The step is accepted when the true penalised cost falls by at least a
+    tenth of what the QP predicted; the trust region shrinks on poor steps and grows
+    on good ones. The plan is returned once the steps have converged *and* the true
+    constraints hold on the recovered paths, checked densely between nodes by
+    :mod:`formqp.checks`.
+
+Conservative mode (one QP)
+    The shape lies in the disc of radius ``ρ_B = max_j |b_j|`` about the centroid
+    whatever the heading, so a region becomes the region shrunk by ``ρ_B`` and an
+    obstacle a half-plane for the centroid pushed out by ``ρ_B + clearance``: both
+    linear in ``c`` and exact between nodes, as the centroid moves straight. The
+    obstacle's line is fixed once, from the unconstrained optimum (or given route):
+    per interval, the separating direction between the obstacle and the centroid's
+    segment, placed to touch the obstacle. Exact for round formations, cautious for
+    long ones.
+
+Corridors
+    Each interval is assigned to one region, in order; a node between two intervals
+    of different regions lies in both. The switch nodes start where the route
+    through the overlaps passes each overlap's centroid, and are then improved by a
+    pattern search: move one switch by one node, re-solve (a few warm-started SCP
+    steps, or one QP in conservative mode), keep the move while the cost falls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from .checks import geometric_violations
+from .constraints import Constraint
+from .errors import FormqpError, InfeasibleError, SolverError
+from .formation import rotation_matrix
+from .plan import Plan
+from .qp import QP, ReducedProblem, assemble
+from .regions import (
+    Corridor,
+    Obstacle,
+    Region,
+    body_hull,
+    containment_violation,
+    convex_hull,
+    halfplanes,
+    intersect_polygons,
+    sagitta,
+    separation,
+    validate_body,
+)
+from .solvers import get_solver
+from .solvers.base import Solution, Status
+
+__all__ = ["GEOMETRIC", "MODES", "ConvergenceError", "SCPInfo", "plan_geometric"]
+
+#: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
+GEOMETRIC = (Region, Corridor, Obstacle)
+MODES = ("exact", "conservative")
+
+#: Convex steps allowed for one SCP run, and in total with a corridor search.
+MAX_STEPS = 60
+MAX_TOTAL_STEPS = 400
+#: Initial, largest and smallest heading trust region (radians).
+TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
+#: Step acceptance and trust-region thresholds on actual / predicted decrease.
+ACCEPT, SHRINK, GROW = 0.1, 0.25, 0.75
+#: Convergence: predicted decrease below this, relative to the cost scale.
+STATIONARY_TOL = 1e-7
+#: Rows are tightened by this back-off (relative to the length scale) so that the
+#: last step's linearisation error cannot show up as a violation; the dense check
+#: accepts violations up to the tolerance below.
+BACKOFF = 1e-7
+FEASIBLE_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class SCPInfo:
+    """How a plan with obstacles, regions or corridors was found.
+
+    Attributes
+    ----------
+    mode : str
+        ``"exact"`` (sequential convex programming) or ``"conservative"`` (one QP
+        per corridor assignment; exactly one without a corridor).
+    converged : bool
+        The steps converged and the true constraints hold on the dense check.
+    iterations : int
+        Convex steps (QPs solved) in total, corridor search included.
+    accepted : int
+        Steps accepted.
+    trust_region : float
+        Final heading trust region Δ (radians); nan in conservative mode.
+    qp_time : float
+        Total setup and solve time of every QP (seconds).
+    max_violation : float
+        Largest violation of the geometric constraints on the returned path,
+        from the dense check (metres).
+    penalty : float
+        The slack penalty μ (cost per metre of violation).
+    history : tuple of float
+        Cost after each accepted step of the final run.
+    corridors : tuple of tuple of int
+        Per Corridor, the region of each node (the region of the interval that starts
+        there; the last node takes the last interval's). A switch node lies in both
+        the region before and the one after it.
+    switch_nodes : tuple of tuple of int
+        Per Corridor, the first node of each region after the first.
+    assignments_tried : int
+        Corridor assignments solved.
+    """
+
+    mode: str
+    converged: bool
+    iterations: int
+    accepted: int
+    trust_region: float
+    qp_time: float
+    max_violation: float
+    penalty: float
+    history: tuple[float, ...] = ()
+    corridors: tuple[tuple[int, ...], ...] = ()
+    switch_nodes: tuple[tuple[int, ...], ...] = ()
+    assignments_tried: int = 1
+
+
+class ConvergenceError(SolverError):
+    """The exact mode stopped before its steps converged to a plan that meets the
+    true constraints.
+
+    Attributes
+    ----------
+    info : SCPInfo
+        Iterations, final trust region, QP time and the last violation.
+    """
+
+    def __init__(self, message: str, info: SCPInfo) -> None:
+        super().__init__(message)
+        self.info = info
+
+
+# --------------------------------------------------------------------------------------
+# Half-plane rows: u·(c_k + R(θ_k) b) + |b| sag(θ_{i+1} − θ_i) <= γ
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Rows:
+    node: NDArray[np.int64]
+    interval: NDArray[np.int64]      # −1: no sagitta margin (an isolated node)
+    offset: NDArray[np.float64]      # (R, 2): b
+    normal: NDArray[np.float64]      # (R, 2): u
+    bound: NDArray[np.float64]       # γ
+    owner: NDArray[np.int64]         # index into the constraint labels
+
+    @property
+    def size(self) -> int:
+        return int(self.node.size)
+
+    def value(self, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
+        """True left side minus γ (> 0: violated)."""
+        rot = rotation_matrix(heading[self.node])
+        p = centroid[self.node] + np.einsum("rab,rb->ra", rot, self.offset)
+        out = np.einsum("ra,ra->r", self.normal, p) - self.bound
+        has = self.interval >= 0
+        i = self.interval[has]
+        out[has] += np.linalg.norm(self.offset[has], axis=1) * sagitta(heading[i + 1]
+                                                                       - heading[i])
+        return out
+
+
+def _concat(parts: Sequence[_Rows]) -> _Rows:
+    if not parts:
+        return _Rows(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)),
+                     np.zeros(0), np.zeros(0, int))
+    return _Rows(*(np.concatenate([getattr(p, f) for p in parts])
+                   for f in ("node", "interval", "offset", "normal", "bound", "owner")))
+
+
+def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
+            offsets: NDArray) -> _Rows:
+    """Rows for lines (one per entry of ``intervals``) at both interval ends and every
+    vertex; ``intervals`` may hold −(k+1) for a line at node k alone."""
+    m = offsets.shape[0]
+    alone = intervals < 0
+    nodes = np.stack([np.where(alone, -intervals - 1, intervals),
+                      np.where(alone, -intervals - 1, intervals + 1)], axis=1)  # (L, 2)
+    ends = 1 + (~alone)                                                        # 1 or 2
+    keep = np.arange(2)[None, :] < ends[:, None]                               # (L, 2)
+    line = np.repeat(np.arange(intervals.size), 2)[keep.ravel()]
+    node = nodes.ravel()[keep.ravel()]
+    node, line = np.repeat(node, m), np.repeat(line, m)
+    vert = np.tile(np.arange(m), node.size // m)
+    return _Rows(node=node, interval=np.where(alone[line], -1, intervals[line]),
+                 offset=offsets[vert], normal=normals[line], bound=bounds[line],
+                 owner=np.full(node.size, owner))
+
+
+def _window(con: Constraint, times: NDArray) -> tuple[NDArray, NDArray]:
+    """Intervals overlapping the window (so the whole of each is constrained) and the
+    window's nodes that no such interval covers, as −(k+1)."""
+    lo, hi = con.window(float(times[-1]))
+    slack = 1e-9 * float(times[-1])
+    intervals = np.flatnonzero((times[:-1] < hi - slack) & (times[1:] > lo + slack))
+    nodes = np.flatnonzero(con.node_mask(times))
+    covered = np.zeros(times.size, bool)
+    covered[intervals] = covered[intervals + 1] = True
+    return intervals, -(nodes[~covered[nodes]] + 1)
+
+
+# --------------------------------------------------------------------------------------
+# The problem with its geometry
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Setup:
+    problem: ReducedProblem
+    base: QP
+    shape: NDArray[np.float64]          # body-frame vertices b_j of the protected shape
+    body: NDArray[np.float64] | None
+    labels: dict[int, int]              # id(constraint) -> label index in the QP
+    solve: Callable[..., Solution]
+    settings: dict[str, Any]
+    cost_scale: float
+    length_scale: float
+    qp_time: float = 0.0
+    steps: int = 0
+    tried: list[str] = field(default_factory=list)
+
+    @property
+    def geometric(self) -> list[Constraint]:
+        return [c for c in self.problem.constraints if isinstance(c, GEOMETRIC)]
+
+    @property
+    def corridors(self) -> list[Corridor]:
+        return [c for c in self.problem.constraints if isinstance(c, Corridor)]
+
+    @property
+    def radius(self) -> float:
+        return float(np.linalg.norm(self.shape, axis=1).max())
+
+    def run_qp(self, qp: QP) -> Solution:
+        solution = self.solve(qp, **self.settings)
+        self.qp_time += solution.setup_time + solution.solve_time
+        self.steps += 1
+        return solution
+
+    def plan_of(self, centroid: NDArray, heading: NDArray, solution: Solution,
+                mode: str, info: SCPInfo | None = None) -> Plan:
+        p = self.problem
+        return Plan(formation=p.formation, times=p.times, centroid=centroid, heading=heading,
+                    solution=solution, constraints=p.constraints, body=self.body, mode=mode,
+                    scp=info)
+
+    def dense_violation(self, centroid: NDArray, heading: NDArray) -> tuple[float, str]:
+        """Largest true violation of the geometric constraints on the recovered paths."""
+        dummy = Solution(solver="scp", status=Status.UNSOLVED, native_status="iterate",
+                         x=None, objective=float("nan"), iterations=0, setup_time=0.0,
+                         solve_time=0.0, primal_residual=float("nan"))
+        plan = self.plan_of(centroid, heading, dummy, "exact")
+        viol = geometric_violations(plan)
+        if not viol:
+            return 0.0, ""
+        worst = max(viol, key=lambda k: viol[k])
+        return viol[worst], worst
+
+
+def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+           body: ArrayLike | None) -> _Setup:
+    f = problem.formation
+    solve = get_solver(solver)
+    if solve.__module__.endswith("cvxpy_backend"):
+        raise SolverError("cvxpy: the cvxpy backend models the problem again from the "
+                          "constraint objects and has no model of regions, corridors or "
+                          "obstacles; use 'clarabel' or 'osqp'")
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    base = assemble(ReducedProblem(formation=f, times=problem.times,
+                                   heading_change=problem.heading_change,
+                                   constraints=standard))
+    body_arr = None if body is None else validate_body(body)
+    shape = body_hull(f.offsets, body_arr, f.start_centroid)
+    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
+                 float(np.linalg.norm(shape, axis=1).max()))
+    turn = problem.heading_change
+    cost = (f.mass * length**2 + f.inertia * max(turn * turn, 1.0)) / (2.0 * problem.duration)
+    labels = {}
+    all_labels = list(base.labels)
+    for con in problem.constraints:
+        if isinstance(con, GEOMETRIC):
+            labels[id(con)] = len(all_labels)
+            all_labels.append(con.label())
+    base = QP(P=base.P, q=base.q, A=base.A, l=base.l, u=base.u, G=base.G, g=base.g, H=base.H,
+              eta=base.eta, row_owner=base.row_owner, cone_owner=base.cone_owner,
+              labels=tuple(all_labels), index=base.index, problem=problem)
+    return _Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
+                  solve=solve, settings=dict(settings or {}), cost_scale=cost,
+                  length_scale=length)
+
+
+def _shape_at(setup: _Setup, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
+    """World vertices of the protected shape at poses: (..., m, 2)."""
+    return centroid[..., None, :] + np.einsum("...ab,mb->...ma", rotation_matrix(heading),
+                                              setup.shape)
+
+
+def _check_ends(setup: _Setup) -> None:
+    """The start and goal poses are fixed: a violation there is plain infeasibility."""
+    p, f = setup.problem, setup.problem.formation
+    poses = {"start": (0, f.start_centroid, 0.0),
+             "goal": (p.steps, f.goal_centroid, p.heading_change)}
+    for name, (node, c, th) in poses.items():
+        pts = _shape_at(setup, c, np.asarray(th))
+        for con in setup.geometric:
+            if isinstance(con, Corridor):
+                region = con.regions[0 if name == "start" else -1]
+                bad = float(containment_violation(pts, region.array))
+                what = f"inside the {'first' if name == 'start' else 'last'} corridor region"
+            elif not con.node_mask(p.times)[node]:
+                continue
+            elif isinstance(con, Region):
+                bad = float(containment_violation(pts, con.array))
+                what = "inside the region"
+            else:
+                assert isinstance(con, Obstacle)
+                bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
+                what = "clear of the obstacle"
+            if bad > 1e-9 * setup.length_scale:
+                raise InfeasibleError(
+                    f"the {name} pose is not {what} (by {bad:.3g} m): {con.label()}",
+                    constraints=(con.label(),))
+    for con in setup.corridors:
+        for i in range(len(con.regions) - 1):
+            common = intersect_polygons(con.regions[i].array, con.regions[i + 1].array)
+            if len(common) < 3:
+                raise InfeasibleError(
+                    f"Corridor: regions {i} and {i + 1} do not overlap, so the formation "
+                    f"cannot pass from one to the next: {con.label()}",
+                    constraints=(con.label(),))
+
+
+def _narrow_gaps(setup: _Setup) -> list[str]:
+    """Pairs of obstacles closer together than the body's thinnest width (a hint for
+    an infeasibility message)."""
+    shape = setup.shape
+    if len(shape) >= 3:
+        normals, _ = halfplanes(shape)
+        width = float(np.ptp(shape @ normals.T, axis=0).min())
+    else:
+        width = 0.0
+    obstacles = [c for c in setup.geometric if isinstance(c, Obstacle)]
+    out = []
+    for i, a in enumerate(obstacles):
+        for b in obstacles[i + 1:]:
+            gap = float(separation(a.array, b.array)[1])
+            if 0.0 < gap < width + a.clearance + b.clearance:
+                out.append(f"the gap between {a.label()} and {b.label()} is {gap:.4g} m, "
+                           f"narrower than the body's thinnest width {width:.4g} m plus "
+                           f"clearances")
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Rows of each constraint
+# --------------------------------------------------------------------------------------
+
+
+def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: NDArray,
+                    intervals: NDArray, conservative: bool) -> tuple[NDArray, NDArray]:
+    """Per line (interval, or −(k+1) for node k alone): normal u and bound γ, with the
+    line touching the obstacle and the shape required on its far side."""
+    obst = con.array
+    normals = np.empty((intervals.size, 2))
+    for n, i in enumerate(intervals):
+        ends = [-i - 1] if i < 0 else [i, i + 1]
+        if conservative:
+            pts = np.unique(centroid[ends], axis=0)
+        else:
+            pts = convex_hull(_shape_at(setup, centroid[ends], heading[ends]).reshape(-1, 2))
+        normals[n] = separation(pts, obst)[0]
+    support = (obst @ normals.T).max(axis=0)
+    return -normals, -(support + con.clearance)
+
+
+def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence[Sequence[int]],
+          conservative: bool) -> _Rows:
+    """All geometric rows at the current iterate (lines picked from it)."""
+    times = setup.problem.times
+    K = setup.problem.steps
+    offsets = np.zeros((1, 2)) if conservative else setup.shape
+    shrink = setup.radius if conservative else 0.0
+    parts = []
+    corridor_no = 0
+    for con in setup.geometric:
+        owner = setup.labels[id(con)]
+        if isinstance(con, Obstacle):
+            lines, alone = _window(con, times)
+            ids = np.concatenate([lines, alone])
+            normals, bounds = _obstacle_lines(setup, con, centroid, heading, ids, conservative)
+            parts.append(_expand(ids, normals, bounds - shrink, owner, offsets))
+            continue
+        if isinstance(con, Region):
+            lines, alone = _window(con, times)
+            polys = [(np.concatenate([lines, alone]), con.array)]
+        else:
+            assert isinstance(con, Corridor)
+            edges = [0, *switches[corridor_no], K]
+            corridor_no += 1
+            polys = [(np.arange(edges[r], edges[r + 1]), region.array)
+                     for r, region in enumerate(con.regions)]
+        for ids, poly in polys:
+            if not ids.size:
+                continue
+            n, beta = halfplanes(poly)
+            parts.append(_expand(np.repeat(ids, len(beta)), np.tile(n, (ids.size, 1)),
+                                 np.tile(beta, ids.size) - shrink, owner, offsets))
+    return _concat(parts)
+
+
+# --------------------------------------------------------------------------------------
+# The QP of one step
+# --------------------------------------------------------------------------------------
+
+
+def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
+             trust: float | None, penalty: float, remainder: float = 1.0) -> QP:
+    """The base QP plus the rows linearised about (centroid, heading).
+
+    With ``trust`` (exact mode) the QP vector is ``(z, q, w, s)``, with 2-D cones
+    ``q_k >= (θ_k − θ̄_k)²`` per node and ``w_i >= (φ_i − φ̄_i)²`` per interval, the
+    heading trust region ``|θ_k − θ̄_k| <= Δ``, and one slack ``s_r >= 0`` per row,
+    penalised by ``penalty · s_r``. Each row carries the remainder bounds that make
+    it a majorant of the true row for any step:
+
+    * rotation: ``|u·(R(θ)b − R(θ̄)b − δ J R(θ̄)b)| <= |b| δ²/2``, so ``+ |b| q_k / 2``;
+    * sagitta: its second derivative is at most 1/4, so ``+ |b| w_i / 8``.
+
+    A step with zero slack therefore meets the true rows, not only their
+    linearisation, and the bounds vanish as the steps shrink.
+    """
+    base, index = setup.base, setup.base.index
+    K = setup.problem.steps
+    n0 = base.n
+    R = rows.size
+    nrm = np.linalg.norm(rows.offset, axis=1)
+    th = heading[rows.node]
+    rb = np.einsum("rab,rb->ra", rotation_matrix(th), rows.offset)
+    grad = np.einsum("ra,ra->r", rows.normal, np.stack([-rb[:, 1], rb[:, 0]], axis=1))
+    rhs = rows.bound - np.einsum("ra,ra->r", rows.normal, rb) + grad * th
+    rhs -= BACKOFF * setup.length_scale
+    exact = trust is not None
+    nq, nw, ns = (K + 1, K, R) if exact else (0, 0, 0)
+    n = n0 + nq + nw + ns
+    r_idx = [np.arange(R)] * 3
+    c_idx = [index.centroid[rows.node, 0], index.centroid[rows.node, 1], index.heading[rows.node]]
+    vals = [rows.normal[:, 0], rows.normal[:, 1], grad]
+    has = np.flatnonzero(rows.interval >= 0)
+    i = rows.interval[has]
+    phi = heading[i + 1] - heading[i]
+    slope = nrm[has] * 0.5 * np.sin(0.5 * phi)
+    rhs[has] -= nrm[has] * sagitta(phi) - slope * phi
+    r_idx += [has, has]
+    c_idx += [index.heading[i + 1], index.heading[i]]
+    vals += [slope, -slope]
+    q_col, w_col, s_col = n0, n0 + nq, n0 + nq + nw
+    if exact:
+        r_idx += [np.arange(R), has, np.arange(R)]
+        c_idx += [q_col + rows.node, w_col + i, s_col + np.arange(R)]
+        vals += [0.5 * remainder * nrm, 0.125 * remainder * nrm[has], -np.ones(R)]
+    labels = list(base.labels)
+    blocks = [sp.hstack([base.A, sp.csr_matrix((base.A.shape[0], n - n0))]),
+              sp.csr_matrix((np.concatenate(vals),
+                             (np.concatenate(r_idx), np.concatenate(c_idx))), shape=(R, n))]
+    lower = [base.l, np.full(R, -np.inf)]
+    upper = [base.u, rhs]
+    owner = [base.row_owner, rows.owner]
+    G, g, H, eta, cone_owner = (sp.hstack([base.G, sp.csr_matrix((base.G.shape[0], n - n0))]),
+                                base.g, sp.hstack([base.H, sp.csr_matrix((base.H.shape[0],
+                                                                          n - n0))]),
+                                base.eta, base.cone_owner)
+    if exact:
+        assert trust is not None
+        labels += [f"heading trust region ±{trust:.3g} rad", "slack >= 0",
+                   "remainder bounds of the linearisation"]
+        inner = np.arange(1, K)
+        blocks += [sp.csr_matrix((np.ones(inner.size), (np.arange(inner.size),
+                                                         index.heading[inner])),
+                                 shape=(inner.size, n)),
+                   sp.csr_matrix((np.ones(ns), (np.arange(ns), s_col + np.arange(ns))),
+                                 shape=(ns, n))]
+        lower += [heading[inner] - trust, np.zeros(ns)]
+        upper += [heading[inner] + trust, np.full(ns, np.inf)]
+        owner += [np.full(inner.size, len(labels) - 3), np.full(ns, len(labels) - 2)]
+        # Rotated cones v >= d² as |(2d, v − 1)| <= v + 1, d affine in θ.
+        k = np.arange(K + 1)
+        kk = np.arange(K)
+        dq = sp.csr_matrix((np.full(K + 1, 2.0), (k, index.heading)), shape=(K + 1, n))
+        dw = sp.csr_matrix((np.r_[np.full(K, 2.0), np.full(K, -2.0)],
+                            (np.r_[kk, kk], np.r_[index.heading[1:], index.heading[:-1]])),
+                           shape=(K, n))
+        vq = sp.csr_matrix((np.ones(K + 1), (k, q_col + k)), shape=(K + 1, n))
+        vw = sp.csr_matrix((np.ones(K), (kk, w_col + kk)), shape=(K, n))
+        d_rows = sp.vstack([dq, dw], format="csr")
+        v_rows = sp.vstack([vq, vw], format="csr")
+        d_off = np.r_[-2.0 * heading, -2.0 * np.diff(heading)]
+        m = 2 * K + 1
+        order = np.stack([np.arange(m), m + np.arange(m)], axis=1).ravel()
+        G = sp.vstack([G, sp.vstack([d_rows, v_rows], format="csr")[order]], format="csc")
+        g = np.r_[g, np.r_[d_off, np.full(m, -1.0)][order]]
+        H = sp.vstack([H, v_rows], format="csc")
+        eta = np.r_[eta, np.ones(m)]
+        cone_owner = np.r_[cone_owner, np.full(m, len(labels) - 1)]
+    P = sp.block_diag([base.P, sp.csc_matrix((n - n0, n - n0))], format="csc")
+    return QP(P=P, q=np.concatenate([base.q, np.zeros(nq + nw), np.full(ns, penalty)]),
+              A=sp.vstack(blocks, format="csc"), l=np.concatenate(lower),
+              u=np.concatenate(upper), G=sp.csc_matrix(G), g=g, H=sp.csc_matrix(H), eta=eta,
+              row_owner=np.concatenate(owner), cone_owner=cone_owner,
+              labels=tuple(labels), index=index, problem=setup.problem)
+
+
+def _cost(setup: _Setup, centroid: NDArray, heading: NDArray) -> float:
+    f, h = setup.problem.formation, setup.problem.step
+    dc = np.diff(centroid, axis=0)
+    return float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
+                 / (2.0 * h))
+
+
+def _accepted(setup: _Setup, solution: Solution, what: str) -> NDArray[np.float64]:
+    """The QP vector of a usable step, else the matching error."""
+    if solution.status is Status.PRIMAL_INFEASIBLE:
+        named = solution.infeasible
+        raise InfeasibleError(
+            f"{what}: the constraints admit no plan ({solution.solver}: "
+            f"{solution.native_status}); constraints involved: "
+            f"{', '.join(named) or 'not named by the solver'}", constraints=named)
+    if solution.x is None or solution.status not in (Status.OPTIMAL, Status.INACCURATE):
+        raise SolverError(f"{what}: {solution.solver} returned no usable step: status "
+                          f"{solution.status.value} ({solution.native_status})")
+    return solution.x
+
+
+# --------------------------------------------------------------------------------------
+# Modes
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Run:
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    cost: float
+    solution: Solution
+    converged: bool
+    trust: float
+    accepted: int
+    violation: float
+    worst: str
+    slack: float
+    history: list[float]
+
+
+def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
+                  switches: Sequence[Sequence[int]]) -> _Run:
+    rows = _rows(setup, *lines_from, switches, conservative=True)
+    qp = _step_qp(setup, rows, *lines_from, trust=None, penalty=0.0)
+    solution = setup.run_qp(qp)
+    x = _accepted(setup, solution, "conservative mode (disc of the body's radius "
+                  f"{setup.radius:.4g} m about the centroid; try mode='exact')")
+    c, th = qp.unpack(x)
+    viol, worst = setup.dense_violation(c, th)
+    return _Run(c, th, _cost(setup, c, th), solution, viol <= FEASIBLE_TOL * setup.length_scale,
+                math.nan, 1, viol, worst, 0.0, [_cost(setup, c, th)])
+
+
+def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
+           switches: Sequence[Sequence[int]], penalty: float, trust: float = TRUST_START,
+           max_steps: int = MAX_STEPS) -> _Run:
+    """SCP from (centroid, heading) for a fixed corridor assignment."""
+    K = setup.problem.steps
+    c, th = centroid.copy(), heading.copy()
+    rows = _rows(setup, c, th, switches, conservative=False)
+    merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
+    tol = STATIONARY_TOL * setup.cost_scale
+    history: list[float] = []
+    accepted = 0
+    solution: Solution | None = None
+    slack = math.inf
+    remainder = 0.0
+    for _ in range(max_steps):
+        qp = _step_qp(setup, rows, c, th, trust, penalty, remainder)
+        step = setup.run_qp(qp)
+        x = _accepted(setup, step, "exact mode step")
+        c_new, th_new = qp.unpack(x)
+        model = step.objective
+        merit_new = (_cost(setup, c_new, th_new)
+                     + penalty * np.maximum(rows.value(c_new, th_new), 0.0).sum())
+        predicted = merit - model
+        actual = merit - merit_new
+        moved = float(np.abs(th_new - th).max(initial=0.0))
+        ratio = actual / predicted if predicted > tol else 1.0
+        if ratio >= ACCEPT:
+            remainder = 0.0
+            c, th, solution = c_new, th_new, step
+            slack = float(x[setup.base.n + 2 * K + 1:].sum())
+            accepted += 1
+            history.append(_cost(setup, c, th))
+            rows = _rows(setup, c, th, switches, conservative=False)
+            merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
+            if ratio > GROW and moved >= 0.9 * trust:
+                trust = min(2.0 * trust, TRUST_MAX)
+            elif ratio < SHRINK:
+                trust *= 0.5
+        elif remainder == 0.0:
+            remainder = 1.0
+        else:
+            trust *= 0.5
+        if predicted <= tol or trust < TRUST_MIN:
+            viol, worst = setup.dense_violation(c, th)
+            if solution is not None and viol <= FEASIBLE_TOL * setup.length_scale:
+                return _Run(c, th, _cost(setup, c, th), solution, True, trust, accepted,
+                            viol, worst, slack, history)
+            if predicted <= tol and slack > 1e-6 * setup.length_scale:
+                # A stationary point of the penalised problem that still needs slack:
+                # no nearby plan meets the constraints.
+                break
+            if trust < TRUST_MIN:
+                break
+    viol, worst = setup.dense_violation(c, th)
+    if solution is None:
+        solution = step
+    return _Run(c, th, _cost(setup, c, th), solution, False, trust, accepted, viol, worst,
+                slack, history)
+
+
+# --------------------------------------------------------------------------------------
+# Initial route and corridor assignment
+# --------------------------------------------------------------------------------------
+
+
+def _straight(setup: _Setup) -> tuple[NDArray, NDArray]:
+    p, f = setup.problem, setup.problem.formation
+    s = (p.times / p.duration)[:, None]
+    return (1.0 - s) * f.start_centroid + s * f.goal_centroid, s[:, 0] * p.heading_change
+
+
+def _corridor_route(setup: _Setup) -> tuple[tuple[NDArray, NDArray], list[list[int]]]:
+    """Centroid on the polyline start → overlap centroids → goal at constant speed
+    (heading at constant rate), and the switch nodes where it passes each overlap."""
+    p, f = setup.problem, setup.problem.formation
+    K = p.steps
+    corridors = setup.corridors
+    points = [f.start_centroid]
+    marks: list[list[int]] = []
+    for con in corridors:
+        ids = []
+        for i in range(len(con.regions) - 1):
+            common = intersect_polygons(con.regions[i].array, con.regions[i + 1].array)
+            points.append(common.mean(axis=0))
+            ids.append(len(points) - 1)
+        marks.append(ids)
+    points.append(f.goal_centroid)
+    pts = np.array(points)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    total = arc[-1] if arc[-1] > 0 else 1.0
+    s = p.times / p.duration * total
+    centroid = np.stack([np.interp(s, arc, pts[:, a]) for a in range(2)], axis=1)
+    heading = p.times / p.duration * p.heading_change
+    switches = []
+    for ids in marks:
+        nodes = [int(np.clip(round(arc[j] / total * K), 1, K - 1)) for j in ids]
+        switches.append(list(np.maximum.accumulate(nodes)) if nodes else [])
+    return (centroid, heading), switches
+
+
+def _initial(setup: _Setup, initial: Any) -> tuple[NDArray, NDArray]:
+    K = setup.problem.steps
+    if isinstance(initial, Plan):
+        c, th = initial.centroid, initial.heading
+    else:
+        try:
+            c, th = (np.asarray(a, dtype=float) for a in initial)
+        except (TypeError, ValueError):
+            raise FormqpError("initial: expected a Plan or a pair (centroid (K+1, 2), "
+                              "heading (K+1,))") from None
+    if c.shape != (K + 1, 2) or th.shape != (K + 1,):
+        raise FormqpError(f"initial: expected centroid shape ({K + 1}, 2) and heading shape "
+                          f"({K + 1},), got {c.shape} and {th.shape}")
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(th))):
+        raise FormqpError("initial: the route has non-finite values")
+    return c.copy(), th.copy()
+
+
+def _moves(switches: list[list[int]], K: int) -> list[list[list[int]]]:
+    """Assignments one switch node away (order kept, inside the horizon)."""
+    out = []
+    for ci, sw in enumerate(switches):
+        for r in range(len(sw)):
+            for d in (1, -1):
+                new = [list(s) for s in switches]
+                new[ci][r] += d
+                lo = new[ci][r - 1] if r else 0
+                hi = new[ci][r + 1] if r + 1 < len(sw) else K
+                if lo <= new[ci][r] <= hi:
+                    out.append(new)
+    return out
+
+
+def _region_of_nodes(switches: list[list[int]], K: int) -> tuple[tuple[int, ...], ...]:
+    out = []
+    for sw in switches:
+        region = np.searchsorted(np.asarray(sw, dtype=int), np.arange(K + 1), side="right")
+        region[K] = region[K - 1] if K else region[K]
+        out.append(tuple(int(r) for r in region))
+    return tuple(out)
+
+
+def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
+                   settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
+                   mode: str = "exact", initial: Any = None) -> Plan:
+    """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
+
+    Parameters
+    ----------
+    problem : ReducedProblem
+        The problem with its constraints, geometric and standard.
+    solver : str
+        A backend that reads the assembled matrices (``"clarabel"`` or ``"osqp"``).
+    settings : mapping, optional
+        The backend's own settings, for every QP.
+    body : array_like, shape (M, 2), optional
+        Convex polygon of the carried body, in start-frame coordinates. The protected
+        shape is the convex hull of it and the agents; without it, of the agents.
+    mode : {"exact", "conservative"}
+        Sequential convex programming, or one QP with a disc of the shape's radius.
+    initial : Plan or (centroid, heading), optional
+        Route to start from (its lines, in conservative mode); default the
+        unconstrained optimum, or with a corridor the route through the overlaps.
+
+    Returns
+    -------
+    Plan
+        With ``mode``, ``body`` and ``scp`` (an :class:`SCPInfo`) filled in.
+
+    Raises
+    ------
+    InfeasibleError
+        A start or goal pose violates a constraint, corridor regions do not
+        overlap, the conservative QP is infeasible, or the exact mode ends at a
+        point where the constraints cannot be met (the message says what was tried).
+    ConvergenceError
+        The exact mode ran out of steps before converging.
+    """
+    if mode not in MODES:
+        raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
+    setup = _setup(problem, solver, settings, body)
+    _check_ends(setup)
+    K = problem.steps
+    if setup.corridors and initial is None:
+        start, switches = _corridor_route(setup)
+    else:
+        start = _straight(setup) if initial is None else _initial(setup, initial)
+        switches = _corridor_route(setup)[1]
+    penalty = 1e3 * setup.cost_scale / setup.length_scale
+
+    def run(sw: list[list[int]], frm: tuple[NDArray, NDArray], steps: int) -> _Run:
+        if mode == "conservative":
+            return _conservative(setup, start, sw)
+        return _exact(setup, *frm, sw, penalty, max_steps=steps)
+
+    best = run(switches, start, MAX_STEPS)
+    tried = 1
+    if setup.corridors and (best.converged or mode == "conservative"):
+        seen = {repr(switches)}
+        improved = True
+        while improved and setup.steps < MAX_TOTAL_STEPS:
+            improved = False
+            for cand in _moves(switches, K):
+                if repr(cand) in seen or setup.steps >= MAX_TOTAL_STEPS:
+                    continue
+                seen.add(repr(cand))
+                tried += 1
+                try:
+                    res = run(cand, (best.centroid, best.heading), MAX_STEPS // 2)
+                except InfeasibleError:
+                    continue
+                if res.converged and res.cost < best.cost - 1e-9 * setup.cost_scale:
+                    best, switches, improved = res, cand, True
+                    break
+    info = SCPInfo(
+        mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
+        trust_region=best.trust, qp_time=setup.qp_time, max_violation=best.violation,
+        penalty=penalty if mode == "exact" else 0.0, history=tuple(best.history),
+        corridors=_region_of_nodes(switches, K) if setup.corridors else (),
+        switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
+        if setup.corridors else (), assignments_tried=tried)
+    if not best.converged:
+        where = f" ({best.worst})" if best.worst else ""
+        summary = (f"after {setup.steps} convex steps ({best.accepted} accepted) with "
+                   f"{solver}, heading trust region {TRUST_START:g} rad shrunk to "
+                   f"{best.trust:.3g} rad, {tried} corridor assignment(s) tried")
+        if mode == "conservative":
+            raise InfeasibleError(
+                f"conservative mode: the plan violates a constraint by {best.violation:.3g} m"
+                f"{where}; try mode='exact'", constraints=(best.worst,))
+        if best.slack > 1e-6 * setup.length_scale:
+            hints = _narrow_gaps(setup)
+            raise InfeasibleError(
+                f"exact mode found no plan that meets the constraints: {summary}; the "
+                f"steps settled where the constraints still need {best.slack:.3g} m of "
+                f"slack, worst violation {best.violation:.3g} m{where}"
+                + ("; " + "; ".join(hints) if hints else
+                   "; it may help to give an initial route"),
+                constraints=(best.worst,) if best.worst else ())
+        raise ConvergenceError(
+            f"exact mode did not converge: {summary}; last violation "
+            f"{best.violation:.3g} m{where}", info)
+    return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
