@@ -40,6 +40,7 @@ from .scenario import (
     run_scenario,
     write_files,
 )
+from .solvers import get_solver
 
 __all__ = [
     "SUMMARY_COLUMNS",
@@ -90,6 +91,7 @@ class Outcome:
 
     row: dict[str, Any]
     files: dict[str, bytes]
+    seconds: float = 0.0  # spent in run_job, on the worker
 
 
 @dataclass
@@ -101,6 +103,8 @@ class BatchReport:
     elapsed: float
     interrupted: bool = False
     counts: dict[str, int] = field(default_factory=dict)
+    #: Seconds the workers spent in :func:`run_job`, over the scenarios that ran.
+    work: float = 0.0
 
     @property
     def failed(self) -> list[dict[str, Any]]:
@@ -114,11 +118,12 @@ class BatchReport:
 
 def run_job(scenario: Scenario, options: RunOptions) -> Outcome:
     """Run one scenario and render its outputs (what a worker does)."""
+    began = time.perf_counter()
     result = run_scenario(scenario, solver=options.solver, steps=options.steps)
     row = result.row()
     row["setup_time"] = None if result.plan is None else result.plan.solution.setup_time
     files = result.files(plot=options.plot, animate=options.animate, options=options.as_dict())
-    return Outcome(row=row, files=files)
+    return Outcome(row=row, files=files, seconds=time.perf_counter() - began)
 
 
 def _run_chunk(jobs: list[tuple[int, Scenario]], options: RunOptions) -> list[tuple[int, Outcome]]:
@@ -185,6 +190,19 @@ def _reusable(folder: Path, scenario: Scenario, options: RunOptions) -> dict[str
     return row
 
 
+def _warm(solvers: Sequence[str]) -> None:
+    """Import the solver backends the jobs will use (once per process, not per job)."""
+    for name in solvers:
+        try:
+            get_solver(name)
+        except FormqpError:
+            pass  # the scenarios that ask for it will report it
+
+
+def _solvers(jobs: Sequence[Job], options: RunOptions) -> list[str]:
+    return sorted({options.solver or s.solver or "clarabel" for _, s in jobs})
+
+
 def _ignore_sigint() -> None:
     # Ctrl-C is handled by the parent, which lets running scenarios finish and
     # cancels the rest; a worker must not die half-way through a result.
@@ -210,6 +228,8 @@ def _pool(jobs: Sequence[Job], options: RunOptions, workers: int, done: Done) ->
     only the scenario that kills its worker is reported as such."""
     queue = deque(jobs)
     limit = _IN_FLIGHT_PER_WORKER * workers
+    # Forked workers inherit what this process has imported.
+    _warm(_solvers(jobs, options))
     while queue:
         suspects: list[Job] = []
         with cf.ProcessPoolExecutor(workers, initializer=_ignore_sigint) as pool:
@@ -269,6 +289,7 @@ def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) ->
         raise BatchUsageError(f"cannot reach the dask scheduler at {address}: {exc}") from None
     try:
         workers = max(1, len(client.scheduler_info()["workers"]))
+        client.run(_warm, _solvers(jobs, options))
         size = max(1, min(_DASK_CHUNK_MAX, len(jobs) // (_DASK_CHUNKS_PER_WORKER * workers)))
         tasks = {client.submit(_run_chunk, chunk, options, pure=False): chunk
                  for chunk in _chunks(jobs, size)}
@@ -362,10 +383,13 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
             jobs.append((i, scenario))
     bar.update(len(files) - len(jobs))
     pending = dict(jobs)
+    work = 0.0
 
     def done(i: int, outcome: Outcome | None, error: str | None, status: str) -> None:
+        nonlocal work
         scenario = files[i]
         if outcome is not None:
+            work += outcome.seconds
             folder = target / outcome.row["name"]
             # A stale plan.json must not vouch for files that are being replaced.
             (folder / "plan.json").unlink(missing_ok=True)
@@ -396,7 +420,7 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
                                                  "interrupted before it finished")
              for i, r in enumerate(rows)]
     report = BatchReport(rows=final, out=target, elapsed=time.perf_counter() - began,
-                         interrupted=interrupted)
+                         interrupted=interrupted, work=work)
     report.counts = _counts(final)
     write_summary(report)
     return report

@@ -35,11 +35,10 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import difflib
+import functools
 import hashlib
-import io
 import json
 import math
 import numbers
@@ -97,8 +96,8 @@ DEFAULT_TOLERANCE = 1e-4
 #: Statuses an ``[expect]`` table may ask for.
 EXPECTABLE_STATUSES = ("optimal", "infeasible")
 
-# A constraint binds when the unconstrained optimum violates it by more than this.
-_BIND_TOL = 1e-7
+# Constraints bind when they raise the cost by more than this, relative.
+_BIND_RTOL = 1e-6
 
 _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
@@ -440,8 +439,9 @@ class ScenarioResult:
     unconstrained_cost : float
         The closed-form optimum without constraints: a lower bound, and the cost
         itself when no constraint binds.
-    constraints_bind : bool
-        Whether the unconstrained optimum violates any of the constraints.
+    constraints_bind : bool or None
+        Whether the constraints raise the cost above the closed form (None without
+        a plan).
     wall_time : float
         Seconds spent in the planner.
     """
@@ -453,7 +453,7 @@ class ScenarioResult:
     solver: str
     steps: int
     unconstrained_cost: float
-    constraints_bind: bool
+    constraints_bind: bool | None
     wall_time: float
 
     @property
@@ -462,8 +462,8 @@ class ScenarioResult:
 
     @property
     def closed_form_cost(self) -> float | None:
-        """The analytic cost, when no constraint binds (else None)."""
-        return None if self.constraints_bind else self.unconstrained_cost
+        """The analytic cost, when the plan shows no constraint binds (else None)."""
+        return self.unconstrained_cost if self.constraints_bind is False else None
 
     @property
     def check(self) -> str:
@@ -606,12 +606,8 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
     """
     backend = (solver or scenario.solver or "clarabel").lower()
     k = scenario.steps if steps is None else steps
-    unconstrained = closed_form(scenario.start, scenario.goal, scenario.duration, k,
-                                scenario.weights, scenario.winding)
-    bind = False
-    if scenario.constraints:
-        probe = dataclasses.replace(unconstrained, constraints=scenario.constraints)
-        bind = probe.max_violation > _BIND_TOL * max(1.0, probe.formation.radius)
+    unconstrained = closed_form(scenario.start, scenario.goal, duration=scenario.duration,
+                                steps=k, weights=scenario.weights, winding=scenario.winding).cost
     began = time.perf_counter()
     result: Plan | None = None
     error: str | None = None
@@ -619,17 +615,24 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
         with warnings.catch_warnings():
             # An inaccurate answer is reported through the status, not as a warning.
             warnings.simplefilter("ignore", InaccurateSolutionWarning)
-            result = plan(scenario.start, scenario.goal, scenario.duration, k, backend,
-                          scenario.constraints, scenario.weights, scenario.winding,
-                          scenario.settings)
+            result = plan(scenario.start, scenario.goal, duration=scenario.duration, steps=k,
+                          solver=backend, constraints=scenario.constraints,
+                          weights=scenario.weights, winding=scenario.winding,
+                          settings=scenario.settings)
         status = result.solution.status.value
     except InfeasibleError as exc:
         status, error = "infeasible", str(exc)
     except SolverError as exc:
         status, error = "solver_error", str(exc)
+    wall = time.perf_counter() - began
+    # The optimum is unique (the energy is strictly convex in the free nodes), so the
+    # constraints bind exactly when they keep the plan from the closed-form cost.
+    bind = None if result is None else (
+        bool(scenario.constraints)
+        and result.cost > unconstrained + _BIND_RTOL * max(1.0, unconstrained))
     return ScenarioResult(scenario=scenario, plan=result, status=status, error=error,
-                          solver=backend, steps=k, unconstrained_cost=unconstrained.cost,
-                          constraints_bind=bind, wall_time=time.perf_counter() - began)
+                          solver=backend, steps=k, unconstrained_cost=unconstrained,
+                          constraints_bind=bind, wall_time=wall)
 
 
 # ---------------------------------------------------------------------------
@@ -644,18 +647,18 @@ def trajectory_csv(p: Plan) -> bytes:
     file back gives the plan's positions exactly. ``heading`` is in radians,
     relative to the start heading."""
     k1, n = p.positions.shape[:2]
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(TRAJECTORY_COLUMNS)
-    pos = p.positions.tolist()
-    cen = p.centroid.tolist()
-    head = p.heading.tolist()
-    times = p.times.tolist()
-    for k in range(k1):
-        cx, cy = cen[k]
-        writer.writerows((k, times[k], i, pos[k][i][0], pos[k][i][1], cx, cy, head[k])
-                         for i in range(n))
-    return buf.getvalue().encode()
+    # Formatting each float once and joining strings is several times faster than
+    # csv.writer here, which matters for batches of many small plans.
+    xs = list(map(repr, p.positions[..., 0].ravel().tolist()))
+    ys = list(map(repr, p.positions[..., 1].ravel().tolist()))
+    heads = [f"{k},{t!r}," for k, t in enumerate(p.times.tolist())]
+    tails = [f",{cx!r},{cy!r},{h!r}" for (cx, cy), h in zip(p.centroid.tolist(),
+                                                            p.heading.tolist(), strict=True)]
+    lines = [",".join(TRAJECTORY_COLUMNS)]
+    lines.extend(f"{heads[k]}{i},{xs[k * n + i]},{ys[k * n + i]}{tails[k]}"
+                 for k in range(k1) for i in range(n))
+    lines.append("")
+    return "\n".join(lines).encode()
 
 
 def write_files(directory: str | Path, files: Mapping[str, bytes]) -> None:
@@ -680,15 +683,21 @@ def atomic_write(path: Path, content: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
+@functools.cache
+def _version(name: str) -> str | None:
+    # Reading package metadata takes about a millisecond: once per process is enough.
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return None
+
+
 def versions(solver: str) -> dict[str, str | None]:
     """Versions of Python, formqp and the numerical packages a run depends on."""
     names = ["formqp", "numpy", "scipy", solver]
     out: dict[str, str | None] = {"python": platform.python_version()}
     for name in dict.fromkeys(names):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
+        out[name] = _version(name)
     return out
 
 
