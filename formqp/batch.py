@@ -120,10 +120,8 @@ def run_job(scenario: Scenario, options: RunOptions) -> Outcome:
     """Run one scenario and render its outputs (what a worker does)."""
     began = time.perf_counter()
     result = run_scenario(scenario, solver=options.solver, steps=options.steps)
-    row = result.row()
-    row["setup_time"] = None if result.plan is None else result.plan.solution.setup_time
     files = result.files(plot=options.plot, animate=options.animate, options=options.as_dict())
-    return Outcome(row=row, files=files, seconds=time.perf_counter() - began)
+    return Outcome(row=result.row(), files=files, seconds=time.perf_counter() - began)
 
 
 def _run_chunk(jobs: list[tuple[int, Scenario]], options: RunOptions) -> list[tuple[int, Outcome]]:

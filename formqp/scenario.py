@@ -493,6 +493,7 @@ class ScenarioResult:
             "distance_error": None if p is None else p.distance_error,
             "goal_error": None if p is None else p.goal_error,
             "solve_time": None if p is None else p.solution.solve_time,
+            "setup_time": None if p is None else p.solution.setup_time,
             "wall_time": self.wall_time, "error": self.error or "",
         }
 

@@ -33,8 +33,24 @@ def summary(folder: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+NUMERIC = {"cost", "expected_cost", "closed_form_cost", "distance_error", "goal_error"}
+
+
 def comparable(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def assert_same_rows(got: list[dict[str, str]], want: list[dict[str, str]]) -> None:
+    """Equal rows: text exactly, numbers to 1e-9 (another process may sum in another order)."""
+    assert [r["name"] for r in got] == [r["name"] for r in want]
+    for a, b in zip(comparable(got), comparable(want), strict=True):
+        assert {k: v for k, v in a.items() if k not in NUMERIC} == {
+            k: v for k, v in b.items() if k not in NUMERIC}
+        for k in NUMERIC:
+            assert (a[k] == "") == (b[k] == ""), (a["name"], k)
+            if a[k]:
+                assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-9, abs=1e-12), (
+                    a["name"], k)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +88,7 @@ def test_same_summary_on_a_dask_cluster(library_run, tmp_path):
         res = run("batch", "scenarios", "--out", str(tmp_path), "--no-plot",
                   "--scheduler", cluster.scheduler_address)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert comparable(summary(tmp_path)) == comparable(summary(local))
+    assert_same_rows(summary(tmp_path), summary(local))
     assert not list(tmp_path.glob("*/plan.png"))
 
 
@@ -94,7 +110,7 @@ def test_rerun_skips_complete_outputs_unless_forced_or_changed(tmp_path):
 
     again = run_batch([src], out, workers=1, options=opts, progress=False)
     assert [r["run"] for r in again.rows] == ["reused", "reused"]
-    assert comparable(again.rows) == comparable(first.rows)
+    assert comparable(again.rows) == comparable(first.rows)  # the very same values
     assert (out / "unequal_weights" / "trajectory.csv").stat().st_mtime_ns == stamp
 
     # Other options, an edited file, or --force: run again.
@@ -190,6 +206,43 @@ def test_a_dying_worker_costs_only_its_scenario(tmp_path, monkeypatch):
     assert all(rows[n]["ok"] for n in names if n != "waypoints")
     assert all((tmp_path / "out" / n / "plan.json").is_file() for n in names if n != "waypoints")
     assert report.exit_code == 1
+
+
+CRASH_PRELOAD = """
+import os
+import formqp.batch as batch
+
+if not hasattr(batch, "real_run_job"):  # dask may run a preload more than once
+    batch.real_run_job = batch.run_job
+
+    def crash_on_waypoints(scenario, options):
+        if scenario.name == "waypoints":
+            os._exit(13)
+        return batch.real_run_job(scenario, options)
+
+    batch.run_job = crash_on_waypoints
+"""
+
+
+def test_a_dying_dask_worker_costs_only_its_scenario(tmp_path):
+    dask = pytest.importorskip("dask")
+    distributed = pytest.importorskip("distributed")
+    names = ["paper_example1_pipe", "waypoints", "unequal_weights", "table_speed_zone"]
+    src = small_copies(tmp_path, names)
+    preload = tmp_path / "crash_preload.py"
+    preload.write_text(CRASH_PRELOAD)
+    # The scheduler gives up on a task after this many dead workers (default 3).
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                     host="127.0.0.1", dashboard_address=None,
+                                     preload=[str(preload)]) as cluster:
+        report = run_batch([src], tmp_path / "out", scheduler=cluster.scheduler_address,
+                           options=RunOptions(plot=False), progress=False)
+    rows = {r["name"]: r for r in report.rows}
+    assert rows["waypoints"]["status"] == "worker_died"
+    assert all(rows[n]["ok"] for n in names if n != "waypoints")
+    assert all((tmp_path / "out" / n / "trajectory.csv").is_file()
+               for n in names if n != "waypoints")
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
