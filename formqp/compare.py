@@ -91,11 +91,6 @@ SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
         "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
         "time_limit": "time_limit_secs",
     },
-    "cvxpy/HIGHS": {
-        "default": {},
-        "high": {"primal_feasibility_tolerance": 1e-8, "dual_feasibility_tolerance": 1e-8},
-        "time_limit": "time_limit",
-    },
     "ipopt": {
         "default": {},
         "high": {"tol": 1e-8},
@@ -526,9 +521,6 @@ def _settings(spec: SolverSpec, tier: str, time_limit: float) -> dict[str, Any]:
     options = dict(entry.get(tier, {}))
     if "time_limit" in entry:
         options[entry["time_limit"]] = time_limit
-    if spec.name == "cvxpy/HIGHS":
-        # Quiet only: HiGHS logs to the console whatever cvxpy's verbose says.
-        options["output_flag"] = False
     return options
 
 

@@ -157,7 +157,10 @@ def summary_table(outs: Sequence[Outcome], tier: str, solvers: Sequence[str]
             return shifted_geometric_mean([o.charged for o in got], TIME_SHIFT)
         values = [_charged_residual(o, metric) for o in got]
         values = [v for v in values if not math.isnan(v)]
-        return shifted_geometric_mean(values, RESIDUAL_SHIFT * tol) if values else math.nan
+        # The shift is kept in: residuals below it are all at the tier's noise floor,
+        # and a ratio of round-off values would mean nothing.
+        shift = RESIDUAL_SHIFT * tol
+        return shifted_geometric_mean(values, shift) + shift if values else math.nan
 
     table = []
     for solver in present:
@@ -447,6 +450,23 @@ def _ms(seconds: float) -> str:
     return "—" if math.isnan(seconds) else f"{1e3 * seconds:.3g}"
 
 
+def _cvxpy_left_out() -> list[str]:
+    """cvxpy solvers installed here that could take the QP but that formqp's cvxpy
+    backend does not offer (:func:`formqp.solvers.cvxpy_backend.qp_solvers`)."""
+    try:
+        import cvxpy as cp
+        from cvxpy.reductions.solvers import defines
+
+        from .solvers.cvxpy_backend import qp_solvers
+    except ImportError:
+        return []
+    capable = set(defines.QP_SOLVERS) | {
+        name for name, cls in defines.SOLVER_MAP_CONIC.items()
+        if cp.constraints.SOC in cls.SUPPORTED_CONSTRAINTS}
+    offered = set(qp_solvers())
+    return sorted(s for s in cp.installed_solvers() if s in capable and s not in offered)
+
+
 def _default_settings(solver: str) -> str:
     """What "default" means for each solver, read from the backends themselves."""
     from .solvers import clarabel_backend, osqp_backend
@@ -512,7 +532,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
           "dual = |Pz + q + Jᵀy|∞ / max(1, |Pz + q|∞) and gap = Σ y·|slack| / max(1, |J|), "
           "with y least-squares multipliers (sign-constrained) of the constraints active at "
           "the solution (`formqp.compare.optimality_residuals`): the solver's own multipliers "
-          "are not used. For solvers without cones (OSQP, HiGHS) the residuals are those of "
+          "are not used. For solvers without cones (OSQP) the residuals are those of "
           "the problem they solve, with each cone replaced by its inscribed 64-gon; what that "
           "costs shows in the cost error. The reference cost is the closed form when it "
           "satisfies every constraint, else a Clarabel solve at 1e-10.")
@@ -536,14 +556,18 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
         "full-coverage solver on the same cases.",
         "Dual residual and gap use multipliers formqp computes itself; they bound the best "
         "achievable values from above and may overstate the error at degenerate vertices.",
-    ] + ([f"Left out: `{p}`: {why}" for p, why in skipped]))
+    ] + [f"cvxpy/{name} is installed but formqp's cvxpy backend does not offer it, so it "
+         "is not compared." for name in _cvxpy_left_out()]
+      + [f"Left out: `{p}`: {why}" for p, why in skipped])
 
     doc.h(2, "Results by tier")
     doc.p(f"Shifted geometric means over cases, normalised so that the best full-coverage "
           f"solver is 1.0 (lower is better). Time: charged time (failures count as the "
-          f"{time_limit:g} s limit), shift {TIME_SHIFT * 1e3:g} ms. Residuals: shift "
-          f"{RESIDUAL_SHIFT:g} × the tier's tolerance; a failure without a point counts as "
-          f"{FAILED_RESIDUAL:g}. Success rate is over all runs (cases × repeats). † applies to "
+          f"{time_limit:g} s limit), shift {TIME_SHIFT * 1e3:g} ms. Residuals: ratios of "
+          f"exp(mean(log(r + s))) with shift s = {RESIDUAL_SHIFT:g} × the tier's tolerance, so "
+          f"that residuals far below the tolerance count as equal; a failure without a point "
+          f"counts as r = {FAILED_RESIDUAL:g}; infeasible cases are left out of the residual "
+          f"columns. Success rate is over all runs (cases × repeats). † applies to "
           f"some cases only.")
     for tier in tiers:
         doc.h(3, _TIER_TITLE.get(tier, tier))

@@ -1,0 +1,226 @@
+"""``formqp compare``: the report's numbers against values computed here independently."""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import formqp
+from formqp import compare
+from formqp.planner import reduced_problem
+from formqp.qp import assemble
+from formqp.solvers import get_solver
+from formqp.solvers.cvxpy_backend import qp_solvers as cvxpy_qp_solvers
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+
+# Example 1 of the paper by hand: M = 2, centroid (0, 0.5) -> (0.75, √3/4),
+# I = 2 · 0.5² = 0.5, Δθ = −π/6, t_f = 1.
+_DC2 = 0.75**2 + (math.sqrt(3.0) / 4.0 - 0.5) ** 2
+EXAMPLE1_COST = (2.0 * _DC2 + 0.5 * (math.pi / 6.0) ** 2) / 2.0
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, str]]]:
+    """One ``formqp compare --quick`` run in a fresh interpreter, as a user runs it."""
+    out = tmp_path_factory.mktemp("compare")
+    res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--quick", "--out",
+                          str(out)], cwd=ROOT, capture_output=True, text=True, timeout=110)
+    assert res.returncode == 0, res.stderr
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    return out, rows
+
+
+def _f(text: str) -> float:
+    return float(text) if text else math.nan
+
+
+def test_example1_closed_form_cost(quick):
+    assert EXAMPLE1_COST == pytest.approx(0.635526, abs=5e-7)
+    _, rows = quick
+    for name in ("paper-example-1", "paper_example1_pipe"):
+        mine = [r for r in rows if r["scenario"] == name]
+        assert mine, name
+        for r in mine:
+            assert r["reference_source"] == "closed form"
+            assert _f(r["reference_cost"]) == pytest.approx(EXAMPLE1_COST, abs=1e-12)
+            if r["success"] == "True" and r["solver"] != "ipopt":
+                assert _f(r["cost"]) == pytest.approx(EXAMPLE1_COST, abs=1e-6)
+        # IPOPT's agents move on chords: its cost is below the arc cost, by O(h²).
+        ipopt = [r for r in mine if r["solver"] == "ipopt"]
+        assert ipopt and all(r["success"] == "True" for r in ipopt)
+        for r in ipopt:
+            gap = EXAMPLE1_COST - _f(r["cost"])
+            assert 0.0 < gap < (math.pi / 6.0 / 100) ** 2
+
+
+def test_every_case_solver_and_tier_has_a_row(quick):
+    _, rows = quick
+    keys = {(r["scenario"], r["solver"], r["tier"]) for r in rows}
+    assert len(keys) == len(rows)  # one repeat with --quick
+    cases = {r["scenario"] for r in rows}
+    qp_solvers = ["clarabel", "osqp"] + [f"cvxpy/{s}" for s in cvxpy_qp_solvers()]
+    for case in cases:
+        for solver in qp_solvers:
+            for tier in ("default", "high"):
+                assert (case, solver, tier) in keys, (case, solver, tier)
+    # The closed form and IPOPT take every unconstrained case with 2 <= N <= 100.
+    for case in ("paper-example-1", "paper_example2_three_agents", "unequal_weights",
+                 "rigid-N2", "rigid-N10"):
+        assert (case, "closed-form", "default") in keys
+        assert (case, "ipopt", "high") in keys
+    assert not any(r["solver"] == "ipopt" and int(r["N"]) > 100 for r in rows)
+
+
+def test_failures_are_charged_the_time_limit(quick):
+    _, rows = quick
+    for r in rows:
+        if r["success"] == "True":
+            assert _f(r["charged_time"]) == _f(r["total_time"]) <= _f(r["time_limit"])
+            assert not r["failure"]
+        else:
+            assert _f(r["charged_time"]) == _f(r["time_limit"])
+            assert r["failure"]
+
+
+def test_successes_really_are_within_their_tier(quick):
+    """Re-solve every successful QP row and judge the answer here: the primal residual
+    from the QP, the cost against the reference of the problem the solver solved."""
+    _, rows = quick
+    cases = {c.name: c for c in compare.generated_cases(quick=True)}
+    lib, _ = compare.library_cases([SCENARIOS])
+    cases.update({c.name: c for c in lib})
+    checked = 0
+    for name in ("table_speed_zone", "waypoints", "crossing-K100", "drone_grid_25_turn"):
+        case = cases[name]
+        qp = assemble(reduced_problem(formqp.make_formation(case.start, case.goal, case.weights),
+                                      case.duration, case.steps, case.winding,
+                                      case.constraints))
+        tight = dict(compare.REFERENCE_SETTINGS)
+        cone_ref = get_solver("clarabel")(qp, **tight).objective
+        # The problem without cones (inscribed polygons), posed again for Clarabel.
+        poly = _polygon_qp(qp)
+        poly_ref = get_solver("clarabel")(poly, **tight).objective
+        for r in rows:
+            if r["scenario"] != name or r["success"] != "True" or r["solver"] in (
+                    "closed-form", "ipopt"):
+                continue
+            spec = next(s for s in compare.all_solvers() if s.name == r["solver"])
+            settings = {**spec.extra, **compare.SOLVER_SETTINGS[spec.name][r["tier"]]}
+            sol = get_solver(spec.backend)(qp, **settings)
+            tol = _f(r["residual_tol"])
+            assert tol == compare.TIER_TOLERANCE[r["tier"]]
+            assert qp.primal_residual(sol.x) <= tol * qp.scale
+            assert sol.objective == pytest.approx(_f(r["cost"]), rel=1e-7)
+            ref = poly_ref if spec.polygon else cone_ref
+            # Optimal within tol: the cost is off by no more than about tol (relative).
+            assert abs(_f(r["cost"]) - ref) <= 10 * tol * max(1.0, abs(ref)), r
+            checked += 1
+    assert checked >= 12
+
+
+def _polygon_qp(qp):
+    A, lower, upper, owner = qp.polyhedral()
+    empty = type(qp.G)((0, qp.n))
+    return type(qp)(P=qp.P, q=qp.q, A=A, l=lower, u=upper, G=empty, g=np.zeros(0), H=empty,
+                    eta=np.zeros(0), row_owner=owner, cone_owner=np.zeros(0, int),
+                    labels=qp.labels, index=qp.index, problem=qp.problem)
+
+
+def test_infeasible_scenario_counts_detection_as_success(quick):
+    _, rows = quick
+    mine = [r for r in rows if r["scenario"] == "infeasible_speed_limit"]
+    assert mine
+    for r in mine:
+        assert r["success"] == str(r["status"] == "primal_infeasible"), r
+    assert any(r["solver"] == "clarabel" and r["success"] == "True" for r in mine)
+
+
+def _shifted_gm(values: list[float], shift: float) -> float:
+    return math.exp(sum(math.log(v + shift) for v in values) / len(values)) - shift
+
+
+def _table(md: str, title: str) -> dict[str, list[str]]:
+    block = md.split(f"### {title}\n", 1)[1].lstrip("\n").split("\n\n", 1)[0]
+    lines = [ln for ln in block.splitlines() if ln.startswith("|")][2:]
+    cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+    return {c[0].rstrip(" †"): c for c in cells}
+
+
+def test_report_tables_match_the_csv(quick):
+    out, rows = quick
+    md = (out / "report.md").read_text()
+    for tier, title in (("default", "Default settings"), ("high", "High accuracy (1e-8)")):
+        table = _table(md, title)
+        for solver in {r["solver"] for r in rows}:
+            mine = [r for r in rows if r["solver"] == solver and r["tier"] == tier]
+            rate = sum(r["success"] == "True" for r in mine) / len(mine)
+            cells = table[solver]
+            assert cells[1] == str(len({r["scenario"] for r in mine}))
+            assert cells[2] == f"{100 * rate:.0f} %"
+            sgm_ms = 1e3 * _shifted_gm([_f(r["charged_time"]) for r in mine], 1e-3)
+            assert cells[4] == f"{sgm_ms:.3g}"
+    # The best full-coverage solver has ratio 1 in time.
+    table = _table(md, "Default settings")
+    ratios = [float(c[3]) for s, c in table.items() if s not in ("closed-form", "ipopt")]
+    assert min(ratios) == 1.0
+    # The closed-form cost of example 1 is printed in the full-problem table.
+    line = next(ln for ln in md.splitlines() if ln.startswith("| paper-example-1 |")
+                and "0.6355" in ln)
+    assert f"{EXAMPLE1_COST:.8g}" in line
+
+
+def test_report_files(quick):
+    out, _ = quick
+    html = (out / "report.html").read_text()
+    assert "<img" in html and 'src="figures/' not in html  # self-contained
+    assert len(re.findall(r"data:image/png;base64,", html)) == 4
+    for header in ("CPU", "Cores", "Python", "clarabel", "Known limitations", "time_limit"):
+        assert header in html
+    for name in ("performance_profile", "scaling_K", "scaling_N", "full_problem"):
+        with Image.open(out / "figures" / f"{name}.png") as im:
+            assert im.format == "PNG" and im.size[0] >= 500
+
+
+def test_optimality_residuals_flag_a_perturbed_point():
+    start = np.array([[0.0, 0.0], [0.0, 1.0]])
+    goal = np.array([[0.5, 0.0], [1.0, math.sqrt(3.0) / 2.0]])
+    qp = assemble(reduced_problem(formqp.make_formation(start, goal), 1.0, 20, 0,
+                                  (formqp.CentroidSpeed(0.8),)))
+    sol = get_solver("clarabel")(qp)
+    p, d, g = compare._qp_residuals(qp, sol.x, polygon=False)
+    assert max(p, d, g) < 1e-7
+    # A feasible but suboptimal point: shrink the path towards the straight line.
+    z = sol.x.copy()
+    z[qp.index.heading[5]] += 1e-3
+    p, d, g = compare._qp_residuals(qp, z, polygon=False)
+    assert p < 1e-12 and d > 1e-4
+
+
+def test_time_limit_failures_never_disappear():
+    case = compare.generated_cases(quick=True)[0]
+    specs = compare.all_solvers()
+    rows = list(compare.run_comparison([case], specs, repeats=2, time_limit=1e-9))
+    assert {(r["solver"], r["tier"]) for r in rows} == {
+        (s.name, t) for s in specs for t in ("default", "high")}
+    assert len(rows) == 2 * 2 * len(specs)
+    assert not any(r["success"] for r in rows)
+    assert all(r["charged_time"] == 1e-9 and r["failure"].startswith(("time limit", "status"))
+               for r in rows)
+
+
+def test_usage_errors():
+    assert compare.main(["--solvers", "nonesuch", "--quick"]) == 2
+    res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--help"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and "--quick" in res.stdout
