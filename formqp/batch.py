@@ -22,6 +22,7 @@ import json
 import os
 import signal
 import time
+import tomllib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
@@ -163,8 +164,6 @@ def _failed_row(name: str, file: str, status: str, error: str, **extra: Any) -> 
 def _guess_name(path: Path) -> str:
     """The scenario's name if the file gives one, for the row of a file that is invalid."""
     try:
-        import tomllib
-
         name = tomllib.loads(path.read_text("utf-8")).get("name")
     except (OSError, UnicodeDecodeError, ValueError):
         name = None
@@ -394,6 +393,8 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
             write_files(folder, outcome.files)
             rows[i] = {**{c: outcome.row.get(c) for c in SUMMARY_COLUMNS}, "run": "ran"}
         else:
+            # Outputs of an earlier run must not stand in for this failed one.
+            (target / pending[i].name / "plan.json").unlink(missing_ok=True)
             rows[i] = _failed_row(pending[i].name, str(scenario), status, error or "")
         bar.update(1)
         row = rows[i]

@@ -63,7 +63,7 @@ from .errors import FormationError, FormqpError, InfeasibleError, SolverError
 from .formation import make_formation, rotation_matrix
 from .plan import Plan
 from .planner import InaccurateSolutionWarning, closed_form, plan
-from .solvers import REGISTRY
+from .solvers import REGISTRY, get_solver
 
 __all__ = [
     "CONSTRAINT_TYPES",
@@ -522,7 +522,7 @@ class ScenarioResult:
             lines.append(f"  status          {self.status}")
             lines.append(f"  error           {self.error}")
         if s.expect is not None:
-            want = (f"cost {s.expect.cost:g} ± {s.expect.tolerance:g}" if s.expect.cost is not None
+            want = (f"cost {s.expect.cost!r} ± {s.expect.tolerance:g}" if s.expect.cost is not None
                     else f"status {s.expect.status}")
             lines.append(f"  expect          {want}: {self.check}")
         return "\n".join(lines)
@@ -609,10 +609,13 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
     k = scenario.steps if steps is None else steps
     unconstrained = closed_form(scenario.start, scenario.goal, duration=scenario.duration,
                                 steps=k, weights=scenario.weights, winding=scenario.winding).cost
-    began = time.perf_counter()
     result: Plan | None = None
     error: str | None = None
+    began = time.perf_counter()
     try:
+        # The first use imports the backend: keep that out of the planning time.
+        get_solver(backend)
+        began = time.perf_counter()
         with warnings.catch_warnings():
             # An inaccurate answer is reported through the status, not as a warning.
             warnings.simplefilter("ignore", InaccurateSolutionWarning)
