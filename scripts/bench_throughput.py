@@ -38,7 +38,9 @@ def generate(folder: Path, count: int, seed: int) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     for i in range(count):
         n = int(rng.integers(2, 11))
-        shape = np.round(rng.uniform(-2.0, 2.0, size=(n, 2)), 3)
+        # Centred, so that the poses' heading turns the formation about its centroid.
+        raw = rng.uniform(-2.0, 2.0, size=(n, 2))
+        shape = np.round(raw - raw.mean(axis=0), 3)
         dx, dy = (float(v) for v in np.round(rng.uniform(-10.0, 10.0, size=2), 3))
         turn = float(np.round(rng.uniform(-150.0, 150.0), 1))
         duration = float(np.round(rng.uniform(2.0, 10.0), 2))
