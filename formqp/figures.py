@@ -26,8 +26,13 @@ from .plan import Plan
 
 __all__ = ["body_outline", "render_animation", "render_figure"]
 
-# Above this many agents the per-agent markers and legend would hide the picture.
+# Above this many agents the paths are drawn thin, so that they do not hide the picture.
 _MANY_AGENTS = 12
+
+
+def _marker_size(n: int) -> float:
+    """Agent marker area: large for a few agents, shrinking so many do not merge."""
+    return max(2.0, min(28.0, 400.0 / n))
 
 
 def body_outline(points: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -79,7 +84,7 @@ def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
     for j, t in enumerate(np.linspace(0.0, plan.duration, snapshots)):
         pts = plan.at(t)
         _draw_body(ax, pts, alpha=0.15 + 0.35 * j / max(1, snapshots - 1))
-        ax.scatter(pts[:, 0], pts[:, 1], c=colors, s=28 if n <= _MANY_AGENTS else 2, zorder=3,
+        ax.scatter(pts[:, 0], pts[:, 1], c=colors, s=_marker_size(n), zorder=3,
                    edgecolors="none")
     ax.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red", linewidth=1.8,
             label="centroid", zorder=4)
@@ -156,7 +161,7 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
     paths = plan.at(times)
     span_x = max(1e-9, float(np.ptp(paths[..., 0])))
     span_y = max(1e-9, float(np.ptp(paths[..., 1])))
-    size = (width, float(np.clip(width * span_y / span_x, 0.5 * width, 1.2 * width)) + 0.6)
+    size = (width, float(np.clip(width * span_y / span_x, 0.3 * width, 1.2 * width)) + 0.8)
     # A fixed layout: re-running the layout engine on every frame is what makes GIFs slow.
     fig = _figure(plan, title, size, layout=None)
     ax = fig.subplots()
@@ -171,7 +176,7 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
     body = Polygon(np.zeros((3, 2)), closed=True, facecolor="0.6", edgecolor="0.2", alpha=0.4)
     ax.add_patch(body)
     agents = ax.scatter(paths[0, :, 0], paths[0, :, 1], c=colors,
-                        s=30 if n <= _MANY_AGENTS else 2, zorder=3, edgecolors="none")
+                        s=_marker_size(n), zorder=3, edgecolors="none")
     centroid, _ = plan.pose(times)
     (trail,) = ax.plot([], [], color="red", linewidth=1.8)
     clock = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=9)
