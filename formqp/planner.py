@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 import numbers
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -20,7 +21,7 @@ from .scp import GEOMETRIC, MODES, plan_geometric
 from .solvers import get_solver
 from .solvers.base import Solution, Status
 
-__all__ = ["InaccurateSolutionWarning", "closed_form", "plan", "reduced_problem"]
+__all__ = ["InaccurateSolutionWarning", "closed_form", "conflicting", "plan", "reduced_problem"]
 
 
 class InaccurateSolutionWarning(UserWarning):
@@ -59,16 +60,37 @@ def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 10
                           heading_change=heading_change, constraints=cons)
 
 
+def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
+                settings: Mapping[str, Any]) -> tuple[Constraint, ...]:
+    """An irreducible set of the user's constraints that admits no plan (deletion filter).
+
+    Each constraint in turn is dropped; if the rest is still infeasible it stays
+    dropped. What remains is infeasible, and removing any one of it makes it
+    feasible. Costs one solve per constraint.
+    """
+    needed = list(problem.constraints)
+    for con in list(needed):
+        trial = [c for c in needed if c is not con]
+        sol = solve(assemble(replace(problem, constraints=tuple(trial))), **settings)
+        if sol.status is Status.PRIMAL_INFEASIBLE:
+            needed = trial
+    return tuple(needed)
+
+
 def recover(qp: QP, solution: Solution) -> Plan:
-    """The :class:`Plan` of an accepted solution; infeasibility and failures are errors."""
+    """The :class:`Plan` of an accepted solution; failures are errors.
+
+    A primal infeasible solution raises :class:`InfeasibleError` naming the
+    constraints of the solver's certificate; :func:`plan` refines that to an
+    irreducible conflicting set.
+    """
     problem = qp.problem
     status = solution.status
     if status is Status.PRIMAL_INFEASIBLE:
         named = solution.infeasible or tuple(qp.labels[2:])
         raise InfeasibleError(
             f"the constraints admit no plan ({solution.solver}: {solution.native_status}); "
-            f"constraints involved: {', '.join(named) or 'start and goal poses'}",
-            constraints=named)
+            f"the certificate involves: {', '.join(named)}", constraints=named)
     if solution.x is None or status not in (Status.OPTIMAL, Status.INACCURATE):
         raise SolverError(
             f"{solution.solver} returned no usable plan: status {status.value} "
@@ -148,7 +170,19 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
         return plan_geometric(problem, solver, settings, body, mode, initial)
     qp = assemble(problem)
-    solution = get_solver(solver)(qp, **dict(settings or {}))
+    solve = get_solver(solver)
+    options = dict(settings or {})
+    solution = solve(qp, **options)
+    if solution.status is Status.PRIMAL_INFEASIBLE:
+        culprits = conflicting(problem, solve, options)
+        labels = tuple(c.label() for c in culprits)
+        what = (f"{labels[0]} cannot hold" if len(labels) == 1 else
+                f"{' + '.join(labels)} cannot all hold (removing any one of them makes the "
+                f"problem feasible)")
+        raise InfeasibleError(
+            f"the constraints admit no plan ({solution.solver}: {solution.native_status}): "
+            f"{what} on a path from the start pose to the goal pose in {problem.duration} s",
+            constraints=labels)
     return recover(qp, solution)
 
 

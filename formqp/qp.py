@@ -202,6 +202,41 @@ class QP:
         return (A, lower, np.concatenate([self.u, upper]),
                 np.concatenate([self.row_owner, np.repeat(self.cone_owner, sides)]))
 
+    def scaled(self) -> tuple[QP, NDArray[np.float64], NDArray[np.float64]]:
+        """The same QP in well-scaled variables: ``(qp, offset, scale)`` with
+        ``z = offset + scale * ẑ``.
+
+        The centroid is taken relative to the start centroid and both it and the
+        heading are divided by a length L (the motion or the formation size) and
+        L / r_g, with r_g = sqrt(I / M) the radius of gyration. All three unknowns
+        are then O(1) and weigh alike in the cost, whatever the units and the
+        distance from the origin (map coordinates are large numbers). The native
+        backends solve this form; the objective is unchanged because P only sees
+        differences of nodes.
+        """
+        f = self.problem.formation
+        gyration = np.sqrt(f.inertia / f.mass)
+        move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
+        length = max(move, gyration * abs(self.problem.heading_change), f.radius)
+        length = length if length > 0.0 else 1.0
+        offset = np.zeros(self.n)
+        offset[self.index.centroid] = f.start_centroid
+        scale = np.full(self.n, length)
+        scale[self.index.heading] = length / gyration if gyration > 0.0 else 1.0
+        S = sp.diags(scale, format="csc")
+
+        def shifted(M: sp.csc_matrix, b: NDArray[np.float64]) -> tuple[sp.csc_matrix, NDArray]:
+            return (M @ S).tocsc(), M @ offset + b
+
+        A, shift = shifted(self.A, np.zeros(self.A.shape[0]))
+        G, g = shifted(self.G, self.g)
+        H, eta = shifted(self.H, self.eta)
+        out = QP(P=(S @ self.P @ S).tocsc(), q=scale * (self.P @ offset + self.q), A=A,
+                 l=self.l - shift, u=self.u - shift, G=G, g=g, H=H, eta=eta,
+                 row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
+                 index=self.index, problem=self.problem)
+        return out, offset, scale
+
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Centroid (K+1, 2) and heading (K+1,) from a QP vector."""
         return z[self.index.centroid], z[self.index.heading]

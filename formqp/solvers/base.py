@@ -98,8 +98,14 @@ def check_settings(backend: str, given: Mapping[str, Any] | None,
 
 def judge(qp: QP, solver_ok: bool, x: NDArray[np.float64] | None,
           dual_residual: float | None, duality_gap: float | None,
-          primal_residual: float | None = None) -> tuple[Status | None, float, float]:
+          primal_residual: float | None = None,
+          scaled: tuple[QP, NDArray[np.float64] | None] | None = None,
+          ) -> tuple[Status | None, float, float]:
     """formqp's own verdict on a point the solver called a success.
+
+    ``x`` is in the original variables. The dual residual and gap are in the
+    variables the backend solved; ``scaled = (qp, x̂)`` gives those so the
+    residual's scale is measured there too.
 
     Returns ``(status, objective, primal_residual)``; status is None when the
     backend's own mapping stands (the solver did not claim success).
@@ -112,9 +118,10 @@ def judge(qp: QP, solver_ok: bool, x: NDArray[np.float64] | None,
         return None, objective, res
     tol = RESIDUAL_TOL * qp.scale
     scale = max(1.0, abs(objective))
+    dual_qp, dual_x = scaled if scaled is not None and scaled[1] is not None else (qp, x)
+    dual_scale = max(1.0, float(np.abs(dual_qp.P @ dual_x).max(initial=0.0)))
     accurate = (res <= tol
-                and (dual_residual is None or dual_residual <= RESIDUAL_TOL * max(
-                    1.0, float(np.abs(qp.P @ x).max(initial=0.0))))
+                and (dual_residual is None or dual_residual <= RESIDUAL_TOL * dual_scale)
                 and (duality_gap is None or duality_gap <= RESIDUAL_TOL * scale))
     return (Status.OPTIMAL if accurate else Status.INACCURATE), objective, res
 

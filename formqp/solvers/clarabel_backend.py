@@ -58,14 +58,17 @@ def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, list[Any], np.ndarray
 def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with Clarabel; ``settings`` are Clarabel's own (``tol_gap_rel``, ...)."""
     options = check_settings(NAME, settings, DEFAULTS, VALID)
-    A, b, cones, owner = conic_form(qp)
-    P = sp.triu(qp.P, format="csc")
+    # Solve in well-scaled variables z = offset + scale * ẑ; residuals are then judged
+    # on the original problem.
+    sqp, offset, scale = qp.scaled()
+    A, b, cones, owner = conic_form(sqp)
+    P = sp.triu(sqp.P, format="csc")
     native = clarabel.DefaultSettings()
     for key, value in options.items():
         setattr(native, key, value)
     try:
         t0 = time.perf_counter()
-        solver = clarabel.DefaultSolver(P, qp.q, A, b, cones, native)
+        solver = clarabel.DefaultSolver(P, sqp.q, A, b, cones, native)
         t1 = time.perf_counter()
         result = solver.solve()
         t2 = time.perf_counter()
@@ -73,19 +76,19 @@ def solve(qp: QP, **settings: Any) -> Solution:
         raise SolverError(f"clarabel failed: {exc}") from exc
     native_status = str(result.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
-    x = np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE else None
+    xs = np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE else None
     z = np.asarray(result.z, dtype=float)
-    dual_res = gap = None
-    if x is not None and np.all(np.isfinite(x)):
-        dual_res = float(np.abs(qp.P @ x + qp.q + A.T @ z).max(initial=0.0))
-        gap = float(abs(x @ (qp.P @ x) + qp.q @ x + b @ z))
-    else:
-        x = None
-    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap)
+    x = dual_res = gap = None
+    if xs is not None and np.all(np.isfinite(xs)):
+        dual_res = float(np.abs(sqp.P @ xs + sqp.q + A.T @ z).max(initial=0.0))
+        gap = float(abs(xs @ (sqp.P @ xs) + sqp.q @ xs + b @ z))
+        x = offset + scale * xs
+    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
+                                         scaled=(sqp, xs))
     return Solution(
         solver=NAME, status=verdict or status, native_status=native_status, x=x,
         objective=objective, iterations=int(result.iterations), setup_time=t1 - t0,
         solve_time=t2 - t1, primal_residual=residual, dual_residual=dual_res,
         duality_gap=gap,
-        infeasible=certificate_owners(qp, owner, z) if status is Status.PRIMAL_INFEASIBLE
+        infeasible=certificate_owners(sqp, owner, z) if status is Status.PRIMAL_INFEASIBLE
         else (), settings=options)

@@ -48,7 +48,9 @@ def qp_solvers() -> list[str]:
     capable = set(defines.QP_SOLVERS) | {
         name for name, cls in defines.SOLVER_MAP_CONIC.items()
         if cp.constraints.SOC in cls.SUPPORTED_CONSTRAINTS}
-    return [s for s in cp.installed_solvers() if s in capable]
+    # HiGHS's QP path (highspy 1.16 via cvxpy 1.9) loops printing "error" on these QPs
+    # at K = 1000 instead of returning; it is left out rather than hang a run.
+    return [s for s in cp.installed_solvers() if s in capable and s != "HIGHS"]
 
 
 def _has_cones(solver: str) -> bool:

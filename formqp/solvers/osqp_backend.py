@@ -3,7 +3,8 @@
 OSQP has no cones: each 2-D norm cone is replaced by its inscribed polygon
 (:meth:`formqp.qp.QP.polyhedral`), an inner approximation, and the Solution says so.
 OSQP's own defaults (eps 1e-3) give costs off by ~1e-3 on constrained plans, so
-formqp asks for 1e-9 tolerances with solution polishing; every answer is
+formqp asks for 1e-7 tolerances with solution polishing (which recovers the
+active set and solves it directly, so answers are usually exact); every answer is
 then re-checked by formqp's residuals and downgraded to INACCURATE if it fails.
 """
 
@@ -22,11 +23,11 @@ from .base import Solution, Status, certificate_owners, check_settings, judge
 NAME = "osqp"
 DEFAULTS: dict[str, Any] = {
     "verbose": False,
-    "eps_abs": 1e-9,
-    "eps_rel": 1e-9,
+    "eps_abs": 1e-7,
+    "eps_rel": 1e-7,
     "polishing": True,
     "polish_refine_iter": 10,
-    "max_iter": 100_000,
+    "max_iter": 50_000,
 }
 VALID = {name for name in dir(osqp.ext_builtin.OSQPSettings()) if not name.startswith("_")}
 
@@ -46,14 +47,16 @@ _STATUS = {
 def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with OSQP; ``settings`` are OSQP's own (``eps_abs``, ``max_iter``, ...)."""
     options = check_settings(NAME, settings, DEFAULTS, VALID)
-    A, lower, upper, owner = qp.polyhedral()
+    # Solve in well-scaled variables z = offset + scale * ẑ (see QP.scaled).
+    sqp, offset, scale = qp.scaled()
+    A, lower, upper, owner = sqp.polyhedral()
     # OSQP treats |bound| >= 1e30 as infinite.
     lower = np.maximum(lower, -osqp.constant("OSQP_INFTY"))
     upper = np.minimum(upper, osqp.constant("OSQP_INFTY"))
     try:
         t0 = time.perf_counter()
         solver = osqp.OSQP()
-        solver.setup(qp.P.tocsc(), qp.q, A, lower, upper, **options)
+        solver.setup(sqp.P, sqp.q, A, lower, upper, **options)
         t1 = time.perf_counter()
         result = solver.solve(raise_error=False)
         t2 = time.perf_counter()
@@ -61,25 +64,27 @@ def solve(qp: QP, **settings: Any) -> Solution:
         raise SolverError(f"osqp failed: {exc}") from exc
     native_status = str(result.info.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
-    x = y = None
-    dual_res = gap = None
+    x = xs = None
+    dual_res = gap = residual = None
     if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
-        x = np.asarray(result.x, dtype=float)
+        xs = np.asarray(result.x, dtype=float)
         y = np.asarray(result.y, dtype=float)
-        if np.all(np.isfinite(x)) and np.all(np.isfinite(y)):
-            dual_res = float(np.abs(qp.P @ x + qp.q + A.T @ y).max(initial=0.0))
-            support = (np.where(y > 0, upper, 0.0) @ np.maximum(y, 0.0)
-                       + np.where(y < 0, lower, 0.0) @ np.minimum(y, 0.0))
-            gap = float(abs(x @ (qp.P @ x) + qp.q @ x + support))
-        else:
-            x = None
-    # The polygon rows are in A, so formqp's residual is on the problem OSQP solved.
-    residual = None
-    if x is not None:
-        ax = A @ x
-        residual = float(max(0.0, np.maximum(lower - ax, ax - upper).max(initial=0.0)))
+        if np.all(np.isfinite(xs)) and np.all(np.isfinite(y)):
+            dual_res = float(np.abs(sqp.P @ xs + sqp.q + A.T @ y).max(initial=0.0))
+            # Support function of [l, u] at y; multipliers on absent bounds add nothing.
+            finite_u = upper < osqp.constant("OSQP_INFTY")
+            finite_l = lower > -osqp.constant("OSQP_INFTY")
+            support = (upper[finite_u] @ np.maximum(y[finite_u], 0.0)
+                       + lower[finite_l] @ np.minimum(y[finite_l], 0.0))
+            gap = float(abs(xs @ (sqp.P @ xs) + sqp.q @ xs + support))
+            x = offset + scale * xs
+            # The polygon rows are what OSQP solved: formqp's residual is on them, in
+            # the original variables.
+            A0, lower0, upper0, _ = qp.polyhedral()
+            ax = A0 @ x
+            residual = float(max(0.0, np.maximum(lower0 - ax, ax - upper0).max(initial=0.0)))
     verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
-                                         residual)
+                                         residual, scaled=(sqp, xs))
     cert = np.asarray(result.prim_inf_cert, dtype=float) if status is Status.PRIMAL_INFEASIBLE \
         else None
     return Solution(
@@ -88,4 +93,4 @@ def solve(qp: QP, **settings: Any) -> Solution:
         solve_time=t2 - t1, primal_residual=residual, dual_residual=dual_res,
         duality_gap=gap,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
-        infeasible=certificate_owners(qp, owner, cert), settings=options)
+        infeasible=certificate_owners(sqp, owner, cert), settings=options)
