@@ -114,7 +114,7 @@ def _as_weights(value: Any, n: int) -> NDArray[np.float64]:
     if bad.size:
         i = int(bad[0])
         raise FormationError(
-            f"weights: agent {i} has weight {w[i]!r}; weights must be > 0 and finite")
+            f"weights: agent {i} has weight {float(w[i])!r}; weights must be > 0 and finite")
     return w
 
 

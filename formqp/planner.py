@@ -96,10 +96,14 @@ def recover(qp: QP, solution: Solution) -> Plan:
             f"{solution.solver} returned no usable plan: status {status.value} "
             f"({solution.native_status}) after {solution.iterations} iterations")
     if status is Status.INACCURATE:
+        def fmt(value: float | None) -> str:
+            return "n/a" if value is None else f"{value:.3g}"
+
         warnings.warn(
-            f"{solution.solver}: the answer failed formqp's residual check (primal residual "
-            f"{solution.primal_residual:.3g}); the plan's status is 'inaccurate'",
-            InaccurateSolutionWarning, stacklevel=3)
+            f"{solution.solver}: the answer is not accurate (solver status "
+            f"{solution.native_status!r}; primal residual {fmt(solution.primal_residual)}, "
+            f"dual residual {fmt(solution.dual_residual)}, gap {fmt(solution.duality_gap)}); "
+            f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=3)
     centroid, heading = qp.unpack(solution.x)
     return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
                 heading=heading, solution=solution, constraints=problem.constraints)

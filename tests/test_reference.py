@@ -36,7 +36,7 @@ def test_worked_example_by_hand():
 
 
 def test_optimum_moves_at_constant_rates(backend):
-    solver, settings, rtol = backend
+    solver, settings, _ = backend
     plan = formqp.plan(EXAMPLE_START, EXAMPLE_GOAL, steps=50, solver=solver, settings=settings)
     v = plan.centroid_velocity
     w = plan.turn_rate
@@ -127,3 +127,16 @@ def test_large_formation_uses_documented_bound():
     for k in (0, 7, 20):
         d = np.linalg.norm(plan.positions[k, i] - plan.positions[k, j], axis=1)
         assert np.abs(d - d0).max() <= plan.distance_error + 1e-15
+
+
+@pytest.mark.parametrize("n", [5, 200])
+def test_distance_check_sees_a_bent_formation(n):
+    from formqp.checks import distance_error
+
+    rng = np.random.default_rng(n)
+    start = rng.normal(size=(n, 2))
+    path = np.stack([rotate(start, a) + a for a in np.linspace(0.0, 1.0, 6)])
+    assert distance_error(start, path) <= 1e-12
+    path[3, n // 2] += [1e-4, 0.0]
+    # Exact for small N, a bound (at most twice the displacement) for large N.
+    assert 0.5e-4 <= distance_error(start, path) <= 2.0e-4
