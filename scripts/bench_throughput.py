@@ -61,14 +61,15 @@ def generate(folder: Path, count: int, seed: int) -> None:
 
 
 def measure(label: str, paths: Path, out: Path, workers: int, scheduler: str | None,
-            ) -> tuple[str, BatchReport, int]:
+            ) -> tuple[str, BatchReport, int, float]:
+    cpu = time.process_time()
     report = run_batch([paths], out, workers=workers, scheduler=scheduler, force=True,
                        options=RunOptions(plot=False), progress=False)
     if report.failed:
         first = report.failed[0]
         raise SystemExit(f"{label}: {len(report.failed)} scenarios failed, e.g. "
                          f"{first['name']}: {first['error'] or first['check']}")
-    return label, report, workers
+    return label, report, workers, time.process_time() - cpu
 
 
 def main() -> None:
@@ -100,10 +101,10 @@ def main() -> None:
     print(f"\n{args.count} scenarios, N <= 10, K = 100, no figures "
           f"(times per scenario in ms)\n")
     head = (f"{'run':<12}{'elapsed s':>10}{'scen/s':>9}{'vs serial':>10}{'solve':>8}"
-            f"{'plan()':>8}{'job':>8}{'per scen':>10}{'overhead':>10}")
+            f"{'plan()':>8}{'job':>8}{'per scen':>10}{'overhead':>10}{'main CPU':>10}")
     print(head)
     print("-" * len(head))
-    for label, report, workers in runs:
+    for label, report, workers, cpu in runs:
         rows = report.rows
         solve = statistics.fmean(r["solve_time"] + r["setup_time"] for r in rows) * 1e3
         planner = statistics.fmean(r["wall_time"] for r in rows) * 1e3
@@ -111,11 +112,12 @@ def main() -> None:
         per = report.elapsed * workers / len(rows) * 1e3
         print(f"{label:<12}{report.elapsed:>10.2f}{len(rows) / report.elapsed:>9.0f}"
               f"{serial / report.elapsed:>9.2f}x{solve:>8.2f}{planner:>8.2f}{job:>8.2f}"
-              f"{per:>10.2f}{per - job:>10.2f}")
+              f"{per:>10.2f}{per - job:>10.2f}{cpu / len(rows) * 1e3:>10.2f}")
     print("\nsolve: solver setup + solve; plan(): the planner call (assembly, solve, recovery);"
           "\njob: a worker's whole scenario (plan(), checks, CSV and JSON rendering);"
           "\nper scen: elapsed x workers / count; overhead: per scen - job (validation, dispatch,"
-          "\ntransport, writing files, idle workers)."
+          "\ntransport, writing files, idle workers); main CPU: this process's CPU time"
+          "\n(for serial, all the work)."
           f"\nload average at the end (1, 5, 15 min): {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
           f" on {os.cpu_count()} CPUs")
 

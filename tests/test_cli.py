@@ -139,3 +139,14 @@ def test_main_returns_codes_in_process(capsys):
     assert main(["solvers"]) == 0
     assert main(["plan"]) == 2  # FILE missing: argparse's usage error
     assert "FILE" in capsys.readouterr().err
+
+
+def test_body_outline_is_the_convex_hull():
+    from formqp.figures import body_outline
+
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.2, 0.7]])
+    hull = body_outline(square)
+    assert sorted(map(tuple, hull.tolist())) == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    x, y = hull[:, 0], hull[:, 1]
+    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) == pytest.approx(1.0)  # ccw
+    assert body_outline(np.array([[0, 0], [1, 1], [2, 2]])).tolist() == [[0, 0], [2, 2]]
