@@ -126,7 +126,7 @@ def test_unknown_settings_are_rejected(solver, settings, name):
 
 
 def test_unknown_cvxpy_solver():
-    with pytest.raises(formqp.SolverError, match="solver 'NOPE' is not installed.*CLARABEL"):
+    with pytest.raises(formqp.SolverError, match=r"solver 'NOPE' is not installed.*CLARABEL"):
         formqp.plan(EXAMPLE_START, EXAMPLE_GOAL, solver="cvxpy", settings={"solver": "NOPE"})
 
 
