@@ -23,7 +23,7 @@ import math
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,8 +153,6 @@ class Case:
     weights : ndarray or None
     winding : int
     constraints : tuple of Constraint
-    expect_infeasible : bool
-        The scenario file says no plan exists.
     """
 
     name: str
@@ -166,7 +164,6 @@ class Case:
     weights: NDArray[np.float64] | None = None
     winding: int = 0
     constraints: tuple[Constraint, ...] = ()
-    expect_infeasible: bool = False
 
     @property
     def n_agents(self) -> int:
@@ -261,11 +258,9 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
         if len(qp_kinds) != len(s.constraints) or getattr(s, "body", None) is not None:
             skipped.append((str(path), "regions, corridors or obstacles: not a single QP"))
             continue
-        expect = s.expect
         cases.append(Case(name=s.name, family="library", start=s.start, goal=s.goal,
                           duration=s.duration, steps=s.steps, weights=s.weights,
-                          winding=s.winding, constraints=s.constraints,
-                          expect_infeasible=expect is not None and expect.status == "infeasible"))
+                          winding=s.winding, constraints=s.constraints))
     return cases, skipped
 
 
@@ -408,7 +403,6 @@ class _Prepared:
     case: Case
     formation: Formation
     qp: QP
-    assemble_time: float
     reference_cost: float
     reference_source: str
     infeasible: bool
@@ -423,12 +417,17 @@ def _pack(qp: QP, centroid: NDArray, heading: NDArray) -> NDArray:
     return z
 
 
-def _prepare(case: Case) -> _Prepared:
+def _assemble(case: Case) -> tuple[Formation, QP, float]:
+    """Formation and QP of ``case``, and the seconds it took to build them."""
     t0 = time.perf_counter()
     formation = make_formation(case.start, case.goal, case.weights)
     qp = assemble(reduced_problem(formation, case.duration, case.steps, case.winding,
                                   case.constraints))
-    assemble_time = time.perf_counter() - t0
+    return formation, qp, time.perf_counter() - t0
+
+
+def _prepare(case: Case) -> _Prepared:
+    formation, qp, _ = _assemble(case)
     cf = closed_form(case.start, case.goal, case.duration, case.steps, case.weights,
                      case.winding)
     z = _pack(qp, cf.centroid, cf.heading)
@@ -439,7 +438,7 @@ def _prepare(case: Case) -> _Prepared:
     else:
         reference, source, infeasible = _reference(qp)
     polygon_rows = qp.polyhedral()[0].shape[0] if qp.n_cones else qp.A.shape[0]
-    return _Prepared(case=case, formation=formation, qp=qp, assemble_time=assemble_time,
+    return _Prepared(case=case, formation=formation, qp=qp,
                      reference_cost=reference, reference_source=source, infeasible=infeasible,
                      closed_form=cf if applies else None, polygon_rows=polygon_rows)
 
@@ -586,7 +585,8 @@ def _plan_fields(row: dict[str, Any], prep: _Prepared, plan: Plan) -> None:
 def _solve_qp(prep: _Prepared, spec: SolverSpec, tier: str, repeat: int,
               time_limit: float) -> dict[str, Any]:
     row = _row(prep, spec, tier, repeat, time_limit)
-    qp = prep.qp
+    # Built again for every solve, so that the end-to-end time is measured each time.
+    _, qp, assemble_time = _assemble(prep.case)
     assert spec.backend is not None
     settings = {**spec.extra, **_settings(spec, tier, time_limit)}
     t0 = time.perf_counter()
@@ -597,10 +597,10 @@ def _solve_qp(prep: _Prepared, spec: SolverSpec, tier: str, repeat: int,
     except Exception as exc:  # any failure of the solver is a result, never a crash
         elapsed = time.perf_counter() - t0
         row.update(status="error", native_status=f"{type(exc).__name__}: {exc}"[:200],
-                   total_time=elapsed, wall_time=prep.assemble_time + elapsed)
+                   total_time=elapsed, wall_time=assemble_time + elapsed)
         _judge(row, solver_ok=False)
         return row
-    wall = prep.assemble_time + time.perf_counter() - t0
+    wall = assemble_time + time.perf_counter() - t0
     row.update(status=sol.status.value, native_status=sol.native_status,
                setup_time=sol.setup_time, solve_time=sol.solve_time,
                total_time=sol.setup_time + sol.solve_time, iterations=sol.iterations,
@@ -762,8 +762,8 @@ def run_comparison(cases: Sequence[Case], specs: Sequence[SolverSpec], repeats: 
                         continue
                     row = _solve(prep, spec, tier, repeat, time_limit)
                     yield row
-                    if row["failure"].startswith("time limit") or row["status"] in (
-                            Status.TIME_LIMIT.value,):
+                    if (row["failure"].startswith("time limit")
+                            or row["status"] == Status.TIME_LIMIT.value):
                         if case.family != "library":
                             timed_out.add(key)
                         for later in range(repeat + 1, repeats):
@@ -772,8 +772,10 @@ def run_comparison(cases: Sequence[Case], specs: Sequence[SolverSpec], repeats: 
                         break
 
 
-def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    """``results.csv``: floats with full precision, NaN as empty."""
+def write_csv(path: Path, rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Write ``results.csv`` row by row as ``rows`` come (floats in full precision, NaN
+    as empty), so that an interrupted run keeps what it measured; return the rows."""
+    done = []
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
         writer.writeheader()
@@ -781,6 +783,9 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v)
                                  else repr(v) if isinstance(v, float) else v)
                              for k, v in row.items()})
+            fh.flush()
+            done.append(row)
+    return done
 
 
 # ---------------------------------------------------------------------------
@@ -845,11 +850,10 @@ def run(args: argparse.Namespace) -> int:
     limit = args.time_limit or (QUICK_TIME_LIMIT if args.quick else DEFAULT_TIME_LIMIT)
     cases = library + generated_cases(args.quick)
     started = time.time()
-    rows = list(run_comparison(cases, specs, repeats, limit,
-                               progress=lambda m: print(m, file=sys.stderr, flush=True)))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(out / "results.csv", rows)
+    rows = write_csv(out / "results.csv", run_comparison(
+        cases, specs, repeats, limit, progress=lambda m: print(m, file=sys.stderr, flush=True)))
     command = getattr(args, "command_line", None) or _command_line(sys.argv)
     write_report(out, rows, specs=[s.name for s in specs], repeats=repeats, time_limit=limit,
                  quick=args.quick, skipped=skipped, elapsed=time.time() - started,

@@ -260,16 +260,16 @@ def _plot_scaling(outs: Sequence[Outcome], family: str, axis: str, tiers: Sequen
                              sharey=True)
     for ax, tier in zip(axes[0], tiers, strict=True):
         for s in solvers:
-            pts = sorted((getattr(o, axis), o) for o in outs
-                         if o.family == family and o.tier == tier and o.solver == s)
+            pts = sorted(((getattr(o, axis), o) for o in outs
+                          if o.family == family and o.tier == tier and o.solver == s),
+                         key=lambda p: p[0])
             if not pts:
                 continue
             x = np.array([p[0] for p in pts], dtype=float)
             ok = np.array([p[1].success for p in pts])
             t = np.array([p[1].time if p[1].success else time_limit for p in pts])
-            ax.plot(x, t, "-", color=style[s]["color"], alpha=0.8, label=s)
-            ax.plot(x[ok], t[ok], linestyle="none", marker=style[s]["marker"],
-                    color=style[s]["color"], markersize=5)
+            ax.plot(x, t, "-", color=style[s]["color"], alpha=0.8, label=s,
+                    marker=style[s]["marker"], markersize=5, markevery=list(np.flatnonzero(ok)))
             ax.plot(x[~ok], t[~ok], linestyle="none", marker="x", color=style[s]["color"],
                     markersize=9, markeredgewidth=2)
             if s == "clarabel":
@@ -277,16 +277,20 @@ def _plot_scaling(outs: Sequence[Outcome], family: str, axis: str, tiers: Sequen
                 ax.plot(x, wall, ":", color=style[s]["color"],
                         label="clarabel end-to-end (assembly + solve + recovery)")
         ax.axhline(time_limit, color="grey", linestyle="--", linewidth=1)
-        ax.text(0.02, 0.97, f"time limit {time_limit:g} s "
-                "(× = failure, charged the limit)", transform=ax.transAxes, fontsize=8,
-                va="top", color="grey")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel({"K": "time intervals K", "N": "agents N"}[axis])
         ax.set_ylabel("solver time, setup + solve (s)")
         ax.set_title(f"{_TIER_TITLE.get(tier, tier)}")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0][-1].legend(fontsize=7, loc="lower right")
+    from matplotlib.lines import Line2D
+
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    handles += [Line2D([], [], color="grey", linestyle="--"),
+                Line2D([], [], color="grey", marker="x", linestyle="none", markeredgewidth=2)]
+    labels += [f"time limit ({time_limit:g} s)", "failure, charged the time limit"]
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8,
+               bbox_to_anchor=(0.5, -0.02 - 0.04 * math.ceil(len(labels) / 4)))
     return _figure_png(fig)
 
 
@@ -300,8 +304,8 @@ def _full_problem_rows(outs: Sequence[Outcome]) -> list[dict[str, Any]]:
         cf = by.get((scenario, "closed-form"))
         if red is None:
             continue
-        rows.append({"scenario": scenario, "N": ipopt.N, "K": ipopt.K, "reduced": red,
-                     "closed": cf, "ipopt": ipopt})
+        rows.append({"scenario": scenario, "family": ipopt.family, "N": ipopt.N, "K": ipopt.K,
+                     "reduced": red, "closed": cf, "ipopt": ipopt})
     return rows
 
 
@@ -309,18 +313,32 @@ def _plot_full(rows: list[dict[str, Any]]) -> bytes:
     import matplotlib.pyplot as plt
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
-    n = np.array([r["N"] for r in rows], dtype=float)
-    order = np.argsort(n, kind="stable")
-    n = n[order]
-    pick = [rows[i] for i in order]
-    ipopt = np.array([r["ipopt"].wall for r in pick])
-    reduced = np.array([r["reduced"].wall for r in pick])
-    ax.plot(n, ipopt, "o-", label="full 2N-state problem, CasADi + IPOPT")
-    ax.plot(n, reduced, "s-", label="reduced QP, Clarabel (end-to-end)")
-    closed = [(x, r["closed"].wall) for x, r in zip(n, pick, strict=True) if r["closed"]]
-    if closed:
-        cx, cy = zip(*closed, strict=True)
-        ax.plot(cx, cy, "^-", label="closed form")
+    # The generated family makes the lines; scenario files are single points.
+    for members, line in (([r for r in rows if r["family"] == "full-problem"], "-"),
+                          ([r for r in rows if r["family"] != "full-problem"], "none")):
+        if not members:
+            continue
+        members = sorted(members, key=lambda r: r["N"])
+        n = np.array([r["N"] for r in members], dtype=float)
+        ipopt = np.array([r["ipopt"].wall for r in members])
+        reduced = np.array([r["reduced"].wall for r in members])
+        fill = "none" if line == "none" else "full"
+        # Labels once: open markers are explained by their own legend entry.
+        own = line != "none"
+        ax.plot(n, ipopt, linestyle=line, marker="o", color="C0", fillstyle=fill,
+                label="full 2N-state problem, CasADi + IPOPT" if own else None)
+        ax.plot(n, reduced, linestyle=line, marker="s", color="C1", fillstyle=fill,
+                label="reduced QP, Clarabel, end-to-end" if own else None)
+        closed = [(x, r["closed"].wall) for x, r in zip(n, members, strict=True) if r["closed"]]
+        if closed:
+            cx, cy = zip(*closed, strict=True)
+            ax.plot(cx, cy, linestyle=line, marker="^", color="C2", fillstyle=fill,
+                    label="closed form" if own else None)
+        if not own:
+            ax.plot([], [], linestyle="none", marker="o", color="grey", fillstyle="none",
+                    label="open markers: scenario files")
+        bx.plot(n, ipopt / reduced, linestyle=line, marker="o", color="C3", fillstyle=fill,
+                label="generated family" if own else "scenario files")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("agents N")
@@ -328,13 +346,13 @@ def _plot_full(rows: list[dict[str, Any]]) -> bytes:
     ax.set_title("The full problem against the reduced QP")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    bx.plot(n, ipopt / reduced, "o-", color="C3")
     bx.set_xscale("log")
     bx.set_yscale("log")
     bx.set_xlabel("agents N")
     bx.set_ylabel("speed-up (IPOPT time / reduced QP time)")
     bx.set_title("Speed-up of the reduction")
     bx.grid(True, which="both", alpha=0.3)
+    bx.legend(fontsize=8)
     return _figure_png(fig)
 
 
