@@ -238,8 +238,10 @@ def _scenario_files(paths: Sequence[Path]) -> list[Path]:
     return files
 
 
-def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, str]]]:
-    """Cases from scenario files, and ``(file, reason)`` for files left out.
+def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, str]],
+                                                 list[tuple[str, str]]]:
+    """Cases from scenario files; ``(file, reason)`` for the scenarios left out, and for
+    the files that could not be read.
 
     Scenarios with regions, corridors or obstacles are left out: they are solved
     by sequential convex programming, not as one QP.
@@ -247,21 +249,23 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
     from .scenario import ScenarioError, load_scenario
 
     cases: list[Case] = []
-    skipped: list[tuple[str, str]] = []
+    left_out: list[tuple[str, str]] = []
+    broken: list[tuple[str, str]] = []
     for path in _scenario_files(paths):
         try:
             s = load_scenario(path)
         except ScenarioError as exc:
-            skipped.append((str(path), str(exc)))
+            broken.append((str(path), str(exc)))
             continue
         qp_kinds = tuple(c for c in s.constraints if type(c).__module__ == Constraint.__module__)
         if len(qp_kinds) != len(s.constraints) or getattr(s, "body", None) is not None:
-            skipped.append((str(path), "regions, corridors or obstacles: not a single QP"))
+            left_out.append((s.name, "regions, corridors or obstacles: sequential convex "
+                                     "programming, not a single QP"))
             continue
         cases.append(Case(name=s.name, family="library", start=s.start, goal=s.goal,
                           duration=s.duration, steps=s.steps, weights=s.weights,
                           winding=s.winding, constraints=s.constraints))
-    return cases, skipped
+    return cases, left_out, broken
 
 
 # ---------------------------------------------------------------------------
@@ -835,14 +839,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the comparison for parsed arguments; 0 on success, 1 if scenario files were
-    left out, 2 for a usage error."""
+    """Run the comparison for parsed arguments; 0 on success (failed solves are
+    results), 1 if a scenario file could not be read, 2 for a usage error."""
     from .report import write_report
 
     try:
         specs = select_solvers(args.solvers)
         paths = list(args.paths) or ([_LIBRARY] if _LIBRARY.is_dir() else [])
-        library, skipped = library_cases(paths)
+        library, left_out, broken = library_cases(paths)
     except FormqpError as exc:
         print(f"formqp compare: error: {exc}", file=sys.stderr)
         return 2
@@ -856,13 +860,13 @@ def run(args: argparse.Namespace) -> int:
         cases, specs, repeats, limit, progress=lambda m: print(m, file=sys.stderr, flush=True)))
     command = getattr(args, "command_line", None) or _command_line(sys.argv)
     write_report(out, rows, specs=[s.name for s in specs], repeats=repeats, time_limit=limit,
-                 quick=args.quick, skipped=skipped, elapsed=time.time() - started,
+                 quick=args.quick, left_out=left_out + broken, elapsed=time.time() - started,
                  command=command)
     print(f"wrote {out / 'results.csv'}, {out / 'report.md'}, {out / 'report.html'} "
           f"({len(rows)} rows, {time.time() - started:.0f} s)")
-    for path, reason in skipped:
-        print(f"formqp compare: left out {path}: {reason}", file=sys.stderr)
-    return 1 if skipped else 0
+    for _, reason in broken:
+        print(f"formqp compare: error: {reason}", file=sys.stderr)
+    return 1 if broken else 0
 
 
 def _command_line(argv: Sequence[str]) -> str:

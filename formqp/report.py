@@ -506,7 +506,7 @@ def _default_settings(solver: str) -> str:
 
 def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[str],
                  repeats: int, time_limit: float, quick: bool,
-                 skipped: Sequence[tuple[str, str]], elapsed: float, command: str) -> None:
+                 left_out: Sequence[tuple[str, str]], elapsed: float, command: str) -> None:
     """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``."""
     import matplotlib
 
@@ -576,7 +576,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
         "achievable values from above and may overstate the error at degenerate vertices.",
     ] + [f"cvxpy/{name} is installed but formqp's cvxpy backend does not offer it, so it "
          "is not compared." for name in _cvxpy_left_out()]
-      + [f"Left out: `{p}`: {why}" for p, why in skipped])
+      + [f"Left out: `{name}`: {why}." for name, why in left_out])
 
     doc.h(2, "Results by tier")
     doc.p(f"Shifted geometric means over cases, normalised so that the best full-coverage "

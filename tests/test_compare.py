@@ -98,7 +98,8 @@ def test_successes_really_are_within_their_tier(quick):
     from the QP, the cost against the reference of the problem the solver solved."""
     _, rows = quick
     cases = {c.name: c for c in compare.generated_cases(quick=True)}
-    lib, _ = compare.library_cases([SCENARIOS])
+    lib, _, broken = compare.library_cases([SCENARIOS])
+    assert not broken
     cases.update({c.name: c for c in lib})
     checked = 0
     for name in ("table_speed_zone", "waypoints", "crossing-K100", "drone_grid_25_turn"):
@@ -224,3 +225,18 @@ def test_usage_errors():
     res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--help"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "--quick" in res.stdout
+
+
+def test_a_broken_file_is_reported_and_the_rest_still_runs(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nduration = "soon"\n')
+    out = tmp_path / "out"
+    code = compare.main([str(bad), str(SCENARIOS / "paper_example1_pipe.toml"), "--quick",
+                         "--solvers", "clarabel", "--out", str(out)])
+    assert code == 1
+    assert "bad.toml" in capsys.readouterr().err
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert {r["solver"] for r in rows} == {"clarabel"}
+    assert any(r["scenario"] == "paper_example1_pipe" and r["success"] == "True" for r in rows)
+    assert "bad.toml" in (out / "report.md").read_text()
