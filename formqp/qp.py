@@ -223,15 +223,16 @@ class QP:
         offset[self.index.centroid] = f.start_centroid
         scale = np.full(self.n, length)
         scale[self.index.heading] = length / gyration if gyration > 0.0 else 1.0
-        S = sp.diags(scale, format="csc")
 
         def shifted(M: sp.csc_matrix, b: NDArray[np.float64]) -> tuple[sp.csc_matrix, NDArray]:
-            return (M @ S).tocsc(), M @ offset + b
+            return _scale_columns(M, scale), M @ offset + b
 
         A, shift = shifted(self.A, np.zeros(self.A.shape[0]))
         G, g = shifted(self.G, self.g)
         H, eta = shifted(self.H, self.eta)
-        out = QP(P=(S @ self.P @ S).tocsc(), q=scale * (self.P @ offset + self.q), A=A,
+        P = _scale_columns(self.P, scale)
+        P.data *= scale[P.indices]
+        out = QP(P=P, q=scale * (self.P @ offset + self.q), A=A,
                  l=self.l - shift, u=self.u - shift, G=G, g=g, H=H, eta=eta,
                  row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
                  index=self.index, problem=self.problem)
@@ -240,6 +241,29 @@ class QP:
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Centroid (K+1, 2) and heading (K+1,) from a QP vector."""
         return z[self.index.centroid], z[self.index.heading]
+
+
+def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matrix:
+    """``M @ diag(scale)`` for a CSC matrix, in place on a copy of its data."""
+    out = sp.csc_matrix(M, copy=True)
+    out.data *= np.repeat(scale, np.diff(out.indptr))
+    return out
+
+
+def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], float]],
+               m: int) -> sp.csc_matrix:
+    """An (m, n) CSC matrix whose row ``rows[r]`` is ``sign`` times row r of each block's
+    matrix (``rows[r] < 0`` drops the row): one COO pass instead of slicing and stacking."""
+    parts = []
+    for M, rows, sign in blocks:
+        coo = M.tocoo()
+        target = rows[coo.row]
+        keep = target >= 0
+        parts.append((target[keep], coo.col[keep], sign * coo.data[keep]))
+    if not parts:
+        return sp.csc_matrix((m, n))
+    r, c, v = (np.concatenate(x) for x in zip(*parts, strict=True))
+    return sp.csc_matrix((v, (r, c)), shape=(m, n))
 
 
 class _Rows:

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..qp import QP
+from ..qp import QP, stack_rows
 from .base import Solution, Status, certificate_owners, check_settings, judge
 
 NAME = "clarabel"
@@ -38,11 +38,24 @@ def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, list[Any], np.ndarray
     up = finite_u & ~eq
     lo = finite_l & ~eq
     p = qp.n_cones
-    # Each cone's rows in Clarabel's order: (t, v_x, v_y) with s = (h·z + η, G z + g).
-    order = np.stack([np.arange(p), p + 2 * np.arange(p), p + 2 * np.arange(p) + 1], 1).ravel()
-    cone_rows = sp.vstack([qp.H, qp.G], format="csr")[order]
-    cone_b = np.concatenate([qp.eta, qp.g])[order]
-    A = sp.vstack([qp.A[eq], qp.A[up], -qp.A[lo], -cone_rows], format="csc")
+    n_eq, n_up, n_lo = int(eq.sum()), int(up.sum()), int(lo.sum())
+
+    def place(mask: np.ndarray, offset: int) -> np.ndarray:
+        rows = np.full(mask.size, -1)
+        rows[mask] = offset + np.arange(int(mask.sum()))
+        return rows
+
+    # Each cone's rows in Clarabel's order (t, v_x, v_y), with s = (h·z + η, G z + g).
+    base = n_eq + n_up + n_lo
+    cone_t = base + 3 * np.arange(p)
+    cone_v = (cone_t[:, None] + np.arange(1, 3)).ravel()
+    A = stack_rows(qp.n, [(qp.A, place(eq, 0), 1.0), (qp.A, place(up, n_eq), 1.0),
+                          (qp.A, place(lo, n_eq + n_up), -1.0),
+                          (qp.H, cone_t, -1.0), (qp.G, cone_v, -1.0)], base + 3 * p)
+    cone_b = np.empty(3 * p)
+    cone_b[0::3] = qp.eta
+    cone_b[1::3] = qp.g[0::2]
+    cone_b[2::3] = qp.g[1::2]
     b = np.concatenate([qp.u[eq], qp.u[up], -qp.l[lo], cone_b])
     cones: list[Any] = []
     if eq.any():
