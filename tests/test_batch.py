@@ -41,7 +41,12 @@ def comparable(rows: list[dict[str, str]]) -> list[dict[str, str]]:
 
 
 def assert_same_rows(got: list[dict[str, str]], want: list[dict[str, str]]) -> None:
-    """Equal rows: text exactly, numbers to 1e-9 (another process may sum in another order)."""
+    """Equal rows: text exactly, numbers to the solvers' relative accuracy (1e-6).
+
+    Another process may sum in another order (dask workers also run single-threaded
+    BLAS), and an iterative non-convex solve can then stop at a slightly different
+    point; what a run reports must not change beyond that.
+    """
     assert [r["name"] for r in got] == [r["name"] for r in want]
     for a, b in zip(comparable(got), comparable(want), strict=True):
         assert {k: v for k, v in a.items() if k not in NUMERIC} == {
@@ -49,7 +54,7 @@ def assert_same_rows(got: list[dict[str, str]], want: list[dict[str, str]]) -> N
         for k in NUMERIC:
             assert (a[k] == "") == (b[k] == ""), (a["name"], k)
             if a[k]:
-                assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-9, abs=1e-12), (
+                assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-6, abs=1e-12), (
                     a["name"], k)
 
 
