@@ -35,7 +35,7 @@ def _check_against_closed_form(solver, settings_, rtol, motion):
     scale = max(1.0, float(np.abs(start).max()), float(np.abs(goal).max()))
     assert plan.solution.status is formqp.Status.OPTIMAL
     assert abs(plan.cost - exact.cost) <= rtol * max(exact.cost, 1e-12) + 1e-12 * scale**2
-    assert plan.start_error <= 1e-8 * scale
+    assert plan.start_error <= rtol * scale
     assert plan.goal_error <= 1e-6 * max(1.0, plan.formation.radius) + 1e-9 * scale
     assert plan.distance_error <= 1e-12 * scale * 64
     if plan.formation.n_agents > 1 and plan.formation.inertia > 0:

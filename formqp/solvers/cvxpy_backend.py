@@ -67,17 +67,20 @@ def _norm_le(v: cp.Expression, bound: Any, cones: bool) -> list[cp.Constraint]:
     return [v @ dirs <= np.cos(np.pi / POLYGON_SIDES) * cp.reshape(bound, (-1, 1), order="C")]
 
 
-def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Variable, cp.Variable]:
+def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Variable]:
     """The cvxpy model ``(problem, centroid (K+1, 2), heading (K+1,))`` of ``qp.problem``."""
     prob = qp.problem
     f, times, K, h = prob.formation, prob.times, prob.steps, prob.step
-    c = cp.Variable((K + 1, 2), name="centroid")
+    # The centroid relative to its start: map coordinates are large numbers, and an
+    # absolute variable would make every equality row lose digits.
+    rel = cp.Variable((K + 1, 2), name="centroid_offset")
+    c = rel + np.broadcast_to(f.start_centroid, (K + 1, 2))
     th = cp.Variable(K + 1, name="heading")
     dc = c[1:] - c[:-1]
     dth = th[1:] - th[:-1]
     cost = (f.mass * cp.sum_squares(dc) + f.inertia * cp.sum_squares(dth)) / (2.0 * h)
     cons: list[cp.Constraint] = [
-        c[0] == f.start_centroid, th[0] == 0.0,
+        rel[0] == 0.0, th[0] == 0.0,
         c[K] == f.goal_centroid, th[K] == prob.heading_change,
     ]
     if prob.pins_heading:
