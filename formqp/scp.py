@@ -106,6 +106,9 @@ STATIONARY_TOL = 1e-7
 #: accepts violations up to the tolerance below.
 BACKOFF = 1e-7
 FEASIBLE_TOL = 1e-9
+#: The steps count as settled at a violation when, over this many accepted steps, the
+#: total slack fell by less than this fraction.
+STALL_STEPS, STALL_DROP = 10, 1e-3
 
 
 @dataclass(frozen=True)
@@ -591,6 +594,7 @@ class _Run:
     worst: str
     slack: float
     history: list[float]
+    stalled: bool = False            # the steps settled (or could not go on)
 
 
 def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
@@ -620,6 +624,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     solution: Solution | None = None
     slack = math.inf
     remainder = 0.0
+    slacks: list[float] = []
     for _ in range(max_steps):
         qp = _step_qp(setup, rows, c, th, trust, penalty, remainder)
         step = setup.run_qp(qp)
@@ -636,6 +641,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
             remainder = 0.0
             c, th, solution = c_new, th_new, step
             slack = float(x[setup.base.n + 2 * K + 1:].sum())
+            slacks.append(slack)
             accepted += 1
             history.append(_cost(setup, c, th))
             rows = _rows(setup, c, th, switches, conservative=False)
@@ -659,11 +665,18 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
                 break
             if trust < TRUST_MIN:
                 break
+        if len(slacks) > STALL_STEPS and slack > 1e-6 * setup.length_scale \
+                and slacks[-STALL_STEPS - 1] - slack <= STALL_DROP * slacks[-STALL_STEPS - 1]:
+            # The violation has stopped falling: the steps settled where it stays.
+            break
     viol, worst = setup.dense_violation(c, th)
     if solution is None:
         solution = step
+    settled = predicted <= tol or trust < TRUST_MIN or (
+        len(slacks) > STALL_STEPS
+        and slacks[-STALL_STEPS - 1] - slack <= STALL_DROP * slacks[-STALL_STEPS - 1])
     return _Run(c, th, _cost(setup, c, th), solution, False, trust, accepted, viol, worst,
-                slack, history)
+                slack, history, stalled=settled)
 
 
 # --------------------------------------------------------------------------------------
@@ -837,7 +850,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
             raise InfeasibleError(
                 f"conservative mode: the plan violates a constraint by {best.violation:.3g} m"
                 f"{where}; try mode='exact'", constraints=(best.worst,))
-        if best.slack > 1e-6 * setup.length_scale:
+        if best.stalled and best.slack > 1e-6 * setup.length_scale:
             hints = _narrow_gaps(setup)
             raise InfeasibleError(
                 f"exact mode found no plan that meets the constraints: {summary}; the "
