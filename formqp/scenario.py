@@ -22,6 +22,8 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     weights = [1, 1]
     winding = 0
     settings = { max_iter = 200 }     # the backend's own settings
+    # body = [[-1, -0.3], [1, -0.3], [1, 0.3], [-1, 0.3]]  # carried polygon, start frame
+    # mode = "exact"                  # or "conservative" (with Region/Corridor/Obstacle)
 
     [[constraints]]
     type = "CentroidSpeed"            # a key of CONSTRAINT_TYPES
@@ -58,6 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import constraints as _constraints
+from . import regions as _regions
 from .constraints import Constraint
 from .errors import FormationError, FormqpError, InfeasibleError, SolverError
 from .formation import make_formation, rotation_matrix
@@ -88,6 +91,9 @@ CONSTRAINT_TYPES: dict[str, type[Constraint]] = {
     "HeadingRange": _constraints.HeadingRange,
     "Waypoint": _constraints.Waypoint,
     "AgentSpeed": _constraints.AgentSpeed,
+    "Region": _regions.Region,
+    "Corridor": _regions.Corridor,
+    "Obstacle": _regions.Obstacle,
 }
 
 #: Absolute cost tolerance of ``[expect]`` when the file gives none.
@@ -102,7 +108,7 @@ _BIND_RTOL = 1e-6
 _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
                     "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
-                    "constraints", "expect"})
+                    "constraints", "expect", "body", "mode"})
 _POSE_KEYS = ("x", "y", "heading")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
 # Names become folder names: keep them portable.
@@ -166,6 +172,8 @@ class Scenario:
     constraints: tuple[Constraint, ...] = ()
     settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     expect: Expect | None = None
+    body: NDArray[np.float64] | None = None
+    mode: str = "exact"
     source: str = "<string>"
     source_hash: str = ""
 
@@ -395,10 +403,19 @@ class _Validator:
                                            f"{_show(raw_cons)}")
         cons = tuple(self.constraint(i, c) for i, c in enumerate(raw_cons))
         expect = self.expect(table["expect"]) if "expect" in table else None
+        body = None
+        if "body" in table:
+            try:
+                body = _regions.validate_body(table["body"])
+            except FormqpError as exc:
+                raise self.fail("body", str(exc).partition(": ")[2]) from None
+        mode = self.string("mode", table.get("mode", "exact"))
+        if mode not in ("exact", "conservative"):
+            raise self.fail("mode", f"expected 'exact' or 'conservative', got {mode!r}")
         return Scenario(name=name, duration=duration, start=start, goal=goal,
                         description=description, steps=steps, solver=solver, weights=weights,
                         winding=winding, constraints=cons, settings=settings, expect=expect,
-                        source=self.source, source_hash=digest)
+                        body=body, mode=mode, source=self.source, source_hash=digest)
 
 
 def _show(value: Any) -> str:
@@ -622,7 +639,7 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
             result = plan(scenario.start, scenario.goal, duration=scenario.duration, steps=k,
                           solver=backend, constraints=scenario.constraints,
                           weights=scenario.weights, winding=scenario.winding,
-                          settings=scenario.settings)
+                          settings=scenario.settings, body=scenario.body, mode=scenario.mode)
         status = result.solution.status.value
     except InfeasibleError as exc:
         status, error = "infeasible", str(exc)
