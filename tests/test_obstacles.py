@@ -1,0 +1,317 @@
+"""Obstacles, regions and corridors: the shipped scenarios checked by plain geometry,
+against the CasADi/IPOPT solve of the same non-convex problem, the two modes, and the
+infeasible cases.
+
+The clearance checks here do not use formqp's geometry: the body is placed by a
+least-squares (SVD) fit of the agent positions from ``Plan.at``, its boundary is
+sampled densely, and each sample is tested against each polygon edge by cross
+products.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import formqp
+from formqp import scp
+from formqp.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+CASES = ("door_pipe", "table_corridor_bend", "between_obstacles")
+# Samples per interval for the dense check, and points per body edge.
+DENSE = 24
+EDGE_POINTS = 40
+TOL = 1e-6
+
+
+def _ccw(poly: np.ndarray) -> np.ndarray:
+    area = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
+    return poly if area > 0 else poly[::-1]
+
+
+def _signed_edge_distances(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """For each point, its signed distance to each edge line of a convex polygon
+    (positive outside the edge): shape (P, E)."""
+    poly = _ccw(poly)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    edge = b - a
+    length = np.hypot(edge[:, 0], edge[:, 1])
+    cross = edge[None, :, 0] * (points[:, None, 1] - a[None, :, 1]) \
+        - edge[None, :, 1] * (points[:, None, 0] - a[None, :, 0])
+    return -cross / length
+
+
+def _distance_to_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Signed distance of points to a convex polygon (negative inside: minus the depth)."""
+    poly = _ccw(poly)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("pea,ea->pe", points[:, None] - a[None], ab) / np.sum(ab * ab, 1),
+                0, 1)
+    near = a[None] + t[..., None] * ab[None]
+    d = np.hypot(*(points[:, None] - near).transpose(2, 0, 1)).min(axis=1)
+    edges = _signed_edge_distances(points, poly)
+    inside = (edges <= 0).all(axis=1)
+    return np.where(inside, edges.max(axis=1), d)
+
+
+def _boundary(poly: np.ndarray) -> np.ndarray:
+    s = np.linspace(0, 1, EDGE_POINTS, endpoint=False)[:, None]
+    if len(poly) == 2:
+        return poly[0] + np.linspace(0, 1, EDGE_POINTS)[:, None] * (poly[1] - poly[0])
+    nxt = np.roll(poly, -1, axis=0)
+    return np.concatenate([p + s * (q - p) for p, q in zip(poly, nxt, strict=True)])
+
+
+def _bodies(plan: formqp.Plan, body: np.ndarray | None, times: np.ndarray) -> list[np.ndarray]:
+    """World polygon (hull of agents and body) at each time, placed by an SVD fit of
+    the agent positions to the start."""
+    start = plan.formation.start
+    local = start if body is None else np.concatenate([start, body])
+    mean0 = start.mean(axis=0)
+    out = []
+    for pts in plan.at(times):
+        mean = pts.mean(axis=0)
+        u, _, vt = np.linalg.svd((start - mean0).T @ (pts - mean))
+        rot = (u @ vt).T
+        if np.linalg.det(rot) < 0:
+            raise AssertionError("the agents were mirrored")
+        world = (local - mean0) @ rot.T + mean
+        # Hull by angle about the mean: enough for the convex shapes used here.
+        centre = world.mean(axis=0)
+        order = np.argsort(np.arctan2(*(world - centre).T[::-1]))
+        out.append(world[order])
+    return out
+
+
+def _violations(plan: formqp.Plan, body: np.ndarray | None, times: np.ndarray,
+                constraints: tuple | None = None) -> float:
+    """Worst violation over ``times`` of every region, corridor and obstacle (of the
+    plan's own constraints unless others are given)."""
+    worst = 0.0
+    for shape in _bodies(plan, body, times):
+        pts = _boundary(shape)
+        for con in plan.constraints if constraints is None else constraints:
+            if isinstance(con, formqp.Region):
+                worst = max(worst, float(_signed_edge_distances(pts, con.array).max()))
+            elif isinstance(con, formqp.Corridor):
+                outside = [float(_signed_edge_distances(pts, r.array).max())
+                           for r in con.regions]
+                # Inside the union: every sample in some region.
+                per_point = np.min([_signed_edge_distances(pts, r.array).max(axis=1)
+                                    for r in con.regions], axis=0)
+                worst = max(worst, min(min(outside), float(per_point.max())))
+            elif isinstance(con, formqp.Obstacle):
+                gap = _distance_to_polygon(pts, con.array).min()
+                worst = max(worst, con.clearance - float(gap))
+                if len(shape) >= 3:  # an obstacle corner inside the body
+                    deep = _signed_edge_distances(con.array, shape).max(axis=1)
+                    worst = max(worst, float(-deep.min()))
+    return worst
+
+
+def _dense(plan: formqp.Plan) -> np.ndarray:
+    frac = np.linspace(0, 1, DENSE + 1)[:-1]
+    t = plan.times
+    return np.concatenate([(t[:-1, None] + frac * np.diff(t)[:, None]).ravel(), t[-1:]])
+
+
+@pytest.fixture(scope="module")
+def solved() -> dict[str, tuple[object, formqp.Plan]]:
+    out = {}
+    for name in CASES:
+        s = load_scenario(SCENARIOS / f"{name}.toml")
+        out[name] = (s, formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                                    constraints=s.constraints, body=s.body, mode="exact"))
+    return out
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_exact_plan_is_clear_at_nodes_and_between(solved, name):
+    s, p = solved[name]
+    assert p.mode == "exact" and p.scp is not None and p.scp.converged
+    assert _violations(p, s.body, p.times) <= TOL
+    assert _violations(p, s.body, _dense(p)) <= TOL
+    assert p.max_violation <= TOL
+    assert p.distance_error < 1e-9
+    free = formqp.closed_form(s.start, s.goal, duration=s.duration, steps=s.steps)
+    # Each scenario's constraints bind: the unconstrained optimum is not clear.
+    assert _violations(free, s.body, _dense(free), s.constraints) > 0.05
+    assert p.cost >= free.cost
+
+
+def test_the_dense_check_catches_a_path_through_the_wall(solved):
+    s, p = solved["door_pipe"]
+    moved = formqp.Plan(formation=p.formation, times=p.times, centroid=p.centroid,
+                        heading=np.zeros_like(p.heading), solution=p.solution,
+                        constraints=p.constraints)
+    assert _violations(moved, s.body, _dense(moved)) > 0.1
+    assert moved.max_violation > 0.1
+
+
+def test_pipe_turns_to_pass_the_door(solved):
+    _, p = solved["door_pipe"]
+    # The pipe turns past its goal heading (30 degrees) to slide through the door.
+    assert p.heading.max() > np.radians(35)
+    assert p.heading[-1] == pytest.approx(np.radians(30))
+
+
+def test_corridor_reports_the_nodes_of_each_region(solved):
+    s, p = solved["table_corridor_bend"]
+    regions = np.array(p.scp.corridors[0])
+    (switch,) = p.scp.switch_nodes[0]
+    assert regions[0] == 0 and regions[-1] == 1
+    assert np.all(np.diff(regions) >= 0)
+    assert np.flatnonzero(np.diff(regions))[0] + 1 == switch
+    corridor = s.constraints[0]
+    # The switch node lies in both regions: the table is in the corner square.
+    shape = _bodies(p, s.body, p.times[switch:switch + 1])[0]
+    for region in corridor.regions:
+        assert _signed_edge_distances(shape, region.array).max() <= TOL
+
+
+# IPOPT on the same non-convex problem. Both are local methods; on the door IPOPT
+# reaches a different local optimum about 0.4 % lower (the pipe leaves the door a
+# little later), so that case is held to 1 % and the others to 1e-4.
+IPOPT_RTOL = {"door_pipe": 1e-2, "table_corridor_bend": 1e-4, "between_obstacles": 1e-4}
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_cost_against_ipopt(solved, name):
+    pytest.importorskip("casadi")
+    from formqp.nonconvex_baseline import solve_nonconvex
+
+    s, p = solved[name]
+    r = solve_nonconvex(s.start, s.goal, duration=s.duration, steps=s.steps,
+                        constraints=s.constraints, body=s.body,
+                        switch_nodes=p.scp.switch_nodes or None)
+    assert r.success, r.status
+    assert p.cost <= r.cost * (1.0 + IPOPT_RTOL[name])
+    # IPOPT's answer is itself clear of everything (it is the same problem).
+    check = formqp.Plan(formation=p.formation, times=r.times, centroid=r.centroid,
+                        heading=r.heading, solution=p.solution, constraints=p.constraints)
+    assert _violations(check, s.body, _dense(check)) <= 1e-5
+
+
+def test_conservative_mode_costs_at_least_the_exact_one(solved):
+    s, p = solved["table_corridor_bend"]
+    q = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                    constraints=s.constraints, body=s.body, mode="conservative")
+    assert q.mode == "conservative"
+    assert q.cost >= p.cost
+    assert q.cost > 1.05 * p.cost  # the disc round a long table is cautious
+    assert _violations(q, s.body, _dense(q)) <= TOL
+    # On the door and between the buildings the disc does not fit at all.
+    for name in ("door_pipe", "between_obstacles"):
+        s, _ = solved[name]
+        with pytest.raises(formqp.InfeasibleError, match="conservative mode"):
+            formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                        constraints=s.constraints, body=s.body, mode="conservative")
+
+
+def test_conservative_mode_is_one_qp_and_exact_for_a_round_formation():
+    ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 8,
+                                                                  endpoint=False)]) * 0.5
+    cons = [formqp.Obstacle([[1.8, 0.3], [2.2, 0.3], [2.2, 1.2], [1.8, 1.2]])]
+    q = formqp.plan(ring, ring + [4.0, 0.0], duration=4.0, steps=30, constraints=cons,
+                    mode="conservative")
+    assert q.scp.iterations == 1
+    e = formqp.plan(ring, ring + [4.0, 0.0], duration=4.0, steps=30, constraints=cons)
+    assert e.cost <= q.cost + 1e-6
+    assert _violations(q, None, _dense(q)) <= TOL
+
+
+def test_door_narrower_than_the_body_is_infeasible():
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    room = s.constraints[0]
+    walls = [formqp.Obstacle([[-3.5, -0.15], [-0.1, -0.15], [-0.1, 0.15], [-3.5, 0.15]]),
+             formqp.Obstacle([[0.1, -0.15], [3.5, -0.15], [3.5, 0.15], [0.1, 0.15]])]
+    thick = s.start.mean(axis=0) + np.array([[-1, -0.15], [1, -0.15], [1, 0.15], [-1, 0.15]])
+    with pytest.raises(formqp.InfeasibleError) as info:
+        formqp.plan(s.start, s.goal, duration=s.duration, steps=30,
+                    constraints=[room, *walls], body=thick)
+    text = str(info.value)
+    assert "convex steps" in text and "trust region" in text
+    assert "narrower than the body's thinnest width 0.3" in text
+
+
+def test_disjoint_corridor_regions_are_infeasible():
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    corridor = formqp.Corridor([[[-3, -3], [1, -3], [1, -0.5], [-3, -0.5]],
+                                [[-1, 0.5], [3, 0.5], [3, 3], [-1, 3]]])
+    with pytest.raises(formqp.InfeasibleError, match="regions 0 and 1 do not overlap"):
+        formqp.plan(s.start, s.goal, duration=s.duration, steps=20, constraints=[corridor])
+
+
+def test_start_inside_an_obstacle_is_infeasible():
+    start = np.array([[0.0, 0.0], [1.0, 0.0]])
+    wall = formqp.Obstacle([[0.4, -0.2], [0.6, -0.2], [0.6, 0.2], [0.4, 0.2]])
+    with pytest.raises(formqp.InfeasibleError, match="start pose is not clear"):
+        formqp.plan(start, start + [0, 3], duration=2.0, steps=10, constraints=[wall])
+
+
+def test_no_convergence_is_an_error_with_the_numbers(monkeypatch, solved):
+    s, _ = solved["door_pipe"]
+    monkeypatch.setattr(scp, "MAX_STEPS", 3)
+    with pytest.raises(formqp.ConvergenceError) as info:
+        formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                    constraints=s.constraints)
+    assert info.value.info.iterations == 3 and not info.value.info.converged
+    assert info.value.info.qp_time > 0
+    assert "did not converge" in str(info.value)
+
+
+def test_osqp_backend_agrees_on_a_small_case():
+    s = load_scenario(SCENARIOS / "between_obstacles.toml")
+    kw = dict(duration=s.duration, steps=12, constraints=s.constraints)
+    a = formqp.plan(s.start, s.goal, **kw)
+    b = formqp.plan(s.start, s.goal, solver="osqp", **kw)
+    assert b.scp.converged
+    # OSQP solves the speed cones as inscribed polygons: a slightly smaller set.
+    assert b.cost == pytest.approx(a.cost, rel=1e-3)
+    assert b.cost >= a.cost - 1e-6
+
+
+def test_cvxpy_backend_is_refused():
+    s = load_scenario(SCENARIOS / "between_obstacles.toml")
+    with pytest.raises(formqp.SolverError, match="use 'clarabel' or 'osqp'"):
+        formqp.plan(s.start, s.goal, duration=s.duration, steps=10,
+                    constraints=s.constraints, solver="cvxpy")
+
+
+def test_bad_mode_is_an_error():
+    with pytest.raises(formqp.FormqpError, match="mode"):
+        formqp.plan([[0, 0], [1, 0]], [[0, 1], [1, 1]], mode="fast")
+
+
+@pytest.mark.parametrize("vertices, message", [
+    ([[0, 0], [1, 0]], "at least 3"),
+    ([[0, 0], [2, 0], [1, 0.2], [1, 2]], "not convex:.*vertex 2"),
+    ([[0, 0], [1, 0], [2, 0], [0, 1]], "vertex 1 .* straight line"),
+    ([[0, 0], [0, 0], [1, 1]], "vertices 0 and 1 coincide"),
+    ([[0, 0], [1, 0], [np.nan, 1]], "vertex 2 is not finite"),
+])
+def test_polygon_validation_names_the_field_and_vertex(vertices, message):
+    with pytest.raises(formqp.FormqpError, match=f"Obstacle.vertices: .*{message}"):
+        formqp.Obstacle(vertices)
+
+
+def test_polygons_are_stored_counter_clockwise():
+    clockwise = [[0, 0], [0, 1], [1, 1], [1, 0]]
+    r = formqp.Region(clockwise)
+    v = r.array
+    area = np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1])
+    assert area > 0 and {tuple(p) for p in v} == {tuple(p) for p in clockwise}
+
+
+def test_other_field_errors():
+    with pytest.raises(formqp.FormqpError, match=r"Obstacle\.clearance"):
+        formqp.Obstacle([[0, 0], [1, 0], [0, 1]], clearance=-0.1)
+    with pytest.raises(formqp.FormqpError, match=r"Corridor.regions\[0\]: .*time window"):
+        formqp.Corridor([formqp.Region([[0, 0], [1, 0], [0, 1]], start=1.0)])
+    with pytest.raises(formqp.FormqpError, match=r"body\.vertices"):
+        formqp.plan([[0, 0], [1, 0]], [[0, 1], [1, 1]], body=[[0, 0], [1, 1]],
+                    constraints=[formqp.Region([[-5, -5], [5, -5], [5, 5], [-5, 5]])])
