@@ -44,15 +44,16 @@ def get_solver(name: str) -> Callable[..., Solution]:
         installed backends and the pip extra to add.
     """
     key = str(name).lower()
-    installed = ", ".join(available_solvers()) or "none"
+    # Only an error lists the installed backends: that imports all of them (cvxpy too).
     if key not in REGISTRY:
         raise SolverUnavailableError(
             f"solver: unknown backend {name!r}; known: {', '.join(REGISTRY)}; "
-            f"installed: {installed}")
+            f"installed: {', '.join(available_solvers()) or 'none'}")
     module = _load(key)
     if module is None:
         raise SolverUnavailableError(
-            f"solver: backend {key!r} is not installed (installed: {installed}); "
+            f"solver: backend {key!r} is not installed (installed: "
+            f"{', '.join(available_solvers()) or 'none'}); "
             f"install it with: pip install \"{REGISTRY[key][1]}\"")
     solve: Callable[..., Solution] = module.solve
     return solve
