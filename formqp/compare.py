@@ -111,9 +111,9 @@ REFERENCE_SETTINGS: dict[str, Any] = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10
 
 # Constraints within this slack (relative to the data scale, on top of the primal
 # residual) may carry a multiplier; the complementarity gap charges any slack.
-_ACTIVE_TOL = 1e-5
+_ACTIVE_TOL = 1e-4
 # Tikhonov weight (relative) that keeps JJᵀ invertible with redundant active rows.
-_REGULARISATION = 1e-13
+_REGULARISATION = 1e-15
 # The closed form is the reference when its primal residual is below this (relative).
 _CLOSED_FORM_TOL = 1e-12
 
@@ -280,11 +280,12 @@ def optimality_residuals(P: sp.spmatrix, q: NDArray, A: sp.spmatrix, lower: NDAr
     r"""Relative primal residual, dual residual and complementarity gap of ``z``.
 
     Computed from the problem data and ``z`` alone, without the solver's multipliers:
-    the constraints active at ``z`` (slack within ``1e-5·scale`` plus the primal
-    residual) get least-squares multipliers ``y`` for the stationarity condition
-    ``Pz + q + Jᵀy = 0``, with ``y >= 0`` on inequalities (a multiplier that comes out
-    negative is dropped and the rest solved again) and cone multipliers in the dual
-    cone. The returned values are
+    the constraints nearly active at ``z`` (slack within ``1e-4·scale`` plus the
+    primal residual) get multipliers ``y`` that minimise the squared relative
+    stationarity error ``‖Pz + q + Jᵀy‖`` plus the squared relative complementarity
+    error, with ``y >= 0`` on inequalities (a multiplier that comes out negative is
+    dropped and the rest solved again) and cone multipliers in the dual cone. The
+    returned values are
 
     - primal: largest row or cone violation / ``scale``;
     - dual: ``‖Pz + q + Jᵀy‖∞ / max(1, ‖Pz + q‖∞)``;
@@ -344,10 +345,15 @@ def optimality_residuals(P: sp.spmatrix, q: NDArray, A: sp.spmatrix, lower: NDAr
         free_parts += [np.zeros(on.size, bool), np.ones(on.size, bool)]
     J = sp.vstack(blocks, format="csr")
     free = np.concatenate(free_parts)
-    y = _multipliers(J, grad, free)
-    residual = grad + J.T @ y
     m = J.shape[0] - 2 * on.size
-    gap = float(np.abs(y[:m]) @ np.concatenate(slacks))
+    row_slack = np.concatenate([*slacks, np.abs(t[on] - norm[on]) if on.size else [],
+                                np.zeros(on.size)])
+    # Weight on a slack row's multiplier, in the units of the relative dual residual.
+    weight = row_slack * max(1.0, float(np.abs(grad).max(initial=0.0))) / max(
+        1.0, abs(objective))
+    y = _multipliers(J, grad, free, weight)
+    residual = grad + J.T @ y
+    gap = float(np.abs(y[:m]) @ row_slack[:m])
     if on.size:
         mu, nu = y[m:m + on.size], y[m + on.size:]
         lam0 = np.hypot(mu, nu)
@@ -361,8 +367,10 @@ def optimality_residuals(P: sp.spmatrix, q: NDArray, A: sp.spmatrix, lower: NDAr
 
 
 def _multipliers(J: sp.csr_matrix, grad: NDArray, free: NDArray[np.bool_],
-                 rounds: int = 20) -> NDArray:
-    """Least-squares ``y`` with ``Jᵀy ≈ −grad``, ``y >= 0`` where not ``free``."""
+                 weight: NDArray, rounds: int = 20) -> NDArray:
+    """``y`` minimising ``‖grad + Jᵀy‖² + Σ (weight_i y_i)²`` with ``y >= 0`` where not
+    ``free``: stationarity and complementarity (weight ∝ slack) at once, so that rows
+    that are nearly but not quite active get a multiplier only where it pays."""
     y = np.zeros(J.shape[0])
     keep = np.ones(J.shape[0], dtype=bool)
     for _ in range(rounds):
@@ -370,12 +378,13 @@ def _multipliers(J: sp.csr_matrix, grad: NDArray, free: NDArray[np.bool_],
         if not rows.size:
             break
         Jk = J[rows]
-        M = (Jk @ Jk.T).tocsc()
+        M = (Jk @ Jk.T + sp.diags(weight[rows] ** 2)).tocsc()
+        b = -(Jk @ grad)
         delta = _REGULARISATION * max(1.0, float(M.diagonal().max(initial=0.0)))
         solve = spla.factorized((M + delta * sp.identity(rows.size, format="csc")).tocsc())
-        yk = solve(-(Jk @ grad))
+        yk = solve(b)
         # One step of iterative refinement recovers what the regularisation costs.
-        yk += solve(-(Jk @ (grad + Jk.T @ yk)))
+        yk += solve(b - M @ yk)
         negative = (yk < 0.0) & ~free[rows]
         y[:] = 0.0
         y[rows] = yk
