@@ -97,6 +97,9 @@ def outcomes(rows: Sequence[dict[str, Any]]) -> list[Outcome]:
     out = []
     for (scenario, solver, tier), rs in groups.items():
         failures = sorted({r["failure"] for r in rs if r["failure"]})
+        if "time limit" in failures:
+            # The repeats after a timeout are not run; the timeout says it all.
+            failures = [f for f in failures if "earlier repeat" not in f]
         out.append(Outcome(
             scenario=scenario, family=rs[0]["family"], N=int(rs[0]["N"]), K=int(rs[0]["K"]),
             solver=solver, tier=tier, runs=len(rs), successes=sum(bool(r["success"]) for r in rs),
@@ -519,6 +522,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
     doc = _Doc([])
     doc.h(1, "formqp solver comparison")
     cases = sorted({(o.family, o.scenario) for o in outs})
+    size = {o.scenario: (o.N, o.K) for o in outs}
     doc.table(["", ""], [
         ["Date", datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")],
         ["Command", f"`{command}`"],
@@ -609,7 +613,8 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
     by = {(o.scenario, o.solver, o.tier): o for o in outs}
     case_rows = []
     fails = []
-    for _, scenario in sorted(cases, key=lambda fc: (fc[0] != "library", fc)):
+    for _, scenario in sorted(cases, key=lambda fc: (fc[0] != "library", fc[0],
+                                                     size[fc[1]], fc[1])):
         any_o = next(o for o in outs if o.scenario == scenario)
         cells = [f"{scenario}", str(any_o.N), str(any_o.K)]
         for s in solvers:
