@@ -77,6 +77,7 @@ def _draw_body(ax: Axes, points: NDArray[np.float64], alpha: float) -> None:
 def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
     n = plan.formation.n_agents
     colors = _colors(n)
+    _draw_geometry(ax, plan, np.linspace(0.0, plan.duration, snapshots))
     paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))
     lines = LineCollection(list(np.transpose(paths, (1, 0, 2))), colors=colors, linestyles=":",
                            linewidths=1.2 if n <= _MANY_AGENTS else 0.4)
@@ -196,3 +197,24 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
         anim.save(str(target), writer=PillowWriter(fps=fps), dpi=dpi)
         return target.read_bytes()
 
+
+
+def _draw_geometry(ax: Axes, plan: Plan, times: NDArray[np.float64]) -> None:
+    """Regions and corridor regions (green outlines), obstacles (dark grey) and, when the
+    plan carries a body polygon, that body at ``times``."""
+    from .checks import shape_at
+    from .regions import Corridor, Obstacle, Region
+
+    for con in plan.constraints:
+        regions = con.regions if isinstance(con, Corridor) else (
+            (con,) if isinstance(con, Region) else ())
+        for region in regions:
+            ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
+                                 edgecolor="green", linewidth=1.0))
+        if isinstance(con, Obstacle):
+            ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
+                                 alpha=0.85, zorder=2))
+    if plan.body is not None:
+        for shape in shape_at(plan, times):
+            ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
+                                 linewidth=1.0, zorder=2))
