@@ -35,6 +35,7 @@ __all__ = [
     "containment_violation",
     "convex_hull",
     "halfplanes",
+    "hull_separation",
     "intersect_polygons",
     "sagitta",
     "separation",
@@ -361,6 +362,55 @@ def separation(shapes: ArrayLike, obstacle: NDArray[np.float64]
         distance[apart] = d
     if single:
         return direction[0], distance[0]
+    return direction, distance
+
+
+def hull_separation(points: ArrayLike, obstacle: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`separation` between the convex hulls of point sets (T, P, 2) and a convex
+    polygon, without forming the hulls.
+
+    Every segment between two points of a set lies in its hull and the hull's edges
+    are among them, so their normals (with the obstacle's) are enough axes for the
+    separating-axis test, and the closest points of hull and obstacle are among
+    those of the segments and the obstacle's edges.
+    """
+    P = np.asarray(points, dtype=float)
+    T, n = P.shape[0], P.shape[1]
+    i, j = np.triu_indices(n, 1)
+    seg_start, seg_vec = P[:, i], P[:, j] - P[:, i]                    # (T, S, 2)
+    length = np.linalg.norm(seg_vec, axis=-1, keepdims=True)
+    real = length[..., 0] > 1e-12 * (1.0 + np.abs(P).max())
+    normal = np.stack([-seg_vec[..., 1], seg_vec[..., 0]], axis=-1) / np.maximum(length, 1e-300)
+    q_normals, _ = halfplanes(obstacle)
+    ax = np.concatenate([np.broadcast_to(q_normals, (T, *q_normals.shape)), normal, -normal],
+                        axis=1)
+    valid = np.concatenate([np.ones((T, len(q_normals)), bool), real, real], axis=1)
+    gap = (np.einsum("tpa,tka->tpk", P, ax).min(axis=1)
+           - np.einsum("qa,tka->tqk", obstacle, ax).max(axis=1))
+    gap = np.where(valid, gap, -np.inf)
+    best = np.argmax(gap, axis=1)
+    rows = np.arange(T)
+    direction = ax[rows, best].copy()
+    distance = gap[rows, best].copy()
+    apart = distance > 0
+    if np.any(apart):
+        Pa = P[apart]
+        m = len(Pa)
+        o_vec = np.roll(obstacle, -1, axis=0) - obstacle
+        near_o = _closest(Pa, np.broadcast_to(obstacle, (m, *obstacle.shape)),
+                          np.broadcast_to(o_vec, (m, *o_vec.shape)))
+        diffs = [(Pa[:, :, None, :] - near_o).reshape(m, -1, 2)]
+        if i.size:
+            obs = np.broadcast_to(obstacle, (m, *obstacle.shape))
+            near_s = _closest(obs, seg_start[apart], seg_vec[apart])
+            diffs.append((near_s - obs[:, :, None, :]).reshape(m, -1, 2))
+        diff = np.concatenate(diffs, axis=1)
+        dist = np.linalg.norm(diff, axis=-1)
+        k = np.argmin(dist, axis=1)
+        d = dist[np.arange(m), k]
+        direction[apart] = diff[np.arange(m), k] / d[:, None]
+        distance[apart] = d
     return direction, distance
 
 

@@ -76,8 +76,8 @@ from .regions import (
     Region,
     body_hull,
     containment_violation,
-    convex_hull,
     halfplanes,
+    hull_separation,
     intersect_polygons,
     sagitta,
     separation,
@@ -408,13 +408,17 @@ def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: ND
     line touching the obstacle and the shape required on its far side."""
     obst = con.array
     normals = np.empty((intervals.size, 2))
-    for n, i in enumerate(intervals):
-        ends = [-i - 1] if i < 0 else [i, i + 1]
+    for alone in (False, True):
+        pick = np.flatnonzero((intervals < 0) == alone)
+        if not pick.size:
+            continue
+        ids = intervals[pick]
+        ends = (-ids - 1)[:, None] if alone else np.stack([ids, ids + 1], axis=1)
         if conservative:
-            pts = np.unique(centroid[ends], axis=0)
+            pts = centroid[ends]                                             # (L, e, 2)
         else:
-            pts = convex_hull(_shape_at(setup, centroid[ends], heading[ends]).reshape(-1, 2))
-        normals[n] = separation(pts, obst)[0]
+            pts = _shape_at(setup, centroid[ends], heading[ends]).reshape(ids.size, -1, 2)
+        normals[pick] = hull_separation(pts, obst)[0]
     support = (obst @ normals.T).max(axis=0)
     return -normals, -(support + con.clearance)
 
