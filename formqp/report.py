@@ -293,7 +293,7 @@ def _plot_scaling(outs: Sequence[Outcome], family: str, axis: str, tiers: Sequen
                 Line2D([], [], color="grey", marker="x", linestyle="none", markeredgewidth=2)]
     labels += [f"time limit ({time_limit:g} s)", "failure, charged the time limit"]
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8,
-               bbox_to_anchor=(0.5, -0.02 - 0.04 * math.ceil(len(labels) / 4)))
+               bbox_to_anchor=(0.5, -0.07 - 0.05 * math.ceil(len(labels) / 4)))
     return _figure_png(fig)
 
 
