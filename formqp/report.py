@@ -578,6 +578,9 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
         "full-coverage solver on the same cases.",
         "Dual residual and gap use multipliers formqp computes itself; they bound the best "
         "achievable values from above and may overstate the error at degenerate vertices.",
+        "A scenario file's own `solver` and `settings` are not used: every solver runs with "
+        "its tier's settings. Infeasible scenarios count as solved when the solver reports "
+        "primal infeasibility.",
     ] + [f"cvxpy/{name} is installed but formqp's cvxpy backend does not offer it, so it "
          "is not compared." for name in _cvxpy_left_out()]
       + [f"Left out: `{name}`: {why}." for name, why in left_out])
