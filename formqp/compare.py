@@ -478,17 +478,6 @@ class SolverSpec:
     backend: str | None  # None for the closed form and IPOPT
     extra: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def polygon(self) -> bool:
-        """True when the solver has no cones and gets inscribed polygons."""
-        if self.name == "osqp":
-            return True
-        if self.backend != "cvxpy":
-            return False
-        from .solvers import cvxpy_backend
-
-        return not cvxpy_backend._has_cones(self.extra["solver"])
-
 
 def all_solvers() -> list[SolverSpec]:
     """Every solver installed here, in report order."""
@@ -550,11 +539,9 @@ def applies(spec: SolverSpec, prep: _Prepared) -> bool:
 def _row(prep: _Prepared, spec: SolverSpec, tier: str, repeat: int,
          time_limit: float) -> dict[str, Any]:
     c, qp = prep.case, prep.qp
-    conic_rows = qp.A.shape[0] + qp.n_cones
     return {
         "scenario": c.name, "family": c.family, "N": c.n_agents, "K": c.steps,
-        "n_variables": qp.n,
-        "n_constraints": prep.polygon_rows if spec.polygon else conic_rows,
+        "n_variables": qp.n, "n_constraints": qp.A.shape[0] + qp.n_cones,
         "solver": spec.name, "tier": tier, "repeat": repeat, "status": "", "native_status": "",
         "success": False, "failure": "", "time_limit": time_limit,
         "setup_time": math.nan, "solve_time": math.nan, "total_time": math.nan,
@@ -614,17 +601,21 @@ def _solve_qp(prep: _Prepared, spec: SolverSpec, tier: str, repeat: int,
         _judge(row, solver_ok=False)
         return row
     wall = assemble_time + time.perf_counter() - t0
+    # A backend without cones solved the polygon rows: count and judge those.
+    polygon = sol.approximation is not None
     row.update(status=sol.status.value, native_status=sol.native_status,
                setup_time=sol.setup_time, solve_time=sol.solve_time,
                total_time=sol.setup_time + sol.solve_time, iterations=sol.iterations,
                approximation=sol.approximation or "")
+    if polygon:
+        row["n_constraints"] = prep.polygon_rows
     if sol.x is not None and np.all(np.isfinite(sol.x)):
         t1 = time.perf_counter()
         plan = _plan(prep, sol)
         _ = plan.positions  # recovery is part of the end-to-end time, checks are not
         row["wall_time"] = wall + time.perf_counter() - t1
         row["primal_residual"], row["dual_residual"], row["duality_gap"] = _qp_residuals(
-            qp, sol.x, spec.polygon)
+            qp, sol.x, polygon)
         _plan_fields(row, prep, plan)
     else:
         row["wall_time"] = wall

@@ -123,7 +123,7 @@ def test_successes_really_are_within_their_tier(quick):
             assert tol == compare.TIER_TOLERANCE[r["tier"]]
             assert qp.primal_residual(sol.x) <= tol * qp.scale
             assert sol.objective == pytest.approx(_f(r["cost"]), rel=1e-7)
-            ref = poly_ref if spec.polygon else cone_ref
+            ref = poly_ref if sol.approximation else cone_ref
             # Optimal within tol: the cost is off by no more than about tol (relative).
             assert abs(_f(r["cost"]) - ref) <= 10 * tol * max(1.0, abs(ref)), r
             checked += 1
