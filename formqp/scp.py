@@ -490,7 +490,10 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     rhs = rows.bound - np.einsum("ra,ra->r", rows.normal, rb) + grad * th
     rhs -= BACKOFF * setup.length_scale
     exact = trust is not None
-    nq, nw, ns = (K + 1, K, R) if exact else (0, 0, 0)
+    # The remainder cones are only needed while the bounds are on.
+    bounded = exact and remainder > 0.0
+    nq, nw = (K + 1, K) if bounded else (0, 0)
+    ns = R if exact else 0
     n = n0 + nq + nw + ns
     r_idx = [np.arange(R)] * 3
     c_idx = [index.centroid[rows.node, 0], index.centroid[rows.node, 1], index.heading[rows.node]]
@@ -505,9 +508,13 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     vals += [slope, -slope]
     q_col, w_col, s_col = n0, n0 + nq, n0 + nq + nw
     if exact:
-        r_idx += [np.arange(R), has, np.arange(R)]
-        c_idx += [q_col + rows.node, w_col + i, s_col + np.arange(R)]
-        vals += [0.5 * remainder * nrm, 0.125 * remainder * nrm[has], -np.ones(R)]
+        r_idx += [np.arange(R)]
+        c_idx += [s_col + np.arange(R)]
+        vals += [-np.ones(R)]
+    if bounded:
+        r_idx += [np.arange(R), has]
+        c_idx += [q_col + rows.node, w_col + i]
+        vals += [0.5 * remainder * nrm, 0.125 * remainder * nrm[has]]
     labels = list(base.labels)
     blocks = [sp.hstack([base.A, sp.csr_matrix((base.A.shape[0], n - n0))]),
               sp.csr_matrix((np.concatenate(vals),
@@ -532,6 +539,7 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
         lower += [heading[inner] - trust, np.zeros(ns)]
         upper += [heading[inner] + trust, np.full(ns, np.inf)]
         owner += [np.full(inner.size, len(labels) - 3), np.full(ns, len(labels) - 2)]
+    if bounded:
         # Rotated cones v >= d² as |(2d, v − 1)| <= v + 1, d affine in θ.
         k = np.arange(K + 1)
         kk = np.arange(K)
@@ -618,7 +626,6 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, trust: float = TRUST_START,
            max_steps: int = MAX_STEPS) -> _Run:
     """SCP from (centroid, heading) for a fixed corridor assignment."""
-    K = setup.problem.steps
     c, th = centroid.copy(), heading.copy()
     rows = _rows(setup, c, th, switches, conservative=False)
     merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
@@ -644,7 +651,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
         if ratio >= ACCEPT:
             remainder = 0.0
             c, th, solution = c_new, th_new, step
-            slack = float(x[setup.base.n + 2 * K + 1:].sum())
+            slack = float(x[qp.n - rows.size:].sum())  # the slacks come last
             slacks.append(slack)
             accepted += 1
             history.append(_cost(setup, c, th))
