@@ -583,8 +583,10 @@ def _accepted(setup: _Setup, solution: Solution, what: str) -> NDArray[np.float6
             f"{solution.native_status}); constraints involved: "
             f"{', '.join(named) or 'not named by the solver'}", constraints=named)
     if solution.x is None or solution.status not in (Status.OPTIMAL, Status.INACCURATE):
+        hint = ("; raise its iteration limit in settings"
+                if solution.status is Status.MAX_ITERATIONS else "")
         raise SolverError(f"{what}: {solution.solver} returned no usable step: status "
-                          f"{solution.status.value} ({solution.native_status})")
+                          f"{solution.status.value} ({solution.native_status}){hint}")
     return solution.x
 
 

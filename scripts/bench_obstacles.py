@@ -8,8 +8,8 @@ every obstacle scenario at its own K, the exact and conservative costs next to
 IPOPT's.
 
     python scripts/bench_obstacles.py
-    python scripts/bench_obstacles.py --steps 100 --backends clarabel osqp \\
-        --osqp-settings eps_abs=1e-6 eps_rel=1e-6
+    python scripts/bench_obstacles.py --steps 50 --backends clarabel osqp \\
+        --osqp-settings max_iter=1000000 eps_abs=1e-6 eps_rel=1e-6
 """
 
 from __future__ import annotations
@@ -42,6 +42,8 @@ def _plan(s: Scenario, steps: int, solver: str, mode: str,
                         constraints=s.constraints, body=s.body, mode=mode, settings=settings)
     except formqp.InfeasibleError as exc:
         return None, time.perf_counter() - began, f"infeasible: {str(exc)[:60]}..."
+    except formqp.SolverError as exc:
+        return None, time.perf_counter() - began, f"failed: {str(exc)[:90]}..."
     return p, time.perf_counter() - began, ""
 
 
@@ -94,7 +96,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="K for the door case")
     parser.add_argument("--backends", nargs="+", default=["clarabel", "osqp"])
-    parser.add_argument("--osqp-settings", nargs="*", default=[],
+    # OSQP needs far more than its usual iterations on these steps (see the README).
+    parser.add_argument("--osqp-settings", nargs="*", default=["max_iter=1000000"],
                         help="OSQP settings for the door case, as name=value")
     args = parser.parse_args()
     door(args.steps, args.backends, _settings(args.osqp_settings))
