@@ -39,7 +39,6 @@ __all__ = [
     "intersect_polygons",
     "sagitta",
     "separation",
-    "signed_distance",
 ]
 
 # Relative tolerance (times the polygon's size) below which a turn at a vertex
@@ -412,12 +411,6 @@ def hull_separation(points: ArrayLike, obstacle: NDArray[np.float64]
         direction[apart] = diff[np.arange(m), k] / d[:, None]
         distance[apart] = d
     return direction, distance
-
-
-def signed_distance(shapes: ArrayLike, obstacle: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Signed distance between convex shapes (T, m, 2) and a convex polygon (q, 2):
-    the gap when apart, minus the penetration depth when they overlap."""
-    return separation(shapes, obstacle)[1]
 
 
 def intersect_polygons(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -30,10 +30,15 @@ Exact mode (SCP)
     region ``|θ_k − θ̄_k| <= Δ``; give each linearised row a slack with an exact
     L1 penalty ``μ Σ s`` (so every step is feasible, whatever the iterate); and solve
     the QP. The step is accepted when the true penalised cost falls by at least a
-    tenth of what the QP predicted; the trust region shrinks on poor steps and grows
-    on good ones. The plan is returned once the steps have converged *and* the true
+    tenth of what the QP predicted. A rejected step is first retried with the
+    linearisation's remainder bounds added to every row (``|b| δ²/2`` for the
+    rotation, ``|b| (Δφ)²/8`` for the sagitta, as 2-D cones), which make each row a
+    majorant of the true one, so a retry with zero slack is truly feasible; only if
+    that fails too does the trust region shrink. It grows on good steps that reach
+    it. The plan is returned once the steps have converged *and* the true
     constraints hold on the recovered paths, checked densely between nodes by
-    :mod:`formqp.checks`.
+    :mod:`formqp.checks`. When the steps settle while the rows still need slack,
+    no nearby plan meets the constraints: that is reported as infeasible.
 
 Conservative mode (one QP)
     The shape lies in the disc of radius ``ρ_B = max_j |b_j|`` about the centroid
@@ -57,7 +62,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -263,7 +268,6 @@ class _Setup:
     length_scale: float
     qp_time: float = 0.0
     steps: int = 0
-    tried: list[str] = field(default_factory=list)
 
     @property
     def geometric(self) -> list[Constraint]:
