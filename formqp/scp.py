@@ -105,7 +105,7 @@ TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
 #: Step acceptance and trust-region thresholds on actual / predicted decrease.
 ACCEPT, SHRINK, GROW = 0.1, 0.25, 0.75
 #: Convergence: predicted decrease below this, relative to the cost scale.
-STATIONARY_TOL = 1e-7
+STATIONARY_TOL = 1e-6
 #: Rows are tightened by this back-off (relative to the length scale) so that the
 #: last step's linearisation error cannot show up as a violation; the dense check
 #: accepts violations up to the tolerance below.

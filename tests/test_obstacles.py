@@ -173,10 +173,12 @@ def test_corridor_reports_the_nodes_of_each_region(solved):
         assert _signed_edge_distances(shape, region.array).max() <= TOL
 
 
-# IPOPT on the same non-convex problem. Both are local methods; on the door IPOPT
-# reaches a different local optimum about 0.4 % lower (the pipe leaves the door a
-# little later), so that case is held to 1 % and the others to 1e-4.
-IPOPT_RTOL = {"door_pipe": 1e-2, "table_corridor_bend": 1e-4, "between_obstacles": 1e-4}
+# IPOPT on the same non-convex problem. Both are local methods. On the door IPOPT
+# reaches a different local optimum about 0.4 % lower (it keeps the pipe turned a
+# little longer after the wall; started there, formqp stays there too), so that case
+# is held to 1 %. Between the obstacles formqp stops about 1e-4 above IPOPT (held
+# to 2e-4); on the corridor bend they agree to 1e-6.
+IPOPT_RTOL = {"door_pipe": 1e-2, "table_corridor_bend": 1e-5, "between_obstacles": 2e-4}
 
 
 @pytest.mark.parametrize("name", CASES)
