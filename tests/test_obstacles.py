@@ -317,3 +317,14 @@ def test_other_field_errors():
     with pytest.raises(formqp.FormqpError, match=r"body\.vertices"):
         formqp.plan([[0, 0], [1, 0]], [[0, 1], [1, 1]], body=[[0, 0], [1, 1]],
                     constraints=[formqp.Region([[-5, -5], [5, -5], [5, 5], [-5, 5]])])
+
+
+def test_a_given_route_is_the_starting_point(solved):
+    s, p = solved["between_obstacles"]
+    again = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                        constraints=s.constraints, initial=p)
+    assert again.scp.iterations <= 3
+    assert again.cost == pytest.approx(p.cost, rel=1e-6)
+    with pytest.raises(formqp.FormqpError, match="initial"):
+        formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                    constraints=s.constraints, initial=(p.centroid[:-1], p.heading))
