@@ -134,6 +134,12 @@ class QP:
         ``"start pose"``, ``"goal pose"``, then one label per user constraint.
     index : IndexMap
     problem : ReducedProblem
+    cost_factor : scipy.sparse.csc_matrix, shape (3K, n), or None
+        F with :math:`P = F^\top \operatorname{diag}(w) F` (F takes node differences),
+        when known: a backend may then solve the lifted form with v = F z, whose
+        diagonal cost keeps interior-point iterations flat in K.
+    cost_weights : ndarray, shape (3K,), or None
+        w of that factorisation.
     """
 
     P: sp.csc_matrix
@@ -150,6 +156,8 @@ class QP:
     labels: tuple[str, ...]
     index: IndexMap
     problem: ReducedProblem
+    cost_factor: sp.csc_matrix | None = None
+    cost_weights: NDArray[np.float64] | None = None
 
     @property
     def n(self) -> int:
@@ -210,9 +218,10 @@ class QP:
         heading are divided by a length L (the motion or the formation size) and
         L / r_g, with r_g = sqrt(I / M) the radius of gyration. All three unknowns
         are then O(1) and weigh alike in the cost, whatever the units and the
-        distance from the origin (map coordinates are large numbers). The native
-        backends solve this form; the objective is unchanged because P only sees
-        differences of nodes.
+        distance from the origin (map coordinates are large numbers). The cost is
+        divided by M L² / t_f, so its optimum is O(1) as well. The native backends
+        solve this form; its objective is the original one times that factor (P only
+        sees differences of nodes, so the shift adds no constant).
         """
         f = self.problem.formation
         gyration = np.sqrt(f.inertia / f.mass)
@@ -230,12 +239,24 @@ class QP:
         A, shift = shifted(self.A, np.zeros(self.A.shape[0]))
         G, g = shifted(self.G, self.g)
         H, eta = shifted(self.H, self.eta)
+        # The cost in units of M L² / t_f, an upper bound of the unconstrained optimum,
+        # so the scaled objective is O(1) too.
+        sigma = self.problem.duration / (f.mass * length**2)
         P = _scale_columns(self.P, scale)
-        P.data *= scale[P.indices]
-        out = QP(P=P, q=scale * (self.P @ offset + self.q), A=A,
+        P.data *= sigma * scale[P.indices]
+        factor, weights = self.cost_factor, self.cost_weights
+        if factor is not None and weights is not None:
+            # F S = diag(r) F̃ with rows of F̃ of unit size: the weights absorb r², so the
+            # lifted unknowns F̃ ẑ are as well scaled as ẑ.
+            factor = _scale_columns(factor, scale)
+            r = np.maximum(abs(factor).max(axis=1).toarray().ravel(), np.finfo(float).tiny)
+            factor = sp.csc_matrix(sp.diags(1.0 / r) @ factor)
+            weights = sigma * weights * r**2
+        out = QP(P=P, q=sigma * scale * (self.P @ offset + self.q), A=A,
                  l=self.l - shift, u=self.u - shift, G=G, g=g, H=H, eta=eta,
                  row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
-                 index=self.index, problem=self.problem)
+                 index=self.index, problem=self.problem,
+                 cost_factor=factor, cost_weights=weights)
         return out, offset, scale
 
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -314,8 +335,10 @@ class _Rows:
         return A, lower, upper, row_owner, G, H, eta, cone_owner
 
 
-def _cost_matrix(problem: ReducedProblem, index: IndexMap) -> sp.csc_matrix:
-    """P of ½ zᵀPz = Σ_k (M |Δc_k|² + I Δθ_k²) / (2h): block tridiagonal."""
+def _cost(problem: ReducedProblem, index: IndexMap) -> tuple[sp.csc_matrix, sp.csc_matrix,
+                                                             NDArray[np.float64]]:
+    """``(P, F, w)`` of ½ zᵀPz = Σ_k (M |Δc_k|² + I Δθ_k²) / (2h), with P = Fᵀ diag(w) F
+    block tridiagonal and F the node differences."""
     f, h, K = problem.formation, problem.step, problem.steps
     w = np.array([f.mass, f.mass, f.inertia]) / h
     n = index.size
@@ -323,7 +346,8 @@ def _cost_matrix(problem: ReducedProblem, index: IndexMap) -> sp.csc_matrix:
     off = np.tile(w, K)
     P = sp.diags([diag, -off, -off], [0, 3, -3], shape=(n, n), format="csc")
     P.eliminate_zeros()
-    return P
+    F = sp.diags([-np.ones(3 * K), np.ones(3 * K)], [0, 3], shape=(3 * K, n), format="csc")
+    return P, F, off
 
 
 def _node_rows(out: _Rows, index: IndexMap, nodes: NDArray, lower: NDArray, upper: NDArray,
@@ -405,6 +429,8 @@ def assemble(problem: ReducedProblem) -> QP:
 
     n = index.size
     A, lower, upper, row_owner, G, H, eta, cone_owner = out.matrices(n)
-    return QP(P=_cost_matrix(problem, index), q=np.zeros(n), A=A, l=lower, u=upper,
+    P, F, w = _cost(problem, index)
+    return QP(P=P, q=np.zeros(n), A=A, l=lower, u=upper,
               G=G, g=np.zeros(G.shape[0]), H=H, eta=eta, row_owner=row_owner,
-              cone_owner=cone_owner, labels=tuple(labels), index=index, problem=problem)
+              cone_owner=cone_owner, labels=tuple(labels), index=index, problem=problem,
+              cost_factor=F, cost_weights=w)

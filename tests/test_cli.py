@@ -52,7 +52,8 @@ def test_plan_writes_csv_json_and_figure(tmp_path):
     assert meta["scenario"]["name"] == "table_speed_zone"
     assert meta["versions"]["formqp"] == formqp.__version__ and meta["versions"]["clarabel"]
     assert set(meta["files"]) == {"trajectory.csv", "plan.png"}
-    assert all(v == 0.0 for v in meta["plan"]["violations"].values())
+    # Constraints hold on the agent paths up to the solver's tolerance.
+    assert all(v <= 1e-9 for v in meta["plan"]["violations"].values())
 
     with Image.open(out / "plan.png") as im:
         assert im.format == "PNG"

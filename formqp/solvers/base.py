@@ -117,8 +117,9 @@ def judge(qp: QP, solver_ok: bool, x: NDArray[np.float64] | None,
     if not solver_ok:
         return None, objective, res
     tol = RESIDUAL_TOL * qp.scale
-    scale = max(1.0, abs(objective))
-    dual_qp, dual_x = scaled if scaled is not None and scaled[1] is not None else (qp, x)
+    # Multipliers, and so the dual residual and the gap, live in the solved problem.
+    dual_qp, dual_x = (qp, x) if scaled is None or scaled[1] is None else (scaled[0], scaled[1])
+    scale = max(1.0, abs(dual_qp.objective(dual_x)))
     dual_scale = max(1.0, float(np.abs(dual_qp.P @ dual_x).max(initial=0.0)))
     accurate = (res <= tol
                 and (dual_residual is None or dual_residual <= RESIDUAL_TOL * dual_scale)
@@ -135,5 +136,5 @@ def certificate_owners(qp: QP, owners: NDArray[np.int64], certificate: NDArray |
     top = weight.max()
     if top == 0.0:
         return ()
-    hit = np.unique(owners[weight > 1e-6 * top])
+    hit = np.unique(owners[(weight > 1e-6 * top) & (owners >= 0)])
     return tuple(qp.labels[i] for i in hit)

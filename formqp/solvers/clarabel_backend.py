@@ -76,12 +76,26 @@ def solve(qp: QP, **settings: Any) -> Solution:
     sqp, offset, scale = qp.scaled()
     A, b, cones, owner = conic_form(sqp)
     P = sp.triu(sqp.P, format="csc")
+    q = sqp.q
+    n = sqp.n
+    if sqp.cost_factor is not None and sqp.cost_weights is not None:
+        # Lifted form: v = F ẑ as extra unknowns with a diagonal cost. Same optimum,
+        # but Clarabel's iterations stay flat in K instead of growing with it.
+        F, w = sqp.cost_factor, sqp.cost_weights
+        m = F.shape[0]
+        P = sp.block_diag([sp.csc_matrix((n, n)), sp.diags(w)], format="csc")
+        q = np.concatenate([sqp.q, np.zeros(m)])
+        A = sp.vstack([sp.hstack([F, -sp.identity(m)]),
+                       sp.hstack([A, sp.csc_matrix((A.shape[0], m))])], format="csc")
+        b = np.concatenate([np.zeros(m), b])
+        cones = [clarabel.ZeroConeT(m), *cones]
+        owner = np.concatenate([np.full(m, -1), owner])
     native = clarabel.DefaultSettings()
     for key, value in options.items():
         setattr(native, key, value)
     try:
         t0 = time.perf_counter()
-        solver = clarabel.DefaultSolver(P, sqp.q, A, b, cones, native)
+        solver = clarabel.DefaultSolver(P, q, A, b, cones, native)
         t1 = time.perf_counter()
         result = solver.solve()
         t2 = time.perf_counter()
@@ -89,12 +103,17 @@ def solve(qp: QP, **settings: Any) -> Solution:
         raise SolverError(f"clarabel failed: {exc}") from exc
     native_status = str(result.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
-    xs = np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE else None
+    lifted = (np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE
+              else None)
     z = np.asarray(result.z, dtype=float)
-    x = dual_res = gap = None
-    if xs is not None and np.all(np.isfinite(xs)):
-        dual_res = float(np.abs(sqp.P @ xs + sqp.q + A.T @ z).max(initial=0.0))
-        gap = float(abs(xs @ (sqp.P @ xs) + sqp.q @ xs + b @ z))
+    x = xs = dual_res = gap = None
+    if lifted is not None and np.all(np.isfinite(lifted)):
+        # Residuals of the problem Clarabel solved (lifted or not), computed here.
+        dual_res = float(np.abs(P @ lifted + P.T @ lifted - sp.diags(P.diagonal()) @ lifted
+                                + q + A.T @ z).max(initial=0.0))
+        gap = float(abs(lifted @ (P @ lifted + P.T @ lifted - P.diagonal() * lifted)
+                        + q @ lifted + b @ z))
+        xs = lifted[:n]
         x = offset + scale * xs
     verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
                                          scaled=(sqp, xs))

@@ -67,7 +67,7 @@ def _norm_le(v: cp.Expression, bound: Any, cones: bool) -> list[cp.Constraint]:
     return [v @ dirs <= np.cos(np.pi / POLYGON_SIDES) * cp.reshape(bound, (-1, 1), order="C")]
 
 
-def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Variable]:
+def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Expression]:
     """The cvxpy model ``(problem, centroid (K+1, 2), heading (K+1,))`` of ``qp.problem``."""
     prob = qp.problem
     f, times, K, h = prob.formation, prob.times, prob.steps, prob.step
@@ -75,12 +75,16 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Var
     # absolute variable would make every equality row lose digits.
     rel = cp.Variable((K + 1, 2), name="centroid_offset")
     c = rel + np.broadcast_to(f.start_centroid, (K + 1, 2))
-    th = cp.Variable(K + 1, name="heading")
+    # The heading in length units (times the radius of gyration), so that it weighs
+    # like the centroid in the cost and keeps as many digits.
+    gyration = float(np.sqrt(f.inertia / f.mass)) or 1.0
+    arc = cp.Variable(K + 1, name="heading_arc")
+    th = arc / gyration
     dc = c[1:] - c[:-1]
     dth = th[1:] - th[:-1]
     cost = (f.mass * cp.sum_squares(dc) + f.inertia * cp.sum_squares(dth)) / (2.0 * h)
     cons: list[cp.Constraint] = [
-        rel[0] == 0.0, th[0] == 0.0,
+        rel[0] == 0.0, arc[0] == 0.0,
         c[K] == f.goal_centroid, th[K] == prob.heading_change,
     ]
     if prob.pins_heading:
