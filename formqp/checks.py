@@ -39,21 +39,37 @@ def rigid_fit(reference: NDArray, points: NDArray) -> tuple[NDArray, NDArray, ND
     ``points`` (..., N, 2): returns ``(angle (...), centroid (..., 2), residual (...))``
     with residual ``max_i |points_i − (centroid + R(angle)(reference_i − mean))|``."""
     ref = reference - reference.mean(axis=0)
-    centre = points.mean(axis=-2)
-    moved = points - centre[..., None, :]
-    dot = np.einsum("na,...na->...", ref, moved)
-    cross = np.einsum("n,...n->...", ref[:, 0], moved[..., 1]) - np.einsum(
-        "n,...n->...", ref[:, 1], moved[..., 0])
+    rx, ry = ref[:, 0], ref[:, 1]
+    px, py = points[..., 0], points[..., 1]
+    # Means as matrix-vector products: numpy's reduction over the agent axis of an
+    # (..., N, 2) array is several times slower.
+    mean = np.full(rx.size, 1.0 / rx.size)
+    cx, cy = px @ mean, py @ mean
+    centre = np.stack([cx, cy], axis=-1)
+    mx = px - cx[..., None]
+    my = py - cy[..., None]
+    # Matrix-vector products (BLAS) rather than einsum: this runs over N·K points.
+    dot = mx @ rx + my @ ry
+    cross = my @ rx - mx @ ry
     angle = np.arctan2(cross, dot)
     c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
-    fitted_x = c * ref[:, 0] - s * ref[:, 1]
-    fitted_y = s * ref[:, 0] + c * ref[:, 1]
-    err = np.hypot(moved[..., 0] - fitted_x, moved[..., 1] - fitted_y)
-    return angle, centre, err.max(axis=-1)
+    # In place: (mx, my) -= R(angle) ref, then the squared distance.
+    tmp = np.multiply(c, rx)
+    mx -= tmp
+    np.multiply(s, ry, out=tmp)
+    mx += tmp
+    np.multiply(s, rx, out=tmp)
+    my -= tmp
+    np.multiply(c, ry, out=tmp)
+    my -= tmp
+    mx *= mx
+    my *= my
+    mx += my
+    return angle, centre, np.sqrt(mx.max(axis=-1))
 
 
 def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_PAIRS_LIMIT,
-                   chunk: int = 256) -> float:
+                   chunk: int | None = None) -> float:
     """Largest change of any pairwise distance over all nodes.
 
     For ``N <= exact_limit`` every pair at every node is compared. Above it the
@@ -64,6 +80,8 @@ def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_
     n = start.shape[0]
     if n < 2:
         return 0.0
+    # Blocks of about 2^18 points keep the temporaries in cache.
+    chunk = chunk or max(1, (1 << 18) // n)
     if n <= exact_limit:
         i, j = np.triu_indices(n, 1)
         d0 = np.linalg.norm(start[i] - start[j], axis=-1)

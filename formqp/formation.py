@@ -83,8 +83,14 @@ class Formation:
     def place(self, centroid: ArrayLike, heading: ArrayLike) -> NDArray[np.float64]:
         """Agent positions for poses: ``centroid`` (..., 2), ``heading`` (...) → (..., N, 2)."""
         c = np.asarray(centroid, dtype=float)
-        rot = rotation_matrix(heading)
-        return c[..., None, :] + np.einsum("...ab,nb->...na", rot, self.offsets)
+        th = np.asarray(heading, dtype=float)[..., None]
+        cos, sin = np.cos(th), np.sin(th)
+        dx, dy = self.offsets[:, 0], self.offsets[:, 1]
+        # Written out rather than as an einsum: this is the O(N·K) hot path.
+        out = np.empty((*th.shape[:-1], dx.size, 2))
+        out[..., 0] = c[..., 0, None] + cos * dx - sin * dy
+        out[..., 1] = c[..., 1, None] + sin * dx + cos * dy
+        return out
 
 
 def _as_points(value: Any, name: str) -> NDArray[np.float64]:

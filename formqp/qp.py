@@ -271,16 +271,17 @@ def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matri
     return out
 
 
-def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], float]],
+def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], float, int]],
                m: int) -> sp.csc_matrix:
-    """An (m, n) CSC matrix whose row ``rows[r]`` is ``sign`` times row r of each block's
-    matrix (``rows[r] < 0`` drops the row): one COO pass instead of slicing and stacking."""
+    """An (m, n) CSC matrix: for each block ``(M, rows, sign, col)``, row r of M times
+    ``sign`` lands in row ``rows[r]`` (``rows[r] < 0`` drops it), its columns shifted by
+    ``col``. One COO pass instead of slicing and stacking."""
     parts = []
-    for M, rows, sign in blocks:
+    for M, rows, sign, col in blocks:
         coo = M.tocoo()
         target = rows[coo.row]
         keep = target >= 0
-        parts.append((target[keep], coo.col[keep], sign * coo.data[keep]))
+        parts.append((target[keep], coo.col[keep] + col, sign * coo.data[keep]))
     if not parts:
         return sp.csc_matrix((m, n))
     r, c, v = (np.concatenate(x) for x in zip(*parts, strict=True))

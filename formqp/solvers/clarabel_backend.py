@@ -31,14 +31,26 @@ _STATUS = {
 }
 
 
-def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, list[Any], np.ndarray]:
-    """``(A, b, cones, owner)`` with ``A z + s = b``, s in zero × nonnegative × SOC(3)^p."""
+def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray,
+                                 list[Any], np.ndarray]:
+    """Clarabel's data ``(P, q, A, b, cones, owner)``: min ½xᵀPx + qᵀx, ``A x + s = b``,
+    s in zero × nonnegative × SOC(3)^p; ``owner`` labels each row (−1: lifting rows).
+
+    When the QP knows its cost as ``Fᵀ diag(w) F``, the node differences v = F z are
+    extra unknowns with the diagonal cost ½ vᵀ diag(w) v and rows F z − v = 0: the
+    same optimum, but Clarabel's iterations stay flat in K instead of growing with it.
+    The first ``qp.n`` entries of x are z.
+    """
+    n = qp.n
     finite_l, finite_u = np.isfinite(qp.l), np.isfinite(qp.u)
     eq = finite_l & finite_u & (qp.l == qp.u)
     up = finite_u & ~eq
     lo = finite_l & ~eq
     p = qp.n_cones
-    n_eq, n_up, n_lo = int(eq.sum()), int(up.sum()), int(lo.sum())
+    lifted = qp.cost_factor is not None and qp.cost_weights is not None
+    m = qp.cost_factor.shape[0] if lifted and qp.cost_factor is not None else 0
+    n_eq = m + int(eq.sum())
+    n_up, n_lo = int(up.sum()), int(lo.sum())
 
     def place(mask: np.ndarray, offset: int) -> np.ndarray:
         rows = np.full(mask.size, -1)
@@ -49,23 +61,33 @@ def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, list[Any], np.ndarray
     base = n_eq + n_up + n_lo
     cone_t = base + 3 * np.arange(p)
     cone_v = (cone_t[:, None] + np.arange(1, 3)).ravel()
-    A = stack_rows(qp.n, [(qp.A, place(eq, 0), 1.0), (qp.A, place(up, n_eq), 1.0),
-                          (qp.A, place(lo, n_eq + n_up), -1.0),
-                          (qp.H, cone_t, -1.0), (qp.G, cone_v, -1.0)], base + 3 * p)
+    blocks = [(qp.A, place(eq, m), 1.0, 0), (qp.A, place(up, n_eq), 1.0, 0),
+              (qp.A, place(lo, n_eq + n_up), -1.0, 0),
+              (qp.H, cone_t, -1.0, 0), (qp.G, cone_v, -1.0, 0)]
+    if lifted and qp.cost_factor is not None and qp.cost_weights is not None:
+        blocks += [(qp.cost_factor, np.arange(m), 1.0, 0),
+                   (sp.identity(m, format="csr"), np.arange(m), -1.0, n)]
+        P = sp.csc_matrix((qp.cost_weights, (n + np.arange(m), n + np.arange(m))),
+                          shape=(n + m, n + m))
+        q = np.concatenate([qp.q, np.zeros(m)])
+    else:
+        P = sp.triu(qp.P, format="csc")
+        q = qp.q
+    A = stack_rows(n + m, blocks, base + 3 * p)
     cone_b = np.empty(3 * p)
     cone_b[0::3] = qp.eta
     cone_b[1::3] = qp.g[0::2]
     cone_b[2::3] = qp.g[1::2]
-    b = np.concatenate([qp.u[eq], qp.u[up], -qp.l[lo], cone_b])
+    b = np.concatenate([np.zeros(m), qp.u[eq], qp.u[up], -qp.l[lo], cone_b])
     cones: list[Any] = []
-    if eq.any():
-        cones.append(clarabel.ZeroConeT(int(eq.sum())))
-    if up.any() or lo.any():
-        cones.append(clarabel.NonnegativeConeT(int(up.sum() + lo.sum())))
+    if n_eq:
+        cones.append(clarabel.ZeroConeT(n_eq))
+    if n_up + n_lo:
+        cones.append(clarabel.NonnegativeConeT(n_up + n_lo))
     cones += [clarabel.SecondOrderConeT(3) for _ in range(p)]
-    owner = np.concatenate([qp.row_owner[eq], qp.row_owner[up], qp.row_owner[lo],
-                            np.repeat(qp.cone_owner, 3)])
-    return A, b, cones, owner
+    owner = np.concatenate([np.full(m, -1), qp.row_owner[eq], qp.row_owner[up],
+                            qp.row_owner[lo], np.repeat(qp.cone_owner, 3)])
+    return P, q, A, b, cones, owner
 
 
 def solve(qp: QP, **settings: Any) -> Solution:
@@ -74,22 +96,8 @@ def solve(qp: QP, **settings: Any) -> Solution:
     # Solve in well-scaled variables z = offset + scale * ẑ; residuals are then judged
     # on the original problem.
     sqp, offset, scale = qp.scaled()
-    A, b, cones, owner = conic_form(sqp)
-    P = sp.triu(sqp.P, format="csc")
-    q = sqp.q
+    P, q, A, b, cones, owner = conic_form(sqp)
     n = sqp.n
-    if sqp.cost_factor is not None and sqp.cost_weights is not None:
-        # Lifted form: v = F ẑ as extra unknowns with a diagonal cost. Same optimum,
-        # but Clarabel's iterations stay flat in K instead of growing with it.
-        F, w = sqp.cost_factor, sqp.cost_weights
-        m = F.shape[0]
-        P = sp.block_diag([sp.csc_matrix((n, n)), sp.diags(w)], format="csc")
-        q = np.concatenate([sqp.q, np.zeros(m)])
-        A = sp.vstack([sp.hstack([F, -sp.identity(m)]),
-                       sp.hstack([A, sp.csc_matrix((A.shape[0], m))])], format="csc")
-        b = np.concatenate([np.zeros(m), b])
-        cones = [clarabel.ZeroConeT(m), *cones]
-        owner = np.concatenate([np.full(m, -1), owner])
     native = clarabel.DefaultSettings()
     for key, value in options.items():
         setattr(native, key, value)
@@ -109,10 +117,10 @@ def solve(qp: QP, **settings: Any) -> Solution:
     x = xs = dual_res = gap = None
     if lifted is not None and np.all(np.isfinite(lifted)):
         # Residuals of the problem Clarabel solved (lifted or not), computed here.
-        dual_res = float(np.abs(P @ lifted + P.T @ lifted - sp.diags(P.diagonal()) @ lifted
-                                + q + A.T @ z).max(initial=0.0))
-        gap = float(abs(lifted @ (P @ lifted + P.T @ lifted - P.diagonal() * lifted)
-                        + q @ lifted + b @ z))
+        # P holds one triangle: the full matrix is P + Pᵀ − diag(P).
+        px = P @ lifted + P.T @ lifted - P.diagonal() * lifted
+        dual_res = float(np.abs(px + q + A.T @ z).max(initial=0.0))
+        gap = float(abs(lifted @ px + q @ lifted + b @ z))
         xs = lifted[:n]
         x = offset + scale * xs
     verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
