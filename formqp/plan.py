@@ -171,6 +171,10 @@ class Plan:
             "goal_error": self.goal_error, "solver": s.solver, "status": s.status.value,
             "iterations": s.iterations, "setup_time": s.setup_time, "solve_time": s.solve_time,
             "primal_residual": s.primal_residual, "approximation": s.approximation,
+            "mode": self.mode,
+            "convex_steps": None if self.scp is None else self.scp.iterations,
+            "converged": None if self.scp is None else self.scp.converged,
+            "qp_time": None if self.scp is None else self.scp.qp_time,
         }
 
     def __repr__(self) -> str:

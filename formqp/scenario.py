@@ -533,6 +533,11 @@ class ScenarioResult:
             lines.append(f"  goal error      {p.goal_error:.3g}")
             lines.append(f"  solver          {sol.solver}, status {sol.status.value}, "
                          f"{sol.iterations} iterations")
+            if p.scp is not None:
+                # The solver line is the last QP; this is the whole sequence.
+                lines.append(f"  {p.scp.mode:<15} {p.scp.iterations} convex steps, "
+                             f"converged {p.scp.converged}, QP time "
+                             f"{p.scp.qp_time * 1e3:.1f} ms")
             lines.append(f"  times           setup {sol.setup_time * 1e3:.2f} ms, solve "
                          f"{sol.solve_time * 1e3:.2f} ms, total {self.wall_time * 1e3:.1f} ms")
         else:

@@ -151,3 +151,12 @@ def test_body_outline_is_the_convex_hull():
     x, y = hull[:, 0], hull[:, 1]
     assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) == pytest.approx(1.0)  # ccw
     assert body_outline(np.array([[0, 0], [1, 1], [2, 2]])).tolist() == [[0, 0], [2, 2]]
+
+
+def test_plan_reports_the_convex_steps_of_an_exact_plan(tmp_path):
+    res = run("plan", "scenarios/door_pipe.toml", "--out", str(tmp_path), "--no-plot")
+    assert res.returncode == 0, res.stderr
+    meta = json.loads((tmp_path / "plan.json").read_text())["plan"]
+    assert meta["mode"] == "exact" and meta["converged"] is True
+    assert 1 < meta["convex_steps"] <= 30
+    assert f"{meta['convex_steps']} convex steps, converged True" in res.stdout
