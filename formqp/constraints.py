@@ -195,6 +195,13 @@ class Waypoint(Constraint):
         if self.heading is not None:
             object.__setattr__(self, "heading", _number("Waypoint", "heading", self.heading))
 
+    def bracket(self, times: NDArray[np.float64]) -> tuple[int, float]:
+        """``(k, a)`` with ``t_k <= time <= t_{k+1}`` and ``a = (time − t_k) / (t_{k+1} − t_k)``:
+        c and θ are linear between nodes, so the pose at ``time`` is
+        ``(1 − a) x_k + a x_{k+1}``."""
+        k = min(int(np.searchsorted(times, self.time, side="right")) - 1, times.size - 2)
+        return k, float((self.time - times[k]) / (times[k + 1] - times[k]))
+
 
 @dataclass(frozen=True)
 class AgentSpeed(Constraint):

@@ -233,7 +233,7 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
 def _standard(opti: Any, con: Constraint, problem: Any, C: Any, TH: Any, dC: Any,
               dTH: Any) -> None:
     """The constraints of :mod:`formqp.constraints`, written for IPOPT."""
-    times, K, h = problem.times, problem.steps, problem.step
+    times, h = problem.times, problem.step
     nodes = np.flatnonzero(con.node_mask(times)).tolist()
     steps = np.flatnonzero(con.interval_mask(times)).tolist()
     if isinstance(con, CentroidBox):
@@ -250,8 +250,7 @@ def _standard(opti: Any, con: Constraint, problem: Any, C: Any, TH: Any, dC: Any
     elif isinstance(con, TurnRate):
         opti.subject_to(dTH[steps] ** 2 <= (con.max * h) ** 2)
     elif isinstance(con, Waypoint):
-        k = min(int(np.searchsorted(times, con.time, side="right")) - 1, K - 1)
-        a = (con.time - times[k]) / h
+        k, a = con.bracket(times)
         if con.centroid is not None:
             opti.subject_to((1 - a) * C[:, k] + a * C[:, k + 1] == np.asarray(con.centroid))
         if con.heading is not None:

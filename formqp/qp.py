@@ -400,8 +400,7 @@ def assemble(problem: ReducedProblem) -> QP:
             if not 0.0 <= con.time <= problem.duration:
                 raise FormqpError(f"{con.label()}: time {con.time} is outside "
                                   f"[0, {problem.duration}]")
-            k = min(int(np.searchsorted(times, con.time, side="right")) - 1, K - 1)
-            alpha = (con.time - times[k]) / h
+            k, alpha = con.bracket(times)
             pose = [*(con.centroid or (np.nan, np.nan)),
                     np.nan if con.heading is None else con.heading]
             for axis, value in enumerate(pose):

@@ -107,8 +107,7 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
             cons.append(cp.abs(dth[steps]) <= con.max * h)
         elif isinstance(con, Waypoint):
             # c and θ are linear in time between nodes.
-            k = min(int(np.searchsorted(times, con.time, side="right")) - 1, K - 1)
-            a = (con.time - times[k]) / h
+            k, a = con.bracket(times)
             if con.centroid is not None:
                 cons.append((1 - a) * c[k] + a * c[k + 1] == np.asarray(con.centroid))
             if con.heading is not None:
