@@ -88,3 +88,9 @@ def test_mirror_and_perturbed_goals_are_rejected(motion, data):
         raise AssertionError("a moved agent was accepted")
     except formqp.FormationError as err:
         assert "agent" in str(err)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(motions())
+def test_cvxpy_osqp_matches_closed_form(motion):
+    _check_against_closed_form(*BACKENDS["cvxpy-osqp"], motion)
