@@ -11,8 +11,9 @@ else a Clarabel solve at 1e-10). The unconstrained cases with up to
 CasADi/IPOPT (:func:`formqp.baseline.solve_full`).
 
 A failure, an error or a timeout is a row like any other, charged the time
-limit. Results go to ``results.csv``; :mod:`formqp.report` turns them into
-``report.md`` and ``report.html``.
+limit. Results go to ``results.csv``; scenarios with regions, corridors or
+obstacles are planned by :mod:`formqp.obstacle_compare` into ``obstacles.csv``;
+:mod:`formqp.report` turns both into ``report.md`` and ``report.html``.
 """
 
 from __future__ import annotations
@@ -244,7 +245,8 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
     the files that could not be read.
 
     Scenarios with regions, corridors or obstacles are left out: they are solved
-    by sequential convex programming, not as one QP.
+    by sequential convex programming, not as one QP, and compared on their own
+    (:mod:`formqp.obstacle_compare`).
     """
     from .scenario import ScenarioError, load_scenario
 
@@ -776,12 +778,14 @@ def run_comparison(cases: Sequence[Case], specs: Sequence[SolverSpec], repeats: 
                         break
 
 
-def write_csv(path: Path, rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Write ``results.csv`` row by row as ``rows`` come (floats in full precision, NaN
-    as empty), so that an interrupted run keeps what it measured; return the rows."""
+def write_csv(path: Path, rows: Iterable[dict[str, Any]],
+              columns: Sequence[str] = CSV_COLUMNS) -> list[dict[str, Any]]:
+    """Write ``results.csv`` (or another table of ``columns``) row by row as ``rows``
+    come (floats in full precision, NaN as empty), so that an interrupted run keeps
+    what it measured; return the rows."""
     done = []
     with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS)
+        writer = csv.DictWriter(fh, fieldnames=columns)
         writer.writeheader()
         for row in rows:
             writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v)
@@ -834,13 +838,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "compare", help="write the solver comparison report",
         description="Solve every case with every backend in two tolerance tiers and write "
-                    "results.csv, report.md and report.html to DIR.")
+                    "results.csv, obstacles.csv, report.md and report.html to DIR.")
     _configure(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the comparison for parsed arguments; 0 on success (failed solves are
     results), 1 if a scenario file could not be read, 2 for a usage error."""
+    from .obstacle_compare import (
+        EXACT_BACKENDS,
+        OBSTACLE_COLUMNS,
+        obstacle_scenarios,
+        run_obstacles,
+    )
     from .report import write_report
 
     try:
@@ -856,14 +866,26 @@ def run(args: argparse.Namespace) -> int:
     started = time.time()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = write_csv(out / "results.csv", run_comparison(
-        cases, specs, repeats, limit, progress=lambda m: print(m, file=sys.stderr, flush=True)))
+    def progress(message: str) -> None:
+        print(message, file=sys.stderr, flush=True)
+
+    rows = write_csv(out / "results.csv", run_comparison(cases, specs, repeats, limit,
+                                                         progress=progress))
+    backends = [s.name for s in specs if s.name in EXACT_BACKENDS]
+    ipopt = any(s.name == "ipopt" for s in specs)
+    geometric = obstacle_scenarios(paths) if backends else []
+    obstacles = write_csv(out / "obstacles.csv", run_obstacles(
+        geometric, backends, ipopt, args.quick, progress=progress), columns=OBSTACLE_COLUMNS)
+    # The scenarios of the obstacles section are no longer left out of the report.
+    covered = {s.name for s in geometric}
+    left_out = [(name, why) for name, why in left_out if name not in covered]
     command = getattr(args, "command_line", None) or _command_line(sys.argv)
     write_report(out, rows, specs=[s.name for s in specs], repeats=repeats, time_limit=limit,
                  quick=args.quick, left_out=left_out + broken, elapsed=time.time() - started,
-                 command=command)
-    print(f"wrote {out / 'results.csv'}, {out / 'report.md'}, {out / 'report.html'} "
-          f"({len(rows)} rows, {time.time() - started:.0f} s)")
+                 command=command, obstacles=obstacles)
+    print(f"wrote {out / 'results.csv'}, {out / 'obstacles.csv'}, {out / 'report.md'}, "
+          f"{out / 'report.html'} ({len(rows)} + {len(obstacles)} rows, "
+          f"{time.time() - started:.0f} s)")
     for _, reason in broken:
         print(f"formqp compare: error: {reason}", file=sys.stderr)
     return 1 if broken else 0

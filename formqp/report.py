@@ -507,10 +507,66 @@ def _default_settings(solver: str) -> str:
     return "cvxpy's / the solver's own defaults"
 
 
+def _method(row: dict[str, Any]) -> str:
+    return "ipopt" if row["method"] == "ipopt" else f"{row['method']} / {row['solver']}"
+
+
+def _obstacles_section(doc: _Doc, rows: Sequence[dict[str, Any]]) -> None:
+    """The table of :mod:`formqp.obstacle_compare`'s rows, and their failures."""
+    from .obstacle_compare import OSQP_EXACT_SETTINGS
+
+    limit = max(r["time_limit"] for r in rows)
+    osqp = ", ".join(f"`{k}={v!r}`" for k, v in OSQP_EXACT_SETTINGS.items())
+    doc.h(2, "Obstacles, regions and corridors")
+    doc.p("Scenarios with Region, Corridor or Obstacle constraints are not one QP: formqp "
+          "solves them by sequential convex programming. Each is planned in the **exact** "
+          "mode on every QP backend (OSQP with " + osqp + "), in the **conservative** mode "
+          "(the disc round the formation kept clear of every obstacle, one QP), and by "
+          "CasADi + IPOPT on the same non-convex problem "
+          "(`formqp.nonconvex_baseline.solve_nonconvex`, started from the unconstrained "
+          "optimum; a corridor's switch nodes are the exact plan's). One run each, no "
+          "repeats. Time is the wall time of the whole plan (every convex step, assembly "
+          "and the dense check) or of IPOPT (model building and solve); the limit is "
+          f"{limit:g} s per plan, passed natively to every convex step and to IPOPT, and a "
+          "failure is charged the limit. Steps: convex steps (QPs) for formqp, iterations "
+          "for IPOPT. Saved = 1 − exact / conservative cost. Rows: `obstacles.csv`.")
+    table, fails = [], []
+    for r in rows:
+        ok = r["success"]
+        if r["method"] == "exact":
+            ratio = ("—" if math.isnan(r["cost_ratio_ipopt"])
+                     else f"{r['cost_ratio_ipopt']:.6f}")
+            cons = next((c for c in rows if c["scenario"] == r["scenario"]
+                         and c["method"] == "conservative"), None)
+            if cons is not None and cons["status"] == "infeasible":
+                saved = "infeasible"
+            elif math.isnan(r["saving_vs_conservative"]):
+                saved = "—"
+            else:
+                saved = f"{100 * r['saving_vs_conservative']:.2f} %"
+        else:
+            ratio = saved = "—"
+        table.append([r["scenario"], str(r["N"]), str(r["K"]), _method(r), r["status"],
+                      str(r["iterations"]), "yes" if r["converged"] else "no",
+                      "—" if math.isnan(r["cost"]) else f"{r['cost']:.6f}",
+                      f"{r['wall_time']:.3g}" if ok else "✗",
+                      ratio, saved])
+        if not ok:
+            fails.append([r["scenario"], _method(r), r["failure"], r["native_status"] or "—"])
+    doc.table(["scenario", "N", "K", "method", "status", "steps", "converged", "cost",
+               "time (s)", "cost / IPOPT", "saved vs conservative"], table)
+    if fails:
+        doc.h(3, "Failures (obstacles)")
+        doc.table(["scenario", "method", "failure", "reason"], fails)
+
+
 def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[str],
                  repeats: int, time_limit: float, quick: bool,
-                 left_out: Sequence[tuple[str, str]], elapsed: float, command: str) -> None:
-    """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``."""
+                 left_out: Sequence[tuple[str, str]], elapsed: float, command: str,
+                 obstacles: Sequence[dict[str, Any]] = ()) -> None:
+    """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``; with
+    ``obstacles`` (rows of :data:`formqp.obstacle_compare.OBSTACLE_COLUMNS`) also the
+    section "Obstacles, regions and corridors"."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -681,6 +737,9 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], *, specs: Sequence[s
         png = _plot_full(full_rows)
         (figures / "full_problem.png").write_bytes(png)
         doc.figure("full_problem.png", "The full problem: time and speed-up against N", png)
+
+    if obstacles:
+        _obstacles_section(doc, obstacles)
 
     (out / "report.md").write_text(doc.markdown())
     (out / "report.html").write_text(doc.html("formqp solver comparison"))

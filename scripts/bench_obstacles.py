@@ -5,7 +5,8 @@ For the door case (``scenarios/door_pipe.toml``, by default at K = 100) it print
 per backend, the convex steps, whether they converged, the cost, the time spent in
 the QPs and the wall time of the whole plan, and their ratios to IPOPT; then, for
 every obstacle scenario at its own K, the exact and conservative costs next to
-IPOPT's.
+IPOPT's. The runs are those of the report's section "Obstacles, regions and
+corridors" (:mod:`formqp.obstacle_compare`).
 
     python scripts/bench_obstacles.py
     python scripts/bench_obstacles.py --steps 50 --backends clarabel osqp \\
@@ -15,12 +16,16 @@ IPOPT's.
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import formqp
-from formqp.nonconvex_baseline import solve_nonconvex
-from formqp.scenario import Scenario, load_scenario
+from formqp.obstacle_compare import (
+    OBSTACLE_TIME_LIMIT,
+    OSQP_EXACT_SETTINGS,
+    compare_scenario,
+    run_ipopt,
+    run_plan,
+)
+from formqp.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CASES = ("door_pipe", "table_corridor_bend", "between_obstacles")
@@ -34,41 +39,20 @@ def _settings(items: list[str]) -> dict[str, object]:
     return out
 
 
-def _plan(s: Scenario, steps: int, solver: str, mode: str,
-          settings: dict[str, object]) -> tuple[formqp.Plan | None, float, str]:
-    began = time.perf_counter()
-    try:
-        p = formqp.plan(s.start, s.goal, duration=s.duration, steps=steps, solver=solver,
-                        constraints=s.constraints, body=s.body, mode=mode, settings=settings)
-    except formqp.InfeasibleError as exc:
-        return None, time.perf_counter() - began, f"infeasible: {str(exc)[:60]}..."
-    except formqp.SolverError as exc:
-        return None, time.perf_counter() - began, f"failed: {str(exc)[:90]}..."
-    return p, time.perf_counter() - began, ""
-
-
-def _ipopt(s: Scenario, steps: int, switch_nodes: object) -> tuple[object, float]:
-    began = time.perf_counter()
-    r = solve_nonconvex(s.start, s.goal, duration=s.duration, steps=steps,
-                        constraints=s.constraints, body=s.body,
-                        switch_nodes=switch_nodes or None)  # type: ignore[arg-type]
-    return r, time.perf_counter() - began
-
-
 def door(steps: int, backends: list[str], osqp_settings: dict[str, object]) -> None:
     s = load_scenario(SCENARIOS / "door_pipe.toml")
     # The first call imports the backends and compiles nothing: keep it out of the timing.
-    formqp.plan(s.start, s.goal, duration=s.duration, steps=4)
-    r, t_ipopt = _ipopt(s, steps, None)
+    run_plan(s, 4, "clarabel", "exact")
+    r, t_ipopt = run_ipopt(s, steps, None)
     print(f"door_pipe at K = {steps}: IPOPT {r.status}, cost {r.cost:.6f}, "
           f"{r.iterations} iterations, {t_ipopt:.3f} s")
     print(f"{'backend':<10}{'steps':>6}{'conv.':>7}{'cost':>12}{'cost/IPOPT':>12}"
           f"{'QP time s':>11}{'total s':>9}{'total/IPOPT':>13}")
     for name in backends:
-        p, wall, note = _plan(s, steps, name, "exact",
-                              osqp_settings if name == "osqp" else {})
+        p, wall, status, note = run_plan(s, steps, name, "exact",
+                                         osqp_settings if name == "osqp" else {})
         if p is None or p.scp is None:
-            print(f"{name:<10}{note}")
+            print(f"{name:<10}{status}: {note[:90]}...")
             continue
         info = p.scp
         print(f"{name:<10}{info.iterations:>6}{info.converged!s:>7}{p.cost:>12.6f}"
@@ -82,14 +66,15 @@ def library() -> None:
           f"{'time s':>8}{'exact/IPOPT':>13}{'conservative':>14}{'saved':>8}")
     for name in CASES:
         s = load_scenario(SCENARIOS / f"{name}.toml")
-        p, wall, _ = _plan(s, s.steps, "clarabel", "exact", {})
-        assert p is not None and p.scp is not None
-        r, t_ipopt = _ipopt(s, s.steps, p.scp.switch_nodes)
-        q, _, _ = _plan(s, s.steps, "clarabel", "conservative", {})
-        cons = "infeasible" if q is None else f"{q.cost:.6f}"
-        saved = "-" if q is None else f"{100 * (1 - p.cost / q.cost):.1f}%"
-        print(f"{name:<22}{s.steps:>4}{p.cost:>12.6f}{p.scp.iterations:>6}{wall:>8.3f}"
-              f"{r.cost:>12.6f}{t_ipopt:>8.3f}{p.cost / r.cost:>13.6f}{cons:>14}{saved:>8}")
+        rows = compare_scenario(s, s.steps, ["clarabel"], ipopt=True,
+                                time_limit=OBSTACLE_TIME_LIMIT)
+        p, q, r = (next(x for x in rows if x["method"] == m)
+                   for m in ("exact", "conservative", "ipopt"))
+        cons = "infeasible" if q["status"] == "infeasible" else f"{q['cost']:.6f}"
+        saved = "-" if q["status"] == "infeasible" else f"{100 * p['saving_vs_conservative']:.1f}%"
+        print(f"{name:<22}{s.steps:>4}{p['cost']:>12.6f}{p['iterations']:>6}"
+              f"{p['wall_time']:>8.3f}{r['cost']:>12.6f}{r['wall_time']:>8.3f}"
+              f"{p['cost_ratio_ipopt']:>13.6f}{cons:>14}{saved:>8}")
 
 
 def main() -> None:
@@ -97,7 +82,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="K for the door case")
     parser.add_argument("--backends", nargs="+", default=["clarabel", "osqp"])
     # OSQP needs far more than its usual iterations on these steps (see the README).
-    parser.add_argument("--osqp-settings", nargs="*", default=["max_iter=1000000"],
+    parser.add_argument("--osqp-settings", nargs="*",
+                        default=[f"{k}={v}" for k, v in OSQP_EXACT_SETTINGS.items()],
                         help="OSQP settings for the door case, as name=value")
     args = parser.parse_args()
     door(args.steps, args.backends, _settings(args.osqp_settings))

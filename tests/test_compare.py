@@ -14,7 +14,8 @@ import pytest
 from PIL import Image
 
 import formqp
-from formqp import compare
+from formqp import compare, obstacle_compare
+from formqp.nonconvex_baseline import solve_nonconvex
 from formqp.planner import reduced_problem
 from formqp.qp import assemble
 from formqp.solvers import get_solver
@@ -240,3 +241,77 @@ def test_a_broken_file_is_reported_and_the_rest_still_runs(tmp_path, capsys):
     assert {r["solver"] for r in rows} == {"clarabel"}
     assert any(r["scenario"] == "paper_example1_pipe" and r["success"] == "True" for r in rows)
     assert "bad.toml" in (out / "report.md").read_text()
+
+
+GEOMETRIC_SCENARIOS = ("between_obstacles", "door_pipe", "table_corridor_bend")
+
+
+def _obstacle_cells(md: str) -> list[list[str]]:
+    block = md.split("## Obstacles, regions and corridors\n", 1)[1].split("\n## ", 1)[0]
+    lines = [ln for ln in block.split("### ", 1)[0].splitlines() if ln.startswith("|")][2:]
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+
+
+def test_obstacle_section_against_plans_made_here(quick):
+    """Every obstacle scenario planned again here, exact and conservative with Clarabel
+    and by IPOPT: the rows of obstacles.csv and the report's table must say the same."""
+    out, _ = quick
+    with (out / "obstacles.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted({r["scenario"] for r in rows}) == list(GEOMETRIC_SCENARIOS)
+    cells = {(c[0], c[3]): c for c in _obstacle_cells((out / "report.md").read_text())}
+    assert len(cells) == len(rows) == 3 * len(GEOMETRIC_SCENARIOS)
+    feasible_conservative = 0
+    for name in GEOMETRIC_SCENARIOS:
+        s = formqp.load_scenario(SCENARIOS / f"{name}.toml")
+        # --quick: the scenario's own K, the exact mode on Clarabel only.
+        mine = {(r["method"], r["solver"]): r for r in rows if r["scenario"] == name}
+        assert set(mine) == {("exact", "clarabel"), ("conservative", "clarabel"),
+                             ("ipopt", "ipopt")}
+        exact, cons, ipopt = (mine[k] for k in (("exact", "clarabel"),
+                                                ("conservative", "clarabel"),
+                                                ("ipopt", "ipopt")))
+        assert all(int(r["K"]) == s.steps for r in mine.values())
+        kw = dict(duration=s.duration, steps=s.steps, constraints=s.constraints, body=s.body)
+        p = formqp.plan(s.start, s.goal, mode="exact", **kw)
+        assert exact["success"] == "True" and exact["status"] == "converged"
+        assert _f(exact["cost"]) == pytest.approx(p.cost, rel=1e-9)
+        assert int(exact["iterations"]) == p.scp.iterations
+        try:
+            q = formqp.plan(s.start, s.goal, mode="conservative", **kw)
+        except formqp.InfeasibleError:
+            q = None
+        row = cells[(name, "exact / clarabel")]
+        if q is None:
+            assert cons["status"] == "infeasible" and not cons["cost"]
+            assert row[10] == "infeasible"
+        else:
+            feasible_conservative += 1
+            assert _f(cons["cost"]) == pytest.approx(q.cost, rel=1e-9)
+            # The disc round the formation is a restriction of the exact problem.
+            assert q.cost >= p.cost
+            saving = 1.0 - p.cost / q.cost
+            assert _f(exact["saving_vs_conservative"]) == pytest.approx(saving, rel=1e-6)
+            assert row[10] == f"{100 * saving:.2f} %"
+        r = solve_nonconvex(s.start, s.goal, switch_nodes=p.scp.switch_nodes or None, **kw)
+        assert ipopt["status"] == r.status and ipopt["success"] == str(r.success)
+        assert r.success and _f(ipopt["cost"]) == pytest.approx(r.cost, rel=1e-8)
+        assert _f(exact["cost_ratio_ipopt"]) == pytest.approx(p.cost / r.cost, rel=1e-8)
+        assert row[7] == f"{p.cost:.6f}" and row[9] == f"{p.cost / r.cost:.6f}"
+        assert cells[(name, "ipopt")][4] == r.status
+    assert feasible_conservative == 1  # the corridor bend; the others need the exact mode
+    md = (out / "report.md").read_text()
+    assert not any(f"Left out: `{name}`" in md for name in GEOMETRIC_SCENARIOS)
+
+
+def test_obstacle_timeouts_are_rows_charged_the_limit():
+    s = formqp.load_scenario(SCENARIOS / "between_obstacles.toml")
+    rows = list(obstacle_compare.run_obstacles([s], ["clarabel", "osqp"], ipopt=True,
+                                               quick=False, time_limit=1e-6))
+    assert [(r["method"], r["solver"]) for r in rows] == [
+        ("exact", "clarabel"), ("exact", "osqp"), ("conservative", "clarabel"),
+        ("ipopt", "ipopt")]
+    for r in rows:
+        assert r["K"] == obstacle_compare.FULL_STEPS
+        assert not r["success"] and r["failure"] == "time limit", r
+        assert r["charged_time"] == 1e-6 and math.isnan(r["cost_ratio_ipopt"])

@@ -1,0 +1,238 @@
+"""Obstacles, regions and corridors in the comparison report.
+
+A scenario with :class:`~formqp.Region`, :class:`~formqp.Corridor` or
+:class:`~formqp.Obstacle` constraints is not one QP: formqp solves it by sequential
+convex programming (:mod:`formqp.scp`). Each such scenario is planned here in the
+exact mode on every QP backend that runs it, in the conservative mode, and by
+CasADi/IPOPT on the same non-convex problem (:func:`formqp.nonconvex_baseline.solve_nonconvex`).
+Every attempt is one row of :data:`OBSTACLE_COLUMNS`, a failure or a timeout
+included (charged the time limit); ``formqp compare`` writes them to
+``obstacles.csv`` and :mod:`formqp.report` to the section "Obstacles, regions and
+corridors". ``scripts/bench_obstacles.py`` uses the same functions.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import InfeasibleError, SolverError
+from .nonconvex_baseline import NonconvexSolution, solve_nonconvex
+from .plan import Plan
+from .planner import plan
+from .regions import Corridor
+from .scenario import Scenario, ScenarioError, load_scenario
+from .scp import GEOMETRIC
+
+__all__ = [
+    "EXACT_BACKENDS",
+    "FULL_STEPS",
+    "OBSTACLE_COLUMNS",
+    "OBSTACLE_TIME_LIMIT",
+    "OSQP_EXACT_SETTINGS",
+    "QUICK_OBSTACLE_TIME_LIMIT",
+    "compare_scenario",
+    "obstacle_scenarios",
+    "run_ipopt",
+    "run_obstacles",
+    "run_plan",
+]
+
+#: QP backends that run the exact mode, in report order.
+EXACT_BACKENDS = ("clarabel", "osqp")
+#: OSQP's settings for the convex steps: its default iteration limit stops it long
+#: before the tight steps near convergence are solved.
+OSQP_EXACT_SETTINGS: dict[str, Any] = {"max_iter": 1_000_000}
+#: K of a full run (at least the scenario's own K); ``--quick`` keeps the scenario's K.
+FULL_STEPS = 100
+#: Seconds allowed for one whole plan (every convex step) or one IPOPT solve.
+OBSTACLE_TIME_LIMIT = 120.0
+QUICK_OBSTACLE_TIME_LIMIT = 20.0
+
+OBSTACLE_COLUMNS = (
+    "scenario", "N", "K", "method", "solver", "status", "native_status", "success",
+    "failure", "time_limit", "wall_time", "qp_time", "charged_time", "iterations",
+    "converged", "cost", "max_violation", "cost_ratio_ipopt", "saving_vs_conservative",
+)
+
+
+def obstacle_scenarios(paths: Sequence[Path]) -> list[Scenario]:
+    """The scenarios among the files under ``paths`` with a Region, Corridor or
+    Obstacle constraint; files that cannot be read are skipped (``formqp compare``
+    reports them with the QP cases)."""
+    from .compare import _scenario_files
+
+    found = []
+    for path in _scenario_files(paths):
+        try:
+            s = load_scenario(path)
+        except ScenarioError:
+            continue
+        if any(isinstance(c, GEOMETRIC) for c in s.constraints):
+            found.append(s)
+    return found
+
+
+def run_plan(s: Scenario, steps: int, solver: str, mode: str,
+             settings: Mapping[str, Any] | None = None) -> tuple[Plan | None, float, str, str]:
+    """Plan ``s`` at K = ``steps``.
+
+    Returns
+    -------
+    plan : Plan or None
+        None when planning raised.
+    wall : float
+        Seconds of the whole call.
+    status : str
+        ``"converged"``, ``"infeasible"``, ``"failed"`` (a solver or convergence
+        error) or ``"error"`` (anything else).
+    message : str
+        The exception's message, empty on success.
+    """
+    began = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            p = plan(s.start, s.goal, duration=s.duration, steps=steps, solver=solver,
+                     constraints=s.constraints, weights=s.weights, winding=s.winding,
+                     body=s.body, mode=mode, settings=dict(settings or {}))
+    except InfeasibleError as exc:
+        return None, time.perf_counter() - began, "infeasible", str(exc)
+    except Exception as exc:  # a failed plan is a result of the comparison, never a crash
+        status = "failed" if isinstance(exc, SolverError) else "error"
+        return None, time.perf_counter() - began, status, f"{type(exc).__name__}: {exc}"
+    return p, time.perf_counter() - began, "converged", ""
+
+
+def run_ipopt(s: Scenario, steps: int, switch_nodes: Sequence[Sequence[int]] | None,
+              time_limit: float | None = None) -> tuple[NonconvexSolution, float]:
+    """IPOPT on the non-convex problem of ``s`` at K = ``steps`` and its wall time;
+    ``switch_nodes`` (from an exact plan) are needed when there is a corridor."""
+    began = time.perf_counter()
+    options = {} if time_limit is None else {"max_wall_time": time_limit}
+    r = solve_nonconvex(s.start, s.goal, duration=s.duration, steps=steps,
+                        constraints=s.constraints, body=s.body, weights=s.weights,
+                        winding=s.winding, switch_nodes=switch_nodes or None,
+                        ipopt_options=options)
+    return r, time.perf_counter() - began
+
+
+def _row(s: Scenario, steps: int, method: str, solver: str, time_limit: float
+         ) -> dict[str, Any]:
+    return {"scenario": s.name, "N": s.n_agents, "K": steps, "method": method,
+            "solver": solver, "status": "", "native_status": "", "success": False,
+            "failure": "", "time_limit": time_limit, "wall_time": math.nan,
+            "qp_time": math.nan, "charged_time": time_limit, "iterations": 0,
+            "converged": False, "cost": math.nan, "max_violation": math.nan,
+            "cost_ratio_ipopt": math.nan, "saving_vs_conservative": math.nan}
+
+
+def _judge(row: dict[str, Any], ok: bool) -> None:
+    """Success, failure and charged time, as :func:`formqp.compare._judge` does."""
+    if row["wall_time"] > row["time_limit"]:
+        row["failure"] = "time limit"
+    elif not ok:
+        row["failure"] = f"status {row['status']}"
+    row["success"] = not row["failure"]
+    row["charged_time"] = row["wall_time"] if row["success"] else row["time_limit"]
+
+
+def _formqp_row(s: Scenario, steps: int, method: str, solver: str, time_limit: float,
+                settings: Mapping[str, Any]) -> tuple[dict[str, Any], Plan | None]:
+    row = _row(s, steps, method, solver, time_limit)
+    # The native limit bounds each convex step; the whole plan is judged on its wall time.
+    p, wall, status, message = run_plan(s, steps, solver, method,
+                                        {**settings, "time_limit": time_limit})
+    row.update(status=status, native_status=message[:200], wall_time=wall)
+    if p is not None and p.scp is not None:
+        info = p.scp
+        row.update(qp_time=info.qp_time, iterations=info.iterations,
+                   converged=info.converged, cost=p.cost, max_violation=info.max_violation)
+        if not info.converged:
+            row["status"] = "not converged"
+    # The conservative disc that does not fit is a correct answer, not a failure.
+    ok = row["status"] == "converged" or (method == "conservative" and status == "infeasible")
+    _judge(row, ok)
+    return row, p
+
+
+def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bool,
+                     time_limit: float) -> list[dict[str, Any]]:
+    """The rows of one scenario: exact mode per backend, conservative mode on the first
+    backend, IPOPT (if ``ipopt``); with the exact rows' cost ratio to IPOPT and saving
+    ``1 − exact / conservative``."""
+    rows: list[dict[str, Any]] = []
+    switch_nodes = None
+    for name in backends:
+        settings = OSQP_EXACT_SETTINGS if name == "osqp" else {}
+        row, p = _formqp_row(s, steps, "exact", name, time_limit, settings)
+        rows.append(row)
+        if switch_nodes is None and p is not None and p.scp is not None and row["success"]:
+            switch_nodes = p.scp.switch_nodes
+    conservative, _ = _formqp_row(s, steps, "conservative", backends[0], time_limit, {})
+    rows.append(conservative)
+    if ipopt:
+        rows.append(_ipopt_row(s, steps, switch_nodes, time_limit))
+    reference = rows[-1] if ipopt and rows[-1]["success"] else None
+    for row in rows:
+        if row["method"] != "exact" or not row["success"]:
+            continue
+        if reference is not None:
+            row["cost_ratio_ipopt"] = row["cost"] / reference["cost"]
+        if conservative["success"] and math.isfinite(conservative["cost"]):
+            row["saving_vs_conservative"] = 1.0 - row["cost"] / conservative["cost"]
+    return rows
+
+
+def _ipopt_row(s: Scenario, steps: int, switch_nodes: Sequence[Sequence[int]] | None,
+               time_limit: float) -> dict[str, Any]:
+    row = _row(s, steps, "ipopt", "ipopt", time_limit)
+    if switch_nodes is None and any(isinstance(c, Corridor) for c in s.constraints):
+        row.update(status="not run", native_status="a corridor needs the switch nodes "
+                                                    "of a successful exact plan")
+        row["wall_time"] = 0.0
+        _judge(row, ok=False)
+        return row
+    try:
+        r, wall = run_ipopt(s, steps, switch_nodes, time_limit)
+    except Exception as exc:  # a crash of the baseline is a failed row
+        row.update(status="error", native_status=f"{type(exc).__name__}: {exc}"[:200],
+                   wall_time=0.0)
+        _judge(row, ok=False)
+        return row
+    row.update(status=r.status, native_status=r.status, wall_time=wall,
+               qp_time=r.solve_time, iterations=r.iterations, converged=r.success,
+               cost=r.cost)
+    _judge(row, ok=r.success)
+    return row
+
+
+def run_obstacles(scenarios: Sequence[Scenario], backends: Sequence[str], ipopt: bool,
+                  quick: bool, time_limit: float | None = None,
+                  progress: Callable[[str], None] | None = None) -> Iterator[dict[str, Any]]:
+    """Yield the rows of every scenario (see :data:`OBSTACLE_COLUMNS`).
+
+    ``quick`` runs each scenario at its own K on the first backend only, with
+    :data:`QUICK_OBSTACLE_TIME_LIMIT`; else at K = max(own K, :data:`FULL_STEPS`)
+    on every backend, with :data:`OBSTACLE_TIME_LIMIT`.
+    """
+    if not backends:
+        return
+    limit = time_limit or (QUICK_OBSTACLE_TIME_LIMIT if quick else OBSTACLE_TIME_LIMIT)
+    chosen = list(backends[:1]) if quick else list(backends)
+    # One small plan first, and CasADi imported, so that imports and first-call
+    # set-up are not charged to the first scenario.
+    if scenarios:
+        run_plan(scenarios[0], 4, chosen[0], "conservative")
+    if ipopt:
+        import casadi  # noqa: F401
+    for i, s in enumerate(scenarios):
+        steps = s.steps if quick else max(s.steps, FULL_STEPS)
+        if progress:
+            progress(f"[obstacles {i + 1}/{len(scenarios)}] {s.name} (N={s.n_agents}, "
+                     f"K={steps})")
+        yield from compare_scenario(s, steps, chosen, ipopt, limit)
