@@ -162,9 +162,27 @@ def _formqp_row(s: Scenario, steps: int, method: str, solver: str, time_limit: f
 
 def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bool,
                      time_limit: float) -> list[dict[str, Any]]:
-    """The rows of one scenario: exact mode per backend, conservative mode on the first
-    backend, IPOPT (if ``ipopt``); with the exact rows' cost ratio to IPOPT and saving
-    ``1 − exact / conservative``."""
+    """The rows of one scenario, with the exact rows' cost ratio to IPOPT and saving
+    ``1 − exact / conservative``.
+
+    Parameters
+    ----------
+    s : Scenario
+    steps : int
+        K of every run.
+    backends : sequence of str
+        QP backends of the exact mode; the conservative mode runs on the first.
+    ipopt : bool
+        Whether to solve the non-convex problem by IPOPT too (with a corridor, from
+        the switch nodes of the first successful exact plan).
+    time_limit : float
+        Seconds per plan or IPOPT solve; a run over it is a failure charged the limit.
+
+    Returns
+    -------
+    list of dict
+        Rows of :data:`OBSTACLE_COLUMNS`: exact per backend, conservative, IPOPT.
+    """
     rows: list[dict[str, Any]] = []
     switch_nodes = None
     for name in backends:
@@ -216,9 +234,21 @@ def run_obstacles(scenarios: Sequence[Scenario], backends: Sequence[str], ipopt:
                   progress: Callable[[str], None] | None = None) -> Iterator[dict[str, Any]]:
     """Yield the rows of every scenario (see :data:`OBSTACLE_COLUMNS`).
 
-    ``quick`` runs each scenario at its own K on the first backend only, with
-    :data:`QUICK_OBSTACLE_TIME_LIMIT`; else at K = max(own K, :data:`FULL_STEPS`)
-    on every backend, with :data:`OBSTACLE_TIME_LIMIT`.
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+    backends : sequence of str
+        QP backends of the exact mode (see :func:`compare_scenario`); none: no rows.
+    ipopt : bool
+        Whether IPOPT takes part.
+    quick : bool
+        Each scenario at its own K on the first backend only, with
+        :data:`QUICK_OBSTACLE_TIME_LIMIT`; else at K = max(own K, :data:`FULL_STEPS`)
+        on every backend, with :data:`OBSTACLE_TIME_LIMIT`.
+    time_limit : float, optional
+        Seconds per plan, in place of those defaults.
+    progress : callable, optional
+        Called with a line per scenario.
     """
     if not backends:
         return
