@@ -186,7 +186,13 @@ def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, h
             turn = np.angle(np.exp(1j * (th[1] - base)))
             err = max(err, abs(float(base + turn) - con.heading))
         return err
-    mask = con.node_mask(dense)
+    # Position constraints bind the nodes in the window, so c and θ obey them on every
+    # interval between two such nodes: check those nodes and the samples inside such
+    # intervals (a sample between the window's last node and its end need not obey).
+    inside = con.node_mask(times)
+    k = np.clip(np.searchsorted(times, dense, side="right") - 1, 0, times.size - 2)
+    on_node = np.isin(dense, times[inside])
+    mask = on_node | (inside[k] & inside[k + 1])
     steps = con.interval_mask(times)
     if isinstance(con, CentroidBox):
         c = centroid[mask]

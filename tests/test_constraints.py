@@ -123,3 +123,16 @@ def test_infeasible_constraints_are_named(backend, case):
     assert sorted(err.value.constraints) == sorted(culprits)
     for label in culprits:
         assert label in str(err.value)
+
+
+def test_window_ending_between_nodes_binds_only_its_nodes():
+    # Nodes every 0.1 s; the window ends at 0.35 s, so nodes 0..3 are bound and the
+    # centroid may leave the box on its way to node 4.
+    box = formqp.CentroidBox(upper=(0.5, np.inf), end=0.35)
+    plan = formqp.plan(START, GOAL, steps=10, constraints=[box])
+    x = plan.centroid[:, 0]
+    assert x[3] == pytest.approx(0.5, abs=1e-7)   # binds at the window's last node
+    assert x[4] > 0.5                              # and not after it
+    assert plan.max_violation <= 1e-9
+    # A sample at 0.34 s lies past the bound but belongs to no bound interval.
+    assert plan.pose(0.34)[0][0] > 0.5
