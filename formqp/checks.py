@@ -189,10 +189,9 @@ def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, h
     # Position constraints bind the nodes in the window, so c and θ obey them on every
     # interval between two such nodes: check those nodes and the samples inside such
     # intervals (a sample between the window's last node and its end need not obey).
-    inside = con.node_mask(times)
-    k = np.clip(np.searchsorted(times, dense, side="right") - 1, 0, times.size - 2)
-    on_node = np.isin(dense, times[inside])
-    mask = on_node | (inside[k] & inside[k + 1])
+    bound = con.node_mask(times)
+    interval = np.clip(np.searchsorted(times, dense, side="right") - 1, 0, times.size - 2)
+    mask = np.isin(dense, times[bound]) | (bound[interval] & bound[interval + 1])
     steps = con.interval_mask(times)
     if isinstance(con, CentroidBox):
         c = centroid[mask]
@@ -208,10 +207,7 @@ def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, h
         rate = np.abs(np.diff(node_th))[steps] / h
         return float(np.maximum(0.0, rate - con.max).max(initial=0.0))
     if isinstance(con, AgentSpeed):
-        inside = np.zeros(dense.size, dtype=bool)
-        for k in np.flatnonzero(steps):
-            inside |= (dense > times[k]) & (dense < times[k + 1])
-        t = dense[inside]
+        t = dense[steps[interval] & ~np.isin(dense, times)]
         if not t.size:
             return 0.0
         delta = 1e-4 * h
