@@ -66,27 +66,16 @@ __all__ = [
 #: Each solver's settings per tier, in the solver's own names, and the name of its
 #: native time limit (seconds). "default" is what formqp ships (the backend's
 #: DEFAULTS, or the solver's own defaults behind cvxpy); "high" asks for 1e-8.
+# Clarabel and OSQP take the same native names whether called directly or through
+# cvxpy: one entry each serves both.
+_CLARABEL = {"default": {}, "high": {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8},
+             "time_limit": "time_limit"}
+_OSQP = {"default": {}, "high": {"eps_abs": 1e-8, "eps_rel": 1e-8}, "time_limit": "time_limit"}
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
-    "clarabel": {
-        "default": {},
-        "high": {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8},
-        "time_limit": "time_limit",
-    },
-    "osqp": {
-        "default": {},
-        "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
-        "time_limit": "time_limit",
-    },
-    "cvxpy/CLARABEL": {
-        "default": {},
-        "high": {"tol_gap_abs": 1e-8, "tol_gap_rel": 1e-8, "tol_feas": 1e-8},
-        "time_limit": "time_limit",
-    },
-    "cvxpy/OSQP": {
-        "default": {},
-        "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
-        "time_limit": "time_limit",
-    },
+    "clarabel": _CLARABEL,
+    "osqp": _OSQP,
+    "cvxpy/CLARABEL": _CLARABEL,
+    "cvxpy/OSQP": _OSQP,
     "cvxpy/SCS": {
         "default": {},
         "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
