@@ -291,6 +291,10 @@ def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) ->
         tasks = {client.submit(_run_chunk, chunk, options, pure=False): chunk
                  for chunk in _chunks(jobs, size)}
         pending = as_completed(list(tasks))
+        # A dying worker also counts against the tasks queued beside it, so the
+        # scheduler may give up on innocent ones; each is run again with nothing
+        # else on the cluster, where a death can only be its own.
+        suspects: list[Job] = []
         try:
             for fut in pending:
                 chunk = tasks.pop(fut)
@@ -305,10 +309,21 @@ def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) ->
                             tasks[new] = single
                             pending.add(new)
                     elif isinstance(exc, KilledWorker):
-                        done(chunk[0][0], None, "the worker process died while running this "
-                                                "scenario (dask gave up on it)", "worker_died")
+                        suspects.append(chunk[0])
                     else:
                         done(chunk[0][0], None, f"{type(exc).__name__}: {exc}", "error")
+            for job in sorted(suspects, key=lambda j: j[0]):
+                fut = client.submit(_run_chunk, [job], options, pure=False)
+                tasks[fut] = [job]
+                try:
+                    for i, outcome in fut.result():
+                        done(i, outcome, None, "")
+                except KilledWorker:
+                    done(job[0], None, "the worker process died while running this scenario "
+                                       "(also when run alone; dask gave up on it)", "worker_died")
+                except Exception as exc:
+                    done(job[0], None, f"{type(exc).__name__}: {exc}", "error")
+                del tasks[fut]
         except BaseException:
             client.cancel(list(tasks))
             raise

@@ -237,15 +237,24 @@ def test_a_dying_dask_worker_costs_only_its_scenario(tmp_path):
     preload = tmp_path / "crash_preload.py"
     preload.write_text(CRASH_PRELOAD)
     # The scheduler gives up on a task after this many dead workers (default 3).
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), \
+    # Fetching a result from a worker that just died waits out the connect
+    # timeout (30 s by default); loopback needs far less.
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.comm.timeouts.connect": "5s"}), \
             distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                      host="127.0.0.1", dashboard_address=None,
                                      preload=[str(preload)]) as cluster:
         report = run_batch([src], tmp_path / "out", scheduler=cluster.scheduler_address,
                            options=RunOptions(plot=False), progress=False)
+        # Closing the cluster while a nanny is still restarting its worker fails
+        # inside dask, so let both come back first.
+        with distributed.Client(cluster) as client:
+            client.wait_for_workers(2, timeout=60)
     rows = {r["name"]: r for r in report.rows}
     assert rows["waypoints"]["status"] == "worker_died"
-    assert all(rows[n]["ok"] for n in names if n != "waypoints")
+    assert "alone" in rows["waypoints"]["error"]
+    # Scenarios queued on the dying workers are run again, not reported as dead.
+    assert all(rows[n]["ok"] for n in names if n != "waypoints"), rows
     assert all((tmp_path / "out" / n / "trajectory.csv").is_file()
                for n in names if n != "waypoints")
 
