@@ -50,7 +50,7 @@ OSQP_EXACT_SETTINGS: dict[str, Any] = {"max_iter": 1_000_000}
 #: K of a full run (at least the scenario's own K); ``--quick`` keeps the scenario's K.
 FULL_STEPS = 100
 #: Seconds allowed for one whole plan (every convex step) or one IPOPT solve.
-OBSTACLE_TIME_LIMIT = 120.0
+OBSTACLE_TIME_LIMIT = 300.0
 QUICK_OBSTACLE_TIME_LIMIT = 20.0
 
 OBSTACLE_COLUMNS = (

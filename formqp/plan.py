@@ -173,6 +173,7 @@ class Plan:
             "primal_residual": s.primal_residual, "approximation": s.approximation,
             "mode": self.mode,
             "convex_steps": None if self.scp is None else self.scp.iterations,
+            "first_plan_steps": None if self.scp is None else self.scp.first_plan_steps,
             "converged": None if self.scp is None else self.scp.converged,
             "qp_time": None if self.scp is None else self.scp.qp_time,
         }

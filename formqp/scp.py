@@ -22,23 +22,40 @@ Between nodes
 
 Exact mode (SCP)
     Start from the unconstrained optimum (or a given route; a corridor starts on the
-    route through the overlaps of its regions). At each step, for every interval and
-    obstacle take the separating direction between the obstacle and the hull of the
-    shape at the interval's two ends at the current iterate (closest-point direction
-    when apart, least-penetration axis when they overlap); linearise the rotation and
-    the sagitta about the current headings; bound the heading change by a trust
-    region ``|θ_k − θ̄_k| <= Δ``; give each linearised row a slack with an exact
-    L1 penalty ``μ Σ s`` (so every step is feasible, whatever the iterate); and solve
+    route through the overlaps of its regions). For every interval and obstacle a
+    separating line starts as the direction between the obstacle and the hull of
+    the shape at the interval's two ends (closest-point direction when apart,
+    least-penetration axis when they overlap). At each step linearise the rotation
+    and the sagitta about the current headings, and each line's angle too: the
+    lines turn with the poses, within their own trust region, as they do in the
+    joint problem (:mod:`formqp.nonconvex_baseline`); a fixed line only lets the
+    shape slide along it. Bound the heading change by a trust region
+    ``|θ_k − θ̄_k| <= Δ``; give each linearised row a slack with an exact L1
+    penalty ``μ Σ s`` (so every step is feasible, whatever the iterate); and solve
     the QP. The step is accepted when the true penalised cost falls by at least a
-    tenth of what the QP predicted. A rejected step is first retried with the
-    linearisation's remainder bounds added to every row (``|b| δ²/2`` for the
-    rotation, ``|b| (Δφ)²/8`` for the sagitta, as 2-D cones), which make each row a
-    majorant of the true one, so a retry with zero slack is truly feasible; only if
-    that fails too does the trust region shrink. It grows on good steps that reach
-    it. The plan is returned once the steps have converged *and* the true
-    constraints hold on the recovered paths, checked densely between nodes by
-    :mod:`formqp.checks`. When the steps settle while the rows still need slack,
-    no nearby plan meets the constraints: that is reported as infeasible.
+    tenth of what the QP predicted. A rejected step is tried once more through a
+    second-order correction (one step on the turned lines from the trial point,
+    since their small linearisation error times μ can outweigh the gain), then with
+    the linearisation's remainder bounds added to every row (2-D cones: ``|b| δ²/2``
+    for the rotation, ``|b| (Δφ)²/8`` for the sagitta, and for the lines' turn and
+    its product with the centroid's move), which make each row a majorant of the
+    true one, so a retry with zero slack is truly feasible. The lines' trust region
+    halves at each rejection, the headings' only when the bounded retry fails too;
+    both grow on good steps that reach them. After
+    each step every line is kept as turned or picked afresh from the geometry,
+    whichever the iterate violates less. A run ends once the steps have converged
+    *and* the true constraints hold on the recovered paths, checked densely between
+    nodes by :mod:`formqp.checks`. When the steps settle while the rows still need
+    slack, no nearby plan meets the constraints: that is reported as infeasible.
+
+Line patterns
+    Which interval's chord wraps round an obstacle's corner is a discrete choice
+    the steps cannot change (the wrap is where a line through the corner is
+    active), and each choice has its own local optimum, apart by a fraction of a
+    percent. After the first converged plan each obstacle's lines are shifted one
+    interval later and earlier, a run of at most ``SHIFT_STEPS`` steps starts from
+    the plan with those lines, and a plan cheaper by more than ``SHIFT_GAIN``
+    (relative) replaces the best; this repeats until no shift helps.
 
 Conservative mode (one QP)
     The shape lies in the disc of radius ``ρ_B = max_j |b_j|`` about the centroid
@@ -102,8 +119,13 @@ MAX_STEPS = 60
 MAX_TOTAL_STEPS = 400
 #: Initial, largest and smallest heading trust region (radians).
 TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
+#: Initial and largest trust region of the obstacle lines' angles (radians).
+LINE_TRUST_START, LINE_TRUST_MAX = 0.03, 0.5
 #: Step acceptance and trust-region thresholds on actual / predicted decrease.
 ACCEPT, SHRINK, GROW = 0.1, 0.25, 0.75
+#: Convex steps allowed for one shifted line pattern, and the relative saving that
+#: makes it the new best plan (smaller ones are within the convergence tolerance).
+SHIFT_STEPS, SHIFT_GAIN = 15, 1e-5
 #: Convergence: predicted decrease below this, relative to the cost scale.
 STATIONARY_TOL = 1e-6
 #: Rows are tightened by this back-off (relative to the length scale) so that the
@@ -150,6 +172,12 @@ class SCPInfo:
         Per Corridor, the first node of each region after the first.
     assignments_tried : int
         Corridor assignments solved.
+    line_shifts_tried : int
+        Obstacle line patterns tried after the first converged plan (each obstacle's
+        lines moved one interval earlier or later).
+    first_plan_steps : int
+        Convex steps taken when the first plan that meets the constraints was found
+        (the rest went to the corridor and line-pattern searches); 0 if none was.
     """
 
     mode: str
@@ -164,6 +192,8 @@ class SCPInfo:
     corridors: tuple[tuple[int, ...], ...] = ()
     switch_nodes: tuple[tuple[int, ...], ...] = ()
     assignments_tried: int = 1
+    line_shifts_tried: int = 0
+    first_plan_steps: int = 0
 
 
 class ConvergenceError(SolverError):
@@ -194,6 +224,7 @@ class _Rows:
     normal: NDArray[np.float64]      # (R, 2): u
     bound: NDArray[np.float64]       # γ
     owner: NDArray[np.int64]         # index into the constraint labels
+    line: NDArray[np.int64]          # index into the obstacle lines; −1: a fixed line
 
     @property
     def size(self) -> int:
@@ -214,15 +245,77 @@ class _Rows:
 def _concat(parts: Sequence[_Rows]) -> _Rows:
     if not parts:
         return _Rows(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)),
-                     np.zeros(0), np.zeros(0, int))
+                     np.zeros(0), np.zeros(0, int), np.zeros(0, int))
     return _Rows(*(np.concatenate([getattr(p, f) for p in parts])
-                   for f in ("node", "interval", "offset", "normal", "bound", "owner")))
+                   for f in ("node", "interval", "offset", "normal", "bound", "owner", "line")))
+
+
+@dataclass(frozen=True)
+class _Lines:
+    """The separating lines of obstacles, one per obstacle and interval (or lone node).
+
+    Line ℓ has unit normal ``n(ψ_ℓ) = (cos ψ_ℓ, sin ψ_ℓ)``, pointing from the
+    obstacle to the shape, and touches the obstacle pushed out by its clearance: the
+    shape must satisfy ``n·p >= max_o n·o + clearance``.
+    """
+
+    angle: NDArray[np.float64]       # (L,) ψ
+    ref: NDArray[np.float64]         # (L, 2) a point of the obstacle (its centroid)
+    verts: NDArray[np.float64]       # (L, V, 2) obstacle vertices relative to ref
+    clearance: NDArray[np.float64]   # (L,)
+    interval: NDArray[np.int64]      # (L,) the line's interval, or −(k+1) for node k alone
+    obstacle: NDArray[np.int64]      # (L,) which obstacle (0, 1, … in constraint order)
+
+    @property
+    def size(self) -> int:
+        return int(self.angle.size)
+
+    def normal(self) -> NDArray[np.float64]:
+        return np.stack([np.cos(self.angle), np.sin(self.angle)], axis=1)
+
+    def support(self) -> NDArray[np.float64]:
+        """``max_o n·(o − ref)`` per line."""
+        return np.einsum("la,lva->lv", self.normal(), self.verts).max(axis=1, initial=-np.inf)
+
+    def turned(self, angle: NDArray[np.float64]) -> _Lines:
+        return _Lines(angle, self.ref, self.verts, self.clearance, self.interval,
+                      self.obstacle)
+
+    def shifted(self, obstacle: int, by: int) -> NDArray[np.float64]:
+        """Angles with the lines of one obstacle moved ``by`` intervals later: each
+        interval takes the angle of the one ``by`` before it (the first or last
+        repeated at the ends)."""
+        angle = self.angle.copy()
+        pick = np.flatnonzero((self.obstacle == obstacle) & (self.interval >= 0))
+        order = pick[np.argsort(self.interval[pick])]
+        source = np.clip(np.arange(order.size) - by, 0, max(order.size - 1, 0))
+        angle[order] = self.angle[order[source]]
+        return angle
+
+    def apply(self, rows: _Rows) -> _Rows:
+        """``rows`` with every obstacle row on these lines."""
+        on = np.flatnonzero(rows.line >= 0)
+        line = rows.line[on]
+        n = self.normal()
+        normal, bound = rows.normal.copy(), rows.bound.copy()
+        normal[on] = -n[line]
+        bound[on] = -(np.einsum("la,la->l", n, self.ref) + self.support()
+                      + self.clearance)[line]
+        return _Rows(rows.node, rows.interval, rows.offset, normal, bound, rows.owner,
+                     rows.line)
+
+    def violation(self, rows: _Rows, centroid: NDArray, heading: NDArray) -> NDArray:
+        """Summed true violation of the rows on each line."""
+        on = rows.line >= 0
+        bad = np.maximum(self.apply(rows).value(centroid, heading)[on], 0.0)
+        return np.bincount(rows.line[on], weights=bad, minlength=self.size)
 
 
 def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
-            offsets: NDArray) -> _Rows:
+            offsets: NDArray, first_line: int = -1) -> _Rows:
     """Rows for lines (one per entry of ``intervals``) at both interval ends and every
-    vertex; ``intervals`` may hold −(k+1) for a line at node k alone."""
+    vertex; ``intervals`` may hold −(k+1) for a line at node k alone. With
+    ``first_line`` the lines are obstacle lines ``first_line, first_line + 1, …``."""
     m = offsets.shape[0]
     alone = intervals < 0
     nodes = np.stack([np.where(alone, -intervals - 1, intervals),
@@ -235,7 +328,8 @@ def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
     vert = np.tile(np.arange(m), node.size // m)
     return _Rows(node=node, interval=np.where(alone[line], -1, intervals[line]),
                  offset=offsets[vert], normal=normals[line], bound=bounds[line],
-                 owner=np.full(node.size, owner))
+                 owner=np.full(node.size, owner),
+                 line=line + first_line if first_line >= 0 else np.full(node.size, -1))
 
 
 def _window(con: Constraint, times: NDArray) -> tuple[NDArray, NDArray]:
@@ -428,13 +522,16 @@ def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: ND
 
 
 def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence[Sequence[int]],
-          conservative: bool) -> _Rows:
-    """All geometric rows at the current iterate (lines picked from it)."""
+          conservative: bool) -> tuple[_Rows, _Lines]:
+    """All geometric rows at the current iterate, and the obstacles' lines (picked
+    from it)."""
     times = setup.problem.times
     K = setup.problem.steps
     offsets = np.zeros((1, 2)) if conservative else setup.shape
     shrink = setup.radius if conservative else 0.0
     parts = []
+    angles, refs, verts, clearances, where, which = [], [], [], [], [], []
+    n_lines = 0
     corridor_no = 0
     for con in setup.geometric:
         owner = setup.labels[id(con)]
@@ -442,7 +539,15 @@ def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence
             lines, alone = _window(con, times)
             ids = np.concatenate([lines, alone])
             normals, bounds = _obstacle_lines(setup, con, centroid, heading, ids, conservative)
-            parts.append(_expand(ids, normals, bounds - shrink, owner, offsets))
+            parts.append(_expand(ids, normals, bounds - shrink, owner, offsets, n_lines))
+            n_lines += ids.size
+            ref = con.array.mean(axis=0)
+            angles.append(np.arctan2(-normals[:, 1], -normals[:, 0]))
+            refs.append(np.tile(ref, (ids.size, 1)))
+            verts.append((con.array - ref, ids.size))
+            clearances.append(np.full(ids.size, con.clearance))
+            where.append(ids)
+            which.append(np.full(ids.size, len(where) - 1))
             continue
         if isinstance(con, Region):
             lines, alone = _window(con, times)
@@ -459,7 +564,17 @@ def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence
             n, beta = halfplanes(poly)
             parts.append(_expand(np.repeat(ids, len(beta)), np.tile(n, (ids.size, 1)),
                                  np.tile(beta, ids.size) - shrink, owner, offsets))
-    return _concat(parts)
+    # Obstacles with fewer vertices repeat their first one, which changes no maximum.
+    most = max((len(v) for v, _ in verts), default=1)
+    padded = [np.tile(np.concatenate([v, np.repeat(v[:1], most - len(v), axis=0)]), (m, 1, 1))
+              for v, m in verts]
+    lines_of = _Lines(np.concatenate(angles) if angles else np.zeros(0),
+                      np.concatenate(refs) if refs else np.zeros((0, 2)),
+                      np.concatenate(padded) if padded else np.zeros((0, most, 2)),
+                      np.concatenate(clearances) if clearances else np.zeros(0),
+                      np.concatenate(where) if where else np.zeros(0, int),
+                      np.concatenate(which) if which else np.zeros(0, int))
+    return _concat(parts), lines_of
 
 
 # --------------------------------------------------------------------------------------
@@ -468,17 +583,33 @@ def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence
 
 
 def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
-             trust: float | None, penalty: float, remainder: float = 1.0) -> QP:
+             trust: float | None, penalty: float, remainder: float = 1.0,
+             lines: _Lines | None = None, line_trust: float = 0.0) -> QP:
     """The base QP plus the rows linearised about (centroid, heading).
 
-    With ``trust`` (exact mode) the QP vector is ``(z, q, w, s)``, with 2-D cones
-    ``q_k >= (θ_k − θ̄_k)²`` per node and ``w_i >= (φ_i − φ̄_i)²`` per interval, the
-    heading trust region ``|θ_k − θ̄_k| <= Δ``, and one slack ``s_r >= 0`` per row,
-    penalised by ``penalty · s_r``. Each row carries the remainder bounds that make
-    it a majorant of the true row for any step:
+    With ``trust`` (exact mode) the QP vector is ``(z, q, w, e, f, ξ, β, s)``: 2-D
+    cones ``q_k >= (θ_k − θ̄_k)²`` per node and ``w_i >= (φ_i − φ̄_i)²`` per
+    interval, the heading trust region ``|θ_k − θ̄_k| <= Δ``, and one slack
+    ``s_r >= 0`` per row, penalised by ``penalty · s_r``.
 
-    * rotation: ``|u·(R(θ)b − R(θ̄)b − δ J R(θ̄)b)| <= |b| δ²/2``, so ``+ |b| q_k / 2``;
-    * sagitta: its second derivative is at most 1/4, so ``+ |b| w_i / 8``.
+    With ``lines`` and ``line_trust > 0``, each obstacle line turns too: its angle
+    ``ψ_ℓ = ξ_ℓ / L`` (L the length scale) has its own trust region
+    ``|ψ_ℓ − ψ̄_ℓ| <= line_trust``, its offset ``β_ℓ`` (from the obstacle's centroid
+    ``o_c``) is free, and the rows ``n(ψ)·(o − o_c) <= β_ℓ`` for every obstacle
+    vertex and ``n(ψ)·(p − o_c) >= β_ℓ + clearance`` for the shape are both
+    linearised in ψ as well.
+
+    With ``remainder > 0`` each row carries the bounds that make it a majorant of
+    the true row for any step (``e_ℓ >= δ_ℓ²`` for the line's turn δ, and
+    ``f_k >= (Δc_k)²`` per axis for the centroid's move, when the lines turn):
+
+    * rotation: ``|u·(R(θ)b − R(θ̄)b − ε J R(θ̄)b)| <= |b| ε²/2``, so ``+ |b| q_k / 2``
+      on a fixed line; on a turning one it is a function of ``θ − ψ``, so
+      ``+ |b| (q_k + e_ℓ)``;
+    * sagitta: its second derivative is at most 1/4, so ``+ |b| w_i / 8``;
+    * the line's turn: ``+ |c̄_k − o_c| e_ℓ / 2`` for the centroid's side, and
+      ``|(n(ψ) − n̄)·Δc| <= (L e_ℓ + |Δc|² / L) / 2`` for the product of the two
+      moves; ``+ |o − o_c| e_ℓ / 2`` on the obstacle's rows.
 
     A step with zero slack therefore meets the true rows, not only their
     linearisation, and the bounds vanish as the steps shrink.
@@ -496,12 +627,74 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     exact = trust is not None
     # The remainder cones are only needed while the bounds are on.
     bounded = exact and remainder > 0.0
+    turning = exact and lines is not None and lines.size > 0 and line_trust > 0.0
     nq, nw = (K + 1, K) if bounded else (0, 0)
+    nl = lines.size if turning and lines is not None else 0
+    ne, nf = (nl, 2 * (K + 1)) if bounded and turning else (0, 0)
     ns = R if exact else 0
-    n = n0 + nq + nw + ns
+    q_col, w_col, e_col = n0, n0 + nq, n0 + nq + nw
+    f_col = e_col + ne
+    xi_col = f_col + nf
+    beta_col, s_col = xi_col + nl, xi_col + 2 * nl
+    n = s_col + ns
     r_idx = [np.arange(R)] * 3
     c_idx = [index.centroid[rows.node, 0], index.centroid[rows.node, 1], index.heading[rows.node]]
     vals = [rows.normal[:, 0], rows.normal[:, 1], grad]
+    extra: list[tuple[sp.csr_matrix, NDArray, NDArray, int]] = []
+    # Rotated cones v >= d², d = d_rows z + d_off, for the remainder bounds.
+    squares: list[tuple[sp.csr_matrix, NDArray, NDArray]] = []
+    if turning:
+        assert lines is not None and trust is not None
+        L = setup.length_scale
+        on = np.flatnonzero(rows.line >= 0)
+        line = rows.line[on]
+        nbar = lines.normal()
+        perp = np.stack([-nbar[:, 1], nbar[:, 0]], axis=1)
+        # u·p with u = −n(ψ): d/dψ = −n⊥·p; the offset now comes in as β_ℓ, not as
+        # the support of the current line.
+        rel = centroid[rows.node[on]] + rb[on] - lines.ref[line]
+        g_psi = -np.einsum("ra,ra->r", perp[line], rel) / L
+        rhs[on] += lines.support()[line] + g_psi * L * lines.angle[line]
+        r_idx += [on, on]
+        c_idx += [xi_col + line, beta_col + line]
+        vals += [g_psi, np.ones(on.size)]
+        # n(ψ)·(o − o_c) <= β_ℓ, linearised: n̄·v + (ψ − ψ̄) n̄⊥·v <= β_ℓ.
+        V = lines.verts.shape[1]
+        ell = np.repeat(np.arange(nl), V)
+        v = lines.verts.reshape(-1, 2)
+        dv = np.einsum("ra,ra->r", perp[ell], v)
+        t_idx = [np.arange(ell.size)] * 2
+        t_col = [xi_col + ell, beta_col + ell]
+        t_val = [dv / L, -np.ones(ell.size)]
+        if bounded:
+            # Remainders with δ = ψ − ψ̄ (e_ℓ >= δ²), ε = θ_k − θ̄_k (q_k >= ε²) and
+            # Δc = c_k − c̄_k (f_k >= Δc² per axis), for τ = L:
+            #   −n(ψ)·(c̄ − o_c): |c̄ − o_c| δ²/2;   −(n(ψ) − n̄)·Δc: (τ δ² + |Δc|²/τ)/2;
+            #   −n(ψ)·R(θ)b, a function of θ − ψ: |b| (ε − δ)²/2 <= |b| (ε² + δ²);
+            #   n(ψ)·(o − o_c): |o − o_c| δ²/2.
+            far = np.linalg.norm(centroid[rows.node[on]] - lines.ref[line], axis=1)
+            node = rows.node[on]
+            r_idx += [on, on, on, on]
+            c_idx += [e_col + line, q_col + node, f_col + 2 * node, f_col + 2 * node + 1]
+            vals += [remainder * (0.5 * far + 0.5 * L + nrm[on]), 0.5 * remainder * nrm[on],
+                     np.full(on.size, 0.5 * remainder / L), np.full(on.size, 0.5 * remainder / L)]
+            t_idx.append(np.arange(ell.size))
+            t_col.append(e_col + ell)
+            t_val.append(0.5 * remainder * np.linalg.norm(v, axis=1))
+            lk = np.arange(nl)
+            squares.append((sp.csr_matrix((np.full(nl, 1.0 / L), (lk, xi_col + lk)),
+                                          shape=(nl, n)), -lines.angle, e_col + lk))
+            k2 = np.arange(2 * (K + 1))
+            squares.append((sp.csr_matrix((np.ones(k2.size), (k2, index.centroid.ravel())),
+                                          shape=(k2.size, n)), -centroid.ravel(), f_col + k2))
+        tilt = sp.csr_matrix((np.concatenate(t_val), (np.concatenate(t_idx),
+                                                      np.concatenate(t_col))),
+                             shape=(ell.size, n))
+        extra.append((tilt, np.full(ell.size, -np.inf),
+                      dv * lines.angle[ell] - np.einsum("ra,ra->r", nbar[ell], v), 0))
+        turn = sp.csr_matrix((np.ones(nl), (np.arange(nl), xi_col + np.arange(nl))),
+                             shape=(nl, n))
+        extra.append((turn, L * (lines.angle - line_trust), L * (lines.angle + line_trust), 1))
     has = np.flatnonzero(rows.interval >= 0)
     i = rows.interval[has]
     phi = heading[i + 1] - heading[i]
@@ -510,7 +703,6 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     r_idx += [has, has]
     c_idx += [index.heading[i + 1], index.heading[i]]
     vals += [slope, -slope]
-    q_col, w_col, s_col = n0, n0 + nq, n0 + nq + nw
     if exact:
         r_idx += [np.arange(R)]
         c_idx += [s_col + np.arange(R)]
@@ -534,6 +726,7 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
         assert trust is not None
         labels += [f"heading trust region ±{trust:.3g} rad", "slack >= 0",
                    "remainder bounds of the linearisation"]
+        remainder_label = len(labels) - 1
         inner = np.arange(1, K)
         blocks += [sp.csr_matrix((np.ones(inner.size), (np.arange(inner.size),
                                                          index.heading[inner])),
@@ -543,28 +736,38 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
         lower += [heading[inner] - trust, np.zeros(ns)]
         upper += [heading[inner] + trust, np.full(ns, np.inf)]
         owner += [np.full(inner.size, len(labels) - 3), np.full(ns, len(labels) - 2)]
+    if extra:
+        labels += ["obstacle lines (linearised)",
+                   f"obstacle line trust region ±{line_trust:.3g} rad"]
+        for block, lo, hi, which in extra:
+            blocks.append(block)
+            lower.append(lo)
+            upper.append(hi)
+            owner.append(np.full(block.shape[0], len(labels) - 2 + which))
     if bounded:
-        # Rotated cones v >= d² as |(2d, v − 1)| <= v + 1, d affine in θ.
         k = np.arange(K + 1)
         kk = np.arange(K)
-        dq = sp.csr_matrix((np.full(K + 1, 2.0), (k, index.heading)), shape=(K + 1, n))
-        dw = sp.csr_matrix((np.r_[np.full(K, 2.0), np.full(K, -2.0)],
-                            (np.r_[kk, kk], np.r_[index.heading[1:], index.heading[:-1]])),
-                           shape=(K, n))
-        vq = sp.csr_matrix((np.ones(K + 1), (k, q_col + k)), shape=(K + 1, n))
-        vw = sp.csr_matrix((np.ones(K), (kk, w_col + kk)), shape=(K, n))
-        d_rows = sp.vstack([dq, dw], format="csr")
-        v_rows = sp.vstack([vq, vw], format="csr")
-        d_off = np.r_[-2.0 * heading, -2.0 * np.diff(heading)]
-        m = 2 * K + 1
+        squares.append((sp.csr_matrix((np.ones(K + 1), (k, index.heading)), shape=(K + 1, n)),
+                        -heading, q_col + k))
+        squares.append((sp.csr_matrix((np.r_[np.ones(K), -np.ones(K)],
+                                       (np.r_[kk, kk],
+                                        np.r_[index.heading[1:], index.heading[:-1]])),
+                                      shape=(K, n)), -np.diff(heading), w_col + kk))
+        # Rotated cones v >= d² as |(2d, v − 1)| <= v + 1.
+        d_rows = sp.vstack([d for d, _, _ in squares], format="csr")
+        d_off = np.concatenate([o for _, o, _ in squares])
+        v_col = np.concatenate([c for _, _, c in squares])
+        m = v_col.size
+        v_rows = sp.csr_matrix((np.ones(m), (np.arange(m), v_col)), shape=(m, n))
         order = np.stack([np.arange(m), m + np.arange(m)], axis=1).ravel()
-        G = sp.vstack([G, sp.vstack([d_rows, v_rows], format="csr")[order]], format="csc")
-        g = np.r_[g, np.r_[d_off, np.full(m, -1.0)][order]]
+        G = sp.vstack([G, sp.vstack([2.0 * d_rows, v_rows], format="csr")[order]],
+                      format="csc")
+        g = np.r_[g, np.r_[2.0 * d_off, np.full(m, -1.0)][order]]
         H = sp.vstack([H, v_rows], format="csc")
         eta = np.r_[eta, np.ones(m)]
-        cone_owner = np.r_[cone_owner, np.full(m, len(labels) - 1)]
+        cone_owner = np.r_[cone_owner, np.full(m, remainder_label)]
     P = sp.block_diag([base.P, sp.csc_matrix((n - n0, n - n0))], format="csc")
-    return QP(P=P, q=np.concatenate([base.q, np.zeros(nq + nw), np.full(ns, penalty)]),
+    return QP(P=P, q=np.concatenate([base.q, np.zeros(s_col - n0), np.full(ns, penalty)]),
               A=sp.vstack(blocks, format="csc"), l=np.concatenate(lower),
               u=np.concatenate(upper), G=sp.csc_matrix(G), g=g, H=sp.csc_matrix(H), eta=eta,
               row_owner=np.concatenate(owner), cone_owner=cone_owner,
@@ -613,11 +816,12 @@ class _Run:
     slack: float
     history: list[float]
     stalled: bool = False            # the steps settled (or could not go on)
+    angles: NDArray[np.float64] | None = None   # the obstacle lines at the end
 
 
 def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
                   switches: Sequence[Sequence[int]]) -> _Run:
-    rows = _rows(setup, *lines_from, switches, conservative=True)
+    rows, _ = _rows(setup, *lines_from, switches, conservative=True)
     qp = _step_qp(setup, rows, *lines_from, trust=None, penalty=0.0)
     solution = setup.run_qp(qp)
     x = _accepted(setup, solution, "conservative mode (disc of the body's radius "
@@ -628,12 +832,29 @@ def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
                 math.nan, 1, viol, worst, 0.0, [_cost(setup, c, th)])
 
 
+def _better_lines(setup: _Setup, centroid: NDArray, heading: NDArray,
+                  switches: Sequence[Sequence[int]], kept: _Lines) -> tuple[_Rows, _Lines]:
+    """Rows at a new iterate, each obstacle line either kept from the step or picked
+    afresh from the geometry, whichever the iterate violates less (kept on a tie: a
+    line the step turned is where the step wanted it)."""
+    rows, fresh = _rows(setup, centroid, heading, switches, conservative=False)
+    if not fresh.size:
+        return rows, fresh
+    keep = kept.violation(rows, centroid, heading) <= fresh.violation(rows, centroid, heading)
+    lines = fresh.turned(np.where(keep, kept.angle, fresh.angle))
+    return lines.apply(rows), lines
+
+
 def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, trust: float = TRUST_START,
-           max_steps: int = MAX_STEPS) -> _Run:
-    """SCP from (centroid, heading) for a fixed corridor assignment."""
+           max_steps: int = MAX_STEPS, angles: NDArray | None = None) -> _Run:
+    """SCP from (centroid, heading) for a fixed corridor assignment; the obstacle
+    lines start from ``angles`` if given, else from the geometry of the start."""
     c, th = centroid.copy(), heading.copy()
-    rows = _rows(setup, c, th, switches, conservative=False)
+    rows, lines = _rows(setup, c, th, switches, conservative=False)
+    if angles is not None:
+        lines = lines.turned(angles)
+        rows = lines.apply(rows)
     merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
     tol = STATIONARY_TOL * setup.cost_scale
     history: list[float] = []
@@ -641,27 +862,50 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     solution: Solution | None = None
     slack = math.inf
     remainder = 0.0
+    line_trust = LINE_TRUST_START if lines.size else 0.0
     slacks: list[float] = []
-    for _ in range(max_steps):
-        qp = _step_qp(setup, rows, c, th, trust, penalty, remainder)
+    first = setup.steps
+    while setup.steps - first < max_steps:
+        qp = _step_qp(setup, rows, c, th, trust, penalty, remainder, lines, line_trust)
         step = setup.run_qp(qp)
         x = _accepted(setup, step, "exact mode step")
         c_new, th_new = qp.unpack(x)
-        model = step.objective
+        lines_new, rows_new = lines, rows
+        if line_trust > 0.0:
+            # ξ comes after z, q, w, e and f, and before β and s (see _step_qp).
+            xi = x[qp.n - rows.size - 2 * lines.size:][:lines.size]
+            lines_new = lines.turned(xi / setup.length_scale)
+            rows_new = lines_new.apply(rows)
         merit_new = (_cost(setup, c_new, th_new)
-                     + penalty * np.maximum(rows.value(c_new, th_new), 0.0).sum())
-        predicted = merit - model
-        actual = merit - merit_new
+                     + penalty * np.maximum(rows_new.value(c_new, th_new), 0.0).sum())
+        predicted = merit - step.objective
         moved = float(np.abs(th_new - th).max(initial=0.0))
-        ratio = actual / predicted if predicted > tol else 1.0
+        ratio = (merit - merit_new) / predicted if predicted > tol else 1.0
+        if line_trust > 0.0 and ratio < ACCEPT and predicted > tol \
+                and setup.steps - first < max_steps:
+            # Second-order correction: the turned lines' linearisation error, small
+            # but times the penalty, can outweigh the gain; one step on the turned
+            # lines from the trial point removes it.
+            fix = _step_qp(setup, rows_new, c_new, th_new, trust, penalty, 0.0)
+            fix_step = setup.run_qp(fix)
+            y = _accepted(setup, fix_step, "exact mode step")
+            c_fix, th_fix = fix.unpack(y)
+            merit_fix = (_cost(setup, c_fix, th_fix)
+                         + penalty * np.maximum(rows_new.value(c_fix, th_fix), 0.0).sum())
+            if (merit - merit_fix) / predicted >= ACCEPT:
+                c_new, th_new, step, x, qp = c_fix, th_fix, fix_step, y, fix
+                ratio = (merit - merit_fix) / predicted
         if ratio >= ACCEPT:
+            if line_trust > 0.0 and ratio > GROW \
+                    and np.abs(lines_new.angle - lines.angle).max() >= 0.9 * line_trust:
+                line_trust = min(2.0 * line_trust, LINE_TRUST_MAX)
             remainder = 0.0
             c, th, solution = c_new, th_new, step
             slack = float(x[qp.n - rows.size:].sum())  # the slacks come last
             slacks.append(slack)
             accepted += 1
             history.append(_cost(setup, c, th))
-            rows = _rows(setup, c, th, switches, conservative=False)
+            rows, lines = _better_lines(setup, c, th, switches, lines_new)
             merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
             if ratio > GROW and moved >= 0.9 * trust:
                 trust = min(2.0 * trust, TRUST_MAX)
@@ -669,13 +913,15 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
                 trust *= 0.5
         elif remainder == 0.0:
             remainder = 1.0
+            line_trust *= 0.5
         else:
             trust *= 0.5
+            line_trust *= 0.5
         if predicted <= tol or trust < TRUST_MIN:
             viol, worst = setup.dense_violation(c, th)
             if solution is not None and viol <= FEASIBLE_TOL * setup.length_scale:
                 return _Run(c, th, _cost(setup, c, th), solution, True, trust, accepted,
-                            viol, worst, slack, history)
+                            viol, worst, slack, history, angles=lines.angle)
             if predicted <= tol and slack > 1e-6 * setup.length_scale:
                 # A stationary point of the penalised problem that still needs slack:
                 # no nearby plan meets the constraints.
@@ -693,7 +939,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
         len(slacks) > STALL_STEPS
         and slacks[-STALL_STEPS - 1] - slack <= STALL_DROP * slacks[-STALL_STEPS - 1])
     return _Run(c, th, _cost(setup, c, th), solution, False, trust, accepted, viol, worst,
-                slack, history, stalled=settled)
+                slack, history, stalled=settled, angles=lines.angle)
 
 
 # --------------------------------------------------------------------------------------
@@ -833,6 +1079,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         return _exact(setup, *frm, sw, penalty, max_steps=steps)
 
     best = run(switches, start, MAX_STEPS)
+    first_plan_steps = setup.steps if best.converged else 0
     tried = 1
     if setup.corridors and (best.converged or mode == "conservative"):
         seen = {repr(switches)}
@@ -851,13 +1098,38 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                 if res.converged and res.cost < best.cost - 1e-9 * setup.cost_scale:
                     best, switches, improved = res, cand, True
                     break
+    shifts = 0
+    n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
+    if mode == "exact" and best.converged and n_obstacles:
+        # Which interval's chord wraps round an obstacle's corner is a discrete choice
+        # that the steps cannot change, and each choice has its own local optimum:
+        # shift each obstacle's lines by one interval and keep what is cheaper.
+        improved = True
+        while improved and setup.steps < MAX_TOTAL_STEPS:
+            improved = False
+            _, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
+            if best.angles is not None:
+                lines = lines.turned(best.angles)
+            for obstacle, by in ((o, d) for o in range(n_obstacles) for d in (1, -1)):
+                if setup.steps >= MAX_TOTAL_STEPS:
+                    break
+                shifts += 1
+                try:
+                    res = _exact(setup, best.centroid, best.heading, switches, penalty,
+                                 max_steps=SHIFT_STEPS, angles=lines.shifted(obstacle, by))
+                except (InfeasibleError, SolverError):
+                    continue  # a pattern that does not work out; the best plan stands
+                if res.converged and res.cost < best.cost * (1.0 - SHIFT_GAIN):
+                    best, improved = res, True
+                    break
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
         trust_region=best.trust, qp_time=setup.qp_time, max_violation=best.violation,
         penalty=penalty if mode == "exact" else 0.0, history=tuple(best.history),
         corridors=_region_of_nodes(switches, K) if setup.corridors else (),
         switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
-        if setup.corridors else (), assignments_tried=tried)
+        if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
+        first_plan_steps=first_plan_steps)
     if not best.converged:
         where = f" ({best.worst})" if best.worst else ""
         summary = (f"after {setup.steps} convex steps ({best.accepted} accepted) with "

@@ -2,7 +2,8 @@
 next to CasADi/IPOPT on the same non-convex problem.
 
 For the door case (``scenarios/door_pipe.toml``, by default at K = 100) it prints,
-per backend, the convex steps, whether they converged, the cost, the time spent in
+per backend, the convex steps (in all, and up to the first plan that meets the
+constraints, before the line-pattern search), whether they converged, the cost, the time spent in
 the QPs and the wall time of the whole plan, and their ratios to IPOPT; then, for
 every obstacle scenario at its own K, the exact and conservative costs next to
 IPOPT's. The runs are those of the report's section "Obstacles, regions and
@@ -46,7 +47,7 @@ def door(steps: int, backends: list[str], osqp_settings: dict[str, object]) -> N
     r, t_ipopt = run_ipopt(s, steps, None)
     print(f"door_pipe at K = {steps}: IPOPT {r.status}, cost {r.cost:.6f}, "
           f"{r.iterations} iterations, {t_ipopt:.3f} s")
-    print(f"{'backend':<10}{'steps':>6}{'conv.':>7}{'cost':>12}{'cost/IPOPT':>12}"
+    print(f"{'backend':<10}{'steps':>6}{'first':>6}{'conv.':>7}{'cost':>12}{'cost/IPOPT':>12}"
           f"{'QP time s':>11}{'total s':>9}{'total/IPOPT':>13}")
     for name in backends:
         p, wall, status, note = run_plan(s, steps, name, "exact",
@@ -55,7 +56,8 @@ def door(steps: int, backends: list[str], osqp_settings: dict[str, object]) -> N
             print(f"{name:<10}{status}: {note[:90]}...")
             continue
         info = p.scp
-        print(f"{name:<10}{info.iterations:>6}{info.converged!s:>7}{p.cost:>12.6f}"
+        print(f"{name:<10}{info.iterations:>6}{info.first_plan_steps:>6}"
+              f"{info.converged!s:>7}{p.cost:>12.6f}"
               f"{p.cost / r.cost:>12.5f}{info.qp_time:>11.3f}{wall:>9.3f}"
               f"{wall / t_ipopt:>13.2f}")
 

@@ -173,12 +173,11 @@ def test_corridor_reports_the_nodes_of_each_region(solved):
         assert _signed_edge_distances(shape, region.array).max() <= TOL
 
 
-# IPOPT on the same non-convex problem. Both are local methods. On the door IPOPT
-# reaches a different local optimum about 0.4 % lower (it keeps the pipe turned a
-# little longer after the wall; started there, formqp stays there too), so that case
-# is held to 1 %. Between the obstacles formqp stops about 1e-4 above IPOPT (held
-# to 2e-4); on the corridor bend they agree to 1e-6.
-IPOPT_RTOL = {"door_pipe": 1e-2, "table_corridor_bend": 1e-5, "between_obstacles": 2e-4}
+# IPOPT on the same non-convex problem. Both are local methods; formqp's cost must be
+# the same or lower. "The same" is to 1e-5 relative: formqp keeps every row 1e-7 m
+# (relative to the length scale) inside its line, and stops when a step predicts a
+# decrease below 1e-6 of the cost scale.
+IPOPT_RTOL = 1e-5
 
 
 @pytest.mark.parametrize("name", CASES)
@@ -191,7 +190,7 @@ def test_cost_against_ipopt(solved, name):
                         constraints=s.constraints, body=s.body,
                         switch_nodes=p.scp.switch_nodes or None)
     assert r.success, r.status
-    assert p.cost <= r.cost * (1.0 + IPOPT_RTOL[name])
+    assert p.cost <= r.cost * (1.0 + IPOPT_RTOL)
     # IPOPT's answer is itself clear of everything (it is the same problem).
     check = formqp.Plan(formation=p.formation, times=r.times, centroid=r.centroid,
                         heading=r.heading, solution=p.solution, constraints=p.constraints)
@@ -323,8 +322,68 @@ def test_a_given_route_is_the_starting_point(solved):
     s, p = solved["between_obstacles"]
     again = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
                         constraints=s.constraints, initial=p)
-    assert again.scp.iterations <= 3
-    assert again.cost == pytest.approx(p.cost, rel=1e-6)
+    # The run from the route converges at once; the line patterns tried after it
+    # find nothing cheaper.
+    assert again.scp.accepted <= 3
+    assert again.cost == pytest.approx(p.cost, rel=1e-5)
     with pytest.raises(formqp.FormqpError, match="initial"):
         formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
                     constraints=s.constraints, initial=(p.centroid[:-1], p.heading))
+
+
+def test_bounded_rows_are_majorants_of_the_true_rows():
+    """With the remainder bounds on, a linearised obstacle row is at least the true
+    row for any step of the poses and the lines, large ones included: the premise
+    of the bounded retry. Checked against the rows evaluated directly."""
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    K = 20
+    f = formqp.make_formation(s.start, s.goal)
+    from formqp.planner import reduced_problem
+    setup = scp._setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
+                       None, None)
+    c, th = scp._straight(setup)
+    rows, lines = scp._rows(setup, c, th, [], conservative=False)
+    qp = scp._step_qp(setup, rows, c, th, 0.5, 1.0, 1.0, lines, 0.5)
+    n0, L, nl, R = setup.base.n, setup.length_scale, lines.size, rows.size
+    q, w, e, fc, xi = n0, n0 + K + 1, n0 + 2 * K + 1, n0 + 2 * K + 1 + nl, n0 + 4 * K + 3 + nl
+    m0 = setup.base.A.shape[0]
+    rng = np.random.default_rng(7)
+    on = rows.line >= 0
+    worst = -np.inf
+    for size in (1e-3, 1e-2, 0.1, 0.5):
+        for _ in range(20):
+            dc = size * rng.standard_normal(c.shape)
+            dth = size * rng.standard_normal(th.shape)
+            dpsi = size * rng.standard_normal(nl)
+            z = np.zeros(qp.n)
+            z[qp.index.centroid], z[qp.index.heading] = c + dc, th + dth
+            z[q:q + K + 1] = dth**2
+            z[w:w + K] = np.diff(dth)**2
+            z[e:e + nl] = dpsi**2
+            z[fc:fc + 2 * (K + 1)] = dc.ravel()**2
+            turned = lines.turned(lines.angle + dpsi)
+            z[xi:xi + nl] = L * turned.angle
+            # β: the least offset the obstacle's bounded rows allow (at least the
+            # true support of the turned line).
+            tilt = qp.row_owner == qp.labels.index("obstacle lines (linearised)")
+            beta = ((qp.A @ z) - qp.u)[tilt].reshape(nl, -1).max(axis=1)
+            assert np.all(beta >= turned.support() - 1e-12)
+            z[xi + nl:xi + 2 * nl] = beta
+            model = (qp.A @ z)[m0:m0 + R] - qp.u[m0:m0 + R]
+            true = turned.apply(rows).value(c + dc, th + dth) + scp.BACKOFF * L
+            worst = max(worst, float((true - model)[on].max()))
+    assert worst <= 1e-12
+
+
+def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
+    """On the door, which interval's chord wraps round each jamb is a discrete choice;
+    the first converged plan is a local optimum for its choice, and shifting the
+    lines finds a cheaper one."""
+    s, p = solved["door_pipe"]
+    assert p.scp.line_shifts_tried >= 2
+    assert 1 < p.scp.first_plan_steps < p.scp.iterations
+    monkeypatch.setattr(scp, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
+    first = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                        constraints=s.constraints)
+    assert first.scp.converged
+    assert p.cost < first.cost * (1 - 5e-4)
