@@ -185,6 +185,9 @@ class Waypoint(Constraint):
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "time", _number("Waypoint", "time", self.time))
+        if self.start is not None or self.end is not None:
+            raise FormqpError("Waypoint: start and end do not apply (a waypoint holds at "
+                              f"its time, {self.time:g} s)")
         if self.centroid is None and self.heading is None:
             raise FormqpError("Waypoint: give a centroid, a heading or both")
         if self.centroid is not None:

@@ -101,6 +101,7 @@ def test_bad_arguments(kwargs, message):
     (lambda: formqp.CentroidBox(lower=(1.0,)), "CentroidBox.lower: expected two numbers"),
     (lambda: formqp.HeadingRange(1.0, 0.0), "HeadingRange: lower 1.0 exceeds upper 0.0"),
     (lambda: formqp.Waypoint(0.5), "Waypoint: give a centroid, a heading or both"),
+    (lambda: formqp.Waypoint(0.5, heading=0.1, start=0.2), "Waypoint: start and end do not"),
     (lambda: formqp.TurnRate(1.0, start=0.8, end=0.2), "window end 0.2 is before its start"),
 ])
 def test_bad_constraints(make, message):
