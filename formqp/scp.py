@@ -23,30 +23,30 @@ Between nodes
 Exact mode (SCP)
     Start from the unconstrained optimum (or a given route; a corridor starts on the
     route through the overlaps of its regions). For every interval and obstacle a
-    separating line starts as the direction between the obstacle and the hull of
-    the shape at the interval's two ends (closest-point direction when apart,
-    least-penetration axis when they overlap). At each step linearise the rotation
-    and the sagitta about the current headings, and each line's angle too: the
-    lines turn with the poses, within their own trust region, as they do in the
-    joint problem (:mod:`formqp.nonconvex_baseline`); a fixed line only lets the
-    shape slide along it. Bound the heading change by a trust region
-    ``|θ_k − θ̄_k| <= Δ``; give each linearised row a slack with an exact L1
-    penalty ``μ Σ s`` (so every step is feasible, whatever the iterate); and solve
-    the QP. The step is accepted when the true penalised cost falls by at least a
-    tenth of what the QP predicted. A rejected step is tried once more through a
-    second-order correction (one step on the turned lines from the trial point,
-    since their small linearisation error times μ can outweigh the gain), then with
-    the linearisation's remainder bounds added to every row (2-D cones: ``|b| δ²/2``
-    for the rotation, ``|b| (Δφ)²/8`` for the sagitta, and for the lines' turn and
-    its product with the centroid's move), which make each row a majorant of the
-    true one, so a retry with zero slack is truly feasible. The lines' trust region
-    halves at each rejection, the headings' only when the bounded retry fails too;
-    both grow on good steps that reach them. After
-    each step every line is kept as turned or picked afresh from the geometry,
-    whichever the iterate violates less. A run ends once the steps have converged
-    *and* the true constraints hold on the recovered paths, checked densely between
-    nodes by :mod:`formqp.checks`. When the steps settle while the rows still need
-    slack, no nearby plan meets the constraints: that is reported as infeasible.
+    separating line starts as the direction between the obstacle and the hull of the
+    shape at the interval's two ends (closest-point direction when apart,
+    least-penetration axis when they overlap). At each step linearise the rotation and
+    the sagitta about the current headings, and each line's angle too: the lines turn
+    with the poses, within their own trust region, as they do in the joint problem
+    (:mod:`formqp.nonconvex_baseline`); a fixed line only lets the shape slide along it.
+    Bound the heading change by a trust region ``|θ_k − θ̄_k| <= Δ``; give the
+    linearised rows of each line on each interval one shared slack ``s >= 0`` with an
+    exact penalty ``μ Σ s`` (so every step is feasible, whatever the iterate; the true
+    penalty is then the sum over lines of their largest violation); and solve the QP.
+    The step is accepted when the true penalised cost falls by at least a tenth of what
+    the QP predicted. A rejected step is tried once more through a second-order
+    correction (one step on the turned lines from the trial point, since their small
+    linearisation error times μ can outweigh the gain), then with the linearisation's
+    remainder bounds added to every row (2-D cones: ``|b| δ²/2`` for the rotation,
+    ``|b| (Δφ)²/8`` for the sagitta, and for the lines' turn and its product with the
+    centroid's move), which make each row a majorant of the true one, so a retry with
+    zero slack is truly feasible. The lines' trust region halves at each rejection, the
+    headings' only when the bounded retry fails too; both grow on good steps that reach
+    them. After each step every line is kept as turned or picked afresh from the
+    geometry, whichever the iterate violates less. A run ends once the steps have
+    converged *and* the true constraints hold on the recovered paths, checked densely
+    between nodes by :mod:`formqp.checks`. When the steps settle while the rows still
+    need slack, no nearby plan meets the constraints: that is reported as infeasible.
 
 Line patterns
     Which interval's chord wraps round an obstacle's corner is a discrete choice
@@ -224,11 +224,22 @@ class _Rows:
     normal: NDArray[np.float64]      # (R, 2): u
     bound: NDArray[np.float64]       # γ
     owner: NDArray[np.int64]         # index into the constraint labels
-    line: NDArray[np.int64]          # index into the obstacle lines; −1: a fixed line
+    line: NDArray[np.int64]          # index into the obstacle lines; −1: a region edge
+    group: NDArray[np.int64]         # rows of one line on one interval share a slack
 
     @property
     def size(self) -> int:
         return int(self.node.size)
+
+    @property
+    def groups(self) -> int:
+        return int(self.group.max(initial=-1)) + 1
+
+    def violation(self, centroid: NDArray, heading: NDArray) -> float:
+        """The penalised violation: per group, its rows' largest, summed."""
+        worst = np.zeros(self.groups)
+        np.maximum.at(worst, self.group, self.value(centroid, heading))
+        return float(worst.sum())
 
     def value(self, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
         """True left side minus γ (> 0: violated)."""
@@ -245,9 +256,13 @@ class _Rows:
 def _concat(parts: Sequence[_Rows]) -> _Rows:
     if not parts:
         return _Rows(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)),
-                     np.zeros(0), np.zeros(0, int), np.zeros(0, int))
-    return _Rows(*(np.concatenate([getattr(p, f) for p in parts])
-                   for f in ("node", "interval", "offset", "normal", "bound", "owner", "line")))
+                     np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
+    first = np.cumsum([0] + [p.groups for p in parts[:-1]])
+    node, interval, offset, normal, bound, owner, line = (
+        np.concatenate([getattr(p, f) for p in parts])
+        for f in ("node", "interval", "offset", "normal", "bound", "owner", "line"))
+    group = np.concatenate([p.group + g for p, g in zip(parts, first, strict=True)])
+    return _Rows(node, interval, offset, normal, bound, owner, line, group)
 
 
 @dataclass(frozen=True)
@@ -302,7 +317,7 @@ class _Lines:
         bound[on] = -(np.einsum("la,la->l", n, self.ref) + self.support()
                       + self.clearance)[line]
         return _Rows(rows.node, rows.interval, rows.offset, normal, bound, rows.owner,
-                     rows.line)
+                     rows.line, rows.group)
 
     def violation(self, rows: _Rows, centroid: NDArray, heading: NDArray) -> NDArray:
         """Summed true violation of the rows on each line."""
@@ -329,7 +344,8 @@ def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
     return _Rows(node=node, interval=np.where(alone[line], -1, intervals[line]),
                  offset=offsets[vert], normal=normals[line], bound=bounds[line],
                  owner=np.full(node.size, owner),
-                 line=line + first_line if first_line >= 0 else np.full(node.size, -1))
+                 line=line + first_line if first_line >= 0 else np.full(node.size, -1),
+                 group=line)
 
 
 def _window(con: Constraint, times: NDArray) -> tuple[NDArray, NDArray]:
@@ -590,7 +606,8 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     With ``trust`` (exact mode) the QP vector is ``(z, q, w, e, f, ξ, β, s)``: 2-D
     cones ``q_k >= (θ_k − θ̄_k)²`` per node and ``w_i >= (φ_i − φ̄_i)²`` per
     interval, the heading trust region ``|θ_k − θ̄_k| <= Δ``, and one slack
-    ``s_r >= 0`` per row, penalised by ``penalty · s_r``.
+    ``s_g >= 0`` per group of rows (one line or region edge on one interval, at both
+    ends and every vertex), penalised by ``penalty · s_g``.
 
     With ``lines`` and ``line_trust > 0``, each obstacle line turns too: its angle
     ``ψ_ℓ = ξ_ℓ / L`` (L the length scale) has its own trust region
@@ -631,7 +648,7 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     nq, nw = (K + 1, K) if bounded else (0, 0)
     nl = lines.size if turning and lines is not None else 0
     ne, nf = (nl, 2 * (K + 1)) if bounded and turning else (0, 0)
-    ns = R if exact else 0
+    ns = rows.groups if exact else 0
     q_col, w_col, e_col = n0, n0 + nq, n0 + nq + nw
     f_col = e_col + ne
     xi_col = f_col + nf
@@ -705,7 +722,7 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     vals += [slope, -slope]
     if exact:
         r_idx += [np.arange(R)]
-        c_idx += [s_col + np.arange(R)]
+        c_idx += [s_col + rows.group]
         vals += [-np.ones(R)]
     if bounded:
         r_idx += [np.arange(R), has]
@@ -855,7 +872,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     if angles is not None:
         lines = lines.turned(angles)
         rows = lines.apply(rows)
-    merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
+    merit = _cost(setup, c, th) + penalty * rows.violation(c, th)
     tol = STATIONARY_TOL * setup.cost_scale
     history: list[float] = []
     accepted = 0
@@ -873,11 +890,11 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
         lines_new, rows_new = lines, rows
         if line_trust > 0.0:
             # ξ comes after z, q, w, e and f, and before β and s (see _step_qp).
-            xi = x[qp.n - rows.size - 2 * lines.size:][:lines.size]
+            xi = x[qp.n - rows.groups - 2 * lines.size:][:lines.size]
             lines_new = lines.turned(xi / setup.length_scale)
             rows_new = lines_new.apply(rows)
         merit_new = (_cost(setup, c_new, th_new)
-                     + penalty * np.maximum(rows_new.value(c_new, th_new), 0.0).sum())
+                     + penalty * rows_new.violation(c_new, th_new))
         predicted = merit - step.objective
         moved = float(np.abs(th_new - th).max(initial=0.0))
         ratio = (merit - merit_new) / predicted if predicted > tol else 1.0
@@ -891,7 +908,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
             y = _accepted(setup, fix_step, "exact mode step")
             c_fix, th_fix = fix.unpack(y)
             merit_fix = (_cost(setup, c_fix, th_fix)
-                         + penalty * np.maximum(rows_new.value(c_fix, th_fix), 0.0).sum())
+                         + penalty * rows_new.violation(c_fix, th_fix))
             if (merit - merit_fix) / predicted >= ACCEPT:
                 c_new, th_new, step, x, qp = c_fix, th_fix, fix_step, y, fix
                 ratio = (merit - merit_fix) / predicted
@@ -901,12 +918,12 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
                 line_trust = min(2.0 * line_trust, LINE_TRUST_MAX)
             remainder = 0.0
             c, th, solution = c_new, th_new, step
-            slack = float(x[qp.n - rows.size:].sum())  # the slacks come last
+            slack = float(x[qp.n - rows.groups:].sum())  # the slacks come last
             slacks.append(slack)
             accepted += 1
             history.append(_cost(setup, c, th))
             rows, lines = _better_lines(setup, c, th, switches, lines_new)
-            merit = _cost(setup, c, th) + penalty * np.maximum(rows.value(c, th), 0.0).sum()
+            merit = _cost(setup, c, th) + penalty * rows.violation(c, th)
             if ratio > GROW and moved >= 0.9 * trust:
                 trust = min(2.0 * trust, TRUST_MAX)
             elif ratio < SHRINK:

@@ -271,9 +271,11 @@ def test_osqp_backend_agrees_on_a_small_case():
     a = formqp.plan(s.start, s.goal, **kw)
     b = formqp.plan(s.start, s.goal, solver="osqp", **kw)
     assert b.scp.converged
-    # OSQP solves the speed cones as inscribed polygons: a slightly smaller set.
+    # OSQP solves the speed cones as inscribed polygons, a slightly smaller set, so
+    # its cost is not lower than Clarabel's beyond the steps' tolerance (both are
+    # local, and here reach the same optimum).
     assert b.cost == pytest.approx(a.cost, rel=1e-3)
-    assert b.cost >= a.cost - 1e-6
+    assert b.cost >= a.cost * (1 - 1e-6)
 
 
 def test_cvxpy_backend_is_refused():
@@ -375,15 +377,16 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
     assert worst <= 1e-12
 
 
-def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
+def test_the_line_pattern_search_finds_the_cheaper_wrap(monkeypatch):
     """On the door, which interval's chord wraps round each jamb is a discrete choice;
-    the first converged plan is a local optimum for its choice, and shifting the
-    lines finds a cheaper one."""
-    s, p = solved["door_pipe"]
+    at K = 100 the first converged plan is a local optimum for its choice, and
+    shifting the lines finds a cheaper one."""
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    kw = dict(duration=s.duration, steps=100, constraints=s.constraints)
+    p = formqp.plan(s.start, s.goal, **kw)
     assert p.scp.line_shifts_tried >= 2
     assert 1 < p.scp.first_plan_steps < p.scp.iterations
     monkeypatch.setattr(scp, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
-    first = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
-                        constraints=s.constraints)
+    first = formqp.plan(s.start, s.goal, **kw)
     assert first.scp.converged
     assert p.cost < first.cost * (1 - 5e-4)
