@@ -46,7 +46,7 @@ Exact mode (SCP)
     geometry, whichever the iterate violates less. A run ends once the steps have
     converged *and* the true constraints hold on the recovered paths, checked densely
     between nodes by :mod:`formqp.checks`. When the steps settle while the rows still
-    need slack, no nearby plan meets the constraints: that is reported as infeasible.
+    violate, no nearby plan meets the constraints: that is reported as infeasible.
 
 Line patterns
     Which interval's chord wraps round an obstacle's corner is a discrete choice
@@ -115,7 +115,7 @@ GEOMETRIC = (Region, Corridor, Obstacle)
 MODES = ("exact", "conservative")
 
 #: Convex steps allowed for one SCP run, and in total with a corridor search.
-MAX_STEPS = 60
+MAX_STEPS = 150
 MAX_TOTAL_STEPS = 400
 #: Initial, largest and smallest heading trust region (radians).
 TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
@@ -134,7 +134,7 @@ STATIONARY_TOL = 1e-6
 BACKOFF = 1e-7
 FEASIBLE_TOL = 1e-9
 #: The steps count as settled at a violation when, over this many accepted steps, the
-#: total slack fell by less than this fraction.
+#: total violation fell by less than this fraction.
 STALL_STEPS, STALL_DROP = 10, 1e-3
 
 
@@ -849,6 +849,14 @@ def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
                 math.nan, 1, viol, worst, 0.0, [_cost(setup, c, th)])
 
 
+def _stalled(violations: Sequence[float], floor: float) -> bool:
+    """The last ``STALL_STEPS + 1`` accepted steps all violate by more than ``floor``
+    and the violation fell by less than ``STALL_DROP`` (relative) over them."""
+    last = violations[-STALL_STEPS - 1:]
+    return (len(violations) > STALL_STEPS and min(last) > floor
+            and last[0] - last[-1] <= STALL_DROP * last[0])
+
+
 def _better_lines(setup: _Setup, centroid: NDArray, heading: NDArray,
                   switches: Sequence[Sequence[int]], kept: _Lines) -> tuple[_Rows, _Lines]:
     """Rows at a new iterate, each obstacle line either kept from the step or picked
@@ -918,12 +926,14 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
                 line_trust = min(2.0 * line_trust, LINE_TRUST_MAX)
             remainder = 0.0
             c, th, solution = c_new, th_new, step
-            slack = float(x[qp.n - rows.groups:].sum())  # the slacks come last
-            slacks.append(slack)
             accepted += 1
             history.append(_cost(setup, c, th))
             rows, lines = _better_lines(setup, c, th, switches, lines_new)
-            merit = _cost(setup, c, th) + penalty * rows.violation(c, th)
+            # The rows' true violation, not the step's slack: a pessimistic
+            # linearisation may need slack where the iterate needs none.
+            slack = rows.violation(c, th)
+            slacks.append(slack)
+            merit = _cost(setup, c, th) + penalty * slack
             if ratio > GROW and moved >= 0.9 * trust:
                 trust = min(2.0 * trust, TRUST_MAX)
             elif ratio < SHRINK:
@@ -940,21 +950,19 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
                 return _Run(c, th, _cost(setup, c, th), solution, True, trust, accepted,
                             viol, worst, slack, history, angles=lines.angle)
             if predicted <= tol and slack > 1e-6 * setup.length_scale:
-                # A stationary point of the penalised problem that still needs slack:
+                # A stationary point of the penalised problem that still violates:
                 # no nearby plan meets the constraints.
                 break
             if trust < TRUST_MIN:
                 break
-        if len(slacks) > STALL_STEPS and slack > 1e-6 * setup.length_scale \
-                and slacks[-STALL_STEPS - 1] - slack <= STALL_DROP * slacks[-STALL_STEPS - 1]:
+        if _stalled(slacks, 1e-6 * setup.length_scale):
             # The violation has stopped falling: the steps settled where it stays.
             break
     viol, worst = setup.dense_violation(c, th)
     if solution is None:
         solution = step
-    settled = predicted <= tol or trust < TRUST_MIN or (
-        len(slacks) > STALL_STEPS
-        and slacks[-STALL_STEPS - 1] - slack <= STALL_DROP * slacks[-STALL_STEPS - 1])
+    settled = predicted <= tol or trust < TRUST_MIN or _stalled(slacks,
+                                                                 1e-6 * setup.length_scale)
     return _Run(c, th, _cost(setup, c, th), solution, False, trust, accepted, viol, worst,
                 slack, history, stalled=settled, angles=lines.angle)
 
@@ -1150,8 +1158,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if not best.converged:
         where = f" ({best.worst})" if best.worst else ""
         summary = (f"after {setup.steps} convex steps ({best.accepted} accepted) with "
-                   f"{solver}, heading trust region {TRUST_START:g} rad shrunk to "
-                   f"{best.trust:.3g} rad, {tried} corridor assignment(s) tried")
+                   f"{solver}, heading trust region {TRUST_START:g} rad at the start and "
+                   f"{best.trust:.3g} rad at the end, {tried} corridor assignment(s) tried")
         if mode == "conservative":
             raise InfeasibleError(
                 f"conservative mode: the plan violates a constraint by {best.violation:.3g} m"
@@ -1160,8 +1168,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
             hints = _narrow_gaps(setup)
             raise InfeasibleError(
                 f"exact mode found no plan that meets the constraints: {summary}; the "
-                f"steps settled where the constraints still need {best.slack:.3g} m of "
-                f"slack, worst violation {best.violation:.3g} m{where}"
+                f"steps settled where the rows are still violated by {best.slack:.3g} m "
+                f"(summed over lines), worst violation {best.violation:.3g} m{where}"
                 + ("; " + "; ".join(hints) if hints else
                    "; it may help to give an initial route"),
                 constraints=(best.worst,) if best.worst else ())
