@@ -26,7 +26,7 @@ from .plan import Plan
 from .planner import plan
 from .regions import Corridor
 from .scenario import Scenario, ScenarioError, load_scenario
-from .scp import GEOMETRIC
+from .scp import GEOMETRIC, STEP_SETTINGS
 
 __all__ = [
     "EXACT_BACKENDS",
@@ -44,9 +44,8 @@ __all__ = [
 
 #: QP backends that run the exact mode, in report order.
 EXACT_BACKENDS = ("clarabel", "osqp")
-#: OSQP's settings for the convex steps: its default iteration limit stops it long
-#: before the tight steps near convergence are solved.
-OSQP_EXACT_SETTINGS: dict[str, Any] = {"max_iter": 1_000_000}
+#: OSQP's settings for the convex steps (the exact mode's own default).
+OSQP_EXACT_SETTINGS: dict[str, Any] = dict(STEP_SETTINGS["osqp"])
 #: K of a full run (at least the scenario's own K); ``--quick`` keeps the scenario's K.
 FULL_STEPS = 100
 #: Seconds allowed for one whole plan (every convex step) or one IPOPT solve.

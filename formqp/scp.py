@@ -24,8 +24,9 @@ Exact mode (SCP)
     Start from the unconstrained optimum (or a given route; a corridor starts on the
     route through the overlaps of its regions). For every interval and obstacle a
     separating line starts as the direction between the obstacle and the hull of the
-    shape at the interval's two ends (closest-point direction when apart,
-    least-penetration axis when they overlap). At each step linearise the rotation and
+    shape at the interval's two ends (closest-point direction when apart; when they
+    overlap, the direction from the obstacle's centroid to the shape's, which
+    neighbouring intervals share). At each step linearise the rotation and
     the sagitta about the current headings, and each line's angle too: the lines turn
     with the poses, within their own trust region, as they do in the joint problem
     (:mod:`formqp.nonconvex_baseline`); a fixed line only lets the shape slide along it.
@@ -108,12 +109,16 @@ from .regions import (
 from .solvers import get_solver
 from .solvers.base import Solution, Status
 
-__all__ = ["GEOMETRIC", "MODES", "ConvergenceError", "SCPInfo", "plan_geometric"]
+__all__ = ["GEOMETRIC", "MODES", "STEP_SETTINGS", "ConvergenceError", "SCPInfo",
+           "plan_geometric"]
 
 #: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
 GEOMETRIC = (Region, Corridor, Obstacle)
 MODES = ("exact", "conservative")
 
+#: Backend settings of every convex step, under the user's own: OSQP's default
+#: iteration limit stops it long before the tight steps near convergence are solved.
+STEP_SETTINGS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 1_000_000}}
 #: Convex steps allowed for one SCP run, and in total with a corridor search.
 MAX_STEPS = 150
 MAX_TOTAL_STEPS = 400
@@ -150,7 +155,8 @@ class SCPInfo:
     converged : bool
         The steps converged and the true constraints hold on the dense check.
     iterations : int
-        Convex steps (QPs solved) in total, corridor search included.
+        Convex steps (QPs solved) in total, the corridor and line-pattern searches
+        included.
     accepted : int
         Steps accepted.
     trust_region : float
@@ -445,7 +451,8 @@ def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | N
               eta=base.eta, row_owner=base.row_owner, cone_owner=base.cone_owner,
               labels=tuple(all_labels), index=base.index, problem=problem)
     return _Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
-                  solve=solve, settings=dict(settings or {}), cost_scale=cost,
+                  solve=solve, settings={**STEP_SETTINGS.get(solver, {}), **(settings or {})},
+                  cost_scale=cost,
                   length_scale=length)
 
 
@@ -532,7 +539,17 @@ def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: ND
             pts = centroid[ends]                                             # (L, e, 2)
         else:
             pts = _shape_at(setup, centroid[ends], heading[ends]).reshape(ids.size, -1, 2)
-        normals[pick] = hull_separation(pts, obst)[0]
+        normal, gap = hull_separation(pts, obst)
+        inside = np.flatnonzero(gap < 0)
+        if inside.size and not conservative:
+            # Overlapping: push away from the obstacle's centroid. The axis of least
+            # penetration can flip between neighbouring intervals and leave the
+            # path wedged across the obstacle.
+            away = pts[inside].mean(axis=1) - obst.mean(axis=0)
+            size = np.linalg.norm(away, axis=1, keepdims=True)
+            normal[inside] = np.where(size > 0, away / np.maximum(size, 1e-300),
+                                      normal[inside])
+        normals[pick] = normal
     support = (obst @ normals.T).max(axis=0)
     return -normals, -(support + con.clearance)
 
@@ -1062,7 +1079,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     solver : str
         A backend that reads the assembled matrices (``"clarabel"`` or ``"osqp"``).
     settings : mapping, optional
-        The backend's own settings, for every QP.
+        The backend's own settings, for every QP, over :data:`STEP_SETTINGS` (OSQP's
+        iteration limit raised to 10⁶).
     body : array_like, shape (M, 2), optional
         Convex polygon of the carried body, in start-frame coordinates. The protected
         shape is the convex hull of it and the agents; without it, of the agents.

@@ -377,16 +377,15 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
     assert worst <= 1e-12
 
 
-def test_the_line_pattern_search_finds_the_cheaper_wrap(monkeypatch):
+def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
     """On the door, which interval's chord wraps round each jamb is a discrete choice;
-    at K = 100 the first converged plan is a local optimum for its choice, and
-    shifting the lines finds a cheaper one."""
-    s = load_scenario(SCENARIOS / "door_pipe.toml")
-    kw = dict(duration=s.duration, steps=100, constraints=s.constraints)
-    p = formqp.plan(s.start, s.goal, **kw)
+    the first converged plan is a local optimum for its choice, and shifting the
+    lines finds a cheaper one."""
+    s, p = solved["door_pipe"]
     assert p.scp.line_shifts_tried >= 2
     assert 1 < p.scp.first_plan_steps < p.scp.iterations
     monkeypatch.setattr(scp, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
-    first = formqp.plan(s.start, s.goal, **kw)
+    first = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                        constraints=s.constraints)
     assert first.scp.converged
     assert p.cost < first.cost * (1 - 5e-4)
