@@ -119,7 +119,8 @@ MODES = ("exact", "conservative")
 #: Backend settings of every convex step, under the user's own: OSQP's default
 #: iteration limit stops it long before the tight steps near convergence are solved.
 STEP_SETTINGS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 1_000_000}}
-#: Convex steps allowed for one SCP run, and in total with a corridor search.
+#: Convex steps allowed for one SCP run, and in total with the corridor and
+#: line-pattern searches.
 MAX_STEPS = 150
 MAX_TOTAL_STEPS = 400
 #: Initial, largest and smallest heading trust region (radians).
@@ -326,10 +327,11 @@ class _Lines:
                      rows.line, rows.group)
 
     def violation(self, rows: _Rows, centroid: NDArray, heading: NDArray) -> NDArray:
-        """Summed true violation of the rows on each line."""
+        """Per line, the largest true violation of its rows (as in the penalty)."""
         on = rows.line >= 0
-        bad = np.maximum(self.apply(rows).value(centroid, heading)[on], 0.0)
-        return np.bincount(rows.line[on], weights=bad, minlength=self.size)
+        worst = np.zeros(self.size)
+        np.maximum.at(worst, rows.line[on], self.apply(rows).value(centroid, heading)[on])
+        return worst
 
 
 def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
@@ -452,8 +454,7 @@ def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | N
               labels=tuple(all_labels), index=base.index, problem=problem)
     return _Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
                   solve=solve, settings={**STEP_SETTINGS.get(solver, {}), **(settings or {})},
-                  cost_scale=cost,
-                  length_scale=length)
+                  cost_scale=cost, length_scale=length)
 
 
 def _shape_at(setup: _Setup, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
