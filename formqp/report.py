@@ -244,14 +244,23 @@ def _plot_profiles(outs: Sequence[Outcome], tiers: Sequence[str], solvers: Seque
             x = np.concatenate([[1.0], tau, [top * 1.5]])
             y = np.concatenate([[0.0], frac, [frac[-1] if frac.size else 0.0]])
             ax.step(x, y, where="post", label=s, color=style[s]["color"])
-        ax.set_xscale("log")
+        _log_axes(ax, "τ (time / fastest successful solver's time)",
+                  "fraction of cases solved within τ",
+                  f"Performance profile: {_TIER_TITLE.get(tier, tier)}", log_y=False)
         ax.set_ylim(-0.02, 1.02)
-        ax.set_xlabel("τ (time / fastest successful solver's time)")
-        ax.set_ylabel("fraction of cases solved within τ")
-        ax.set_title(f"Performance profile: {_TIER_TITLE.get(tier, tier)}")
-        ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8, loc="lower right")
     return _figure_png(fig)
+
+
+def _log_axes(ax: Any, xlabel: str, ylabel: str, title: str, log_y: bool = True) -> None:
+    """Log-scaled axes with labels, title and the report's grid."""
+    ax.set_xscale("log")
+    if log_y:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
 
 
 def _plot_scaling(outs: Sequence[Outcome], family: str, axis: str, tiers: Sequence[str],
@@ -280,12 +289,8 @@ def _plot_scaling(outs: Sequence[Outcome], family: str, axis: str, tiers: Sequen
                 ax.plot(x, wall, ":", color=style[s]["color"],
                         label="clarabel end-to-end (assembly + solve + recovery)")
         ax.axhline(time_limit, color="grey", linestyle="--", linewidth=1)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel({"K": "time intervals K", "N": "agents N"}[axis])
-        ax.set_ylabel("solver time, setup + solve (s)")
-        ax.set_title(f"{_TIER_TITLE.get(tier, tier)}")
-        ax.grid(True, which="both", alpha=0.3)
+        _log_axes(ax, {"K": "time intervals K", "N": "agents N"}[axis],
+                  "solver time, setup + solve (s)", f"{_TIER_TITLE.get(tier, tier)}")
     from matplotlib.lines import Line2D
 
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -342,19 +347,10 @@ def _plot_full(rows: list[dict[str, Any]]) -> bytes:
                     label="open markers: scenario files")
         bx.plot(n, ipopt / reduced, linestyle=line, marker="o", color="C3", fillstyle=fill,
                 label="generated family" if own else "scenario files")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("agents N")
-    ax.set_ylabel("time (s)")
-    ax.set_title("The full problem against the reduced QP")
-    ax.grid(True, which="both", alpha=0.3)
+    _log_axes(ax, "agents N", "time (s)", "The full problem against the reduced QP")
     ax.legend(fontsize=8)
-    bx.set_xscale("log")
-    bx.set_yscale("log")
-    bx.set_xlabel("agents N")
-    bx.set_ylabel("speed-up (IPOPT time / reduced QP time)")
-    bx.set_title("Speed-up of the reduction")
-    bx.grid(True, which="both", alpha=0.3)
+    _log_axes(bx, "agents N", "speed-up (IPOPT time / reduced QP time)",
+              "Speed-up of the reduction")
     bx.legend(fontsize=8)
     return _figure_png(fig)
 
