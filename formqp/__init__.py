@@ -3,9 +3,26 @@
 Every agent is written ``r_i = c + R(θ) d_i``; rigidity then holds by
 construction and the energy is a convex quadratic in (c, θ) alone, solved as a
 sparse QP with 3 unknowns per time node whatever the number of agents.
+
+The package is layered, imports flowing one way: ``model`` (formation,
+constraints, the reduced problem) → ``qp`` (assembly and transforms) →
+``solvers`` (backends) → ``recovery`` (Plan, checks) → ``planner``; beside them
+``obstacles`` (the geometric modes), ``io`` (scenario files, outputs, figures,
+batch runs) and ``bench`` (the comparison report and the baselines).
 """
 
-from .constraints import (
+from .errors import (
+    ConvergenceError,
+    FormationError,
+    FormqpError,
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    ScenarioError,
+    SolverError,
+    SolverUnavailableError,
+)
+from .io.scenario import Scenario, ScenarioResult, load_scenario, run_scenario
+from .model.constraints import (
     AgentSpeed,
     CentroidBox,
     CentroidSpeed,
@@ -14,19 +31,11 @@ from .constraints import (
     TurnRate,
     Waypoint,
 )
-from .errors import (
-    FormationError,
-    FormqpError,
-    InfeasibleError,
-    SolverError,
-    SolverUnavailableError,
-)
-from .formation import Formation, make_formation
-from .plan import Plan
-from .planner import InaccurateSolutionWarning, closed_form, plan
-from .regions import Corridor, Obstacle, Region
-from .scenario import Scenario, ScenarioError, ScenarioResult, load_scenario, run_scenario
-from .scp import ConvergenceError, SCPInfo
+from .model.formation import Formation, make_formation
+from .model.regions import Corridor, Obstacle, Region
+from .planner import closed_form, plan
+from .recovery.info import SCPInfo
+from .recovery.plan import Plan
 from .solvers import available_solvers
 from .solvers.base import Solution, Status
 

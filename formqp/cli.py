@@ -15,10 +15,11 @@ from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 
-from . import __version__, compare
-from .batch import BatchUsageError, RunOptions, run_batch
-from .errors import FormqpError
-from .scenario import load_scenario, run_scenario, write_files
+from . import __version__
+from .bench import compare
+from .errors import BatchUsageError, FormqpError
+from .io.batch import RunOptions, run_batch
+from .io.scenario import load_scenario, run_scenario, write_files
 from .solvers import REGISTRY, available_solvers
 
 __all__ = ["build_parser", "main"]

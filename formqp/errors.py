@@ -1,16 +1,31 @@
-"""The exception tree of formqp.
+"""The exception tree of formqp, and its one warning.
 
 Every error formqp raises on purpose is a :class:`FormqpError`, itself a
 :class:`ValueError`, so ``except ValueError`` keeps working for callers that do
-not care about the details.
+not care about the details::
+
+    FormqpError
+    ├── FormationError          bad start, goal or weights; a goal that is no proper rigid motion
+    ├── InfeasibleError         the constraints admit no plan
+    ├── SolverError             unknown settings, a failed solve
+    │   ├── SolverUnavailableError   the backend is not installed
+    │   └── ConvergenceError         the exact mode ran out of steps
+    ├── ScenarioError           a scenario file that cannot be read or is invalid
+    └── BatchUsageError         a batch that cannot start
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = [
+    "BatchUsageError",
+    "ConvergenceError",
     "FormationError",
     "FormqpError",
+    "InaccurateSolutionWarning",
     "InfeasibleError",
+    "ScenarioError",
     "SolverError",
     "SolverUnavailableError",
 ]
@@ -46,3 +61,45 @@ class SolverError(FormqpError):
 
 class SolverUnavailableError(SolverError):
     """The requested backend is not installed (or not known)."""
+
+
+class ConvergenceError(SolverError):
+    """The exact mode stopped before its steps converged to a plan that meets the
+    true constraints.
+
+    Attributes
+    ----------
+    info : formqp.recovery.info.SCPInfo
+        Iterations, final trust region, QP time and the last violation.
+    """
+
+    def __init__(self, message: str, info: Any) -> None:
+        super().__init__(message)
+        self.info = info
+
+
+class ScenarioError(FormqpError):
+    """A scenario file that cannot be read or does not describe a valid problem.
+
+    Attributes
+    ----------
+    source : str
+        The file (or ``"<string>"``).
+    field : str or None
+        The field at fault, e.g. ``"goal"``, ``"start[3]"``, ``"constraints[1].max"``.
+    """
+
+    def __init__(self, source: str, field: str | None, message: str) -> None:
+        where = f"{source}: {field}" if field else source
+        super().__init__(f"{where}: {message}")
+        self.source = source
+        self.field = field
+        self.reason = message
+
+
+class BatchUsageError(FormqpError):
+    """The batch cannot start: no such path, no scenario found, no scheduler reachable."""
+
+
+class InaccurateSolutionWarning(UserWarning):
+    """The solver stopped, but formqp's residual check did not pass."""

@@ -2,62 +2,23 @@
 
 from __future__ import annotations
 
-import math
-import numbers
-import warnings
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
 from typing import Any
 
-import numpy as np
 from numpy.typing import ArrayLike
 
-from .constraints import Constraint
-from .errors import FormqpError, InfeasibleError, SolverError
-from .formation import Formation, make_formation
-from .plan import Plan
-from .qp import QP, ReducedProblem, assemble
-from .scp import GEOMETRIC, MODES, plan_geometric
+from .errors import FormqpError, InfeasibleError
+from .model.constraints import Constraint
+from .model.formation import make_formation
+from .model.problem import ReducedProblem, reduced_problem
+from .obstacles.scp import GEOMETRIC, MODES, plan_geometric
+from .qp.assembly import assemble
+from .recovery.plan import Plan, recover
 from .solvers import get_solver
 from .solvers.base import Solution, Status
 
-__all__ = ["InaccurateSolutionWarning", "closed_form", "conflicting", "plan", "reduced_problem"]
-
-
-class InaccurateSolutionWarning(UserWarning):
-    """The solver stopped, but formqp's residual check did not pass."""
-
-
-def _duration(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise FormqpError(f"duration: expected a number of seconds, got {value!r}")
-    seconds = float(value)
-    if not (math.isfinite(seconds) and seconds > 0):
-        raise FormqpError(f"duration: must be finite and > 0, got {value!r}")
-    return seconds
-
-
-def _integer(name: str, value: Any, minimum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise FormqpError(f"{name}: expected an integer, got {value!r}")
-    if minimum is not None and int(value) < minimum:
-        raise FormqpError(f"{name}: must be >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 100,
-                    winding: int = 0, constraints: Iterable[Constraint] = ()) -> ReducedProblem:
-    """Validate the time grid and constraints and pose the :class:`ReducedProblem`."""
-    t_f = _duration(duration)
-    k = _integer("steps", steps, minimum=1)
-    w = _integer("winding", winding)
-    cons = tuple(constraints)
-    for i, con in enumerate(cons):
-        if not isinstance(con, Constraint):
-            raise FormqpError(f"constraints[{i}]: expected a formqp constraint, got {con!r}")
-    heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(w)
-    return ReducedProblem(formation=formation, times=np.linspace(0.0, t_f, k + 1),
-                          heading_change=heading_change, constraints=cons)
+__all__ = ["closed_form", "conflicting", "plan"]
 
 
 def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
@@ -75,38 +36,6 @@ def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
         if sol.status is Status.PRIMAL_INFEASIBLE:
             needed = trial
     return tuple(needed)
-
-
-def recover(qp: QP, solution: Solution) -> Plan:
-    """The :class:`Plan` of an accepted solution; failures are errors.
-
-    A primal infeasible solution raises :class:`InfeasibleError` naming the
-    constraints of the solver's certificate; :func:`plan` refines that to an
-    irreducible conflicting set.
-    """
-    problem = qp.problem
-    status = solution.status
-    if status is Status.PRIMAL_INFEASIBLE:
-        named = solution.infeasible or tuple(qp.labels[2:])
-        raise InfeasibleError(
-            f"the constraints admit no plan ({solution.solver}: {solution.native_status}); "
-            f"the certificate involves: {', '.join(named)}", constraints=named)
-    if solution.x is None or status not in (Status.OPTIMAL, Status.INACCURATE):
-        raise SolverError(
-            f"{solution.solver} returned no usable plan: status {status.value} "
-            f"({solution.native_status}) after {solution.iterations} iterations")
-    if status is Status.INACCURATE:
-        def fmt(value: float | None) -> str:
-            return "n/a" if value is None else f"{value:.3g}"
-
-        warnings.warn(
-            f"{solution.solver}: the answer is not accurate (solver status "
-            f"{solution.native_status!r}; primal residual {fmt(solution.primal_residual)}, "
-            f"dual residual {fmt(solution.dual_residual)}, gap {fmt(solution.duality_gap)}); "
-            f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=3)
-    centroid, heading = qp.unpack(solution.x)
-    return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
-                heading=heading, solution=solution, constraints=problem.constraints)
 
 
 def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,

@@ -23,9 +23,9 @@ from collections.abc import Callable
 import numpy as np
 
 import formqp
-from formqp.baseline import solve_full
-from formqp.planner import reduced_problem
-from formqp.qp import assemble
+from formqp.bench.baselines.full_problem import solve_full
+from formqp.model.problem import reduced_problem
+from formqp.qp.assembly import assemble
 from formqp.solvers import get_solver
 
 

@@ -7,7 +7,7 @@ constraints, before the line-pattern search), whether they converged, the cost, 
 the QPs and the wall time of the whole plan, and their ratios to IPOPT; then, for
 every obstacle scenario at its own K, the exact and conservative costs next to
 IPOPT's. The runs are those of the report's section "Obstacles, regions and
-corridors" (:mod:`formqp.obstacle_compare`).
+corridors" (:mod:`formqp.bench.obstacle_compare`).
 
     python scripts/bench_obstacles.py
     python scripts/bench_obstacles.py --steps 50 --backends clarabel osqp \\
@@ -19,14 +19,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from formqp.obstacle_compare import (
+from formqp.bench.obstacle_compare import (
     OBSTACLE_TIME_LIMIT,
     OSQP_EXACT_SETTINGS,
     compare_scenario,
     run_ipopt,
     run_plan,
 )
-from formqp.scenario import load_scenario
+from formqp.io.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CASES = ("door_pipe", "table_corridor_bend", "between_obstacles")

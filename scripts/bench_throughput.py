@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formqp.batch import BatchReport, RunOptions, run_batch
+from formqp.io.batch import BatchReport, RunOptions, run_batch
 
 
 def generate(folder: Path, count: int, seed: int) -> None:

@@ -1,5 +1,5 @@
 """Random obstacle cases: formqp's exact mode next to CasADi/IPOPT on the same
-non-convex problem (``formqp.nonconvex_baseline``).
+non-convex problem (``formqp.bench.baselines.nonconvex``).
 
 Each case is a random formation of 2 to 4 agents (random shape, size and start and
 goal headings) crossing from x = -4 to x = 4 past 1 to 3 random axis-aligned
@@ -21,7 +21,7 @@ import warnings
 import numpy as np
 
 import formqp
-from formqp.nonconvex_baseline import solve_nonconvex
+from formqp.bench.baselines.nonconvex import solve_nonconvex
 
 SAME = 1e-5
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from formqp import batch
-from formqp.batch import RunOptions, run_batch
+from formqp.io import batch
+from formqp.io.batch import RunOptions, run_batch
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
@@ -215,7 +215,7 @@ def test_a_dying_worker_costs_only_its_scenario(tmp_path, monkeypatch):
 
 CRASH_PRELOAD = """
 import os
-import formqp.batch as batch
+import formqp.io.batch as batch
 
 if not hasattr(batch, "real_run_job"):  # dask may run a preload more than once
     batch.real_run_job = batch.run_job

@@ -142,8 +142,8 @@ def test_main_returns_codes_in_process(capsys):
     assert "FILE" in capsys.readouterr().err
 
 
-def test_body_outline_is_the_convex_hull():
-    from formqp.figures import body_outline
+def test_the_drawn_body_is_the_convex_hull():
+    from formqp.geometry import convex_hull as body_outline
 
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.2, 0.7]])
     hull = body_outline(square)

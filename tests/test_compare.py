@@ -14,10 +14,10 @@ import pytest
 from PIL import Image
 
 import formqp
-from formqp import compare, obstacle_compare
-from formqp.nonconvex_baseline import solve_nonconvex
-from formqp.planner import reduced_problem
-from formqp.qp import assemble
+from formqp.bench import compare, obstacle_compare
+from formqp.bench.baselines.nonconvex import solve_nonconvex
+from formqp.model.problem import reduced_problem
+from formqp.qp.assembly import assemble
 from formqp.solvers import get_solver
 from formqp.solvers.cvxpy_backend import qp_solvers as cvxpy_qp_solvers
 

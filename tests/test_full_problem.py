@@ -7,7 +7,7 @@ import pytest
 from conftest import EXAMPLE_GOAL, EXAMPLE_START, rotate
 
 import formqp
-from formqp.baseline import rigidity_edges, solve_full
+from formqp.bench.baselines.full_problem import rigidity_edges, solve_full
 
 pytest.importorskip("casadi")
 

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import formqp
-from formqp import scp
-from formqp.scenario import load_scenario
+from formqp.io.scenario import load_scenario
+from formqp.obstacles import scp
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CASES = ("door_pipe", "table_corridor_bend", "between_obstacles")
@@ -183,7 +183,7 @@ IPOPT_RTOL = 1e-5
 @pytest.mark.parametrize("name", CASES)
 def test_cost_against_ipopt(solved, name):
     pytest.importorskip("casadi")
-    from formqp.nonconvex_baseline import solve_nonconvex
+    from formqp.bench.baselines.nonconvex import solve_nonconvex
 
     s, p = solved[name]
     r = solve_nonconvex(s.start, s.goal, duration=s.duration, steps=s.steps,
@@ -340,7 +340,7 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
     s = load_scenario(SCENARIOS / "door_pipe.toml")
     K = 20
     f = formqp.make_formation(s.start, s.goal)
-    from formqp.planner import reduced_problem
+    from formqp.model.problem import reduced_problem
     setup = scp._setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
                        None, None)
     c, th = scp._straight(setup)

@@ -131,7 +131,7 @@ def test_large_formation_uses_documented_bound():
 
 @pytest.mark.parametrize("n", [5, 200])
 def test_distance_check_sees_a_bent_formation(n):
-    from formqp.checks import distance_error
+    from formqp.recovery.checks import distance_error
 
     rng = np.random.default_rng(n)
     start = rng.normal(size=(n, 2))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import formqp
-from formqp.scenario import (
+from formqp.io.scenario import (
     CONSTRAINT_TYPES,
     ScenarioError,
     atomic_write,

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import SolverError
-from ..qp import QP
+from ..qp.assembly import QP
 
 __all__ = ["RESIDUAL_TOL", "Solution", "Status", "check_settings", "judge"]
 

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..qp import QP, stack_rows
+from ..qp.assembly import QP, stack_rows
 from .base import Solution, Status, certificate_owners, check_settings, judge
 
 NAME = "clarabel"

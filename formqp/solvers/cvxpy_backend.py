@@ -16,7 +16,8 @@ import cvxpy as cp
 import numpy as np
 from cvxpy.reductions.solvers import defines
 
-from ..constraints import (
+from ..errors import SolverError
+from ..model.constraints import (
     AgentSpeed,
     CentroidBox,
     CentroidSpeed,
@@ -24,8 +25,7 @@ from ..constraints import (
     TurnRate,
     Waypoint,
 )
-from ..errors import SolverError
-from ..qp import POLYGON_SIDES, QP
+from ..qp.assembly import POLYGON_SIDES, QP
 from .base import Solution, Status, check_settings, judge
 
 NAME = "cvxpy"

@@ -17,7 +17,7 @@ import numpy as np
 import osqp
 
 from ..errors import SolverError
-from ..qp import POLYGON_SIDES, QP
+from ..qp.assembly import POLYGON_SIDES, QP
 from .base import Solution, Status, certificate_owners, check_settings, judge
 
 NAME = "osqp"

@@ -1,18 +1,18 @@
 """Checks on recovered agent paths, independent of the solver and of the QP.
 
-Everything here reads agent positions only (through ``Plan.positions`` and
-``Plan.at``); centroids and headings are re-derived from those positions, not
-taken from the solver's vector.
+Everything here reads agent positions only (through ``Trajectory.at``, for a
+:class:`~formqp.recovery.trajectory.Trajectory` such as a Plan or an SCP iterate);
+centroids and headings are re-derived from those positions, not taken from the
+solver's vector.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from numpy.typing import NDArray
 
-from .constraints import (
+from ..geometry import containment_violation, convex_hull, rotation_matrix, separation
+from ..model.constraints import (
     AgentSpeed,
     CentroidBox,
     CentroidSpeed,
@@ -21,11 +21,8 @@ from .constraints import (
     TurnRate,
     Waypoint,
 )
-from .formation import rotation_matrix
-from .regions import Corridor, Obstacle, Region, containment_violation, convex_hull, separation
-
-if TYPE_CHECKING:
-    from .plan import Plan
+from ..model.regions import Corridor, Obstacle, Region
+from .trajectory import Trajectory
 
 __all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_error",
            "geometric_violations", "rigid_fit", "shape_at"]
@@ -97,16 +94,16 @@ def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_
     return 2.0 * worst
 
 
-def _poses(plan: Plan, times: NDArray) -> tuple[NDArray, NDArray]:
+def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:
     """Weighted centroid and unwrapped heading re-derived from agent positions at ``times``."""
-    w = plan.formation.weights
-    pts = plan.at(times)
+    w = path.formation.weights
+    pts = path.at(times)
     centroid = np.einsum("n,...na->...a", w, pts) / w.sum()
-    angle = rigid_fit(plan.formation.start, pts)[0]
+    angle = rigid_fit(path.formation.start, pts)[0]
     return centroid, np.unwrap(angle) - (angle[0] if times[0] == 0 else 0.0)
 
 
-def constraint_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
+def constraint_violations(path: Trajectory, samples: int = 8) -> dict[str, float]:
     """Largest violation (>= 0, in the constraint's units) of each constraint.
 
     Position constraints are checked at every node in their window and at
@@ -114,29 +111,29 @@ def constraint_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
     nodes (the centroid and heading move linearly there) and, for AgentSpeed, on
     central differences of the agent positions at the sample points.
     """
-    times = plan.times
+    times = path.times
     h = float(times[1] - times[0])
     frac = (np.arange(samples) + 0.5) / samples
     dense = np.sort(np.concatenate([times, (times[:-1, None] + h * frac).ravel()]))
-    centroid, heading = _poses(plan, dense)
-    node_c, node_th = _poses(plan, times)
+    centroid, heading = _poses(path, dense)
+    node_c, node_th = _poses(path, times)
     out: dict[str, float] = {}
-    for con in plan.constraints:
-        out[con.label()] = _violation(plan, con, dense, centroid, heading, node_c, node_th, h)
+    for con in path.constraints:
+        out[con.label()] = _violation(path, con, dense, centroid, heading, node_c, node_th, h)
     return out
 
 
-def shape_at(plan: Plan, times: NDArray) -> NDArray:
+def shape_at(path: Trajectory, times: NDArray) -> NDArray:
     """World vertices (T, m, 2) of the convex hull of the agents and the body at ``times``,
-    placed by the best rigid fit of the agent positions ``plan.at(times)`` to the start."""
-    start = plan.formation.start
-    pts = start if plan.body is None else np.concatenate([start, plan.body])
+    placed by the best rigid fit of the agent positions ``path.at(times)`` to the start."""
+    start = path.formation.start
+    pts = start if path.body is None else np.concatenate([start, path.body])
     hull = convex_hull(pts) - start.mean(axis=0)
-    angle, centre, _ = rigid_fit(start, plan.at(times))
+    angle, centre, _ = rigid_fit(start, path.at(times))
     return centre[:, None, :] + np.einsum("tab,mb->tma", rotation_matrix(angle), hull)
 
 
-def geometric_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
+def geometric_violations(path: Trajectory, samples: int = 8) -> dict[str, float]:
     """Largest violation (metres) of each Region, Corridor and Obstacle, at the nodes and
     ``samples`` points inside each interval, from the agent positions and the body.
 
@@ -144,14 +141,14 @@ def geometric_violations(plan: Plan, samples: int = 8) -> dict[str, float]:
     pokes out of it; a corridor by that distance from the nearest of its regions; an
     obstacle by ``clearance`` minus the signed distance between shape and obstacle.
     """
-    times = plan.times
+    times = path.times
     h = float(times[1] - times[0])
     frac = (np.arange(samples) + 0.5) / samples
     dense = np.sort(np.concatenate([times, (times[:-1, None] + h * frac).ravel()]))
-    geometric = [c for c in plan.constraints if isinstance(c, Region | Corridor | Obstacle)]
+    geometric = [c for c in path.constraints if isinstance(c, Region | Corridor | Obstacle)]
     if not geometric:
         return {}
-    shapes = shape_at(plan, dense)
+    shapes = shape_at(path, dense)
     return {con.label(): _geometric(con, dense, shapes) for con in geometric}
 
 
@@ -169,13 +166,13 @@ def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
     return float(np.maximum(0.0, con.clearance - gap).max())
 
 
-def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, heading: NDArray,
-               node_c: NDArray, node_th: NDArray, h: float) -> float:
-    times = plan.times
+def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDArray,
+               heading: NDArray, node_c: NDArray, node_th: NDArray, h: float) -> float:
+    times = path.times
     if isinstance(con, Region | Corridor | Obstacle):
-        return _geometric(con, dense, shape_at(plan, dense))
+        return _geometric(con, dense, shape_at(path, dense))
     if isinstance(con, Waypoint):
-        c, th = _poses(plan, np.array([0.0, con.time]))
+        c, th = _poses(path, np.array([0.0, con.time]))
         err = 0.0
         if con.centroid is not None:
             err = max(err, float(np.linalg.norm(c[1] - np.asarray(con.centroid))))
@@ -211,6 +208,6 @@ def _violation(plan: Plan, con: Constraint, dense: NDArray, centroid: NDArray, h
         if not t.size:
             return 0.0
         delta = 1e-4 * h
-        vel = (plan.at(t + delta) - plan.at(t - delta)) / (2 * delta)
+        vel = (path.at(t + delta) - path.at(t - delta)) / (2 * delta)
         return float(np.maximum(0.0, np.linalg.norm(vel, axis=-1).max(axis=-1) - con.max).max())
     raise TypeError(f"no check for {type(con).__name__}")

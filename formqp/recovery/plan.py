@@ -2,27 +2,28 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
+from ..errors import InaccurateSolutionWarning, InfeasibleError, SolverError
+from ..geometry import rotation_matrix
+from ..qp.assembly import QP
+from ..solvers.base import Solution, Status
 from .checks import EXACT_PAIRS_LIMIT, constraint_violations, distance_error
-from .constraints import Constraint
-from .formation import Formation, rotation_matrix
-from .solvers.base import Solution
+from .info import SCPInfo
+from .trajectory import Trajectory
 
-if TYPE_CHECKING:
-    from .scp import SCPInfo
-
-__all__ = ["Plan"]
+__all__ = ["Plan", "recover"]
 
 
 @dataclass(frozen=True, eq=False)
-class Plan:
-    """A minimum-energy plan for a rigid formation.
+class Plan(Trajectory):
+    """A minimum-energy plan for a rigid formation: a :class:`Trajectory` with the
+    solver's answer and how it was found.
 
     Between nodes the centroid velocity and the turn rate are constant, so the
     centroid moves on a straight segment, the heading changes linearly, and each
@@ -52,26 +53,12 @@ class Plan:
         corridors; None otherwise.
     scp : SCPInfo or None
         How such a plan was found: convex steps, final trust region, QP time,
-        convergence, corridor nodes per region (see :class:`formqp.scp.SCPInfo`).
+        convergence, corridor nodes per region (see :class:`formqp.SCPInfo`).
     """
 
-    formation: Formation
-    times: NDArray[np.float64]
-    centroid: NDArray[np.float64]
-    heading: NDArray[np.float64]
-    solution: Solution
-    constraints: tuple[Constraint, ...] = ()
-    body: NDArray[np.float64] | None = None
-    mode: str | None = None
-    scp: SCPInfo | None = None
-
-    @property
-    def duration(self) -> float:
-        return float(self.times[-1])
-
-    @property
-    def steps(self) -> int:
-        return int(self.times.size - 1)
+    solution: Solution = field(kw_only=True)
+    mode: str | None = field(default=None, kw_only=True)
+    scp: SCPInfo | None = field(default=None, kw_only=True)
 
     @cached_property
     def cost(self) -> float:
@@ -83,11 +70,6 @@ class Plan:
         dth = np.diff(self.heading)
         return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
                             / (2.0 * dt)))
-
-    @cached_property
-    def positions(self) -> NDArray[np.float64]:
-        """Agent positions at the nodes, shape (K+1, N, 2)."""
-        return self.formation.place(self.centroid, self.heading)
 
     @cached_property
     def centroid_velocity(self) -> NDArray[np.float64]:
@@ -110,22 +92,6 @@ class Plan:
         rotated = np.einsum("kab,nb->kna", rotation_matrix(mid), self.formation.offsets)
         perp = np.stack([-rotated[..., 1], rotated[..., 0]], axis=-1)
         return self.centroid_velocity[:, None, :] + self.turn_rate[:, None, None] * perp
-
-    def pose(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Centroid (..., 2) and heading (...) at times ``t`` in [0, duration]."""
-        tt = np.asarray(t, dtype=float)
-        if np.any(~np.isfinite(tt)) or np.any(tt < 0.0) or np.any(tt > self.duration):
-            raise ValueError(f"t: times must lie in [0, {self.duration}]")
-        k = np.clip(np.searchsorted(self.times, tt, side="right") - 1, 0, self.steps - 1)
-        a = (tt - self.times[k]) / (self.times[k + 1] - self.times[k])
-        c = (1.0 - a)[..., None] * self.centroid[k] + a[..., None] * self.centroid[k + 1]
-        th = (1.0 - a) * self.heading[k] + a * self.heading[k + 1]
-        return c, th
-
-    def at(self, t: ArrayLike) -> NDArray[np.float64]:
-        """Agent positions at time(s) ``t``: shape (N, 2) for a scalar, (T, N, 2) for T times."""
-        c, th = self.pose(t)
-        return self.formation.place(c, th)
 
     @cached_property
     def distance_error(self) -> float:
@@ -181,3 +147,35 @@ class Plan:
     def __repr__(self) -> str:
         return (f"Plan(agents={self.formation.n_agents}, steps={self.steps}, cost={self.cost:.6g}, "
                 f"solver={self.solution.solver!r}, status={self.solution.status.value!r})")
+
+
+def recover(qp: QP, solution: Solution) -> Plan:
+    """The :class:`Plan` of an accepted solution; failures are errors.
+
+    A primal infeasible solution raises :class:`InfeasibleError` naming the
+    constraints of the solver's certificate; :func:`plan` refines that to an
+    irreducible conflicting set.
+    """
+    problem = qp.problem
+    status = solution.status
+    if status is Status.PRIMAL_INFEASIBLE:
+        named = solution.infeasible or tuple(qp.labels[2:])
+        raise InfeasibleError(
+            f"the constraints admit no plan ({solution.solver}: {solution.native_status}); "
+            f"the certificate involves: {', '.join(named)}", constraints=named)
+    if solution.x is None or status not in (Status.OPTIMAL, Status.INACCURATE):
+        raise SolverError(
+            f"{solution.solver} returned no usable plan: status {status.value} "
+            f"({solution.native_status}) after {solution.iterations} iterations")
+    if status is Status.INACCURATE:
+        def fmt(value: float | None) -> str:
+            return "n/a" if value is None else f"{value:.3g}"
+
+        warnings.warn(
+            f"{solution.solver}: the answer is not accurate (solver status "
+            f"{solution.native_status!r}; primal residual {fmt(solution.primal_residual)}, "
+            f"dual residual {fmt(solution.dual_residual)}, gap {fmt(solution.duality_gap)}); "
+            f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=3)
+    centroid, heading = qp.unpack(solution.x)
+    return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
+                heading=heading, solution=solution, constraints=problem.constraints)

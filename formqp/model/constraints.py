@@ -1,9 +1,9 @@
 """Constraints on the reduced variables (centroid c and heading θ).
 
 Each constraint is plain data, validated on construction. How it becomes rows
-of the QP lives in :mod:`formqp.qp`, how cvxpy models it in
+of the QP lives in :mod:`formqp.qp.assembly`, how cvxpy models it in
 :mod:`formqp.solvers.cvxpy_backend`, and how it is checked on the recovered
-agent paths in :mod:`formqp.checks`: three independent readings of one
+agent paths in :mod:`formqp.recovery.checks`: three independent readings of one
 definition.
 
 Time windows ``[start, end]`` are in seconds; ``None`` means the start or the
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import FormqpError
+from ..errors import FormqpError
 
 __all__ = [
     "AgentSpeed",

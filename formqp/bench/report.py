@@ -474,7 +474,7 @@ def _cvxpy_left_out() -> list[str]:
         import cvxpy as cp
         from cvxpy.reductions.solvers import defines
 
-        from .solvers.cvxpy_backend import qp_solvers
+        from ..solvers.cvxpy_backend import qp_solvers
     except ImportError:
         return []
     capable = set(defines.QP_SOLVERS) | {
@@ -486,7 +486,7 @@ def _cvxpy_left_out() -> list[str]:
 
 def _default_settings(solver: str) -> str:
     """What "default" means for each solver, read from the backends themselves."""
-    from .solvers import clarabel_backend, osqp_backend
+    from ..solvers import clarabel_backend, osqp_backend
 
     def show(d: dict[str, Any]) -> str:
         d = {k: v for k, v in d.items() if k != "verbose"}

@@ -12,62 +12,22 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .constraints import (
+from ..errors import FormqpError
+from ..model.constraints import (
     AgentSpeed,
     CentroidBox,
     CentroidSpeed,
-    Constraint,
     HeadingRange,
     TurnRate,
     Waypoint,
 )
-from .errors import FormqpError
-from .formation import Formation
+from ..model.problem import ReducedProblem
 
-__all__ = ["QP", "IndexMap", "ReducedProblem", "assemble"]
+__all__ = ["POLYGON_SIDES", "QP", "IndexMap", "assemble", "stack_rows"]
 
 #: Sides of the inscribed polygon that replaces a 2-D norm cone for backends
 #: without cones (an inner approximation: speeds lose at most 1 − cos(π/64) ≈ 0.12 %).
 POLYGON_SIDES = 64
-
-
-@dataclass(frozen=True, eq=False)
-class ReducedProblem:
-    """The planning problem in the reduced coordinates (centroid c, heading θ).
-
-    Attributes
-    ----------
-    formation : Formation
-        Geometry of the formation and of its start and goal.
-    times : ndarray, shape (K+1,)
-        Uniform time nodes from 0 to the duration.
-    heading_change : float
-        θ(duration) − θ(0): the shortest turn plus the requested winding.
-    constraints : tuple of Constraint
-        Extra constraints, in the order given.
-    """
-
-    formation: Formation
-    times: NDArray[np.float64]
-    heading_change: float
-    constraints: tuple[Constraint, ...]
-
-    @property
-    def steps(self) -> int:
-        return int(self.times.size - 1)
-
-    @property
-    def duration(self) -> float:
-        return float(self.times[-1])
-
-    @property
-    def step(self) -> float:
-        return self.duration / self.steps
-
-    @property
-    def pins_heading(self) -> bool:
-        """True for a point formation (I = 0), whose heading is undefined and is pinned."""
-        return self.formation.inertia == 0.0
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,10 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 from numpy.typing import NDArray
 
-from .plan import Plan
+from ..geometry import convex_hull
+from ..recovery.plan import Plan
 
-__all__ = ["body_outline", "render_animation", "render_figure"]
+__all__ = ["render_animation", "render_figure"]
 
 # Above this many agents the paths are drawn thin, so that they do not hide the picture.
 _MANY_AGENTS = 12
@@ -35,29 +36,6 @@ def _marker_size(n: int) -> float:
     return max(2.0, min(28.0, 400.0 / n))
 
 
-def body_outline(points: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The rigid body drawn for a formation: the convex hull of its agents,
-    counter-clockwise (two points for collinear agents, one for a single agent)."""
-    pts = np.unique(np.asarray(points, dtype=float), axis=0)
-    if len(pts) <= 2:
-        return pts
-
-    def half(seq: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-        chain: list[NDArray[np.float64]] = []
-        for p in seq:
-            while len(chain) >= 2:
-                a, b = chain[-2], chain[-1]
-                if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) > 0:
-                    break
-                chain.pop()
-            chain.append(p)
-        return chain
-
-    # Andrew's monotone chain; np.unique has sorted the points by x, then y.
-    lower, upper = half(pts), half(pts[::-1])
-    return np.array(lower[:-1] + upper[:-1])
-
-
 def _colors(n: int) -> NDArray[np.float64]:
     from matplotlib import colormaps
 
@@ -66,7 +44,7 @@ def _colors(n: int) -> NDArray[np.float64]:
 
 
 def _draw_body(ax: Axes, points: NDArray[np.float64], alpha: float) -> None:
-    outline = body_outline(points)
+    outline = convex_hull(points)
     if len(outline) >= 3:
         ax.add_patch(Polygon(outline, closed=True, facecolor="0.6", edgecolor="0.2",
                              alpha=alpha, linewidth=0.8))
@@ -183,7 +161,7 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
     clock = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=9)
 
     def draw(j: int) -> None:
-        outline = body_outline(paths[j])
+        outline = convex_hull(paths[j])
         body.set_visible(len(outline) >= 3)
         if len(outline) >= 3:
             body.set_xy(outline)
@@ -202,8 +180,8 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
 def _draw_geometry(ax: Axes, plan: Plan, times: NDArray[np.float64]) -> None:
     """Regions and corridor regions (green outlines), obstacles (dark grey) and, when the
     plan carries a body polygon, that body at ``times``."""
-    from .checks import shape_at
-    from .regions import Corridor, Obstacle, Region
+    from ..model.regions import Corridor, Obstacle, Region
+    from ..recovery.checks import shape_at
 
     for con in plan.constraints:
         regions = con.regions if isinstance(con, Corridor) else (

@@ -87,30 +87,29 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from .checks import geometric_violations
-from .constraints import Constraint
-from .errors import FormqpError, InfeasibleError, SolverError
-from .formation import rotation_matrix
-from .plan import Plan
-from .qp import QP, ReducedProblem, assemble
-from .regions import (
-    Corridor,
-    Obstacle,
-    Region,
+from ..errors import ConvergenceError, FormqpError, InfeasibleError, SolverError
+from ..geometry import (
     body_hull,
     containment_violation,
     halfplanes,
     hull_separation,
     intersect_polygons,
+    rotation_matrix,
     sagitta,
     separation,
-    validate_body,
 )
-from .solvers import get_solver
-from .solvers.base import Solution, Status
+from ..model.constraints import Constraint
+from ..model.problem import ReducedProblem
+from ..model.regions import Corridor, Obstacle, Region, validate_body
+from ..qp.assembly import QP, assemble
+from ..recovery.checks import geometric_violations
+from ..recovery.info import SCPInfo
+from ..recovery.plan import Plan
+from ..recovery.trajectory import Trajectory
+from ..solvers import get_solver
+from ..solvers.base import Solution, Status
 
-__all__ = ["GEOMETRIC", "MODES", "STEP_SETTINGS", "ConvergenceError", "SCPInfo",
-           "plan_geometric"]
+__all__ = ["GEOMETRIC", "MODES", "STEP_SETTINGS", "plan_geometric"]
 
 #: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
 GEOMETRIC = (Region, Corridor, Obstacle)
@@ -142,80 +141,6 @@ FEASIBLE_TOL = 1e-9
 #: The steps count as settled at a violation when, over this many accepted steps, the
 #: total violation fell by less than this fraction.
 STALL_STEPS, STALL_DROP = 10, 1e-3
-
-
-@dataclass(frozen=True)
-class SCPInfo:
-    """How a plan with obstacles, regions or corridors was found.
-
-    Attributes
-    ----------
-    mode : str
-        ``"exact"`` (sequential convex programming) or ``"conservative"`` (one QP
-        per corridor assignment; exactly one without a corridor).
-    converged : bool
-        The steps converged and the true constraints hold on the dense check.
-    iterations : int
-        Convex steps (QPs solved) in total, the corridor and line-pattern searches
-        included.
-    accepted : int
-        Steps accepted.
-    trust_region : float
-        Final heading trust region Δ (radians); nan in conservative mode.
-    qp_time : float
-        Total setup and solve time of every QP (seconds).
-    max_violation : float
-        Largest violation of the geometric constraints on the returned path,
-        from the dense check (metres).
-    penalty : float
-        The slack penalty μ (cost per metre of violation).
-    history : tuple of float
-        Cost after each accepted step of the final run.
-    corridors : tuple of tuple of int
-        Per Corridor, the region of each node (the region of the interval that starts
-        there; the last node takes the last interval's). A switch node lies in both
-        the region before and the one after it.
-    switch_nodes : tuple of tuple of int
-        Per Corridor, the first node of each region after the first.
-    assignments_tried : int
-        Corridor assignments solved.
-    line_shifts_tried : int
-        Obstacle line patterns tried after the first converged plan (each obstacle's
-        lines moved one interval earlier or later).
-    first_plan_steps : int
-        Convex steps taken when the first plan that meets the constraints was found
-        (the rest went to the corridor and line-pattern searches); 0 if none was.
-    """
-
-    mode: str
-    converged: bool
-    iterations: int
-    accepted: int
-    trust_region: float
-    qp_time: float
-    max_violation: float
-    penalty: float
-    history: tuple[float, ...] = ()
-    corridors: tuple[tuple[int, ...], ...] = ()
-    switch_nodes: tuple[tuple[int, ...], ...] = ()
-    assignments_tried: int = 1
-    line_shifts_tried: int = 0
-    first_plan_steps: int = 0
-
-
-class ConvergenceError(SolverError):
-    """The exact mode stopped before its steps converged to a plan that meets the
-    true constraints.
-
-    Attributes
-    ----------
-    info : SCPInfo
-        Iterations, final trust region, QP time and the last violation.
-    """
-
-    def __init__(self, message: str, info: SCPInfo) -> None:
-        super().__init__(message)
-        self.info = info
 
 
 # --------------------------------------------------------------------------------------
@@ -414,11 +339,9 @@ class _Setup:
 
     def dense_violation(self, centroid: NDArray, heading: NDArray) -> tuple[float, str]:
         """Largest true violation of the geometric constraints on the recovered paths."""
-        dummy = Solution(solver="scp", status=Status.UNSOLVED, native_status="iterate",
-                         x=None, objective=float("nan"), iterations=0, setup_time=0.0,
-                         solve_time=0.0, primal_residual=float("nan"))
-        plan = self.plan_of(centroid, heading, dummy, "exact")
-        viol = geometric_violations(plan)
+        p = self.problem
+        viol = geometric_violations(Trajectory(p.formation, p.times, centroid, heading,
+                                               p.constraints, self.body))
         if not viol:
             return 0.0, ""
         worst = max(viol, key=lambda k: viol[k])

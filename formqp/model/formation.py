@@ -13,21 +13,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import FormationError
+from ..errors import FormationError
+from ..geometry import rotation_matrix
 
-__all__ = ["Formation", "make_formation", "rotation_matrix"]
+__all__ = ["Formation", "make_formation"]
 
 #: Relative tolerance of the congruence check (times max(1, formation radius)).
 CONGRUENCE_TOL = 1e-6
 # Pairwise diagnostics are O(N^2): only run them for formations up to this size.
 _PAIRWISE_LIMIT = 2000
-
-
-def rotation_matrix(theta: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrices R(θ), shape ``theta.shape + (2, 2)``."""
-    th = np.asarray(theta, dtype=float)
-    c, s = np.cos(th), np.sin(th)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 @dataclass(frozen=True, eq=False)

@@ -34,19 +34,21 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
-from .constraints import (
+from ..errors import FormqpError
+from ..geometry import rotation_matrix
+from ..model.constraints import (
     CentroidBox,
     CentroidSpeed,
     Constraint,
     TurnRate,
 )
-from .errors import FormqpError
-from .formation import Formation, make_formation, rotation_matrix
-from .plan import Plan
-from .planner import closed_form, reduced_problem
-from .qp import QP, assemble
-from .solvers import RESIDUAL_TOL, available_solvers, get_solver
-from .solvers.base import Solution, Status
+from ..model.formation import Formation, make_formation
+from ..model.problem import reduced_problem
+from ..planner import closed_form
+from ..qp.assembly import QP, assemble
+from ..recovery.plan import Plan
+from ..solvers import RESIDUAL_TOL, available_solvers, get_solver
+from ..solvers.base import Solution, Status
 
 __all__ = [
     "CSV_COLUMNS",
@@ -76,6 +78,8 @@ SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
     "osqp": _OSQP,
     "cvxpy/CLARABEL": _CLARABEL,
     "cvxpy/OSQP": _OSQP,
+    # PIQP has no time limit of its own.
+    "cvxpy/PIQP": {"default": {}, "high": {"eps_abs": 1e-8, "eps_rel": 1e-8}},
     "cvxpy/SCS": {
         "default": {},
         "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
@@ -119,7 +123,7 @@ CSV_COLUMNS = (
 DEFAULT_TIME_LIMIT = 10.0
 QUICK_TIME_LIMIT = 1.0
 DEFAULT_REPEATS = 3
-_LIBRARY = Path(__file__).resolve().parent.parent / "scenarios"
+_LIBRARY = Path(__file__).resolve().parents[2] / "scenarios"
 
 
 # ---------------------------------------------------------------------------
@@ -237,7 +241,8 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
     by sequential convex programming, not as one QP, and compared on their own
     (:mod:`formqp.obstacle_compare`).
     """
-    from .scenario import ScenarioError, load_scenario
+    from ..errors import ScenarioError
+    from ..io.scenario import load_scenario
 
     cases: list[Case] = []
     left_out: list[tuple[str, str]] = []
@@ -478,7 +483,7 @@ def all_solvers() -> list[SolverSpec]:
         if name in installed:
             specs.append(SolverSpec(name, name))
     if "cvxpy" in installed:
-        from .solvers.cvxpy_backend import qp_solvers
+        from ..solvers.cvxpy_backend import qp_solvers
 
         specs += [SolverSpec(f"cvxpy/{s}", "cvxpy", {"solver": s}) for s in qp_solvers()]
     specs.append(SolverSpec("closed-form", None))
@@ -666,7 +671,7 @@ def full_problem_residual(case: Case, positions: NDArray, edges: NDArray) -> flo
 
 def _solve_ipopt(prep: _Prepared, spec: SolverSpec, tier: str, repeat: int,
                  time_limit: float) -> dict[str, Any]:
-    from .baseline import solve_full
+    from .baselines.full_problem import solve_full
 
     c = prep.case
     row = _row(prep, spec, tier, repeat, time_limit)

@@ -20,13 +20,13 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import InfeasibleError, SolverError
-from .nonconvex_baseline import NonconvexSolution, solve_nonconvex
-from .plan import Plan
-from .planner import plan
-from .regions import Corridor
-from .scenario import Scenario, ScenarioError, load_scenario
-from .scp import GEOMETRIC, STEP_SETTINGS
+from ..errors import InfeasibleError, ScenarioError, SolverError
+from ..io.scenario import Scenario, load_scenario
+from ..model.regions import Corridor
+from ..obstacles.scp import GEOMETRIC, STEP_SETTINGS
+from ..planner import plan
+from ..recovery.plan import Plan
+from .baselines.nonconvex import NonconvexSolution, solve_nonconvex
 
 __all__ = [
     "EXACT_BACKENDS",

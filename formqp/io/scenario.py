@@ -59,21 +59,28 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import constraints as _constraints
-from . import regions as _regions
-from .constraints import Constraint
-from .errors import FormationError, FormqpError, InfeasibleError, SolverError
-from .formation import make_formation, rotation_matrix
-from .plan import Plan
-from .planner import InaccurateSolutionWarning, closed_form, plan
-from .solvers import REGISTRY, get_solver
+from ..errors import (
+    FormationError,
+    FormqpError,
+    InaccurateSolutionWarning,
+    InfeasibleError,
+    ScenarioError,
+    SolverError,
+)
+from ..geometry import rotation_matrix
+from ..model import constraints as _constraints
+from ..model import regions as _regions
+from ..model.constraints import Constraint
+from ..model.formation import make_formation
+from ..planner import closed_form, plan
+from ..recovery.plan import Plan
+from ..solvers import REGISTRY, get_solver
 
 __all__ = [
     "CONSTRAINT_TYPES",
     "DEFAULT_TOLERANCE",
     "Expect",
     "Scenario",
-    "ScenarioError",
     "ScenarioResult",
     "load_scenario",
     "parse_scenario",
@@ -113,25 +120,6 @@ _POSE_KEYS = ("x", "y", "heading")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
 # Names become folder names: keep them portable.
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
-
-
-class ScenarioError(FormqpError):
-    """A scenario file that cannot be read or does not describe a valid problem.
-
-    Attributes
-    ----------
-    source : str
-        The file (or ``"<string>"``).
-    field : str or None
-        The field at fault, e.g. ``"goal"``, ``"start[3]"``, ``"constraints[1].max"``.
-    """
-
-    def __init__(self, source: str, field: str | None, message: str) -> None:
-        where = f"{source}: {field}" if field else source
-        super().__init__(f"{where}: {message}")
-        self.source = source
-        self.field = field
-        self.reason = message
 
 
 @dataclass(frozen=True)

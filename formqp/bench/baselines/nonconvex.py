@@ -31,7 +31,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .constraints import (
+from ...errors import FormqpError, SolverUnavailableError
+from ...geometry import body_hull, halfplanes
+from ...model.constraints import (
     AgentSpeed,
     CentroidBox,
     CentroidSpeed,
@@ -40,10 +42,9 @@ from .constraints import (
     TurnRate,
     Waypoint,
 )
-from .errors import FormqpError, SolverUnavailableError
-from .formation import make_formation
-from .planner import reduced_problem
-from .regions import Corridor, Obstacle, Region, body_hull, halfplanes, validate_body
+from ...model.formation import make_formation
+from ...model.problem import reduced_problem
+from ...model.regions import Corridor, Obstacle, Region, validate_body
 
 __all__ = ["NonconvexSolution", "solve_nonconvex"]
 

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import FormqpError, SolverUnavailableError
-from .formation import make_formation
-from .planner import reduced_problem
+from ...errors import FormqpError, SolverUnavailableError
+from ...model.formation import make_formation
+from ...model.problem import reduced_problem
 
 __all__ = ["FullSolution", "rigidity_edges", "solve_full"]
 

@@ -32,21 +32,19 @@ from typing import Any
 
 from tqdm import tqdm
 
-from .errors import FormqpError
+from ..errors import BatchUsageError, FormqpError, ScenarioError
+from ..solvers import get_solver
 from .scenario import (
     Scenario,
-    ScenarioError,
     atomic_write,
     load_scenario,
     run_scenario,
     write_files,
 )
-from .solvers import get_solver
 
 __all__ = [
     "SUMMARY_COLUMNS",
     "BatchReport",
-    "BatchUsageError",
     "Outcome",
     "RunOptions",
     "discover",
@@ -66,10 +64,6 @@ _IN_FLIGHT_PER_WORKER = 2
 # shared; a chunk that fails is split and its scenarios retried one by one.
 _DASK_CHUNK_MAX = 32
 _DASK_CHUNKS_PER_WORKER = 8
-
-
-class BatchUsageError(FormqpError):
-    """The batch cannot start: no such path, no scenario found, no scheduler reachable."""
 
 
 @dataclass(frozen=True)

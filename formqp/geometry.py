@@ -1,0 +1,239 @@
+"""Planar geometry: rotations, convex hulls, half-planes, separation and the arc's
+sagitta. A leaf module: it imports nothing of formqp.
+
+Polygons are ``(M, 2)`` vertex arrays, counter-clockwise; polygon algebra is
+shapely's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+import shapely.geometry
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "body_hull",
+    "containment_violation",
+    "convex_hull",
+    "halfplanes",
+    "hull_separation",
+    "intersect_polygons",
+    "rotation_matrix",
+    "sagitta",
+    "separation",
+]
+
+
+def convex_hull(points: ArrayLike) -> NDArray[np.float64]:
+    """Convex hull, counter-clockwise without repeated or collinear vertices.
+
+    Degenerate sets give 1 vertex (all points equal) or 2 (all on a line: the
+    two ends of the segment).
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    hull = shapely.MultiPoint(pts).convex_hull
+    if isinstance(hull, shapely.Point):
+        return np.array([[hull.x, hull.y]])
+    if isinstance(hull, shapely.LineString):
+        ends = np.asarray(hull.coords)
+        return ends[[0, -1]]
+    ring = shapely.geometry.polygon.orient(hull, sign=1.0)
+    return np.asarray(ring.exterior.coords)[:-1]
+
+
+def rotation_matrix(theta: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrices R(θ), shape ``theta.shape + (2, 2)``."""
+    th = np.asarray(theta, dtype=float)
+    c, s = np.cos(th), np.sin(th)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def body_hull(offsets: ArrayLike, body: ArrayLike | None = None,
+              start_centroid: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Vertices (counter-clockwise) of the protected shape in the body frame.
+
+    The shape is the convex hull of the agents' offsets and, when given, of the
+    body polygon (start-frame coordinates, moved to the body frame by subtracting
+    ``start_centroid``).
+    """
+    pts = np.asarray(offsets, dtype=float)
+    if body is not None:
+        pts = np.concatenate([pts, np.asarray(body, dtype=float)
+                              - np.asarray(start_centroid, dtype=float)])
+    return convex_hull(pts)
+
+
+def halfplanes(vertices: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Outward unit normals (M, 2) and offsets (M,) of a counter-clockwise polygon:
+    the polygon is ``{x : normals @ x <= offsets}``."""
+    edge = np.roll(vertices, -1, axis=0) - vertices
+    normals = np.stack([edge[:, 1], -edge[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals, np.einsum("ma,ma->m", normals, vertices)
+
+
+def containment_violation(points: NDArray[np.float64], vertices: NDArray[np.float64]
+                          ) -> NDArray[np.float64]:
+    """How far any of ``points`` (..., m, 2) lies outside the convex polygon, per leading
+    index: ``max(0, max_{j,e} n_e·p_j − β_e)`` (zero exactly when all are inside)."""
+    normals, offsets = halfplanes(vertices)
+    excess = np.einsum("...ja,ea->...je", points, normals) - offsets
+    return np.maximum(0.0, excess.max(axis=(-2, -1)))
+
+
+def _edges(shapes: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Edge starts and vectors of polygons (T, m, 2): m edges for m >= 3, one for a
+    segment, none for a point."""
+    m = shapes.shape[-2]
+    if m == 1:
+        empty = np.zeros((*shapes.shape[:-2], 0, 2))
+        return empty, empty
+    if m == 2:
+        return shapes[..., :1, :], shapes[..., 1:, :] - shapes[..., :1, :]
+    return shapes, np.roll(shapes, -1, axis=-2) - shapes
+
+
+def _closest(points: NDArray[np.float64], start: NDArray[np.float64], vec: NDArray[np.float64]
+             ) -> NDArray[np.float64]:
+    """Closest points on segments ``start + s vec`` (…, e, 2) to ``points`` (…, p, 2):
+    shape (…, p, e, 2)."""
+    rel = points[..., :, None, :] - start[..., None, :, :]
+    length2 = np.einsum("...ea,...ea->...e", vec, vec)[..., None, :]
+    s = np.clip(np.einsum("...pea,...ea->...pe", rel, vec) / np.maximum(length2, 1e-300), 0, 1)
+    return start[..., None, :, :] + s[..., None] * vec[..., None, :, :]
+
+
+def separation(shapes: ArrayLike, obstacle: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The best separating direction between convex shapes and a convex polygon.
+
+    Parameters
+    ----------
+    shapes : array_like, shape (T, m, 2) or (m, 2)
+        Vertices of convex shapes in counter-clockwise order (m = 1: a point,
+        m = 2: a segment).
+    obstacle : ndarray, shape (q, 2)
+        Counter-clockwise polygon.
+
+    Returns
+    -------
+    direction : ndarray, shape (T, 2) (or (2,))
+        Unit vector pointing from the obstacle towards the shape: the direction
+        between the closest points when they are apart, otherwise the axis of least
+        penetration (separating-axis theorem on both shapes' edge normals).
+    distance : ndarray, shape (T,) (or scalar)
+        Signed distance: the gap when apart, minus the penetration depth when they
+        overlap.
+    """
+    arr = np.asarray(shapes, dtype=float)
+    single = arr.ndim == 2
+    P = arr[None] if single else arr
+    T = P.shape[0]
+    q_normals, _ = halfplanes(obstacle)
+    # Axes: the obstacle's outward normals, and the shape's inward ones (both ways
+    # for a segment, whose interior is empty).
+    axes = [np.broadcast_to(q_normals, (T, *q_normals.shape))]
+    e_start, e_vec = _edges(P)
+    if e_vec.shape[-2]:
+        inward = np.stack([-e_vec[..., 1], e_vec[..., 0]], axis=-1)
+        inward /= np.linalg.norm(inward, axis=-1, keepdims=True)
+        axes.append(inward)
+        if P.shape[-2] == 2:
+            axes.append(-inward)
+    ax = np.concatenate(axes, axis=-2)                                  # (T, A, 2)
+    shape_min = np.einsum("tma,tka->tmk", P, ax).min(axis=1)            # (T, A)
+    obst_max = np.einsum("qa,tka->tqk", obstacle, ax).max(axis=1)
+    gap = shape_min - obst_max
+    best = np.argmax(gap, axis=1)
+    direction = ax[np.arange(T), best]
+    distance = gap[np.arange(T), best]
+    apart = distance > 0
+    if np.any(apart):
+        Pa = P[apart]
+        o_start, o_vec = obstacle, np.roll(obstacle, -1, axis=0) - obstacle
+        # Shape vertices against obstacle edges, and obstacle vertices against shape edges.
+        near_o = _closest(Pa, np.broadcast_to(o_start, (len(Pa), *o_start.shape)),
+                          np.broadcast_to(o_vec, (len(Pa), *o_vec.shape)))
+        diff1 = (Pa[:, :, None, :] - near_o).reshape(len(Pa), -1, 2)
+        diffs = [diff1]
+        if e_vec.shape[-2]:
+            obs = np.broadcast_to(obstacle, (len(Pa), *obstacle.shape))
+            near_s = _closest(obs, e_start[apart], e_vec[apart])
+            diffs.append((near_s - obs[:, :, None, :]).reshape(len(Pa), -1, 2))
+        diff = np.concatenate(diffs, axis=1)
+        length = np.linalg.norm(diff, axis=-1)
+        k = np.argmin(length, axis=1)
+        d = length[np.arange(len(Pa)), k]
+        direction = direction.copy()
+        distance = distance.copy()
+        direction[apart] = diff[np.arange(len(Pa)), k] / d[:, None]
+        distance[apart] = d
+    if single:
+        return direction[0], distance[0]
+    return direction, distance
+
+
+def hull_separation(points: ArrayLike, obstacle: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`separation` between the convex hulls of point sets (T, P, 2) and a convex
+    polygon, without forming the hulls.
+
+    Every segment between two points of a set lies in its hull and the hull's edges
+    are among them, so their normals (with the obstacle's) are enough axes for the
+    separating-axis test, and the closest points of hull and obstacle are among
+    those of the segments and the obstacle's edges.
+    """
+    P = np.asarray(points, dtype=float)
+    T, n = P.shape[0], P.shape[1]
+    i, j = np.triu_indices(n, 1)
+    seg_start, seg_vec = P[:, i], P[:, j] - P[:, i]                    # (T, S, 2)
+    length = np.linalg.norm(seg_vec, axis=-1, keepdims=True)
+    real = length[..., 0] > 1e-12 * (1.0 + np.abs(P).max())
+    normal = np.stack([-seg_vec[..., 1], seg_vec[..., 0]], axis=-1) / np.maximum(length, 1e-300)
+    q_normals, _ = halfplanes(obstacle)
+    ax = np.concatenate([np.broadcast_to(q_normals, (T, *q_normals.shape)), normal, -normal],
+                        axis=1)
+    valid = np.concatenate([np.ones((T, len(q_normals)), bool), real, real], axis=1)
+    gap = (np.einsum("tpa,tka->tpk", P, ax).min(axis=1)
+           - np.einsum("qa,tka->tqk", obstacle, ax).max(axis=1))
+    gap = np.where(valid, gap, -np.inf)
+    best = np.argmax(gap, axis=1)
+    rows = np.arange(T)
+    direction = ax[rows, best].copy()
+    distance = gap[rows, best].copy()
+    apart = distance > 0
+    if np.any(apart):
+        Pa = P[apart]
+        m = len(Pa)
+        o_vec = np.roll(obstacle, -1, axis=0) - obstacle
+        near_o = _closest(Pa, np.broadcast_to(obstacle, (m, *obstacle.shape)),
+                          np.broadcast_to(o_vec, (m, *o_vec.shape)))
+        diffs = [(Pa[:, :, None, :] - near_o).reshape(m, -1, 2)]
+        if i.size:
+            obs = np.broadcast_to(obstacle, (m, *obstacle.shape))
+            near_s = _closest(obs, seg_start[apart], seg_vec[apart])
+            diffs.append((near_s - obs[:, :, None, :]).reshape(m, -1, 2))
+        diff = np.concatenate(diffs, axis=1)
+        dist = np.linalg.norm(diff, axis=-1)
+        k = np.argmin(dist, axis=1)
+        d = dist[np.arange(m), k]
+        direction[apart] = diff[np.arange(m), k] / d[:, None]
+        distance[apart] = d
+    return direction, distance
+
+
+def intersect_polygons(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Intersection of two convex polygons, counter-clockwise, shape (M, 2); M < 3 when
+    they do not overlap in an area."""
+    common = shapely.Polygon(a).intersection(shapely.Polygon(b))
+    if common.is_empty or common.area <= 0.0:
+        return np.zeros((0, 2))
+    return convex_hull(np.asarray(common.exterior.coords))
+
+
+def sagitta(angle: ArrayLike) -> NDArray[np.float64]:
+    """``1 − cos(φ/2)``: the farthest a point at unit distance from the centroid
+    strays from its chord while the heading turns by φ and the centroid moves
+    straight, both at constant rate (the arc's sagitta; attained half-way)."""
+    return 1.0 - np.cos(0.5 * np.asarray(angle, dtype=float))
