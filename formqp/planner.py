@@ -12,7 +12,7 @@ from .errors import FormqpError, InfeasibleError
 from .model.constraints import Constraint
 from .model.formation import make_formation
 from .model.problem import ReducedProblem, reduced_problem
-from .obstacles.scp import GEOMETRIC, MODES, plan_geometric
+from .obstacles import GEOMETRIC, MODES, plan_geometric
 from .qp.assembly import assemble
 from .recovery.plan import Plan, recover
 from .solvers import get_solver

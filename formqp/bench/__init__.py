@@ -1,1 +1,1 @@
-"""bench"""
+"""The solver comparison report and the benchmarks' layer. The library never imports it."""

@@ -1,1 +1,1 @@
-"""io"""
+"""Files in and out: scenario files, outputs, figures and batch runs."""

@@ -106,7 +106,7 @@ from ..recovery.checks import geometric_violations
 from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
 from ..recovery.trajectory import Trajectory
-from ..solvers import get_solver
+from ..solvers import accepts, get_solver
 from ..solvers.base import Solution, Status
 
 __all__ = ["GEOMETRIC", "MODES", "STEP_SETTINGS", "plan_geometric"]
@@ -352,8 +352,8 @@ def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | N
            body: ArrayLike | None) -> _Setup:
     f = problem.formation
     solve = get_solver(solver)
-    if solve.__module__.endswith("cvxpy_backend"):
-        raise SolverError("cvxpy: the cvxpy backend models the problem again from the "
+    if "matrices" not in accepts(solver):
+        raise SolverError(f"{solver}: this backend models the problem again from the "
                           "constraint objects and has no model of regions, corridors or "
                           "obstacles; use 'clarabel' or 'osqp'")
     standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))

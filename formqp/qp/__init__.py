@@ -1,1 +1,1 @@
-"""qp"""
+"""The reduced problem as a sparse QP: its standard form, assembly and transforms."""

@@ -1,1 +1,1 @@
-"""recovery"""
+"""From a solver's answer to agent paths: trajectories, plans and the checks on them."""

@@ -1,4 +1,6 @@
-"""Solver backends. Each module has ``solve(qp, **settings) -> Solution``.
+"""Solver backends. Each module has ``solve(qp, **settings) -> Solution`` and declares
+what it accepts in ``ACCEPTS``, a set of the :data:`FEATURES` names; callers ask
+:func:`accepts` rather than test module names.
 
 The registry is ordered: the first installed backend is the default one.
 """
@@ -12,7 +14,15 @@ from types import ModuleType
 from ..errors import SolverUnavailableError
 from .base import RESIDUAL_TOL, Solution, Status
 
-__all__ = ["REGISTRY", "RESIDUAL_TOL", "Solution", "Status", "available_solvers", "get_solver"]
+__all__ = ["FEATURES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status", "accepts",
+           "available_solvers", "get_solver"]
+
+#: What a backend may declare in its ``ACCEPTS``:
+#: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
+#: QP formqp builds (the convex steps of the obstacle modes too), not only a plan's own;
+#: ``"cones"``: second-order cones natively (without it, each norm cone becomes an
+#: inscribed polygon, and the Solution says so).
+FEATURES = frozenset({"matrices", "cones"})
 
 #: name -> (module, pip extra that installs it)
 REGISTRY: dict[str, tuple[str, str]] = {
@@ -32,6 +42,21 @@ def _load(name: str) -> ModuleType | None:
 def available_solvers() -> list[str]:
     """Names of the installed backends, in registry order."""
     return [name for name in REGISTRY if _load(name) is not None]
+
+
+def accepts(name: str) -> frozenset[str]:
+    """What backend ``name`` declares it accepts (see :data:`FEATURES`).
+
+    Raises
+    ------
+    SolverUnavailableError
+        As :func:`get_solver`.
+    """
+    get_solver(name)
+    module = _load(str(name).lower())
+    assert module is not None
+    declared: frozenset[str] = module.ACCEPTS
+    return declared
 
 
 def get_solver(name: str) -> Callable[..., Solution]:

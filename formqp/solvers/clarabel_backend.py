@@ -14,6 +14,7 @@ from ..qp.assembly import QP, stack_rows
 from .base import Solution, Status, certificate_owners, check_settings, judge
 
 NAME = "clarabel"
+ACCEPTS = frozenset({"matrices", "cones"})
 DEFAULTS: dict[str, Any] = {"verbose": False}
 VALID = {name for name in dir(clarabel.DefaultSettings()) if not name.startswith("_")}
 

@@ -29,6 +29,9 @@ from ..qp.assembly import POLYGON_SIDES, QP
 from .base import Solution, Status, check_settings, judge
 
 NAME = "cvxpy"
+#: Models the plan again from its constraint objects, not from the matrices: no
+#: obstacle-mode steps. Cones with a conic solver (else the inscribed polygon).
+ACCEPTS = frozenset({"cones"})
 DEFAULT_SOLVER = "CLARABEL"
 
 _STATUS = {

@@ -21,6 +21,8 @@ from ..qp.assembly import POLYGON_SIDES, QP
 from .base import Solution, Status, certificate_owners, check_settings, judge
 
 NAME = "osqp"
+#: No cones: each norm cone becomes the inscribed polygon.
+ACCEPTS = frozenset({"matrices"})
 DEFAULTS: dict[str, Any] = {
     "verbose": False,
     "eps_abs": 1e-7,
