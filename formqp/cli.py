@@ -16,7 +16,7 @@ from importlib import metadata
 from pathlib import Path
 
 from . import __version__
-from .bench import compare
+from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError
 from .io.batch import RunOptions, run_batch
 from .io.scenario import load_scenario, run_scenario, write_files
@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_debug(s)
     s.set_defaults(func=cmd_solvers)
 
-    compare.add_parser(sub)
+    compare_cli.add_parser(sub)
     try:
         _add_debug(sub.choices["compare"])
     except argparse.ArgumentError:

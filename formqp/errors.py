@@ -26,6 +26,7 @@ __all__ = [
     "InaccurateSolutionWarning",
     "InfeasibleError",
     "ScenarioError",
+    "ScenarioPathError",
     "SolverError",
     "SolverUnavailableError",
 ]
@@ -95,6 +96,10 @@ class ScenarioError(FormqpError):
         self.source = source
         self.field = field
         self.reason = message
+
+
+class ScenarioPathError(FormqpError):
+    """A scenario path that does not exist, or paths with no scenario file under them."""
 
 
 class BatchUsageError(FormqpError):

@@ -14,7 +14,7 @@ import pytest
 from PIL import Image
 
 import formqp
-from formqp.bench import compare, obstacle_compare
+from formqp.bench import cases, cli, config, methods, obstacle_compare, residuals, runner
 from formqp.bench.baselines.nonconvex import solve_nonconvex
 from formqp.model.problem import reduced_problem
 from formqp.qp.assembly import assemble
@@ -98,30 +98,30 @@ def test_successes_really_are_within_their_tier(quick):
     """Re-solve every successful QP row and judge the answer here: the primal residual
     from the QP, the cost against the reference of the problem the solver solved."""
     _, rows = quick
-    cases = {c.name: c for c in compare.generated_cases(quick=True)}
-    lib, _, broken = compare.library_cases([SCENARIOS])
+    by_name = {c.name: c for c in cases.generated_cases(quick=True)}
+    lib, _, broken = cases.library_cases([SCENARIOS])
     assert not broken
-    cases.update({c.name: c for c in lib})
+    by_name.update({c.name: c for c in lib})
     checked = 0
     for name in ("table_speed_zone", "waypoints", "crossing-K100", "drone_grid_25_turn"):
-        case = cases[name]
+        case = by_name[name]
         qp = assemble(reduced_problem(formqp.make_formation(case.start, case.goal, case.weights),
                                       case.duration, case.steps, case.winding,
                                       case.constraints))
-        tight = dict(compare.REFERENCE_SETTINGS)
+        tight = dict(config.REFERENCE_SETTINGS)
         cone_ref = get_solver("clarabel")(qp, **tight).objective
         # The problem without cones (inscribed polygons), posed again for Clarabel.
         poly = _polygon_qp(qp)
         poly_ref = get_solver("clarabel")(poly, **tight).objective
         for r in rows:
-            if r["scenario"] != name or r["success"] != "True" or r["solver"] in (
-                    "closed-form", "ipopt"):
+            if r["scenario"] != name or r["success"] != "True":
                 continue
-            spec = next(s for s in compare.all_solvers() if s.name == r["solver"])
-            settings = {**spec.extra, **compare.SOLVER_SETTINGS[spec.name][r["tier"]]}
-            sol = get_solver(spec.backend)(qp, **settings)
+            method = next(m for m in methods.available_methods() if m.name == r["solver"])
+            if method.backend is None:  # the closed form, the full problem
+                continue
+            sol = get_solver(method.backend)(qp, **method.options(r["tier"]))
             tol = _f(r["residual_tol"])
-            assert tol == compare.TIER_TOLERANCE[r["tier"]]
+            assert tol == config.TIER_TOLERANCE[r["tier"]]
             assert qp.primal_residual(sol.x) <= tol * qp.scale
             assert sol.objective == pytest.approx(_f(r["cost"]), rel=1e-7)
             ref = poly_ref if sol.approximation else cone_ref
@@ -200,19 +200,19 @@ def test_optimality_residuals_flag_a_perturbed_point():
     qp = assemble(reduced_problem(formqp.make_formation(start, goal), 1.0, 20, 0,
                                   (formqp.CentroidSpeed(0.8),)))
     sol = get_solver("clarabel")(qp)
-    p, d, g = compare._qp_residuals(qp, sol.x, polygon=False)
+    p, d, g = residuals.qp_residuals(qp, sol.x, polygon=False)
     assert max(p, d, g) < 1e-7
     # A feasible but suboptimal point: shrink the path towards the straight line.
     z = sol.x.copy()
     z[qp.index.heading[5]] += 1e-3
-    p, d, g = compare._qp_residuals(qp, z, polygon=False)
+    p, d, g = residuals.qp_residuals(qp, z, polygon=False)
     assert p < 1e-12 and d > 1e-4
 
 
 def test_time_limit_failures_never_disappear():
-    case = compare.generated_cases(quick=True)[0]
-    specs = compare.all_solvers()
-    rows = list(compare.run_comparison([case], specs, repeats=2, time_limit=1e-9))
+    case = cases.generated_cases(quick=True)[0]
+    specs = methods.available_methods()
+    rows = list(runner.run_comparison([case], specs, repeats=2, time_limit=1e-9))
     assert {(r["solver"], r["tier"]) for r in rows} == {
         (s.name, t) for s in specs for t in ("default", "high")}
     assert len(rows) == 2 * 2 * len(specs)
@@ -222,7 +222,7 @@ def test_time_limit_failures_never_disappear():
 
 
 def test_usage_errors():
-    assert compare.main(["--solvers", "nonesuch", "--quick"]) == 2
+    assert cli.main(["--solvers", "nonesuch", "--quick"]) == 2
     res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--help"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "--quick" in res.stdout
@@ -232,7 +232,7 @@ def test_a_broken_file_is_reported_and_the_rest_still_runs(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\nduration = "soon"\n')
     out = tmp_path / "out"
-    code = compare.main([str(bad), str(SCENARIOS / "paper_example1_pipe.toml"), "--quick",
+    code = cli.main([str(bad), str(SCENARIOS / "paper_example1_pipe.toml"), "--quick",
                          "--solvers", "clarabel", "--out", str(out)])
     assert code == 1
     assert "bad.toml" in capsys.readouterr().err

@@ -2,12 +2,13 @@
 
 A scenario with :class:`~formqp.Region`, :class:`~formqp.Corridor` or
 :class:`~formqp.Obstacle` constraints is not one QP: formqp solves it by sequential
-convex programming (:mod:`formqp.scp`). Each such scenario is planned here in the
+convex programming (:mod:`formqp.obstacles`). Each such scenario is planned here in the
 exact mode on every QP backend that runs it, in the conservative mode, and by
-CasADi/IPOPT on the same non-convex problem (:func:`formqp.nonconvex_baseline.solve_nonconvex`).
+CasADi/IPOPT on the same non-convex problem
+(:func:`formqp.bench.baselines.nonconvex.solve_nonconvex`).
 Every attempt is one row of :data:`OBSTACLE_COLUMNS`, a failure or a timeout
 included (charged the time limit); ``formqp compare`` writes them to
-``obstacles.csv`` and :mod:`formqp.report` to the section "Obstacles, regions and
+``obstacles.csv`` and :mod:`formqp.bench.report` to the section "Obstacles, regions and
 corridors". ``scripts/bench_obstacles.py`` uses the same functions.
 """
 
@@ -21,9 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InfeasibleError, ScenarioError, SolverError
+from ..io.discovery import scenario_files
 from ..io.scenario import Scenario, load_scenario
 from ..model.regions import Corridor
-from ..obstacles.scp import GEOMETRIC, STEP_SETTINGS
+from ..obstacles import GEOMETRIC, STEP_SETTINGS
 from ..planner import plan
 from ..recovery.plan import Plan
 from .baselines.nonconvex import NonconvexSolution, solve_nonconvex
@@ -62,11 +64,15 @@ OBSTACLE_COLUMNS = (
 def obstacle_scenarios(paths: Sequence[Path]) -> list[Scenario]:
     """The scenarios among the files under ``paths`` with a Region, Corridor or
     Obstacle constraint; files that cannot be read are skipped (``formqp compare``
-    reports them with the QP cases)."""
-    from .compare import _scenario_files
+    reports them with the QP cases).
 
+    Raises
+    ------
+    ScenarioPathError
+        A path does not exist, or there is no scenario file under them.
+    """
     found = []
-    for path in _scenario_files(paths):
+    for path in scenario_files(paths):
         try:
             s = load_scenario(path)
         except ScenarioError:
@@ -131,7 +137,7 @@ def _row(s: Scenario, steps: int, method: str, solver: str, time_limit: float
 
 
 def _judge(row: dict[str, Any], ok: bool) -> None:
-    """Success, failure and charged time, as :func:`formqp.compare._judge` does."""
+    """Success, failure and charged time, as :func:`formqp.bench.rows.judge` does."""
     if row["wall_time"] > row["time_limit"]:
         row["failure"] = "time limit"
     elif not ok:

@@ -32,8 +32,9 @@ from typing import Any
 
 from tqdm import tqdm
 
-from ..errors import BatchUsageError, FormqpError, ScenarioError
+from ..errors import BatchUsageError, FormqpError, ScenarioError, ScenarioPathError
 from ..solvers import get_solver
+from .discovery import scenario_files
 from .scenario import (
     Scenario,
     atomic_write,
@@ -124,28 +125,17 @@ def _run_chunk(jobs: list[tuple[int, Scenario]], options: RunOptions) -> list[tu
 
 
 def discover(paths: Iterable[str | Path]) -> list[Path]:
-    """Scenario files under ``paths``: files as given, folders searched for ``*.toml``
-    (recursively, in sorted order); each file once.
+    """Scenario files under ``paths`` (:func:`formqp.io.discovery.scenario_files`).
 
     Raises
     ------
     BatchUsageError
         A path does not exist, or no scenario file was found.
     """
-    found: dict[Path, Path] = {}
-    for raw in paths:
-        p = Path(raw)
-        if p.is_dir():
-            items = sorted(q for q in p.rglob("*.toml") if q.is_file())
-        elif p.is_file():
-            items = [p]
-        else:
-            raise BatchUsageError(f"{p}: no such file or folder")
-        for q in items:
-            found.setdefault(q.resolve(), q)
-    if not found:
-        raise BatchUsageError(f"no scenario files (*.toml) under {', '.join(map(str, paths))}")
-    return list(found.values())
+    try:
+        return scenario_files(paths)
+    except ScenarioPathError as exc:
+        raise BatchUsageError(str(exc)) from None
 
 
 def _failed_row(name: str, file: str, status: str, error: str, **extra: Any) -> dict[str, Any]:
