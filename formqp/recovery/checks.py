@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import FormqpError
 from ..geometry import containment_violation, convex_hull, rotation_matrix, separation
 from ..model.constraints import (
     AgentSpeed,
@@ -210,4 +211,5 @@ def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDAr
         delta = 1e-4 * h
         vel = (path.at(t + delta) - path.at(t - delta)) / (2 * delta)
         return float(np.maximum(0.0, np.linalg.norm(vel, axis=-1).max(axis=-1) - con.max).max())
-    raise TypeError(f"no check for {type(con).__name__}")
+    # A new constraint class must get a check here, never be skipped.
+    raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent paths")
