@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import math
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -315,3 +316,30 @@ def test_obstacle_timeouts_are_rows_charged_the_limit():
         assert r["K"] == obstacle_compare.FULL_STEPS
         assert not r["success"] and r["failure"] == "time limit", r
         assert r["charged_time"] == 1e-6 and math.isnan(r["cost_ratio_ipopt"])
+
+
+def test_without_the_shipped_scenarios_the_run_says_so(tmp_path, monkeypatch, capsys):
+    from formqp.io.discovery import shipped_scenarios
+
+    assert shipped_scenarios() == SCENARIOS  # run from the source tree
+    monkeypatch.setattr(cli, "shipped_scenarios", lambda: None)
+    code = cli.main(["--quick", "--solvers", "closed-form", "--out", str(tmp_path)])
+    assert code == 0
+    err = capsys.readouterr().err
+    # At the start and again after the progress lines.
+    assert err.count("formqp compare: warning: the shipped scenarios were not found") == 2
+    md = (tmp_path / "report.md").read_text()
+    assert "**Warning:** the shipped scenarios were not found" in md
+    assert "| Scenario files | none |" in md
+    with (tmp_path / "results.csv").open() as fh:
+        assert {r["family"] for r in csv.DictReader(fh)} <= {"reference", "full-problem"}
+
+
+def test_folders_are_searched_as_batch_searches_them(tmp_path):
+    """A scenario in a subfolder is found, and a file given twice is read once."""
+    sub = tmp_path / "more" / "deeper"
+    sub.mkdir(parents=True)
+    shutil.copy(SCENARIOS / "paper_example1_pipe.toml", sub)
+    lib, _, broken = cases.library_cases([tmp_path, sub / "paper_example1_pipe.toml"])
+    assert [c.name for c in lib] == ["paper_example1_pipe"] and not broken
+    assert cli.main([str(tmp_path / "nowhere"), "--quick"]) == 2

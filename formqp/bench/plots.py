@@ -49,7 +49,11 @@ def plot_profiles(outs: Sequence[Outcome], tiers: Sequence[str], solvers: Sequen
                   "fraction of cases solved within τ",
                   f"Performance profile: {TIER_TITLE.get(tier, tier)}", log_y=False)
         ax.set_ylim(-0.02, 1.02)
-        ax.legend(fontsize=8, loc="lower right")
+        if curves:
+            ax.legend(fontsize=8, loc="lower right")
+        else:  # only methods that apply to some cases (closed form, IPOPT) were run
+            ax.text(0.5, 0.5, "no method that takes every case was run", ha="center",
+                    va="center", transform=ax.transAxes)
     return _figure_png(fig)
 
 
