@@ -1,6 +1,6 @@
 r"""The non-convex problem with obstacles, regions and corridors, solved directly by
 CasADi Opti + IPOPT in the reduced coordinates: an independent baseline for
-:mod:`formqp.scp`.
+:mod:`formqp.obstacles`.
 
 The unknowns are the node poses ``(c_k, θ_k)`` and, for every obstacle and every
 interval, a separating line with unit normal ``a = (cos ψ, sin ψ)`` and offset
@@ -130,7 +130,6 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
     f, times, K, h = formation, problem.times, problem.steps, problem.step
     shape = body_hull(f.offsets, None if body is None else validate_body(body),
                       f.start_centroid)
-    radii = np.linalg.norm(shape, axis=1)
     corridors = [c for c in problem.constraints if isinstance(c, Corridor)]
     if corridors and (switch_nodes is None or len(switch_nodes) != len(corridors)):
         raise FormqpError("switch_nodes: give the switch nodes of each corridor")
@@ -149,6 +148,41 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
     if problem.pins_heading:
         opti.subject_to(TH.T == np.linspace(0.0, problem.heading_change, K + 1))
 
+    if initial is None:
+        s = (times / problem.duration)[:, None]
+        c0 = (1.0 - s) * f.start_centroid + s * f.goal_centroid
+        th0 = s[:, 0] * problem.heading_change
+    else:
+        c0, th0 = (np.asarray(a, dtype=float) for a in initial)
+    _constraints(opti, casadi, problem, shape, (C, TH, dC, dTH), c0, switch_nodes)
+    opti.set_initial(C, c0.T)
+    opti.set_initial(TH, th0[None, :])
+    options = {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 3000,
+               **(ipopt_options or {})}
+    opti.solver("ipopt", {"print_time": False}, options)
+    t1 = time.perf_counter()
+    sol = opti.solve_limited()
+    t2 = time.perf_counter()
+    stats = opti.stats()
+    centroid = np.asarray(sol.value(C)).reshape(2, K + 1).T
+    heading = np.asarray(sol.value(TH)).reshape(K + 1)
+    dc = np.diff(centroid, axis=0)
+    cost = float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
+                 / (2.0 * h))
+    return NonconvexSolution(
+        cost=cost, times=times, centroid=centroid, heading=heading,
+        status=str(stats.get("return_status", "")), success=bool(stats.get("success", False)),
+        iterations=int(stats.get("iter_count", 0)), setup_time=t1 - t0, solve_time=t2 - t1,
+        n_variables=int(opti.nx), n_constraints=int(opti.ng))
+
+
+def _constraints(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables: tuple,
+                 c0: NDArray, switch_nodes: Sequence[Sequence[int]] | None) -> None:
+    """Every constraint of ``problem`` on the Opti variables ``(C, TH, dC, dTH)``; the
+    separating lines of the obstacles start from the initial centroid ``c0``."""
+    C, TH, dC, dTH = variables
+    times, K = problem.times, problem.steps
+    radii = np.linalg.norm(shape, axis=1)
     cos, sin = casadi.cos(TH), casadi.sin(TH)
     # Vertex j at every node: c + R(θ) b_j, rows x and y, shape (1, K+1) each.
     px = [C[0, :] + cos * b[0] - sin * b[1] for b in shape]
@@ -169,12 +203,6 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
                 else:
                     opti.subject_to(value - margin >= beta)
 
-    if initial is None:
-        s = (times / problem.duration)[:, None]
-        c0 = (1.0 - s) * f.start_centroid + s * f.goal_centroid
-        th0 = s[:, 0] * problem.heading_change
-    else:
-        c0, th0 = (np.asarray(a, dtype=float) for a in initial)
     corridor_no = 0
     for con in problem.constraints:
         n: NDArray[np.float64]
@@ -210,30 +238,10 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
         else:
             _standard(opti, con, problem, C, TH, dC, dTH)
 
-    opti.set_initial(C, c0.T)
-    opti.set_initial(TH, th0[None, :])
-    options = {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 3000,
-               **(ipopt_options or {})}
-    opti.solver("ipopt", {"print_time": False}, options)
-    t1 = time.perf_counter()
-    sol = opti.solve_limited()
-    t2 = time.perf_counter()
-    stats = opti.stats()
-    centroid = np.asarray(sol.value(C)).reshape(2, K + 1).T
-    heading = np.asarray(sol.value(TH)).reshape(K + 1)
-    dc = np.diff(centroid, axis=0)
-    cost = float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
-                 / (2.0 * h))
-    return NonconvexSolution(
-        cost=cost, times=times, centroid=centroid, heading=heading,
-        status=str(stats.get("return_status", "")), success=bool(stats.get("success", False)),
-        iterations=int(stats.get("iter_count", 0)), setup_time=t1 - t0, solve_time=t2 - t1,
-        n_variables=int(opti.nx), n_constraints=int(opti.ng))
-
 
 def _standard(opti: Any, con: Constraint, problem: Any, C: Any, TH: Any, dC: Any,
               dTH: Any) -> None:
-    """The constraints of :mod:`formqp.constraints`, written for IPOPT."""
+    """The constraints of :mod:`formqp.model.constraints`, written for IPOPT."""
     times, h = problem.times, problem.step
     nodes = np.flatnonzero(con.node_mask(times)).tolist()
     steps = np.flatnonzero(con.interval_mask(times)).tolist()
