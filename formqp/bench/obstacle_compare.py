@@ -191,7 +191,7 @@ def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bo
     rows: list[dict[str, Any]] = []
     switch_nodes = None
     for name in backends:
-        settings = OSQP_EXACT_SETTINGS if name == "osqp" else {}
+        settings = STEP_SETTINGS.get(name, {})  # the exact mode's own, said in the report
         row, p = _formqp_row(s, steps, "exact", name, time_limit, settings)
         rows.append(row)
         if switch_nodes is None and p is not None and p.scp is not None and row["success"]:
