@@ -1,4 +1,4 @@
-"""The exception tree of formqp, and its one warning.
+"""The exception tree of formqp, and its warnings.
 
 Every error formqp raises on purpose is a :class:`FormqpError`, itself a
 :class:`ValueError`, so ``except ValueError`` keeps working for callers that do
@@ -29,6 +29,7 @@ __all__ = [
     "ScenarioPathError",
     "SolverError",
     "SolverUnavailableError",
+    "UnitsWarning",
 ]
 
 
@@ -108,3 +109,8 @@ class BatchUsageError(FormqpError):
 
 class InaccurateSolutionWarning(UserWarning):
     """The solver stopped, but formqp's residual check did not pass."""
+
+
+class UnitsWarning(UserWarning):
+    """A value that is valid but most likely in the wrong unit (a heading of many
+    turns: degrees where radians are meant)."""

@@ -104,46 +104,28 @@ def _closest(points: NDArray[np.float64], start: NDArray[np.float64], vec: NDArr
     return start[..., None, :, :] + s[..., None] * vec[..., None, :, :]
 
 
-def separation(shapes: ArrayLike, obstacle: NDArray[np.float64]
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The best separating direction between convex shapes and a convex polygon.
-
-    Parameters
-    ----------
-    shapes : array_like, shape (T, m, 2) or (m, 2)
-        Vertices of convex shapes in counter-clockwise order (m = 1: a point,
-        m = 2: a segment).
-    obstacle : ndarray, shape (q, 2)
-        Counter-clockwise polygon.
-
-    Returns
-    -------
-    direction : ndarray, shape (T, 2) (or (2,))
-        Unit vector pointing from the obstacle towards the shape: the direction
-        between the closest points when they are apart, otherwise the axis of least
-        penetration (separating-axis theorem on both shapes' edge normals).
-    distance : ndarray, shape (T,) (or scalar)
-        Signed distance: the gap when apart, minus the penetration depth when they
-        overlap.
-    """
-    arr = np.asarray(shapes, dtype=float)
-    single = arr.ndim == 2
-    P = arr[None] if single else arr
+def _separation(P: NDArray[np.float64], obstacle: NDArray[np.float64]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`separation` of shapes (T, m, 2)."""
     T = P.shape[0]
-    q_normals, _ = halfplanes(obstacle)
+    q_normals, q_offsets = halfplanes(obstacle)
     # Axes: the obstacle's outward normals, and the shape's inward ones (both ways
-    # for a segment, whose interior is empty).
+    # for a segment, whose interior is empty). On its own outward normal a convex
+    # polygon reaches its edge's offset: no need to project all its vertices.
     axes = [np.broadcast_to(q_normals, (T, *q_normals.shape))]
     e_start, e_vec = _edges(P)
+    shape_axes = np.zeros((T, 0, 2))
     if e_vec.shape[-2]:
         inward = np.stack([-e_vec[..., 1], e_vec[..., 0]], axis=-1)
         inward /= np.linalg.norm(inward, axis=-1, keepdims=True)
-        axes.append(inward)
-        if P.shape[-2] == 2:
-            axes.append(-inward)
+        shape_axes = np.concatenate([inward, -inward], axis=-2) if P.shape[-2] == 2 else inward
+        axes.append(shape_axes)
     ax = np.concatenate(axes, axis=-2)                                  # (T, A, 2)
     shape_min = np.einsum("tma,tka->tmk", P, ax).min(axis=1)            # (T, A)
-    obst_max = np.einsum("qa,tka->tqk", obstacle, ax).max(axis=1)
+    obst_max = np.concatenate(
+        [np.broadcast_to(q_offsets, (T, q_offsets.size)),
+         np.einsum("qa,tka->tqk", obstacle, shape_axes).max(axis=1, initial=-np.inf)],
+        axis=1)
     gap = shape_min - obst_max
     best = np.argmax(gap, axis=1)
     direction = ax[np.arange(T), best]
@@ -169,6 +151,40 @@ def separation(shapes: ArrayLike, obstacle: NDArray[np.float64]
         distance = distance.copy()
         direction[apart] = diff[np.arange(len(Pa)), k] / d[:, None]
         distance[apart] = d
+    return direction, distance
+
+
+def separation(shapes: ArrayLike, obstacle: NDArray[np.float64]
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The best separating direction between convex shapes and a convex polygon.
+
+    Parameters
+    ----------
+    shapes : array_like, shape (T, m, 2) or (m, 2)
+        Vertices of convex shapes in counter-clockwise order (m = 1: a point,
+        m = 2: a segment).
+    obstacle : ndarray, shape (q, 2)
+        Counter-clockwise polygon.
+
+    Returns
+    -------
+    direction : ndarray, shape (T, 2) (or (2,))
+        Unit vector pointing from the obstacle towards the shape: the direction
+        between the closest points when they are apart, otherwise the axis of least
+        penetration (separating-axis theorem on both shapes' edge normals).
+    distance : ndarray, shape (T,) (or scalar)
+        Signed distance: the gap when apart, minus the penetration depth when they
+        overlap.
+    """
+    arr = np.asarray(shapes, dtype=float)
+    single = arr.ndim == 2
+    P = arr[None] if single else arr
+    # Blocks of shapes keep the (T, q, m) temporaries near 2^22 numbers: O(T·q·m)
+    # time, memory bounded whatever the vertex count.
+    block = max(1, (1 << 22) // (obstacle.shape[0] * (P.shape[-2] + 1)))
+    parts = [_separation(P[lo:lo + block], obstacle) for lo in range(0, P.shape[0], block)]
+    direction = np.concatenate([d for d, _ in parts]) if parts else np.zeros((0, 2))
+    distance = np.concatenate([g for _, g in parts]) if parts else np.zeros(0)
     if single:
         return direction[0], distance[0]
     return direction, distance

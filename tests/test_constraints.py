@@ -87,8 +87,14 @@ def test_waypoint_between_nodes_is_met_exactly(backend):
 def test_time_windows_pick_nodes_and_intervals():
     times = np.linspace(0.0, 1.0, 11)
     con = formqp.TurnRate(1.0, start=0.25, end=0.7)
-    assert np.flatnonzero(con.interval_mask(times)).tolist() == [3, 4, 5, 6]
+    # Every interval that overlaps [0.25, 0.7], [0.2, 0.3] included.
+    assert np.flatnonzero(con.interval_mask(times)).tolist() == [2, 3, 4, 5, 6]
     assert np.flatnonzero(con.node_mask(times)).tolist() == [3, 4, 5, 6, 7]
+    assert np.flatnonzero(con.bound_nodes(times)).tolist() == [2, 3, 4, 5, 6, 7]
+    # A window of zero length inside an interval: that interval and its two nodes.
+    point = formqp.HeadingRange(-1.0, 1.0, start=0.35, end=0.35)
+    assert np.flatnonzero(point.interval_mask(times)).tolist() == [3]
+    assert np.flatnonzero(point.bound_nodes(times)).tolist() == [3, 4]
 
 
 def test_centroid_speed_polygon_is_an_inner_approximation():
@@ -125,14 +131,13 @@ def test_infeasible_constraints_are_named(backend, case):
         assert label in str(err.value)
 
 
-def test_window_ending_between_nodes_binds_only_its_nodes():
-    # Nodes every 0.1 s; the window ends at 0.35 s, so nodes 0..3 are bound and the
-    # centroid may leave the box on its way to node 4.
+def test_window_ending_between_nodes_holds_up_to_its_end():
+    # Nodes every 0.1 s; the window ends at 0.35 s, inside [0.3, 0.4]: nodes 0..4 are
+    # bound, so the centroid stays in the box until 0.35 s and leaves it after 0.4 s.
     box = formqp.CentroidBox(upper=(0.5, np.inf), end=0.35)
     plan = formqp.plan(START, GOAL, steps=10, constraints=[box])
     x = plan.centroid[:, 0]
-    assert x[3] == pytest.approx(0.5, abs=1e-7)   # binds at the window's last node
-    assert x[4] > 0.5                              # and not after it
+    assert x[4] == pytest.approx(0.5, abs=1e-7)   # binds at the end of the last interval
+    assert x[5] > 0.5                              # and not after it
+    assert plan.pose(0.35)[0][0] <= 0.5 + 1e-9
     assert plan.max_violation <= 1e-9
-    # A sample at 0.34 s lies past the bound but belongs to no bound interval.
-    assert plan.pose(0.34)[0][0] > 0.5

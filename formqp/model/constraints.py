@@ -7,20 +7,25 @@ agent paths in :mod:`formqp.recovery.checks`: three independent readings of one
 definition.
 
 Time windows ``[start, end]`` are in seconds; ``None`` means the start or the
-end of the horizon. A constraint on positions applies to the time nodes inside
-the window, one on rates to the whole intervals inside it.
+end of the horizon. A constraint holds throughout its window: a limit on rates
+applies to every interval that overlaps the window (the rates are constant on an
+interval), a bound on positions to both nodes of every such interval (c and θ are
+linear between nodes, so holding at both ends means holding all along), and a
+window of zero length to the interval that contains it. Angles are in radians.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import FormqpError
+from ..errors import FormqpError, UnitsWarning
 
 __all__ = [
     "AgentSpeed",
@@ -34,16 +39,21 @@ __all__ = [
 
 # Window edges within this fraction of the duration count as on the edge.
 _TIME_SLACK = 1e-9
+#: A heading bound beyond this many radians (two turns) is most likely in degrees.
+HEADING_WARN = 4.0 * math.pi
+# The default of a limit the caller must give: compared by identity, so an explicit
+# nan is still "not a finite number".
+_REQUIRED = float("nan")
 
 
 def _number(owner: str, name: str, value: Any, *, positive: bool = False,
             allow_inf: bool = False) -> float:
-    if isinstance(value, bool):
+    if value is _REQUIRED:
+        raise FormqpError(f"{owner}.{name} is required")
+    # Numbers only: a string such as "2.0" is refused, as is a complex number.
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise FormqpError(f"{owner}.{name}: expected a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise FormqpError(f"{owner}.{name}: expected a number, got {value!r}") from None
+    x = float(value)
     if math.isnan(x) or (math.isinf(x) and not allow_inf):
         raise FormqpError(f"{owner}.{name}: expected a finite number, got {value!r}")
     if positive and not x > 0:
@@ -51,7 +61,18 @@ def _number(owner: str, name: str, value: Any, *, positive: bool = False,
     return x
 
 
+def _heading(owner: str, name: str, value: float) -> float:
+    """Warn about a heading that is more than two turns: radians were probably meant."""
+    if math.isfinite(value) and abs(value) > HEADING_WARN:
+        warnings.warn(f"{owner}.{name} = {value:g} rad is {value / (2 * math.pi):.3g} turns; "
+                      f"headings are in radians (math.radians({value:g}) = "
+                      f"{math.radians(value):.6g})", UnitsWarning, stacklevel=4)
+    return value
+
+
 def _pair(owner: str, name: str, value: Any) -> tuple[float, float]:
+    if isinstance(value, str | bytes):
+        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y), got {value!r}")
     try:
         items = list(value)
     except TypeError:
@@ -84,17 +105,38 @@ class Constraint:
         hi = duration if self.end is None else self.end
         return lo, hi
 
+    def check_window(self, duration: float) -> None:
+        """A window wholly outside ``[0, duration]`` is an error (it would constrain nothing)."""
+        lo, hi = self.window(duration)
+        slack = _TIME_SLACK * duration
+        if lo > duration + slack or hi < -slack:
+            raise FormqpError(f"{self.label()}: the window [{lo:g}, {hi:g}] s lies outside the "
+                              f"plan's [0, {duration:g}] s")
+
     def node_mask(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Nodes whose time lies in the window."""
+        """Nodes whose time lies in the window (where violations are measured)."""
         lo, hi = self.window(float(times[-1]))
         slack = _TIME_SLACK * float(times[-1])
         return (times >= lo - slack) & (times <= hi + slack)
 
     def interval_mask(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """Intervals ``[t_k, t_{k+1}]`` that lie inside the window."""
+        """Intervals ``[t_k, t_{k+1}]`` that overlap the window (for a window of zero
+        length: the intervals that contain it), where a rate limit applies."""
         lo, hi = self.window(float(times[-1]))
         slack = _TIME_SLACK * float(times[-1])
-        return (times[:-1] >= lo - slack) & (times[1:] <= hi + slack)
+        overlap = (times[:-1] < hi - slack) & (times[1:] > lo + slack)
+        if not overlap.any():
+            overlap = (times[:-1] <= hi + slack) & (times[1:] >= lo - slack)
+        return overlap
+
+    def bound_nodes(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Nodes where a bound on positions is imposed so that it holds throughout the
+        window: both ends of every interval that overlaps it, and its own nodes."""
+        steps = self.interval_mask(times)
+        nodes = self.node_mask(times)
+        nodes[:-1] |= steps
+        nodes[1:] |= steps
+        return nodes
 
     def label(self) -> str:
         """A short human-readable description, used in error messages and reports."""
@@ -118,6 +160,11 @@ class CentroidBox(Constraint):
         lo = _pair("CentroidBox", "lower", self.lower)
         hi = _pair("CentroidBox", "upper", self.upper)
         for axis in range(2):
+            if lo[axis] == math.inf or hi[axis] == -math.inf:
+                raise FormqpError(
+                    f"CentroidBox.{'lower' if lo[axis] == math.inf else 'upper'}: the bound "
+                    f"{lo[axis] if lo[axis] == math.inf else hi[axis]} on axis {'xy'[axis]} "
+                    f"can never hold (use -inf for no lower bound, inf for no upper bound)")
             if lo[axis] > hi[axis]:
                 raise FormqpError(
                     f"CentroidBox: lower {lo} exceeds upper {hi} on axis {'xy'[axis]}")
@@ -134,7 +181,7 @@ class CentroidSpeed(Constraint):
     approximation, so the plan is still feasible but may be slightly slower.
     """
 
-    max: float = math.inf
+    max: float = _REQUIRED
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -145,7 +192,7 @@ class CentroidSpeed(Constraint):
 class TurnRate(Constraint):
     """Limit the turn rate, ``|dθ/dt| <= max`` (rad/s)."""
 
-    max: float = math.inf
+    max: float = _REQUIRED
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -161,8 +208,14 @@ class HeadingRange(Constraint):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        lo = _number("HeadingRange", "lower", self.lower, allow_inf=True)
-        hi = _number("HeadingRange", "upper", self.upper, allow_inf=True)
+        lo = _heading("HeadingRange", "lower",
+                      _number("HeadingRange", "lower", self.lower, allow_inf=True))
+        hi = _heading("HeadingRange", "upper",
+                      _number("HeadingRange", "upper", self.upper, allow_inf=True))
+        if lo == math.inf or hi == -math.inf:
+            name, value = ("lower", lo) if lo == math.inf else ("upper", hi)
+            raise FormqpError(f"HeadingRange.{name}: the bound {value} can never hold (use "
+                              f"-inf for no lower bound, inf for no upper bound)")
         if lo > hi:
             raise FormqpError(f"HeadingRange: lower {lo} exceeds upper {hi}")
         object.__setattr__(self, "lower", lo)
@@ -196,7 +249,8 @@ class Waypoint(Constraint):
                 raise FormqpError(f"Waypoint.centroid: expected finite numbers, got {c}")
             object.__setattr__(self, "centroid", c)
         if self.heading is not None:
-            object.__setattr__(self, "heading", _number("Waypoint", "heading", self.heading))
+            object.__setattr__(self, "heading", _heading(
+                "Waypoint", "heading", _number("Waypoint", "heading", self.heading)))
 
     def bracket(self, times: NDArray[np.float64]) -> tuple[int, float]:
         """``(k, a)`` with ``t_k <= time <= t_{k+1}`` and ``a = (time − t_k) / (t_{k+1} − t_k)``:
@@ -219,7 +273,7 @@ class AgentSpeed(Constraint):
     ``|Δc| <= max·h ∓ ρ Δθ``.
     """
 
-    max: float = math.inf
+    max: float = _REQUIRED
 
     def __post_init__(self) -> None:
         super().__post_init__()

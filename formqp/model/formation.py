@@ -8,6 +8,7 @@ Agents are numbered from 0 in every message, as in the arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import numbers
 from typing import Any
 
 import numpy as np
@@ -18,10 +19,18 @@ from ..geometry import rotation_matrix
 
 __all__ = ["Formation", "make_formation"]
 
-#: Relative tolerance of the congruence check (times max(1, formation radius)).
+#: Relative tolerance of the congruence check, times the formation's size (its diameter
+#: 2ρ about the centroid); the rounding of the coordinates' magnitude is added to it.
 CONGRUENCE_TOL = 1e-6
-# Pairwise diagnostics are O(N^2): only run them for formations up to this size.
-_PAIRWISE_LIMIT = 2000
+# Rounding allowance, in units of the float spacing at the largest coordinate: the
+# centroid, the offsets and the rotation each cost a few roundings.
+_ROUNDING_ULPS = 64
+# Pairwise diagnostics take O(N^2) time but only O(N * _PAIR_BLOCK) memory; above
+# this many agents they are skipped.
+_PAIRWISE_LIMIT = 20000
+_PAIR_BLOCK = 256
+# A radius below this makes the inertia ρ² underflow: the agents cannot be told apart.
+_TINY_RADIUS = float(np.sqrt(np.finfo(float).tiny)) * 1e8
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +61,10 @@ class Formation:
     fit_error : float
         max_i |goal_i − (goal_centroid + R(rotation) d_i)|: how far the given goal
         is from an exact rigid image of the start (rounding in the input).
+    tolerance : float
+        The congruence tolerance the goal was checked against (metres): relative to
+        the formation's size, plus the rounding of the coordinates' magnitude. A plan
+        whose goal error exceeds ``tolerance + fit_error`` has missed the goal.
     """
 
     start: NDArray[np.float64]
@@ -65,6 +78,7 @@ class Formation:
     goal_centroid: NDArray[np.float64]
     rotation: float
     fit_error: float
+    tolerance: float = 0.0
 
     @property
     def n_agents(self) -> int:
@@ -87,11 +101,26 @@ class Formation:
         return out
 
 
-def _as_points(value: Any, name: str) -> NDArray[np.float64]:
+def _real_array(value: Any, name: str, what: str) -> NDArray[np.float64]:
+    """``value`` as a float array; strings, booleans and complex numbers are refused
+    (numbers are numbers, and a complex array would lose its imaginary part)."""
     try:
-        arr = np.asarray(value, dtype=float)
+        raw = np.asarray(value)
     except (TypeError, ValueError) as exc:
-        raise FormationError(f"{name}: expected an (N, 2) array of numbers ({exc})") from None
+        raise FormationError(f"{name}: expected {what} ({exc})") from None
+    if raw.dtype.kind not in "iuf" and not (raw.dtype.kind == "O" and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) for v in raw.flat)):
+        kind = {"c": "complex numbers", "b": "booleans", "U": "strings", "S": "strings"}.get(
+            raw.dtype.kind, f"values of type {raw.dtype}")
+        raise FormationError(f"{name}: expected {what}, got {kind}")
+    try:
+        return np.asarray(raw, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise FormationError(f"{name}: expected {what} ({exc})") from None
+
+
+def _as_points(value: Any, name: str) -> NDArray[np.float64]:
+    arr = _real_array(value, name, "an (N, 2) array of numbers")
     if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
         raise FormationError(f"{name}: expected shape (N, 2) with N >= 1, got {arr.shape}")
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
@@ -104,10 +133,7 @@ def _as_points(value: Any, name: str) -> NDArray[np.float64]:
 def _as_weights(value: Any, n: int) -> NDArray[np.float64]:
     if value is None:
         return np.ones(n)
-    try:
-        w = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise FormationError(f"weights: expected {n} positive numbers ({exc})") from None
+    w = _real_array(value, "weights", f"{n} positive numbers")
     if w.shape != (n,):
         raise FormationError(f"weights: expected shape ({n},), one per agent, got {w.shape}")
     bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))
@@ -127,30 +153,66 @@ def _fit(offsets: NDArray, moved: NDArray, weights: NDArray) -> float:
     return float(np.arctan2(cross, dot))
 
 
+def _digits(a: float, b: float) -> tuple[str, str]:
+    """``a`` and ``b`` with just enough significant digits to tell them apart."""
+    for p in range(6, 18):
+        x, y = f"{a:.{p}g}", f"{b:.{p}g}"
+        if x != y:
+            break
+    return x, y
+
+
+def _changed_pairs(start: NDArray, goal: NDArray, count: int = 3
+                   ) -> list[tuple[float, int, int, float, float]]:
+    """The ``count`` pairs whose distance changes most, as ``(change, i, j, d0, d1)``:
+    O(N²) time in blocks of rows, O(N · block) memory."""
+    n = start.shape[0]
+    best: list[tuple[float, int, int, float, float]] = []
+    cols = np.arange(n)
+    for lo in range(0, n, _PAIR_BLOCK):
+        rows = np.arange(lo, min(n, lo + _PAIR_BLOCK))
+        d0 = np.linalg.norm(start[rows, None] - start[None], axis=-1)
+        d1 = np.linalg.norm(goal[rows, None] - goal[None], axis=-1)
+        change = np.where(rows[:, None] < cols[None], np.abs(d1 - d0), -1.0)
+        flat = np.argsort(-change, axis=None)[:count]
+        for r, j in zip(*np.unravel_index(flat, change.shape), strict=True):
+            if change[r, j] >= 0.0:
+                best.append((float(change[r, j]), int(rows[r]), int(j), float(d0[r, j]),
+                             float(d1[r, j])))
+        best = sorted(best, key=lambda b: -b[0])[:count]
+    return best
+
+
+def _reordering(start: NDArray, goal: NDArray, atol: float) -> list[tuple[int, int]] | None:
+    """Pairs (goal agent, start agent) when the goal looks like the start with its agents
+    renumbered: the sorted distances to the mean agree but not agent by agent. O(N log N)."""
+    r0 = np.linalg.norm(start - start.mean(axis=0), axis=1)
+    r1 = np.linalg.norm(goal - goal.mean(axis=0), axis=1)
+    o0, o1 = np.argsort(r0, kind="stable"), np.argsort(r1, kind="stable")
+    if np.abs(r0[o0] - r1[o1]).max() > atol or np.abs(r0 - r1).max() <= atol:
+        return None
+    match = np.empty(start.shape[0], dtype=int)
+    match[o1] = o0
+    return [(j, int(match[j])) for j in range(start.shape[0]) if match[j] != j]
+
+
 def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
               residual: NDArray, atol: float) -> str:
-    """Explain why no proper rigid motion takes start onto goal."""
+    """Explain why no proper rigid motion takes start onto goal (O(N) memory)."""
     n = start.shape[0]
     if n <= _PAIRWISE_LIMIT:
-        d0 = np.linalg.norm(start[:, None] - start[None], axis=-1)
-        d1 = np.linalg.norm(goal[:, None] - goal[None], axis=-1)
-        change = np.abs(d1 - d0)
-        if change.max() > atol:
-            # Same distance rows up to a permutation: the agents were reordered.
-            sig0 = np.sort(d0, axis=1)
-            sig1 = np.sort(d1, axis=1)
-            match = np.abs(sig1[:, None, :] - sig0[None, :, :]).max(axis=-1) <= atol
-            if match.any(axis=1).all() and not match[np.arange(n), np.arange(n)].all():
-                pairs = [(j, int(np.flatnonzero(match[j])[0])) for j in range(n)
-                         if not match[j, j]][:5]
-                text = ", ".join(f"goal agent {j} matches start agent {i}" for j, i in pairs)
+        worst = _changed_pairs(start, goal)
+        if worst and worst[0][0] > atol:
+            pairs = _reordering(start, goal, atol)
+            if pairs:
+                text = ", ".join(f"goal agent {j} matches start agent {i}" for j, i in pairs[:5])
                 return f"the goal agents appear to be reordered ({text})"
-            rows, cols = np.unravel_index(np.argsort(-change, axis=None), change.shape)
-            worst = [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if i < j][:3]
-            text = "; ".join(
-                f"agents {i} and {j} are {d0[i, j]:.6g} apart at the start but "
-                f"{d1[i, j]:.6g} at the goal" for i, j in worst)
-            return f"pairwise distances change: {text}"
+            parts = []
+            for change, i, j, d0, d1 in (w for w in worst if w[0] > atol):
+                a, b = _digits(d0, d1)
+                parts.append(f"agents {i} and {j} are {a} apart at the start but {b} at the goal "
+                             f"(changed by {change:.3g})")
+            return f"pairwise distances change, most for the first pair: {'; '.join(parts)}"
     # Distances agree (or N is too large to compare them all): try a reflection.
     mirrored = offsets * np.array([1.0, -1.0])
     phi = _fit(mirrored, moved, np.ones(n))
@@ -167,6 +229,14 @@ def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
     return f"no rigid motion maps start onto goal ({text})"
 
 
+def _about_centroid(points: NDArray, weights: NDArray, mass: float) -> tuple[NDArray, NDArray]:
+    """``(centroid, offsets)`` computed from differences to the first agent, so that
+    map coordinates far from the origin keep the offsets' digits."""
+    rel = points - points[0]
+    shift = weights @ rel / mass
+    return points[0] + shift, rel - shift
+
+
 def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None = None,
                    tol: float = CONGRUENCE_TOL) -> Formation:
     """Validate start and goal and build their :class:`Formation`.
@@ -178,7 +248,9 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
     weights : array_like, shape (N,), optional
         Positive energy weights m_i; default all ones.
     tol : float
-        Congruence tolerance, relative to ``max(1, radius)``.
+        Congruence tolerance, relative to the formation's size 2ρ; the rounding of
+        the coordinates' magnitude is added to it. Agents closer together than
+        about 1e-146 (where ρ² underflows) count as coincident: a point formation.
 
     Raises
     ------
@@ -192,14 +264,18 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
         raise FormationError(f"goal: has {g.shape[0]} agents but start has {s.shape[0]}")
     w = _as_weights(weights, s.shape[0])
     mass = float(w.sum())
-    c0 = w @ s / mass
-    c1 = w @ g / mass
-    offsets = s - c0
-    moved = g - c1
+    c0, offsets = _about_centroid(s, w, mass)
+    c1, moved = _about_centroid(g, w, mass)
+    radius = float(np.linalg.norm(offsets, axis=1).max())
+    magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
+    atol = tol * 2.0 * radius + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    if radius < _TINY_RADIUS:
+        # Too close to tell apart (ρ² underflows): the agents coincide, at the goal too.
+        offsets = np.zeros_like(offsets)
+        radius = 0.0
+        atol += 2.0 * _TINY_RADIUS
     phi = _fit(offsets, moved, w)
     residual = np.linalg.norm(moved - offsets @ rotation_matrix(phi).T, axis=1)
-    radius = float(np.linalg.norm(offsets, axis=1).max())
-    atol = tol * max(1.0, radius)
     if residual.max() > atol:
         reason = _diagnose(s, g, offsets, moved, residual, atol)
         raise FormationError(
@@ -211,4 +287,4 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
         start=s, goal=g, weights=w, offsets=offsets, mass=mass,
         inertia=float(np.sum(w * np.einsum("na,na->n", offsets, offsets))),
         radius=radius, start_centroid=c0, goal_centroid=c1, rotation=phi,
-        fit_error=float(residual.max()))
+        fit_error=float(residual.max()), tolerance=atol)

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,7 +18,18 @@ from ..errors import FormqpError
 from .constraints import Constraint
 from .formation import Formation
 
-__all__ = ["ReducedProblem", "reduced_problem"]
+__all__ = ["MAX_HEADING_CHANGE", "ReducedProblem", "memory_estimate", "reduced_problem"]
+
+#: Largest |heading change| (radians) whose nodes keep the goal within the congruence
+#: tolerance: a heading of size Θ is known to about Θ·ε, so the agents miss by ρ·Θ·ε
+#: and more after the solver's own relative error; 10^6 turns keep that below 1e-9 ρ.
+MAX_HEADING_CHANGE = 2.0 * math.pi * 1e6
+
+# Bytes per time interval of a plan (assembly, solve, recovery and checks), measured
+# with Clarabel: a base, per constraint, and per agent (positions and checks).
+_BYTES_PER_STEP = 5000.0
+_BYTES_PER_STEP_CONSTRAINT = 2700.0
+_BYTES_PER_STEP_AGENT = 500.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,17 +89,83 @@ def _integer(name: str, value: Any, minimum: int | None = None) -> int:
     return int(value)
 
 
+def memory_estimate(steps: int, n_constraints: int, n_agents: int) -> float:
+    """Bytes a plan of ``steps`` intervals needs, about (measured, see the constants)."""
+    return steps * (_BYTES_PER_STEP + _BYTES_PER_STEP_CONSTRAINT * n_constraints
+                    + _BYTES_PER_STEP_AGENT * n_agents)
+
+
+def _available_memory() -> float | None:
+    """Bytes this process may still allocate: the system's available memory, or the
+    cgroup's limit when it is lower (Linux); None where neither can be read."""
+    found: list[float] = []
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                found.append(float(line.split()[1]) * 1024.0)
+    except (OSError, ValueError, IndexError):
+        try:
+            found.append(float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")))
+        except (OSError, ValueError, AttributeError):
+            pass
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        used = Path("/sys/fs/cgroup/memory.current").read_text().strip()
+        if limit != "max":
+            found.append(float(limit) - float(used))
+    except (OSError, ValueError):
+        pass
+    return min(found) if found else None
+
+
+def _constraints(value: Any) -> tuple[Constraint, ...]:
+    """One constraint or an iterable of them, as a tuple."""
+    hint = "pass a constraint or a list of them, e.g. [formqp.TurnRate(1.0)]"
+    if isinstance(value, Constraint):
+        return (value,)
+    if value is None or isinstance(value, str | bytes | dict):
+        raise FormqpError(f"constraints: expected constraints, got {value!r}; {hint}")
+    try:
+        cons = tuple(value)
+    except TypeError:
+        raise FormqpError(f"constraints: expected constraints, got {value!r}; {hint}") from None
+    for i, con in enumerate(cons):
+        if not isinstance(con, Constraint):
+            raise FormqpError(f"constraints[{i}]: expected a formqp constraint, got {con!r}; "
+                              f"{hint}")
+    return cons
+
+
 def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 100,
-                    winding: int = 0, constraints: Iterable[Constraint] = ()) -> ReducedProblem:
-    """Validate the time grid and constraints and pose the :class:`ReducedProblem`."""
+                    winding: int = 0, constraints: Iterable[Constraint] | Constraint = ()
+                    ) -> ReducedProblem:
+    """Validate the time grid and constraints and pose the :class:`ReducedProblem`.
+
+    Raises
+    ------
+    FormqpError
+        A bad duration, steps or winding; a winding too large for the heading to be
+        represented exactly enough; a constraint whose window lies outside the plan;
+        a plan that would need more memory than is available (before allocating it).
+    """
     t_f = _duration(duration)
     k = _integer("steps", steps, minimum=1)
     w = _integer("winding", winding)
-    cons = tuple(constraints)
-    for i, con in enumerate(cons):
-        if not isinstance(con, Constraint):
-            raise FormqpError(f"constraints[{i}]: expected a formqp constraint, got {con!r}")
+    cons = _constraints(constraints)
+    for con in cons:
+        con.check_window(t_f)
     heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(w)
+    if abs(heading_change) > MAX_HEADING_CHANGE:
+        raise FormqpError(
+            f"winding: {w} turns are more than can be represented exactly enough (at most "
+            f"{MAX_HEADING_CHANGE / (2 * math.pi):.0f}: beyond, the rounding of the heading "
+            f"makes the plan miss the goal)")
+    need = memory_estimate(k, len(cons), formation.n_agents)
+    have = _available_memory()
+    if have is not None and need > have:
+        raise FormqpError(
+            f"steps: a plan with {k} steps needs about {need / 2**30:.3g} GiB of memory, more "
+            f"than the {have / 2**30:.3g} GiB available; use fewer steps")
     return ReducedProblem(formation=formation, times=np.linspace(0.0, t_f, k + 1),
                           heading_change=heading_change, constraints=cons)
 

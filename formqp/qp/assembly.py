@@ -340,7 +340,7 @@ def assemble(problem: ReducedProblem) -> QP:
     for con in problem.constraints:
         owner = len(labels)
         labels.append(con.label())
-        nodes = np.flatnonzero(con.node_mask(times))
+        nodes = np.flatnonzero(con.bound_nodes(times))
         steps = np.flatnonzero(con.interval_mask(times))
         if isinstance(con, CentroidBox):
             lo = np.r_[con.lower, -inf]

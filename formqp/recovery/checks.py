@@ -105,17 +105,22 @@ def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:
 
 
 def constraint_violations(path: Trajectory, samples: int = 8) -> dict[str, float]:
-    """Largest violation (>= 0, in the constraint's units) of each constraint.
+    """Largest violation (>= 0, in the constraint's units) of each constraint, measured
+    on its window itself.
 
-    Position constraints are checked at every node in their window and at
-    ``samples`` points inside each interval; rate constraints on chords between
-    nodes (the centroid and heading move linearly there) and, for AgentSpeed, on
-    central differences of the agent positions at the sample points.
+    Position constraints are checked at every node in their window, at ``samples``
+    points inside each interval and at the window's edges; rate constraints on chords
+    between nodes (the centroid and heading move linearly there) for every interval
+    that overlaps the window and, for AgentSpeed, on central differences of the agent
+    positions at the sample points in the window.
     """
     times = path.times
     h = float(times[1] - times[0])
     frac = (np.arange(samples) + 0.5) / samples
-    dense = np.sort(np.concatenate([times, (times[:-1, None] + h * frac).ravel()]))
+    edges = [t for con in path.constraints if not isinstance(con, Waypoint)
+             for t in con.window(path.duration)]
+    dense = np.unique(np.concatenate([times, (times[:-1, None] + h * frac).ravel(),
+                                      np.clip(edges, 0.0, path.duration)]))
     centroid, heading = _poses(path, dense)
     node_c, node_th = _poses(path, times)
     out: dict[str, float] = {}
@@ -184,12 +189,10 @@ def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDAr
             turn = np.angle(np.exp(1j * (th[1] - base)))
             err = max(err, abs(float(base + turn) - con.heading))
         return err
-    # Position constraints bind the nodes in the window, so c and θ obey them on every
-    # interval between two such nodes: check those nodes and the samples inside such
-    # intervals (a sample between the window's last node and its end need not obey).
-    bound = con.node_mask(times)
+    # Where the constraint must hold: the samples in its window (its edges are among
+    # them), and for rates every interval that overlaps it.
+    mask = con.node_mask(dense)
     interval = np.clip(np.searchsorted(times, dense, side="right") - 1, 0, times.size - 2)
-    mask = np.isin(dense, times[bound]) | (bound[interval] & bound[interval + 1])
     steps = con.interval_mask(times)
     if isinstance(con, CentroidBox):
         c = centroid[mask]
@@ -205,7 +208,10 @@ def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDAr
         rate = np.abs(np.diff(node_th))[steps] / h
         return float(np.maximum(0.0, rate - con.max).max(initial=0.0))
     if isinstance(con, AgentSpeed):
-        t = dense[steps[interval] & ~np.isin(dense, times)]
+        inside = ~np.isin(dense, times)
+        t = dense[mask & inside]
+        if not t.size:  # a window of zero length at a node: the intervals beside it
+            t = dense[steps[interval] & inside]
         if not t.size:
             return 0.0
         delta = 1e-4 * h

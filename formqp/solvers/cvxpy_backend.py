@@ -93,7 +93,7 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
     if prob.pins_heading:
         cons.append(th == np.linspace(0.0, prob.heading_change, K + 1))
     for con in prob.constraints:
-        nodes = np.flatnonzero(con.node_mask(times))
+        nodes = np.flatnonzero(con.bound_nodes(times))
         steps = np.flatnonzero(con.interval_mask(times))
         if isinstance(con, CentroidBox):
             for axis in range(2):

@@ -243,7 +243,7 @@ def _standard(opti: Any, con: Constraint, problem: Any, C: Any, TH: Any, dC: Any
               dTH: Any) -> None:
     """The constraints of :mod:`formqp.model.constraints`, written for IPOPT."""
     times, h = problem.times, problem.step
-    nodes = np.flatnonzero(con.node_mask(times)).tolist()
+    nodes = np.flatnonzero(con.bound_nodes(times)).tolist()
     steps = np.flatnonzero(con.interval_mask(times)).tolist()
     if isinstance(con, CentroidBox):
         for axis in range(2):
