@@ -16,11 +16,11 @@ from .errors import (
     FormationError,
     FormqpError,
     InaccurateSolutionWarning,
-    UnitsWarning,
     InfeasibleError,
     ScenarioError,
     SolverError,
     SolverUnavailableError,
+    UnitsWarning,
 )
 from .io.scenario import Scenario, ScenarioResult, load_scenario, run_scenario
 from .model.constraints import (
@@ -54,7 +54,6 @@ __all__ = [
     "FormqpError",
     "HeadingRange",
     "InaccurateSolutionWarning",
-    "UnitsWarning",
     "InfeasibleError",
     "Obstacle",
     "Plan",
@@ -68,6 +67,7 @@ __all__ = [
     "SolverUnavailableError",
     "Status",
     "TurnRate",
+    "UnitsWarning",
     "Waypoint",
     "__version__",
     "available_solvers",

@@ -9,6 +9,7 @@ line without a traceback; ``--debug`` shows it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -18,8 +19,8 @@ from pathlib import Path
 from . import __version__
 from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError
-from .io.batch import RunOptions, run_batch
-from .io.scenario import load_scenario, run_scenario, write_files
+from .io.batch import RunOptions, check_output_folder, run_batch
+from .io.scenario import load_scenario, replace_outputs, run_scenario
 from .solvers import REGISTRY, available_solvers
 
 __all__ = ["build_parser", "main"]
@@ -113,13 +114,17 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(f"formqp plan: error: {args.file}: no such file", file=sys.stderr)
         return EXIT_USAGE
     scenario = load_scenario(args.file)
-    result = run_scenario(scenario, solver=args.solver, steps=args.steps)
     out = args.out if args.out is not None else Path("out") / scenario.name
+    # Before the solve: a folder that cannot take the outputs is a usage error.
+    check_output_folder(out)
+    result = run_scenario(scenario, solver=args.solver, steps=args.steps)
     options = RunOptions(solver=args.solver, steps=args.steps, plot=not args.no_plot,
                          animate=args.animate)
     files = result.files(plot=options.plot, animate=options.animate, options=options.as_dict())
-    (out / "plan.json").unlink(missing_ok=True)
-    write_files(out, files)
+    try:
+        replace_outputs(out, files)
+    except OSError as exc:
+        raise BatchUsageError(f"--out: cannot write to {out}: {exc.strerror or exc}") from None
     print(result.report())
     print(f"  wrote           {', '.join(str(out / name) for name in files)}")
     if not result.ok:
@@ -175,7 +180,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = bool(getattr(args, "debug", False))
     try:
         code: int = args.func(args)
+        # Flush here, so that a closed pipe is seen now and not at interpreter exit.
+        sys.stdout.flush()
         return code
+    except BrokenPipeError:
+        # The reader went away (``formqp plan ... | head``): stop quietly, and point
+        # stdout at nothing so that the final flush cannot fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print("formqp: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -185,12 +199,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FormqpError as exc:
         _report(exc, debug)
         return EXIT_FAILED
+    except Exception as exc:  # a bug: one line, the traceback only with --debug
+        _report(exc, debug, prefix="internal error: ")
+        return EXIT_FAILED
 
 
-def _report(exc: BaseException, debug: bool) -> None:
+def _report(exc: BaseException, debug: bool, prefix: str = "") -> None:
     if debug:
         traceback.print_exception(exc)
-    print(f"formqp: error: {exc}", file=sys.stderr)
+    text = str(exc) if not prefix else f"{type(exc).__name__}: {exc}"
+    print(f"formqp: error: {prefix}{text}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -42,6 +42,13 @@ def convex_hull(points: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(ring.exterior.coords)[:-1]
 
 
+def is_simple_polygon(vertices: NDArray[np.float64]) -> bool:
+    """Whether the closed ring through ``vertices`` (M, 2) is a valid simple polygon:
+    it does not cross or touch itself (a pentagram, a square wound twice are not)."""
+    ring = shapely.geometry.Polygon(vertices)
+    return bool(ring.is_valid and ring.exterior.is_simple)
+
+
 def rotation_matrix(theta: ArrayLike) -> NDArray[np.float64]:
     """Rotation matrices R(θ), shape ``theta.shape + (2, 2)``."""
     th = np.asarray(theta, dtype=float)

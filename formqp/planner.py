@@ -16,7 +16,7 @@ from .obstacles import GEOMETRIC, MODES, plan_geometric
 from .qp.assembly import assemble
 from .recovery.plan import Plan, recover
 from .solvers import get_solver
-from .solvers.base import Solution, Status
+from .solvers.base import Solution, Status, as_settings
 
 __all__ = ["closed_form", "conflicting", "plan"]
 
@@ -98,6 +98,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     """
     formation = make_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, constraints)
+    settings = as_settings(str(solver), settings)
     if mode not in MODES:
         raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
@@ -128,11 +129,14 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
     s = (problem.times / problem.duration)[:, None]
     centroid = (1.0 - s) * formation.start_centroid + s * formation.goal_centroid
     heading = s[:, 0] * problem.heading_change
-    dc = formation.goal_centroid - formation.start_centroid
+    # From the agents' own displacements: map coordinates far from the origin would
+    # cost the difference of two centroids its digits.
+    dc = formation.weights @ (formation.goal - formation.start) / formation.mass
+    shift = s * dc
     objective = (formation.mass * float(dc @ dc) + formation.inertia * problem.heading_change**2
                  ) / (2.0 * problem.duration)
     solution = Solution(solver="closed-form", status=Status.OPTIMAL, native_status="analytic",
                         x=None, objective=objective, iterations=0, setup_time=0.0,
                         solve_time=0.0, primal_residual=0.0)
     return Plan(formation=formation, times=problem.times, centroid=centroid, heading=heading,
-                solution=solution)
+                solution=solution, shift=shift)

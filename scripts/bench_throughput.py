@@ -53,8 +53,8 @@ def generate(folder: Path, count: int, seed: int) -> None:
         (folder / f"g{i:05d}.toml").write_text(
             f'name = "g{i:05d}"\nduration = {duration!r}\nsteps = 100\n'
             f"shape = [{rows}]\n"
-            "start_pose = { x = 0.0, y = 0.0, heading = 0.0 }\n"
-            f"goal_pose = {{ x = {dx!r}, y = {dy!r}, heading = {turn!r} }}\n\n"
+            "start_pose = { x = 0.0, y = 0.0, heading_deg = 0.0 }\n"
+            f"goal_pose = {{ x = {dx!r}, y = {dy!r}, heading_deg = {turn!r} }}\n\n"
             f'[[constraints]]\ntype = "AgentSpeed"\nmax = {1.6 * need + 1e-3!r}\n\n'
             f'[[constraints]]\ntype = "CentroidSpeed"\nmax = {0.5 * speed!r}\n'
             f"start = {0.3 * duration!r}\nend = {0.5 * duration!r}\n")

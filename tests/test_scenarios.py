@@ -99,8 +99,8 @@ def test_shape_and_poses_equal_explicit_positions():
 name = "posed"
 duration = 2.0
 shape = [[0.0, 0.0], [2.0, 0.0], [0.0, 1.0]]
-start_pose = { x = 1.0, y = -1.0, heading = 30.0 }
-goal_pose = { x = 4.0, y = 2.0, heading = -60.0 }
+start_pose = { x = 1.0, y = -1.0, heading_deg = 30.0 }
+goal_pose = { x = 4.0, y = 2.0, heading_deg = -60.0 }
 """)
     c30, s30 = math.cos(math.radians(30)), math.sin(math.radians(30))
     np.testing.assert_allclose(posed.start[1], [1 + 2 * c30, -1 + 2 * s30])
@@ -143,7 +143,7 @@ BAD_INPUTS = [
     (PIPE + 'shape = [[0.0, 0.0]]\n', "shape", ["either start and goal"]),
     (PIPE.replace("start", "#").replace("goal", "#")
      + "shape = [[0, 0], [1, 0]]\nstart_pose = { x = 0, y = 0 }\ngoal_pose = { x = 1, y = 0, "
-       "heading = 0 }\n", "start_pose", ["missing heading"]),
+       "heading_deg = 0 }\n", "start_pose", ["missing heading_deg"]),
     (PIPE + "[[constraints]]\nmax = 1.0\n", "constraints[0].type", ["missing field"]),
     (PIPE + '[[constraints]]\ntype = "CentroidSped"\nmax = 1.0\n', "constraints[0].type",
      ["unknown constraint type", "did you mean 'CentroidSpeed'"]),
@@ -213,7 +213,7 @@ def test_trajectory_csv_gives_the_positions_back_exactly():
     xy = np.array([[float(row["x"]), float(row["y"])] for row in rows]).reshape(-1, 3, 2)
     np.testing.assert_array_equal(xy, p.positions)
     assert [int(row["agent"]) for row in rows[:6]] == [0, 1, 2, 0, 1, 2]
-    np.testing.assert_array_equal([float(row["heading"]) for row in rows[::3]], p.heading)
+    np.testing.assert_array_equal([float(row["heading_rad"]) for row in rows[::3]], p.heading)
 
 
 def test_files_of_a_failed_run_still_say_why():

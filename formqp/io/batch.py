@@ -39,8 +39,8 @@ from .scenario import (
     Scenario,
     atomic_write,
     load_scenario,
+    replace_outputs,
     run_scenario,
-    write_files,
 )
 
 __all__ = [
@@ -264,9 +264,10 @@ def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) ->
     except ImportError:
         raise BatchUsageError('--scheduler needs dask.distributed: pip install '
                               '"formqp[distributed]"') from None
+    check_scheduler(address)
     try:
         client = Client(address, timeout=20)
-    except (OSError, TimeoutError) as exc:
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise BatchUsageError(f"cannot reach the dask scheduler at {address}: {exc}") from None
     try:
         workers = max(1, len(client.scheduler_info()["workers"]))
@@ -315,6 +316,39 @@ def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) ->
         client.close()
 
 
+def check_scheduler(address: str) -> None:
+    """A scheduler address that dask can parse (``tcp://host:port``), else
+    :class:`BatchUsageError`; whether it answers is found when connecting."""
+    try:
+        from distributed.comm import parse_address, parse_host_port
+    except ImportError:
+        raise BatchUsageError('--scheduler needs dask.distributed: pip install '
+                              '"formqp[distributed]"') from None
+    from distributed.comm.registry import backends
+    try:
+        scheme, location = parse_address(address)
+        if scheme not in backends:
+            raise ValueError(f"unknown scheme {scheme!r} (known: {', '.join(sorted(backends))})")
+        if scheme != "inproc":
+            parse_host_port(location)
+    except (ValueError, TypeError) as exc:
+        raise BatchUsageError(f"--scheduler: {address!r} is not a scheduler address "
+                              f"(tcp://host:port): {exc}") from None
+
+
+def check_output_folder(folder: Path) -> None:
+    """Create ``folder`` and try writing in it; a folder that cannot hold the outputs
+    (a file, read-only, a system folder) is a :class:`BatchUsageError` up front."""
+    probe = folder / f".formqp-write-test.{os.getpid()}"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise BatchUsageError(f"--out: cannot write to {folder}: "
+                              f"{exc.strerror or exc}") from None
+
+
 def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
               workers: int | None = None, scheduler: str | None = None, force: bool = False,
               options: RunOptions | None = None, progress: bool = True) -> BatchReport:
@@ -354,6 +388,9 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
     opts = options or RunOptions()
     target = Path(out)
     files = discover(paths)
+    if scheduler:
+        check_scheduler(scheduler)
+    check_output_folder(target)
     rows: list[dict[str, Any] | None] = [None] * len(files)
     jobs: list[Job] = []
     owners: dict[str, Path] = {}
@@ -386,14 +423,18 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
         scenario = files[i]
         if outcome is not None:
             work += outcome.seconds
-            folder = target / outcome.row["name"]
-            # A stale plan.json must not vouch for files that are being replaced.
-            (folder / "plan.json").unlink(missing_ok=True)
-            write_files(folder, outcome.files)
-            rows[i] = {**{c: outcome.row.get(c) for c in SUMMARY_COLUMNS}, "run": "ran"}
+            try:
+                replace_outputs(target / outcome.row["name"], outcome.files)
+                rows[i] = {**{c: outcome.row.get(c) for c in SUMMARY_COLUMNS}, "run": "ran"}
+            except OSError as exc:  # this scenario's outputs cannot be written
+                rows[i] = _failed_row(pending[i].name, str(scenario), "write_error",
+                                      f"cannot write the outputs: {exc}")
         else:
             # Outputs of an earlier run must not stand in for this failed one.
-            (target / pending[i].name / "plan.json").unlink(missing_ok=True)
+            try:
+                replace_outputs(target / pending[i].name, {})
+            except OSError:
+                pass  # nothing was there to remove, or it cannot be: the row says why
             rows[i] = _failed_row(pending[i].name, str(scenario), status, error or "")
         bar.update(1)
         row = rows[i]

@@ -17,8 +17,8 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     start = [[0, 0], [0, 1]]          # either start and goal (N x 2) ...
     goal = [[0.5, 0], [1, 0.8660254037844386]]
     # shape = [[0, 0], [0, 1]]        # ... or a body-frame shape and two poses
-    # start_pose = { x = 0, y = 0, heading = 0 }       # heading in degrees
-    # goal_pose = { x = 5, y = 0, heading = 90 }
+    # start_pose = { x = 0, y = 0, heading_deg = 0 }   # angles in degrees, unit in the key
+    # goal_pose = { x = 5, y = 0, heading_deg = 90 }
     weights = [1, 1]
     winding = 0
     settings = { max_iter = 200 }     # the backend's own settings
@@ -33,6 +33,10 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     [expect]
     cost = 0.635526                   # and tolerance = 1e-4 (absolute, the default)
     # status = "infeasible"           # for a scenario meant to fail
+
+Every angle in a file is in degrees and says so in its key: ``heading_deg`` of a pose
+and of a Waypoint, ``lower_deg``/``upper_deg`` of a HeadingRange, ``max_deg_per_s`` of
+a TurnRate (the Python API takes radians everywhere).
 """
 
 from __future__ import annotations
@@ -84,6 +88,7 @@ __all__ = [
     "ScenarioResult",
     "load_scenario",
     "parse_scenario",
+    "replace_outputs",
     "run_scenario",
     "write_files",
 ]
@@ -116,10 +121,18 @@ _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
                     "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
                     "constraints", "expect", "body", "mode"})
-_POSE_KEYS = ("x", "y", "heading")
+_POSE_KEYS = ("x", "y", "heading_deg")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
-# Names become folder names: keep them portable.
+# Names become folder names: keep them portable, and short enough for any file system.
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+NAME_MAX = 100
+#: Angle fields of constraints as scenario files give them: file key (degrees) ->
+#: the constraint's field (radians).
+ANGLE_KEYS: dict[str, dict[str, str]] = {
+    "HeadingRange": {"lower_deg": "lower", "upper_deg": "upper"},
+    "Waypoint": {"heading_deg": "heading"},
+    "TurnRate": {"max_deg_per_s": "max"},
+}
 
 
 @dataclass(frozen=True)
@@ -276,11 +289,14 @@ class _Validator:
 
     def pose(self, field: str, value: Any) -> tuple[float, float, float]:
         pose = self.table(field, value)
+        if "heading" in pose:
+            raise self.fail(f"{field}.heading", "say the unit in the key: heading_deg "
+                                                "(angles in scenario files are in degrees)")
         self.unknown_keys(field, pose, _POSE_KEYS)
         missing = [k for k in _POSE_KEYS if k not in pose]
         if missing:
-            raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y, heading in "
-                                   f"degrees)")
+            raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y and "
+                                   f"heading_deg, in degrees)")
         x, y, heading = (self.number(f"{field}.{k}", pose[k]) for k in _POSE_KEYS)
         return x, y, heading
 
@@ -329,8 +345,20 @@ class _Validator:
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise self.fail(f"{field}.type", f"unknown constraint type {kind!r}{hint} "
                                              f"(known: {', '.join(CONSTRAINT_TYPES)})")
-        allowed = [f.name for f in dataclasses.fields(cls) if f.init]
+        angles = ANGLE_KEYS.get(kind, {})
+        for deg, rad in angles.items():
+            if rad in spec:
+                raise self.fail(f"{field}.{rad}", f"say the unit in the key: {deg} (angles in "
+                                                  f"scenario files are in degrees)")
+        allowed = [f.name for f in dataclasses.fields(cls) if f.init and f.name not in
+                   angles.values()] + list(angles)
         self.unknown_keys(field, spec, allowed)
+        for deg, rad in angles.items():
+            if deg in spec:
+                value = spec.pop(deg)
+                if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                    raise self.fail(f"{field}.{deg}", f"expected a number, got {_show(value)}")
+                spec[rad] = math.radians(value)
         try:
             return cls(**spec)
         except FormqpError as exc:
@@ -363,6 +391,9 @@ class _Validator:
         if not _NAME.fullmatch(name):
             raise self.fail("name", f"{name!r} must start with a letter or digit and use only "
                                     f"letters, digits, '_', '-' and '.' (it names a folder)")
+        if len(name) > NAME_MAX:
+            raise self.fail("name", f"{len(name)} characters, at most {NAME_MAX} (it names a "
+                                    f"folder)")
         duration = self.number("duration", table["duration"], positive=True)
         steps = self.integer("steps", table.get("steps", 100), minimum=1)
         winding = self.integer("winding", table.get("winding", 0))
@@ -390,6 +421,11 @@ class _Validator:
             raise self.fail("constraints", f"expected a list of tables ([[constraints]]), got "
                                            f"{_show(raw_cons)}")
         cons = tuple(self.constraint(i, c) for i, c in enumerate(raw_cons))
+        for i, con in enumerate(cons):
+            try:
+                con.check_window(duration)
+            except FormqpError as exc:
+                raise self.fail(f"constraints[{i}]", str(exc)) from None
         expect = self.expect(table["expect"]) if "expect" in table else None
         body = None
         if "body" in table:
@@ -580,7 +616,8 @@ class ScenarioResult:
                 "start": s.start.tolist(), "goal": s.goal.tolist(),
             },
             "options": dict(options or {}),
-            "unconstrained_cost": self.unconstrained_cost,
+            "unconstrained_cost": (self.unconstrained_cost
+                                   if math.isfinite(self.unconstrained_cost) else None),
             "constraints_bind": self.constraints_bind,
             "plan": None,
             "versions": versions(self.solver),
@@ -617,12 +654,14 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
     """
     backend = (solver or scenario.solver or "clarabel").lower()
     k = scenario.steps if steps is None else steps
-    unconstrained = closed_form(scenario.start, scenario.goal, duration=scenario.duration,
-                                steps=k, weights=scenario.weights, winding=scenario.winding).cost
+    unconstrained = math.nan
     result: Plan | None = None
     error: str | None = None
     began = time.perf_counter()
     try:
+        unconstrained = closed_form(scenario.start, scenario.goal, duration=scenario.duration,
+                                    steps=k, weights=scenario.weights,
+                                    winding=scenario.winding).cost
         # The first use imports the backend: keep that out of the planning time.
         get_solver(backend)
         began = time.perf_counter()
@@ -634,10 +673,19 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
                           weights=scenario.weights, winding=scenario.winding,
                           settings=scenario.settings, body=scenario.body, mode=scenario.mode)
         status = result.solution.status.value
+        f = result.formation
+        if result.goal_error > f.tolerance + f.fit_error:
+            # A plan that does not reach the goal is no answer, whatever the solver said.
+            status = "goal_missed"
+            error = (f"the plan misses the goal by {result.goal_error:.3g}, more than the "
+                     f"tolerance {f.tolerance + f.fit_error:.3g}")
     except InfeasibleError as exc:
         status, error = "infeasible", str(exc)
     except SolverError as exc:
         status, error = "solver_error", str(exc)
+    except FormqpError as exc:
+        # Found only when planning (a plan too large for the memory, say).
+        status, error = "invalid", str(exc)
     wall = time.perf_counter() - began
     # The optimum is unique (the energy is strictly convex in the free nodes), so the
     # constraints bind exactly when they keep the plan from the closed-form cost.
@@ -653,12 +701,13 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
 # Output files
 
 #: Columns of ``trajectory.csv``.
-TRAJECTORY_COLUMNS = ("node", "time", "agent", "x", "y", "centroid_x", "centroid_y", "heading")
+TRAJECTORY_COLUMNS = ("node", "time", "agent", "x", "y", "centroid_x", "centroid_y",
+                      "heading_rad")
 
 
 def trajectory_csv(p: Plan) -> bytes:
     """One row per node and agent; floats in full precision (``repr``), so reading the
-    file back gives the plan's positions exactly. ``heading`` is in radians,
+    file back gives the plan's positions exactly. ``heading_rad`` is in radians,
     relative to the start heading."""
     k1, n = p.positions.shape[:2]
     # Formatting each float once and joining strings is several times faster than
@@ -673,6 +722,23 @@ def trajectory_csv(p: Plan) -> bytes:
                  for k in range(k1) for i in range(n))
     lines.append("")
     return "\n".join(lines).encode()
+
+
+#: Every file a run may write into its folder.
+OUTPUT_FILES = ("trajectory.csv", "plan.png", "plan.gif", "plan.json")
+
+
+def replace_outputs(directory: str | Path, files: Mapping[str, bytes]) -> None:
+    """Replace a run's outputs in ``directory`` by ``files``: the old ``plan.json`` goes
+    first (it must not vouch for files being replaced), then any output of an earlier
+    run that this one does not write (a stale trajectory beside a failed run's
+    plan.json), then the new files, ``plan.json`` last."""
+    d = Path(directory)
+    (d / "plan.json").unlink(missing_ok=True)
+    for name in OUTPUT_FILES:
+        if name not in files:
+            (d / name).unlink(missing_ok=True)
+    write_files(d, files)
 
 
 def write_files(directory: str | Path, files: Mapping[str, bytes]) -> None:

@@ -7,8 +7,8 @@ Agents are numbered from 0 in every message, as in the arrays.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 import numbers
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np

@@ -18,6 +18,7 @@ stored counter-clockwise. Vertices are numbered from 0 in every message.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import FormqpError
+from ..geometry import is_simple_polygon
 from .constraints import Constraint
 
 __all__ = ["Corridor", "Obstacle", "Region", "polygon", "validate_body"]
@@ -46,7 +48,16 @@ def polygon(owner: str, name: str, value: Any) -> NDArray[np.float64]:
     """
     where = f"{owner}.{name}"
     try:
-        v = np.array(value, dtype=float)
+        raw = np.array(value)
+    except (TypeError, ValueError):
+        raise FormqpError(f"{where}: expected a list of (x, y) vertices, got {value!r}") from None
+    # Numbers only: strings, booleans and complex numbers are refused.
+    if raw.dtype.kind not in "iuf" and not (raw.dtype.kind == "O" and raw.size and all(
+            isinstance(x, numbers.Real) and not isinstance(x, bool) for x in raw.flat)):
+        raise FormqpError(f"{where}: expected a list of (x, y) vertices of numbers, got "
+                          f"{value!r}")
+    try:
+        v = np.array(raw, dtype=float)
     except (TypeError, ValueError):
         raise FormqpError(f"{where}: expected a list of (x, y) vertices, got {value!r}") from None
     if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
@@ -79,6 +90,10 @@ def polygon(owner: str, name: str, value: Any) -> NDArray[np.float64]:
         if turn[pos] <= _STRAIGHT_TOL * scale[pos]:
             raise FormqpError(f"{where}: vertex {i} {v[i].tolist()} lies on the straight line "
                               f"through its neighbours; remove it")
+    # Turning the same way at every vertex also holds for a star or a ring wound twice.
+    if not is_simple_polygon(ccw):
+        raise FormqpError(f"{where}: the boundary crosses itself (a convex polygon winds "
+                          f"once around its inside)")
     return ccw
 
 
@@ -130,12 +145,11 @@ class Obstacle(Constraint):
         super().__post_init__()
         object.__setattr__(self, "vertices", _polygon_key(polygon("Obstacle", "vertices",
                                                                   self.vertices)))
-        try:
-            clearance = float(self.clearance)
-        except (TypeError, ValueError):
+        if isinstance(self.clearance, bool) or not isinstance(self.clearance, numbers.Real):
             raise FormqpError(f"Obstacle.clearance: expected a number, got "
-                              f"{self.clearance!r}") from None
-        if isinstance(self.clearance, bool) or not (math.isfinite(clearance)
+                              f"{self.clearance!r}")
+        clearance = float(self.clearance)
+        if not (math.isfinite(clearance)
                                                     and clearance >= 0.0):
             raise FormqpError(f"Obstacle.clearance: must be finite and >= 0, got "
                               f"{self.clearance!r}")

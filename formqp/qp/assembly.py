@@ -135,6 +135,11 @@ class QP:
         return float(max(1.0, np.abs(finite).max(initial=0.0)))
 
     def objective(self, z: NDArray[np.float64]) -> float:
+        """½ zᵀPz + qᵀz; from the node differences F z when the factor is known, so that
+        large map coordinates do not cancel each other's digits in P z."""
+        if self.cost_factor is not None and self.cost_weights is not None:
+            v = self.cost_factor @ z
+            return float(0.5 * (self.cost_weights @ (v * v)) + self.q @ z)
         return float(0.5 * z @ (self.P @ z) + self.q @ z)
 
     def cone_violation(self, z: NDArray[np.float64]) -> NDArray[np.float64]:

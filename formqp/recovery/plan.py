@@ -54,19 +54,25 @@ class Plan(Trajectory):
     scp : SCPInfo or None
         How such a plan was found: convex steps, final trust region, QP time,
         convergence, corridor nodes per region (see :class:`formqp.SCPInfo`).
+    shift : ndarray, shape (K+1, 2), or None
+        The centroid minus the start centroid at the nodes, to full precision, when
+        the planner knows it (:func:`formqp.closed_form`): far from the origin the
+        absolute nodes keep few digits of a small motion, and the cost uses it.
     """
 
     solution: Solution = field(kw_only=True)
+    shift: NDArray[np.float64] | None = field(default=None, kw_only=True)
     mode: str | None = field(default=None, kw_only=True)
     scp: SCPInfo | None = field(default=None, kw_only=True)
 
     @cached_property
     def cost(self) -> float:
         """J = ½ ∫ Σ_i m_i |u_i|² dt, exact for the piecewise-constant rates:
-        ``Σ_k (M |Δc_k|² + I Δθ_k²) / (2h_k)``, from the recovered nodes."""
+        ``Σ_k (M |Δc_k|² + I Δθ_k²) / (2h_k)``, from the differences of the recovered
+        nodes (of ``shift`` when known)."""
         f = self.formation
         dt = np.diff(self.times)
-        dc = np.diff(self.centroid, axis=0)
+        dc = np.diff(self.centroid if self.shift is None else self.shift, axis=0)
         dth = np.diff(self.heading)
         return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
                             / (2.0 * dt)))

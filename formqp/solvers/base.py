@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import difflib
 import enum
-from collections.abc import Mapping
+import math
+import numbers
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -13,7 +16,8 @@ from numpy.typing import NDArray
 from ..errors import SolverError
 from ..qp.assembly import QP
 
-__all__ = ["RESIDUAL_TOL", "Solution", "Status", "check_settings", "judge"]
+__all__ = ["RESIDUAL_TOL", "SettingsSpec", "Solution", "Status", "as_settings", "check_settings",
+           "judge"]
 
 #: A solver answer counts as optimal only if formqp's own primal residual, dual
 #: residual and duality gap are below this (relative to the problem's scale).
@@ -85,15 +89,117 @@ class Solution:
         return self.status is Status.OPTIMAL
 
 
+#: What each kind of setting accepts, for the messages.
+_KINDS = {
+    "bool": "true or false",
+    "flag": "true or false (or 0/1)",
+    "count": "an integer from 0 to 2147483647",
+    "real": "a number",
+    "text": "a string",
+}
+# Integer settings are unsigned 32-bit in the native solvers.
+_COUNT_MAX = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class SettingsSpec:
+    """The settings a backend accepts: name -> kind (``"bool"``, ``"flag"``, ``"count"``,
+    ``"real"``, ``"text"`` or ``"any"``), and an optional ``probe`` that tries a complete
+    set on the native solver before the solve and returns its complaint (or None)."""
+
+    kinds: Mapping[str, str]
+    probe: Callable[[dict[str, Any]], str | None] | None = None
+
+    def __iter__(self) -> Any:
+        return iter(self.kinds)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.kinds
+
+
+def _kind_of(value: Any) -> str:
+    """The kind of a native default value."""
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int):
+        return "count"
+    if isinstance(value, float):
+        return "real"
+    if isinstance(value, str):
+        return "text"
+    return "any"
+
+
+def kinds_of(defaults: object, flags: frozenset[str] = frozenset()) -> dict[str, str]:
+    """The kinds of a native settings object's public attributes (``flags``: integer
+    attributes that are switches)."""
+    out = {}
+    for name in dir(defaults):
+        if name.startswith("_"):
+            continue
+        value = getattr(defaults, name)
+        if callable(value):
+            continue
+        out[name] = "flag" if name in flags else _kind_of(value)
+    return out
+
+
+def as_settings(backend: str, given: Any) -> dict[str, Any]:
+    """``given`` (None or a mapping of setting names) as a dict; anything else is a
+    :class:`SolverError` that says what to pass."""
+    if given is None:
+        return {}
+    if not isinstance(given, Mapping):
+        raise SolverError(f"{backend}: settings: expected a mapping of setting names to values, "
+                          f"e.g. {{'max_iter': 200}}, got {given!r}")
+    bad = [k for k in given if not isinstance(k, str)]
+    if bad:
+        raise SolverError(f"{backend}: settings: names must be strings, got {bad[0]!r}")
+    return dict(given)
+
+
+def _check_value(backend: str, name: str, kind: str, value: Any) -> None:
+    ok = True
+    if kind == "bool":
+        ok = isinstance(value, bool)
+    elif kind == "flag":
+        ok = isinstance(value, bool) or (isinstance(value, numbers.Integral)
+                                         and int(value) in (0, 1))
+    elif kind == "count":
+        ok = (isinstance(value, numbers.Integral) and not isinstance(value, bool)
+              and 0 <= int(value) <= _COUNT_MAX)
+    elif kind == "real":
+        ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)
+              and not math.isnan(float(value)))
+    elif kind == "text":
+        ok = isinstance(value, str)
+    if not ok:
+        raise SolverError(f"{backend}: setting {name!r}: expected {_KINDS[kind]}, got {value!r}")
+
+
 def check_settings(backend: str, given: Mapping[str, Any] | None,
-                   defaults: Mapping[str, Any], valid: set[str]) -> dict[str, Any]:
-    """Defaults updated with ``given``; an unknown name is a :class:`SolverError`."""
-    given = dict(given or {})
-    unknown = sorted(set(given) - valid)
-    if unknown:
-        raise SolverError(f"{backend}: unknown setting(s) {', '.join(map(repr, unknown))}; "
-                          f"valid settings are {', '.join(sorted(valid))}")
-    return {**defaults, **given}
+                   defaults: Mapping[str, Any], valid: set[str] | SettingsSpec
+                   ) -> dict[str, Any]:
+    """Defaults updated with ``given``, checked before any solve: an unknown name (with
+    the closest valid one), a value of the wrong type or range, or a set the native
+    solver refuses, is a :class:`SolverError` naming the setting."""
+    given = as_settings(backend, given)
+    names = sorted(valid)
+    for name in sorted(given):
+        if name not in valid:
+            close = difflib.get_close_matches(name, names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise SolverError(f"{backend}: unknown setting {name!r}{hint} (valid settings: "
+                              f"{', '.join(names)})")
+    if isinstance(valid, SettingsSpec):
+        for name, value in given.items():
+            _check_value(backend, name, valid.kinds[name], value)
+    options = {**defaults, **given}
+    if given and isinstance(valid, SettingsSpec) and valid.probe is not None:
+        complaint = valid.probe(options)
+        if complaint:
+            raise SolverError(f"{backend}: the settings are refused: {complaint}")
+    return options
 
 
 def judge(qp: QP, solver_ok: bool, x: NDArray[np.float64] | None,

@@ -11,12 +11,33 @@ import scipy.sparse as sp
 
 from ..errors import SolverError
 from ..qp.assembly import QP, stack_rows
-from .base import Solution, Status, certificate_owners, check_settings, judge
+from .base import (
+    SettingsSpec,
+    Solution,
+    Status,
+    certificate_owners,
+    check_settings,
+    judge,
+    kinds_of,
+)
 
 NAME = "clarabel"
 ACCEPTS = frozenset({"matrices", "cones"})
 DEFAULTS: dict[str, Any] = {"verbose": False}
-VALID = {name for name in dir(clarabel.DefaultSettings()) if not name.startswith("_")}
+
+
+def _probe(options: dict[str, Any]) -> str | None:
+    """Clarabel's own complaint about a set of settings, from a fresh settings object."""
+    native = clarabel.DefaultSettings()
+    for key, value in options.items():
+        try:
+            setattr(native, key, value)
+        except Exception as exc:  # the extension raises TypeError, OverflowError, ...
+            return f"{key} = {value!r}: {exc}"
+    return None
+
+
+VALID = SettingsSpec(kinds_of(clarabel.DefaultSettings()), probe=_probe)
 
 _STATUS = {
     "Solved": Status.OPTIMAL,

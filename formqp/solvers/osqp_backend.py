@@ -10,15 +10,26 @@ then re-checked by formqp's residuals and downgraded to INACCURATE if it fails.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 from typing import Any
 
 import numpy as np
 import osqp
+import scipy.sparse as sp
 
 from ..errors import SolverError
 from ..qp.assembly import POLYGON_SIDES, QP
-from .base import Solution, Status, certificate_owners, check_settings, judge
+from .base import (
+    SettingsSpec,
+    Solution,
+    Status,
+    certificate_owners,
+    check_settings,
+    judge,
+    kinds_of,
+)
 
 NAME = "osqp"
 #: No cones: each norm cone becomes the inscribed polygon.
@@ -31,7 +42,31 @@ DEFAULTS: dict[str, Any] = {
     "polish_refine_iter": 10,
     "max_iter": 50_000,
 }
-VALID = {name for name in dir(osqp.ext_builtin.OSQPSettings()) if not name.startswith("_")}
+# Integer settings of OSQP's C structure that are switches.
+_FLAGS = frozenset({"verbose", "polishing", "warm_starting", "scaled_termination",
+                    "check_dualgap", "rho_is_vec"})
+
+
+def _probe(options: dict[str, Any]) -> str | None:
+    """OSQP's own complaint about a set of settings, from a setup on a one-variable
+    problem. OSQP prints its complaints to Python's standard output: they are caught
+    here and become the message instead."""
+    one = sp.csc_matrix(np.ones((1, 1)))
+    printed = io.StringIO()
+    failure = None
+    with contextlib.redirect_stdout(printed):
+        try:
+            osqp.OSQP().setup(one, np.zeros(1), one, np.zeros(1), np.ones(1), **options)
+        except Exception as exc:  # the extension raises ValueError, TypeError, ...
+            failure = str(exc)
+    if failure is None:
+        return None
+    text = printed.getvalue().strip()
+    lines = [line for line in text.splitlines() if "validate_settings" in line]
+    return lines[0].partition(": ")[2] if lines else (text or failure).splitlines()[0]
+
+
+VALID = SettingsSpec(kinds_of(osqp.ext_builtin.OSQPSettings(), _FLAGS), probe=_probe)
 
 _STATUS = {
     "solved": Status.OPTIMAL,
