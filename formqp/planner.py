@@ -12,6 +12,7 @@ from .errors import FormqpError, InfeasibleError
 from .model.constraints import Constraint
 from .model.formation import make_formation
 from .model.problem import ReducedProblem, reduced_problem
+from .model.regions import validate_body
 from .obstacles import GEOMETRIC, MODES, plan_geometric
 from .qp.assembly import assemble
 from .recovery.plan import Plan, recover
@@ -99,6 +100,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     formation = make_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, constraints)
     settings = as_settings(str(solver), settings)
+    if body is not None:
+        validate_body(body)  # also when no region or obstacle uses it: junk is an error
     if mode not in MODES:
         raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):

@@ -76,10 +76,10 @@ def test_malformed_scenarios_name_their_field(target, value):
         try:
             _Validator("fuzz.toml").scenario(table, "")
         except formqp.ScenarioError as exc:
-            assert exc.field is not None and exc.field.startswith(field.split("[")[0]), exc
-            assert str(exc).startswith("fuzz.toml: "), exc
-            if field.startswith("constraints[") or path[0] in ("start", "goal") and len(path) > 1:
-                assert exc.field.startswith(field) or field.split("[")[0] in exc.field, exc
+            # A start that is valid on its own may still not match the goal.
+            accepted = ("start", "goal") if field == "start" else (field,)
+            assert exc.field is not None and exc.field.startswith(accepted), exc
+            assert str(exc).startswith(f"fuzz.toml: {exc.field}: "), exc
 
 
 API_ARGS = ["start", "goal", "duration", "steps", "winding", "weights", "constraints",
@@ -139,5 +139,5 @@ def test_malformed_constraint_fields_name_their_class(cls, data):
 
 @pytest.mark.parametrize("value", [math.nan, -math.inf, "1", b"1", 1j, [1.0]])
 def test_duration_is_a_number(value):
-    with pytest.raises(formqp.FormqpError, match="^duration: "):
+    with pytest.raises(formqp.FormqpError, match=r"^duration: "):
         formqp.plan(S, G, duration=value)

@@ -252,6 +252,12 @@ class Waypoint(Constraint):
             object.__setattr__(self, "heading", _heading(
                 "Waypoint", "heading", _number("Waypoint", "heading", self.heading)))
 
+    def check_window(self, duration: float) -> None:
+        """A waypoint's time must lie in ``[0, duration]``."""
+        if not 0.0 <= self.time <= duration:
+            raise FormqpError(f"{self.label()}: time {self.time} is outside [0, {duration}] "
+                              f"(the plan's duration)")
+
     def bracket(self, times: NDArray[np.float64]) -> tuple[int, float]:
         """``(k, a)`` with ``t_k <= time <= t_{k+1}`` and ``a = (time − t_k) / (t_{k+1} − t_k)``:
         c and θ are linear between nodes, so the pose at ``time`` is

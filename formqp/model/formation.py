@@ -193,6 +193,15 @@ def _reordering(start: NDArray, goal: NDArray, atol: float) -> list[tuple[int, i
         return None
     match = np.empty(start.shape[0], dtype=int)
     match[o1] = o0
+    # Only a renumbering that makes the goal congruent counts (not a moved agent
+    # that happens to keep its distance to the mean).
+    renumbered = np.empty_like(goal)
+    renumbered[match] = goal
+    a, b = start - start.mean(axis=0), renumbered - renumbered.mean(axis=0)
+    one = np.ones(start.shape[0])
+    fit = np.linalg.norm(b - a @ rotation_matrix(_fit(a, b, one)).T, axis=1)
+    if fit.max() > atol:
+        return None
     return [(j, int(match[j])) for j in range(start.shape[0]) if match[j] != j]
 
 
