@@ -97,7 +97,8 @@ def memory_estimate(steps: int, n_constraints: int, n_agents: int) -> float:
 
 def _available_memory() -> float | None:
     """Bytes this process may still allocate: the system's available memory, or the
-    cgroup's limit when it is lower (Linux); None where neither can be read."""
+    address-space limit or the cgroup's limit when lower (Linux); None where none can
+    be read."""
     found: list[float] = []
     try:
         for line in Path("/proc/meminfo").read_text().splitlines():
@@ -108,6 +109,15 @@ def _available_memory() -> float | None:
             found.append(float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")))
         except (OSError, ValueError, AttributeError):
             pass
+    try:
+        import resource
+
+        cap = resource.getrlimit(resource.RLIMIT_AS)[0]
+        if cap != resource.RLIM_INFINITY:  # ulimit -v: the address space left
+            pages = int(Path("/proc/self/statm").read_text().split()[0])
+            found.append(float(cap) - pages * float(os.sysconf("SC_PAGE_SIZE")))
+    except (ImportError, OSError, ValueError, IndexError):
+        pass
     try:
         limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
         used = Path("/sys/fs/cgroup/memory.current").read_text().strip()
