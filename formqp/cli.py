@@ -9,19 +9,21 @@ line without a traceback; ``--debug`` shows it.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import os
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 
 from . import __version__
 from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError
-from .io.batch import RunOptions, check_output_folder, run_batch
+from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
 from .io.scenario import load_scenario, replace_outputs, run_scenario
-from .solvers import REGISTRY, available_solvers
+from .solvers import REGISTRY, available_solvers, split_name
 
 __all__ = ["build_parser", "main"]
 
@@ -39,10 +41,25 @@ def _positive_int(text: str) -> int:
 
 
 def _solver_name(text: str) -> str:
-    if text.lower() not in REGISTRY:
+    if split_name(text)[0] not in REGISTRY:
         raise argparse.ArgumentTypeError(
-            f"unknown solver {text!r} (known: {', '.join(REGISTRY)})")
-    return text.lower()
+            f"unknown solver {text!r} (known: {', '.join(REGISTRY)}, or cvxpy/NAME)")
+    return text
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
+    return value
+
+
+#: The --solver help, with the names it takes.
+_SOLVER_HELP = (f"backend, overriding the scenario's: {', '.join(REGISTRY)}, or cvxpy/NAME "
+                f"for one of cvxpy's solvers (e.g. cvxpy/OSQP); see `formqp solvers`")
 
 
 def _add_debug(parser: argparse.ArgumentParser) -> None:
@@ -64,13 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Plan one scenario, print a summary and write "
                                    "trajectory.csv, plan.json and the figure to DIR.")
     p.add_argument("file", metavar="FILE", help="scenario file (TOML)")
-    p.add_argument("--solver", type=_solver_name, help="override the scenario's backend")
+    p.add_argument("--solver", type=_solver_name, help=_SOLVER_HELP)
     p.add_argument("--steps", type=_positive_int, metavar="K",
                    help="override the number of time intervals")
     p.add_argument("--out", metavar="DIR", type=Path,
                    help="output folder (default: out/NAME)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the figure")
     p.add_argument("--animate", action="store_true", help="also write plan.gif")
+    p.add_argument("--quiet", action="store_true",
+                   help="do not print a line per convex step (plans with regions, corridors "
+                        "or obstacles)")
     _add_debug(p)
     p.set_defaults(func=cmd_plan)
 
@@ -85,18 +105,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local worker processes (default: one per CPU; 1 runs serially)")
     b.add_argument("--scheduler", metavar="ADDRESS",
                    help="send the work to this dask.distributed scheduler (tcp://host:port)")
+    b.add_argument("--connect-timeout", type=_seconds, metavar="S", default=CONNECT_TIMEOUT,
+                   help=f"seconds to wait for the scheduler to answer "
+                        f"(default: {CONNECT_TIMEOUT:g})")
     b.add_argument("--force", action="store_true",
                    help="rerun scenarios whose outputs are already complete")
-    b.add_argument("--solver", type=_solver_name, help="override every scenario's backend")
+    b.add_argument("--solver", type=_solver_name, help=_SOLVER_HELP)
     b.add_argument("--steps", type=_positive_int, metavar="K",
                    help="override every scenario's number of time intervals")
     b.add_argument("--no-plot", action="store_true", help="do not draw figures")
-    b.add_argument("--animate", action="store_true", help="also write plan.gif per scenario")
+    b.add_argument("--animate", action="store_true",
+                   help="also write plan.gif per scenario (a few seconds each, in the workers)")
     b.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     _add_debug(b)
     b.set_defaults(func=cmd_batch)
 
-    s = sub.add_parser("solvers", help="list the solver backends and how to install them")
+    s = sub.add_parser("solvers", help="list the solver backends and how to install them",
+                       description="List every solver backend, installed or not, with its "
+                                   "version or the pip line that installs it; and the optional "
+                                   "parts: cvxpy's own solvers, CasADi/IPOPT (the baselines of "
+                                   "`formqp compare`) and dask.distributed (`batch "
+                                   "--scheduler`).")
     _add_debug(s)
     s.set_defaults(func=cmd_solvers)
 
@@ -110,6 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """``formqp plan``: one scenario, summary on stdout, files in DIR."""
+    if Path(args.file).is_dir():
+        print(f"formqp plan: error: {args.file} is a folder; `formqp plan` takes one scenario "
+              f"file, `formqp batch {args.file}` runs every scenario in it", file=sys.stderr)
+        return EXIT_USAGE
     if not Path(args.file).is_file():
         print(f"formqp plan: error: {args.file}: no such file", file=sys.stderr)
         return EXIT_USAGE
@@ -117,7 +150,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("out") / scenario.name
     # Before the solve: a folder that cannot take the outputs is a usage error.
     check_output_folder(out)
-    result = run_scenario(scenario, solver=args.solver, steps=args.steps)
+    with _step_log(not args.quiet):
+        result = run_scenario(scenario, solver=args.solver, steps=args.steps)
     options = RunOptions(solver=args.solver, steps=args.steps, plot=not args.no_plot,
                          animate=args.animate)
     files = result.files(plot=options.plot, animate=options.animate, options=options.as_dict())
@@ -134,21 +168,52 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+@contextlib.contextmanager
+def _step_log(show: bool) -> Iterator[None]:
+    """Print the obstacle modes' line per convex step to stderr while planning."""
+    if not show:
+        yield
+        return
+    log = logging.getLogger("formqp.obstacles")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("  %(message)s"))
+    level = log.level
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+# Above this many GIFs a batch says how long they take.
+_MANY_GIFS = 10
+
+
 def cmd_batch(args: argparse.Namespace) -> int:
     """``formqp batch``: every scenario under the paths; exit 1 if any failed."""
     options = RunOptions(solver=args.solver, steps=args.steps, plot=not args.no_plot,
                          animate=args.animate)
+    if args.animate:
+        count = len(discover(args.paths))
+        if count > _MANY_GIFS:
+            print(f"--animate: {count} GIFs to render, a few seconds each (in the workers, "
+                  f"beside the plans); leave it out to batch faster", file=sys.stderr)
     report = run_batch(args.paths, args.out, workers=args.workers, scheduler=args.scheduler,
-                       force=args.force, options=options, progress=not args.no_progress)
+                       force=args.force, options=options, progress=not args.no_progress,
+                       connect_timeout=args.connect_timeout)
     c = report.counts
-    print(f"{c['total']} scenarios: {c['ok']} ok, {c['failed']} failed, {c['reused']} reused "
-          f"from an earlier run; {report.elapsed:.1f} s")
+    not_run = f", {c['not_run']} not run" if c["not_run"] else ""
+    print(f"{c['total']} scenarios: {c['ok']} ok, {c['failed']} failed{not_run}, "
+          f"{c['reused']} reused from an earlier run; {report.elapsed:.1f} s")
     for row in report.failed:
         reason = row["error"] or f"[expect] check {row['check'] or 'failed'}"
         print(f"  FAILED {row['name']} ({row['file']}): {row['status']}: {reason}")
     print(f"summary: {report.out / 'summary.csv'}, {report.out / 'summary.md'}")
     if report.interrupted:
-        print("interrupted: finished scenarios were kept", file=sys.stderr)
+        print(f"interrupted: finished scenarios were kept; {c['not_run']} not run (a rerun "
+              f"runs them and reuses the rest)", file=sys.stderr)
         return EXIT_INTERRUPTED
     return report.exit_code
 
@@ -167,7 +232,31 @@ def cmd_solvers(args: argparse.Namespace) -> int:
             print(f"{name:10s} installed, version {version}{mark}")
         else:
             print(f"{name:10s} not installed: pip install \"{extra}\"")
+    if "cvxpy" in installed:
+        from .solvers.cvxpy_backend import qp_solvers
+
+        print(f"{'':10s} cvxpy's solvers here (as cvxpy/NAME): {', '.join(qp_solvers())}")
+    for what, package, extra, use in _OPTIONAL:
+        version = _package_version(package)
+        state = (f"installed, version {version}" if version else
+                 f"not installed: pip install \"{extra}\"")
+        print(f"{what:10s} {state} ({use})")
     return EXIT_OK
+
+
+#: Optional parts that are not solver backends: (name, package, extra, what for).
+_OPTIONAL = (
+    ("casadi", "casadi", "formqp[baseline]",
+     "IPOPT, the full-problem and non-convex baselines of `formqp compare`"),
+    ("dask", "distributed", "formqp[distributed]", "`formqp batch --scheduler`"),
+)
+
+
+def _package_version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -47,14 +47,21 @@ class InfeasibleError(FormqpError):
 
     Attributes
     ----------
-    constraints : tuple of str
-        Labels of the constraints named by the solver's infeasibility
-        certificate (empty when the solver gave none).
+    constraints : tuple of Constraint
+        The constraints found to conflict (an irreducible set for a plan's own
+        constraints, or those an infeasibility certificate names; empty when the
+        solver named none). Where only a label was known it stands in the tuple.
+    labels : tuple of str
+        Their labels (``Constraint.label()``), as in the message.
     """
 
-    def __init__(self, message: str, constraints: tuple[str, ...] = ()) -> None:
+    def __init__(self, message: str, constraints: tuple[Any, ...] = ()) -> None:
         super().__init__(message)
-        self.constraints = constraints
+        self.constraints = tuple(constraints)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return tuple(c if isinstance(c, str) else c.label() for c in self.constraints)
 
 
 class SolverError(FormqpError):

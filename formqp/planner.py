@@ -105,7 +105,14 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     if mode not in MODES:
         raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
-        return plan_geometric(problem, solver, settings, body, mode, initial)
+        try:
+            return plan_geometric(problem, solver, settings, body, mode, initial)
+        except InfeasibleError as exc:
+            # The geometric modes name constraints by label: give the caller the objects.
+            by_label = {c.label(): c for c in problem.constraints}
+            exc.constraints = tuple(by_label.get(c, c) if isinstance(c, str) else c
+                                    for c in exc.constraints)
+            raise
     qp = assemble(problem)
     solve = get_solver(solver)
     options = dict(settings or {})
@@ -119,7 +126,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         raise InfeasibleError(
             f"the constraints admit no plan ({solution.solver}: {solution.native_status}): "
             f"{what} on a path from the start pose to the goal pose in {problem.duration} s",
-            constraints=labels)
+            constraints=culprits)
     return recover(qp, solution)
 
 

@@ -126,7 +126,9 @@ def test_infeasible_constraints_are_named(backend, case):
     cons, culprits = INFEASIBLE[case]
     with pytest.raises(formqp.InfeasibleError) as err:
         formqp.plan(START, GOAL, steps=100, solver=solver, constraints=cons, settings=settings)
-    assert sorted(err.value.constraints) == sorted(culprits)
+    assert sorted(err.value.labels) == sorted(culprits)
+    # The objects themselves, not copies: a caller can drop them from its list.
+    assert all(any(c is given for given in cons) for c in err.value.constraints)
     for label in culprits:
         assert label in str(err.value)
 

@@ -250,8 +250,10 @@ def test_disjoint_corridor_regions_are_infeasible():
 def test_start_inside_an_obstacle_is_infeasible():
     start = np.array([[0.0, 0.0], [1.0, 0.0]])
     wall = formqp.Obstacle([[0.4, -0.2], [0.6, -0.2], [0.6, 0.2], [0.4, 0.2]])
-    with pytest.raises(formqp.InfeasibleError, match="start pose is not clear"):
+    with pytest.raises(formqp.InfeasibleError, match="start pose is not clear") as info:
         formqp.plan(start, start + [0, 3], duration=2.0, steps=10, constraints=[wall])
+    assert len(info.value.constraints) == 1 and info.value.constraints[0] is wall
+    assert info.value.labels == (wall.label(),)
 
 
 def test_no_convergence_is_an_error_with_the_numbers(monkeypatch, solved):

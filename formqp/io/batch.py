@@ -21,6 +21,7 @@ import io
 import json
 import os
 import signal
+import sys
 import time
 import tomllib
 from collections import deque
@@ -65,6 +66,10 @@ _IN_FLIGHT_PER_WORKER = 2
 # shared; a chunk that fails is split and its scenarios retried one by one.
 _DASK_CHUNK_MAX = 32
 _DASK_CHUNKS_PER_WORKER = 8
+#: Status of a scenario an interrupt kept from running (neither ok nor failed).
+NOT_RUN = "not_run"
+#: Seconds to wait for a dask scheduler to answer, when not told otherwise.
+CONNECT_TIMEOUT = 20.0
 
 
 @dataclass(frozen=True)
@@ -104,7 +109,14 @@ class BatchReport:
 
     @property
     def failed(self) -> list[dict[str, Any]]:
-        return [r for r in self.rows if not r["ok"]]
+        """Rows of scenarios that ran (or could not start) and failed; not those an
+        interrupt kept from running."""
+        return [r for r in self.rows if not r["ok"] and r["status"] != NOT_RUN]
+
+    @property
+    def not_run(self) -> list[dict[str, Any]]:
+        """Rows of scenarios an interrupt kept from running."""
+        return [r for r in self.rows if r["status"] == NOT_RUN]
 
     @property
     def exit_code(self) -> int:
@@ -195,11 +207,30 @@ Done = Callable[[int, "Outcome | None", "str | None", str], None]
 
 
 def _serial(jobs: Sequence[Job], options: RunOptions, done: Done) -> None:
-    for i, s in jobs:
-        try:
-            done(i, run_job(s, options), None, "")
-        except Exception as exc:  # one scenario's bug must not stop the batch
-            done(i, None, f"{type(exc).__name__}: {exc}", "error")
+    """In this process, one after another. Ctrl-C lets the running scenario finish
+    (as the workers of a pool do), then stops before the next one."""
+    stop: list[int] = []
+
+    def later(signum: int, frame: Any) -> None:
+        stop.append(signum)
+
+    try:
+        previous = signal.signal(signal.SIGINT, later)
+    except ValueError:  # not the main thread: signals cannot be caught here
+        previous = None
+    try:
+        for i, s in jobs:
+            if stop:
+                raise KeyboardInterrupt
+            try:
+                done(i, run_job(s, options), None, "")
+            except Exception as exc:  # one scenario's bug must not stop the batch
+                done(i, None, f"{type(exc).__name__}: {exc}", "error")
+        if stop:
+            raise KeyboardInterrupt
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _pool(jobs: Sequence[Job], options: RunOptions, workers: int, done: Done) -> None:
@@ -256,7 +287,8 @@ def _chunks(jobs: Sequence[Job], size: int) -> Iterator[list[Job]]:
         yield list(jobs[lo:lo + size])
 
 
-def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) -> None:
+def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done,
+          connect_timeout: float = CONNECT_TIMEOUT, say: Callable[[str], None] = print) -> None:
     """The jobs as tasks on the ``dask.distributed`` scheduler at ``address``."""
     try:
         from distributed import Client, as_completed
@@ -265,10 +297,13 @@ def _dask(jobs: Sequence[Job], options: RunOptions, address: str, done: Done) ->
         raise BatchUsageError('--scheduler needs dask.distributed: pip install '
                               '"formqp[distributed]"') from None
     check_scheduler(address)
+    say(f"connecting to the dask scheduler at {address} (waiting up to "
+        f"{connect_timeout:g} s; --connect-timeout changes it)")
     try:
-        client = Client(address, timeout=20)
+        client = Client(address, timeout=connect_timeout)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        raise BatchUsageError(f"cannot reach the dask scheduler at {address}: {exc}") from None
+        raise BatchUsageError(f"cannot reach the dask scheduler at {address} within "
+                              f"{connect_timeout:g} s: {exc}") from None
     try:
         workers = max(1, len(client.scheduler_info()["workers"]))
         client.run(_warm, _solvers(jobs, options))
@@ -351,7 +386,8 @@ def check_output_folder(folder: Path) -> None:
 
 def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
               workers: int | None = None, scheduler: str | None = None, force: bool = False,
-              options: RunOptions | None = None, progress: bool = True) -> BatchReport:
+              options: RunOptions | None = None, progress: bool = True,
+              connect_timeout: float = CONNECT_TIMEOUT) -> BatchReport:
     """Run every scenario under ``paths`` and write ``out/NAME/`` per scenario and
     ``out/summary.csv`` and ``out/summary.md``.
 
@@ -372,6 +408,8 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
         Solver and steps overrides, figures.
     progress : bool
         Show a progress bar (on a terminal).
+    connect_timeout : float
+        Seconds to wait for the scheduler to answer (with ``scheduler``).
 
     Returns
     -------
@@ -444,7 +482,8 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
     interrupted = False
     try:
         if scheduler:
-            _dask(jobs, opts, scheduler, done)
+            _dask(jobs, opts, scheduler, done, connect_timeout,
+                  say=lambda text: tqdm.write(text, file=sys.stderr))
         else:
             n = workers or os.cpu_count() or 1
             if n <= 1 or len(jobs) <= 1:
@@ -455,8 +494,8 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
         interrupted = True
     finally:
         bar.close()
-    final = [r if r is not None else _failed_row(pending[i].name, str(files[i]), "not_run",
-                                                 "interrupted before it finished")
+    final = [r if r is not None else _failed_row(pending[i].name, str(files[i]), NOT_RUN,
+                                                 "interrupted before it ran", run="not_run")
              for i, r in enumerate(rows)]
     report = BatchReport(rows=final, out=target, elapsed=time.perf_counter() - began,
                          interrupted=interrupted, work=work)
@@ -467,7 +506,8 @@ def run_batch(paths: Iterable[str | Path], out: str | Path = "out", *,
 
 def _counts(rows: Sequence[dict[str, Any]]) -> dict[str, int]:
     out: dict[str, int] = {"total": len(rows), "ok": sum(bool(r["ok"]) for r in rows)}
-    out["failed"] = out["total"] - out["ok"]
+    out["not_run"] = sum(r["status"] == NOT_RUN for r in rows)
+    out["failed"] = out["total"] - out["ok"] - out["not_run"]
     out["reused"] = sum(r["run"] == "reused" for r in rows)
     return out
 
@@ -498,9 +538,12 @@ def write_summary(report: BatchReport) -> None:
 def summary_markdown(report: BatchReport) -> str:
     """The summary as a Markdown table."""
     c = _counts(report.rows)
+    not_run = f", {c['not_run']} not run" if c["not_run"] else ""
     head = (f"# formqp batch summary\n\n{c['total']} scenarios: {c['ok']} ok, {c['failed']} "
-            f"failed ({c['reused']} reused from an earlier run)"
-            + (", interrupted" if report.interrupted else "") + "\n\n")
+            f"failed{not_run} ({c['reused']} reused from an earlier run)"
+            + (", interrupted" if report.interrupted else "") + "\n\n"
+            "Solve time: the solver's setup and solve; for a plan with regions, corridors or "
+            "obstacles, the total over its convex steps.\n\n")
     cols = ("name", "status", "cost", "expected", "check", "distance error", "solve time (ms)",
             "error")
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -512,7 +555,8 @@ def summary_markdown(report: BatchReport) -> str:
         error = str(r.get("error") or "").replace("|", "\\|").replace("\n", " ")
         solve = r.get("solve_time")
         lines.append("| " + " | ".join([
-            str(r["name"]), str(r["status"]) + ("" if r["ok"] else " ✗"),
+            str(r["name"]), str(r["status"]) + ("" if r["ok"] or r["status"] == NOT_RUN
+                                                else " ✗"),
             num(r.get("cost"), ".6f"), num(r.get("expected_cost"), ".6f"),
             str(r.get("check") or ""),
             num(r.get("distance_error"), ".2e"), "" if solve is None else f"{solve * 1e3:.2f}",

@@ -78,7 +78,7 @@ from ..model.constraints import Constraint
 from ..model.formation import make_formation
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
-from ..solvers import REGISTRY, get_solver
+from ..solvers import REGISTRY, get_solver, split_name
 
 __all__ = [
     "CONSTRAINT_TYPES",
@@ -138,19 +138,31 @@ ANGLE_KEYS: dict[str, dict[str, str]] = {
 @dataclass(frozen=True)
 class Expect:
     """The ``[expect]`` table: the status a run must end with and, for an optimal
-    one, the cost it must reach within ``tolerance`` (absolute)."""
+    one, the cost it must reach within ``tolerance`` (absolute).
+
+    ``polygon`` is the ``[expect.polygon]`` table: the cost and tolerance for a solver
+    class, the backends without second-order cones (OSQP, cvxpy/OSQP), whose plans
+    replace each norm cone by its inscribed 64-gon and so cost a little more. It
+    applies when the plan's ``Solution.approximation`` says so.
+    """
 
     status: str = "optimal"
     cost: float | None = None
     tolerance: float = DEFAULT_TOLERANCE
+    polygon: Expect | None = None
 
-    def check(self, status: str, cost: float | None) -> bool:
+    def applying(self, approximation: str | None) -> Expect:
+        """The expectation for a plan solved with this ``approximation`` (or none)."""
+        return self.polygon if approximation and self.polygon is not None else self
+
+    def check(self, status: str, cost: float | None, approximation: str | None = None) -> bool:
         """Whether a run that ended with ``status`` and ``cost`` meets the expectation."""
-        if status != self.status:
+        exp = self.applying(approximation)
+        if status != exp.status:
             return False
-        if self.cost is None:
+        if exp.cost is None:
             return True
-        return cost is not None and abs(cost - self.cost) <= self.tolerance
+        return cost is not None and abs(cost - exp.cost) <= exp.tolerance
 
 
 @dataclass(frozen=True, eq=False)
@@ -366,21 +378,28 @@ class _Validator:
         except TypeError as exc:
             raise self.fail(f"{field} ({kind})", f"bad value ({exc})") from None
 
-    def expect(self, value: Any) -> Expect:
-        table = self.table("expect", value)
-        self.unknown_keys("expect", table, _EXPECT_KEYS)
-        status = self.string("expect.status", table.get("status", "optimal"))
+    def expect(self, value: Any, where: str = "expect") -> Expect:
+        table = self.table(where, value)
+        keys = _EXPECT_KEYS + (("polygon",) if where == "expect" else ())
+        self.unknown_keys(where, table, keys)
+        polygon = None
+        if "polygon" in table:
+            polygon = self.expect(table["polygon"], "expect.polygon")
+            if polygon.status != "optimal" or polygon.cost is None:
+                raise self.fail("expect.polygon.cost", "missing field (the cost with the "
+                                                       "inscribed polygon)")
+        status = self.string(f"{where}.status", table.get("status", "optimal"))
         if status not in EXPECTABLE_STATUSES:
-            raise self.fail("expect.status", f"must be one of {', '.join(EXPECTABLE_STATUSES)}, "
-                                             f"got {status!r}")
+            raise self.fail(f"{where}.status", f"must be one of "
+                                               f"{', '.join(EXPECTABLE_STATUSES)}, got {status!r}")
         cost = table.get("cost")
         if cost is not None:
             if status != "optimal":
-                raise self.fail("expect.cost", f"a {status} scenario has no cost to expect")
-            cost = self.number("expect.cost", cost)
-        tol = self.number("expect.tolerance", table.get("tolerance", DEFAULT_TOLERANCE),
+                raise self.fail(f"{where}.cost", f"a {status} scenario has no cost to expect")
+            cost = self.number(f"{where}.cost", cost)
+        tol = self.number(f"{where}.tolerance", table.get("tolerance", DEFAULT_TOLERANCE),
                           positive=True)
-        return Expect(status=status, cost=cost, tolerance=tol)
+        return Expect(status=status, cost=cost, tolerance=tol, polygon=polygon)
 
     def scenario(self, table: dict[str, Any], digest: str) -> Scenario:
         self.unknown_keys("", table, _KNOWN)
@@ -400,8 +419,8 @@ class _Validator:
         description = self.string("description", table.get("description", ""))
         solver = None
         if "solver" in table:
-            solver = self.string("solver", table["solver"]).lower()
-            if solver not in REGISTRY:
+            solver = self.string("solver", table["solver"])
+            if split_name(solver)[0] not in REGISTRY:
                 raise self.fail("solver", f"unknown backend {solver!r} (known: "
                                           f"{', '.join(REGISTRY)})")
         settings = self.table("settings", table.get("settings", {}))
@@ -512,13 +531,18 @@ class ScenarioResult:
         exp = self.scenario.expect
         if exp is None:
             return ""
-        return "pass" if exp.check(self.status, self.cost) else "fail"
+        return "pass" if exp.check(self.status, self.cost, self.approximation) else "fail"
+
+    @property
+    def approximation(self) -> str | None:
+        """How the solver replaced cones it does not have (None: solved as stated)."""
+        return None if self.plan is None else self.plan.solution.approximation
 
     @property
     def ok(self) -> bool:
         """The run did what the scenario expects (an optimal plan when it has no ``[expect]``)."""
         exp = self.scenario.expect or Expect()
-        return exp.check(self.status, self.cost)
+        return exp.check(self.status, self.cost, self.approximation)
 
     def row(self) -> dict[str, Any]:
         """One line of a batch summary, as plain values."""
@@ -529,12 +553,14 @@ class ScenarioResult:
             "ok": self.ok, "agents": self.scenario.n_agents, "steps": self.steps,
             "solver": p.solution.solver if p is not None else self.solver,
             "cost": self.cost,
-            "expected_cost": None if exp is None else exp.cost,
+            "expected_cost": None if exp is None else exp.applying(self.approximation).cost,
             "check": self.check, "closed_form_cost": self.closed_form_cost,
             "distance_error": None if p is None else p.distance_error,
             "goal_error": None if p is None else p.goal_error,
-            "solve_time": None if p is None else p.solution.solve_time,
-            "setup_time": None if p is None else p.solution.setup_time,
+            # With obstacles a plan is many QPs: their total (setup and solve), not the last.
+            "solve_time": None if p is None else (
+                p.scp.qp_time if p.scp is not None else p.solution.solve_time),
+            "setup_time": None if p is None or p.scp is not None else p.solution.setup_time,
             "wall_time": self.wall_time, "error": self.error or "",
         }
 
@@ -555,21 +581,37 @@ class ScenarioResult:
             bound = " (upper bound)" if p.distance_error_is_bound else ""
             lines.append(f"  distance error  {p.distance_error:.3g}{bound}")
             lines.append(f"  goal error      {p.goal_error:.3g}")
-            lines.append(f"  solver          {sol.solver}, status {sol.status.value}, "
-                         f"{sol.iterations} iterations")
+            # An interior-point solver on a QP with no inequality (no constraint, or only
+            # equalities) stops at its first linear solve: that is no failure.
+            its = ("0 iterations (no inequality rows: solved by one linear system)"
+                   if sol.iterations == 0 and sol.ok else f"{sol.iterations} iterations")
+            last = " (the last convex step)" if p.scp is not None else ""
+            lines.append(f"  solver          {sol.solver}, status {sol.status.value}, {its}"
+                         f"{last}")
+            if sol.status.value == "inaccurate":
+                lines.append("  inaccurate      the solver stopped, but formqp's check of "
+                             "its answer (residuals, relative 1e-6) failed; try a tighter "
+                             "tolerance or another solver")
+            if sol.approximation:
+                lines.append(f"  approximation   {sol.approximation}: the cost is that of an "
+                             f"inner approximation (up to 0.12 % above the cone's)")
             if p.scp is not None:
-                # The solver line is the last QP; this is the whole sequence.
                 lines.append(f"  {p.scp.mode:<15} {p.scp.iterations} convex steps, "
                              f"converged {p.scp.converged}, QP time "
-                             f"{p.scp.qp_time * 1e3:.1f} ms")
-            lines.append(f"  times           setup {sol.setup_time * 1e3:.2f} ms, solve "
-                         f"{sol.solve_time * 1e3:.2f} ms, total {self.wall_time * 1e3:.1f} ms")
+                             f"{p.scp.qp_time * 1e3:.1f} ms in all")
+                lines.append(f"  times           total {self.wall_time * 1e3:.1f} ms")
+            else:
+                lines.append(f"  times           setup {sol.setup_time * 1e3:.2f} ms, solve "
+                             f"{sol.solve_time * 1e3:.2f} ms, total "
+                             f"{self.wall_time * 1e3:.1f} ms")
         else:
             lines.append(f"  status          {self.status}")
             lines.append(f"  error           {self.error}")
         if s.expect is not None:
-            want = (f"cost {s.expect.cost!r} ± {s.expect.tolerance:g}" if s.expect.cost is not None
-                    else f"status {s.expect.status}")
+            exp = s.expect.applying(self.approximation)
+            which = " ([expect.polygon], for the inscribed polygon)" if exp is not s.expect else ""
+            want = (f"cost {exp.cost!r} ± {exp.tolerance:g}{which}" if exp.cost is not None
+                    else f"status {exp.status}")
             lines.append(f"  expect          {want}: {self.check}")
         return "\n".join(lines)
 
@@ -633,7 +675,7 @@ class ScenarioResult:
         return meta
 
 
-def run_scenario(scenario: Scenario, *, solver: str | None = None,
+def run_scenario(scenario: Scenario | str | os.PathLike[str], *, solver: str | None = None,
                  steps: int | None = None) -> ScenarioResult:
     """Plan a scenario and check it against its ``[expect]`` table.
 
@@ -642,7 +684,9 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
 
     Parameters
     ----------
-    scenario : Scenario
+    scenario : Scenario, or str or Path
+        A loaded scenario, or a file to load with :func:`load_scenario` (whose
+        :class:`ScenarioError` is raised).
     solver : str, optional
         Override the scenario's backend (default: its own, else ``"clarabel"``).
     steps : int, optional
@@ -652,7 +696,9 @@ def run_scenario(scenario: Scenario, *, solver: str | None = None,
     -------
     ScenarioResult
     """
-    backend = (solver or scenario.solver or "clarabel").lower()
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    backend = solver or scenario.solver or "clarabel"
     k = scenario.steps if steps is None else steps
     unconstrained = math.nan
     result: Plan | None = None
@@ -774,7 +820,7 @@ def _version(name: str) -> str | None:
 
 def versions(solver: str) -> dict[str, str | None]:
     """Versions of Python, formqp and the numerical packages a run depends on."""
-    names = ["formqp", "numpy", "scipy", solver]
+    names = ["formqp", "numpy", "scipy", split_name(solver)[0]]
     out: dict[str, str | None] = {"python": platform.python_version()}
     for name in dict.fromkeys(names):
         out[name] = _version(name)

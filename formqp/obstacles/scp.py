@@ -78,6 +78,7 @@ Corridors
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -142,6 +143,9 @@ FEASIBLE_TOL = 1e-9
 #: total violation fell by less than this fraction.
 STALL_STEPS, STALL_DROP = 10, 1e-3
 
+
+#: Logs one INFO line per convex step (``formqp plan`` shows them; ``--quiet`` hides them).
+LOG = logging.getLogger("formqp.obstacles")
 
 # --------------------------------------------------------------------------------------
 # Half-plane rows: u·(c_k + R(θ_k) b) + |b| sag(θ_{i+1} − θ_i) <= γ
@@ -328,6 +332,10 @@ class _Setup:
         solution = self.solve(qp, **self.settings)
         self.qp_time += solution.setup_time + solution.solve_time
         self.steps += 1
+        # One line per convex step: a long run (OSQP takes minutes) shows it is alive.
+        LOG.info("convex step %d: %s %s, %d iterations, %.3g s (QP time so far %.3g s)",
+                 self.steps, solution.solver, solution.status.value, solution.iterations,
+                 solution.setup_time + solution.solve_time, self.qp_time)
         return solution
 
     def plan_of(self, centroid: NDArray, heading: NDArray, solution: Solution,

@@ -7,15 +7,17 @@ The registry is ordered: the first installed backend is the default one.
 
 from __future__ import annotations
 
+import functools
 import importlib
 from collections.abc import Callable
 from types import ModuleType
+from typing import Any
 
 from ..errors import SolverUnavailableError
 from .base import RESIDUAL_TOL, Solution, Status
 
 __all__ = ["FEATURES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status", "accepts",
-           "available_solvers", "get_solver"]
+           "available_solvers", "get_solver", "split_name"]
 
 #: What a backend may declare in its ``ACCEPTS``:
 #: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
@@ -44,6 +46,18 @@ def available_solvers() -> list[str]:
     return [name for name in REGISTRY if _load(name) is not None]
 
 
+def split_name(name: str) -> tuple[str, str | None]:
+    """``"cvxpy/CLARABEL"`` -> ``("cvxpy", "CLARABEL")``, ``"osqp"`` -> ``("osqp", None)``.
+
+    The part after the slash picks the solver of a modelling backend (one whose
+    module names the setting that takes it in ``SUBSOLVER_SETTING``), as the
+    comparison report and the Solution's ``solver`` field write it. Only the
+    syntax is checked here; :func:`get_solver` checks the names.
+    """
+    base, slash, sub = str(name).partition("/")
+    return base.lower(), (sub if slash else None)
+
+
 def accepts(name: str) -> frozenset[str]:
     """What backend ``name`` declares it accepts (see :data:`FEATURES`).
 
@@ -53,7 +67,7 @@ def accepts(name: str) -> frozenset[str]:
         As :func:`get_solver`.
     """
     get_solver(name)
-    module = _load(str(name).lower())
+    module = _load(split_name(name)[0])
     assert module is not None
     declared: frozenset[str] = module.ACCEPTS
     return declared
@@ -68,7 +82,7 @@ def get_solver(name: str) -> Callable[..., Solution]:
         ``name`` is unknown or its package is missing; the message names the
         installed backends and the pip extra to add.
     """
-    key = str(name).lower()
+    key, sub = split_name(name)
     # Only an error lists the installed backends: that imports all of them (cvxpy too).
     if key not in REGISTRY:
         raise SolverUnavailableError(
@@ -81,4 +95,22 @@ def get_solver(name: str) -> Callable[..., Solution]:
             f"{', '.join(available_solvers()) or 'none'}); "
             f"install it with: pip install \"{REGISTRY[key][1]}\"")
     solve: Callable[..., Solution] = module.solve
-    return solve
+    if sub is None:
+        return solve
+    setting = getattr(module, "SUBSOLVER_SETTING", None)
+    if setting is None or not sub:
+        raise SolverUnavailableError(
+            f"solver: {name!r}: backend {key!r} takes no solver after '/' (only "
+            f"{', '.join(n + '/NAME' for n in _modelling()) or 'none installed'})")
+    # The name's solver wins over one in the settings: it is what the caller asked for.
+    return functools.partial(_with_setting, solve, setting, sub)
+
+
+def _with_setting(solve: Callable[..., Solution], setting: str, value: str, qp: Any,
+                  **settings: Any) -> Solution:
+    return solve(qp, **{**settings, setting: value})
+
+
+def _modelling() -> list[str]:
+    """Installed backends that take a solver name after a slash."""
+    return [n for n in available_solvers() if hasattr(_load(n), "SUBSOLVER_SETTING")]

@@ -88,6 +88,15 @@ class Solution:
     def ok(self) -> bool:
         return self.status is Status.OPTIMAL
 
+    def __repr__(self) -> str:
+        # The QP vector and the settings stay out: they are long, and attributes.
+        n = "no x" if self.x is None else f"x: {self.x.size} values"
+        extra = f", approximation={self.approximation!r}" if self.approximation else ""
+        return (f"Solution(solver={self.solver!r}, status={self.status.value}, "
+                f"objective={self.objective:.10g}, iterations={self.iterations}, "
+                f"solve_time={self.solve_time * 1e3:.3g} ms, "
+                f"primal_residual={self.primal_residual:.2g}{extra}, {n})")
+
 
 #: What each kind of setting accepts, for the messages.
 _KINDS = {

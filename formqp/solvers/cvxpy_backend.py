@@ -33,6 +33,8 @@ NAME = "cvxpy"
 #: obstacle-mode steps. Cones with a conic solver (else the inscribed polygon).
 ACCEPTS = frozenset({"cones"})
 DEFAULT_SOLVER = "CLARABEL"
+#: ``solver="cvxpy/OSQP"`` means ``solver="cvxpy", settings={"solver": "OSQP"}``.
+SUBSOLVER_SETTING = "solver"
 
 _STATUS = {
     cp.OPTIMAL: Status.OPTIMAL,
