@@ -1,6 +1,13 @@
 """Figures of a plan, drawn like the paper's: agent paths dotted, the centroid path in
-red, snapshots of the formation as the rigid body, and a second panel with the
-centroid coordinates and the heading against time; plus a GIF of the motion.
+red, snapshots of the formation as the rigid body, and beside them the centroid
+coordinates and the heading against time (two panels sharing the time axis); plus a
+GIF of the motion.
+
+Both draw the same scene: safe regions and corridor regions (green), obstacles (dark
+grey), a centroid box (dashed blue), waypoints (stars) and the moving body (the carried
+polygon, else the hull of the agents: for two agents the pipe between them). Agents are
+named in a legend up to ten of them, and by a colour bar above that; with many agents
+only a few snapshots and an evenly spread subset of the paths are drawn.
 
 Only the Agg canvas is used (no pyplot, no display), so figures can be drawn in
 worker processes and threads.
@@ -9,26 +16,41 @@ worker processes and threads.
 from __future__ import annotations
 
 import io
+import math
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
+from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
-from matplotlib.patches import Polygon
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Polygon
 from numpy.typing import NDArray
 
 from ..geometry import convex_hull
+from ..model.constraints import CentroidBox, HeadingRange, Waypoint
+from ..model.regions import Corridor, Obstacle, Region
+from ..recovery.checks import shape_at
 from ..recovery.plan import Plan
 
 __all__ = ["render_animation", "render_figure"]
 
-# Above this many agents the paths are drawn thin, so that they do not hide the picture.
+# Above this many agents the picture is thinned: few snapshots, a subset of the paths.
 _MANY_AGENTS = 12
+# Up to this many agents each has its own legend entry; above, a colour bar.
+_LEGEND_AGENTS = 10
+# Paths drawn at most (evenly spread over the agents) when there are many.
+_PATHS_SHOWN = 24
+_BOX_STYLE: dict[str, Any] = {"edgecolor": "tab:blue", "linestyle": "--", "linewidth": 1.2,
+                              "facecolor": "none", "zorder": 2}
+_WAYPOINT_STYLE: dict[str, Any] = {"marker": "*", "color": "black", "markersize": 11,
+                                   "linestyle": "none", "zorder": 5}
 
 
 def _marker_size(n: int) -> float:
@@ -36,11 +58,22 @@ def _marker_size(n: int) -> float:
     return max(2.0, min(28.0, 400.0 / n))
 
 
+def _cmap_name(n: int) -> str:
+    return "tab10" if n <= _LEGEND_AGENTS else "viridis"
+
+
 def _colors(n: int) -> NDArray[np.float64]:
     from matplotlib import colormaps
 
-    cmap = colormaps["tab10" if n <= 10 else "viridis"]
-    return np.asarray(cmap(np.linspace(0, 1, n) if n > 10 else np.arange(n)))
+    cmap = colormaps[_cmap_name(n)]
+    return np.asarray(cmap(np.linspace(0, 1, n) if n > _LEGEND_AGENTS else np.arange(n)))
+
+
+def _shown(n: int) -> NDArray[np.int64]:
+    """Indices of the agents whose paths are drawn: all, or an even spread of them."""
+    if n <= 2 * _PATHS_SHOWN:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, _PATHS_SHOWN).round().astype(np.int64))
 
 
 def _draw_body(ax: Axes, points: NDArray[np.float64], alpha: float) -> None:
@@ -52,44 +85,162 @@ def _draw_body(ax: Axes, points: NDArray[np.float64], alpha: float) -> None:
         ax.plot(outline[:, 0], outline[:, 1], color="0.2", linewidth=2.0, alpha=min(1, 2 * alpha))
 
 
+def _box_edges(box: CentroidBox, view: tuple[float, float, float, float]
+               ) -> list[NDArray[np.float64]]:
+    """The finite sides of a centroid box as segments, cut at the view's edges (a side
+    at infinity is no side)."""
+    x0, x1, y0, y1 = view
+    lo = (max(box.lower[0], x0), max(box.lower[1], y0))
+    hi = (min(box.upper[0], x1), min(box.upper[1], y1))
+    if lo[0] > hi[0] or lo[1] > hi[1]:
+        return []
+    edges = []
+    for x in (box.lower[0], box.upper[0]):
+        if math.isfinite(x):
+            edges.append(np.array([[x, lo[1]], [x, hi[1]]]))
+    for y in (box.lower[1], box.upper[1]):
+        if math.isfinite(y):
+            edges.append(np.array([[lo[0], y], [hi[0], y]]))
+    return edges
+
+
+def _draw_scene(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
+    """The static scene: regions, corridor regions, obstacles, centroid boxes and
+    waypoints. Returns one legend entry (handle, label) per kind drawn."""
+    keys: dict[str, Any] = {}
+    for con in plan.constraints:
+        regions = con.regions if isinstance(con, Corridor) else (
+            (con,) if isinstance(con, Region) else ())
+        for region in regions:
+            ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
+                                 edgecolor="green", linewidth=1.0))
+            keys.setdefault("safe region", Patch(facecolor=(0, 0.5, 0, 0.1), edgecolor="green"))
+        if isinstance(con, Obstacle):
+            ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
+                                 alpha=0.85, zorder=2))
+            keys.setdefault("obstacle", Patch(facecolor="0.25", edgecolor="0.1"))
+        if isinstance(con, Waypoint) and con.centroid is not None:
+            ax.plot(*con.centroid, **_WAYPOINT_STYLE)
+            ax.annotate(f"t = {con.time:g} s", con.centroid, xytext=(6, 6),
+                        textcoords="offset points", fontsize=8)
+            keys.setdefault("waypoint (centroid)", Line2D([], [], **_WAYPOINT_STYLE))
+    return list(zip(keys.values(), keys, strict=True))
+
+
+def _draw_boxes(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
+    """Centroid boxes, drawn once the view is known (a side may be at infinity)."""
+    boxes = [c for c in plan.constraints if isinstance(c, CentroidBox)]
+    if not boxes:
+        return []
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    style = {k: v for k, v in _BOX_STYLE.items() if k != "facecolor"}
+    style["colors"] = style.pop("edgecolor")
+    style["linestyles"] = style.pop("linestyle")
+    for box in boxes:
+        # autolim off: the box, cut at the view, must not move the view.
+        ax.add_collection(LineCollection(_box_edges(box, (x0, x1, y0, y1)), **style),
+                          autolim=False)
+    return [(Patch(**_BOX_STYLE), "centroid box")]
+
+
+def _agent_key(ax: Axes, n: int) -> list[tuple[Any, str]]:
+    """Legend entries for the agents' colours, or (many agents) a colour bar."""
+    colors = _colors(n)
+    if n <= _LEGEND_AGENTS:
+        return [(Line2D([], [], marker="o", color=colors[i], linestyle=":", markersize=5),
+                 f"agent {i}") for i in range(n)]
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+
+    figure = ax.get_figure()
+    assert figure is not None
+    mappable = ScalarMappable(Normalize(0, n - 1), colormaps[_cmap_name(n)])
+    bar = figure.colorbar(mappable, ax=ax, fraction=0.046, pad=0.02)
+    bar.set_label("agent index")
+    return []
+
+
+def _window(con: Any, duration: float) -> tuple[float, float]:
+    start = 0.0 if con.start is None else max(0.0, con.start)
+    end = duration if con.end is None else min(duration, con.end)
+    return start, end
+
+
 def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
     n = plan.formation.n_agents
     colors = _colors(n)
-    _draw_geometry(ax, plan, np.linspace(0.0, plan.duration, snapshots))
-    paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))
-    lines = LineCollection(list(np.transpose(paths, (1, 0, 2))), colors=colors, linestyles=":",
-                           linewidths=1.2 if n <= _MANY_AGENTS else 0.4)
-    ax.add_collection(lines)
-    for j, t in enumerate(np.linspace(0.0, plan.duration, snapshots)):
+    many = n > _MANY_AGENTS
+    keys = _draw_scene(ax, plan)
+    times = np.linspace(0.0, plan.duration, snapshots)
+    if plan.body is not None:
+        for shape in shape_at(plan, times):
+            ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
+                                 linewidth=1.0, zorder=2))
+        keys.append((Patch(facecolor="none", edgecolor="tab:brown"), "carried body"))
+    shown = _shown(n)
+    paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))[:, shown]
+    ax.add_collection(LineCollection(list(np.transpose(paths, (1, 0, 2))), colors=colors[shown],
+                                     linestyles=":", linewidths=0.6 if many else 1.2))
+    for j, t in enumerate(times):
         pts = plan.at(t)
         _draw_body(ax, pts, alpha=0.15 + 0.35 * j / max(1, snapshots - 1))
         ax.scatter(pts[:, 0], pts[:, 1], c=colors, s=_marker_size(n), zorder=3,
                    edgecolors="none")
-    ax.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red", linewidth=1.8,
-            label="centroid", zorder=4)
+    (centroid,) = ax.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red", linewidth=1.8,
+                          zorder=4)
     ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x")
-    ax.set_ylabel("y")
-    ax.set_title("trajectory")
-    ax.legend(loc="best", fontsize=8)
+    ax.apply_aspect()
+    keys += _draw_boxes(ax, plan)
+    keys.insert(0, (centroid, "centroid"))
+    keys += _agent_key(ax, n)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    subset = f", paths of {len(shown)} of {n} agents" if len(shown) < n else ""
+    ax.set_title(f"trajectory ({snapshots} snapshots{subset})", fontsize=10)
+    handles, labels = zip(*keys, strict=True)
+    ax.legend(handles, labels, loc="best", fontsize=7, ncols=2 if len(keys) > 6 else 1,
+              framealpha=0.8)
     ax.grid(True, alpha=0.3)
 
 
-def _pose_panel(ax: Axes, plan: Plan) -> None:
-    ax.plot(plan.times, plan.centroid[:, 0], label="centroid x")
-    ax.plot(plan.times, plan.centroid[:, 1], label="centroid y")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("position")
-    ax.grid(True, alpha=0.3)
-    twin = ax.twinx()
-    twin.plot(plan.times, np.degrees(plan.heading), color="black", linestyle="--",
-              label="heading")
-    twin.set_ylabel("heading relative to start (deg)")
-    handles = ax.get_legend_handles_labels()
-    more = twin.get_legend_handles_labels()
-    ax.legend(handles[0] + more[0], handles[1] + more[1], loc="best", fontsize=8)
-    ax.set_title("centroid and heading")
+def _pose_panels(top: Axes, bottom: Axes, plan: Plan) -> None:
+    """Centroid x and y (m) above, heading (degrees) below: separate axes, so neither
+    line hides the other and each keeps its own units. Boxes, heading ranges and
+    waypoints are drawn where they apply."""
+    t = plan.times
+    top.plot(t, plan.centroid[:, 0], color="tab:blue", label="centroid x")
+    top.plot(t, plan.centroid[:, 1], color="tab:orange", label="centroid y")
+    bottom.plot(t, np.degrees(plan.heading), color="black", label="heading")
+    for con in plan.constraints:
+        if isinstance(con, CentroidBox):
+            t0, t1 = _window(con, plan.duration)
+            for axis, color in ((0, "tab:blue"), (1, "tab:orange")):
+                for bound in (con.lower[axis], con.upper[axis]):
+                    if math.isfinite(bound):
+                        top.hlines(bound, t0, t1, colors=color, linestyles="--", linewidth=1.0)
+        elif isinstance(con, HeadingRange):
+            t0, t1 = _window(con, plan.duration)
+            bounds = [math.degrees(b) for b in (con.lower, con.upper) if math.isfinite(b)]
+            # Dashed bounds, so that a range of zero width (a held heading) shows too.
+            bottom.hlines(bounds, t0, t1, colors="tab:purple", linestyles="--", linewidth=1.2,
+                          label="heading range")
+        elif isinstance(con, Waypoint):
+            if con.centroid is not None:
+                top.plot([con.time] * 2, con.centroid, **_WAYPOINT_STYLE)
+            if con.heading is not None:
+                bottom.plot(con.time, math.degrees(con.heading), **_WAYPOINT_STYLE)
+    top.set_ylabel("centroid (m)")
+    top.set_title("centroid and heading", fontsize=10)
+    top.legend(loc="best", fontsize=8)
+    if bottom.get_legend_handles_labels()[0][1:]:
+        bottom.legend(loc="best", fontsize=8)
+    bottom.set_ylabel("heading (deg)\nfrom the start")
+    bottom.set_xlabel("time (s)")
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+    top.tick_params(labelbottom=False)
 
 
 def _figure(plan: Plan, title: str, size: tuple[float, float],
@@ -101,8 +252,8 @@ def _figure(plan: Plan, title: str, size: tuple[float, float],
     return fig
 
 
-def render_figure(plan: Plan, *, title: str = "", snapshots: int = 5,
-                  size: tuple[float, float] = (10.0, 4.2), dpi: int = 100) -> bytes:
+def render_figure(plan: Plan, *, title: str = "", snapshots: int | None = None,
+                  size: tuple[float, float] = (11.0, 4.8), dpi: int = 100) -> bytes:
     """The paper-style figure of ``plan`` as PNG bytes.
 
     Parameters
@@ -110,89 +261,107 @@ def render_figure(plan: Plan, *, title: str = "", snapshots: int = 5,
     plan : Plan
     title : str
         Shown above the panels with the cost.
-    snapshots : int
-        Formation snapshots drawn along the path (start and goal included).
+    snapshots : int, optional
+        Formation snapshots drawn along the path (start and goal included); default 5,
+        or 3 above twelve agents so that the snapshots do not run into each other.
     size : (float, float)
         Figure size in inches.
     dpi : int
         Pixels per inch.
     """
+    if snapshots is None:
+        snapshots = 3 if plan.formation.n_agents > _MANY_AGENTS else 5
     fig = _figure(plan, title, size)
-    left, right = fig.subplots(1, 2, width_ratios=[1.2, 1.0])
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.25, 1.0])
+    left = fig.add_subplot(grid[:, 0])
+    top = fig.add_subplot(grid[0, 1])
+    bottom = fig.add_subplot(grid[1, 1], sharex=top)
     _trajectory_panel(left, plan, max(2, snapshots))
-    _pose_panel(right, plan)
+    _pose_panels(top, bottom, plan)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
+
+
+def _animation(plan: Plan, title: str, frames: int, width: float
+               ) -> tuple[Figure, Axes, Callable[[int], None], NDArray[np.float64]]:
+    """The GIF's figure, its axes, the function that draws frame ``j`` and the frames'
+    times (what :func:`render_animation` saves)."""
+    n = plan.formation.n_agents
+    colors = _colors(n)
+    times = np.linspace(0.0, plan.duration, max(2, frames))
+    paths = plan.at(times)
+    shapes = shape_at(plan, times)  # the body (or the agents' hull) at each frame
+    scene = np.concatenate([paths.reshape(-1, 2), shapes.reshape(-1, 2)]
+                           + [c.array for c in plan.constraints
+                              if isinstance(c, Obstacle | Region)]
+                           + [r.array for c in plan.constraints if isinstance(c, Corridor)
+                              for r in c.regions])
+    lo, hi = scene.min(axis=0), scene.max(axis=0)
+    span = np.maximum(hi - lo, 1e-9)
+    # The axes take 0.83 of the width and 0.78 of the height (subplots_adjust below).
+    height = width * 0.83 * float(span[1] / span[0]) / 0.78
+    size = (width, float(np.clip(height, 0.4 * width, 1.6 * width)))
+    # A fixed layout: re-running the layout engine on every frame is what makes GIFs slow.
+    fig = _figure(plan, title, size, layout=None)
+    ax = fig.subplots()
+    fig.subplots_adjust(left=0.14, right=0.97, bottom=0.12, top=0.9)
+    keys = _draw_scene(ax, plan)
+    shown = _shown(n)
+    ax.add_collection(LineCollection(list(np.transpose(paths[:, shown], (1, 0, 2))),
+                                     colors=colors[shown], linestyles=":", linewidths=0.8,
+                                     alpha=0.6))
+    pad = 0.05 * float(span.max())
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="box")
+    ax.apply_aspect()
+    keys += _draw_boxes(ax, plan)
+    ax.set_xlabel("x (m)", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(True, alpha=0.3)
+    if keys:
+        handles, labels = zip(*keys, strict=True)
+        ax.legend(handles, labels, loc="lower right", fontsize=6, framealpha=0.8)
+    solid = shapes.shape[1] >= 3
+    body = Polygon(shapes[0] if solid else np.zeros((3, 2)), closed=True, facecolor="0.6",
+                   edgecolor="tab:brown" if plan.body is not None else "0.2", alpha=0.5,
+                   visible=solid, zorder=2.5)
+    ax.add_patch(body)
+    # Two agents: the body is the pipe between them, a segment.
+    (pipe,) = ax.plot(shapes[0, :, 0], shapes[0, :, 1], color="0.2", linewidth=2.5,
+                      visible=not solid, zorder=2.5)
+    agents = ax.scatter(paths[0, :, 0], paths[0, :, 1], c=colors, s=_marker_size(n), zorder=3,
+                        edgecolors="none")
+    centroid, _ = plan.pose(times)
+    (trail,) = ax.plot([], [], color="red", linewidth=1.8, zorder=4)
+    clock = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=9)
+
+    def draw(j: int) -> None:
+        if solid:
+            body.set_xy(shapes[j])
+        else:
+            pipe.set_data(shapes[j, :, 0], shapes[j, :, 1])
+        agents.set_offsets(paths[j])
+        trail.set_data(centroid[: j + 1, 0], centroid[: j + 1, 1])
+        clock.set_text(f"t = {times[j]:.2f} s")
+
+    return fig, ax, draw, times
 
 
 def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int = 10,
                      width: float = 5.0, dpi: int = 72) -> bytes:
     """A GIF of the formation moving along ``plan`` (Pillow writer), as bytes.
 
-    The faint dotted lines are the whole agent paths; the body, the agents and the
-    centroid trail advance frame by frame, at times between the nodes too (agents
-    move on arcs there, and :meth:`Plan.at` follows them).
+    The scene is that of :func:`render_figure` (regions, obstacles, boxes,
+    waypoints); the faint dotted lines are the agent paths; the body, the agents
+    and the centroid trail advance frame by frame, at times between the nodes too
+    (agents move on arcs there, and :meth:`Plan.at` follows them).
     """
-    n = plan.formation.n_agents
-    colors = _colors(n)
-    times = np.linspace(0.0, plan.duration, max(2, frames))
-    paths = plan.at(times)
-    span_x = max(1e-9, float(np.ptp(paths[..., 0])))
-    span_y = max(1e-9, float(np.ptp(paths[..., 1])))
-    size = (width, float(np.clip(width * span_y / span_x, 0.3 * width, 1.2 * width)) + 0.8)
-    # A fixed layout: re-running the layout engine on every frame is what makes GIFs slow.
-    fig = _figure(plan, title, size, layout=None)
-    ax = fig.subplots()
-    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.08, top=0.9)
-    ax.add_collection(LineCollection(list(np.transpose(paths, (1, 0, 2))), colors=colors,
-                                     linestyles=":", linewidths=0.8, alpha=0.6))
-    pad = 0.05 * max(span_x, span_y)
-    ax.set_xlim(paths[..., 0].min() - pad, paths[..., 0].max() + pad)
-    ax.set_ylim(paths[..., 1].min() - pad, paths[..., 1].max() + pad)
-    ax.set_aspect("equal", adjustable="box")
-    ax.grid(True, alpha=0.3)
-    body = Polygon(np.zeros((3, 2)), closed=True, facecolor="0.6", edgecolor="0.2", alpha=0.4)
-    ax.add_patch(body)
-    agents = ax.scatter(paths[0, :, 0], paths[0, :, 1], c=colors,
-                        s=_marker_size(n), zorder=3, edgecolors="none")
-    centroid, _ = plan.pose(times)
-    (trail,) = ax.plot([], [], color="red", linewidth=1.8)
-    clock = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize=9)
-
-    def draw(j: int) -> None:
-        outline = convex_hull(paths[j])
-        body.set_visible(len(outline) >= 3)
-        if len(outline) >= 3:
-            body.set_xy(outline)
-        agents.set_offsets(paths[j])
-        trail.set_data(centroid[: j + 1, 0], centroid[: j + 1, 1])
-        clock.set_text(f"t = {times[j]:.2f} s")
-
+    fig, _, draw, times = _animation(plan, title, frames, width)
     anim = FuncAnimation(fig, draw, frames=len(times), blit=False)
     with tempfile.TemporaryDirectory() as tmp:
         target = Path(tmp) / "plan.gif"
         anim.save(str(target), writer=PillowWriter(fps=fps), dpi=dpi)
         return target.read_bytes()
-
-
-
-def _draw_geometry(ax: Axes, plan: Plan, times: NDArray[np.float64]) -> None:
-    """Regions and corridor regions (green outlines), obstacles (dark grey) and, when the
-    plan carries a body polygon, that body at ``times``."""
-    from ..model.regions import Corridor, Obstacle, Region
-    from ..recovery.checks import shape_at
-
-    for con in plan.constraints:
-        regions = con.regions if isinstance(con, Corridor) else (
-            (con,) if isinstance(con, Region) else ())
-        for region in regions:
-            ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
-                                 edgecolor="green", linewidth=1.0))
-        if isinstance(con, Obstacle):
-            ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
-                                 alpha=0.85, zorder=2))
-    if plan.body is not None:
-        for shape in shape_at(plan, times):
-            ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
-                                 linewidth=1.0, zorder=2))
