@@ -237,8 +237,8 @@ def cmd_solvers(args: argparse.Namespace) -> int:
 
         print(f"{'':10s} cvxpy's solvers here (as cvxpy/NAME): {', '.join(qp_solvers())}")
     for what, package, extra, use in _OPTIONAL:
-        version = _package_version(package)
-        state = (f"installed, version {version}" if version else
+        found = _package_version(package)
+        state = (f"installed, version {found}" if found else
                  f"not installed: pip install \"{extra}\"")
         print(f"{what:10s} {state} ({use})")
     return EXIT_OK

@@ -22,7 +22,7 @@ from ..errors import FormqpError
 from ..io.discovery import SHIPPED_FOLDER, shipped_scenarios
 from .cases import generated_cases, library_cases
 from .config import DEFAULT_REPEATS, DEFAULT_TIME_LIMIT, QUICK_TIME_LIMIT
-from .methods import FULL_PROBLEM, select_methods
+from .methods import FULL_PROBLEM, select_methods, skipped_parts
 from .obstacle_compare import EXACT_BACKENDS, OBSTACLE_COLUMNS, obstacle_scenarios, run_obstacles
 from .report import RunInfo, write_report
 from .runner import run_comparison, write_csv
@@ -102,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     except FormqpError as exc:
         print(f"formqp compare: error: {exc}", file=sys.stderr)
         return 2
+    warnings = warnings + skipped_parts()
     _warn(warnings)
     repeats = args.repeats or (1 if args.quick else DEFAULT_REPEATS)
     limit = args.time_limit or (QUICK_TIME_LIMIT if args.quick else DEFAULT_TIME_LIMIT)

@@ -35,6 +35,7 @@ __all__ = [
     "Method",
     "available_methods",
     "select_methods",
+    "skipped_parts",
 ]
 
 #: The name of the analytic solution's entry.
@@ -182,6 +183,21 @@ def available_methods() -> list[Method]:
             defaults="formqp.bench.baselines.full_problem's: `tol=1e-10`",
             applies=_unconstrained_small))
     return methods
+
+
+def skipped_parts() -> list[str]:
+    """What the comparison leaves out because an optional package is missing, each with
+    the pip line that adds it."""
+    missing = []
+    if "cvxpy" not in available_solvers():
+        missing.append('skipped the cvxpy solvers (cvxpy/CLARABEL, cvxpy/OSQP, ...): cvxpy is '
+                       'not installed; pip install "formqp[cvxpy]"')
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        missing.append('skipped IPOPT (the full-problem section and the obstacle baseline): '
+                       'casadi is not installed; pip install "formqp[baseline]"')
+    return missing
 
 
 def select_methods(text: str | None) -> list[Method]:

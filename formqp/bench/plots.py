@@ -113,7 +113,8 @@ def plot_full(rows: list[dict[str, Any]]) -> bytes:
     """Time of the full problem and of the reduced QP against N, and the speed-up."""
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    # Constrained layout: the right panel's y label must not run into the left panel.
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6), layout="constrained")
     # The generated family makes the lines; scenario files are single points.
     for members, line in (([r for r in rows if r["family"] == "full-problem"], "-"),
                           ([r for r in rows if r["family"] != "full-problem"], "none")):
@@ -141,9 +142,9 @@ def plot_full(rows: list[dict[str, Any]]) -> bytes:
         bx.plot(n, ipopt / reduced, linestyle=line, marker="o", color="C3", fillstyle=fill,
                 label="generated family" if own else "scenario files")
     _log_axes(ax, "agents N", "time (s)", "The full problem against the reduced QP")
-    ax.legend(fontsize=8)
-    _log_axes(bx, "agents N", "speed-up (IPOPT time / reduced QP time)",
-              "Speed-up of the reduction")
-    bx.legend(fontsize=8)
+    # Below the axes: inside, every corner holds some line or marker.
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncols=2)
+    _log_axes(bx, "agents N", "speed-up (IPOPT / reduced QP)", "Speed-up of the reduction")
+    bx.legend(fontsize=8, loc="upper left")
     return _figure_png(fig)
 

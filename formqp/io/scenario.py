@@ -675,7 +675,7 @@ class ScenarioResult:
         return meta
 
 
-def run_scenario(scenario: Scenario | str | os.PathLike[str], *, solver: str | None = None,
+def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
                  steps: int | None = None) -> ScenarioResult:
     """Plan a scenario and check it against its ``[expect]`` table.
 
