@@ -67,6 +67,7 @@ def test_expect_polygon_applies_to_solvers_without_cones():
     assert cone.approximation is None and polygon.approximation
     assert cone.ok and polygon.ok
     assert polygon.row()["expected_cost"] == s.expect.polygon.cost
+    assert polygon.row()["approximation"] and not cone.row()["approximation"]
     # The polygon's cost is not the cone's: without the table OSQP would fail.
     assert abs(polygon.cost - s.expect.cost) > s.expect.tolerance
     report = polygon.report()

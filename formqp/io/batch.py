@@ -57,7 +57,8 @@ __all__ = [
 #: Columns of ``summary.csv``, in order.
 SUMMARY_COLUMNS = ("name", "file", "status", "ok", "check", "cost", "expected_cost",
                    "closed_form_cost", "distance_error", "goal_error", "solve_time",
-                   "setup_time", "wall_time", "solver", "agents", "steps", "run", "error")
+                   "setup_time", "wall_time", "solver", "approximation", "agents", "steps",
+                   "run", "error")
 
 # Local runs keep this many scenarios per worker submitted at a time; so when a
 # worker dies only these few can be the cause, and each is retried alone.
@@ -542,8 +543,8 @@ def summary_markdown(report: BatchReport) -> str:
     head = (f"# formqp batch summary\n\n{c['total']} scenarios: {c['ok']} ok, {c['failed']} "
             f"failed{not_run} ({c['reused']} reused from an earlier run)"
             + (", interrupted" if report.interrupted else "") + "\n\n"
-            "Solve time: the solver's setup and solve; for a plan with regions, corridors or "
-            "obstacles, the total over its convex steps.\n\n")
+            "Solve time: the solver's solve call; for a plan with regions, corridors or "
+            "obstacles, the total over its convex steps (setup and solve of every QP).\n\n")
     cols = ("name", "status", "cost", "expected", "check", "distance error", "solve time (ms)",
             "error")
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -556,7 +557,8 @@ def summary_markdown(report: BatchReport) -> str:
         solve = r.get("solve_time")
         lines.append("| " + " | ".join([
             str(r["name"]), str(r["status"]) + ("" if r["ok"] or r["status"] == NOT_RUN
-                                                else " ✗"),
+                                                else " ✗")
+            + (f" ({r['approximation']})" if r.get("approximation") else ""),
             num(r.get("cost"), ".6f"), num(r.get("expected_cost"), ".6f"),
             str(r.get("check") or ""),
             num(r.get("distance_error"), ".2e"), "" if solve is None else f"{solve * 1e3:.2f}",

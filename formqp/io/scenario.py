@@ -552,6 +552,7 @@ class ScenarioResult:
             "name": self.scenario.name, "file": self.scenario.source, "status": self.status,
             "ok": self.ok, "agents": self.scenario.n_agents, "steps": self.steps,
             "solver": p.solution.solver if p is not None else self.solver,
+            "approximation": self.approximation or "",
             "cost": self.cost,
             "expected_cost": None if exp is None else exp.applying(self.approximation).cost,
             "check": self.check, "closed_form_cost": self.closed_form_cost,
