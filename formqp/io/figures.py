@@ -317,6 +317,8 @@ def _animation(plan: Plan, title: str, frames: int, width: float
     ax.set_aspect("equal", adjustable="box")
     ax.apply_aspect()
     keys += _draw_boxes(ax, plan)
+    if plan.body is not None:
+        keys.append((Patch(facecolor="0.6", edgecolor="tab:brown"), "carried body"))
     ax.set_xlabel("x (m)", fontsize=8)
     ax.set_ylabel("y (m)", fontsize=8)
     ax.tick_params(labelsize=7)
