@@ -23,7 +23,7 @@ from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError
 from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
 from .io.scenario import load_scenario, replace_outputs, run_scenario
-from .solvers import REGISTRY, available_solvers, split_name
+from .solvers import NAMES, REGISTRY, accepts, auto_choices, available_solvers, split_name
 
 __all__ = ["build_parser", "main"]
 
@@ -41,9 +41,9 @@ def _positive_int(text: str) -> int:
 
 
 def _solver_name(text: str) -> str:
-    if split_name(text)[0] not in REGISTRY:
+    if split_name(text)[0] not in NAMES:
         raise argparse.ArgumentTypeError(
-            f"unknown solver {text!r} (known: {', '.join(REGISTRY)}, or cvxpy/NAME)")
+            f"unknown solver {text!r} (known: {', '.join(NAMES)}, or cvxpy/NAME)")
     return text
 
 
@@ -58,7 +58,7 @@ def _seconds(text: str) -> float:
 
 
 #: The --solver help, with the names it takes.
-_SOLVER_HELP = (f"backend, overriding the scenario's: {', '.join(REGISTRY)}, or cvxpy/NAME "
+_SOLVER_HELP = (f"backend, overriding the scenario's: {', '.join(NAMES)}, or cvxpy/NAME "
                 f"for one of cvxpy's solvers (e.g. cvxpy/OSQP); see `formqp solvers`")
 
 
@@ -219,17 +219,19 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_solvers(args: argparse.Namespace) -> int:
-    """``formqp solvers``: every known backend, installed or not."""
+    """``formqp solvers``: every known backend, installed or not, what each accepts, and
+    what ``auto`` (the default) picks and why."""
     installed = available_solvers()
-    default = installed[0] if installed else None
     for name, (_, extra) in REGISTRY.items():
         if name in installed:
             try:
                 version = metadata.version(name)
             except metadata.PackageNotFoundError:
                 version = "?"
-            mark = " (default)" if name == default else ""
-            print(f"{name:10s} installed, version {version}{mark}")
+            cones = ("native cones" if "cones" in accepts(name)
+                     else "cones as inscribed polygons")
+            rows = "" if "matrices" in accepts(name) else ", no obstacle modes"
+            print(f"{name:10s} installed, version {version} ({cones}{rows})")
         else:
             print(f"{name:10s} not installed: pip install \"{extra}\"")
     if "cvxpy" in installed:
@@ -241,6 +243,10 @@ def cmd_solvers(args: argparse.Namespace) -> int:
         state = (f"installed, version {found}" if found else
                  f"not installed: pip install \"{extra}\"")
         print(f"{what:10s} {state} ({use})")
+    print("auto (default): per QP, the first installed backend of the list (fastest first) that "
+          "solves it exactly:")
+    for kind, chosen in auto_choices().items():
+        print(f"  {kind:17s} -> {chosen or 'none installed'}")
     return EXIT_OK
 
 

@@ -40,7 +40,7 @@ def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
 
 
 def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
-         solver: str = "clarabel", constraints: Iterable[Constraint] = (),
+         solver: str = "auto", constraints: Iterable[Constraint] = (),
          weights: ArrayLike | None = None, winding: int = 0,
          settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
          mode: str = "exact", initial: Any = None) -> Plan:
@@ -56,7 +56,10 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     steps : int
         Number K of time intervals, >= 1.
     solver : str
-        Backend name, see :func:`formqp.available_solvers`.
+        Backend name, see :func:`formqp.available_solvers`; ``"auto"`` (default) solves
+        each QP with the fastest installed backend that takes it exactly (PIQP for
+        linear rows, Clarabel with norm cones; see :func:`formqp.solvers.pick`), and
+        ``plan.solution.solver`` names it.
     constraints : iterable of Constraint
         Extra constraints on the centroid, heading and agent speeds, and
         :class:`~formqp.Region`, :class:`~formqp.Corridor` and
@@ -147,6 +150,6 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
                  ) / (2.0 * problem.duration)
     solution = Solution(solver="closed-form", status=Status.OPTIMAL, native_status="analytic",
                         x=None, objective=objective, iterations=0, setup_time=0.0,
-                        solve_time=0.0, primal_residual=0.0)
+                        solve_time=0.0)
     return Plan(formation=formation, times=problem.times, centroid=centroid, heading=heading,
                 solution=solution, shift=shift)

@@ -2,9 +2,12 @@
 
     python scripts/bench_core.py [--repeats R] [--quick]
 
-1. Native Clarabel plan (build + solve + recovery + checks) against the cvxpy
-   backend on the same problem with the same solver, K = 100 and 1000, with a
-   few active constraints.
+1. The issue-11 problem (4 agents, T = 2, a centroid box on [0.5, 1.5] s and a turn
+   limit on [0, 1] s, both binding): the default plan (``solver="auto"``: build, solve,
+   recovery, checks) against an independent cvxpy + CLARABEL model of the same problem
+   written here, K = 100 and 1000; costs compared. Then formqp's own share of the default
+   plan (whole plan minus the backend's setup and solve), and each backend and form
+   (Clarabel lifted / plain, PIQP, OSQP) on the same plan.
 2. Flat in N: the QP part (assembly + solve) at N = 10 000 against N = 2
    (K = 1000); the whole plan at N = 10 000, K = 1000, and its time per N·K.
 3. Reduced QP against the full 2N-state problem by CasADi/IPOPT, K = 200.
@@ -47,7 +50,7 @@ CONSTRAINTS = (
 )
 
 
-def full_plan(start, goal, steps, solver="clarabel", settings=None, constraints=CONSTRAINTS):
+def full_plan(start, goal, steps, solver="auto", settings=None, constraints=CONSTRAINTS):
     plan = formqp.plan(start, goal, 1.0, steps, solver=solver, constraints=constraints,
                        settings=settings)
     # Recovery and checks are part of the job: touch them.
@@ -71,31 +74,108 @@ def side_by_side(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str
     return {k: statistics.median(v) for k, v in samples.items()}
 
 
-def bench_cvxpy(repeats: int) -> None:
-    print("\n## native Clarabel vs the cvxpy backend (same problem, same solver)\n")
-    print("| K | native plan [ms] | cvxpy plan [ms] | ratio | costs agree |")
-    print("|---|---|---|---|---|")
+ISSUE_CONSTRAINTS = (
+    formqp.CentroidBox(lower=(-10.0, -10.0), upper=(10.0, 0.8), start=0.5, end=1.5),
+    formqp.TurnRate(0.5, start=0.0, end=1.0),
+)
+ISSUE_DURATION = 2.0
+
+
+def issue_plan(start, goal, steps, solver="auto"):
+    plan = formqp.plan(start, goal, ISSUE_DURATION, steps, solver=solver,
+                       constraints=ISSUE_CONSTRAINTS)
+    _ = plan.positions, plan.distance_error, plan.goal_error
+    return plan
+
+
+def cvxpy_model(start, goal, steps) -> float:
+    """The same problem written directly in cvxpy (nodes as unknowns), solved by
+    CLARABEL; returns the cost. Only the formation's geometry is taken from formqp."""
+    import cvxpy as cp
+
+    f = formqp.make_formation(start, goal)
+    times = np.linspace(0.0, ISSUE_DURATION, steps + 1)
+    h = ISSUE_DURATION / steps
+    c = cp.Variable((steps + 1, 2))
+    th = cp.Variable(steps + 1)
+    box, turn = ISSUE_CONSTRAINTS
+    nodes = np.flatnonzero(box.node_mask(times))
+    steps_in = np.flatnonzero(turn.interval_mask(times))
+    cons = [c[0] == f.start_centroid, th[0] == 0.0, c[steps] == f.goal_centroid,
+            th[steps] == f.heading_change,
+            c[nodes] >= np.asarray(box.lower)[None], c[nodes] <= np.asarray(box.upper)[None],
+            cp.abs(th[steps_in + 1] - th[steps_in]) <= turn.max * h]
+    cost = (f.mass * cp.sum_squares(c[1:] - c[:-1])
+            + f.inertia * cp.sum_squares(th[1:] - th[:-1])) / (2.0 * h)
+    problem = cp.Problem(cp.Minimize(cost), cons)
+    problem.solve(solver="CLARABEL")
+    return float(problem.value)
+
+
+def bench_default(repeats: int) -> None:
+    print("\n## default plan vs an independent cvxpy + CLARABEL model (issue-11 problem)\n")
+    print("| K | default plan (backend) [ms] | cvxpy + CLARABEL [ms] | ratio | target | "
+          "cost difference (relative) |")
+    print("|---|---|---|---|---|---|")
     start, goal = motion(4)
-    for steps in (100, 1000):
-        native = full_plan(start, goal, steps)
-        model = full_plan(start, goal, steps, "cvxpy", {"solver": "CLARABEL"})
-        assert native.cost > formqp.closed_form(start, goal, 1.0, steps).cost * 1.001
-        t = side_by_side({
-            "native": lambda s=steps: full_plan(start, goal, s),
-            "cvxpy": lambda s=steps: full_plan(start, goal, s, "cvxpy", {"solver": "CLARABEL"}),
-        }, repeats)
-        agree = abs(native.cost - model.cost) <= 1e-7 * native.cost
-        print(f"| {steps} | {1e3 * t['native']:.2f} | {1e3 * t['cvxpy']:.1f} | "
-              f"{t['cvxpy'] / t['native']:.1f}x | {agree} |")
+    for steps, target in ((100, 10.0), (1000, 5.0)):
+        plan = issue_plan(start, goal, steps)
+        free = formqp.closed_form(start, goal, ISSUE_DURATION, steps).cost
+        assert plan.cost > free * 1.001, "the constraints must bind"
+        ref = cvxpy_model(start, goal, steps)
+        t = side_by_side({"plan": lambda s=steps: issue_plan(start, goal, s),
+                          "cvxpy": lambda s=steps: cvxpy_model(start, goal, s)}, repeats)
+        diff = abs(plan.cost - ref) / max(1.0, abs(ref))
+        ratio = t["cvxpy"] / t["plan"]
+        print(f"| {steps} | {1e3 * t['plan']:.2f} ({plan.solution.solver}) | "
+              f"{1e3 * t['cvxpy']:.1f} | {ratio:.1f}x | {target:.0f}x "
+              f"{'met' if ratio >= target else 'not met'} | {diff:.1e} |")
+
+
+def overhead(start, goal, steps, solver: str, repeats: int) -> tuple[float, float, int]:
+    """Median whole-plan time and median backend setup + solve, seconds; iterations."""
+    whole, inner = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        plan = issue_plan(start, goal, steps, solver)
+        whole.append(time.perf_counter() - t0)
+        inner.append(plan.solution.setup_time + plan.solution.solve_time)
+    return statistics.median(whole), statistics.median(inner), plan.solution.iterations
+
+
+def bench_overhead(repeats: int) -> None:
+    from formqp.solvers import clarabel_backend
+
+    print("\n## formqp's own share of a plan (whole plan − backend setup − solve)\n")
+    print("| K | backend / form | whole plan [ms] | setup + solve [ms] | iterations | "
+          "formqp's share | target |")
+    print("|---|---|---|---|---|---|---|")
+    start, goal = motion(4)
+    lift = clarabel_backend.LIFT_MAX_STEPS
+    for steps, target in ((100, 0.20), (1000, 0.10)):
+        runs = [("auto (default)", "auto", lift), ("piqp", "piqp", lift),
+                ("clarabel lifted", "clarabel", 10**9), ("clarabel plain", "clarabel", 0),
+                ("osqp", "osqp", lift)]
+        for label, solver, limit in runs:
+            clarabel_backend.LIFT_MAX_STEPS = limit
+            issue_plan(start, goal, steps, solver)  # warm up
+            whole, inner, iters = overhead(start, goal, steps, solver, repeats)
+            share = (whole - inner) / whole
+            mark = (f"{target:.0%} {'met' if share <= target else 'not met'}"
+                    if solver == "auto" else "")
+            print(f"| {steps} | {label} | {1e3 * whole:.2f} | {1e3 * inner:.2f} | {iters} | "
+                  f"{share:.0%} | {mark} |")
+        clarabel_backend.LIFT_MAX_STEPS = lift
 
 
 def qp_part(start, goal, steps):
     problem = reduced_problem(formqp.make_formation(start, goal), 1.0, steps, 0, CONSTRAINTS)
-    return get_solver("clarabel")(assemble(problem))
+    return get_solver("auto")(assemble(problem))
 
 
 def bench_agents(repeats: int, big: int) -> None:
-    print(f"\n## flat in N (K = 1000, Clarabel, {len(CONSTRAINTS)} constraints)\n")
+    print(f"\n## flat in N (K = 1000, auto: Clarabel for the cones, {len(CONSTRAINTS)} "
+          "constraints)\n")
     small, large = motion(2), motion(big)
     # Only the formation geometry differs; build it outside the timed QP part.
     t = side_by_side({"N=2": lambda: qp_part(*small, 1000),
@@ -136,7 +216,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     args = parser.parse_args()
     print(f"formqp {formqp.__version__}; median of {args.repeats} interleaved runs")
-    bench_cvxpy(args.repeats)
+    bench_default(args.repeats)
+    bench_overhead(args.repeats)
     bench_agents(args.repeats, 1000 if args.quick else 10_000)
     bench_full(args.repeats, (2, 4, 10) if args.quick else (2, 4, 10, 30, 100))
 

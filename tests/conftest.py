@@ -14,10 +14,12 @@ EXAMPLE_GOAL = np.array([[0.5, 0.0], [1.0, SQRT3_2]])
 EXAMPLE_COST = 0.635526
 
 #: backend id -> (solver, settings, relative cost tolerance against an exact reference).
-#: Clarabel and OSQP as formqp configures them (OSQP: eps 1e-7 with polishing);
+#: Clarabel, PIQP and OSQP as formqp configures them (OSQP: eps 1e-7 with polishing;
+#: PIQP at its own defaults, eps_abs 1e-8);
 #: cvxpy with SCS is a first-order conic solver, its defaults give ~1e-6.
 BACKENDS: dict[str, tuple[str, dict | None, float]] = {
     "clarabel": ("clarabel", None, 1e-8),
+    "piqp": ("piqp", None, 1e-7),
     "osqp": ("osqp", None, 1e-6),
     "cvxpy-clarabel": ("cvxpy", {"solver": "CLARABEL"}, 1e-7),
     "cvxpy-osqp": ("cvxpy", {"solver": "OSQP"}, 1e-6),

@@ -24,7 +24,7 @@ __all__ = [
 ]
 
 #: The residual tolerance (relative, see
-#: :func:`formqp.bench.residuals.optimality_residuals`) a solve must meet to count as a
+#: :func:`formqp.qp.residuals.estimated_residuals`) a solve must meet to count as a
 #: success in each tier; "default" is formqp's own check.
 TIER_TOLERANCE: dict[str, float] = {"default": RESIDUAL_TOL, "high": 1e-8}
 #: The tiers, in report order.

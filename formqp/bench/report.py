@@ -147,10 +147,12 @@ def _settings_section(doc: Document, methods: Sequence[Method]) -> None:
                      or ("as default" if high is not None else "—"),
                      f"`{m.time_limit}`" if m.time_limit else "—"])
     doc.table(["solver", "default tier", "high tier", "time limit setting"], rows)
-    doc.p("Residuals (all relative): primal = largest row or cone violation / max(1, |data|∞); "
+    doc.p("Residuals (all relative): primal = largest row or cone violation in the row's own "
+          "units (rate rows and speed cones divided by h) / max(1, largest bound of that "
+          "unit); "
           "dual = |Pz + q + Jᵀy|∞ / max(1, |Pz + q|∞) and gap = Σ y·|slack| / max(1, |J|), "
           "with y least-squares multipliers (sign-constrained) of the constraints active at "
-          "the solution (`formqp.bench.residuals.optimality_residuals`): the solver's own "
+          "the solution (`formqp.qp.residuals.estimated_residuals`): the solver's own "
           "multipliers are not used. For solvers without cones (OSQP) the residuals are those "
           "of the problem they solve, with each cone replaced by its inscribed 64-gon; what "
           "that costs shows in the cost error. The reference cost is the closed form when it "

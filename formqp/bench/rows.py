@@ -20,6 +20,7 @@ from ..model.formation import Formation, make_formation
 from ..model.problem import reduced_problem
 from ..planner import closed_form
 from ..qp.assembly import QP, assemble
+from ..qp.residuals import primal_residual
 from ..recovery.plan import Plan
 from ..solvers import get_solver
 from ..solvers.base import Status
@@ -70,7 +71,7 @@ def prepare(case: Case) -> Prepared:
     cf = closed_form(case.start, case.goal, case.duration, case.steps, case.weights,
                      case.winding)
     z = pack(qp, cf.centroid, cf.heading)
-    applies = qp.primal_residual(z) <= _CLOSED_FORM_TOL * qp.scale
+    applies = primal_residual(qp, z) <= _CLOSED_FORM_TOL
     infeasible = False
     if applies:
         reference, source = cf.cost, "closed form"

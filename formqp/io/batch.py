@@ -194,7 +194,7 @@ def _warm(solvers: Sequence[str]) -> None:
 
 
 def _solvers(jobs: Sequence[Job], options: RunOptions) -> list[str]:
-    return sorted({options.solver or s.solver or "clarabel" for _, s in jobs})
+    return sorted({options.solver or s.solver or "auto" for _, s in jobs})
 
 
 def _ignore_sigint() -> None:

@@ -13,7 +13,7 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     description = "free text"
     duration = 1.0                    # seconds
     steps = 100                       # time intervals K
-    solver = "clarabel"
+    solver = "auto"                   # or a backend: "piqp", "clarabel", "osqp", ...
     start = [[0, 0], [0, 1]]          # either start and goal (N x 2) ...
     goal = [[0.5, 0], [1, 0.8660254037844386]]
     # shape = [[0, 0], [0, 1]]        # ... or a body-frame shape and two poses
@@ -78,7 +78,7 @@ from ..model.constraints import Constraint
 from ..model.formation import make_formation
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
-from ..solvers import REGISTRY, get_solver, split_name
+from ..solvers import NAMES, get_solver, split_name
 
 __all__ = [
     "CONSTRAINT_TYPES",
@@ -420,9 +420,9 @@ class _Validator:
         solver = None
         if "solver" in table:
             solver = self.string("solver", table["solver"])
-            if split_name(solver)[0] not in REGISTRY:
+            if split_name(solver)[0] not in NAMES:
                 raise self.fail("solver", f"unknown backend {solver!r} (known: "
-                                          f"{', '.join(REGISTRY)})")
+                                          f"{', '.join(NAMES)})")
         settings = self.table("settings", table.get("settings", {}))
         start, goal = self.geometry(table)
         weights = None
@@ -666,7 +666,9 @@ class ScenarioResult:
                                    if math.isfinite(self.unconstrained_cost) else None),
             "constraints_bind": self.constraints_bind,
             "plan": None,
-            "versions": versions(self.solver),
+            # The backend that ran ("auto" names none; cvxpy's is "cvxpy/SOLVER").
+            "versions": versions(self.solver if p is None
+                                 else p.solution.solver.split("/")[0]),
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
         if p is not None:
@@ -692,7 +694,7 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
         A loaded scenario, or a file to load with :func:`load_scenario` (whose
         :class:`ScenarioError` is raised).
     solver : str, optional
-        Override the scenario's backend (default: its own, else ``"clarabel"``).
+        Override the scenario's backend (default: its own, else ``"auto"``).
     steps : int, optional
         Override the scenario's number of intervals K.
 
@@ -702,7 +704,7 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
-    backend = solver or scenario.solver or "clarabel"
+    backend = solver or scenario.solver or "auto"
     k = scenario.steps if steps is None else steps
     unconstrained = math.nan
     result: Plan | None = None

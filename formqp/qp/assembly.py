@@ -5,6 +5,7 @@ Everything here is vectorised and O(K) to build, whatever the number of agents.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -100,6 +101,11 @@ class QP:
         diagonal cost keeps interior-point iterations flat in K.
     cost_weights : ndarray, shape (3K,), or None
         w of that factorisation.
+    row_unit, cone_unit : ndarray, shapes (m,), (p,), or None
+        What one unit of each row's (cone's) value is in the user's units: the step h
+        for rate rows and speed cones (they bound a displacement, rate × h), 1 for
+        positions and headings; None means 1 everywhere. Residuals judge each row in
+        its own units (:mod:`formqp.qp.residuals`).
     """
 
     P: sp.csc_matrix
@@ -118,6 +124,8 @@ class QP:
     problem: ReducedProblem
     cost_factor: sp.csc_matrix | None = None
     cost_weights: NDArray[np.float64] | None = None
+    row_unit: NDArray[np.float64] | None = None
+    cone_unit: NDArray[np.float64] | None = None
 
     @property
     def n(self) -> int:
@@ -149,11 +157,11 @@ class QP:
         v = (self.G @ z + self.g).reshape(-1, 2)
         return np.maximum(0.0, np.linalg.norm(v, axis=1) - (self.H @ z + self.eta))
 
-    def primal_residual(self, z: NDArray[np.float64]) -> float:
-        """Largest violation of any row or cone at ``z`` (absolute)."""
-        az = self.A @ z
-        lin = np.maximum(self.l - az, az - self.u)
-        return float(max(0.0, lin.max(initial=0.0), self.cone_violation(z).max(initial=0.0)))
+    @cached_property
+    def polygon_rows(self) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArray[np.float64],
+                                    NDArray[np.int64]]:
+        """:meth:`polyhedral` with :data:`POLYGON_SIDES`, built once per QP."""
+        return self.polyhedral()
 
     def polyhedral(self, sides: int = POLYGON_SIDES) -> tuple[
             sp.csc_matrix, NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
@@ -207,21 +215,24 @@ class QP:
         # The cost in units of M L² / t_f, an upper bound of the unconstrained optimum,
         # so the scaled objective is O(1) too.
         sigma = self.problem.duration / (f.mass * length**2)
-        P = _scale_columns(self.P, scale)
-        P.data *= sigma * scale[P.indices]
+        P = self.P
+        P = _with_data(P, P.data * sigma * np.repeat(scale, np.diff(P.indptr))
+                       * scale[P.indices])
         factor, weights = self.cost_factor, self.cost_weights
         if factor is not None and weights is not None:
             # F S = diag(r) F̃ with rows of F̃ of unit size: the weights absorb r², so the
             # lifted unknowns F̃ ẑ are as well scaled as ẑ.
-            factor = _scale_columns(factor, scale)
-            r = np.maximum(abs(factor).max(axis=1).toarray().ravel(), np.finfo(float).tiny)
-            factor = sp.csc_matrix(sp.diags(1.0 / r) @ factor)
+            data = np.abs(factor.data * np.repeat(scale, np.diff(factor.indptr)))
+            r = np.full(factor.shape[0], np.finfo(float).tiny)
+            np.maximum.at(r, factor.indices, data)
+            factor = _with_data(factor, np.sign(factor.data) * data / r[factor.indices])
             weights = sigma * weights * r**2
         out = QP(P=P, q=sigma * scale * (self.P @ offset + self.q), A=A,
                  l=self.l - shift, u=self.u - shift, G=G, g=g, H=H, eta=eta,
                  row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
                  index=self.index, problem=self.problem,
-                 cost_factor=factor, cost_weights=weights)
+                 cost_factor=factor, cost_weights=weights, row_unit=self.row_unit,
+                 cone_unit=self.cone_unit)
         return out, offset, scale
 
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -229,28 +240,76 @@ class QP:
         return z[self.index.centroid], z[self.index.heading]
 
 
+def _with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
+    """A CSC matrix with ``M``'s pattern (shared, read only) and ``data``."""
+    return sp.csc_matrix((data, M.indices, M.indptr), shape=M.shape)
+
+
 def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matrix:
-    """``M @ diag(scale)`` for a CSC matrix, in place on a copy of its data."""
-    out = sp.csc_matrix(M, copy=True)
-    out.data *= np.repeat(scale, np.diff(out.indptr))
-    return out
+    """``M @ diag(scale)`` for a CSC matrix: its pattern with new data."""
+    return _with_data(M, M.data * np.repeat(scale, np.diff(M.indptr)))
+
+
+def upper_triangle(M: sp.csc_matrix) -> sp.csc_matrix:
+    """The upper triangle (diagonal included) of a square CSC matrix with sorted indices,
+    by one mask on its entries (what solvers that read one triangle take)."""
+    col = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+    keep = M.indices <= col
+    indptr = np.zeros(M.shape[1] + 1, dtype=M.indptr.dtype)
+    np.cumsum(np.bincount(col[keep], minlength=M.shape[1]), out=indptr[1:])
+    return sp.csc_matrix((M.data[keep], M.indices[keep], indptr), shape=M.shape)
+
+
+def _pattern_key(M: sp.spmatrix) -> tuple[object, ...]:
+    return (M.format, M.shape, M.indptr.tobytes(), M.indices.tobytes())
+
+
+#: Stacking patterns by layout (see :func:`stack_rows`); a few layouts recur per run.
+_STACK_PLANS: dict[tuple[object, ...], tuple[NDArray, NDArray, NDArray]] = {}
+_STACK_PLANS_MAX = 64
+
+
+def _stack_plan(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[
+        NDArray, NDArray, NDArray]:
+    """Output ``(indices, indptr)`` and, for each output entry, the number of the input
+    entry it comes from (the blocks' data concatenated, in their storage order)."""
+    parts, start = [], 0
+    for M, rows, col in blocks:
+        number = start + 1.0 + np.arange(M.nnz)
+        tagged = type(M)((number, M.indices, M.indptr), shape=M.shape).tocoo()
+        target = rows[tagged.row]
+        keep = target >= 0
+        parts.append((target[keep], tagged.col[keep] + col, tagged.data[keep]))
+        start += M.nnz
+    if not parts:
+        return np.zeros(0, np.int32), np.zeros(n + 1, np.int32), np.zeros(0, np.int64)
+    r, c, v = (np.concatenate(x) for x in zip(*parts, strict=True))
+    out = sp.csc_matrix((v, (r, c)), shape=(m, n))
+    out.sort_indices()
+    if out.nnz != v.size:  # two entries landed on one place: not a stacking
+        raise FormqpError("stack_rows: blocks overlap")
+    return out.indices, out.indptr, np.rint(out.data).astype(np.int64) - 1
 
 
 def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], float, int]],
                m: int) -> sp.csc_matrix:
     """An (m, n) CSC matrix: for each block ``(M, rows, sign, col)``, row r of M times
     ``sign`` lands in row ``rows[r]`` (``rows[r] < 0`` drops it), its columns shifted by
-    ``col``. One COO pass instead of slicing and stacking."""
-    parts = []
-    for M, rows, sign, col in blocks:
-        coo = M.tocoo()
-        target = rows[coo.row]
-        keep = target >= 0
-        parts.append((target[keep], coo.col[keep] + col, sign * coo.data[keep]))
-    if not parts:
-        return sp.csc_matrix((m, n))
-    r, c, v = (np.concatenate(x) for x in zip(*parts, strict=True))
-    return sp.csc_matrix((v, (r, c)), shape=(m, n))
+    ``col``. The pattern is built once per layout (the blocks' patterns and row maps)
+    and then filled by one gather of the blocks' data."""
+    blocks = [(M if M.format in ("csc", "csr") else sp.csc_matrix(M), rows, sign, col)
+              for M, rows, sign, col in blocks]
+    key = (n, m, tuple((_pattern_key(M), np.asarray(rows).tobytes(), col)
+                       for M, rows, _, col in blocks))
+    plan = _STACK_PLANS.get(key)
+    if plan is None:
+        if len(_STACK_PLANS) >= _STACK_PLANS_MAX:
+            _STACK_PLANS.pop(next(iter(_STACK_PLANS)))
+        plan = _STACK_PLANS[key] = _stack_plan(
+            n, m, [(M, np.asarray(rows), col) for M, rows, _, col in blocks])
+    indices, indptr, source = plan
+    data = np.concatenate([sign * M.data for M, _, sign, _ in blocks]) if blocks else np.zeros(0)
+    return sp.csc_matrix((data[source], indices, indptr), shape=(m, n))
 
 
 class _Rows:
@@ -263,17 +322,18 @@ class _Rows:
         self.p = 0
 
     def add(self, cols: NDArray, vals: NDArray | float, lower: NDArray, upper: NDArray,
-            owner: int) -> None:
-        """Rows ``lower[r] <= Σ_j vals[j] z[cols[r, j]] <= upper[r]``."""
+            owner: int, unit: float = 1.0) -> None:
+        """Rows ``lower[r] <= Σ_j vals[j] z[cols[r, j]] <= upper[r]``, whose value is
+        ``unit`` times a quantity in the user's units (see :attr:`QP.row_unit`)."""
         cols = np.atleast_2d(cols)
         r = self.m + np.repeat(np.arange(cols.shape[0]), cols.shape[1])
         self.rows.append((r, cols.ravel(), np.broadcast_to(vals, cols.shape).ravel(),
                           np.asarray(lower, float), np.asarray(upper, float),
-                          np.full(cols.shape[0], owner)))
+                          np.full(cols.shape[0], owner), np.full(cols.shape[0], unit)))
         self.m += cols.shape[0]
 
     def add_cones(self, gcols: NDArray, gvals: NDArray, hcols: NDArray, hvals: NDArray,
-                  eta: NDArray, owner: int) -> None:
+                  eta: NDArray, owner: int, unit: float = 1.0) -> None:
         """Cones ``|(gvals·z[gcols[j, 0]], gvals·z[gcols[j, 1]])|``
         ``<= hvals·z[hcols[j]] + eta[j]``."""
         p = eta.size
@@ -281,39 +341,56 @@ class _Rows:
         hr = self.p + np.repeat(np.arange(p), hcols.shape[-1])
         self.cones.append((gr, gcols.ravel(), np.broadcast_to(gvals, gcols.shape).ravel(),
                            hr, hcols.ravel(), np.broadcast_to(hvals, hcols.shape).ravel(),
-                           np.asarray(eta, float), np.full(p, owner)))
+                           np.asarray(eta, float), np.full(p, owner), np.full(p, unit)))
         self.p += p
 
-    def matrices(self, n: int) -> tuple[sp.csc_matrix, NDArray, NDArray, NDArray,
-                                        sp.csc_matrix, sp.csc_matrix, NDArray, NDArray]:
-        """``A, l, u, row_owner, G, H, eta, cone_owner``."""
-        r, c, v, lower, upper, row_owner = (np.concatenate(x) for x in zip(*self.rows,
-                                                                           strict=True))
-        A = sp.csc_matrix((v, (r, c)), shape=(self.m, n))
+    def matrices(self, n: int) -> dict[str, object]:
+        """The QP fields ``A, l, u, row_owner, row_unit, G, g, H, eta, cone_owner,
+        cone_unit``."""
+        r, c, v, lower, upper, row_owner, row_unit = (
+            np.concatenate(x) for x in zip(*self.rows, strict=True))
+        out: dict[str, object] = dict(A=sp.csc_matrix((v, (r, c)), shape=(self.m, n)),
+                                      l=lower, u=upper, row_owner=row_owner,
+                                      row_unit=row_unit)
         if not self.cones:
             empty = sp.csc_matrix((0, n))
-            return A, lower, upper, row_owner, empty, empty, np.zeros(0), np.zeros(0, int)
-        gr, gc, gv, hr, hc, hv, eta, cone_owner = (np.concatenate(x)
-                                                   for x in zip(*self.cones, strict=True))
-        G = sp.csc_matrix((gv, (gr, gc)), shape=(2 * self.p, n))
+            return {**out, "G": empty, "g": np.zeros(0), "H": empty, "eta": np.zeros(0),
+                    "cone_owner": np.zeros(0, int), "cone_unit": np.zeros(0)}
+        gr, gc, gv, hr, hc, hv, eta, cone_owner, cone_unit = (
+            np.concatenate(x) for x in zip(*self.cones, strict=True))
         H = sp.csc_matrix((hv, (hr, hc)), shape=(self.p, n))
         H.eliminate_zeros()
-        return A, lower, upper, row_owner, G, H, eta, cone_owner
+        return {**out, "G": sp.csc_matrix((gv, (gr, gc)), shape=(2 * self.p, n)),
+                "g": np.zeros(2 * self.p), "H": H, "eta": eta, "cone_owner": cone_owner,
+                "cone_unit": cone_unit}
+
+
+@functools.lru_cache(maxsize=16)
+def _cost_pattern(steps: int) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArray[np.int64],
+                                       sp.csc_matrix]:
+    """What the cost's matrices share for every problem with ``steps`` intervals: P with
+    unit weights, its data, the axis (0, 1: centroid, 2: heading) of each entry, and F.
+    Built once per K; a plan only writes the weights into a copy of the data."""
+    n = 3 * (steps + 1)
+    unit = sp.diags([np.repeat(np.r_[1.0, np.full(steps - 1, 2.0), 1.0], 3),
+                     -np.ones(3 * steps), -np.ones(3 * steps)], [0, 3, -3], shape=(n, n),
+                    format="csc")
+    unit.eliminate_zeros()
+    F = sp.diags([-np.ones(3 * steps), np.ones(3 * steps)], [0, 3], shape=(3 * steps, n),
+                 format="csc")
+    return unit, unit.data.copy(), unit.indices % 3, F
 
 
 def _cost(problem: ReducedProblem, index: IndexMap) -> tuple[sp.csc_matrix, sp.csc_matrix,
                                                              NDArray[np.float64]]:
     """``(P, F, w)`` of ½ zᵀPz = Σ_k (M |Δc_k|² + I Δθ_k²) / (2h), with P = Fᵀ diag(w) F
-    block tridiagonal and F the node differences."""
+    block tridiagonal and F the node differences (shared between plans with the same K:
+    read only)."""
     f, h, K = problem.formation, problem.step, problem.steps
     w = np.array([f.mass, f.mass, f.inertia]) / h
-    n = index.size
-    diag = np.tile(w, K + 1) * np.repeat(np.r_[1.0, np.full(K - 1, 2.0), 1.0], 3)
-    off = np.tile(w, K)
-    P = sp.diags([diag, -off, -off], [0, 3, -3], shape=(n, n), format="csc")
-    P.eliminate_zeros()
-    F = sp.diags([-np.ones(3 * K), np.ones(3 * K)], [0, 3], shape=(3 * K, n), format="csc")
-    return P, F, off
+    unit, data, axis, F = _cost_pattern(K)
+    P = _with_data(unit, data * w[axis])
+    return P, F, np.tile(w, K)
 
 
 def _node_rows(out: _Rows, index: IndexMap, nodes: NDArray, lower: NDArray, upper: NDArray,
@@ -360,7 +437,7 @@ def assemble(problem: ReducedProblem) -> QP:
         elif isinstance(con, TurnRate):
             cols = np.stack([index.heading[steps], index.heading[steps + 1]], axis=1)
             bound = np.full(steps.size, con.max * h)
-            out.add(cols, np.array([-1.0, 1.0]), -bound, bound, owner)
+            out.add(cols, np.array([-1.0, 1.0]), -bound, bound, owner, unit=h)
         elif isinstance(con, Waypoint):
             if not 0.0 <= con.time <= problem.duration:
                 raise FormqpError(f"{con.label()}: time {con.time} is outside "
@@ -383,19 +460,17 @@ def assemble(problem: ReducedProblem) -> QP:
             th = np.stack([index.heading[steps], index.heading[steps + 1]], axis=1)
             eta = np.full(steps.size, con.max * h)
             if isinstance(con, CentroidSpeed):
-                out.add_cones(gcols, gvals, th, np.zeros(2), eta, owner)
+                out.add_cones(gcols, gvals, th, np.zeros(2), eta, owner, unit=h)
             else:
                 rho = f.radius
                 for sign in (-1.0, 1.0):
                     out.add_cones(gcols, gvals, th, sign * rho * np.array([-1.0, 1.0]),
-                                  eta, owner)
+                                  eta, owner, unit=h)
         else:
             raise FormqpError(f"{type(con).__name__}: not a constraint formqp knows")
 
     n = index.size
-    A, lower, upper, row_owner, G, H, eta, cone_owner = out.matrices(n)
     P, F, w = _cost(problem, index)
-    return QP(P=P, q=np.zeros(n), A=A, l=lower, u=upper,
-              G=G, g=np.zeros(G.shape[0]), H=H, eta=eta, row_owner=row_owner,
-              cone_owner=cone_owner, labels=tuple(labels), index=index, problem=problem,
-              cost_factor=F, cost_weights=w)
+    return QP(P=P, q=np.zeros(n), **out.matrices(n),  # type: ignore[arg-type]
+              labels=tuple(labels), index=index, problem=problem, cost_factor=F,
+              cost_weights=w)

@@ -142,7 +142,7 @@ class Plan(Trajectory):
             "distance_error_is_bound": self.distance_error_is_bound,
             "goal_error": self.goal_error, "solver": s.solver, "status": s.status.value,
             "iterations": s.iterations, "setup_time": s.setup_time, "solve_time": s.solve_time,
-            "primal_residual": s.primal_residual, "approximation": s.approximation,
+            "primal_residual": s.primal_residual(), "approximation": s.approximation,
             "mode": self.mode,
             "convex_steps": None if self.scp is None else self.scp.iterations,
             "first_plan_steps": None if self.scp is None else self.scp.first_plan_steps,
@@ -179,8 +179,9 @@ def recover(qp: QP, solution: Solution) -> Plan:
 
         warnings.warn(
             f"{solution.solver}: the answer is not accurate (solver status "
-            f"{solution.native_status!r}; primal residual {fmt(solution.primal_residual)}, "
-            f"dual residual {fmt(solution.dual_residual)}, gap {fmt(solution.duality_gap)}); "
+            f"{solution.native_status!r}; primal residual {fmt(solution.primal_residual())}, "
+            f"dual residual {fmt(solution.dual_residual())}, gap "
+            f"{fmt(solution.duality_gap())}); "
             f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=3)
     centroid, heading = qp.unpack(solution.x)
     return Plan(formation=problem.formation, times=problem.times, centroid=centroid,

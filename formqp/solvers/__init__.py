@@ -2,7 +2,10 @@
 what it accepts in ``ACCEPTS``, a set of the :data:`FEATURES` names; callers ask
 :func:`accepts` rather than test module names.
 
-The registry is ordered: the first installed backend is the default one.
+The registry is ordered fastest first, as measured by ``scripts/bench_core.py``
+(PIQP about 3× Clarabel on the same linear-row QP; Clarabel well ahead of OSQP at
+formqp's tolerances). ``"auto"``, the default everywhere, solves each QP with the
+first installed backend that takes it exactly (:func:`pick`).
 """
 
 from __future__ import annotations
@@ -14,10 +17,12 @@ from types import ModuleType
 from typing import Any
 
 from ..errors import SolverUnavailableError
+from ..qp.assembly import QP
 from .base import RESIDUAL_TOL, Solution, Status
 
-__all__ = ["FEATURES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status", "accepts",
-           "available_solvers", "get_solver", "split_name"]
+__all__ = ["AUTO", "FEATURES", "NAMES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status",
+           "accepts", "auto_choices", "available_solvers", "get_solver", "pick", "pick_for",
+           "split_name"]
 
 #: What a backend may declare in its ``ACCEPTS``:
 #: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
@@ -28,10 +33,17 @@ FEATURES = frozenset({"matrices", "cones"})
 
 #: name -> (module, pip extra that installs it)
 REGISTRY: dict[str, tuple[str, str]] = {
+    "piqp": ("formqp.solvers.piqp_backend", "formqp"),
     "clarabel": ("formqp.solvers.clarabel_backend", "formqp"),
     "osqp": ("formqp.solvers.osqp_backend", "formqp"),
     "cvxpy": ("formqp.solvers.cvxpy_backend", "formqp[cvxpy]"),
 }
+
+
+#: The name that picks a backend per QP (see :func:`pick`).
+AUTO = "auto"
+#: Every name ``solver=`` takes.
+NAMES = (AUTO, *REGISTRY)
 
 
 def _load(name: str) -> ModuleType | None:
@@ -66,6 +78,9 @@ def accepts(name: str) -> frozenset[str]:
     SolverUnavailableError
         As :func:`get_solver`.
     """
+    if str(name).lower() == AUTO:
+        # auto hands each QP to a backend that takes it: every QP formqp builds.
+        return frozenset({"matrices", "cones"})
     get_solver(name)
     module = _load(split_name(name)[0])
     assert module is not None
@@ -83,10 +98,12 @@ def get_solver(name: str) -> Callable[..., Solution]:
         installed backends and the pip extra to add.
     """
     key, sub = split_name(name)
+    if key == AUTO and sub is None:
+        return _auto_solve
     # Only an error lists the installed backends: that imports all of them (cvxpy too).
     if key not in REGISTRY:
         raise SolverUnavailableError(
-            f"solver: unknown backend {name!r}; known: {', '.join(REGISTRY)}; "
+            f"solver: unknown backend {name!r}; known: {', '.join(NAMES)}; "
             f"installed: {', '.join(available_solvers()) or 'none'}")
     module = _load(key)
     if module is None:
@@ -114,3 +131,42 @@ def _with_setting(solve: Callable[..., Solution], setting: str, value: str, qp: 
 def _modelling() -> list[str]:
     """Installed backends that take a solver name after a slash."""
     return [n for n in available_solvers() if hasattr(_load(n), "SUBSOLVER_SETTING")]
+
+
+def _needs(qp: QP) -> frozenset[str]:
+    """What solving ``qp`` exactly takes: its matrices, and cones if it has any."""
+    return frozenset({"matrices", "cones"} if qp.n_cones else {"matrices"})
+
+
+def pick(qp: QP) -> str:
+    """The backend ``"auto"`` uses for ``qp``: the first installed one in registry
+    (speed) order whose ``ACCEPTS`` covers what ``qp`` needs (its matrices, and
+    native cones when it has cones, so that no cone becomes a polygon).
+
+    Raises
+    ------
+    SolverUnavailableError
+        No installed backend solves ``qp`` exactly.
+    """
+    needs = _needs(qp)
+    for name in available_solvers():
+        if needs <= accepts(name):
+            return name
+    raise SolverUnavailableError(
+        f"solver: auto found no installed backend that accepts {', '.join(sorted(needs))} "
+        f"(installed: {', '.join(available_solvers()) or 'none'}); name one with solver=")
+
+
+def auto_choices() -> dict[str, str | None]:
+    """What auto picks for a QP without cones and for one with cones (None: nothing)."""
+    out: dict[str, str | None] = {}
+    for kind, needs in (("linear rows only", frozenset({"matrices"})),
+                        ("with norm cones", frozenset({"matrices", "cones"}))):
+        out[kind] = next((n for n in available_solvers() if needs <= accepts(n)), None)
+    return out
+
+
+def _auto_solve(qp: QP, **settings: Any) -> Solution:
+    """Solve ``qp`` with :func:`pick`'s backend; ``settings`` go to it (so name the
+    backend when you pass settings: each has its own)."""
+    return get_solver(pick(qp))(qp, **settings)

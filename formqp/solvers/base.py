@@ -7,7 +7,7 @@ import enum
 import math
 import numbers
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -15,12 +15,13 @@ from numpy.typing import NDArray
 
 from ..errors import SolverError
 from ..qp.assembly import QP
+from ..qp.residuals import Multipliers, dual_residual, duality_gap, primal_residual
 
 __all__ = ["RESIDUAL_TOL", "SettingsSpec", "Solution", "Status", "as_settings", "check_settings",
-           "judge"]
+           "finish"]
 
 #: A solver answer counts as optimal only if formqp's own primal residual, dual
-#: residual and duality gap are below this (relative to the problem's scale).
+#: residual and duality gap are below this (relative, see :mod:`formqp.qp.residuals`).
 RESIDUAL_TOL = 1e-6
 
 
@@ -39,14 +40,17 @@ class Status(enum.Enum):
 
 @dataclass(frozen=True, eq=False)
 class Solution:
-    """A backend's answer to a :class:`~formqp.qp.QP`.
+    """A backend's answer to a :class:`~formqp.qp.QP`; it judges itself from the data it
+    keeps (:meth:`primal_residual`, :meth:`dual_residual`, :meth:`duality_gap`,
+    :meth:`is_optimal`), all computed by :mod:`formqp.qp.residuals`.
 
     Attributes
     ----------
     solver : str
-        Backend name (``"clarabel"``, ``"osqp"``, ``"cvxpy/CLARABEL"``, ...).
+        Backend that ran (``"clarabel"``, ``"piqp"``, ``"cvxpy/CLARABEL"``, ...).
     status : Status
-        OPTIMAL only when the solver reported success *and* formqp's residuals pass.
+        OPTIMAL only when the solver reported success *and* :meth:`is_optimal` holds
+        at :data:`RESIDUAL_TOL`.
     native_status : str
         The solver's own status, verbatim.
     x : ndarray, shape (n,), or None
@@ -56,17 +60,18 @@ class Solution:
     iterations : int
     setup_time, solve_time : float
         Seconds, as measured around the backend's setup and solve calls.
-    primal_residual : float
-        Largest violation of any row or cone, computed by formqp (absolute).
-    dual_residual, duality_gap : float or None
-        ``|Px + q + Aᵀy|∞`` and ``|xᵀPx + qᵀx + (support term)|`` from the solver's
-        multipliers, computed by formqp; None where the backend exposes none.
     approximation : str or None
-        How cones were handled when the backend has none.
+        How cones were handled when the backend has none (then the polygon rows are
+        what is judged).
     infeasible : tuple of str
         Constraints named by an infeasibility certificate.
     settings : dict
         The settings the backend ran with (defaults plus user overrides).
+    qp : QP or None
+        The problem ``x`` answers (None for the closed form).
+    solved, solved_x, multipliers : QP, ndarray, Multipliers, or None
+        The problem in the variables the backend solved (well scaled), its point and
+        the solver's multipliers there; None where the backend exposes none.
     """
 
     solver: str
@@ -77,12 +82,13 @@ class Solution:
     iterations: int
     setup_time: float
     solve_time: float
-    primal_residual: float
-    dual_residual: float | None = None
-    duality_gap: float | None = None
     approximation: str | None = None
     infeasible: tuple[str, ...] = ()
     settings: Mapping[str, Any] = field(default_factory=dict)
+    qp: QP | None = field(default=None, repr=False)
+    solved: QP | None = field(default=None, repr=False)
+    solved_x: NDArray[np.float64] | None = field(default=None, repr=False)
+    multipliers: Multipliers | None = field(default=None, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -95,7 +101,38 @@ class Solution:
         return (f"Solution(solver={self.solver!r}, status={self.status.value}, "
                 f"objective={self.objective:.10g}, iterations={self.iterations}, "
                 f"solve_time={self.solve_time * 1e3:.3g} ms, "
-                f"primal_residual={self.primal_residual:.2g}{extra}, {n})")
+                f"primal_residual={_fmt(self.primal_residual())}{extra}, {n})")
+
+    def primal_residual(self) -> float | None:
+        """Largest violation of a row or cone in its own units, relative (see
+        :func:`formqp.qp.residuals.primal_residual`); None without a point or problem."""
+        if self.x is None or self.qp is None:
+            return None
+        return primal_residual(self.qp, self.x, polygon=self.approximation is not None)
+
+    def dual_residual(self) -> float | None:
+        """Relative stationarity error from the solver's multipliers; None without them."""
+        if self.solved is None or self.solved_x is None or self.multipliers is None:
+            return None
+        return dual_residual(self.solved, self.solved_x, self.multipliers)
+
+    def duality_gap(self) -> float | None:
+        """Relative duality gap from the solver's multipliers; None without them."""
+        if self.solved is None or self.solved_x is None or self.multipliers is None:
+            return None
+        return duality_gap(self.solved, self.solved_x, self.multipliers)
+
+    def is_optimal(self, tol: float = RESIDUAL_TOL) -> bool:
+        """Whether the point passes formqp's residuals at ``tol``: primal, and dual
+        residual and gap where the backend gives multipliers."""
+        primal = self.primal_residual()
+        if primal is None or not primal <= tol:
+            return False
+        return all(r is None or r <= tol for r in (self.dual_residual(), self.duality_gap()))
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2g}"
 
 
 #: What each kind of setting accepts, for the messages.
@@ -211,35 +248,16 @@ def check_settings(backend: str, given: Mapping[str, Any] | None,
     return options
 
 
-def judge(qp: QP, solver_ok: bool, x: NDArray[np.float64] | None,
-          dual_residual: float | None, duality_gap: float | None,
-          primal_residual: float | None = None,
-          scaled: tuple[QP, NDArray[np.float64] | None] | None = None,
-          ) -> tuple[Status | None, float, float]:
-    """formqp's own verdict on a point the solver called a success.
-
-    ``x`` is in the original variables. The dual residual and gap are in the
-    variables the backend solved; ``scaled = (qp, x̂)`` gives those so the
-    residual's scale is measured there too.
-
-    Returns ``(status, objective, primal_residual)``; status is None when the
-    backend's own mapping stands (the solver did not claim success).
-    """
-    if x is None:
-        return (None, float("nan"), float("inf"))
-    objective = qp.objective(x)
-    res = qp.primal_residual(x) if primal_residual is None else primal_residual
-    if not solver_ok:
-        return None, objective, res
-    tol = RESIDUAL_TOL * qp.scale
-    # Multipliers, and so the dual residual and the gap, live in the solved problem.
-    dual_qp, dual_x = (qp, x) if scaled is None or scaled[1] is None else (scaled[0], scaled[1])
-    scale = max(1.0, abs(dual_qp.objective(dual_x)))
-    dual_scale = max(1.0, float(np.abs(dual_qp.P @ dual_x).max(initial=0.0)))
-    accurate = (res <= tol
-                and (dual_residual is None or dual_residual <= RESIDUAL_TOL * dual_scale)
-                and (duality_gap is None or duality_gap <= RESIDUAL_TOL * scale))
-    return (Status.OPTIMAL if accurate else Status.INACCURATE), objective, res
+def finish(solution: Solution, solver_ok: bool) -> Solution:
+    """``solution`` with formqp's verdict: a point the solver called a success is
+    OPTIMAL only if :meth:`Solution.is_optimal`, else INACCURATE; the objective is
+    computed here from ``x``."""
+    x, qp = solution.x, solution.qp
+    objective = qp.objective(x) if x is not None and qp is not None else float("nan")
+    status = solution.status
+    if solver_ok and x is not None:
+        status = Status.OPTIMAL if solution.is_optimal() else Status.INACCURATE
+    return replace(solution, status=status, objective=objective)
 
 
 def certificate_owners(qp: QP, owners: NDArray[np.int64], certificate: NDArray | None) -> tuple[

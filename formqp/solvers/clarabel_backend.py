@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import clarabel
@@ -10,14 +11,15 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..qp.assembly import QP, stack_rows
+from ..qp.assembly import QP, stack_rows, upper_triangle
+from ..qp.residuals import Multipliers
 from .base import (
     SettingsSpec,
     Solution,
     Status,
     certificate_owners,
     check_settings,
-    judge,
+    finish,
     kinds_of,
 )
 
@@ -53,15 +55,19 @@ _STATUS = {
 }
 
 
-def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray,
-                                 list[Any], np.ndarray]:
-    """Clarabel's data ``(P, q, A, b, cones, owner)``: min ½xᵀPx + qᵀx, ``A x + s = b``,
-    s in zero × nonnegative × SOC(3)^p; ``owner`` labels each row (−1: lifting rows).
+def conic_form(qp: QP, lifted: bool = True) -> tuple[
+        sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list[Any], np.ndarray,
+        Callable[[np.ndarray], Multipliers]]:
+    """Clarabel's data ``(P, q, A, b, cones, owner, multipliers)``: min ½xᵀPx + qᵀx,
+    ``A x + s = b``, s in zero × nonnegative × SOC(3)^p; ``owner`` labels each row
+    (−1: lifting rows); ``multipliers(z)`` maps Clarabel's z to formqp's
+    :class:`Multipliers` of ``qp`` (a two-sided row has an upper and a lower row here,
+    the lower one written −a·x ≤ −l).
 
-    When the QP knows its cost as ``Fᵀ diag(w) F``, the node differences v = F z are
-    extra unknowns with the diagonal cost ½ vᵀ diag(w) v and rows F z − v = 0: the
-    same optimum, but Clarabel's iterations stay flat in K instead of growing with it.
-    The first ``qp.n`` entries of x are z.
+    When the QP knows its cost as ``Fᵀ diag(w) F`` and ``lifted``, the node differences
+    v = F z are extra unknowns with the diagonal cost ½ vᵀ diag(w) v and rows
+    F z − v = 0: the same optimum, but Clarabel's iterations stay flat in K instead of
+    growing with it. The first ``qp.n`` entries of x are z.
     """
     n = qp.n
     finite_l, finite_u = np.isfinite(qp.l), np.isfinite(qp.u)
@@ -69,7 +75,7 @@ def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.nda
     up = finite_u & ~eq
     lo = finite_l & ~eq
     p = qp.n_cones
-    lifted = qp.cost_factor is not None and qp.cost_weights is not None
+    lifted = lifted and qp.cost_factor is not None and qp.cost_weights is not None
     m = qp.cost_factor.shape[0] if lifted and qp.cost_factor is not None else 0
     n_eq = m + int(eq.sum())
     n_up, n_lo = int(up.sum()), int(lo.sum())
@@ -83,17 +89,19 @@ def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.nda
     base = n_eq + n_up + n_lo
     cone_t = base + 3 * np.arange(p)
     cone_v = (cone_t[:, None] + np.arange(1, 3)).ravel()
-    blocks = [(qp.A, place(eq, m), 1.0, 0), (qp.A, place(up, n_eq), 1.0, 0),
-              (qp.A, place(lo, n_eq + n_up), -1.0, 0),
+    at_eq, at_up, at_lo = place(eq, m), place(up, n_eq), place(lo, n_eq + n_up)
+    blocks = [(qp.A, at_eq, 1.0, 0), (qp.A, at_up, 1.0, 0), (qp.A, at_lo, -1.0, 0),
               (qp.H, cone_t, -1.0, 0), (qp.G, cone_v, -1.0, 0)]
     if lifted and qp.cost_factor is not None and qp.cost_weights is not None:
-        blocks += [(qp.cost_factor, np.arange(m), 1.0, 0),
-                   (sp.identity(m, format="csr"), np.arange(m), -1.0, n)]
-        P = sp.csc_matrix((qp.cost_weights, (n + np.arange(m), n + np.arange(m))),
-                          shape=(n + m, n + m))
+        eye = np.arange(m)
+        blocks += [(qp.cost_factor, eye, 1.0, 0),
+                   (sp.csc_matrix((np.ones(m), eye, np.arange(m + 1)), shape=(m, m)), eye,
+                    -1.0, n)]
+        indptr = np.r_[np.zeros(n, dtype=np.int64), np.arange(m + 1)]
+        P = sp.csc_matrix((qp.cost_weights, n + eye, indptr), shape=(n + m, n + m))
         q = np.concatenate([qp.q, np.zeros(m)])
     else:
-        P = sp.triu(qp.P, format="csc")
+        P = upper_triangle(qp.P)
         q = qp.q
     A = stack_rows(n + m, blocks, base + 3 * p)
     cone_b = np.empty(3 * p)
@@ -109,7 +117,14 @@ def conic_form(qp: QP) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.nda
     cones += [clarabel.SecondOrderConeT(3) for _ in range(p)]
     owner = np.concatenate([np.full(m, -1), qp.row_owner[eq], qp.row_owner[up],
                             qp.row_owner[lo], np.repeat(qp.cone_owner, 3)])
-    return P, q, A, b, cones, owner
+    def multipliers(z: np.ndarray) -> Multipliers:
+        y = np.zeros(qp.A.shape[0])
+        y[eq] = z[at_eq[eq]]
+        y[up] += z[at_up[up]]
+        y[lo] -= z[at_lo[lo]]
+        return Multipliers(rows=y, cones=z[base:].reshape(-1, 3))
+
+    return P, q, A, b, cones, owner, multipliers
 
 
 def solve(qp: QP, **settings: Any) -> Solution:
@@ -118,7 +133,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     # Solve in well-scaled variables z = offset + scale * ẑ; residuals are then judged
     # on the original problem.
     sqp, offset, scale = qp.scaled()
-    P, q, A, b, cones, owner = conic_form(sqp)
+    P, q, A, b, cones, owner, multipliers = conic_form(sqp, lifted=_lift(sqp))
     n = sqp.n
     native = clarabel.DefaultSettings()
     for key, value in options.items():
@@ -133,24 +148,28 @@ def solve(qp: QP, **settings: Any) -> Solution:
         raise SolverError(f"clarabel failed: {exc}") from exc
     native_status = str(result.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
-    lifted = (np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE
-              else None)
+    point = (np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE
+             else None)
     z = np.asarray(result.z, dtype=float)
-    x = xs = dual_res = gap = None
-    if lifted is not None and np.all(np.isfinite(lifted)):
-        # Residuals of the problem Clarabel solved (lifted or not), computed here.
-        # P holds one triangle: the full matrix is P + Pᵀ − diag(P).
-        px = P @ lifted + P.T @ lifted - P.diagonal() * lifted
-        dual_res = float(np.abs(px + q + A.T @ z).max(initial=0.0))
-        gap = float(abs(lifted @ px + q @ lifted + b @ z))
-        xs = lifted[:n]
+    x = xs = mult = None
+    if point is not None and np.all(np.isfinite(point)) and np.all(np.isfinite(z)):
+        xs = point[:n]
         x = offset + scale * xs
-    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
-                                         scaled=(sqp, xs))
-    return Solution(
-        solver=NAME, status=verdict or status, native_status=native_status, x=x,
-        objective=objective, iterations=int(result.iterations), setup_time=t1 - t0,
-        solve_time=t2 - t1, primal_residual=residual, dual_residual=dual_res,
-        duality_gap=gap,
+        # Multipliers of the plain problem (the lifting rows only define v = F z).
+        mult = multipliers(z)
+    return finish(Solution(
+        solver=NAME, status=status, native_status=native_status, x=x,
+        objective=float("nan"), iterations=int(result.iterations), setup_time=t1 - t0,
+        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
         infeasible=certificate_owners(sqp, owner, z) if status is Status.PRIMAL_INFEASIBLE
-        else (), settings=options)
+        else (), settings=options), status is Status.OPTIMAL)
+
+
+#: Above this many nodes the plain form is faster than the lifted one (the lifted
+#: form keeps iterations flat in K but makes each one dearer; measured by
+#: scripts/bench_core.py).
+LIFT_MAX_STEPS = 10**9
+
+
+def _lift(qp: QP) -> bool:
+    return qp.problem.steps <= LIFT_MAX_STEPS

@@ -26,7 +26,7 @@ from ..model.constraints import (
     Waypoint,
 )
 from ..qp.assembly import POLYGON_SIDES, QP
-from .base import Solution, Status, check_settings, judge
+from .base import Solution, Status, check_settings, finish
 
 NAME = "cvxpy"
 #: Models the plan again from its constraint objects, not from the matrices: no
@@ -160,14 +160,14 @@ def solve(qp: QP, **settings: Any) -> Solution:
         x = np.empty(qp.n)
         x[qp.index.centroid] = c.value
         x[qp.index.heading] = th.value
-    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, None, None)
     compile_time = float(getattr(problem, "compilation_time", 0.0) or 0.0)
     stats = problem.solver_stats
-    return Solution(
-        solver=f"{NAME}/{solver}", status=verdict or status, native_status=str(problem.status),
-        x=x, objective=objective, iterations=int(getattr(stats, "num_iters", 0) or 0),
-        setup_time=(t1 - t0) + compile_time, solve_time=(t2 - t1) - compile_time,
-        primal_residual=residual,
+    # cvxpy's multipliers are of its own reformulation: only the primal residual is
+    # judged here (the comparison report estimates the rest).
+    return finish(Solution(
+        solver=f"{NAME}/{solver}", status=status, native_status=str(problem.status),
+        x=x, objective=float("nan"), iterations=int(getattr(stats, "num_iters", 0) or 0),
+        setup_time=(t1 - t0) + compile_time, solve_time=(t2 - t1) - compile_time, qp=qp,
         approximation=None if cones or not qp.n_cones
         else f"inscribed {POLYGON_SIDES}-gon per norm cone",
-        settings={"solver": solver, **options})
+        settings={"solver": solver, **options}), status is Status.OPTIMAL)

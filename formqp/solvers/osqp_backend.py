@@ -21,13 +21,14 @@ import scipy.sparse as sp
 
 from ..errors import SolverError
 from ..qp.assembly import POLYGON_SIDES, QP
+from ..qp.residuals import Multipliers
 from .base import (
     SettingsSpec,
     Solution,
     Status,
     certificate_owners,
     check_settings,
-    judge,
+    finish,
     kinds_of,
 )
 
@@ -86,7 +87,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     options = check_settings(NAME, settings, DEFAULTS, VALID)
     # Solve in well-scaled variables z = offset + scale * ẑ (see QP.scaled).
     sqp, offset, scale = qp.scaled()
-    A, lower, upper, owner = sqp.polyhedral()
+    A, lower, upper, owner = sqp.polygon_rows
     # OSQP treats |bound| >= 1e30 as infinite.
     lower = np.maximum(lower, -osqp.constant("OSQP_INFTY"))
     upper = np.minimum(upper, osqp.constant("OSQP_INFTY"))
@@ -101,33 +102,21 @@ def solve(qp: QP, **settings: Any) -> Solution:
         raise SolverError(f"osqp failed: {exc}") from exc
     native_status = str(result.info.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
-    x = xs = None
-    dual_res = gap = residual = None
+    x = xs = mult = None
     if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
-        xs = np.asarray(result.x, dtype=float)
+        point = np.asarray(result.x, dtype=float)
         y = np.asarray(result.y, dtype=float)
-        if np.all(np.isfinite(xs)) and np.all(np.isfinite(y)):
-            dual_res = float(np.abs(sqp.P @ xs + sqp.q + A.T @ y).max(initial=0.0))
-            # Support function of [l, u] at y; multipliers on absent bounds add nothing.
-            finite_u = upper < osqp.constant("OSQP_INFTY")
-            finite_l = lower > -osqp.constant("OSQP_INFTY")
-            support = (upper[finite_u] @ np.maximum(y[finite_u], 0.0)
-                       + lower[finite_l] @ np.minimum(y[finite_l], 0.0))
-            gap = float(abs(xs @ (sqp.P @ xs) + sqp.q @ xs + support))
-            x = offset + scale * xs
-            # The polygon rows are what OSQP solved: formqp's residual is on them, in
-            # the original variables.
-            A0, lower0, upper0, _ = qp.polyhedral()
-            ax = A0 @ x
-            residual = float(max(0.0, np.maximum(lower0 - ax, ax - upper0).max(initial=0.0)))
-    verdict, objective, residual = judge(qp, status is Status.OPTIMAL, x, dual_res, gap,
-                                         residual, scaled=(sqp, xs))
+        if np.all(np.isfinite(point)) and np.all(np.isfinite(y)):
+            xs, x = point, offset + scale * point
+            # OSQP's y is formqp's convention (positive on an upper bound); the rows
+            # are the polygon rows when there are cones.
+            mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
     cert = np.asarray(result.prim_inf_cert, dtype=float) if status is Status.PRIMAL_INFEASIBLE \
         else None
-    return Solution(
-        solver=NAME, status=verdict or status, native_status=native_status, x=x,
-        objective=objective, iterations=int(result.info.iter), setup_time=t1 - t0,
-        solve_time=t2 - t1, primal_residual=residual, dual_residual=dual_res,
-        duality_gap=gap,
+    return finish(Solution(
+        solver=NAME, status=status, native_status=native_status, x=x,
+        objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
+        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
-        infeasible=certificate_owners(sqp, owner, cert), settings=options)
+        infeasible=certificate_owners(sqp, owner, cert), settings=options),
+        status is Status.OPTIMAL)

@@ -1,0 +1,109 @@
+"""PIQP (proximal interior point, polyhedral rows only) on the matrices formqp assembles.
+
+PIQP solves ``min ½xᵀPx + cᵀx`` s.t. ``A x = b``, ``h_l <= G x <= h_u`` through its
+native sparse API. It is the fastest interior-point backend on the linear-row plans
+most problems are (about 3× Clarabel on the same QP), so ``solver="auto"`` picks it
+when a problem has no cones. PIQP has no cones: like OSQP it solves each 2-D norm cone
+as its inscribed polygon (an inner approximation, said in ``Solution.approximation``);
+``ACCEPTS`` therefore lacks ``"cones"``, and auto never picks it for a problem with
+cones. Every answer is re-judged by formqp's residuals, with PIQP's multipliers.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+
+from ..errors import SolverError
+from ..qp.assembly import POLYGON_SIDES, QP, stack_rows, upper_triangle
+from ..qp.residuals import Multipliers
+from .base import (
+    SettingsSpec,
+    Solution,
+    Status,
+    certificate_owners,
+    check_settings,
+    finish,
+    kinds_of,
+)
+
+NAME = "piqp"
+#: No cones: each norm cone becomes the inscribed polygon.
+ACCEPTS = frozenset({"matrices"})
+DEFAULTS: dict[str, Any] = {"verbose": False}
+VALID = SettingsSpec(kinds_of(piqp.SparseSolver().settings))
+
+_STATUS = {
+    "PIQP_SOLVED": Status.OPTIMAL,
+    "PIQP_PRIMAL_INFEASIBLE": Status.PRIMAL_INFEASIBLE,
+    "PIQP_DUAL_INFEASIBLE": Status.DUAL_INFEASIBLE,
+    "PIQP_MAX_ITER_REACHED": Status.MAX_ITERATIONS,
+    "PIQP_NUMERICS": Status.NUMERICAL_ERROR,
+    "PIQP_UNSOLVED": Status.UNSOLVED,
+}
+
+
+def split_rows(A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[
+        sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, np.ndarray, np.ndarray,
+        np.ndarray]:
+    """PIQP's ``(A, b, G, h_l, h_u, eq, ineq)``: equality rows to A, rows with a finite
+    bound to G (rows with none are left out: PIQP would only zero them); ``eq`` and
+    ``ineq`` are the row masks."""
+    eq = np.isfinite(lower) & (lower == upper)
+    ineq = ~eq & (np.isfinite(lower) | np.isfinite(upper))
+    n = A.shape[1]
+
+    def place(mask: np.ndarray) -> np.ndarray:
+        rows = np.full(mask.size, -1)
+        rows[mask] = np.arange(int(mask.sum()))
+        return rows
+
+    A_eq = stack_rows(n, [(A, place(eq), 1.0, 0)], int(eq.sum()))
+    G = stack_rows(n, [(A, place(ineq), 1.0, 0)], int(ineq.sum()))
+    return A_eq, upper[eq], G, lower[ineq], upper[ineq], eq, ineq
+
+
+def solve(qp: QP, **settings: Any) -> Solution:
+    """Solve ``qp`` with PIQP; ``settings`` are PIQP's own (``eps_abs``, ``max_iter``, ...)."""
+    options = check_settings(NAME, settings, DEFAULTS, VALID)
+    # Solve in well-scaled variables z = offset + scale * ẑ (see QP.scaled).
+    sqp, offset, scale = qp.scaled()
+    rows, lower, upper, owner = sqp.polygon_rows
+    A, b, G, h_l, h_u, eq, ineq = split_rows(rows, lower, upper)
+    solver = piqp.SparseSolver()
+    try:
+        for key, value in options.items():
+            setattr(solver.settings, key, value)
+        t0 = time.perf_counter()
+        solver.setup(upper_triangle(sqp.P), sqp.q, A, b, G, h_l, h_u)
+        t1 = time.perf_counter()
+        native = solver.solve()
+        t2 = time.perf_counter()
+    except Exception as exc:  # the extension raises plain Exceptions on bad data
+        raise SolverError(f"piqp failed: {exc}") from exc
+    native_status = native.name
+    if native_status == "PIQP_INVALID_SETTINGS":
+        raise SolverError(f"piqp: invalid settings {options}")
+    status = _STATUS.get(native_status, Status.UNSOLVED)
+    result = solver.result
+    # formqp's row multipliers: y on equalities, z_u − z_l (positive on an upper bound).
+    y = np.zeros(rows.shape[0])
+    y[eq] = result.y
+    y[ineq] = np.asarray(result.z_u) - np.asarray(result.z_l)
+    x = xs = mult = None
+    point = np.asarray(result.x, dtype=float)
+    if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
+            and np.all(np.isfinite(point)) and np.all(np.isfinite(y))):
+        xs, x = point, offset + scale * point
+        mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
+    return finish(Solution(
+        solver=NAME, status=status, native_status=native_status, x=x,
+        objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
+        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+        approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
+        infeasible=certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
+        else (), settings=options), status is Status.OPTIMAL)
