@@ -16,7 +16,7 @@ from .model.regions import validate_body
 from .obstacles import GEOMETRIC, MODES, plan_geometric
 from .qp.assembly import assemble
 from .recovery.plan import Plan, recover
-from .solvers import get_solver
+from .solvers import AUTO, get_solver, pick_for
 from .solvers.base import Solution, Status, as_settings
 
 __all__ = ["closed_form", "conflicting", "plan"]
@@ -59,7 +59,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         Backend name, see :func:`formqp.available_solvers`; ``"auto"`` (default) solves
         each QP with the fastest installed backend that takes it exactly (PIQP for
         linear rows, Clarabel with norm cones; see :func:`formqp.solvers.pick`), and
-        ``plan.solution.solver`` names it.
+        ``plan.solution.solver`` names it. With regions, corridors or obstacles it
+        picks once for the mode, a backend with cones (the steps may have some).
     constraints : iterable of Constraint
         Extra constraints on the centroid, heading and agent speeds, and
         :class:`~formqp.Region`, :class:`~formqp.Corridor` and
@@ -108,6 +109,10 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     if mode not in MODES:
         raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        if str(solver).lower() == AUTO:
+            # One backend for the whole mode: its steps may carry cones (remainder
+            # bounds), and one solver keeps the sequence of steps the same as tested.
+            solver = pick_for(frozenset({"matrices", "cones"}))
         try:
             return plan_geometric(problem, solver, settings, body, mode, initial)
         except InfeasibleError as exc:

@@ -151,13 +151,13 @@ def bench_overhead(repeats: int) -> None:
           "formqp's share | target |")
     print("|---|---|---|---|---|---|---|")
     start, goal = motion(4)
-    lift = clarabel_backend.LIFT_MAX_STEPS
+    lift = clarabel_backend.LIFTED
     for steps, target in ((100, 0.20), (1000, 0.10)):
         runs = [("auto (default)", "auto", lift), ("piqp", "piqp", lift),
-                ("clarabel lifted", "clarabel", 10**9), ("clarabel plain", "clarabel", 0),
+                ("clarabel lifted", "clarabel", True), ("clarabel plain", "clarabel", False),
                 ("osqp", "osqp", lift)]
-        for label, solver, limit in runs:
-            clarabel_backend.LIFT_MAX_STEPS = limit
+        for label, solver, lifted in runs:
+            clarabel_backend.LIFTED = lifted
             issue_plan(start, goal, steps, solver)  # warm up
             whole, inner, iters = overhead(start, goal, steps, solver, repeats)
             share = (whole - inner) / whole
@@ -165,7 +165,7 @@ def bench_overhead(repeats: int) -> None:
                     if solver == "auto" else "")
             print(f"| {steps} | {label} | {1e3 * whole:.2f} | {1e3 * inner:.2f} | {iters} | "
                   f"{share:.0%} | {mark} |")
-        clarabel_backend.LIFT_MAX_STEPS = lift
+        clarabel_backend.LIFTED = lift
 
 
 def qp_part(start, goal, steps):

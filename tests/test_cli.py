@@ -128,10 +128,16 @@ def test_solvers_lists_every_backend_through_the_installed_script():
     res = subprocess.run([exe, "solvers"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0
     lines = res.stdout.splitlines()
-    for name in ("clarabel", "osqp", "cvxpy"):
+    for name in ("piqp", "clarabel", "osqp", "cvxpy"):
         (line,) = [ln for ln in lines if ln.startswith(name)]
         assert ("installed, version" in line) == (name in formqp.available_solvers())
-    assert "(default)" in lines[0]
+    # What auto (the default) picks, and why: the first backend that takes the QP exactly.
+    assert any(ln.startswith("auto (default)") for ln in lines)
+    picks = formqp.solvers.auto_choices()
+    (linear,) = [ln for ln in lines if "linear rows only" in ln]
+    (cones,) = [ln for ln in lines if "with norm cones" in ln]
+    assert linear.endswith(f"-> {picks['linear rows only']}")
+    assert cones.endswith(f"-> {picks['with norm cones']}")
 
 
 def test_main_returns_codes_in_process(capsys):

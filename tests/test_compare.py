@@ -18,6 +18,7 @@ import formqp
 from formqp.bench import cases, cli, config, methods, obstacle_compare, residuals, runner
 from formqp.bench.baselines.nonconvex import solve_nonconvex
 from formqp.model.problem import reduced_problem
+from formqp.qp.residuals import primal_residual
 from formqp.qp.assembly import assemble
 from formqp.solvers import get_solver
 from formqp.solvers.cvxpy_backend import qp_solvers as cvxpy_qp_solvers
@@ -123,7 +124,7 @@ def test_successes_really_are_within_their_tier(quick):
             sol = get_solver(method.backend)(qp, **method.options(r["tier"]))
             tol = _f(r["residual_tol"])
             assert tol == config.TIER_TOLERANCE[r["tier"]]
-            assert qp.primal_residual(sol.x) <= tol * qp.scale
+            assert primal_residual(qp, sol.x) <= tol
             assert sol.objective == pytest.approx(_f(r["cost"]), rel=1e-7)
             ref = poly_ref if sol.approximation else cone_ref
             # Optimal within tol: the cost is off by no more than about tol (relative).

@@ -132,7 +132,8 @@ def test_unknown_cvxpy_solver():
 
 
 def test_unknown_backend_lists_installed():
-    with pytest.raises(formqp.SolverUnavailableError, match="installed: clarabel, osqp"):
+    installed = ", ".join(formqp.available_solvers())
+    with pytest.raises(formqp.SolverUnavailableError, match=f"installed: {installed}"):
         formqp.plan(EXAMPLE_START, EXAMPLE_GOAL, solver="gurobi")
 
 

@@ -349,20 +349,44 @@ class _Rows:
         cone_unit``."""
         r, c, v, lower, upper, row_owner, row_unit = (
             np.concatenate(x) for x in zip(*self.rows, strict=True))
-        out: dict[str, object] = dict(A=sp.csc_matrix((v, (r, c)), shape=(self.m, n)),
-                                      l=lower, u=upper, row_owner=row_owner,
-                                      row_unit=row_unit)
+        out: dict[str, object] = dict(A=_csc(r, c, v, (self.m, n)), l=lower, u=upper,
+                                      row_owner=row_owner, row_unit=row_unit)
         if not self.cones:
             empty = sp.csc_matrix((0, n))
             return {**out, "G": empty, "g": np.zeros(0), "H": empty, "eta": np.zeros(0),
                     "cone_owner": np.zeros(0, int), "cone_unit": np.zeros(0)}
         gr, gc, gv, hr, hc, hv, eta, cone_owner, cone_unit = (
             np.concatenate(x) for x in zip(*self.cones, strict=True))
-        H = sp.csc_matrix((hv, (hr, hc)), shape=(self.p, n))
-        H.eliminate_zeros()
-        return {**out, "G": sp.csc_matrix((gv, (gr, gc)), shape=(2 * self.p, n)),
-                "g": np.zeros(2 * self.p), "H": H, "eta": eta, "cone_owner": cone_owner,
+        return {**out, "G": _csc(gr, gc, gv, (2 * self.p, n)), "g": np.zeros(2 * self.p),
+                "H": _csc(hr, hc, hv, (self.p, n)), "eta": eta, "cone_owner": cone_owner,
                 "cone_unit": cone_unit}
+
+
+#: CSC patterns of assembled matrices by layout (see :func:`_csc`).
+_PATTERNS: dict[tuple[object, ...], tuple[NDArray, NDArray, NDArray]] = {}
+
+
+def _csc(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]) -> sp.csc_matrix:
+    """The CSC matrix of COO triplets without explicit zeros. Its pattern (row indices,
+    column pointers and the order of the entries) is computed once per layout, the
+    same for every plan with the same K and constraint windows; a plan only gathers
+    its values into it."""
+    keep = v != 0.0
+    r, c, v = r[keep], c[keep], v[keep]
+    key = (shape, r.tobytes(), c.tobytes())
+    pattern = _PATTERNS.get(key)
+    if pattern is None:
+        order = np.lexsort((r, c))
+        rs, cs = r[order], c[order]
+        if np.any((np.diff(rs) == 0) & (np.diff(cs) == 0)):  # repeated entries add up
+            return sp.csc_matrix((v, (r, c)), shape=shape)
+        if len(_PATTERNS) >= _STACK_PLANS_MAX:
+            _PATTERNS.pop(next(iter(_PATTERNS)))
+        indptr = np.zeros(shape[1] + 1, dtype=np.int32)
+        np.cumsum(np.bincount(cs, minlength=shape[1]), out=indptr[1:])
+        pattern = _PATTERNS[key] = (rs.astype(np.int32), indptr, order)
+    indices, indptr, order = pattern
+    return sp.csc_matrix((v[order], indices, indptr), shape=shape)
 
 
 @functools.lru_cache(maxsize=16)

@@ -148,7 +148,12 @@ def pick(qp: QP) -> str:
     SolverUnavailableError
         No installed backend solves ``qp`` exactly.
     """
-    needs = _needs(qp)
+    return pick_for(_needs(qp))
+
+
+def pick_for(needs: frozenset[str]) -> str:
+    """The first installed backend in registry order that accepts all of ``needs``
+    (:data:`FEATURES` names); raises as :func:`pick`."""
     for name in available_solvers():
         if needs <= accepts(name):
             return name

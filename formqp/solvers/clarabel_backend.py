@@ -133,7 +133,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     # Solve in well-scaled variables z = offset + scale * ẑ; residuals are then judged
     # on the original problem.
     sqp, offset, scale = qp.scaled()
-    P, q, A, b, cones, owner, multipliers = conic_form(sqp, lifted=_lift(sqp))
+    P, q, A, b, cones, owner, multipliers = conic_form(sqp, lifted=LIFTED)
     n = sqp.n
     native = clarabel.DefaultSettings()
     for key, value in options.items():
@@ -165,11 +165,8 @@ def solve(qp: QP, **settings: Any) -> Solution:
         else (), settings=options), status is Status.OPTIMAL)
 
 
-#: Above this many nodes the plain form is faster than the lifted one (the lifted
-#: form keeps iterations flat in K but makes each one dearer; measured by
-#: scripts/bench_core.py).
-LIFT_MAX_STEPS = 10**9
-
-
-def _lift(qp: QP) -> bool:
-    return qp.problem.steps <= LIFT_MAX_STEPS
+#: Whether Clarabel gets the lifted form (see :func:`conic_form`). The lifted form
+#: takes a few fewer iterations at large K, but each is dearer: side by side
+#: (scripts/bench_core.py) the plain form was faster at every K measured, 100 to
+#: 10 000 (1.4× at K = 1000 on a four-agent plan), so it is the default.
+LIFTED = False

@@ -67,6 +67,18 @@ def split_rows(A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[
     return A_eq, upper[eq], G, lower[ineq], upper[ineq], eq, ineq
 
 
+def _pin(qp: QP, x: np.ndarray) -> None:
+    """Set the unknowns that an equality row fixes alone (the start and goal poses) to
+    their value, in place. PIQP meets equalities to its tolerance (about 1e-10 here);
+    these values are data, and a plan should start and end exactly where it was told."""
+    A = qp.A
+    count = np.bincount(A.indices, minlength=A.shape[0])
+    fixed = (count == 1) & (qp.l == qp.u)
+    col = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
+    on = fixed[A.indices] & (A.data != 0.0)
+    x[col[on]] = qp.u[A.indices[on]] / A.data[on]
+
+
 def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with PIQP; ``settings`` are PIQP's own (``eps_abs``, ``max_iter``, ...)."""
     options = check_settings(NAME, settings, DEFAULTS, VALID)
@@ -99,6 +111,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
             and np.all(np.isfinite(point)) and np.all(np.isfinite(y))):
         xs, x = point, offset + scale * point
+        _pin(qp, x)
         mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
