@@ -102,7 +102,7 @@ def cvxpy_model(start, goal, steps) -> float:
     nodes = np.flatnonzero(box.node_mask(times))
     steps_in = np.flatnonzero(turn.interval_mask(times))
     cons = [c[0] == f.start_centroid, th[0] == 0.0, c[steps] == f.goal_centroid,
-            th[steps] == f.heading_change,
+            th[steps] == f.heading_change(),
             c[nodes] >= np.asarray(box.lower)[None], c[nodes] <= np.asarray(box.upper)[None],
             cp.abs(th[steps_in + 1] - th[steps_in]) <= turn.max * h]
     cost = (f.mass * cp.sum_squares(c[1:] - c[:-1])

@@ -183,9 +183,11 @@ class QP:
         return (A, lower, np.concatenate([self.u, upper]),
                 np.concatenate([self.row_owner, np.repeat(self.cone_owner, sides)]))
 
-    def scaled(self) -> tuple[QP, NDArray[np.float64], NDArray[np.float64]]:
+    def scaled(self, lifted: bool = True) -> tuple[QP, NDArray[np.float64],
+                                                   NDArray[np.float64]]:
         """The same QP in well-scaled variables: ``(qp, offset, scale)`` with
-        ``z = offset + scale * ẑ``.
+        ``z = offset + scale * ẑ``; ``lifted=False`` leaves out the cost factor (for a
+        backend that does not solve the lifted form).
 
         The centroid is taken relative to the start centroid and both it and the
         heading are divided by a length L (the motion or the formation size) and
@@ -218,7 +220,8 @@ class QP:
         P = self.P
         P = _with_data(P, P.data * sigma * np.repeat(scale, np.diff(P.indptr))
                        * scale[P.indices])
-        factor, weights = self.cost_factor, self.cost_weights
+        weights = self.cost_weights if lifted else None
+        factor = self.cost_factor if lifted else None
         if factor is not None and weights is not None:
             # F S = diag(r) F̃ with rows of F̃ of unit size: the weights absorb r², so the
             # lifted unknowns F̃ ẑ are as well scaled as ẑ.

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from .assembly import POLYGON_SIDES, QP
 
-__all__ = ["Multipliers", "duality_gap", "dual_residual", "estimated_residuals",
+__all__ = ["Multipliers", "dual_residual", "duality_gap", "estimated_residuals",
            "primal_residual", "violations"]
 
 
@@ -80,7 +80,7 @@ def violations(qp: QP, z: NDArray, polygon: bool = False) -> tuple[NDArray, NDAr
 def primal_residual(qp: QP, z: NDArray, polygon: bool = False) -> float:
     """Relative primal residual of ``z``: each row's and cone's violation in its own
     units, over the data's size in those units (see the module docstring)."""
-    A, lower, upper, unit = _rows(qp, polygon)
+    _, lower, upper, unit = _rows(qp, polygon)
     rows, cones = violations(qp, z, polygon)
     bound = np.where(np.isfinite(upper), np.abs(upper), np.abs(lower))
     bound = np.maximum(bound, np.where(np.isfinite(lower), np.abs(lower), 0.0))

@@ -132,7 +132,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     options = check_settings(NAME, settings, DEFAULTS, VALID)
     # Solve in well-scaled variables z = offset + scale * ẑ; residuals are then judged
     # on the original problem.
-    sqp, offset, scale = qp.scaled()
+    sqp, offset, scale = qp.scaled(lifted=LIFTED)
     P, q, A, b, cones, owner, multipliers = conic_form(sqp, lifted=LIFTED)
     n = sqp.n
     native = clarabel.DefaultSettings()

@@ -86,7 +86,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with OSQP; ``settings`` are OSQP's own (``eps_abs``, ``max_iter``, ...)."""
     options = check_settings(NAME, settings, DEFAULTS, VALID)
     # Solve in well-scaled variables z = offset + scale * ẑ (see QP.scaled).
-    sqp, offset, scale = qp.scaled()
+    sqp, offset, scale = qp.scaled(lifted=False)
     A, lower, upper, owner = sqp.polygon_rows
     # OSQP treats |bound| >= 1e30 as infinite.
     lower = np.maximum(lower, -osqp.constant("OSQP_INFTY"))

@@ -83,7 +83,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with PIQP; ``settings`` are PIQP's own (``eps_abs``, ``max_iter``, ...)."""
     options = check_settings(NAME, settings, DEFAULTS, VALID)
     # Solve in well-scaled variables z = offset + scale * ẑ (see QP.scaled).
-    sqp, offset, scale = qp.scaled()
+    sqp, offset, scale = qp.scaled(lifted=False)
     rows, lower, upper, owner = sqp.polygon_rows
     A, b, G, h_l, h_u, eq, ineq = split_rows(rows, lower, upper)
     solver = piqp.SparseSolver()
