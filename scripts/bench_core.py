@@ -132,17 +132,6 @@ def bench_default(repeats: int) -> None:
               f"{'met' if ratio >= target else 'not met'} | {diff:.1e} |")
 
 
-def overhead(start, goal, steps, solver: str, repeats: int) -> tuple[float, float, int]:
-    """Median whole-plan time and median backend setup + solve, seconds; iterations."""
-    whole, inner = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        plan = issue_plan(start, goal, steps, solver)
-        whole.append(time.perf_counter() - t0)
-        inner.append(plan.solution.setup_time + plan.solution.solve_time)
-    return statistics.median(whole), statistics.median(inner), plan.solution.iterations
-
-
 def bench_overhead(repeats: int) -> None:
     from formqp.solvers import clarabel_backend
 
@@ -151,21 +140,32 @@ def bench_overhead(repeats: int) -> None:
           "formqp's share | target |")
     print("|---|---|---|---|---|---|---|")
     start, goal = motion(4)
-    lift = clarabel_backend.LIFTED
+    default = clarabel_backend.LIFTED
+    runs = [("auto (default)", "auto", default), ("piqp", "piqp", default),
+            ("clarabel lifted", "clarabel", True), ("clarabel plain", "clarabel", False),
+            ("osqp", "osqp", default)]
     for steps, target in ((100, 0.20), (1000, 0.10)):
-        runs = [("auto (default)", "auto", lift), ("piqp", "piqp", lift),
-                ("clarabel lifted", "clarabel", True), ("clarabel plain", "clarabel", False),
-                ("osqp", "osqp", lift)]
-        for label, solver, lifted in runs:
-            clarabel_backend.LIFTED = lifted
-            issue_plan(start, goal, steps, solver)  # warm up
-            whole, inner, iters = overhead(start, goal, steps, solver, repeats)
-            share = (whole - inner) / whole
+        whole: dict[str, list[float]] = {label: [] for label, _, _ in runs}
+        inner: dict[str, list[float]] = {label: [] for label, _, _ in runs}
+        iters: dict[str, int] = {}
+        # Interleaved: every backend and form once per round, so load hits all alike.
+        for _ in range(repeats + 1):
+            for label, solver, lifted in runs:
+                clarabel_backend.LIFTED = lifted
+                t0 = time.perf_counter()
+                plan = issue_plan(start, goal, steps, solver)
+                whole[label].append(time.perf_counter() - t0)
+                inner[label].append(plan.solution.setup_time + plan.solution.solve_time)
+                iters[label] = plan.solution.iterations
+        clarabel_backend.LIFTED = default
+        for label, solver, _ in runs:
+            w = statistics.median(whole[label][1:])  # the first round warms up
+            i = statistics.median(inner[label][1:])
+            share = (w - i) / w
             mark = (f"{target:.0%} {'met' if share <= target else 'not met'}"
                     if solver == "auto" else "")
-            print(f"| {steps} | {label} | {1e3 * whole:.2f} | {1e3 * inner:.2f} | {iters} | "
+            print(f"| {steps} | {label} | {1e3 * w:.2f} | {1e3 * i:.2f} | {iters[label]} | "
                   f"{share:.0%} | {mark} |")
-        clarabel_backend.LIFTED = lift
 
 
 def qp_part(start, goal, steps):
@@ -214,10 +214,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    parser.add_argument("--targets-only", action="store_true",
+                        help="only the cvxpy comparison and formqp's share")
     args = parser.parse_args()
     print(f"formqp {formqp.__version__}; median of {args.repeats} interleaved runs")
     bench_default(args.repeats)
     bench_overhead(args.repeats)
+    if args.targets_only:
+        return
     bench_agents(args.repeats, 1000 if args.quick else 10_000)
     bench_full(args.repeats, (2, 4, 10) if args.quick else (2, 4, 10, 30, 100))
 

@@ -167,6 +167,6 @@ def solve(qp: QP, **settings: Any) -> Solution:
 
 #: Whether Clarabel gets the lifted form (see :func:`conic_form`). The lifted form
 #: takes a few fewer iterations at large K, but each is dearer: side by side
-#: (scripts/bench_core.py) the plain form was faster at every K measured, 100 to
-#: 10 000 (1.4× at K = 1000 on a four-agent plan), so it is the default.
+#: (scripts/bench_core.py) the plain form was faster at K = 300 to 3000 (about 1.5× at
+#: K = 1000 on a four-agent plan) and equal at 10 000, so it is the default.
 LIFTED = False
