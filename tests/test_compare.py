@@ -18,8 +18,8 @@ import formqp
 from formqp.bench import cases, cli, config, methods, obstacle_compare, residuals, runner
 from formqp.bench.baselines.nonconvex import solve_nonconvex
 from formqp.model.problem import reduced_problem
-from formqp.qp.residuals import primal_residual
 from formqp.qp.assembly import assemble
+from formqp.qp.residuals import primal_residual
 from formqp.solvers import get_solver
 from formqp.solvers.cvxpy_backend import qp_solvers as cvxpy_qp_solvers
 
