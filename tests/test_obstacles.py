@@ -14,10 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import formqp
 from formqp.io.scenario import load_scenario
-from formqp.obstacles import scp
+from formqp.obstacles import modes, searches
+from formqp.obstacles.rows import _rows
+from formqp.obstacles.setup import _setup, _straight
+from formqp.obstacles.step import BACKOFF, StepColumns, _step_qp
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CASES = ("door_pipe", "table_corridor_bend", "between_obstacles")
@@ -258,7 +262,7 @@ def test_start_inside_an_obstacle_is_infeasible():
 
 def test_no_convergence_is_an_error_with_the_numbers(monkeypatch, solved):
     s, _ = solved["door_pipe"]
-    monkeypatch.setattr(scp, "MAX_STEPS", 3)
+    monkeypatch.setattr(modes, "MAX_STEPS", 3)
     with pytest.raises(formqp.ConvergenceError) as info:
         formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
                     constraints=s.constraints)
@@ -343,13 +347,12 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
     K = 20
     f = formqp.make_formation(s.start, s.goal)
     from formqp.model.problem import reduced_problem
-    setup = scp._setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
-                       None, None)
-    c, th = scp._straight(setup)
-    rows, lines = scp._rows(setup, c, th, [], conservative=False)
-    qp = scp._step_qp(setup, rows, c, th, 0.5, 1.0, 1.0, lines, 0.5)
-    n0, L, nl, R = setup.base.n, setup.length_scale, lines.size, rows.size
-    q, w, e, fc, xi = n0, n0 + K + 1, n0 + 2 * K + 1, n0 + 2 * K + 1 + nl, n0 + 4 * K + 3 + nl
+    setup = _setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
+                   None, None)
+    c, th = _straight(setup)
+    rows, lines = _rows(setup, c, th, [], conservative=False)
+    qp, cols = _step_qp(setup, rows, c, th, 0.5, 1.0, 1.0, lines, 0.5)
+    L, nl, R = setup.length_scale, lines.size, rows.size
     m0 = setup.base.A.shape[0]
     rng = np.random.default_rng(7)
     on = rows.line >= 0
@@ -361,20 +364,20 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
             dpsi = size * rng.standard_normal(nl)
             z = np.zeros(qp.n)
             z[qp.index.centroid], z[qp.index.heading] = c + dc, th + dth
-            z[q:q + K + 1] = dth**2
-            z[w:w + K] = np.diff(dth)**2
-            z[e:e + nl] = dpsi**2
-            z[fc:fc + 2 * (K + 1)] = dc.ravel()**2
+            z[cols.q] = dth**2
+            z[cols.w] = np.diff(dth)**2
+            z[cols.e] = dpsi**2
+            z[cols.f] = dc.ravel()**2
             turned = lines.turned(lines.angle + dpsi)
-            z[xi:xi + nl] = L * turned.angle
+            z[cols.xi] = L * turned.angle
             # β: the least offset the obstacle's bounded rows allow (at least the
             # true support of the turned line).
             tilt = qp.row_owner == qp.labels.index("obstacle lines (linearised)")
             beta = ((qp.A @ z) - qp.u)[tilt].reshape(nl, -1).max(axis=1)
             assert np.all(beta >= turned.support() - 1e-12)
-            z[xi + nl:xi + 2 * nl] = beta
+            z[cols.beta] = beta
             model = (qp.A @ z)[m0:m0 + R] - qp.u[m0:m0 + R]
-            true = turned.apply(rows).value(c + dc, th + dth) + scp.BACKOFF * L
+            true = turned.apply(rows).value(c + dc, th + dth) + BACKOFF * L
             worst = max(worst, float((true - model)[on].max()))
     assert worst <= 1e-12
 
@@ -386,8 +389,57 @@ def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
     s, p = solved["door_pipe"]
     assert p.scp.line_shifts_tried >= 2
     assert 1 < p.scp.first_plan_steps < p.scp.iterations
-    monkeypatch.setattr(scp, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
+    monkeypatch.setattr(searches, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
     first = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
                         constraints=s.constraints)
     assert first.scp.converged
     assert p.cost < first.cost * (1 - 5e-4)
+
+
+@pytest.mark.parametrize("trust, remainder, line_trust", [
+    (0.5, 1.0, 0.5),     # exact mode, bounded retry, turning lines: every block
+    (0.5, 0.0, 0.0),     # exact mode, fixed lines, no remainder bounds
+    (None, 0.0, 0.0),    # conservative mode
+])
+def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, line_trust):
+    """The step QP carries the base QP's cost factor, widened to its extra unknowns,
+    so Fᵀ diag(w) F is still its P; and the column map tiles the vector, each block
+    read back as written."""
+    from formqp.model.problem import reduced_problem
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    K = 12
+    f = formqp.make_formation(s.start, s.goal)
+    setup = _setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
+                   None, None)
+    assert setup.base.cost_factor is not None and setup.base.cost_weights is not None
+    c, th = _straight(setup)
+    rows, lines = _rows(setup, c, th, [], conservative=trust is None)
+    qp, cols = _step_qp(setup, rows, c, th, trust, 1.0, remainder, lines, line_trust)
+    F, w = qp.cost_factor, qp.cost_weights
+    assert F is not None and w is not None and F.shape == (3 * K, qp.n)
+    assert abs(F.T @ sp.diags(w) @ F - qp.P).max() <= 1e-12 * abs(qp.P).max()
+    # The blocks tile [0, n) in the documented order, with the sizes of their
+    # unknowns.
+    blocks = [getattr(cols, b) for b in ("z", "q", "w", "e", "f", "xi", "beta", "s")]
+    assert blocks[0].start == 0 and blocks[-1].stop == cols.n == qp.n
+    assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:], strict=False))
+    exact, bounded = trust is not None, trust is not None and remainder > 0
+    turning = exact and line_trust > 0
+    sizes = {"z": setup.base.n, "q": (K + 1) * bounded, "w": K * bounded,
+             "e": lines.size * (bounded and turning), "f": 2 * (K + 1) * (bounded and turning),
+             "xi": lines.size * turning, "beta": lines.size * turning,
+             "s": rows.groups * exact}
+    rng = np.random.default_rng(3)
+    x = np.full(qp.n, np.nan)
+    written = {}
+    for name, size in sizes.items():
+        assert getattr(cols, name).stop - getattr(cols, name).start == size, name
+        written[name] = rng.standard_normal(size)
+        x[getattr(cols, name)] = written[name]
+    assert not np.isnan(x).any()
+    for name, value in written.items():
+        np.testing.assert_array_equal(cols.read(x, name), value)
+    # The step's poses are the base QP's, read from the z block alone.
+    for mine, theirs in zip(qp.unpack(x), setup.base.unpack(cols.read(x, "z")), strict=True):
+        np.testing.assert_array_equal(mine, theirs)
+    assert cols == StepColumns.layout(**sizes)

@@ -1,0 +1,37 @@
+"""Conservative mode: one QP per corridor assignment.
+
+The shape lies in the disc of radius ``ρ_B = max_j |b_j|`` about the centroid
+whatever the heading, so a region becomes the region shrunk by ``ρ_B`` and an
+obstacle a half-plane for the centroid pushed out by ``ρ_B + clearance``: both
+linear in ``c`` and exact between nodes, as the centroid moves straight. The
+obstacle's line is fixed once, from the unconstrained optimum (or given route): per
+interval, the separating direction between the obstacle and the centroid's segment,
+placed to touch the obstacle. Exact for round formations, cautious for long ones.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from numpy.typing import NDArray
+
+from .exact import FEASIBLE_TOL
+from .rows import _rows
+from .setup import _cost, _Setup
+from .step import _accepted, _Run, _step_qp
+
+__all__: list[str] = []
+
+
+def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
+                  switches: Sequence[Sequence[int]]) -> _Run:
+    rows, _ = _rows(setup, *lines_from, switches, conservative=True)
+    qp, _ = _step_qp(setup, rows, *lines_from, trust=None, penalty=0.0)
+    solution = setup.run_qp(qp)
+    x = _accepted(setup, solution, "conservative mode (disc of the body's radius "
+                  f"{setup.radius:.4g} m about the centroid; try mode='exact')")
+    c, th = qp.unpack(x)
+    viol, worst = setup.dense_violation(c, th)
+    return _Run(c, th, _cost(setup, c, th), solution, viol <= FEASIBLE_TOL * setup.length_scale,
+                math.nan, 1, viol, worst, 0.0, [_cost(setup, c, th)])

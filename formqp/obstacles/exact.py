@@ -1,0 +1,204 @@
+r"""Exact mode: sequential convex programming (SCP) for a fixed corridor assignment.
+
+Start from the unconstrained optimum (or a given route; a corridor starts on the
+route through the overlaps of its regions), with every obstacle line picked from the
+geometry (:mod:`formqp.obstacles.rows`). At each step solve the step QP
+(:mod:`formqp.obstacles.step`): the rows linearised about the current poses and
+lines, a heading trust region, one slack per line and interval under an exact
+penalty ``μ Σ s`` (the true penalty is then the sum over lines of their largest
+violation). The step is accepted when the true penalised cost falls by at least a
+tenth of what the QP predicted. A rejected step is tried once more through a
+second-order correction (one step on the turned lines from the trial point, since
+their small linearisation error times μ can outweigh the gain), then with the
+linearisation's remainder bounds added to every row, which make each row a majorant
+of the true one, so a retry with zero slack is truly feasible. The lines' trust
+region halves at each rejection, the headings' only when the bounded retry fails
+too; both grow on good steps that reach them. After each step every line is kept as
+turned or picked afresh from the geometry, whichever the iterate violates less. A
+run ends once the steps have converged *and* the true constraints hold on the
+recovered paths, checked densely between nodes by :mod:`formqp.recovery.checks`.
+When the steps settle while the rows still violate, no nearby plan meets the
+constraints: that is reported as infeasible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..solvers.base import Solution
+from .rows import _better_lines, _Lines, _Rows, _rows
+from .setup import _cost, _Setup
+from .step import _accepted, _Run, _step_qp
+
+__all__: list[str] = []
+
+#: Initial, largest and smallest heading trust region (radians).
+TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
+#: Initial and largest trust region of the obstacle lines' angles (radians).
+LINE_TRUST_START, LINE_TRUST_MAX = 0.03, 0.5
+#: Step acceptance and trust-region thresholds on actual / predicted decrease.
+ACCEPT, SHRINK, GROW = 0.1, 0.25, 0.75
+#: Convergence: predicted decrease below this, relative to the cost scale.
+STATIONARY_TOL = 1e-6
+#: The dense check accepts violations up to this (relative to the length scale).
+FEASIBLE_TOL = 1e-9
+#: The steps count as settled at a violation when, over this many accepted steps, the
+#: total violation fell by less than this fraction.
+STALL_STEPS, STALL_DROP = 10, 1e-3
+
+
+@dataclass
+class _State:
+    """The current iterate of one run, its rows and lines, and the trust regions."""
+
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    rows: _Rows
+    lines: _Lines
+    merit: float
+    trust: float
+    line_trust: float
+    remainder: float = 0.0
+    solution: Solution | None = None
+    accepted: int = 0
+    slack: float = math.inf
+    history: list[float] = field(default_factory=list)
+    slacks: list[float] = field(default_factory=list)
+
+
+@dataclass
+class _Trial:
+    """A step's trial point, on its turned lines, and how well the QP predicted it."""
+
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    lines: _Lines
+    rows: _Rows
+    solution: Solution
+    predicted: float
+    ratio: float
+    moved: float
+
+
+def _stalled(violations: Sequence[float], floor: float) -> bool:
+    """The last ``STALL_STEPS + 1`` accepted steps all violate by more than ``floor``
+    and the violation fell by less than ``STALL_DROP`` (relative) over them."""
+    last = violations[-STALL_STEPS - 1:]
+    return (len(violations) > STALL_STEPS and min(last) > floor
+            and last[0] - last[-1] <= STALL_DROP * last[0])
+
+
+def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
+           penalty: float) -> float:
+    return _cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
+
+
+def _trial(setup: _Setup, st: _State, penalty: float, tol: float, limit: int) -> _Trial:
+    """Solve the step QP at ``st`` and evaluate its point; a poor step on turning lines
+    gets one second-order correction while fewer than ``limit`` steps were taken."""
+    qp, cols = _step_qp(setup, st.rows, st.centroid, st.heading, st.trust, penalty,
+                        st.remainder, st.lines, st.line_trust)
+    step = setup.run_qp(qp)
+    x = _accepted(setup, step, "exact mode step")
+    c, th = qp.unpack(x)
+    lines, rows = st.lines, st.rows
+    if st.line_trust > 0.0:
+        lines = st.lines.turned(cols.read(x, "xi") / setup.length_scale)
+        rows = lines.apply(st.rows)
+    predicted = st.merit - step.objective
+    moved = float(np.abs(th - st.heading).max(initial=0.0))
+    merit = _merit(setup, rows, c, th, penalty)
+    ratio = (st.merit - merit) / predicted if predicted > tol else 1.0
+    if st.line_trust > 0.0 and ratio < ACCEPT and predicted > tol and setup.steps < limit:
+        # Second-order correction: the turned lines' linearisation error, small but
+        # times the penalty, can outweigh the gain; one step on the turned lines from
+        # the trial point removes it.
+        fix, _ = _step_qp(setup, rows, c, th, st.trust, penalty, 0.0)
+        fix_step = setup.run_qp(fix)
+        c_fix, th_fix = fix.unpack(_accepted(setup, fix_step, "exact mode step"))
+        gain = (st.merit - _merit(setup, rows, c_fix, th_fix, penalty)) / predicted
+        if gain >= ACCEPT:
+            c, th, step, ratio = c_fix, th_fix, fix_step, gain
+    return _Trial(c, th, lines, rows, step, predicted, ratio, moved)
+
+
+def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequence[int]],
+             penalty: float) -> None:
+    """Accept or reject ``trial`` and resize the trust regions."""
+    ratio = trial.ratio
+    if ratio < ACCEPT:
+        # Rejected: first retry with the remainder bounds, then with smaller steps.
+        if st.remainder == 0.0:
+            st.remainder = 1.0
+        else:
+            st.trust *= 0.5
+        st.line_trust *= 0.5
+        return
+    if st.line_trust > 0.0 and ratio > GROW \
+            and np.abs(trial.lines.angle - st.lines.angle).max() >= 0.9 * st.line_trust:
+        st.line_trust = min(2.0 * st.line_trust, LINE_TRUST_MAX)
+    st.remainder = 0.0
+    st.centroid, st.heading, st.solution = trial.centroid, trial.heading, trial.solution
+    st.accepted += 1
+    st.history.append(_cost(setup, st.centroid, st.heading))
+    st.rows, st.lines = _better_lines(setup, st.centroid, st.heading, switches, trial.lines)
+    # The rows' true violation, not the step's slack: a pessimistic linearisation may
+    # need slack where the iterate needs none.
+    st.slack = st.rows.violation(st.centroid, st.heading)
+    st.slacks.append(st.slack)
+    st.merit = _cost(setup, st.centroid, st.heading) + penalty * st.slack
+    if ratio > GROW and trial.moved >= 0.9 * st.trust:
+        st.trust = min(2.0 * st.trust, TRUST_MAX)
+    elif ratio < SHRINK:
+        st.trust *= 0.5
+
+
+def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
+           switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
+           trust: float = TRUST_START, angles: NDArray | None = None) -> _Run:
+    """SCP from (centroid, heading) for a fixed corridor assignment, for at most
+    ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
+    else from the geometry of the start."""
+    c, th = centroid.copy(), heading.copy()
+    rows, lines = _rows(setup, c, th, switches, conservative=False)
+    if angles is not None:
+        lines = lines.turned(angles)
+        rows = lines.apply(rows)
+    st = _State(c, th, rows, lines, _merit(setup, rows, c, th, penalty), trust,
+                LINE_TRUST_START if lines.size else 0.0)
+    tol = STATIONARY_TOL * setup.cost_scale
+    floor = 1e-6 * setup.length_scale
+    limit = setup.steps + max_steps
+    trial: _Trial | None = None
+    while setup.steps < limit:
+        trial = _trial(setup, st, penalty, tol, limit)
+        _advance(setup, st, trial, switches, penalty)
+        if trial.predicted <= tol or st.trust < TRUST_MIN:
+            viol, worst = setup.dense_violation(st.centroid, st.heading)
+            if st.solution is not None and viol <= FEASIBLE_TOL * setup.length_scale:
+                return _outcome(setup, st, st.solution, True, viol, worst)
+            if trial.predicted <= tol and st.slack > floor:
+                # A stationary point of the penalised problem that still violates:
+                # no nearby plan meets the constraints.
+                break
+            if st.trust < TRUST_MIN:
+                break
+        if _stalled(st.slacks, floor):
+            # The violation has stopped falling: the steps settled where it stays.
+            break
+    assert trial is not None, "an SCP run takes at least one step"
+    viol, worst = setup.dense_violation(st.centroid, st.heading)
+    settled = (trial.predicted <= tol or st.trust < TRUST_MIN or _stalled(st.slacks, floor))
+    return _outcome(setup, st, st.solution or trial.solution, False, viol, worst, settled)
+
+
+def _outcome(setup: _Setup, st: _State, solution: Solution, converged: bool, viol: float,
+             worst: str, stalled: bool = False) -> _Run:
+    return _Run(st.centroid, st.heading, _cost(setup, st.centroid, st.heading), solution,
+                converged, st.trust, st.accepted, viol, worst, st.slack, st.history,
+                stalled=stalled, angles=st.lines.angle)

@@ -1,0 +1,127 @@
+"""The entry point of the geometric modes: a first run, the searches, the outcome."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NoReturn
+
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import ConvergenceError, FormqpError, InfeasibleError
+from ..model.problem import ReducedProblem
+from ..model.regions import Obstacle
+from ..recovery.info import SCPInfo
+from ..recovery.plan import Plan
+from .conservative import _conservative
+from .exact import TRUST_START, _exact
+from .searches import _line_search, _region_of_nodes, _switch_search
+from .setup import _check_ends, _corridor_route, _initial, _narrow_gaps, _Setup, _setup, _straight
+from .step import _Run
+
+__all__ = ["MODES", "plan_geometric"]
+
+MODES = ("exact", "conservative")
+#: Convex steps allowed for one SCP run (half of it for a corridor move).
+MAX_STEPS = 150
+
+
+def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
+                   settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
+                   mode: str = "exact", initial: Any = None) -> Plan:
+    """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
+
+    Parameters
+    ----------
+    problem : ReducedProblem
+        The problem with its constraints, geometric and standard.
+    solver : str
+        A backend that reads the assembled matrices (``"clarabel"`` or ``"osqp"``).
+    settings : mapping, optional
+        The backend's own settings, for every QP, over :data:`STEP_SETTINGS` (OSQP's
+        iteration limit raised to 10⁶).
+    body : array_like, shape (M, 2), optional
+        Convex polygon of the carried body, in start-frame coordinates. The protected
+        shape is the convex hull of it and the agents; without it, of the agents.
+    mode : {"exact", "conservative"}
+        Sequential convex programming, or one QP with a disc of the shape's radius.
+    initial : Plan or (centroid, heading), optional
+        Route to start from (its lines, in conservative mode); default the
+        unconstrained optimum, or with a corridor the route through the overlaps.
+
+    Returns
+    -------
+    Plan
+        With ``mode``, ``body`` and ``scp`` (an :class:`SCPInfo`) filled in.
+
+    Raises
+    ------
+    InfeasibleError
+        A start or goal pose violates a constraint, corridor regions do not
+        overlap, the conservative QP is infeasible, or the exact mode ends at a
+        point where the constraints cannot be met (the message says what was tried).
+    ConvergenceError
+        The exact mode ran out of steps before converging.
+    """
+    if mode not in MODES:
+        raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
+    setup = _setup(problem, solver, settings, body)
+    _check_ends(setup)
+    if setup.corridors and initial is None:
+        start, switches = _corridor_route(setup)
+    else:
+        start = _straight(setup) if initial is None else _initial(setup, initial)
+        switches = _corridor_route(setup)[1]
+    penalty = 1e3 * setup.cost_scale / setup.length_scale
+
+    def run(sw: list[list[int]], frm: tuple[NDArray, NDArray], steps: int) -> _Run:
+        if mode == "conservative":
+            return _conservative(setup, start, sw)
+        return _exact(setup, *frm, sw, penalty, max_steps=steps)
+
+    best = run(switches, start, MAX_STEPS)
+    first_plan_steps = setup.steps if best.converged else 0
+    tried = 1
+    if setup.corridors and (best.converged or mode == "conservative"):
+        best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2)
+    shifts = 0
+    if mode == "exact" and best.converged \
+            and any(isinstance(c, Obstacle) for c in setup.geometric):
+        best, shifts = _line_search(setup, best, switches, penalty)
+    K = problem.steps
+    info = SCPInfo(
+        mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
+        trust_region=best.trust, qp_time=setup.qp_time, max_violation=best.violation,
+        penalty=penalty if mode == "exact" else 0.0, history=tuple(best.history),
+        corridors=_region_of_nodes(switches, K) if setup.corridors else (),
+        switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
+        if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
+        first_plan_steps=first_plan_steps)
+    if not best.converged:
+        _fail(setup, best, mode, solver, tried, info)
+    return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
+
+
+def _fail(setup: _Setup, best: _Run, mode: str, solver: str, tried: int,
+          info: SCPInfo) -> NoReturn:
+    """The error for a run that found no plan: infeasible where the steps settled at a
+    violation (or the conservative plan violates), else not converged."""
+    where = f" ({best.worst})" if best.worst else ""
+    summary = (f"after {setup.steps} convex steps ({best.accepted} accepted) with "
+               f"{solver}, heading trust region {TRUST_START:g} rad at the start and "
+               f"{best.trust:.3g} rad at the end, {tried} corridor assignment(s) tried")
+    if mode == "conservative":
+        raise InfeasibleError(
+            f"conservative mode: the plan violates a constraint by {best.violation:.3g} m"
+            f"{where}; try mode='exact'", constraints=(best.worst,))
+    if best.stalled and best.slack > 1e-6 * setup.length_scale:
+        hints = _narrow_gaps(setup)
+        raise InfeasibleError(
+            f"exact mode found no plan that meets the constraints: {summary}; the "
+            f"steps settled where the rows are still violated by {best.slack:.3g} m "
+            f"(summed over lines), worst violation {best.violation:.3g} m{where}"
+            + ("; " + "; ".join(hints) if hints else
+               "; it may help to give an initial route"),
+            constraints=(best.worst,) if best.worst else ())
+    raise ConvergenceError(
+        f"exact mode did not converge: {summary}; last violation "
+        f"{best.violation:.3g} m{where}", info)

@@ -1,0 +1,121 @@
+"""The searches over discrete choices the steps cannot change: the corridors' switch
+nodes and the obstacles' line patterns.
+
+Corridor switches
+    The switch nodes start where the route through the overlaps passes each
+    overlap's centroid (:func:`formqp.obstacles.setup._corridor_route`), and are then
+    improved by a pattern search: move one switch by one node, re-solve (a few
+    warm-started SCP steps, or one QP in conservative mode), keep the move while the
+    cost falls.
+
+Line patterns
+    Which interval's chord wraps round an obstacle's corner is a discrete choice the
+    steps cannot change (the wrap is where a line through the corner is active), and
+    each choice has its own local optimum, apart by a fraction of a percent. After
+    the first converged plan each obstacle's lines are shifted one interval later and
+    earlier, a run of at most ``SHIFT_STEPS`` steps starts from the plan with those
+    lines, and a plan cheaper by more than ``SHIFT_GAIN`` (relative) replaces the
+    best; this repeats until no shift helps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InfeasibleError, SolverError
+from ..model.regions import Obstacle
+from .exact import _exact
+from .rows import _rows
+from .setup import _Setup
+from .step import _Run
+
+__all__: list[str] = []
+
+#: Convex steps allowed in total, with the corridor and line-pattern searches.
+MAX_TOTAL_STEPS = 400
+#: Convex steps allowed for one shifted line pattern, and the relative saving that
+#: makes it the new best plan (smaller ones are within the convergence tolerance).
+SHIFT_STEPS, SHIFT_GAIN = 15, 1e-5
+
+#: A run of a mode for switch nodes, from a route, with a step budget.
+Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], _Run]
+
+
+def _switch_search(setup: _Setup, run: Runner, best: _Run, switches: list[list[int]],
+                   steps: int) -> tuple[_Run, list[list[int]], int]:
+    """Move one switch node by one while the cost falls (each move a run of at most
+    ``steps`` steps from the best plan); the best plan, its switches, and how many
+    assignments were tried (the first one included)."""
+    K = setup.problem.steps
+    tried = 1
+    seen = {repr(switches)}
+    improved = True
+    while improved and setup.steps < MAX_TOTAL_STEPS:
+        improved = False
+        for cand in _moves(switches, K):
+            if repr(cand) in seen or setup.steps >= MAX_TOTAL_STEPS:
+                continue
+            seen.add(repr(cand))
+            tried += 1
+            try:
+                res = run(cand, (best.centroid, best.heading), steps)
+            except InfeasibleError:
+                continue
+            if res.converged and res.cost < best.cost - 1e-9 * setup.cost_scale:
+                best, switches, improved = res, cand, True
+                break
+    return best, switches, tried
+
+
+def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
+                 penalty: float) -> tuple[_Run, int]:
+    """Shift each obstacle's lines by one interval either way from the best plan and
+    keep what is cheaper, until no shift helps; the best plan and the shifts tried."""
+    n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
+    shifts = 0
+    improved = True
+    while improved and setup.steps < MAX_TOTAL_STEPS:
+        improved = False
+        _, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
+        if best.angles is not None:
+            lines = lines.turned(best.angles)
+        for obstacle, by in ((o, d) for o in range(n_obstacles) for d in (1, -1)):
+            if setup.steps >= MAX_TOTAL_STEPS:
+                break
+            shifts += 1
+            try:
+                res = _exact(setup, best.centroid, best.heading, switches, penalty,
+                             max_steps=SHIFT_STEPS, angles=lines.shifted(obstacle, by))
+            except (InfeasibleError, SolverError):
+                continue  # a pattern that does not work out; the best plan stands
+            if res.converged and res.cost < best.cost * (1.0 - SHIFT_GAIN):
+                best, improved = res, True
+                break
+    return best, shifts
+
+
+def _moves(switches: list[list[int]], K: int) -> list[list[list[int]]]:
+    """Assignments one switch node away (order kept, inside the horizon)."""
+    out = []
+    for ci, sw in enumerate(switches):
+        for r in range(len(sw)):
+            for d in (1, -1):
+                new = [list(s) for s in switches]
+                new[ci][r] += d
+                lo = new[ci][r - 1] if r else 0
+                hi = new[ci][r + 1] if r + 1 < len(sw) else K
+                if lo <= new[ci][r] <= hi:
+                    out.append(new)
+    return out
+
+
+def _region_of_nodes(switches: list[list[int]], K: int) -> tuple[tuple[int, ...], ...]:
+    out = []
+    for sw in switches:
+        region = np.searchsorted(np.asarray(sw, dtype=int), np.arange(K + 1), side="right")
+        region[K] = region[K - 1] if K else region[K]
+        out.append(tuple(int(r) for r in region))
+    return tuple(out)

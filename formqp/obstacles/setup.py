@@ -1,0 +1,268 @@
+"""The problem with its geometry: the base QP without the geometric constraints, the
+protected shape, the scales, the checks of the fixed ends, and the starting routes.
+
+The protected shape
+    Every agent and the carried body stay inside the convex hull ``B`` of the
+    agents and of the body polygon, whose vertices in the body frame are ``b_j``.
+    A vertex moves as ``p_j(t) = c(t) + R(θ(t)) b_j``. Keeping every vertex on one
+    side of a line keeps all of ``B`` there.
+
+Starting routes
+    Exact mode starts from the unconstrained optimum (the straight line at constant
+    rate) or a given route; with a corridor, from the route through the overlaps of
+    its regions, whose switch nodes are where it passes each overlap's centroid.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import FormqpError, InfeasibleError, SolverError
+from ..geometry import (
+    body_hull,
+    containment_violation,
+    halfplanes,
+    intersect_polygons,
+    rotation_matrix,
+    separation,
+)
+from ..model.constraints import Constraint
+from ..model.problem import ReducedProblem
+from ..model.regions import Corridor, Obstacle, Region, validate_body
+from ..qp.assembly import QP, assemble
+from ..recovery.checks import geometric_violations
+from ..recovery.info import SCPInfo
+from ..recovery.plan import Plan
+from ..recovery.trajectory import Trajectory
+from ..solvers import accepts, get_solver
+from ..solvers.base import Solution
+
+__all__ = ["GEOMETRIC", "STEP_SETTINGS"]
+
+#: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
+GEOMETRIC = (Region, Corridor, Obstacle)
+
+#: Backend settings of every convex step, under the user's own: OSQP's default
+#: iteration limit stops it long before the tight steps near convergence are solved.
+STEP_SETTINGS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 1_000_000}}
+
+#: Logs one INFO line per convex step (``formqp plan`` shows them; ``--quiet`` hides them).
+LOG = logging.getLogger("formqp.obstacles")
+
+
+@dataclass
+class _Setup:
+    problem: ReducedProblem
+    base: QP
+    shape: NDArray[np.float64]          # body-frame vertices b_j of the protected shape
+    body: NDArray[np.float64] | None
+    labels: dict[int, int]              # id(constraint) -> label index in the QP
+    solve: Callable[..., Solution]
+    settings: dict[str, Any]
+    cost_scale: float
+    length_scale: float
+    qp_time: float = 0.0
+    steps: int = 0
+
+    @property
+    def geometric(self) -> list[Constraint]:
+        return [c for c in self.problem.constraints if isinstance(c, GEOMETRIC)]
+
+    @property
+    def corridors(self) -> list[Corridor]:
+        return [c for c in self.problem.constraints if isinstance(c, Corridor)]
+
+    @property
+    def radius(self) -> float:
+        return float(np.linalg.norm(self.shape, axis=1).max())
+
+    def run_qp(self, qp: QP) -> Solution:
+        solution = self.solve(qp, **self.settings)
+        self.qp_time += solution.setup_time + solution.solve_time
+        self.steps += 1
+        # One line per convex step: a long run (OSQP takes minutes) shows it is alive.
+        LOG.info("convex step %d: %s %s, %d iterations, %.3g s (QP time so far %.3g s)",
+                 self.steps, solution.solver, solution.status.value, solution.iterations,
+                 solution.setup_time + solution.solve_time, self.qp_time)
+        return solution
+
+    def plan_of(self, centroid: NDArray, heading: NDArray, solution: Solution,
+                mode: str, info: SCPInfo | None = None) -> Plan:
+        p = self.problem
+        return Plan(formation=p.formation, times=p.times, centroid=centroid, heading=heading,
+                    solution=solution, constraints=p.constraints, body=self.body, mode=mode,
+                    scp=info)
+
+    def dense_violation(self, centroid: NDArray, heading: NDArray) -> tuple[float, str]:
+        """Largest true violation of the geometric constraints on the recovered paths."""
+        p = self.problem
+        viol = geometric_violations(Trajectory(p.formation, p.times, centroid, heading,
+                                               p.constraints, self.body))
+        if not viol:
+            return 0.0, ""
+        worst = max(viol, key=lambda k: viol[k])
+        return viol[worst], worst
+
+
+def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+           body: ArrayLike | None) -> _Setup:
+    f = problem.formation
+    solve = get_solver(solver)
+    if "matrices" not in accepts(solver):
+        raise SolverError(f"{solver}: this backend models the problem again from the "
+                          "constraint objects and has no model of regions, corridors or "
+                          "obstacles; use 'clarabel' or 'osqp'")
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    base = assemble(ReducedProblem(formation=f, times=problem.times,
+                                   heading_change=problem.heading_change,
+                                   constraints=standard))
+    body_arr = None if body is None else validate_body(body)
+    shape = body_hull(f.offsets, body_arr, f.start_centroid)
+    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
+                 float(np.linalg.norm(shape, axis=1).max()))
+    turn = problem.heading_change
+    cost = (f.mass * length**2 + f.inertia * max(turn * turn, 1.0)) / (2.0 * problem.duration)
+    labels = {}
+    all_labels = list(base.labels)
+    for con in problem.constraints:
+        if isinstance(con, GEOMETRIC):
+            labels[id(con)] = len(all_labels)
+            all_labels.append(con.label())
+    # Every field of the assembled QP is kept (its cost factor too); only the labels
+    # and the problem gain the geometric constraints.
+    base = dataclasses.replace(base, labels=tuple(all_labels), problem=problem)
+    return _Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
+                  solve=solve, settings={**STEP_SETTINGS.get(solver, {}), **(settings or {})},
+                  cost_scale=cost, length_scale=length)
+
+
+def _shape_at(setup: _Setup, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
+    """World vertices of the protected shape at poses: (..., m, 2)."""
+    return centroid[..., None, :] + np.einsum("...ab,mb->...ma", rotation_matrix(heading),
+                                              setup.shape)
+
+
+def _cost(setup: _Setup, centroid: NDArray, heading: NDArray) -> float:
+    f, h = setup.problem.formation, setup.problem.step
+    dc = np.diff(centroid, axis=0)
+    return float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
+                 / (2.0 * h))
+
+
+def _check_ends(setup: _Setup) -> None:
+    """The start and goal poses are fixed: a violation there is plain infeasibility."""
+    p, f = setup.problem, setup.problem.formation
+    poses = {"start": (0, f.start_centroid, 0.0),
+             "goal": (p.steps, f.goal_centroid, p.heading_change)}
+    for name, (node, c, th) in poses.items():
+        pts = _shape_at(setup, c, np.asarray(th))
+        for con in setup.geometric:
+            if isinstance(con, Corridor):
+                region = con.regions[0 if name == "start" else -1]
+                bad = float(containment_violation(pts, region.array))
+                what = f"inside the {'first' if name == 'start' else 'last'} corridor region"
+            elif not con.node_mask(p.times)[node]:
+                continue
+            elif isinstance(con, Region):
+                bad = float(containment_violation(pts, con.array))
+                what = "inside the region"
+            else:
+                assert isinstance(con, Obstacle)
+                bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
+                what = "clear of the obstacle"
+            if bad > 1e-9 * setup.length_scale:
+                raise InfeasibleError(
+                    f"the {name} pose is not {what} (by {bad:.3g} m): {con.label()}",
+                    constraints=(con.label(),))
+    for con in setup.corridors:
+        for i in range(len(con.regions) - 1):
+            common = intersect_polygons(con.regions[i].array, con.regions[i + 1].array)
+            if len(common) < 3:
+                raise InfeasibleError(
+                    f"Corridor: regions {i} and {i + 1} do not overlap, so the formation "
+                    f"cannot pass from one to the next: {con.label()}",
+                    constraints=(con.label(),))
+
+
+def _narrow_gaps(setup: _Setup) -> list[str]:
+    """Pairs of obstacles closer together than the body's thinnest width (a hint for
+    an infeasibility message)."""
+    shape = setup.shape
+    if len(shape) >= 3:
+        normals, _ = halfplanes(shape)
+        width = float(np.ptp(shape @ normals.T, axis=0).min())
+    else:
+        width = 0.0
+    obstacles = [c for c in setup.geometric if isinstance(c, Obstacle)]
+    out = []
+    for i, a in enumerate(obstacles):
+        for b in obstacles[i + 1:]:
+            gap = float(separation(a.array, b.array)[1])
+            if 0.0 < gap < width + a.clearance + b.clearance:
+                out.append(f"the gap between {a.label()} and {b.label()} is {gap:.4g} m, "
+                           f"narrower than the body's thinnest width {width:.4g} m plus "
+                           f"clearances")
+    return out
+
+
+def _straight(setup: _Setup) -> tuple[NDArray, NDArray]:
+    p, f = setup.problem, setup.problem.formation
+    s = (p.times / p.duration)[:, None]
+    return (1.0 - s) * f.start_centroid + s * f.goal_centroid, s[:, 0] * p.heading_change
+
+
+def _corridor_route(setup: _Setup) -> tuple[tuple[NDArray, NDArray], list[list[int]]]:
+    """Centroid on the polyline start → overlap centroids → goal at constant speed
+    (heading at constant rate), and the switch nodes where it passes each overlap."""
+    p, f = setup.problem, setup.problem.formation
+    K = p.steps
+    corridors = setup.corridors
+    points = [f.start_centroid]
+    marks: list[list[int]] = []
+    for con in corridors:
+        ids = []
+        for i in range(len(con.regions) - 1):
+            common = intersect_polygons(con.regions[i].array, con.regions[i + 1].array)
+            points.append(common.mean(axis=0))
+            ids.append(len(points) - 1)
+        marks.append(ids)
+    points.append(f.goal_centroid)
+    pts = np.array(points)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    total = arc[-1] if arc[-1] > 0 else 1.0
+    s = p.times / p.duration * total
+    centroid = np.stack([np.interp(s, arc, pts[:, a]) for a in range(2)], axis=1)
+    heading = p.times / p.duration * p.heading_change
+    switches = []
+    for ids in marks:
+        nodes = [int(np.clip(round(arc[j] / total * K), 1, K - 1)) for j in ids]
+        switches.append(list(np.maximum.accumulate(nodes)) if nodes else [])
+    return (centroid, heading), switches
+
+
+def _initial(setup: _Setup, initial: Any) -> tuple[NDArray, NDArray]:
+    K = setup.problem.steps
+    if isinstance(initial, Plan):
+        c, th = initial.centroid, initial.heading
+    else:
+        try:
+            c, th = (np.asarray(a, dtype=float) for a in initial)
+        except (TypeError, ValueError):
+            raise FormqpError("initial: expected a Plan or a pair (centroid (K+1, 2), "
+                              "heading (K+1,))") from None
+    if c.shape != (K + 1, 2) or th.shape != (K + 1,):
+        raise FormqpError(f"initial: expected centroid shape ({K + 1}, 2) and heading shape "
+                          f"({K + 1},), got {c.shape} and {th.shape}")
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(th))):
+        raise FormqpError("initial: the route has non-finite values")
+    return c.copy(), th.copy()
+
+

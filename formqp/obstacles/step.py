@@ -1,0 +1,383 @@
+r"""The QP of one step: the base QP plus the geometric rows linearised about the
+current iterate, with the named column map of its extra unknowns.
+
+Exact mode linearises the rotation and the sagitta about the current headings, and
+each obstacle line's angle too: the lines turn with the poses, within their own
+trust region, as they do in the joint problem (:mod:`formqp.bench.baselines.nonconvex`);
+a fixed line only lets the shape slide along it. The heading change is bounded by a
+trust region ``|θ_k − θ̄_k| <= Δ``; the linearised rows of each line on each interval
+share one slack ``s >= 0`` with an exact penalty ``μ Σ s`` (so every step is
+feasible, whatever the iterate). A retry may add the linearisation's remainder bounds
+to every row (2-D cones: ``|b| δ²/2`` for the rotation, ``|b| (Δφ)²/8`` for the
+sagitta, and for the lines' turn and its product with the centroid's move), which
+make each row a majorant of the true one, so a step with zero slack is truly
+feasible. Conservative mode is the same QP without trust region, slacks or turning
+lines, its rows on the centroid alone.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from ..errors import InfeasibleError, SolverError
+from ..geometry import rotation_matrix, sagitta
+from ..qp.assembly import QP
+from ..solvers.base import Solution, Status
+from .rows import _Lines, _Rows
+from .setup import _Setup
+
+__all__ = ["StepColumns"]
+
+#: Rows are tightened by this back-off (relative to the length scale) so that the
+#: last step's linearisation error cannot show up as a violation; the dense check
+#: accepts violations up to ``FEASIBLE_TOL`` (:mod:`formqp.obstacles.exact`).
+BACKOFF = 1e-7
+
+#: The blocks of a step QP's vector, in order.
+BLOCKS = ("z", "q", "w", "e", "f", "xi", "beta", "s")
+
+
+@dataclass(frozen=True)
+class StepColumns:
+    """Where each block of unknowns sits in a step QP's vector ``(z, q, w, e, f, ξ, β, s)``.
+
+    Attributes
+    ----------
+    z : slice
+        The base QP's unknowns (centroids and headings, :class:`formqp.qp.IndexMap`).
+    q, w : slice
+        Remainder bounds ``q_k >= (θ_k − θ̄_k)²`` per node and ``w_i >= (φ_i − φ̄_i)²``
+        per interval (empty unless the bounds are on).
+    e, f : slice
+        ``e_ℓ >= δ_ℓ²`` per line and ``f >= (Δc)²`` per node and axis (empty unless
+        the bounds are on and the lines turn).
+    xi, beta : slice
+        Each turning line's angle times the length scale, and its offset from the
+        obstacle's centroid (empty unless the lines turn).
+    s : slice
+        One slack per group of rows (empty in conservative mode).
+    """
+
+    z: slice
+    q: slice
+    w: slice
+    e: slice
+    f: slice
+    xi: slice
+    beta: slice
+    s: slice
+    n: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "n", self.s.stop)
+
+    @classmethod
+    def layout(cls, **sizes: int) -> StepColumns:
+        """Consecutive blocks of the given sizes (``z`` first; absent blocks empty)."""
+        edges = np.cumsum([0] + [sizes.get(b, 0) for b in BLOCKS])
+        return cls(*(slice(int(a), int(b)) for a, b in itertools.pairwise(edges)))
+
+    def read(self, x: NDArray[np.float64], block: str) -> NDArray[np.float64]:
+        """The entries of block ``block`` (one of :data:`BLOCKS`) in a QP vector."""
+        return x[getattr(self, block)]
+
+
+class _Triplets:
+    """Sparse entries of a block of rows, gathered part by part."""
+
+    def __init__(self) -> None:
+        self.r: list[NDArray] = []
+        self.c: list[NDArray] = []
+        self.v: list[NDArray] = []
+
+    def add(self, rows: NDArray, cols: NDArray, vals: NDArray | float) -> None:
+        self.r.append(np.asarray(rows))
+        self.c.append(np.asarray(cols))
+        self.v.append(np.broadcast_to(vals, np.shape(rows)).astype(float))
+
+    def matrix(self, shape: tuple[int, int]) -> sp.csr_matrix:
+        if not self.r:
+            return sp.csr_matrix(shape)
+        return sp.csr_matrix((np.concatenate(self.v), (np.concatenate(self.r),
+                                                       np.concatenate(self.c))), shape=shape)
+
+
+@dataclass
+class _Parts:
+    """The step QP's rows beyond the base QP, as they are built."""
+
+    cols: StepColumns
+    main: _Triplets                   # the geometric rows, one per entry of ``rows``
+    rhs: NDArray[np.float64]          # their upper bounds
+    blocks: list[tuple[sp.csr_matrix, NDArray, NDArray, str]] = field(default_factory=list)
+    # Rotated cones v >= d², d = d_rows x + d_off, for the remainder bounds.
+    squares: list[tuple[sp.csr_matrix, NDArray, NDArray]] = field(default_factory=list)
+
+
+def _columns(setup: _Setup, rows: _Rows, exact: bool, bounded: bool,
+             turning: int) -> StepColumns:
+    K = setup.problem.steps
+    return StepColumns.layout(
+        z=setup.base.n, q=K + 1 if bounded else 0, w=K if bounded else 0,
+        e=turning if bounded else 0, f=2 * (K + 1) if bounded and turning else 0,
+        xi=turning, beta=turning, s=rows.groups if exact else 0)
+
+
+def _linearised(setup: _Setup, rows: _Rows, heading: NDArray, cols: StepColumns,
+                remainder: float) -> tuple[_Parts, NDArray]:
+    """The rows linearised in the headings (rotation and sagitta), with their slack
+    and, with ``remainder > 0``, their rotation and sagitta bounds; also ``R(θ̄)b``."""
+    index = setup.base.index
+    R = rows.size
+    nrm = np.linalg.norm(rows.offset, axis=1)
+    th = heading[rows.node]
+    rb = np.einsum("rab,rb->ra", rotation_matrix(th), rows.offset)
+    grad = np.einsum("ra,ra->r", rows.normal, np.stack([-rb[:, 1], rb[:, 0]], axis=1))
+    rhs = rows.bound - np.einsum("ra,ra->r", rows.normal, rb) + grad * th
+    rhs -= BACKOFF * setup.length_scale
+    main = _Triplets()
+    every = np.arange(R)
+    main.add(every, index.centroid[rows.node, 0], rows.normal[:, 0])
+    main.add(every, index.centroid[rows.node, 1], rows.normal[:, 1])
+    main.add(every, index.heading[rows.node], grad)
+    has = np.flatnonzero(rows.interval >= 0)
+    i = rows.interval[has]
+    phi = heading[i + 1] - heading[i]
+    slope = nrm[has] * 0.5 * np.sin(0.5 * phi)
+    rhs[has] -= nrm[has] * sagitta(phi) - slope * phi
+    main.add(has, index.heading[i + 1], slope)
+    main.add(has, index.heading[i], -slope)
+    if cols.s.stop > cols.s.start:
+        main.add(every, cols.s.start + rows.group, -1.0)
+    if remainder > 0.0 and cols.q.stop > cols.q.start:
+        main.add(every, cols.q.start + rows.node, 0.5 * remainder * nrm)
+        main.add(has, cols.w.start + i, 0.125 * remainder * nrm[has])
+    return _Parts(cols, main, rhs), rb
+
+
+def _turning(setup: _Setup, parts: _Parts, rows: _Rows, rb: NDArray, centroid: NDArray,
+             lines: _Lines, line_trust: float, remainder: float) -> None:
+    """Turn the obstacle rows with their lines: ``ψ_ℓ = ξ_ℓ / L`` within
+    ``|ψ_ℓ − ψ̄_ℓ| <= line_trust``, free offset ``β_ℓ`` from the obstacle's centroid
+    ``o_c``; ``n(ψ)·(o − o_c) <= β_ℓ`` for every obstacle vertex and
+    ``n(ψ)·(p − o_c) >= β_ℓ + clearance`` for the shape, both linearised in ψ.
+
+    With ``remainder > 0`` they carry the bounds of the line's turn: ``+ |c̄_k − o_c|
+    e_ℓ / 2`` for the centroid's side, ``|(n(ψ) − n̄)·Δc| <= (L e_ℓ + |Δc|² / L) / 2``
+    for the product of the two moves, ``|b| (q_k + e_ℓ)`` for the rotation (a function
+    of ``θ − ψ``), and ``+ |o − o_c| e_ℓ / 2`` on the obstacle's rows.
+    """
+    cols, n, nl = parts.cols, parts.cols.n, lines.size
+    L = setup.length_scale
+    xi, beta, e, f = cols.xi.start, cols.beta.start, cols.e.start, cols.f.start
+    on = np.flatnonzero(rows.line >= 0)
+    line = rows.line[on]
+    nbar = lines.normal()
+    perp = np.stack([-nbar[:, 1], nbar[:, 0]], axis=1)
+    # u·p with u = −n(ψ): d/dψ = −n⊥·p; the offset now comes in as β_ℓ, not as the
+    # support of the current line.
+    rel = centroid[rows.node[on]] + rb[on] - lines.ref[line]
+    g_psi = -np.einsum("ra,ra->r", perp[line], rel) / L
+    parts.rhs[on] += lines.support()[line] + g_psi * L * lines.angle[line]
+    parts.main.add(on, xi + line, g_psi)
+    parts.main.add(on, beta + line, 1.0)
+    # n(ψ)·(o − o_c) <= β_ℓ, linearised: n̄·v + (ψ − ψ̄) n̄⊥·v <= β_ℓ.
+    V = lines.verts.shape[1]
+    ell = np.repeat(np.arange(nl), V)
+    v = lines.verts.reshape(-1, 2)
+    dv = np.einsum("ra,ra->r", perp[ell], v)
+    tilt = _Triplets()
+    tilt.add(np.arange(ell.size), xi + ell, dv / L)
+    tilt.add(np.arange(ell.size), beta + ell, -1.0)
+    if remainder > 0.0:
+        # Remainders with δ = ψ − ψ̄ (e_ℓ >= δ²), ε = θ_k − θ̄_k (q_k >= ε²) and
+        # Δc = c_k − c̄_k (f_k >= Δc² per axis), for τ = L:
+        #   −n(ψ)·(c̄ − o_c): |c̄ − o_c| δ²/2;   −(n(ψ) − n̄)·Δc: (τ δ² + |Δc|²/τ)/2;
+        #   −n(ψ)·R(θ)b, a function of θ − ψ: |b| (ε − δ)²/2 <= |b| (ε² + δ²);
+        #   n(ψ)·(o − o_c): |o − o_c| δ²/2.
+        far = np.linalg.norm(centroid[rows.node[on]] - lines.ref[line], axis=1)
+        nrm = np.linalg.norm(rows.offset[on], axis=1)
+        node = rows.node[on]
+        parts.main.add(on, e + line, remainder * (0.5 * far + 0.5 * L + nrm))
+        parts.main.add(on, cols.q.start + node, 0.5 * remainder * nrm)
+        parts.main.add(on, f + 2 * node, 0.5 * remainder / L)
+        parts.main.add(on, f + 2 * node + 1, 0.5 * remainder / L)
+        tilt.add(np.arange(ell.size), e + ell, 0.5 * remainder * np.linalg.norm(v, axis=1))
+        lk = np.arange(nl)
+        parts.squares.append((sp.csr_matrix((np.full(nl, 1.0 / L), (lk, xi + lk)),
+                                            shape=(nl, n)), -lines.angle, e + lk))
+        k2 = np.arange(cols.f.stop - f)
+        index = setup.base.index
+        parts.squares.append((sp.csr_matrix((np.ones(k2.size), (k2, index.centroid.ravel())),
+                                            shape=(k2.size, n)), -centroid.ravel(), f + k2))
+    parts.blocks.append((tilt.matrix((ell.size, n)), np.full(ell.size, -np.inf),
+                         dv * lines.angle[ell] - np.einsum("ra,ra->r", nbar[ell], v),
+                         "obstacle lines (linearised)"))
+    turn = sp.csr_matrix((np.ones(nl), (np.arange(nl), xi + np.arange(nl))), shape=(nl, n))
+    parts.blocks.append((turn, L * (lines.angle - line_trust), L * (lines.angle + line_trust),
+                         f"obstacle line trust region ±{line_trust:.3g} rad"))
+
+
+def _trust_and_slack(setup: _Setup, parts: _Parts, heading: NDArray, trust: float) -> None:
+    """The heading trust region on the inner nodes and the slacks' sign."""
+    cols, n = parts.cols, parts.cols.n
+    index, K = setup.base.index, setup.problem.steps
+    inner = np.arange(1, K)
+    ns = cols.s.stop - cols.s.start
+    parts.blocks.append((sp.csr_matrix((np.ones(inner.size), (np.arange(inner.size),
+                                                              index.heading[inner])),
+                                       shape=(inner.size, n)),
+                         heading[inner] - trust, heading[inner] + trust,
+                         f"heading trust region ±{trust:.3g} rad"))
+    parts.blocks.append((sp.csr_matrix((np.ones(ns), (np.arange(ns), cols.s.start
+                                                      + np.arange(ns))), shape=(ns, n)),
+                         np.zeros(ns), np.full(ns, np.inf), "slack >= 0"))
+
+
+def _remainder_cones(setup: _Setup, parts: _Parts, heading: NDArray
+                     ) -> tuple[sp.csr_matrix, NDArray, sp.csr_matrix, NDArray]:
+    """``(G, g, H, η)`` of the rotated cones ``v >= d²`` of the remainder bounds, as
+    ``|(2d, v − 1)| <= v + 1``: the turning lines' (if any), then ``q`` and ``w``."""
+    cols, n = parts.cols, parts.cols.n
+    index, K = setup.base.index, setup.problem.steps
+    k, kk = np.arange(K + 1), np.arange(K)
+    squares = [*parts.squares,
+               (sp.csr_matrix((np.ones(K + 1), (k, index.heading)), shape=(K + 1, n)),
+                -heading, cols.q.start + k),
+               (sp.csr_matrix((np.r_[np.ones(K), -np.ones(K)],
+                               (np.r_[kk, kk], np.r_[index.heading[1:], index.heading[:-1]])),
+                              shape=(K, n)), -np.diff(heading), cols.w.start + kk)]
+    d_rows = sp.vstack([d for d, _, _ in squares], format="csr")
+    d_off = np.concatenate([o for _, o, _ in squares])
+    v_col = np.concatenate([c for _, _, c in squares])
+    m = v_col.size
+    v_rows = sp.csr_matrix((np.ones(m), (np.arange(m), v_col)), shape=(m, n))
+    order = np.stack([np.arange(m), m + np.arange(m)], axis=1).ravel()
+    G = sp.vstack([2.0 * d_rows, v_rows], format="csr")[order]
+    return G, np.r_[2.0 * d_off, np.full(m, -1.0)][order], v_rows, np.ones(m)
+
+
+def _widen(M: sp.spmatrix, n: int) -> sp.csr_matrix:
+    """``M`` with zero columns up to ``n``: the step's extra unknowns."""
+    return sp.hstack([M, sp.csr_matrix((M.shape[0], n - M.shape[1]))], format="csr")
+
+
+def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
+             trust: float | None, penalty: float, remainder: float = 1.0,
+             lines: _Lines | None = None, line_trust: float = 0.0
+             ) -> tuple[QP, StepColumns]:
+    r"""The base QP plus the rows linearised about (centroid, heading), and its columns.
+
+    .. math::
+
+        \min_x \; \tfrac12 z^\top P z + μ \textstyle\sum_g s_g \quad \text{s.t.} \quad
+        \text{the base rows and cones}, \quad
+        a_r^\top x \le γ_r - \text{back-off} \;\; (\text{one per geometric row } r), \\
+        |θ_k − θ̄_k| \le Δ, \quad s \ge 0, \quad
+        |ξ_ℓ / L − ψ̄_ℓ| \le Δ_ψ, \quad \text{the lines' tilt rows}, \quad
+        \lVert (2 d_j, v_j − 1) \rVert_2 \le v_j + 1 \;\; (v_j \ge d_j^2),
+
+    with ``x = (z, q, w, e, f, ξ, β, s)`` (:class:`StepColumns`). With ``trust``
+    (exact mode) the heading trust region ``Δ`` and one slack ``s_g >= 0`` per group
+    of rows (one line or region edge on one interval, at both ends and every vertex),
+    penalised by ``penalty · s_g``. With ``lines`` and ``line_trust > 0`` the
+    obstacle lines turn too (:func:`_turning`). With ``remainder > 0`` each row
+    carries the bounds that make it a majorant of the true row for any step:
+
+    * rotation: ``|u·(R(θ)b − R(θ̄)b − ε J R(θ̄)b)| <= |b| ε²/2``, so ``+ |b| q_k / 2``
+      on a fixed line (``|b| (q_k + e_ℓ)`` on a turning one);
+    * sagitta: its second derivative is at most 1/4, so ``+ |b| w_i / 8``;
+
+    so a step with zero slack meets the true rows, not only their linearisation, and
+    the bounds vanish as the steps shrink. The cost keeps the base QP's factor
+    ``P = Fᵀ diag(w) F``, widened by zero columns, so a backend can still solve its
+    lifted form.
+    """
+    base = setup.base
+    exact = trust is not None
+    # The remainder cones are only needed while the bounds are on.
+    bounded = exact and remainder > 0.0
+    turning = exact and lines is not None and lines.size > 0 and line_trust > 0.0
+    cols = _columns(setup, rows, exact, bounded,
+                    lines.size if turning and lines is not None else 0)
+    n = cols.n
+    parts, rb = _linearised(setup, rows, heading, cols, remainder if bounded else 0.0)
+    if exact:
+        assert trust is not None
+        _trust_and_slack(setup, parts, heading, trust)
+    if turning:
+        assert lines is not None
+        _turning(setup, parts, rows, rb, centroid, lines, line_trust,
+                 remainder if bounded else 0.0)
+    names = [what for _, _, _, what in parts.blocks]
+    if exact:
+        # After the trust region and the slacks, whether or not its cones are there.
+        names.insert(2, "remainder bounds of the linearisation")
+    labels = (*base.labels, *names)
+    blocks: list[Any] = [_widen(base.A, n), parts.main.matrix((rows.size, n))]
+    lower, upper = [base.l, np.full(rows.size, -np.inf)], [base.u, parts.rhs]
+    owner = [base.row_owner, rows.owner]
+    for i, (block, lo, hi, _) in enumerate(parts.blocks):
+        blocks.append(block)
+        lower.append(lo)
+        upper.append(hi)
+        owner.append(np.full(block.shape[0], len(base.labels) + i + (exact and i >= 2)))
+    G, g, H, eta, cone_owner = _widen(base.G, n), base.g, _widen(base.H, n), base.eta, \
+        base.cone_owner
+    if bounded:
+        G2, g2, H2, eta2 = _remainder_cones(setup, parts, heading)
+        G, g, H = sp.vstack([G, G2]), np.r_[g, g2], sp.vstack([H, H2])
+        eta = np.r_[eta, eta2]
+        cone_owner = np.r_[cone_owner, np.full(eta2.size, len(base.labels) + 2)]
+    P = sp.block_diag([base.P, sp.csc_matrix((n - base.n, n - base.n))], format="csc")
+    q = np.zeros(n)
+    q[cols.z] = base.q
+    q[cols.s] = penalty
+    factor = None if base.cost_factor is None else sp.csc_matrix(_widen(base.cost_factor, n))
+    qp = QP(P=P, q=q, A=sp.vstack(blocks, format="csc"), l=np.concatenate(lower),
+            u=np.concatenate(upper), G=sp.csc_matrix(G), g=g, H=sp.csc_matrix(H), eta=eta,
+            row_owner=np.concatenate(owner), cone_owner=cone_owner, labels=labels,
+            index=base.index, problem=setup.problem, cost_factor=factor,
+            cost_weights=base.cost_weights)
+    return qp, cols
+
+
+def _accepted(setup: _Setup, solution: Solution, what: str) -> NDArray[np.float64]:
+    """The QP vector of a usable step, else the matching error."""
+    if solution.status is Status.PRIMAL_INFEASIBLE:
+        named = solution.infeasible
+        raise InfeasibleError(
+            f"{what}: the constraints admit no plan ({solution.solver}: "
+            f"{solution.native_status}); constraints involved: "
+            f"{', '.join(named) or 'not named by the solver'}", constraints=named)
+    if solution.x is None or solution.status not in (Status.OPTIMAL, Status.INACCURATE):
+        hint = ("; raise its iteration limit in settings"
+                if solution.status is Status.MAX_ITERATIONS else "")
+        raise SolverError(f"{what}: {solution.solver} returned no usable step: status "
+                          f"{solution.status.value} ({solution.native_status}){hint}")
+    return solution.x
+
+
+@dataclass
+class _Run:
+    """What one run of a mode (a single QP, or an SCP run) ends with."""
+
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    cost: float
+    solution: Solution
+    converged: bool
+    trust: float
+    accepted: int
+    violation: float
+    worst: str
+    slack: float
+    history: list[float]
+    stalled: bool = False            # the steps settled (or could not go on)
+    angles: NDArray[np.float64] | None = None   # the obstacle lines at the end
