@@ -10,6 +10,7 @@ products.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -402,9 +403,9 @@ def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
     (None, 0.0, 0.0),    # conservative mode
 ])
 def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, line_trust):
-    """The step QP carries the base QP's cost factor, widened to its extra unknowns,
-    so Fᵀ diag(w) F is still its P; and the column map tiles the vector, each block
-    read back as written."""
+    """Asked to, the step QP carries the base QP's cost factor, widened to its extra
+    unknowns, so Fᵀ diag(w) F is still its P (and without it, none); the column map
+    tiles the vector, each block read back as written."""
     from formqp.model.problem import reduced_problem
     s = load_scenario(SCENARIOS / "door_pipe.toml")
     K = 12
@@ -414,7 +415,12 @@ def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, 
     assert setup.base.cost_factor is not None and setup.base.cost_weights is not None
     c, th = _straight(setup)
     rows, lines = _rows(setup, c, th, [], conservative=trust is None)
-    qp, cols = _step_qp(setup, rows, c, th, trust, 1.0, remainder, lines, line_trust)
+    qp, cols = _step_qp(setup, rows, c, th, trust, 1.0, remainder, lines, line_trust,
+                        lifted=True)
+    plain, plain_cols = _step_qp(setup, rows, c, th, trust, 1.0, remainder, lines,
+                                 line_trust, lifted=False)
+    assert plain.cost_factor is None and plain.cost_weights is None and plain_cols == cols
+    assert (plain.P != qp.P).nnz == 0
     F, w = qp.cost_factor, qp.cost_weights
     assert F is not None and w is not None and F.shape == (3 * K, qp.n)
     assert abs(F.T @ sp.diags(w) @ F - qp.P).max() <= 1e-12 * abs(qp.P).max()
@@ -422,7 +428,7 @@ def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, 
     # unknowns.
     blocks = [getattr(cols, b) for b in ("z", "q", "w", "e", "f", "xi", "beta", "s")]
     assert blocks[0].start == 0 and blocks[-1].stop == cols.n == qp.n
-    assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:], strict=False))
+    assert all(a.stop == b.start for a, b in itertools.pairwise(blocks))
     exact, bounded = trust is not None, trust is not None and remainder > 0
     turning = exact and line_trust > 0
     sizes = {"z": setup.base.n, "q": (K + 1) * bounded, "w": K * bounded,
@@ -443,3 +449,30 @@ def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, 
     for mine, theirs in zip(qp.unpack(x), setup.base.unpack(cols.read(x, "z")), strict=True):
         np.testing.assert_array_equal(mine, theirs)
     assert cols == StepColumns.layout(**sizes)
+
+
+def test_a_symmetric_door_is_passed_from_a_turned_start(monkeypatch):
+    """An upright pipe straight at a door in a thin wall: on the straight route the
+    heading has no first-order gradient, so the steps settle with the pipe across
+    the wall. The runs from that route with the heading turned either way find a
+    plan, clear between nodes, as cheap as IPOPT's from the same turned route."""
+    start, goal = [[-2, -0.6], [-2, 0.6]], [[2, -0.6], [2, 0.6]]
+    walls = [formqp.Obstacle([[-0.05, 0.5], [0.05, 0.5], [0.05, 3], [-0.05, 3]]),
+             formqp.Obstacle([[-0.05, -3], [0.05, -3], [0.05, -0.5], [-0.05, -0.5]])]
+    kw = dict(duration=4.0, steps=40, constraints=walls)
+    with monkeypatch.context() as m:
+        m.setattr(modes, "TURN_BUMP", 0.0)  # the retries start where the first run did
+        with pytest.raises(formqp.InfeasibleError, match="settled"):
+            formqp.plan(start, goal, **kw)
+    p = formqp.plan(start, goal, **kw)
+    assert p.scp.converged
+    assert _violations(p, None, _dense(p)) <= TOL
+    pytest.importorskip("casadi")
+    from formqp.bench.baselines.nonconvex import solve_nonconvex
+
+    s = p.times / p.duration
+    route = (p.centroid[[0]] * (1 - s[:, None]) + p.centroid[[-1]] * s[:, None],
+             p.heading[-1] * s + modes.TURN_BUMP * np.sin(np.pi * s))
+    r = solve_nonconvex(start, goal, initial=route, **kw)
+    assert r.success, r.status
+    assert p.cost <= r.cost * (1.0 + IPOPT_RTOL)

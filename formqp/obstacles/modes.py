@@ -5,16 +5,17 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, NoReturn
 
+import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import ConvergenceError, FormqpError, InfeasibleError
+from ..errors import ConvergenceError, FormqpError, InfeasibleError, SolverError
 from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle
 from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
 from .conservative import _conservative
 from .exact import TRUST_START, _exact
-from .searches import _line_search, _region_of_nodes, _switch_search
+from .searches import MAX_TOTAL_STEPS, Runner, _line_search, _region_of_nodes, _switch_search
 from .setup import _check_ends, _corridor_route, _initial, _narrow_gaps, _Setup, _setup, _straight
 from .step import _Run
 
@@ -23,6 +24,8 @@ __all__ = ["MODES", "plan_geometric"]
 MODES = ("exact", "conservative")
 #: Convex steps allowed for one SCP run (half of it for a corridor move).
 MAX_STEPS = 150
+#: Largest heading bump (radians) of the retries from a turned route.
+TURN_BUMP = 0.2
 
 
 def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
@@ -58,7 +61,9 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     InfeasibleError
         A start or goal pose violates a constraint, corridor regions do not
         overlap, the conservative QP is infeasible, or the exact mode ends at a
-        point where the constraints cannot be met (the message says what was tried).
+        point where the constraints cannot be met (the message says what was tried);
+        without ``initial``, only once the runs from the default route with the
+        heading turned either way (by up to :data:`TURN_BUMP`) end so too.
     ConvergenceError
         The exact mode ran out of steps before converging.
     """
@@ -79,6 +84,9 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         return _exact(setup, *frm, sw, penalty, max_steps=steps)
 
     best = run(switches, start, MAX_STEPS)
+    if mode == "exact" and initial is None and not best.converged and best.stalled:
+        # The steps settled short of a plan, which is no proof that none exists.
+        best = _turned_starts(setup, run, best, switches, start)
     first_plan_steps = setup.steps if best.converged else 0
     tried = 1
     if setup.corridors and (best.converged or mode == "conservative"):
@@ -99,6 +107,26 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if not best.converged:
         _fail(setup, best, mode, solver, tried, info)
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
+
+
+def _turned_starts(setup: _Setup, run: Runner, best: _Run, switches: list[list[int]],
+                   start: tuple[NDArray, NDArray]) -> _Run:
+    """Runs from the default route with the heading bumped one way, then the other:
+    on a symmetric passage (a pipe through a door) the straight route gives the
+    heading no first-order gradient, so the steps cannot choose a side. The first
+    that converges, else the run that failed."""
+    s = setup.problem.times / setup.problem.duration
+    for sign in (1.0, -1.0):
+        if setup.steps >= MAX_TOTAL_STEPS:
+            break
+        try:
+            res = run(switches, (start[0], start[1] + sign * TURN_BUMP * np.sin(np.pi * s)),
+                      MAX_STEPS)
+        except (InfeasibleError, SolverError):
+            continue
+        if res.converged:
+            return res
+    return best
 
 
 def _fail(setup: _Setup, best: _Run, mode: str, solver: str, tried: int,

@@ -39,6 +39,12 @@ __all__ = ["StepColumns"]
 #: accepts violations up to ``FEASIBLE_TOL`` (:mod:`formqp.obstacles.exact`).
 BACKOFF = 1e-7
 
+#: Whether a step QP carries the base QP's cost factor, so that a backend solves its
+#: lifted form (node differences as unknowns under a diagonal cost). Measured with
+#: Clarabel on door_pipe at K = 50 to 400: the same iterations, 4-36 % more time per
+#: step, since the geometric rows, not the cost, decide the work; so steps are plain.
+LIFTED = False
+
 #: The blocks of a step QP's vector, in order.
 BLOCKS = ("z", "q", "w", "e", "f", "xi", "beta", "s")
 
@@ -270,7 +276,7 @@ def _widen(M: sp.spmatrix, n: int) -> sp.csr_matrix:
 
 def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
              trust: float | None, penalty: float, remainder: float = 1.0,
-             lines: _Lines | None = None, line_trust: float = 0.0
+             lines: _Lines | None = None, line_trust: float = 0.0, lifted: bool = LIFTED
              ) -> tuple[QP, StepColumns]:
     r"""The base QP plus the rows linearised about (centroid, heading), and its columns.
 
@@ -295,9 +301,9 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     * sagitta: its second derivative is at most 1/4, so ``+ |b| w_i / 8``;
 
     so a step with zero slack meets the true rows, not only their linearisation, and
-    the bounds vanish as the steps shrink. The cost keeps the base QP's factor
-    ``P = Fᵀ diag(w) F``, widened by zero columns, so a backend can still solve its
-    lifted form.
+    the bounds vanish as the steps shrink. With ``lifted`` the QP carries the base
+    QP's cost factor ``P = Fᵀ diag(w) F``, widened by zero columns, so a backend can
+    solve its lifted form (see :data:`LIFTED`).
     """
     base = setup.base
     exact = trust is not None
@@ -339,12 +345,13 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     q = np.zeros(n)
     q[cols.z] = base.q
     q[cols.s] = penalty
-    factor = None if base.cost_factor is None else sp.csc_matrix(_widen(base.cost_factor, n))
+    factor = None if base.cost_factor is None or not lifted \
+        else sp.csc_matrix(_widen(base.cost_factor, n))
     qp = QP(P=P, q=q, A=sp.vstack(blocks, format="csc"), l=np.concatenate(lower),
             u=np.concatenate(upper), G=sp.csc_matrix(G), g=g, H=sp.csc_matrix(H), eta=eta,
             row_owner=np.concatenate(owner), cone_owner=cone_owner, labels=labels,
             index=base.index, problem=setup.problem, cost_factor=factor,
-            cost_weights=base.cost_weights)
+            cost_weights=None if factor is None else base.cost_weights)
     return qp, cols
 
 
