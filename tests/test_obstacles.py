@@ -476,3 +476,17 @@ def test_a_symmetric_door_is_passed_from_a_turned_start(monkeypatch):
     r = solve_nonconvex(start, goal, initial=route, **kw)
     assert r.success, r.status
     assert p.cost <= r.cost * (1.0 + IPOPT_RTOL)
+
+
+def test_leaving_far_region_rows_out_keeps_the_plan(monkeypatch):
+    """The steps leave out region rows far inside their edges; the plan is the one
+    found with every row, to the steps' tolerance, and clear between nodes."""
+    from formqp.obstacles import exact
+
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    kw = dict(duration=s.duration, steps=24, constraints=s.constraints)
+    screened = formqp.plan(s.start, s.goal, **kw)
+    monkeypatch.setattr(exact, "SCREEN", np.inf)  # no row is ever far enough
+    full = formqp.plan(s.start, s.goal, **kw)
+    assert screened.cost == pytest.approx(full.cost, rel=IPOPT_RTOL)
+    assert _violations(screened, s.body, _dense(screened)) <= TOL

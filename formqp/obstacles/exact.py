@@ -11,7 +11,8 @@ tenth of what the QP predicted. A rejected step is tried once more through a
 second-order correction (one step on the turned lines from the trial point, since
 their small linearisation error times μ can outweigh the gain), then with the
 linearisation's remainder bounds added to every row, which make each row a majorant
-of the true one, so a retry with zero slack is truly feasible. The lines' trust
+of the true one, so a retry with zero slack is truly feasible. Region rows far inside
+their edges are left out of a step, and put back when the step comes near them. The lines' trust
 region halves at each rejection, the headings' only when the bounded retry fails
 too; both grow on good steps that reach them. After each step every line is kept as
 turned or picked afresh from the geometry, whichever the iterate violates less. A
@@ -50,6 +51,10 @@ FEASIBLE_TOL = 1e-9
 #: The steps count as settled at a violation when, over this many accepted steps, the
 #: total violation fell by less than this fraction.
 STALL_STEPS, STALL_DROP = 10, 1e-3
+#: Region rows farther than this inside their edges (relative to the length scale)
+#: are left out of a step (on the door two thirds of the rows, rarely active); a step
+#: that comes within half of it of one of them is solved again with every row.
+SCREEN = 0.1
 
 
 @dataclass
@@ -98,17 +103,32 @@ def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     return _cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
 
 
+def _screened_step(setup: _Setup, st: _State, penalty: float
+                   ) -> tuple[NDArray, Solution, NDArray, NDArray]:
+    """The step QP's answer (the lines' ξ, the solution, the poses) with the region
+    rows farther than ``SCREEN`` inside their edges left out; when the answer comes
+    within half that of one of them, solved again with every row."""
+    margin = SCREEN * setup.length_scale
+    far = (st.rows.line < 0) & (st.rows.value(st.centroid, st.heading) < -margin)
+    tries = (st.rows.subset(~far), st.rows) if far.any() else (st.rows,)
+    for rows in tries:
+        qp, cols = _step_qp(setup, rows, st.centroid, st.heading, st.trust, penalty,
+                            st.remainder, st.lines, st.line_trust)
+        step = setup.run_qp(qp)
+        c, th = qp.unpack(_accepted(setup, step, "exact mode step"))
+        if rows is st.rows or st.rows.value(c, th)[far].max() < -0.5 * margin:
+            break
+    assert step.x is not None
+    return cols.read(step.x, "xi"), step, c, th
+
+
 def _trial(setup: _Setup, st: _State, penalty: float, tol: float, limit: int) -> _Trial:
     """Solve the step QP at ``st`` and evaluate its point; a poor step on turning lines
     gets one second-order correction while fewer than ``limit`` steps were taken."""
-    qp, cols = _step_qp(setup, st.rows, st.centroid, st.heading, st.trust, penalty,
-                        st.remainder, st.lines, st.line_trust)
-    step = setup.run_qp(qp)
-    x = _accepted(setup, step, "exact mode step")
-    c, th = qp.unpack(x)
+    xi, step, c, th = _screened_step(setup, st, penalty)
     lines, rows = st.lines, st.rows
     if st.line_trust > 0.0:
-        lines = st.lines.turned(cols.read(x, "xi") / setup.length_scale)
+        lines = st.lines.turned(xi / setup.length_scale)
         rows = lines.apply(st.rows)
     predicted = st.merit - step.objective
     moved = float(np.abs(th - st.heading).max(initial=0.0))

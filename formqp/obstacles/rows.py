@@ -68,6 +68,13 @@ class _Rows:
         np.maximum.at(worst, self.group, self.value(centroid, heading))
         return float(worst.sum())
 
+    def subset(self, keep: NDArray[np.bool_]) -> _Rows:
+        """The rows where ``keep``, their groups numbered afresh."""
+        _, group = np.unique(self.group[keep], return_inverse=True)
+        return _Rows(self.node[keep], self.interval[keep], self.offset[keep],
+                     self.normal[keep], self.bound[keep], self.owner[keep], self.line[keep],
+                     group.astype(np.int64))
+
     def value(self, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
         """True left side minus γ (> 0: violated)."""
         rot = rotation_matrix(heading[self.node])
