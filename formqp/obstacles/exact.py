@@ -54,7 +54,7 @@ STALL_STEPS, STALL_DROP = 10, 1e-3
 #: Region rows farther than this inside their edges (relative to the length scale)
 #: are left out of a step (on the door two thirds of the rows, rarely active); a step
 #: that comes within half of it of one of them is solved again with every row.
-SCREEN = 0.1
+SCREEN = 0.3
 
 
 @dataclass
