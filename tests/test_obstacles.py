@@ -451,17 +451,17 @@ def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, 
     assert cols == StepColumns.layout(**sizes)
 
 
-def test_a_symmetric_door_is_passed_from_a_turned_start(monkeypatch):
+def test_a_symmetric_door_is_passed_from_another_start(monkeypatch):
     """An upright pipe straight at a door in a thin wall: on the straight route the
     heading has no first-order gradient, so the steps settle with the pipe across
-    the wall. The runs from that route with the heading turned either way find a
-    plan, clear between nodes, as cheap as IPOPT's from the same turned route."""
+    the wall. The runs from the alternative starts find a plan, clear between
+    nodes, as cheap as IPOPT's from the route with the heading turned."""
     start, goal = [[-2, -0.6], [-2, 0.6]], [[2, -0.6], [2, 0.6]]
     walls = [formqp.Obstacle([[-0.05, 0.5], [0.05, 0.5], [0.05, 3], [-0.05, 3]]),
              formqp.Obstacle([[-0.05, -3], [0.05, -3], [0.05, -0.5], [-0.05, -0.5]])]
     kw = dict(duration=4.0, steps=40, constraints=walls)
     with monkeypatch.context() as m:
-        m.setattr(modes, "TURN_BUMP", 0.0)  # the retries start where the first run did
+        m.setattr(modes, "_alternatives", lambda *a: iter(()))  # the straight route only
         with pytest.raises(formqp.InfeasibleError, match="settled"):
             formqp.plan(start, goal, **kw)
     p = formqp.plan(start, goal, **kw)
@@ -490,3 +490,24 @@ def test_leaving_far_region_rows_out_keeps_the_plan(monkeypatch):
     full = formqp.plan(s.start, s.goal, **kw)
     assert screened.cost == pytest.approx(full.cost, rel=IPOPT_RTOL)
     assert _violations(screened, s.body, _dense(screened)) <= TOL
+
+
+def test_a_route_through_a_box_centre_is_unwedged():
+    """A pipe whose straight route crosses the centre of a box: the lines before and
+    after the centre push against each other; started with them pushing to one side,
+    the exact mode goes round, clear between nodes and as cheap as IPOPT from a
+    detour."""
+    start, goal = [[-3, -0.5], [-3, 0.5]], [[3, -0.5], [3, 0.5]]
+    box = [formqp.Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])]
+    kw = dict(duration=4.0, steps=30, constraints=box)
+    p = formqp.plan(start, goal, **kw)
+    assert p.scp.converged
+    assert _violations(p, None, _dense(p)) <= TOL
+    pytest.importorskip("casadi")
+    from formqp.bench.baselines.nonconvex import solve_nonconvex
+
+    s = p.times / p.duration
+    detour = (np.stack([-3 + 6 * s, 1.5 * np.sin(np.pi * s)], axis=1), 0 * s)
+    r = solve_nonconvex(start, goal, initial=detour, **kw)
+    assert r.success, r.status
+    assert p.cost <= r.cost * (1.0 + IPOPT_RTOL)

@@ -11,8 +11,9 @@ tenth of what the QP predicted. A rejected step is tried once more through a
 second-order correction (one step on the turned lines from the trial point, since
 their small linearisation error times μ can outweigh the gain), then with the
 linearisation's remainder bounds added to every row, which make each row a majorant
-of the true one, so a retry with zero slack is truly feasible. Region rows far inside
-their edges are left out of a step, and put back when the step comes near them. The lines' trust
+of the true one, so a retry with zero slack is truly feasible. In the runs that start
+from a plan, region rows far inside their edges are left out of a step, and put back
+when the step comes near them. The lines' trust
 region halves at each rejection, the headings' only when the bounded retry fails
 too; both grow on good steps that reach them. After each step every line is kept as
 turned or picked afresh from the geometry, whichever the iterate violates less. A
@@ -51,9 +52,11 @@ FEASIBLE_TOL = 1e-9
 #: The steps count as settled at a violation when, over this many accepted steps, the
 #: total violation fell by less than this fraction.
 STALL_STEPS, STALL_DROP = 10, 1e-3
-#: Region rows farther than this inside their edges (relative to the length scale)
-#: are left out of a step (on the door two thirds of the rows, rarely active); a step
-#: that comes within half of it of one of them is solved again with every row.
+#: In a run that starts from a plan (the line-pattern search), region rows farther
+#: than this inside their edges (relative to the length scale) are left out of a step
+#: (on the door most of the room's rows, rarely active); a step that comes within half
+#: of it of one of them is solved again with every row. Not in the first run: it
+#: starts far from the plan, and its path of steps is sensitive to any change.
 SCREEN = 0.3
 
 
@@ -74,6 +77,7 @@ class _State:
     slack: float = math.inf
     history: list[float] = field(default_factory=list)
     slacks: list[float] = field(default_factory=list)
+    screen: bool = False
 
 
 @dataclass
@@ -110,7 +114,7 @@ def _screened_step(setup: _Setup, st: _State, penalty: float
     within half that of one of them, solved again with every row."""
     margin = SCREEN * setup.length_scale
     far = (st.rows.line < 0) & (st.rows.value(st.centroid, st.heading) < -margin)
-    tries = (st.rows.subset(~far), st.rows) if far.any() else (st.rows,)
+    tries = (st.rows.subset(~far), st.rows) if far.any() and st.screen else (st.rows,)
     for rows in tries:
         qp, cols = _step_qp(setup, rows, st.centroid, st.heading, st.trust, penalty,
                             st.remainder, st.lines, st.line_trust)
@@ -180,17 +184,19 @@ def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequen
 
 def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
-           trust: float = TRUST_START, angles: NDArray | None = None) -> _Run:
+           trust: float = TRUST_START, angles: NDArray | None = None,
+           screen: bool = False) -> _Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
-    else from the geometry of the start."""
+    else from the geometry of the start; with ``screen``, far region rows are left
+    out of the steps (:data:`SCREEN`)."""
     c, th = centroid.copy(), heading.copy()
     rows, lines = _rows(setup, c, th, switches, conservative=False)
     if angles is not None:
         lines = lines.turned(angles)
         rows = lines.apply(rows)
     st = _State(c, th, rows, lines, _merit(setup, rows, c, th, penalty), trust,
-                LINE_TRUST_START if lines.size else 0.0)
+                LINE_TRUST_START if lines.size else 0.0, screen=screen)
     tol = STATIONARY_TOL * setup.cost_scale
     floor = 1e-6 * setup.length_scale
     limit = setup.steps + max_steps

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, NoReturn
 
 import numpy as np
@@ -15,7 +15,8 @@ from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
 from .conservative import _conservative
 from .exact import TRUST_START, _exact
-from .searches import MAX_TOTAL_STEPS, Runner, _line_search, _region_of_nodes, _switch_search
+from .rows import _rows
+from .searches import MAX_TOTAL_STEPS, _line_search, _region_of_nodes, _switch_search
 from .setup import _check_ends, _corridor_route, _initial, _narrow_gaps, _Setup, _setup, _straight
 from .step import _Run
 
@@ -62,8 +63,9 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         A start or goal pose violates a constraint, corridor regions do not
         overlap, the conservative QP is infeasible, or the exact mode ends at a
         point where the constraints cannot be met (the message says what was tried);
-        without ``initial``, only once the runs from the default route with the
-        heading turned either way (by up to :data:`TURN_BUMP`) end so too.
+        without ``initial``, only once the runs from the alternative starts
+        (the heading turned either way, by up to :data:`TURN_BUMP`, and the violated
+        lines pushing to either side) end so too.
     ConvergenceError
         The exact mode ran out of steps before converging.
     """
@@ -86,7 +88,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     best = run(switches, start, MAX_STEPS)
     if mode == "exact" and initial is None and not best.converged and best.stalled:
         # The steps settled short of a plan, which is no proof that none exists.
-        best = _turned_starts(setup, run, best, switches, start)
+        best = _other_starts(setup, best, switches, start, penalty)
     first_plan_steps = setup.steps if best.converged else 0
     tried = 1
     if setup.corridors and (best.converged or mode == "conservative"):
@@ -109,24 +111,48 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
 
 
-def _turned_starts(setup: _Setup, run: Runner, best: _Run, switches: list[list[int]],
-                   start: tuple[NDArray, NDArray]) -> _Run:
-    """Runs from the default route with the heading bumped one way, then the other:
-    on a symmetric passage (a pipe through a door) the straight route gives the
-    heading no first-order gradient, so the steps cannot choose a side. The first
-    that converges, else the run that failed."""
-    s = setup.problem.times / setup.problem.duration
-    for sign in (1.0, -1.0):
+def _other_starts(setup: _Setup, best: _Run, switches: list[list[int]],
+                  start: tuple[NDArray, NDArray], penalty: float) -> _Run:
+    """Exact runs from the alternatives to the default start (:func:`_alternatives`):
+    the first that converges, else the run that failed."""
+    for (centroid, heading), angles in _alternatives(setup, switches, start):
         if setup.steps >= MAX_TOTAL_STEPS:
             break
         try:
-            res = run(switches, (start[0], start[1] + sign * TURN_BUMP * np.sin(np.pi * s)),
-                      MAX_STEPS)
+            res = _exact(setup, centroid, heading, switches, penalty, MAX_STEPS,
+                         angles=angles)
         except (InfeasibleError, SolverError):
             continue
         if res.converged:
             return res
     return best
+
+
+def _alternatives(setup: _Setup, switches: list[list[int]], start: tuple[NDArray, NDArray]
+                  ) -> Iterator[tuple[tuple[NDArray, NDArray], NDArray | None]]:
+    """Starts (route, line angles or None) where the default one settled short of a plan.
+
+    * The route with the heading bumped one way, then the other: on a symmetric
+      passage (a pipe through a door) the straight route gives the heading no
+      first-order gradient, so the steps cannot choose a side.
+    * The route with every line it violates pushing the shape to one side of it, then
+      the other: a line on an interval where the shape overlaps an obstacle starts
+      pushing it away from the obstacle's centroid, so on a route through a box's
+      centre the lines before and after the centre point against each other and
+      wedge the path there.
+    """
+    centroid, heading = start
+    s = setup.problem.times / setup.problem.duration
+    for sign in (1.0, -1.0):
+        yield (centroid, heading + sign * TURN_BUMP * np.sin(np.pi * s)), None
+    rows, lines = _rows(setup, centroid, heading, switches, conservative=False)
+    bad = lines.violation(rows, centroid, heading) > 0.0
+    if not bad.any():
+        return
+    d = centroid[-1] - centroid[0]
+    side = np.array([-d[1], d[0]]) / max(float(np.linalg.norm(d)), 1e-300)
+    for sign in (1.0, -1.0):
+        yield start, np.where(bad, np.arctan2(sign * side[1], sign * side[0]), lines.angle)
 
 
 def _fail(setup: _Setup, best: _Run, mode: str, solver: str, tried: int,

@@ -88,7 +88,8 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
             shifts += 1
             try:
                 res = _exact(setup, best.centroid, best.heading, switches, penalty,
-                             max_steps=SHIFT_STEPS, angles=lines.shifted(obstacle, by))
+                             max_steps=SHIFT_STEPS, angles=lines.shifted(obstacle, by),
+                             screen=True)
             except (InfeasibleError, SolverError):
                 continue  # a pattern that does not work out; the best plan stands
             if res.converged and res.cost < best.cost * (1.0 - SHIFT_GAIN):
