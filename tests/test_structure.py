@@ -102,11 +102,6 @@ def test_the_library_never_imports_the_benchmark_layer():
     assert not any(n.startswith("formqp.bench") for n in reach)
 
 
-# Functions that are being split in their own layer's work; every other function is held
-# to the limit, and so is every new one.
-_BEING_SPLIT = {("formqp/obstacles/scp.py", "_step_qp")}
-
-
 def test_no_function_over_the_limit():
     long = []
     for path in sorted(PACKAGE.rglob("*.py")):
@@ -115,7 +110,7 @@ def test_no_function_over_the_limit():
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 assert node.end_lineno is not None
                 lines = node.end_lineno - node.lineno + 1
-                if lines > MAX_FUNCTION_LINES and (rel, node.name) not in _BEING_SPLIT:
+                if lines > MAX_FUNCTION_LINES:
                     long.append(f"{rel}:{node.lineno} {node.name}: {lines} lines")
     assert not long, long
 
