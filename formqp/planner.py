@@ -78,7 +78,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     mode : {"exact", "conservative"}
         With regions, corridors or obstacles: sequential convex programming on the
         true constraints, or a single QP that keeps a disc of the body's radius
-        about the centroid clear (see :mod:`formqp.scp`). Recorded in the plan.
+        about the centroid clear (see :mod:`formqp.obstacles`). Recorded in the plan.
     initial : Plan or (centroid, heading), optional
         A route to start the exact mode from (default: the unconstrained optimum).
 

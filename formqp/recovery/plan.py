@@ -103,8 +103,8 @@ class Plan(Trajectory):
     def distance_error(self) -> float:
         """Largest |d_ij(t_k) − d_ij(0)| over all pairs and nodes.
 
-        Exact for N <= :data:`formqp.checks.EXACT_PAIRS_LIMIT`; above it a rigorous
-        O(N·K) upper bound (see :func:`formqp.checks.distance_error`).
+        Exact for N <= :data:`formqp.recovery.checks.EXACT_PAIRS_LIMIT`; above it a rigorous
+        O(N·K) upper bound (see :func:`formqp.recovery.checks.distance_error`).
         """
         return distance_error(self.formation.start, self.positions)
 
@@ -125,7 +125,8 @@ class Plan(Trajectory):
     @cached_property
     def violations(self) -> dict[str, float]:
         """Largest violation of each constraint, measured on the recovered agent paths
-        (nodes plus 8 samples per interval); see :func:`formqp.checks.constraint_violations`."""
+        (nodes plus 8 samples per interval); see
+        :func:`formqp.recovery.checks.constraint_violations`."""
         return constraint_violations(self)
 
     @property

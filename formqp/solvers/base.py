@@ -40,7 +40,7 @@ class Status(enum.Enum):
 
 @dataclass(frozen=True, eq=False)
 class Solution:
-    """A backend's answer to a :class:`~formqp.qp.QP`; it judges itself from the data it
+    """A backend's answer to a :class:`~formqp.qp.assembly.QP`; it judges itself from the data it
     keeps (:meth:`primal_residual`, :meth:`dual_residual`, :meth:`duality_gap`,
     :meth:`is_optimal`), all computed by :mod:`formqp.qp.residuals`.
 

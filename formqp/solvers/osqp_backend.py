@@ -1,7 +1,7 @@
 """OSQP (ADMM, polyhedral rows only) on the matrices formqp assembles.
 
 OSQP has no cones: each 2-D norm cone is replaced by its inscribed polygon
-(:meth:`formqp.qp.QP.polyhedral`), an inner approximation, and the Solution says so.
+(:meth:`formqp.qp.assembly.QP.polyhedral`), an inner approximation, and the Solution says so.
 OSQP's own defaults (eps 1e-3) give costs off by ~1e-3 on constrained plans, so
 formqp asks for 1e-7 tolerances with solution polishing (which recovers the
 active set and solves it directly, so answers are usually exact); every answer is
