@@ -24,7 +24,10 @@ from .errors import (
 )
 from .io.scenario import Scenario, ScenarioResult, load_scenario, run_scenario
 from .model.constraints import (
+    AgentAcceleration,
     AgentSpeed,
+    AngularAcceleration,
+    CentroidAcceleration,
     CentroidBox,
     CentroidSpeed,
     Constraint,
@@ -43,7 +46,10 @@ from .solvers.base import Solution, Status
 __version__ = "0.1.0"
 
 __all__ = [
+    "AgentAcceleration",
     "AgentSpeed",
+    "AngularAcceleration",
+    "CentroidAcceleration",
     "CentroidBox",
     "CentroidSpeed",
     "Constraint",

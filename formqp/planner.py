@@ -8,15 +8,17 @@ from typing import Any
 
 from numpy.typing import ArrayLike
 
-from .errors import FormqpError, InfeasibleError
-from .model.constraints import Constraint
+from .errors import FormqpError, InfeasibleError, SolverError
+from .model.constraints import ACCELERATION_ONLY, Constraint
+from .model.dynamics import DYNAMICS, acceleration_problem
 from .model.formation import make_formation
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .obstacles import GEOMETRIC, MODES, plan_geometric
+from .qp.acceleration import assemble_acceleration
 from .qp.assembly import assemble
 from .recovery.plan import Plan, recover
-from .solvers import AUTO, get_solver, pick_for
+from .solvers import AUTO, accepts, get_solver, pick_for
 from .solvers.base import Solution, Status, as_settings
 
 __all__ = ["closed_form", "conflicting", "plan"]
@@ -30,10 +32,15 @@ def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
     dropped. What remains is infeasible, and removing any one of it makes it
     feasible. Costs one solve per constraint.
     """
+    return _conflicting(problem, lambda p: solve(assemble(p), **settings))
+
+
+def _conflicting(problem: ReducedProblem,
+                 resolve: Callable[[ReducedProblem], Solution]) -> tuple[Constraint, ...]:
     needed = list(problem.constraints)
     for con in list(needed):
         trial = [c for c in needed if c is not con]
-        sol = solve(assemble(replace(problem, constraints=tuple(trial))), **settings)
+        sol = resolve(replace(problem, constraints=tuple(trial)))
         if sol.status is Status.PRIMAL_INFEASIBLE:
             needed = trial
     return tuple(needed)
@@ -43,7 +50,9 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
          solver: str = "auto", constraints: Iterable[Constraint] = (),
          weights: ArrayLike | None = None, winding: int = 0,
          settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
-         mode: str = "exact", initial: Any = None) -> Plan:
+         mode: str = "exact", initial: Any = None, dynamics: str = "velocity",
+         start_velocity: ArrayLike | None = None,
+         goal_velocity: ArrayLike | None = None) -> Plan:
     """Plan the minimum-energy motion of a rigid formation from ``start`` to ``goal``.
 
     Parameters
@@ -81,6 +90,16 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         about the centroid clear (see :mod:`formqp.obstacles`). Recorded in the plan.
     initial : Plan or (centroid, heading), optional
         A route to start the exact mode from (default: the unconstrained optimum).
+    dynamics : {"velocity", "acceleration"}
+        ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt.
+        ``"acceleration"``: smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt
+        = ½ ∫ M |c̈|² + I (θ̈² + θ̇⁴) dt, with piecewise-constant accelerations and
+        continuous velocities (see :class:`formqp.qp.acceleration.AccelerationQP`).
+        A turning formation needs a backend with cones (clarabel, cvxpy); without
+        rotation the problem is a QP that every backend takes.
+    start_velocity, goal_velocity : array_like, shape (3,), optional
+        ``(ċ_x, ċ_y, θ̇)``, centroid velocity and turn rate at the ends, for
+        ``dynamics="acceleration"`` (default: at rest).
 
     Returns
     -------
@@ -106,6 +125,17 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     settings = as_settings(str(solver), settings)
     if body is not None:
         validate_body(body)  # also when no region or obstacle uses it: junk is an error
+    if dynamics not in DYNAMICS:
+        raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
+    if dynamics == "acceleration":
+        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+    if start_velocity is not None or goal_velocity is not None:
+        raise FormqpError("start_velocity, goal_velocity: only apply with "
+                          "dynamics='acceleration' (velocity plans jump to their rates)")
+    extra = [c for c in problem.constraints if isinstance(c, ACCELERATION_ONLY)]
+    if extra:
+        raise FormqpError(f"{extra[0].label()}: only applies with dynamics='acceleration' "
+                          f"(velocity plans have no finite acceleration)")
     if mode not in MODES:
         raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
@@ -125,8 +155,45 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     solve = get_solver(solver)
     options = dict(settings or {})
     solution = solve(qp, **options)
+    _raise_infeasible(problem, solution, lambda p: solve(assemble(p), **options))
+    return recover(qp, solution)
+
+
+def _plan_acceleration(problem: ReducedProblem, solver: str,
+                       settings: Mapping[str, Any] | None, start_velocity: ArrayLike | None,
+                       goal_velocity: ArrayLike | None) -> Plan:
+    """The minimum-acceleration plan of ``problem`` (see :func:`plan`)."""
+    dp = acceleration_problem(problem, start_velocity, goal_velocity)
+    qp = assemble_acceleration(dp)
+    if qp.quartic and str(solver).lower() == AUTO:
+        solver = pick_for(frozenset({"matrices", "cones"}))  # the θ̇⁴ cones need cones
+    solve = get_solver(solver)
+    if qp.quartic and "cones" not in accepts(solver):
+        raise SolverError(
+            f"solver: {solver!r} has no second-order cones, and a turning formation with "
+            f"dynamics='acceleration' needs them for its θ̇⁴ terms; use 'clarabel' or "
+            f"'cvxpy' (without rotation the problem is a QP that {solver!r} solves)")
+    options = dict(settings or {})
+    solution = solve(qp, **options)
+
+    def feasible(p: ReducedProblem) -> Solution:
+        # Feasibility alone, without the θ̇⁴ cones: on an infeasible problem the
+        # interior point may stall on them instead of finding the certificate.
+        return solve(assemble_acceleration(replace(dp, problem=p), feasibility=True), **options)
+
+    if qp.quartic and solution.status in (Status.NUMERICAL_ERROR, Status.MAX_ITERATIONS):
+        probe = feasible(problem)
+        if probe.status is Status.PRIMAL_INFEASIBLE:
+            solution = probe
+    _raise_infeasible(problem, solution, feasible)
+    return recover(qp, solution)
+
+
+def _raise_infeasible(problem: ReducedProblem, solution: Solution,
+                      resolve: Callable[[ReducedProblem], Solution]) -> None:
+    """An :class:`InfeasibleError` naming an irreducible conflicting set, if infeasible."""
     if solution.status is Status.PRIMAL_INFEASIBLE:
-        culprits = conflicting(problem, solve, options)
+        culprits = _conflicting(problem, resolve)
         labels = tuple(c.label() for c in culprits)
         what = (f"{labels[0]} cannot hold" if len(labels) == 1 else
                 f"{' + '.join(labels)} cannot all hold (removing any one of them makes the "
@@ -135,7 +202,6 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
             f"the constraints admit no plan ({solution.solver}: {solution.native_status}): "
             f"{what} on a path from the start pose to the goal pose in {problem.duration} s",
             constraints=culprits)
-    return recover(qp, solution)
 
 
 def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,

@@ -28,7 +28,11 @@ from numpy.typing import NDArray
 from ..errors import FormqpError, UnitsWarning
 
 __all__ = [
+    "ACCELERATION_ONLY",
+    "AgentAcceleration",
     "AgentSpeed",
+    "AngularAcceleration",
+    "CentroidAcceleration",
     "CentroidBox",
     "CentroidSpeed",
     "Constraint",
@@ -284,3 +288,59 @@ class AgentSpeed(Constraint):
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "max", _number("AgentSpeed", "max", self.max, positive=True))
+
+
+@dataclass(frozen=True)
+class CentroidAcceleration(Constraint):
+    """Limit the centroid acceleration, ``|d²c/dt²| <= max`` (Euclidean norm).
+
+    For ``dynamics="acceleration"`` only, where the acceleration is constant on
+    each interval: one second-order cone per interval inside the window, exact.
+    """
+
+    max: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "max",
+                           _number("CentroidAcceleration", "max", self.max, positive=True))
+
+
+@dataclass(frozen=True)
+class AngularAcceleration(Constraint):
+    """Limit the angular acceleration, ``|d²θ/dt²| <= max`` (rad/s²).
+
+    For ``dynamics="acceleration"`` only: two linear rows per interval, exact.
+    """
+
+    max: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "max",
+                           _number("AngularAcceleration", "max", self.max, positive=True))
+
+
+@dataclass(frozen=True)
+class AgentAcceleration(Constraint):
+    """Limit every agent's acceleration, ``|d²r_i/dt²| <= max``.
+
+    For ``dynamics="acceleration"`` only. Agent i accelerates by
+    ``c̈ + R(θ)(θ̈ J − θ̇²) d_i`` (J the quarter turn), and the second term has
+    length ``|d_i| sqrt(θ̈² + θ̇⁴) <= ρ (|θ̈| + θ̇²)`` with ρ = max_i |d_i|. formqp
+    imposes the convex bound ``|c̈| + ρ (|θ̈| + θ̇²) <= max``, so every agent keeps
+    under the limit at every instant: conservative, tight for a formation that does
+    not turn. On each interval c̈ and θ̈ are constant and θ̇ is linear, so θ̇² peaks
+    at an end: the bound is imposed with θ̇² at both ends (four cones per interval).
+    """
+
+    max: float = math.inf
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "max",
+                           _number("AgentAcceleration", "max", self.max, positive=True))
+
+
+#: Constraints that only exist for ``dynamics="acceleration"``.
+ACCELERATION_ONLY = (CentroidAcceleration, AngularAcceleration, AgentAcceleration)

@@ -14,7 +14,10 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..geometry import containment_violation, convex_hull, rotation_matrix, separation
 from ..model.constraints import (
+    AgentAcceleration,
     AgentSpeed,
+    AngularAcceleration,
+    CentroidAcceleration,
     CentroidBox,
     CentroidSpeed,
     Constraint,
@@ -194,6 +197,11 @@ def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDAr
     mask = con.node_mask(dense)
     interval = np.clip(np.searchsorted(times, dense, side="right") - 1, 0, times.size - 2)
     steps = con.interval_mask(times)
+    if path.dynamics == "acceleration" and not isinstance(con, CentroidBox | HeadingRange):
+        inside = dense[steps[interval] & ~np.isin(dense, times)]
+        at = np.unique(np.concatenate([inside, times[np.flatnonzero(steps)],
+                                       times[np.flatnonzero(steps) + 1]]))
+        return _smooth_violation(path, con, inside, at, h, dense.size // times.size)
     if isinstance(con, CentroidBox):
         c = centroid[mask]
         lo, hi = np.asarray(con.lower), np.asarray(con.upper)
@@ -218,4 +226,52 @@ def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDAr
         vel = (path.at(t + delta) - path.at(t - delta)) / (2 * delta)
         return float(np.maximum(0.0, np.linalg.norm(vel, axis=-1).max(axis=-1) - con.max).max())
     # A new constraint class must get a check here, never be skipped.
+    raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent paths")
+
+
+def _derivative(path: Trajectory, t: NDArray, delta: float, order: int) -> tuple[
+        NDArray, NDArray, NDArray]:
+    """Central differences of the agent positions (T, N, 2), of the weighted centroid
+    (T, 2) and of the heading (T,) re-derived from them, of order 1 or 2."""
+    pts = path.at(np.clip(np.concatenate([t - delta, t, t + delta]), 0.0, path.duration))
+    pts = pts.reshape(3, t.size, *pts.shape[1:])
+    w = path.formation.weights
+    centre = np.einsum("n,...na->...a", w, pts) / w.sum()
+    angle = rigid_fit(path.formation.start, pts)[0]
+    up = np.angle(np.exp(1j * (angle[2] - angle[1])))
+    down = np.angle(np.exp(1j * (angle[1] - angle[0])))
+    if order == 1:
+        return ((pts[2] - pts[0]) / (2 * delta), (centre[2] - centre[0]) / (2 * delta),
+                (up + down) / (2 * delta))
+    return ((pts[2] - 2 * pts[1] + pts[0]) / delta**2,
+            (centre[2] - 2 * centre[1] + centre[0]) / delta**2, (up - down) / delta**2)
+
+
+def _smooth_violation(path: Trajectory, con: Constraint, inside: NDArray, at: NDArray,
+                      h: float, samples: int) -> float:
+    """Rate limits of a minimum-acceleration plan, on central differences of the agent
+    positions: speeds at the nodes and samples of the window (velocities are
+    continuous), accelerations at the samples inside its intervals (the accelerations
+    jump at nodes). Second differences reach h / (4 samples) either side of a sample,
+    which keeps them inside its interval."""
+    if isinstance(con, TurnRate | CentroidSpeed | AgentSpeed):
+        agents, centre, turn = _derivative(path, at, 1e-4 * h, 1)
+        if isinstance(con, TurnRate):
+            value = np.abs(turn)
+        elif isinstance(con, CentroidSpeed):
+            value = np.linalg.norm(centre, axis=-1)
+        else:
+            value = np.linalg.norm(agents, axis=-1).max(axis=-1)
+        return float(np.maximum(0.0, value - con.max).max(initial=0.0))
+    if isinstance(con, CentroidAcceleration | AngularAcceleration | AgentAcceleration):
+        if not inside.size:
+            return 0.0
+        agents, centre, turn = _derivative(path, inside, h / (4.0 * samples), 2)
+        if isinstance(con, AngularAcceleration):
+            value = np.abs(turn)
+        elif isinstance(con, CentroidAcceleration):
+            value = np.linalg.norm(centre, axis=-1)
+        else:
+            value = np.linalg.norm(agents, axis=-1).max(axis=-1)
+        return float(np.maximum(0.0, value - con.max).max(initial=0.0))
     raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent paths")

@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 from ..errors import InaccurateSolutionWarning, InfeasibleError, SolverError
 from ..geometry import rotation_matrix
+from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
 from .checks import EXACT_PAIRS_LIMIT, constraint_violations, distance_error
@@ -69,9 +70,22 @@ class Plan(Trajectory):
     def cost(self) -> float:
         """J = ½ ∫ Σ_i m_i |u_i|² dt, exact for the piecewise-constant rates:
         ``Σ_k (M |Δc_k|² + I Δθ_k²) / (2h_k)``, from the differences of the recovered
-        nodes (of ``shift`` when known)."""
+        nodes (of ``shift`` when known).
+
+        For ``dynamics="acceleration"``, J = ½ ∫ Σ_i m_i |r̈_i|² dt
+        = ½ ∫ M |c̈|² + I (θ̈² + θ̇⁴) dt, exact for the piecewise-constant
+        accelerations: ``Σ_k (M |Δv_k|² + I Δω_k²) / (2h_k)`` plus, for θ̇ linear
+        from a to b on the interval, ``½ I h_k (a⁴ + a³b + a²b² + ab³ + b⁴) / 5``.
+        """
         f = self.formation
         dt = np.diff(self.times)
+        if self.centroid_rate is not None and self.heading_rate is not None:
+            dv = np.diff(self.centroid_rate, axis=0)
+            a, b = self.heading_rate[:-1], self.heading_rate[1:]
+            quartic = dt * (a**4 + a**3 * b + a**2 * b**2 + a * b**3 + b**4) / 5.0
+            return float(np.sum((f.mass * np.einsum("ka,ka->k", dv, dv)
+                                 + f.inertia * np.diff(self.heading_rate)**2) / (2.0 * dt))
+                         + 0.5 * f.inertia * np.sum(quartic))
         dc = np.diff(self.centroid if self.shift is None else self.shift, axis=0)
         dth = np.diff(self.heading)
         return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
@@ -79,12 +93,14 @@ class Plan(Trajectory):
 
     @cached_property
     def centroid_velocity(self) -> NDArray[np.float64]:
-        """Constant centroid velocity on each interval, shape (K, 2)."""
+        """Mean centroid velocity on each interval (constant there for velocity plans),
+        shape (K, 2)."""
         return np.diff(self.centroid, axis=0) / np.diff(self.times)[:, None]
 
     @cached_property
     def turn_rate(self) -> NDArray[np.float64]:
-        """Constant turn rate dθ/dt on each interval, shape (K,)."""
+        """Mean turn rate dθ/dt on each interval (constant there for velocity plans),
+        shape (K,)."""
         return np.diff(self.heading) / np.diff(self.times)
 
     @cached_property
@@ -94,6 +110,8 @@ class Plan(Trajectory):
         Agents move on arcs, so their velocity turns within an interval:
         ``u_i(t) = dc/dt + (dθ/dt) J R(θ(t)) d_i`` with J the quarter turn.
         """
+        if self.heading_rate is not None:
+            return self.velocity_at(0.5 * (self.times[1:] + self.times[:-1]))
         mid = 0.5 * (self.heading[1:] + self.heading[:-1])
         rotated = np.einsum("kab,nb->kna", rotation_matrix(mid), self.formation.offsets)
         perp = np.stack([-rotated[..., 1], rotated[..., 0]], axis=-1)
@@ -144,7 +162,7 @@ class Plan(Trajectory):
             "goal_error": self.goal_error, "solver": s.solver, "status": s.status.value,
             "iterations": s.iterations, "setup_time": s.setup_time, "solve_time": s.solve_time,
             "primal_residual": s.primal_residual(), "approximation": s.approximation,
-            "mode": self.mode,
+            "mode": self.mode, "dynamics": self.dynamics,
             "convex_steps": None if self.scp is None else self.scp.iterations,
             "first_plan_steps": None if self.scp is None else self.scp.first_plan_steps,
             "converged": None if self.scp is None else self.scp.converged,
@@ -185,5 +203,9 @@ def recover(qp: QP, solution: Solution) -> Plan:
             f"{fmt(solution.duality_gap())}); "
             f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=3)
     centroid, heading = qp.unpack(solution.x)
+    velocity = rate = None
+    if isinstance(qp, AccelerationQP):
+        velocity, rate = qp.velocities(solution.x)
     return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
-                heading=heading, solution=solution, constraints=problem.constraints)
+                heading=heading, solution=solution, constraints=problem.constraints,
+                centroid_rate=velocity, heading_rate=rate)

@@ -16,9 +16,13 @@ __all__ = ["Trajectory"]
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
-    """Centroid and heading at time nodes, linear in between: the centroid moves on a
-    straight segment, the heading turns at a constant rate, and each agent moves on a
-    circular arc. Every position is ``c(t) + R(θ(t)) d_i``, rigid at any time.
+    """Centroid and heading at time nodes and how they move in between. Without node
+    rates they are linear in between: the centroid moves on a straight segment, the
+    heading turns at a constant rate, and each agent moves on a circular arc. With
+    node rates (``centroid_rate``, ``heading_rate``: minimum-acceleration plans) the
+    accelerations are constant on each interval, so c and θ are the quadratics
+    ``x_k + τ ẋ_k + τ²/(2h) (ẋ_{k+1} − ẋ_k)`` with continuous velocities. Every
+    position is ``c(t) + R(θ(t)) d_i``, rigid at any time.
 
     Attributes
     ----------
@@ -35,6 +39,10 @@ class Trajectory:
     body : ndarray, shape (M, 2), or None
         The carried body polygon in start-frame coordinates (None: the convex hull of
         the agents is the body).
+    centroid_rate : ndarray, shape (K+1, 2), or None
+        Centroid velocity at the nodes (piecewise-quadratic interpolation), or None.
+    heading_rate : ndarray, shape (K+1,), or None
+        Turn rate at the nodes, given together with ``centroid_rate``.
     """
 
     formation: Formation
@@ -43,6 +51,13 @@ class Trajectory:
     heading: NDArray[np.float64]
     constraints: tuple[Constraint, ...] = ()
     body: NDArray[np.float64] | None = None
+    centroid_rate: NDArray[np.float64] | None = None
+    heading_rate: NDArray[np.float64] | None = None
+
+    @property
+    def dynamics(self) -> str:
+        """``"velocity"`` (piecewise-linear poses) or ``"acceleration"`` (piecewise quadratic)."""
+        return "velocity" if self.heading_rate is None else "acceleration"
 
     @property
     def duration(self) -> float:
@@ -63,10 +78,41 @@ class Trajectory:
         if np.any(~np.isfinite(tt)) or np.any(tt < 0.0) or np.any(tt > self.duration):
             raise ValueError(f"t: times must lie in [0, {self.duration}]")
         k = np.clip(np.searchsorted(self.times, tt, side="right") - 1, 0, self.steps - 1)
+        if self.centroid_rate is not None and self.heading_rate is not None:
+            tau = tt - self.times[k]
+            half = 0.5 * tau**2 / (self.times[k + 1] - self.times[k])
+            v, w = self.centroid_rate, self.heading_rate
+            c = (self.centroid[k] + tau[..., None] * v[k]
+                 + half[..., None] * (v[k + 1] - v[k]))
+            th = self.heading[k] + tau * w[k] + half * (w[k + 1] - w[k])
+            return c, th
         a = (tt - self.times[k]) / (self.times[k + 1] - self.times[k])
         c = (1.0 - a)[..., None] * self.centroid[k] + a[..., None] * self.centroid[k + 1]
         th = (1.0 - a) * self.heading[k] + a * self.heading[k + 1]
         return c, th
+
+    def rates(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Centroid velocity (..., 2) and turn rate (...) at times ``t`` (inside an
+        interval; at a node of a velocity plan, the rate of the interval after it)."""
+        tt = np.asarray(t, dtype=float)
+        self.pose(tt)  # validates t
+        k = np.clip(np.searchsorted(self.times, tt, side="right") - 1, 0, self.steps - 1)
+        dt = self.times[k + 1] - self.times[k]
+        if self.centroid_rate is not None and self.heading_rate is not None:
+            a = (tt - self.times[k]) / dt
+            v, w = self.centroid_rate, self.heading_rate
+            return ((1.0 - a)[..., None] * v[k] + a[..., None] * v[k + 1],
+                    (1.0 - a) * w[k] + a * w[k + 1])
+        return ((self.centroid[k + 1] - self.centroid[k]) / dt[..., None],
+                (self.heading[k + 1] - self.heading[k]) / dt)
+
+    def velocity_at(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Agent velocities ``ċ + θ̇ J R(θ) d_i`` at time(s) ``t``: (N, 2) or (T, N, 2)."""
+        c, th = self.pose(t)
+        v, w = self.rates(t)
+        arm = self.formation.place(np.zeros_like(c), th)
+        perp = np.stack([-arm[..., 1], arm[..., 0]], axis=-1)
+        return v[..., None, :] + np.asarray(w)[..., None, None] * perp
 
     def at(self, t: ArrayLike) -> NDArray[np.float64]:
         """Agent positions at time(s) ``t``: shape (N, 2) for a scalar, (T, N, 2) for T times."""

@@ -10,6 +10,7 @@ cones, norm limits use the same inscribed polygon as the OSQP backend.
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Any
 
 import cvxpy as cp
@@ -25,8 +26,10 @@ from ..model.constraints import (
     TurnRate,
     Waypoint,
 )
+from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import POLYGON_SIDES, QP
 from .base import Solution, Status, check_settings, finish
+from .cvxpy_acceleration import build_acceleration
 
 NAME = "cvxpy"
 #: Models the plan again from its constraint objects, not from the matrices: no
@@ -127,6 +130,16 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
     return cp.Problem(cp.Minimize(cost), cons), c, th
 
 
+def _point(qp: QP, c: cp.Expression, th: cp.Expression) -> np.ndarray | None:
+    """The QP vector of the model's solution (None without one)."""
+    if c.value is None or th.value is None:
+        return None
+    x = np.empty(qp.n)
+    x[qp.index.centroid] = c.value
+    x[qp.index.heading] = th.value
+    return x
+
+
 def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp.problem`` through cvxpy; ``solver`` picks cvxpy's solver, the rest is
     passed to it (checked against its native names for CLARABEL and OSQP)."""
@@ -145,7 +158,11 @@ def solve(qp: QP, **settings: Any) -> Solution:
         options = dict(settings)
     cones = _has_cones(solver)
     t0 = time.perf_counter()
-    problem, c, th = build(qp, cones)
+    if isinstance(qp, AccelerationQP):
+        problem, point = build_acceleration(qp, cones)
+    else:
+        problem, c, th = build(qp, cones)
+        point = partial(_point, qp, c, th)
     t1 = time.perf_counter()
     try:
         problem.solve(solver=solver, verbose=False, **options)
@@ -155,11 +172,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
         raise SolverError(f"cvxpy/{solver} rejected the settings {options}: {exc}") from exc
     t2 = time.perf_counter()
     status = _STATUS.get(problem.status, Status.UNSOLVED)
-    x = None
-    if c.value is not None and th.value is not None:
-        x = np.empty(qp.n)
-        x[qp.index.centroid] = c.value
-        x[qp.index.heading] = th.value
+    x = point()
     compile_time = float(getattr(problem, "compilation_time", 0.0) or 0.0)
     stats = problem.solver_stats
     # cvxpy's multipliers are of its own reformulation: only the primal residual is

@@ -1,0 +1,118 @@
+"""The full minimum-acceleration problem by CasADi Opti + IPOPT: an independent baseline
+for ``dynamics="acceleration"``.
+
+Every agent is a double integrator with its own position, velocity and acceleration
+(constant on each interval) and cost ``½ Σ_k Σ_i m_i h |a_i,k|²``; rigidity is a
+minimally rigid set of 2N − 3 squared-distance equalities at every interior node.
+Nothing of the reduction to (c, θ) is used, so agreement of its cost with the reduced
+plan up to O(h²) (the two discretise the same continuous problem differently) checks
+the reduction and the θ̇⁴ term. Only the unconstrained problem is modelled.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ...errors import SolverUnavailableError
+from ...model.formation import make_formation
+from ...model.problem import reduced_problem
+from .full_problem import rigidity_edges
+
+__all__ = ["FullAccelerationSolution", "solve_full_acceleration"]
+
+
+@dataclass(frozen=True, eq=False)
+class FullAccelerationSolution:
+    """IPOPT's answer to the full double-integrator problem.
+
+    Attributes
+    ----------
+    cost : float
+        ``½ Σ_k Σ_i m_i h |a_i,k|²`` of the returned path.
+    positions, velocities : ndarray, shape (K+1, N, 2)
+    status : str
+    success : bool
+    iterations : int
+    setup_time, solve_time : float
+    distance_error : float
+        Largest change of any pairwise distance over all nodes.
+    """
+
+    cost: float
+    positions: NDArray[np.float64]
+    velocities: NDArray[np.float64]
+    status: str
+    success: bool
+    iterations: int
+    setup_time: float
+    solve_time: float
+    distance_error: float
+
+
+def solve_full_acceleration(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
+                            steps: int = 50, weights: ArrayLike | None = None,
+                            ipopt_options: dict | None = None) -> FullAccelerationSolution:
+    """Solve the full 6N-state rest-to-rest problem with CasADi Opti + IPOPT.
+
+    The initial guess moves each agent on its straight line from start to goal with
+    the smooth-step timing ``3s² − 2s³`` (nothing of the reduction).
+    """
+    try:
+        import casadi
+    except ImportError as exc:
+        raise SolverUnavailableError(
+            'the full-problem baseline needs casadi: pip install "formqp[baseline]"') from exc
+    formation = make_formation(start, goal, weights)
+    problem = reduced_problem(formation, duration, steps)
+    s, g, w = formation.start, formation.goal, formation.weights
+    n, K, h = formation.n_agents, problem.steps, problem.step
+    edges = rigidity_edges(s)
+
+    t0 = time.perf_counter()
+    opti = casadi.Opti()
+    X = opti.variable(2 * n, K + 1)
+    U = opti.variable(2 * n, K + 1)
+    A = opti.variable(2 * n, K)
+    mass = np.repeat(w, 2)
+    opti.minimize(0.5 * h * casadi.sum2(casadi.sum1(casadi.diag(mass) @ (A * A))))
+    opti.subject_to(X[:, 1:] == X[:, :-1] + h * U[:, :-1] + 0.5 * h**2 * A)
+    opti.subject_to(U[:, 1:] == U[:, :-1] + h * A)
+    opti.subject_to(X[:, 0] == s.ravel())
+    opti.subject_to(X[:, K] == g.ravel())
+    opti.subject_to(U[:, 0] == 0.0)
+    opti.subject_to(U[:, K] == 0.0)
+    if K > 1 and edges.size:
+        a, b = edges[:, 0], edges[:, 1]
+        inner = X[:, 1:K]
+        dx = inner[2 * a, :] - inner[2 * b, :]
+        dy = inner[2 * a + 1, :] - inner[2 * b + 1, :]
+        length2 = np.sum((s[a] - s[b]) ** 2, axis=1)
+        opti.subject_to(dx * dx + dy * dy == np.repeat(length2[:, None], K - 1, 1))
+    frac = problem.times / problem.duration
+    smooth = (3.0 * frac**2 - 2.0 * frac**3)[:, None, None]
+    rate = (6.0 * frac * (1.0 - frac) / problem.duration)[:, None, None]
+    opti.set_initial(X, ((1.0 - smooth) * s + smooth * g).reshape(K + 1, 2 * n).T)
+    opti.set_initial(U, (rate * (g - s)).reshape(K + 1, 2 * n).T)
+    options = {"print_level": 0, "sb": "yes", "tol": 1e-10, **(ipopt_options or {})}
+    opti.solver("ipopt", {"print_time": False}, options)
+    t1 = time.perf_counter()
+    sol = opti.solve_limited()
+    t2 = time.perf_counter()
+
+    stats = opti.stats()
+    path = np.asarray(sol.value(X)).T.reshape(K + 1, n, 2)
+    vel = np.asarray(sol.value(U)).T.reshape(K + 1, n, 2)
+    acc = np.diff(vel, axis=0) / h
+    cost = float(0.5 * h * np.sum(w * np.sum(acc**2, axis=-1)))
+    i, j = np.triu_indices(n, 1)
+    d0 = np.linalg.norm(s[i] - s[j], axis=-1)
+    err = float(np.abs(np.linalg.norm(path[:, i] - path[:, j], axis=-1) - d0).max(initial=0.0))
+    return FullAccelerationSolution(
+        cost=cost, positions=path, velocities=vel,
+        status=str(stats.get("return_status", "")), success=bool(stats.get("success", False)),
+        iterations=int(stats.get("iter_count", 0)), setup_time=t1 - t0, solve_time=t2 - t1,
+        distance_error=err)
