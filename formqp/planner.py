@@ -6,6 +6,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 from numpy.typing import ArrayLike
 
 from .errors import FormqpError, InfeasibleError, SolverError
@@ -195,7 +196,8 @@ def _raise_infeasible(problem: ReducedProblem, solution: Solution,
     if solution.status is Status.PRIMAL_INFEASIBLE:
         culprits = _conflicting(problem, resolve)
         labels = tuple(c.label() for c in culprits)
-        what = (f"{labels[0]} cannot hold" if len(labels) == 1 else
+        what = ("the start and the goal cannot be joined" if not labels else
+                f"{labels[0]} cannot hold" if len(labels) == 1 else
                 f"{' + '.join(labels)} cannot all hold (removing any one of them makes the "
                 f"problem feasible)")
         raise InfeasibleError(
@@ -205,22 +207,51 @@ def _raise_infeasible(problem: ReducedProblem, solution: Solution,
 
 
 def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
-                weights: ArrayLike | None = None, winding: int = 0) -> Plan:
+                weights: ArrayLike | None = None, winding: int = 0,
+                dynamics: str = "velocity") -> Plan:
     """The analytic optimum without constraints: c at constant velocity, θ at constant rate,
-    ``J* = (M |Δc|² + I Δθ²) / (2 t_f)``. No solver is involved."""
+    ``J* = (M |Δc|² + I Δθ²) / (2 t_f)``. No solver is involved.
+
+    With ``dynamics="acceleration"`` (rest to rest, a formation that does not turn):
+    the optimum over piecewise-constant accelerations, node velocities
+    ``v_k = α k (K − k)`` (a constant second difference solves its Lagrange condition),
+    ``J_K = 6 M |Δc|² / t_f³ · K² / (K² − 1)``, which tends to the cubic's
+    ``6 M |Δc|² / t_f³``. A turning formation has no closed form (a FormqpError).
+    """
     formation = make_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding)
-    s = (problem.times / problem.duration)[:, None]
-    centroid = (1.0 - s) * formation.start_centroid + s * formation.goal_centroid
-    heading = s[:, 0] * problem.heading_change
+    if dynamics not in DYNAMICS:
+        raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
     # From the agents' own displacements: map coordinates far from the origin would
     # cost the difference of two centroids its digits.
     dc = formation.weights @ (formation.goal - formation.start) / formation.mass
-    shift = s * dc
-    objective = (formation.mass * float(dc @ dc) + formation.inertia * problem.heading_change**2
-                 ) / (2.0 * problem.duration)
+    T, K = problem.duration, problem.steps
+    extra: dict[str, Any] = {}
+    if dynamics == "acceleration":
+        if acceleration_problem(problem).turns:
+            raise FormqpError("closed_form: a turning formation with dynamics='acceleration' "
+                              "has no closed form (θ̇⁴ couples the heading); use plan()")
+        k = np.arange(K + 1)
+        if K < 2 and float(dc @ dc) > 0.0:
+            raise FormqpError("steps: a rest-to-rest move with dynamics='acceleration' needs "
+                              "at least 2 intervals, got 1")
+        h = T / K
+        profile = k * (K - k) * 6.0 / (h * K * (K**2 - 1.0)) if K > 1 else np.zeros(K + 1)
+        frac = np.concatenate([[0.0], np.cumsum(0.5 * h * (profile[1:] + profile[:-1]))])
+        centroid = formation.start_centroid + frac[:, None] * dc
+        heading = np.zeros(K + 1)
+        extra = {"centroid_rate": profile[:, None] * dc, "heading_rate": np.zeros(K + 1)}
+        objective = (6.0 * formation.mass * float(dc @ dc) / T**3 * K**2 / (K**2 - 1.0)
+                     if K > 1 else 0.0)
+    else:
+        s = (problem.times / T)[:, None]
+        centroid = (1.0 - s) * formation.start_centroid + s * formation.goal_centroid
+        heading = s[:, 0] * problem.heading_change
+        extra = {"shift": s * dc}
+        objective = (formation.mass * float(dc @ dc)
+                     + formation.inertia * problem.heading_change**2) / (2.0 * T)
     solution = Solution(solver="closed-form", status=Status.OPTIMAL, native_status="analytic",
                         x=None, objective=objective, iterations=0, setup_time=0.0,
                         solve_time=0.0)
     return Plan(formation=formation, times=problem.times, centroid=centroid, heading=heading,
-                solution=solution, shift=shift)
+                solution=solution, **extra)

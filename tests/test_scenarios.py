@@ -79,7 +79,8 @@ def test_expected_costs_are_the_closed_form_where_nothing_binds(path):
     r = run_scenario(s)
     assert r.ok, r.error
     if r.plan is not None and not r.constraints_bind:
-        cf = formqp.closed_form(s.start, s.goal, s.duration, s.steps, s.weights, s.winding)
+        cf = formqp.closed_form(s.start, s.goal, s.duration, s.steps, s.weights, s.winding,
+                                dynamics=s.dynamics)
         assert abs(cf.cost - s.expect.cost) <= s.expect.tolerance
     if r.plan is not None and r.constraints_bind:
         # A binding constraint can only raise the cost above the unconstrained optimum.

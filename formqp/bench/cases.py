@@ -141,6 +141,10 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
         except ScenarioError as exc:
             broken.append((str(path), str(exc)))
             continue
+        if s.dynamics != "velocity":
+            left_out.append((s.name, f"dynamics = {s.dynamics!r}: compared in the section "
+                                     f"on smooth plans"))
+            continue
         if any(isinstance(c, GEOMETRIC) for c in s.constraints) or s.body is not None:
             left_out.append((s.name, "regions, corridors or obstacles: sequential convex "
                                      "programming, not a single QP"))

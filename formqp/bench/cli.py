@@ -121,6 +121,12 @@ def run(args: argparse.Namespace) -> int:
     geometric = obstacle_scenarios(paths) if backends and paths else []
     obstacles = write_csv(out / "obstacles.csv", run_obstacles(
         geometric, backends, ipopt, args.quick, progress=progress), columns=OBSTACLE_COLUMNS)
+    from .acceleration_compare import ACCELERATION_COLUMNS, run_acceleration
+
+    smooth = write_csv(out / "acceleration.csv", run_acceleration(
+        args.quick, backends=tuple(m.name for m in methods if m.name in ("clarabel", "osqp",
+                                                                         "cvxpy")),
+        ipopt=ipopt, progress=progress), columns=ACCELERATION_COLUMNS)
     # The scenarios of the obstacles section are no longer left out of the report.
     covered = {s.name for s in geometric}
     left_out = [(name, why) for name, why in left_out if name not in covered]
@@ -128,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
     info = RunInfo(methods=methods, repeats=repeats, time_limit=limit, quick=args.quick,
                    elapsed=time.time() - started, command=command,
                    scenarios=", ".join(map(str, paths)) or "none", warnings=warnings)
-    write_report(out, rows, info, left_out=left_out + broken, obstacles=obstacles)
+    write_report(out, rows, info, left_out=left_out + broken, obstacles=obstacles,
+                 acceleration=smooth)
     print(f"wrote {out / 'results.csv'}, {out / 'obstacles.csv'}, {out / 'report.md'}, "
           f"{out / 'report.html'} ({len(rows)} + {len(obstacles)} rows, "
           f"{time.time() - started:.0f} s)")

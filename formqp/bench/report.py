@@ -355,9 +355,37 @@ def _obstacles_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
         doc.table(["scenario", "method", "failure", "reason"], fails)
 
 
+def _acceleration_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
+    """The table of :mod:`formqp.bench.acceleration_compare`'s rows."""
+    doc.h(2, "Smooth plans (dynamics = acceleration)")
+    doc.p("Minimum-acceleration plans, ½ ∫ Σ m_i |r̈_i|² dt rest to rest, by every backend "
+          "that applies (a turning formation needs cones: OSQP is refused) and by IPOPT on "
+          "the full double-integrator problem (6N states per node, 2N − 3 distance "
+          "equalities; `formqp.bench.baselines.full_acceleration`). The reference is the "
+          "closed form 6M|Δc|²/T³ · K²/(K² − 1) without a turn, else IPOPT at the same K; "
+          "the gap to IPOPT is O(h²) (the two discretise the continuous problem "
+          "differently). Lower: each term's own minimum; upper: the continuous cubic "
+          "heading. One run each; wall time of the whole plan or of IPOPT's model and "
+          "solve. Rows: `acceleration.csv`.")
+    table = []
+    for r in rows:
+        ok = math.isfinite(r["cost"])
+        table.append([r["case"], str(r["N"]), str(r["K"]), r["method"], r["status"],
+                      f"{r['cost']:.9f}" if ok else "—",
+                      f"{r['reference']:.9f} ({r['reference_kind']})"
+                      if math.isfinite(r["reference"]) else "—",
+                      _fmt(r["rel_gap"], 3) if math.isfinite(r["rel_gap"]) else "—",
+                      f"{r['lower']:.6f} – {r['upper']:.6f}" if math.isfinite(r["lower"])
+                      else "—",
+                      _ms(r["wall_time"]) if ok else "✗"])
+    doc.table(["case", "N", "K", "method", "status", "cost", "reference", "relative gap",
+               "bounds (continuous)", "time (ms)"], table)
+
+
 def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
                  left_out: Sequence[tuple[str, str]] = (),
-                 obstacles: Sequence[dict[str, Any]] = ()) -> None:
+                 obstacles: Sequence[dict[str, Any]] = (),
+                 acceleration: Sequence[dict[str, Any]] = ()) -> None:
     """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``.
 
     Parameters
@@ -372,6 +400,9 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     obstacles : sequence of dict
         Rows of :data:`formqp.bench.obstacle_compare.OBSTACLE_COLUMNS`: with them, the
         section "Obstacles, regions and corridors".
+    acceleration : sequence of dict
+        Rows of :data:`formqp.bench.acceleration_compare.ACCELERATION_COLUMNS`: with them,
+        the section on smooth plans.
     """
     import matplotlib
 
@@ -396,5 +427,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     _full_problem_section(doc, outs, figures)
     if obstacles:
         _obstacles_section(doc, obstacles)
+    if acceleration:
+        _acceleration_section(doc, acceleration)
     (out / "report.md").write_text(doc.markdown())
     (out / "report.html").write_text(doc.html("formqp solver comparison"))

@@ -24,6 +24,9 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     settings = { max_iter = 200 }     # the backend's own settings
     # body = [[-1, -0.3], [1, -0.3], [1, 0.3], [-1, 0.3]]  # carried polygon, start frame
     # mode = "exact"                  # or "conservative" (with Region/Corridor/Obstacle)
+    # dynamics = "acceleration"       # smooth plans: min ½ ∫ Σ m_i |r̈_i|² (default "velocity")
+    # start_velocity = [0, 0, 0]      # (v_x, v_y, turn rate) at the ends; default at rest
+    # goal_velocity = [0, 0, 0]
 
     [[constraints]]
     type = "CentroidSpeed"            # a key of CONSTRAINT_TYPES
@@ -75,6 +78,7 @@ from ..geometry import rotation_matrix
 from ..model import constraints as _constraints
 from ..model import regions as _regions
 from ..model.constraints import Constraint
+from ..model.dynamics import DYNAMICS
 from ..model.formation import make_formation
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
@@ -103,6 +107,9 @@ CONSTRAINT_TYPES: dict[str, type[Constraint]] = {
     "HeadingRange": _constraints.HeadingRange,
     "Waypoint": _constraints.Waypoint,
     "AgentSpeed": _constraints.AgentSpeed,
+    "CentroidAcceleration": _constraints.CentroidAcceleration,
+    "AngularAcceleration": _constraints.AngularAcceleration,
+    "AgentAcceleration": _constraints.AgentAcceleration,
     "Region": _regions.Region,
     "Corridor": _regions.Corridor,
     "Obstacle": _regions.Obstacle,
@@ -120,7 +127,8 @@ _BIND_RTOL = 1e-6
 _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
                     "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
-                    "constraints", "expect", "body", "mode"})
+                    "constraints", "expect", "body", "mode", "dynamics", "start_velocity",
+                    "goal_velocity"})
 _POSE_KEYS = ("x", "y", "heading_deg")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
 # Names become folder names: keep them portable, and short enough for any file system.
@@ -187,6 +195,9 @@ class Scenario:
     expect: Expect | None = None
     body: NDArray[np.float64] | None = None
     mode: str = "exact"
+    dynamics: str = "velocity"
+    start_velocity: tuple[float, float, float] | None = None
+    goal_velocity: tuple[float, float, float] | None = None
     source: str = "<string>"
     source_hash: str = ""
 
@@ -455,10 +466,38 @@ class _Validator:
         mode = self.string("mode", table.get("mode", "exact"))
         if mode not in ("exact", "conservative"):
             raise self.fail("mode", f"expected 'exact' or 'conservative', got {mode!r}")
+        dynamics, rates = self.dynamics(table, cons)
         return Scenario(name=name, duration=duration, start=start, goal=goal,
                         description=description, steps=steps, solver=solver, weights=weights,
                         winding=winding, constraints=cons, settings=settings, expect=expect,
-                        body=body, mode=mode, source=self.source, source_hash=digest)
+                        body=body, mode=mode, dynamics=dynamics, start_velocity=rates[0],
+                        goal_velocity=rates[1], source=self.source, source_hash=digest)
+
+    def dynamics(self, table: dict[str, Any], cons: tuple[Constraint, ...]) -> tuple[
+            str, tuple[tuple[float, float, float] | None, ...]]:
+        """``dynamics`` and the end rates that go with it."""
+        dynamics = self.string("dynamics", table.get("dynamics", "velocity"))
+        if dynamics not in DYNAMICS:
+            raise self.fail("dynamics", f"expected one of {', '.join(DYNAMICS)}, got "
+                                        f"{dynamics!r}")
+        rates: list[tuple[float, float, float] | None] = []
+        for key in ("start_velocity", "goal_velocity"):
+            if key not in table:
+                rates.append(None)
+                continue
+            if dynamics != "acceleration":
+                raise self.fail(key, "only applies with dynamics = \"acceleration\"")
+            value = table[key]
+            if not isinstance(value, list) or len(value) != 3:
+                raise self.fail(key, f"expected [v_x, v_y, turn rate], got {_show(value)}")
+            x, y, w = (self.number(f"{key}[{i}]", v) for i, v in enumerate(value))
+            rates.append((x, y, w))
+        if dynamics != "acceleration":
+            for i, con in enumerate(cons):
+                if isinstance(con, _constraints.ACCELERATION_ONLY):
+                    raise self.fail(f"constraints[{i}] ({type(con).__name__})",
+                                    "only applies with dynamics = \"acceleration\"")
+        return dynamics, tuple(rates)
 
 
 def _show(value: Any) -> str:
@@ -498,7 +537,8 @@ class ScenarioResult:
         K actually used.
     unconstrained_cost : float
         The closed-form optimum without constraints: a lower bound, and the cost
-        itself when no constraint binds.
+        itself when no constraint binds (for ``dynamics = "acceleration"``, the solved
+        optimum without constraints).
     constraints_bind : bool or None
         Whether the constraints raise the cost above the closed form (None without
         a plan).
@@ -574,11 +614,12 @@ class ScenarioResult:
         if p is not None:
             sol = p.solution
             lines.append(f"  cost            {p.cost:.6f}")
+            label = "closed form " if s.dynamics == "velocity" else "unconstrained"
             if self.constraints_bind:
-                lines.append(f"  closed form     n/a, constraints bind (unconstrained optimum "
+                lines.append(f"  {label}   n/a, constraints bind (unconstrained optimum "
                              f"{self.unconstrained_cost:.6f})")
             else:
-                lines.append(f"  closed form     {self.unconstrained_cost:.6f}")
+                lines.append(f"  {label}   {self.unconstrained_cost:.6f}")
             bound = " (upper bound)" if p.distance_error_is_bound else ""
             lines.append(f"  distance error  {p.distance_error:.3g}{bound}")
             lines.append(f"  goal error      {p.goal_error:.3g}")
@@ -655,7 +696,7 @@ class ScenarioResult:
             "scenario": {
                 "name": s.name, "description": s.description, "file": s.source,
                 "sha256": s.source_hash, "duration": s.duration, "steps": self.steps,
-                "agents": s.n_agents, "winding": s.winding,
+                "agents": s.n_agents, "winding": s.winding, "dynamics": s.dynamics,
                 "weights": None if s.weights is None else s.weights.tolist(),
                 "constraints": [c.label() for c in s.constraints],
                 "expect": None if s.expect is None else dataclasses.asdict(s.expect),
@@ -679,6 +720,20 @@ class ScenarioResult:
                 "violations": p.violations,
             })
         return meta
+
+
+def _unconstrained(scenario: Scenario, k: int, smooth: dict[str, Any]) -> float:
+    """The optimum without constraints: the closed form, or for a turning
+    minimum-acceleration plan or one with end rates (no closed form) a Clarabel solve."""
+    try:
+        if scenario.start_velocity is not None or scenario.goal_velocity is not None:
+            raise FormqpError("end rates: no closed form")
+        return closed_form(scenario.start, scenario.goal, duration=scenario.duration, steps=k,
+                           weights=scenario.weights, winding=scenario.winding,
+                           dynamics=scenario.dynamics).cost
+    except FormqpError:
+        return plan(scenario.start, scenario.goal, duration=scenario.duration, steps=k,
+                    weights=scenario.weights, winding=scenario.winding, **smooth).cost
 
 
 def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
@@ -706,14 +761,15 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
         scenario = load_scenario(scenario)
     backend = solver or scenario.solver or "auto"
     k = scenario.steps if steps is None else steps
+    smooth: dict[str, Any] = {"dynamics": scenario.dynamics,
+                              "start_velocity": scenario.start_velocity,
+                              "goal_velocity": scenario.goal_velocity}
     unconstrained = math.nan
     result: Plan | None = None
     error: str | None = None
     began = time.perf_counter()
     try:
-        unconstrained = closed_form(scenario.start, scenario.goal, duration=scenario.duration,
-                                    steps=k, weights=scenario.weights,
-                                    winding=scenario.winding).cost
+        unconstrained = _unconstrained(scenario, k, smooth)
         # The first use imports the backend: keep that out of the planning time.
         get_solver(backend)
         began = time.perf_counter()
@@ -723,7 +779,8 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
             result = plan(scenario.start, scenario.goal, duration=scenario.duration, steps=k,
                           solver=backend, constraints=scenario.constraints,
                           weights=scenario.weights, winding=scenario.winding,
-                          settings=scenario.settings, body=scenario.body, mode=scenario.mode)
+                          settings=scenario.settings, body=scenario.body, mode=scenario.mode,
+                          **smooth)
         status = result.solution.status.value
         f = result.formation
         if result.goal_error > f.tolerance + f.fit_error:

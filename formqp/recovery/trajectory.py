@@ -21,7 +21,8 @@ class Trajectory:
     heading turns at a constant rate, and each agent moves on a circular arc. With
     node rates (``centroid_rate``, ``heading_rate``: minimum-acceleration plans) the
     accelerations are constant on each interval, so c and θ are the quadratics
-    ``x_k + τ ẋ_k + τ²/(2h) (ẋ_{k+1} − ẋ_k)`` with continuous velocities. Every
+    ``x_k + τ ẋ_k + τ²/(2h) (ẋ_{k+1} − ẋ_k)`` with continuous velocities (plus the
+    node's rounding gap spread linearly, so paths are continuous). Every
     position is ``c(t) + R(θ(t)) d_i``, rigid at any time.
 
     Attributes
@@ -68,6 +69,18 @@ class Trajectory:
         return int(self.times.size - 1)
 
     @cached_property
+    def _gaps(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """How far each node misses the quadratic from the one before,
+        ``x_{k+1} − x_k − (h/2)(ẋ_k + ẋ_{k+1})``: zero for an exact solution, solver
+        tolerance in practice. Spread linearly over the interval, it keeps the path
+        through every node (continuous), at a velocity error of gap / h."""
+        assert self.centroid_rate is not None and self.heading_rate is not None
+        half = 0.5 * np.diff(self.times)
+        v, w = self.centroid_rate, self.heading_rate
+        return (np.diff(self.centroid, axis=0) - half[:, None] * (v[1:] + v[:-1]),
+                np.diff(self.heading) - half * (w[1:] + w[:-1]))
+
+    @cached_property
     def positions(self) -> NDArray[np.float64]:
         """Agent positions at the nodes, shape (K+1, N, 2)."""
         return self.formation.place(self.centroid, self.heading)
@@ -79,12 +92,15 @@ class Trajectory:
             raise ValueError(f"t: times must lie in [0, {self.duration}]")
         k = np.clip(np.searchsorted(self.times, tt, side="right") - 1, 0, self.steps - 1)
         if self.centroid_rate is not None and self.heading_rate is not None:
-            tau = tt - self.times[k]
-            half = 0.5 * tau**2 / (self.times[k + 1] - self.times[k])
+            dt = self.times[k + 1] - self.times[k]
+            a = (tt - self.times[k]) / dt
+            gap_c, gap_th = self._gaps
             v, w = self.centroid_rate, self.heading_rate
-            c = (self.centroid[k] + tau[..., None] * v[k]
-                 + half[..., None] * (v[k + 1] - v[k]))
-            th = self.heading[k] + tau * w[k] + half * (w[k + 1] - w[k])
+            tau = a * dt
+            half = 0.5 * tau * a
+            c = (self.centroid[k] + tau[..., None] * v[k] + half[..., None] * (v[k + 1] - v[k])
+                 + a[..., None] * gap_c[k])
+            th = self.heading[k] + tau * w[k] + half * (w[k + 1] - w[k]) + a * gap_th[k]
             return c, th
         a = (tt - self.times[k]) / (self.times[k + 1] - self.times[k])
         c = (1.0 - a)[..., None] * self.centroid[k] + a[..., None] * self.centroid[k + 1]
@@ -101,8 +117,10 @@ class Trajectory:
         if self.centroid_rate is not None and self.heading_rate is not None:
             a = (tt - self.times[k]) / dt
             v, w = self.centroid_rate, self.heading_rate
-            return ((1.0 - a)[..., None] * v[k] + a[..., None] * v[k + 1],
-                    (1.0 - a) * w[k] + a * w[k + 1])
+            gap_c, gap_th = self._gaps
+            return ((1.0 - a)[..., None] * v[k] + a[..., None] * v[k + 1]
+                    + gap_c[k] / dt[..., None],
+                    (1.0 - a) * w[k] + a * w[k + 1] + gap_th[k] / dt)
         return ((self.centroid[k + 1] - self.centroid[k]) / dt[..., None],
                 (self.heading[k + 1] - self.heading[k]) / dt)
 
