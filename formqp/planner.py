@@ -9,15 +9,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import FormqpError, InfeasibleError, SolverError
+from .errors import FormationError, FormqpError, InfeasibleError, SolverError
 from .model.constraints import ACCELERATION_ONLY, Constraint
 from .model.dynamics import DYNAMICS, acceleration_problem
-from .model.formation import make_formation
+from .model.formation import Formation, make_formation
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
+from .model.spatial import SpatialFormation, make_spatial_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric
 from .qp.acceleration import assemble_acceleration
 from .qp.assembly import assemble
+from .qp.spatial import assemble_spatial
 from .recovery.plan import Plan, recover
 from .solvers import AUTO, accepts, get_solver, pick_for
 from .solvers.base import Solution, Status, as_settings
@@ -121,13 +123,16 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     FormqpError
         Any other bad argument (duration, steps, winding, a constraint).
     """
-    formation = make_formation(start, goal, weights)
+    formation = _formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, constraints)
     settings = as_settings(str(solver), settings)
     if body is not None:
         validate_body(body)  # also when no region or obstacle uses it: junk is an error
     if dynamics not in DYNAMICS:
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
+    if isinstance(formation, SpatialFormation):
+        return _plan_spatial(problem, solver, settings, dynamics, start_velocity,
+                             goal_velocity, body)
     if dynamics == "acceleration":
         return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
     if start_velocity is not None or goal_velocity is not None:
@@ -157,6 +162,41 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     options = dict(settings or {})
     solution = solve(qp, **options)
     _raise_infeasible(problem, solution, lambda p: solve(assemble(p), **options))
+    return recover(qp, solution)
+
+
+def _formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None) -> Formation:
+    """A 3-D formation for (N, 3) positions, else the planar one (and its errors)."""
+    try:
+        shape = np.shape(start)
+    except (TypeError, ValueError):
+        shape = ()
+    if len(shape) == 2 and shape[1] == 3:
+        return make_spatial_formation(start, goal, weights)
+    if len(shape) == 2 and shape[1] not in (2, 3):
+        raise FormationError(f"start: expected shape (N, 2) or (N, 3) with N >= 1, got "
+                             f"{tuple(shape)}")
+    return make_formation(start, goal, weights)
+
+
+def _plan_spatial(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                  dynamics: str, start_velocity: ArrayLike | None,
+                  goal_velocity: ArrayLike | None, body: ArrayLike | None) -> Plan:
+    """The plan of a 3-D formation (translation in R³ and yaw), see :func:`plan`."""
+    if dynamics != "velocity" or start_velocity is not None or goal_velocity is not None:
+        raise FormqpError("dynamics: 3-D formations are planned with dynamics='velocity' "
+                          "only (no end rates)")
+    if body is not None or any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        raise FormqpError("constraints: regions, corridors, obstacles and bodies are planar; "
+                          "they are not supported for 3-D formations")
+    extra = [c for c in problem.constraints if isinstance(c, ACCELERATION_ONLY)]
+    if extra:
+        raise FormqpError(f"{extra[0].label()}: only applies with dynamics='acceleration'")
+    solve = get_solver(solver)
+    options = dict(settings or {})
+    qp = assemble_spatial(problem)
+    solution = solve(qp, **options)
+    _raise_infeasible(problem, solution, lambda p: solve(assemble_spatial(p), **options))
     return recover(qp, solution)
 
 
@@ -218,7 +258,7 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
     ``J_K = 6 M |Δc|² / t_f³ · K² / (K² − 1)``, which tends to the cubic's
     ``6 M |Δc|² / t_f³``. A turning formation has no closed form (a FormqpError).
     """
-    formation = make_formation(start, goal, weights)
+    formation = _formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding)
     if dynamics not in DYNAMICS:
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")

@@ -74,17 +74,20 @@ def _heading(owner: str, name: str, value: float) -> float:
     return value
 
 
-def _pair(owner: str, name: str, value: Any) -> tuple[float, float]:
+def _point(owner: str, name: str, value: Any) -> tuple[float, ...]:
+    """Two numbers (x, y), or three (x, y, z) for a 3-D formation."""
     if isinstance(value, str | bytes):
-        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y), got {value!r}")
+        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y) or three (x, y, z), "
+                          f"got {value!r}")
     try:
         items = list(value)
     except TypeError:
-        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y), got {value!r}") from None
-    if len(items) != 2:
-        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y), got {value!r}")
-    return (_number(owner, name, items[0], allow_inf=True),
-            _number(owner, name, items[1], allow_inf=True))
+        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y) or three (x, y, z), "
+                          f"got {value!r}") from None
+    if len(items) not in (2, 3):
+        raise FormqpError(f"{owner}.{name}: expected two numbers (x, y) or three (x, y, z), "
+                          f"got {value!r}")
+    return tuple(_number(owner, name, v, allow_inf=True) for v in items)
 
 
 @dataclass(frozen=True)
@@ -150,28 +153,38 @@ class Constraint:
 
 @dataclass(frozen=True)
 class CentroidBox(Constraint):
-    """Keep the centroid in the box ``lower <= c <= upper`` (use ±inf for no bound).
+    """Keep the centroid in the box ``lower <= c <= upper`` (use ±inf for no bound);
+    three bounds each for a 3-D formation (the third: altitude limits).
 
     Exact: the centroid moves on straight segments between nodes, so holding at
     the nodes means holding at all times.
     """
 
-    lower: tuple[float, float] = (-math.inf, -math.inf)
-    upper: tuple[float, float] = (math.inf, math.inf)
+    lower: tuple[float, ...] = (-math.inf, -math.inf)
+    upper: tuple[float, ...] = (math.inf, math.inf)
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        lo = _pair("CentroidBox", "lower", self.lower)
-        hi = _pair("CentroidBox", "upper", self.upper)
-        for axis in range(2):
+        lo = _point("CentroidBox", "lower", self.lower)
+        hi = _point("CentroidBox", "upper", self.upper)
+        # A bound left at its default follows the other's dimension.
+        if len(lo) != len(hi):
+            if all(v == -math.inf for v in lo):
+                lo = (-math.inf,) * len(hi)
+            elif all(v == math.inf for v in hi):
+                hi = (math.inf,) * len(lo)
+            else:
+                raise FormqpError(f"CentroidBox: lower {lo} and upper {hi} have different "
+                                  f"lengths")
+        for axis in range(len(lo)):
             if lo[axis] == math.inf or hi[axis] == -math.inf:
                 raise FormqpError(
                     f"CentroidBox.{'lower' if lo[axis] == math.inf else 'upper'}: the bound "
-                    f"{lo[axis] if lo[axis] == math.inf else hi[axis]} on axis {'xy'[axis]} "
+                    f"{lo[axis] if lo[axis] == math.inf else hi[axis]} on axis {'xyz'[axis]} "
                     f"can never hold (use -inf for no lower bound, inf for no upper bound)")
             if lo[axis] > hi[axis]:
                 raise FormqpError(
-                    f"CentroidBox: lower {lo} exceeds upper {hi} on axis {'xy'[axis]}")
+                    f"CentroidBox: lower {lo} exceeds upper {hi} on axis {'xyz'[axis]}")
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
 
@@ -228,15 +241,15 @@ class HeadingRange(Constraint):
 
 @dataclass(frozen=True)
 class Waypoint(Constraint):
-    """Pass through a pose at ``time``: the centroid ``(x, y)``, the heading (radians,
-    relative to the start heading), or both.
+    """Pass through a pose at ``time``: the centroid ``(x, y)`` (``(x, y, z)`` in 3-D),
+    the heading (radians, relative to the start heading), or both.
 
     ``time`` need not be a node: c and θ are linear between nodes, so the pose at
     any time is an exact linear function of the two neighbouring nodes.
     """
 
     time: float = 0.0
-    centroid: tuple[float, float] | None = None
+    centroid: tuple[float, ...] | None = None
     heading: float | None = None
 
     def __post_init__(self) -> None:
@@ -248,7 +261,7 @@ class Waypoint(Constraint):
         if self.centroid is None and self.heading is None:
             raise FormqpError("Waypoint: give a centroid, a heading or both")
         if self.centroid is not None:
-            c = _pair("Waypoint", "centroid", self.centroid)
+            c = _point("Waypoint", "centroid", self.centroid)
             if not all(math.isfinite(v) for v in c):
                 raise FormqpError(f"Waypoint.centroid: expected finite numbers, got {c}")
             object.__setattr__(self, "centroid", c)

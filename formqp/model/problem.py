@@ -164,6 +164,13 @@ def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 10
     cons = _constraints(constraints)
     for con in cons:
         con.check_window(t_f)
+    dim = int(formation.offsets.shape[1])
+    for i, con in enumerate(cons):
+        sizes = [len(v) for v in (getattr(con, "lower", None), getattr(con, "upper", None),
+                                  getattr(con, "centroid", None)) if isinstance(v, tuple)]
+        if any(size != dim for size in sizes):
+            raise FormqpError(f"constraints[{i}]: {con.label()} has {sizes[0]} coordinates "
+                              f"but the formation is {dim}-D")
     heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(w)
     if abs(heading_change) > MAX_HEADING_CHANGE:
         raise FormqpError(

@@ -10,7 +10,6 @@ agent path ``c(t) + R(θ(t)) d_i`` is exactly rigid.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -30,6 +29,7 @@ from ..model.constraints import (
 )
 from ..model.dynamics import AccelerationProblem
 from .assembly import QP, IndexMap
+from .rows import RowBuilder
 
 __all__ = ["GAUSS_NODES", "GAUSS_WEIGHTS", "AccelerationIndex", "AccelerationQP",
            "assemble_acceleration"]
@@ -199,94 +199,6 @@ class AccelerationQP(QP):
         return out, offset, scale
 
 
-class _Builder:
-    """Linear rows and 3-D cones ``|(G₀ z + g₀, G₁ z + g₁)| <= H z + η`` as triplets."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple[NDArray, ...]] = []
-        self.cones: list[tuple[Any, ...]] = []
-        self.m = self.p = 0
-
-    def add(self, cols: NDArray, vals: NDArray, lower: NDArray, upper: NDArray,
-            owner: int) -> None:
-        """Rows ``lower[r] <= Σ_j vals[r, j] z[cols[r, j]] <= upper[r]`` (vals broadcast)."""
-        cols = np.atleast_2d(cols)
-        if not cols.shape[0]:
-            return
-        vals = np.broadcast_to(vals, cols.shape)
-        r = self.m + np.repeat(np.arange(cols.shape[0]), cols.shape[1])
-        self.rows.append((r, cols.ravel(), vals.ravel(),
-                          np.broadcast_to(lower, cols.shape[:1]).astype(float),
-                          np.broadcast_to(upper, cols.shape[:1]).astype(float),
-                          np.full(cols.shape[0], owner)))
-        self.m += cols.shape[0]
-
-    def fix(self, cols: NDArray, values: NDArray, owner: int) -> None:
-        """Equalities ``z[cols] = values``."""
-        values = np.asarray(values, float).ravel()
-        self.add(np.asarray(cols).reshape(-1, 1), np.ones(1), values, values, owner)
-
-    def add_cones(self, g: list[tuple[NDArray, NDArray, NDArray]],
-                  h: tuple[NDArray, NDArray], eta: NDArray, owner: int) -> None:
-        """p cones; ``g`` holds two ``(cols (p, a), vals (p, a), const (p,))`` rows,
-        ``h = (cols (p, b), vals (p, b))``."""
-        eta = np.asarray(eta, float)
-        p = eta.size
-        if not p:
-            return
-        parts = []
-        for row, (cols, vals, const) in enumerate(g):
-            cols = np.asarray(cols).reshape(p, -1)
-            gr = 2 * (self.p + np.arange(p)) + row
-            parts.append((np.repeat(gr, cols.shape[1]), cols.ravel(),
-                          np.broadcast_to(vals, cols.shape).ravel(),
-                          gr, np.broadcast_to(const, (p,)).astype(float)))
-        hc = np.asarray(h[0]).reshape(p, -1)
-        hr = np.repeat(self.p + np.arange(p), hc.shape[1])
-        self.cones.append((parts, hr, hc.ravel(), np.broadcast_to(h[1], hc.shape).ravel(),
-                           eta, np.full(p, owner)))
-        self.p += p
-
-    def matrices(self, n: int) -> dict[str, NDArray | sp.csc_matrix]:
-        r, c, v, lower, upper, owner = (np.concatenate(x) for x in zip(*self.rows, strict=True))
-        out: dict[str, NDArray | sp.csc_matrix] = {
-            "A": sp.csc_matrix((v, (r, c)), shape=(self.m, n)), "l": lower, "u": upper,
-            "row_owner": owner}
-        g = np.zeros(2 * self.p)
-        gr: list[NDArray] = []
-        gc: list[NDArray] = []
-        gv: list[NDArray] = []
-        hr: list[NDArray] = []
-        hc: list[NDArray] = []
-        hv: list[NDArray] = []
-        eta: list[NDArray] = [np.zeros(0)]
-        cone_owner: list[NDArray] = [np.zeros(0, dtype=np.int64)]
-        for parts, hrow, hcol, hval, e, o in self.cones:
-            for rows, cols, vals, crow, const in parts:
-                gr.append(rows)
-                gc.append(cols)
-                gv.append(vals)
-                g[crow] = const
-            hr.append(hrow)
-            hc.append(hcol)
-            hv.append(hval)
-            eta.append(e)
-            cone_owner.append(o)
-
-        def mat(rows: list[NDArray], cols: list[NDArray], vals: list[NDArray],
-                m: int) -> sp.csc_matrix:
-            if not rows:
-                return sp.csc_matrix((m, n))
-            M = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                      np.concatenate(cols))), shape=(m, n))
-            M.eliminate_zeros()
-            return M
-
-        out.update(G=mat(gr, gc, gv, 2 * self.p), g=g, H=mat(hr, hc, hv, self.p),
-                   eta=np.concatenate(eta), cone_owner=np.concatenate(cone_owner))
-        return out
-
-
 def _rate_scale(dp: AccelerationProblem) -> float:
     """W: the typical turn rate, so the cone auxiliaries are O(1)."""
     T = dp.problem.duration
@@ -294,7 +206,7 @@ def _rate_scale(dp: AccelerationProblem) -> float:
                      abs(dp.goal_velocity[2]), 1.0 / T))
 
 
-def _square_cones(out: _Builder, x_cols: NDArray, x_vals: NDArray, s_cols: NDArray,
+def _square_cones(out: RowBuilder, x_cols: NDArray, x_vals: NDArray, s_cols: NDArray,
                   owner: int) -> None:
     """Rotated cones ``(Σ x_vals·z[x_cols])² <= z[s_cols]`` (one per row of x_cols)."""
     p = s_cols.size
@@ -307,7 +219,7 @@ def _ends(steps: NDArray) -> NDArray:
     return np.unique(np.concatenate([steps, steps + 1])).astype(np.int64)
 
 
-def _pose_rows(out: _Builder, con: CentroidBox | HeadingRange, idx: AccelerationIndex,
+def _pose_rows(out: RowBuilder, con: CentroidBox | HeadingRange, idx: AccelerationIndex,
                times: NDArray, h: float, owner: int) -> None:
     """Bounds at the nodes in the window and at the middle Bézier control points
     ``x_k + (h/2) ẋ_k`` of the intervals between two such nodes: a quadratic stays in
@@ -329,7 +241,7 @@ def _pose_rows(out: _Builder, con: CentroidBox | HeadingRange, idx: Acceleration
                 np.full(inner.size, lo), np.full(inner.size, hi), owner)
 
 
-def _waypoint_rows(out: _Builder, con: Waypoint, idx: AccelerationIndex, times: NDArray,
+def _waypoint_rows(out: RowBuilder, con: Waypoint, idx: AccelerationIndex, times: NDArray,
                    h: float, owner: int) -> None:
     """``x(t) = x_k + τ ẋ_k + τ²/(2h) (ẋ_{k+1} − ẋ_k)`` with τ = t − t_k: linear rows."""
     if not 0.0 <= con.time <= float(times[-1]):
@@ -347,7 +259,7 @@ def _waypoint_rows(out: _Builder, con: Waypoint, idx: AccelerationIndex, times: 
                 np.array([value]), owner)
 
 
-def _rate_limits(out: _Builder, con: object, idx: AccelerationIndex, times: NDArray,
+def _rate_limits(out: RowBuilder, con: object, idx: AccelerationIndex, times: NDArray,
                  h: float, rho: float, owner: int, turns: bool, W: float) -> None:
     """Speed and acceleration limits. Velocities are linear on each interval, so a
     convex bound on them holds on the interval iff it holds at both ends."""
@@ -399,7 +311,7 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
     needs_nodes = turns and any(isinstance(c, AgentAcceleration) for c in prob.constraints)
     idx = AccelerationIndex.layout(K, quartic, needs_nodes)
     W = _rate_scale(dp)
-    out = _Builder()
+    out = RowBuilder()
     labels = ["start pose", "goal pose", "dynamics (piecewise-constant acceleration)"]
     ends = [(0, f.start_centroid, 0.0, dp.start_velocity, 0),
             (K, f.goal_centroid, prob.heading_change, dp.goal_velocity, 1)]

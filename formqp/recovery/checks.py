@@ -94,7 +94,17 @@ def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_
         return worst
     worst = 0.0
     for lo in range(0, positions.shape[0], chunk):
-        worst = max(worst, float(rigid_fit(start, positions[lo:lo + chunk])[2].max()))
+        block = positions[lo:lo + chunk]
+        if start.shape[1] == 3:
+            # A level 3-D formation: the yaw fit of the horizontal positions, and the
+            # vertical offsets about the mean, give the rigid image (T(s_i) for a yaw).
+            flat = rigid_fit(start[:, :2], block[..., :2])[2]
+            dz = (block[..., 2] - block[..., 2].mean(axis=-1, keepdims=True)
+                  - (start[:, 2] - start[:, 2].mean()))
+            fit = np.sqrt(flat**2 + np.abs(dz).max(axis=-1) ** 2)
+        else:
+            fit = rigid_fit(start, block)[2]
+        worst = max(worst, float(fit.max()))
     return 2.0 * worst
 
 
@@ -103,7 +113,8 @@ def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:
     w = path.formation.weights
     pts = path.at(times)
     centroid = np.einsum("n,...na->...a", w, pts) / w.sum()
-    angle = rigid_fit(path.formation.start, pts)[0]
+    # In 3-D the yaw is the rotation of the horizontal positions.
+    angle = rigid_fit(path.formation.start[:, :2], pts[..., :2])[0]
     return centroid, np.unwrap(angle) - (angle[0] if times[0] == 0 else 0.0)
 
 
@@ -237,7 +248,7 @@ def _derivative(path: Trajectory, t: NDArray, delta: float, order: int) -> tuple
     pts = pts.reshape(3, t.size, *pts.shape[1:])
     w = path.formation.weights
     centre = np.einsum("n,...na->...a", w, pts) / w.sum()
-    angle = rigid_fit(path.formation.start, pts)[0]
+    angle = rigid_fit(path.formation.start[:, :2], pts[..., :2])[0]
     up = np.angle(np.exp(1j * (angle[2] - angle[1])))
     down = np.angle(np.exp(1j * (angle[1] - angle[0])))
     if order == 1:

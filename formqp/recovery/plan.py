@@ -110,7 +110,7 @@ class Plan(Trajectory):
         Agents move on arcs, so their velocity turns within an interval:
         ``u_i(t) = dc/dt + (dθ/dt) J R(θ(t)) d_i`` with J the quarter turn.
         """
-        if self.heading_rate is not None:
+        if self.heading_rate is not None or self.formation.offsets.shape[1] == 3:
             return self.velocity_at(0.5 * (self.times[1:] + self.times[:-1]))
         mid = 0.5 * (self.heading[1:] + self.heading[:-1])
         rotated = np.einsum("kab,nb->kna", rotation_matrix(mid), self.formation.offsets)

@@ -129,10 +129,13 @@ class Trajectory:
         c, th = self.pose(t)
         v, w = self.rates(t)
         arm = self.formation.place(np.zeros_like(c), th)
-        perp = np.stack([-arm[..., 1], arm[..., 0]], axis=-1)
+        # J R(θ) d_i: the quarter turn about the vertical (no vertical part in 3-D).
+        perp = np.stack([-arm[..., 1], arm[..., 0], *([np.zeros_like(arm[..., 0])]
+                                                      if arm.shape[-1] == 3 else [])], axis=-1)
         return v[..., None, :] + np.asarray(w)[..., None, None] * perp
 
     def at(self, t: ArrayLike) -> NDArray[np.float64]:
-        """Agent positions at time(s) ``t``: shape (N, 2) for a scalar, (T, N, 2) for T times."""
+        """Agent positions at time(s) ``t``: shape (N, 2) for a scalar, (T, N, 2) for T times
+        ((N, 3), (T, N, 3) for a 3-D formation)."""
         c, th = self.pose(t)
         return self.formation.place(c, th)

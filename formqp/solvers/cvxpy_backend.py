@@ -28,6 +28,7 @@ from ..model.constraints import (
 )
 from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import POLYGON_SIDES, QP
+from ..qp.spatial import SpatialIndex
 from .base import Solution, Status, check_settings, finish
 from .cvxpy_acceleration import build_acceleration
 
@@ -67,9 +68,15 @@ def _has_cones(solver: str) -> bool:
 
 
 def _norm_le(v: cp.Expression, bound: Any, cones: bool) -> list[cp.Constraint]:
-    """``|v_k| <= bound_k`` row-wise for v of shape (s, 2): a cone, or the inscribed polygon."""
+    """``|v_k| <= bound_k`` row-wise for v of shape (s, 2) or (s, 3): a cone, or the
+    inscribed polygon (in 3-D, nested: ``|(v_x, v_y)| <= a``, ``|(a, v_z)| <= bound``)."""
     if cones:
         return [cp.norm(v, 2, axis=1) <= bound]
+    if v.shape[1] == 3:
+        inner = cp.Variable(v.shape[0])
+        return (_norm_le(v[:, :2], inner, cones)
+                + _norm_le(cp.hstack([cp.reshape(inner, (-1, 1), order="C"), v[:, 2:]]),
+                           bound, cones))
     ang = 2.0 * np.pi * np.arange(POLYGON_SIDES) / POLYGON_SIDES
     dirs = np.stack([np.cos(ang), np.sin(ang)])  # (2, sides)
     return [v @ dirs <= np.cos(np.pi / POLYGON_SIDES) * cp.reshape(bound, (-1, 1), order="C")]
@@ -81,8 +88,9 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
     f, times, K, h = prob.formation, prob.times, prob.steps, prob.step
     # The centroid relative to its start: map coordinates are large numbers, and an
     # absolute variable would make every equality row lose digits.
-    rel = cp.Variable((K + 1, 2), name="centroid_offset")
-    c = rel + np.broadcast_to(f.start_centroid, (K + 1, 2))
+    dim = int(f.start_centroid.size)  # 3 for a formation that yaws in 3-D
+    rel = cp.Variable((K + 1, dim), name="centroid_offset")
+    c = rel + np.broadcast_to(f.start_centroid, (K + 1, dim))
     # The heading in length units (times the radius of gyration), so that it weighs
     # like the centroid in the cost and keeps as many digits.
     gyration = float(np.sqrt(f.inertia / f.mass)) or 1.0
@@ -101,7 +109,7 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
         nodes = np.flatnonzero(con.bound_nodes(times))
         steps = np.flatnonzero(con.interval_mask(times))
         if isinstance(con, CentroidBox):
-            for axis in range(2):
+            for axis in range(dim):
                 if np.isfinite(con.lower[axis]):
                     cons.append(c[nodes, axis] >= con.lower[axis])
                 if np.isfinite(con.upper[axis]):
@@ -134,9 +142,11 @@ def _point(qp: QP, c: cp.Expression, th: cp.Expression) -> np.ndarray | None:
     """The QP vector of the model's solution (None without one)."""
     if c.value is None or th.value is None:
         return None
-    x = np.empty(qp.n)
+    x = np.zeros(qp.n)
     x[qp.index.centroid] = c.value
     x[qp.index.heading] = th.value
+    if isinstance(qp.index, SpatialIndex):
+        qp.index.fill(x)
     return x
 
 
