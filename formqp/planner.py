@@ -9,13 +9,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import FormationError, FormqpError, InfeasibleError, SolverError
+from .errors import FormqpError, InfeasibleError, SolverError
 from .model.constraints import ACCELERATION_ONLY, Constraint
 from .model.dynamics import DYNAMICS, acceleration_problem
-from .model.formation import Formation, make_formation
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
-from .model.spatial import SpatialFormation, make_spatial_formation
+from .model.spatial import SpatialFormation, any_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric
 from .qp.acceleration import assemble_acceleration
 from .qp.assembly import assemble
@@ -123,7 +122,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     FormqpError
         Any other bad argument (duration, steps, winding, a constraint).
     """
-    formation = _formation(start, goal, weights)
+    formation = any_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, constraints)
     settings = as_settings(str(solver), settings)
     if body is not None:
@@ -163,20 +162,6 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     solution = solve(qp, **options)
     _raise_infeasible(problem, solution, lambda p: solve(assemble(p), **options))
     return recover(qp, solution)
-
-
-def _formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None) -> Formation:
-    """A 3-D formation for (N, 3) positions, else the planar one (and its errors)."""
-    try:
-        shape = np.shape(start)
-    except (TypeError, ValueError):
-        shape = ()
-    if len(shape) == 2 and shape[1] == 3:
-        return make_spatial_formation(start, goal, weights)
-    if len(shape) == 2 and shape[1] not in (2, 3):
-        raise FormationError(f"start: expected shape (N, 2) or (N, 3) with N >= 1, got "
-                             f"{tuple(shape)}")
-    return make_formation(start, goal, weights)
 
 
 def _plan_spatial(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
@@ -258,7 +243,7 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
     ``J_K = 6 M |Δc|² / t_f³ · K² / (K² − 1)``, which tends to the cubic's
     ``6 M |Δc|² / t_f³``. A turning formation has no closed form (a FormqpError).
     """
-    formation = _formation(start, goal, weights)
+    formation = any_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding)
     if dynamics not in DYNAMICS:
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")

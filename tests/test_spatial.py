@@ -169,3 +169,37 @@ def test_random_level_motions_meet_the_closed_form(seed, steps, turn, scale, sol
     assert abs(p.cost - exact.cost) <= rtol * max(exact.cost, 1e-12) + 1e-12 * size**2
     assert p.goal_error <= 1e-6 * max(1.0, scale) + 1e-9 * size
     assert p.distance_error <= 1e-12 * size * 64
+
+
+def test_scenarios_in_3d(tmp_path):
+    from pathlib import Path
+
+    from formqp.errors import ScenarioError
+    from formqp.io.scenario import load_scenario, parse_scenario, run_scenario
+
+    root = Path(__file__).resolve().parents[1] / "scenarios"
+    for name, n in (("drone_square_3d", 4), ("drone_show_3d_300", 300)):
+        s = load_scenario(root / f"{name}.toml")
+        assert s.start.shape == (n, 3)
+        r = run_scenario(s)
+        cf = formqp.closed_form(s.start, s.goal, s.duration, s.steps)
+        assert r.ok and r.constraints_bind is False
+        assert r.cost == pytest.approx(cf.cost, rel=1e-9)
+        assert abs(cf.cost - s.expect.cost) <= s.expect.tolerance
+    files = r.files(plot=True)
+    assert files["plan.png"][:8] == b"\x89PNG\r\n\x1a\n"
+    rows = files["trajectory.csv"].decode().splitlines()
+    assert rows[0].split(",")[3:6] == ["x", "y", "z"]
+    assert len(rows) == 1 + 101 * 300
+    last = [float(v) for v in rows[-1].split(",")[3:6]]
+    assert np.allclose(last, r.plan.positions[-1, -1])
+    tilted = """
+name = "tilted"
+duration = 1.0
+start = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+goal = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.9799247046208296, 0.19936793441719372]]
+"""
+    with pytest.raises(ScenarioError, match=r"goal.*tilted by 11\.5° about the x axis"):
+        parse_scenario(tilted)
+    with pytest.raises(ScenarioError, match=r"start\[1\].*triple"):
+        parse_scenario(tilted.replace("[1.0, 0.0, 0.0], [0.0, 1.0", "[1.0, 0.0], [0.0, 1.0"))

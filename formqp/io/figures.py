@@ -39,7 +39,7 @@ from ..model.regions import Corridor, Obstacle, Region
 from ..recovery.checks import shape_at
 from ..recovery.plan import Plan
 
-__all__ = ["render_animation", "render_figure"]
+__all__ = ["render_animation", "render_figure", "render_figure_3d"]
 
 # Above this many agents the picture is thinned: few snapshots, a subset of the paths.
 _MANY_AGENTS = 12
@@ -367,3 +367,77 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
         target = Path(tmp) / "plan.gif"
         anim.save(str(target), writer=PillowWriter(fps=fps), dpi=dpi)
         return target.read_bytes()
+
+
+
+def _draw_geometry(ax: Axes, plan: Plan, times: NDArray[np.float64]) -> None:
+    """Regions and corridor regions (green outlines), obstacles (dark grey) and, when the
+    plan carries a body polygon, that body at ``times``."""
+    from ..model.regions import Corridor, Obstacle, Region
+    from ..recovery.checks import shape_at
+
+    for con in plan.constraints:
+        regions = con.regions if isinstance(con, Corridor) else (
+            (con,) if isinstance(con, Region) else ())
+        for region in regions:
+            ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
+                                 edgecolor="green", linewidth=1.0))
+        if isinstance(con, Obstacle):
+            ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
+                                 alpha=0.85, zorder=2))
+    if plan.body is not None:
+        for shape in shape_at(plan, times):
+            ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
+                                 linewidth=1.0, zorder=2))
+
+
+def render_figure_3d(plan: Plan, *, title: str = "", snapshots: int = 5,
+                     size: tuple[float, float] = (11.0, 4.8), dpi: int = 100) -> bytes:
+    """A 3-D formation's figure as PNG bytes: a perspective view of the agent paths
+    (dotted), the centroid path (red) and formation snapshots, beside the top view
+    (x, y) of the same, where the yaw shows.
+
+    Parameters
+    ----------
+    plan : Plan
+        A plan of a 3-D formation (positions of shape (K+1, N, 3)).
+    title, snapshots, size, dpi
+        As :func:`render_figure`.
+    """
+    n = plan.formation.n_agents
+    colors = _colors(n)
+    fig = _figure(plan, title, size)
+    view = fig.add_subplot(1, 2, 1, projection="3d")
+    top = fig.add_subplot(1, 2, 2)
+    dense = np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1))
+    paths = plan.at(dense)                                  # (T, N, 3)
+    centre, _ = plan.pose(dense)
+    width = 0.4 if n > _MANY_AGENTS else 1.0
+    snaps = plan.at(np.linspace(0.0, plan.duration, max(2, snapshots)))
+    for i in range(n):
+        view.plot(paths[:, i, 0], paths[:, i, 1], paths[:, i, 2], ":", color=colors[i],
+                  linewidth=width)
+    view.plot(centre[:, 0], centre[:, 1], centre[:, 2], color="red", linewidth=1.5)
+    for k, snap in enumerate(snaps):
+        view.scatter(snap[:, 0], snap[:, 1], snap[:, 2], s=_marker_size(n), c=colors,
+                     alpha=0.35 + 0.65 * k / max(1, len(snaps) - 1), depthshade=False)
+    view.set_xlabel("x")
+    view.set_ylabel("y")
+    view.set_zlabel("z")
+    view.set_title("3-D view", fontsize=10)
+    top.add_collection(LineCollection(list(np.transpose(paths[..., :2], (1, 0, 2))),
+                                      colors=colors, linestyles=":", linewidths=width))
+    top.plot(centre[:, 0], centre[:, 1], color="red", linewidth=1.5, label="centroid")
+    for k, snap in enumerate(snaps):
+        alpha = 0.15 + 0.35 * k / max(1, len(snaps) - 1)
+        _draw_body(top, snap[:, :2], alpha)
+        top.scatter(snap[:, 0], snap[:, 1], s=_marker_size(n), c=colors, zorder=3)
+    top.set_aspect("equal", adjustable="datalim")
+    top.autoscale_view()
+    top.set_xlabel("x")
+    top.set_ylabel("y")
+    top.set_title("top view", fontsize=10)
+    top.legend(loc="best", fontsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()

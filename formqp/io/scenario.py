@@ -79,7 +79,7 @@ from ..model import constraints as _constraints
 from ..model import regions as _regions
 from ..model.constraints import Constraint
 from ..model.dynamics import DYNAMICS
-from ..model.formation import make_formation
+from ..model.spatial import any_formation
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
 from ..solvers import NAMES, get_solver, split_name
@@ -303,25 +303,28 @@ class _Validator:
         if not isinstance(value, list) or not value:
             raise self.fail(field, f"expected a non-empty list of [x, y] pairs, got {_show(value)}")
         rows = []
+        # [x, y] pairs, or [x, y, z] triples for a 3-D formation: as the first agent's.
+        width = len(value[0]) if isinstance(value[0], list) and len(value[0]) == 3 else 2
+        what = "a pair [x, y]" if width == 2 else "a triple [x, y, z] (as agent 0)"
         for i, row in enumerate(value):
-            if not isinstance(row, list) or len(row) != 2:
-                raise self.fail(f"{field}[{i}]",
-                                f"agent {i}: expected a pair [x, y], got {_show(row)}")
+            if not isinstance(row, list) or len(row) != width:
+                raise self.fail(f"{field}[{i}]", f"agent {i}: expected {what}, got {_show(row)}")
             rows.append([self.number(f"{field}[{i}][{j}]", v) for j, v in enumerate(row)])
         return np.array(rows, dtype=float)
 
-    def pose(self, field: str, value: Any) -> tuple[float, float, float]:
+    def pose(self, field: str, value: Any) -> tuple[float, ...]:
+        """``(x, y, heading)``, or ``(x, y, heading, z)`` when the pose gives an altitude."""
         pose = self.table(field, value)
         if "heading" in pose:
             raise self.fail(f"{field}.heading", "say the unit in the key: heading_deg "
                                                 "(angles in scenario files are in degrees)")
-        self.unknown_keys(field, pose, _POSE_KEYS)
+        self.unknown_keys(field, pose, (*_POSE_KEYS, "z"))
         missing = [k for k in _POSE_KEYS if k not in pose]
         if missing:
             raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y and "
-                                   f"heading_deg, in degrees)")
-        x, y, heading = (self.number(f"{field}.{k}", pose[k]) for k in _POSE_KEYS)
-        return x, y, heading
+                                   f"heading_deg, in degrees, and z for a 3-D shape)")
+        keys = (*_POSE_KEYS, "z") if "z" in pose else _POSE_KEYS
+        return tuple(self.number(f"{field}.{k}", pose[k]) for k in keys)
 
     def geometry(self, table: dict[str, Any]) -> tuple[NDArray, NDArray]:
         explicit: list[str] = [k for k in ("start", "goal") if k in table]
@@ -440,7 +443,7 @@ class _Validator:
         if "weights" in table:
             weights = self.weights(table["weights"], start.shape[0])
         try:
-            make_formation(start, goal, weights)
+            any_formation(start, goal, weights)
         except FormationError as exc:
             # The checks above leave only the congruence test to fail here; its
             # message starts with the field ("goal: ...") and names the agents.
@@ -508,10 +511,15 @@ def _show(value: Any) -> str:
     return f"{kind} {text if len(text) <= 60 else text[:57] + '...'}"
 
 
-def _place(shape: NDArray, pose: tuple[float, float, float]) -> NDArray[np.float64]:
-    """Positions of the body-frame ``shape`` at ``pose`` (x, y, heading in degrees)."""
-    x, y, heading = pose
-    return np.array([x, y]) + shape @ rotation_matrix(math.radians(heading)).T
+def _place(shape: NDArray, pose: tuple[float, ...]) -> NDArray[np.float64]:
+    """Positions of the body-frame ``shape`` at ``pose`` (x, y, heading in degrees, and
+    the altitude z of a 3-D shape, 0 by default): a 3-D shape yaws about the vertical."""
+    x, y, heading = pose[:3]
+    turned = shape[:, :2] @ rotation_matrix(math.radians(heading)).T + np.array([x, y])
+    if shape.shape[1] == 2:
+        return turned
+    z = pose[3] if len(pose) > 3 else 0.0
+    return np.column_stack([turned, shape[:, 2] + z])
 
 
 # ---------------------------------------------------------------------------
@@ -614,12 +622,12 @@ class ScenarioResult:
         if p is not None:
             sol = p.solution
             lines.append(f"  cost            {p.cost:.6f}")
-            label = "closed form " if s.dynamics == "velocity" else "unconstrained"
+            label = "closed form" if s.dynamics == "velocity" else "unconstrained"
             if self.constraints_bind:
-                lines.append(f"  {label}   n/a, constraints bind (unconstrained optimum "
+                lines.append(f"  {label:<16}n/a, constraints bind (unconstrained optimum "
                              f"{self.unconstrained_cost:.6f})")
             else:
-                lines.append(f"  {label}   {self.unconstrained_cost:.6f}")
+                lines.append(f"  {label:<16}{self.unconstrained_cost:.6f}")
             bound = " (upper bound)" if p.distance_error_is_bound else ""
             lines.append(f"  distance error  {p.distance_error:.3g}{bound}")
             lines.append(f"  goal error      {p.goal_error:.3g}")
@@ -675,9 +683,12 @@ class ScenarioResult:
                 from . import figures  # matplotlib is only loaded for figures
 
                 title = self.scenario.name
+                flat = self.plan.formation.offsets.shape[1] == 2
                 if plot:
-                    out["plan.png"] = figures.render_figure(self.plan, title=title)
-                if animate:
+                    draw = figures.render_figure if flat else figures.render_figure_3d
+                    out["plan.png"] = draw(self.plan, title=title)
+                # The animation is of planar plans; a 3-D plan has its two views.
+                if animate and flat:
                     out["plan.gif"] = figures.render_animation(self.plan, title=title)
         meta = self.metadata(options)
         meta["files"] = sorted(out)
@@ -817,7 +828,10 @@ TRAJECTORY_COLUMNS = ("node", "time", "agent", "x", "y", "centroid_x", "centroid
 def trajectory_csv(p: Plan) -> bytes:
     """One row per node and agent; floats in full precision (``repr``), so reading the
     file back gives the plan's positions exactly. ``heading_rad`` is in radians,
-    relative to the start heading."""
+    relative to the start heading (the yaw of a 3-D formation, whose rows also have
+    ``z`` and ``centroid_z``, see :data:`TRAJECTORY_COLUMNS_3D`)."""
+    if p.positions.shape[-1] == 3:
+        return _trajectory_csv_3d(p)
     k1, n = p.positions.shape[:2]
     # Formatting each float once and joining strings is several times faster than
     # csv.writer here, which matters for batches of many small plans.
@@ -829,6 +843,24 @@ def trajectory_csv(p: Plan) -> bytes:
     lines = [",".join(TRAJECTORY_COLUMNS)]
     lines.extend(f"{heads[k]}{i},{xs[k * n + i]},{ys[k * n + i]}{tails[k]}"
                  for k in range(k1) for i in range(n))
+    lines.append("")
+    return "\n".join(lines).encode()
+
+
+#: Columns of ``trajectory.csv`` for a 3-D formation.
+TRAJECTORY_COLUMNS_3D = ("node", "time", "agent", "x", "y", "z", "centroid_x", "centroid_y",
+                         "centroid_z", "heading_rad")
+
+
+def _trajectory_csv_3d(p: Plan) -> bytes:
+    k1, n = p.positions.shape[:2]
+    pos = [list(map(repr, p.positions[..., a].ravel().tolist())) for a in range(3)]
+    heads = [f"{k},{t!r}," for k, t in enumerate(p.times.tolist())]
+    tails = [f",{c[0]!r},{c[1]!r},{c[2]!r},{h!r}"
+             for c, h in zip(p.centroid.tolist(), p.heading.tolist(), strict=True)]
+    lines = [",".join(TRAJECTORY_COLUMNS_3D)]
+    lines.extend(f"{heads[k]}{i},{pos[0][k * n + i]},{pos[1][k * n + i]},{pos[2][k * n + i]}"
+                 f"{tails[k]}" for k in range(k1) for i in range(n))
     lines.append("")
     return "\n".join(lines).encode()
 

@@ -17,9 +17,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from ..errors import FormationError
-from .formation import CONGRUENCE_TOL, Formation, _as_weights, _fit
+from .formation import CONGRUENCE_TOL, Formation, _as_weights, _fit, make_formation
 
-__all__ = ["SpatialFormation", "make_spatial_formation"]
+__all__ = ["SpatialFormation", "any_formation", "make_spatial_formation"]
 
 # Pairwise diagnostics are O(N²): only for formations up to this size.
 _PAIRWISE_LIMIT = 2000
@@ -143,3 +143,19 @@ def make_spatial_formation(start: ArrayLike, goal: ArrayLike,
         start=s, goal=g, weights=w, offsets=offsets, mass=mass,
         inertia=float(np.sum(w * flat**2)), radius=float(flat.max()), start_centroid=c0,
         goal_centroid=c1, rotation=phi, fit_error=float(residual.max()))
+
+
+def any_formation(start: ArrayLike, goal: ArrayLike,
+                  weights: ArrayLike | None = None) -> Formation:
+    """A :class:`SpatialFormation` for (N, 3) positions, else the planar
+    :func:`~formqp.model.formation.make_formation` (with its own errors)."""
+    try:
+        shape = np.shape(start)
+    except (TypeError, ValueError):
+        shape = ()
+    if len(shape) == 2 and shape[1] == 3:
+        return make_spatial_formation(start, goal, weights)
+    if len(shape) == 2 and shape[1] not in (2, 3):
+        raise FormationError(f"start: expected shape (N, 2) or (N, 3) with N >= 1, got "
+                             f"{tuple(shape)}")
+    return make_formation(start, goal, weights)
