@@ -1,6 +1,7 @@
 """Minimum-acceleration plans against their closed form, their bounds and the full
-double-integrator problem solved by IPOPT: the rows of the report's section
-"Smooth plans (dynamics = acceleration)".
+double-integrator problem solved by IPOPT, and 3-D formations that yaw against their
+closed form and the full 3-D problem: the rows of the report's section
+"Smooth plans and 3-D formations".
 
 Each case is planned by every backend that applies (a turning formation needs
 cones) and by :func:`formqp.bench.baselines.full_acceleration.solve_full_acceleration`
@@ -22,7 +23,8 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..planner import closed_form, plan
 
-__all__ = ["ACCELERATION_COLUMNS", "AccelerationCase", "acceleration_cases", "run_acceleration"]
+__all__ = ["ACCELERATION_COLUMNS", "AccelerationCase", "acceleration_cases", "run_acceleration",
+           "run_spatial"]
 
 #: Columns of ``acceleration.csv``.
 ACCELERATION_COLUMNS = ("case", "N", "K", "method", "cost", "reference", "reference_kind",
@@ -131,3 +133,40 @@ def _row(case: AccelerationCase, K: int, method: str, cost: float, ref: float, k
     return {"case": case.name, "N": int(case.start.shape[0]), "K": K, "method": method,
             "cost": cost, "reference": ref, "reference_kind": kind, "rel_gap": gap,
             "lower": lower, "upper": upper, "wall_time": wall, "status": status}
+
+
+def run_spatial(quick: bool = False, backends: tuple[str, ...] = ("clarabel", "osqp", "cvxpy"),
+                ipopt: bool = True,
+                progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Rows of :data:`ACCELERATION_COLUMNS` for a level 3-D tetrahedron that climbs and
+    yaws by 60°: every backend against the closed form (M|Δc|² + I_z Δψ²)/(2T), and
+    IPOPT on the full 3-D problem (3N states, 3N − 6 distance equalities, roll and
+    pitch free) at two step counts."""
+    from scipy.spatial.transform import Rotation
+
+    tetra = np.array([[1.0, 0.0, 0.5], [-1.0, 0.0, 0.5], [0.0, 1.2, -0.5], [0.0, -1.2, -0.5]])
+    goal = tetra @ Rotation.from_euler("z", math.pi / 3).as_matrix().T + [4.0, 2.0, 6.0]
+    case = AccelerationCase("tetra_3d_climb_yaw_60", tetra, goal, 3.0,
+                            (20, 40) if quick else (40, 80))
+    rows: list[dict[str, Any]] = []
+    for K in case.steps:
+        if progress:
+            progress(f"3-D: {case.name} K = {K}")
+        exact = closed_form(tetra, goal, case.duration, K).cost
+        for solver in backends:
+            try:
+                p, wall = _timed(partial(plan, tetra, goal, case.duration, K, solver=solver))
+            except FormqpError as exc:
+                rows.append(_row(case, K, solver, math.nan, exact, "closed form", math.nan,
+                                 math.nan, math.nan, type(exc).__name__))
+                continue
+            rows.append(_row(case, K, solver, p.cost, exact, "closed form", math.nan,
+                             math.nan, wall, p.solution.status.value))
+        if ipopt:
+            from .baselines.full_spatial import solve_full_spatial
+
+            full, wall = _timed(partial(solve_full_spatial, tetra, goal, case.duration, K))
+            rows.append(_row(case, K, "ipopt (full 3-D problem)",
+                             full.cost if full.success else math.nan, exact, "closed form",
+                             math.nan, math.nan, wall, full.status))
+    return rows

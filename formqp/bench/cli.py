@@ -121,12 +121,12 @@ def run(args: argparse.Namespace) -> int:
     geometric = obstacle_scenarios(paths) if backends and paths else []
     obstacles = write_csv(out / "obstacles.csv", run_obstacles(
         geometric, backends, ipopt, args.quick, progress=progress), columns=OBSTACLE_COLUMNS)
-    from .acceleration_compare import ACCELERATION_COLUMNS, run_acceleration
+    from .acceleration_compare import ACCELERATION_COLUMNS, run_acceleration, run_spatial
 
-    smooth = write_csv(out / "acceleration.csv", run_acceleration(
-        args.quick, backends=tuple(m.name for m in methods if m.name in ("clarabel", "osqp",
-                                                                         "cvxpy")),
-        ipopt=ipopt, progress=progress), columns=ACCELERATION_COLUMNS)
+    reduced = tuple(m.name for m in methods if m.name in ("clarabel", "osqp", "cvxpy"))
+    smooth = write_csv(out / "acceleration.csv", [
+        *run_acceleration(args.quick, reduced, ipopt, progress),
+        *run_spatial(args.quick, reduced, ipopt, progress)], columns=ACCELERATION_COLUMNS)
     # The scenarios of the obstacles section are no longer left out of the report.
     covered = {s.name for s in geometric}
     left_out = [(name, why) for name, why in left_out if name not in covered]

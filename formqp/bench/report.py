@@ -357,10 +357,14 @@ def _obstacles_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
 
 def _acceleration_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
     """The table of :mod:`formqp.bench.acceleration_compare`'s rows."""
-    doc.h(2, "Smooth plans (dynamics = acceleration)")
-    doc.p("Minimum-acceleration plans, ½ ∫ Σ m_i |r̈_i|² dt rest to rest, by every backend "
-          "that applies (a turning formation needs cones: OSQP is refused) and by IPOPT on "
-          "the full double-integrator problem (6N states per node, 2N − 3 distance "
+    doc.h(2, "Smooth plans and 3-D formations")
+    doc.p("3-D rows: a level formation that climbs and yaws, every backend against the "
+          "closed form (M|Δc|² + I_z Δψ²)/(2T), and IPOPT on the full 3-D problem (3N "
+          "states, 3N − 6 distance equalities, roll and pitch free; "
+          "`formqp.bench.baselines.full_spatial`), whose chords are O(h²) cheaper than "
+          "the arcs. Minimum-acceleration plans, ½ ∫ Σ m_i |r̈_i|² dt rest to rest, by "
+          "every backend that applies (a turning formation needs cones: OSQP is refused) "
+          "and by IPOPT on the full double-integrator problem (6N states per node, 2N − 3 distance "
           "equalities; `formqp.bench.baselines.full_acceleration`). The reference is the "
           "closed form 6M|Δc|²/T³ · K²/(K² − 1) without a turn, else IPOPT at the same K; "
           "the gap to IPOPT is O(h²) (the two discretise the continuous problem "
