@@ -13,6 +13,7 @@ import pytest
 
 import formqp
 import formqp.obstacles
+from formqp.model.constraints import ACCELERATION_ONLY
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "formqp"
@@ -151,7 +152,10 @@ def _samples() -> dict[type, formqp.Constraint]:
                HeadingRange(upper=0.5), Waypoint(time=0.5, centroid=(0.0, 3.0)),
                AgentSpeed(0.5), Region(vertices=_LEFT),
                Obstacle(vertices=((0.6, 0.1), (0.9, 0.1), (0.75, 0.4)), clearance=0.5),
-               Corridor(regions=(Region(vertices=_LEFT),))]
+               Corridor(regions=(Region(vertices=_LEFT),)),
+               # Only for dynamics="acceleration": the velocity readers refuse them.
+               formqp.CentroidAcceleration(0.5), formqp.AngularAcceleration(0.5),
+               formqp.AgentAcceleration(0.5)]
     return {type(c): c for c in samples}
 
 
@@ -268,6 +272,8 @@ def test_the_full_problem_takes_no_constrained_case(cls):
     assert full.takes(prepare(free))
     if cls in formqp.obstacles.GEOMETRIC:
         return  # not one QP: never a case of the QP comparison (see test_compare)
+    if cls in ACCELERATION_ONLY:
+        return  # only with dynamics="acceleration", which the QP comparison leaves out
     case = Case(name=cls.__name__, family="test", start=_START, goal=_GOAL, duration=1.0,
                 steps=8, constraints=(_samples()[cls],))
     assert not full.takes(prepare(case))
