@@ -168,12 +168,14 @@ def _plan_spatial(problem: ReducedProblem, solver: str, settings: Mapping[str, A
                   dynamics: str, start_velocity: ArrayLike | None,
                   goal_velocity: ArrayLike | None, body: ArrayLike | None) -> Plan:
     """The plan of a 3-D formation (translation in R³ and yaw), see :func:`plan`."""
-    if dynamics != "velocity" or start_velocity is not None or goal_velocity is not None:
-        raise FormqpError("dynamics: 3-D formations are planned with dynamics='velocity' "
-                          "only (no end rates)")
     if body is not None or any(isinstance(c, GEOMETRIC) for c in problem.constraints):
         raise FormqpError("constraints: regions, corridors, obstacles and bodies are planar; "
                           "they are not supported for 3-D formations")
+    if dynamics == "acceleration":
+        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+    if start_velocity is not None or goal_velocity is not None:
+        raise FormqpError("start_velocity, goal_velocity: only apply with "
+                          "dynamics='acceleration' (velocity plans jump to their rates)")
     extra = [c for c in problem.constraints if isinstance(c, ACCELERATION_ONLY)]
     if extra:
         raise FormqpError(f"{extra[0].label()}: only applies with dynamics='acceleration'")

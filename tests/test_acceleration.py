@@ -314,3 +314,58 @@ def test_scenario_refuses_acceleration_fields_with_velocity_dynamics():
         parse_scenario(text + "start_velocity = [0.0, 0.0, 0.0]\n")
     with pytest.raises(ScenarioError, match="AgentAcceleration"):
         parse_scenario(text + '[[constraints]]\ntype = "AgentAcceleration"\nmax = 2.0\n')
+
+
+# 3-D: a level tetrahedron (z a principal axis) that climbs and yaws.
+TETRA = np.array([[1.0, 0.0, 0.5], [-1.0, 0.0, 0.5], [0.0, 1.2, -0.5], [0.0, -1.2, -0.5]])
+
+
+def _yawed(points, angle, shift):
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    m = points.mean(0)
+    return (points - m) @ turn.T + m + np.asarray(shift)
+
+
+@pytest.mark.parametrize("key", _installed(BACKENDS))
+def test_3d_translation_is_the_discrete_cubic(key):
+    solver, settings, rtol = BACKENDS[key]
+    goal = TETRA + [3.0, 1.0, 2.0]
+    p = _plan(TETRA, goal, solver, settings, duration=2.0, steps=30)
+    assert p.solution.status is formqp.Status.OPTIMAL
+    assert p.cost == pytest.approx(discrete_cubic_cost(4.0, 14.0, 2.0, 30), rel=rtol)
+    assert p.positions.shape == (31, 4, 3)
+
+
+@pytest.mark.parametrize("key", _installed(CONIC))
+def test_3d_yaw_lies_between_its_bounds(key):
+    solver, settings, rtol = BACKENDS[key]
+    goal = _yawed(TETRA, 2.2, (2.0, 1.0, 1.5))
+    p = _plan(TETRA, goal, solver, settings, duration=2.0, steps=60)
+    lower, _ = _bounds(p)  # with I = I_z, the horizontal inertia
+    assert p.formation.inertia == pytest.approx(2 * 1.0 + 2 * 1.44)
+    assert lower < p.cost <= _discrete_cubic_heading(p).cost * (1 + rtol)
+    ref = _plan(TETRA, goal, "cvxpy", {"solver": "CLARABEL"}, duration=2.0, steps=60,
+                constraints=[formqp.CentroidSpeed(1.9), formqp.AgentAcceleration(8.5)])
+    mine = _plan(TETRA, goal, duration=2.0, steps=60,
+                 constraints=[formqp.CentroidSpeed(1.9), formqp.AgentAcceleration(8.5)])
+    assert mine.cost == pytest.approx(ref.cost, rel=1e-6)
+    assert mine.cost > p.cost * (1 + 1e-4)
+    assert mine.max_violation <= 1e-6
+    with pytest.raises(formqp.FormqpError, match=r"4 numbers \(v_x, v_y, v_z, yaw rate\)"):
+        _plan(TETRA, goal, start_velocity=[1.0, 0.0, 0.0])
+
+
+def test_full_3d_double_integrator_problem_agrees_to_second_order():
+    pytest.importorskip("casadi")
+    from formqp.bench.baselines.full_acceleration import solve_full_acceleration
+
+    goal = _yawed(TETRA, 1.2, (2.0, 1.0, 1.5))
+    gaps = []
+    for steps in (20, 40):
+        red = _plan(TETRA, goal, duration=2.0, steps=steps)
+        full = solve_full_acceleration(TETRA, goal, duration=2.0, steps=steps)
+        assert full.success, full.status
+        assert full.distance_error <= 1e-7
+        gaps.append(full.cost - red.cost)
+    assert 3.0 <= gaps[0] / gaps[1] <= 5.0

@@ -196,8 +196,8 @@ class Scenario:
     body: NDArray[np.float64] | None = None
     mode: str = "exact"
     dynamics: str = "velocity"
-    start_velocity: tuple[float, float, float] | None = None
-    goal_velocity: tuple[float, float, float] | None = None
+    start_velocity: tuple[float, ...] | None = None
+    goal_velocity: tuple[float, ...] | None = None
     source: str = "<string>"
     source_hash: str = ""
 
@@ -469,21 +469,21 @@ class _Validator:
         mode = self.string("mode", table.get("mode", "exact"))
         if mode not in ("exact", "conservative"):
             raise self.fail("mode", f"expected 'exact' or 'conservative', got {mode!r}")
-        dynamics, rates = self.dynamics(table, cons)
+        dynamics, rates = self.dynamics(table, cons, int(start.shape[1]))
         return Scenario(name=name, duration=duration, start=start, goal=goal,
                         description=description, steps=steps, solver=solver, weights=weights,
                         winding=winding, constraints=cons, settings=settings, expect=expect,
                         body=body, mode=mode, dynamics=dynamics, start_velocity=rates[0],
                         goal_velocity=rates[1], source=self.source, source_hash=digest)
 
-    def dynamics(self, table: dict[str, Any], cons: tuple[Constraint, ...]) -> tuple[
-            str, tuple[tuple[float, float, float] | None, ...]]:
-        """``dynamics`` and the end rates that go with it."""
+    def dynamics(self, table: dict[str, Any], cons: tuple[Constraint, ...], dim: int) -> tuple[
+            str, tuple[tuple[float, ...] | None, ...]]:
+        """``dynamics`` and the end rates that go with it (``dim`` + 1 numbers each)."""
         dynamics = self.string("dynamics", table.get("dynamics", "velocity"))
         if dynamics not in DYNAMICS:
             raise self.fail("dynamics", f"expected one of {', '.join(DYNAMICS)}, got "
                                         f"{dynamics!r}")
-        rates: list[tuple[float, float, float] | None] = []
+        rates: list[tuple[float, ...] | None] = []
         for key in ("start_velocity", "goal_velocity"):
             if key not in table:
                 rates.append(None)
@@ -491,10 +491,10 @@ class _Validator:
             if dynamics != "acceleration":
                 raise self.fail(key, "only applies with dynamics = \"acceleration\"")
             value = table[key]
-            if not isinstance(value, list) or len(value) != 3:
-                raise self.fail(key, f"expected [v_x, v_y, turn rate], got {_show(value)}")
-            x, y, w = (self.number(f"{key}[{i}]", v) for i, v in enumerate(value))
-            rates.append((x, y, w))
+            what = "[v_x, v_y, turn rate]" if dim == 2 else "[v_x, v_y, v_z, yaw rate]"
+            if not isinstance(value, list) or len(value) != dim + 1:
+                raise self.fail(key, f"expected {what}, got {_show(value)}")
+            rates.append(tuple(self.number(f"{key}[{i}]", v) for i, v in enumerate(value)))
         if dynamics != "acceleration":
             for i, con in enumerate(cons):
                 if isinstance(con, _constraints.ACCELERATION_ONLY):

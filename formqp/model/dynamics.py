@@ -38,8 +38,8 @@ class AccelerationProblem:
     Attributes
     ----------
     problem : ReducedProblem
-    start_velocity, goal_velocity : ndarray, shape (3,)
-        ``(ċ_x, ċ_y, θ̇)`` at t = 0 and t = duration.
+    start_velocity, goal_velocity : ndarray, shape (3,) or (4,)
+        ``(ċ_x, ċ_y, θ̇)`` at t = 0 and t = duration (``(ċ_x, ċ_y, ċ_z, ψ̇)`` in 3-D).
     """
 
     problem: ReducedProblem
@@ -59,8 +59,8 @@ class AccelerationProblem:
         if p.pins_heading:
             return False
         # A heading change at rounding level (a fit of a pure translation) is no turn.
-        if (abs(p.heading_change) > HELD_HEADING or self.start_velocity[2]
-                or self.goal_velocity[2]):
+        if (abs(p.heading_change) > HELD_HEADING or self.start_velocity[-1]
+                or self.goal_velocity[-1]):
             return True
         for con in p.constraints:
             if isinstance(con, Waypoint) and con.heading not in (None, 0.0):
@@ -70,16 +70,16 @@ class AccelerationProblem:
         return False
 
 
-def _rate(name: str, value: Any) -> NDArray[np.float64]:
+def _rate(name: str, value: Any, dim: int) -> NDArray[np.float64]:
+    what = "(v_x, v_y, turn rate)" if dim == 2 else "(v_x, v_y, v_z, yaw rate)"
     if value is None:
-        return np.zeros(3)
+        return np.zeros(dim + 1)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise FormqpError(f"{name}: expected (v_x, v_y, turn rate), got {value!r}") from None
-    if arr.shape != (3,):
-        raise FormqpError(f"{name}: expected three numbers (v_x, v_y, turn rate), got "
-                          f"shape {arr.shape}")
+        raise FormqpError(f"{name}: expected {what}, got {value!r}") from None
+    if arr.shape != (dim + 1,):
+        raise FormqpError(f"{name}: expected {dim + 1} numbers {what}, got shape {arr.shape}")
     if not all(math.isfinite(v) for v in arr):
         raise FormqpError(f"{name}: expected finite numbers, got {arr.tolist()}")
     return arr
@@ -91,10 +91,12 @@ def acceleration_problem(problem: ReducedProblem, start_velocity: Any = None,
 
     A point formation (I = 0) has no heading, so a turn rate there must be 0.
     """
-    start, goal = _rate("start_velocity", start_velocity), _rate("goal_velocity", goal_velocity)
+    dim = int(problem.formation.offsets.shape[1])
+    start = _rate("start_velocity", start_velocity, dim)
+    goal = _rate("goal_velocity", goal_velocity, dim)
     if problem.pins_heading:
         for name, rate in (("start_velocity", start), ("goal_velocity", goal)):
-            if rate[2] != 0.0:
+            if rate[-1] != 0.0:
                 raise FormqpError(f"{name}: a point formation has no heading, so its turn "
-                                  f"rate must be 0, got {rate[2]!r}")
+                                  f"rate must be 0, got {rate[-1]!r}")
     return AccelerationProblem(problem=problem, start_velocity=start, goal_velocity=goal)

@@ -9,7 +9,7 @@ agent path ``c(t) + R(θ(t)) d_i`` is exactly rigid.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -43,12 +43,12 @@ _R2 = np.sqrt(0.5)
 
 @dataclass(frozen=True)
 class AccelerationIndex(IndexMap):
-    """Where each unknown sits: per node ``(c_x, c_y, θ, ċ_x, ċ_y, θ̇)``, then the
-    auxiliary unknowns of the θ̇⁴ cones.
+    """Where each unknown sits: per node ``(c, θ, ċ, θ̇)`` (c in R² or R³), then the
+    auxiliary unknowns of the θ̇⁴ cones and of the 3-D norm cones.
 
     Attributes
     ----------
-    velocity : ndarray of int, shape (K+1, 2)
+    velocity : ndarray of int, shape (K+1, 2) or (K+1, 3)
     rate : ndarray of int, shape (K+1,)
     square, fourth : ndarray of int, shape (K, 3)
         σ_kj >= (y_kj / W)² and ε_kj >= σ_kj² at the Gauss points of interval k
@@ -57,6 +57,10 @@ class AccelerationIndex(IndexMap):
         σ_k >= (θ̇_k / W)² at the nodes, for :class:`AgentAcceleration` (or empty).
     n : int
         Number of unknowns.
+    norms : ndarray of int, shape (a, 2)
+        ``(column, j)``: a 3-D norm ``|(x, y, z)| <= t`` is the pair of cones
+        ``|(x, y)| <= s``, ``|(s, z)| <= t``; the auxiliary s in that column is bounded
+        by cone j.
     """
 
     velocity: NDArray[np.int64]
@@ -65,11 +69,14 @@ class AccelerationIndex(IndexMap):
     fourth: NDArray[np.int64]
     node_square: NDArray[np.int64]
     n: int
+    norms: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
 
     @classmethod
-    def layout(cls, steps: int, quartic: bool, node_square: bool) -> AccelerationIndex:
-        base = 6 * np.arange(steps + 1)
-        nxt = 6 * (steps + 1)
+    def layout(cls, steps: int, quartic: bool, node_square: bool,
+               dim: int = 2) -> AccelerationIndex:
+        block = 2 * dim + 2
+        base = block * np.arange(steps + 1)
+        nxt = block * (steps + 1)
         square = fourth = np.zeros((0, 3), dtype=np.int64)
         if quartic:
             square = nxt + np.arange(3 * steps).reshape(steps, 3)
@@ -79,8 +86,9 @@ class AccelerationIndex(IndexMap):
         if node_square:
             nodes = nxt + np.arange(steps + 1)
             nxt += steps + 1
-        return cls(centroid=np.stack([base, base + 1], axis=1), heading=base + 2,
-                   velocity=np.stack([base + 3, base + 4], axis=1), rate=base + 5,
+        axes = np.arange(dim)
+        return cls(centroid=base[:, None] + axes, heading=base + dim,
+                   velocity=base[:, None] + dim + 1 + axes, rate=base + 2 * dim + 1,
                    square=square, fourth=fourth, node_square=nodes, n=nxt)
 
     @property
@@ -146,6 +154,22 @@ class AccelerationQP(QP):
                 "terms are rotated cones with no polygon form")
         return super().polyhedral(sides)
 
+    def complete(self, z: NDArray[np.float64]) -> None:
+        """Set the auxiliaries of ``z`` (poses and rates given) to their tight values."""
+        idx = self.index
+        assert isinstance(idx, AccelerationIndex)
+        W, rate = self.rate_scale, z[idx.rate]
+        if idx.square.size:
+            y = ((1.0 - GAUSS_NODES) * rate[:-1, None] + GAUSS_NODES * rate[1:, None]) / W
+            z[idx.square] = y**2
+            z[idx.fourth] = y**4
+        if idx.node_square.size:
+            z[idx.node_square] = (rate / W) ** 2
+        if idx.norms.size:
+            z[idx.norms[:, 0]] = 0.0
+            inner = (self.G @ z + self.g).reshape(-1, 2)
+            z[idx.norms[:, 0]] = np.linalg.norm(inner[idx.norms[:, 1]], axis=1)
+
     def velocities(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64],
                                                           NDArray[np.float64]]:
         """Centroid velocity (K+1, 2) and turn rate (K+1,) at the nodes."""
@@ -172,6 +196,7 @@ class AccelerationQP(QP):
         scale[idx.heading] = turn
         scale[idx.velocity] = length / T
         scale[idx.rate] = turn / T
+        scale[idx.norms[:, 0]] = length / T
         sigma = T**3 / (f.mass * length**2)
 
         def columns(M: sp.csc_matrix) -> sp.csc_matrix:
@@ -202,8 +227,8 @@ class AccelerationQP(QP):
 def _rate_scale(dp: AccelerationProblem) -> float:
     """W: the typical turn rate, so the cone auxiliaries are O(1)."""
     T = dp.problem.duration
-    return float(max(abs(dp.problem.heading_change) / T, abs(dp.start_velocity[2]),
-                     abs(dp.goal_velocity[2]), 1.0 / T))
+    return float(max(abs(dp.problem.heading_change) / T, abs(dp.start_velocity[-1]),
+                     abs(dp.goal_velocity[-1]), 1.0 / T))
 
 
 def _square_cones(out: RowBuilder, x_cols: NDArray, x_vals: NDArray, s_cols: NDArray,
@@ -212,6 +237,31 @@ def _square_cones(out: RowBuilder, x_cols: NDArray, x_vals: NDArray, s_cols: NDA
     p = s_cols.size
     rows = [(x_cols, x_vals, np.zeros(p)), (s_cols, np.full(1, _R2), np.full(p, -0.5 * _R2))]
     out.add_cones(rows, (s_cols, np.full(1, _R2)), np.full(p, 0.5 * _R2), owner)
+
+
+class _Columns:
+    """Hands out auxiliary columns after the fixed layout and records the 3-D norms."""
+
+    def __init__(self, start: int) -> None:
+        self.next = start
+        self.norms: list[NDArray[np.int64]] = [np.zeros((0, 2), np.int64)]
+
+    def norm_cones(self, out: RowBuilder, rows: list[tuple[NDArray, NDArray, NDArray]],
+                   bounds: list[tuple[tuple[NDArray, NDArray], NDArray]], owner: int) -> None:
+        """``|rows| <= h·z + η`` for each ``(h, η)`` of ``bounds``, with 2 or 3 rows;
+        three become nested 2-D cones, ``|(x, y)| <= s`` once and ``|(s, z)| <= h·z + η``
+        per bound (exact)."""
+        if len(rows) == 2:
+            for h, eta in bounds:
+                out.add_cones(rows, h, eta, owner)
+            return
+        p = bounds[0][1].size
+        aux = self.next + np.arange(p)
+        self.next += p
+        self.norms.append(np.stack([aux, out.p + np.arange(p)], axis=1))
+        out.add_cones(rows[:2], (aux[:, None], np.ones(1)), np.zeros(p), owner)
+        for h, eta in bounds:
+            out.add_cones([(aux[:, None], np.ones(1), np.zeros(p)), rows[2]], h, eta, owner)
 
 
 def _ends(steps: NDArray) -> NDArray:
@@ -229,7 +279,7 @@ def _pose_rows(out: RowBuilder, con: CentroidBox | HeadingRange, idx: Accelerati
     inner = np.flatnonzero(bound[:-1] & bound[1:])
     if isinstance(con, CentroidBox):
         axes = [(idx.centroid[:, a], idx.velocity[:, a], con.lower[a], con.upper[a])
-                for a in range(2)]
+                for a in range(len(con.lower))]
     else:
         axes = [(idx.heading, idx.rate, con.lower, con.upper)]
     for pos, vel, lo, hi in axes:
@@ -251,7 +301,8 @@ def _waypoint_rows(out: RowBuilder, con: Waypoint, idx: AccelerationIndex, times
     coef = np.array([1.0, tau - tau**2 / (2.0 * h), tau**2 / (2.0 * h)])
     targets = []
     if con.centroid is not None:
-        targets += [(idx.centroid[:, a], idx.velocity[:, a], con.centroid[a]) for a in range(2)]
+        targets += [(idx.centroid[:, a], idx.velocity[:, a], value)
+                    for a, value in enumerate(con.centroid)]
     if con.heading is not None:
         targets.append((idx.heading, idx.rate, con.heading))
     for pos, vel, value in targets:
@@ -259,8 +310,9 @@ def _waypoint_rows(out: RowBuilder, con: Waypoint, idx: AccelerationIndex, times
                 np.array([value]), owner)
 
 
-def _rate_limits(out: RowBuilder, con: object, idx: AccelerationIndex, times: NDArray,
-                 h: float, rho: float, owner: int, turns: bool, W: float) -> None:
+def _rate_limits(out: RowBuilder, cols: _Columns, con: object, idx: AccelerationIndex,
+                 times: NDArray, h: float, rho: float, owner: int, turns: bool,
+                 W: float) -> None:
     """Speed and acceleration limits. Velocities are linear on each interval, so a
     convex bound on them holds on the interval iff it holds at both ends."""
     assert isinstance(con, TurnRate | CentroidSpeed | AgentSpeed | CentroidAcceleration
@@ -272,29 +324,28 @@ def _rate_limits(out: RowBuilder, con: object, idx: AccelerationIndex, times: ND
         out.add(idx.rate[nodes, None], np.ones(1), np.full(nodes.size, -con.max),
                 np.full(nodes.size, con.max), owner)
     elif isinstance(con, CentroidSpeed | AgentSpeed):
-        g = [(idx.velocity[nodes, a, None], np.ones(1), zero) for a in range(2)]
+        dim = idx.velocity.shape[1]
+        g = [(idx.velocity[nodes, a, None], np.ones(1), zero) for a in range(dim)]
         signs = (1.0, -1.0) if isinstance(con, AgentSpeed) and turns else (0.0,)
-        for sign in signs:
-            # |ċ| <= max ∓ ρ θ̇ at each node: |ċ| + ρ|θ̇| <= max.
-            out.add_cones(g, (idx.rate[nodes, None], np.full(1, sign * rho)),
-                          np.full(nodes.size, con.max), owner)
+        # |ċ| <= max ∓ ρ θ̇ at each node: |ċ| + ρ|θ̇| <= max.
+        cols.norm_cones(out, g, [((idx.rate[nodes, None], np.full(1, sign * rho)),
+                                  np.full(nodes.size, con.max)) for sign in signs], owner)
     elif isinstance(con, AngularAcceleration):
         out.add(np.stack([idx.rate[steps], idx.rate[steps + 1]], axis=1), np.array([-1.0, 1.0]),
                 np.full(steps.size, -con.max * h), np.full(steps.size, con.max * h), owner)
     else:
         dv = [(np.stack([idx.velocity[steps, a], idx.velocity[steps + 1, a]], axis=1),
-               np.array([-1.0, 1.0]), np.zeros(steps.size)) for a in range(2)]
+               np.array([-1.0, 1.0]), np.zeros(steps.size))
+              for a in range(idx.velocity.shape[1])]
         bound = np.full(steps.size, con.max * h)
         if isinstance(con, CentroidAcceleration) or not turns:
-            out.add_cones(dv, (idx.rate[steps, None], np.zeros(1)), bound, owner)
+            cols.norm_cones(out, dv, [((idx.rate[steps, None], np.zeros(1)), bound)], owner)
             return
         # |Δv| <= a h ∓ ρ Δω − ρ h W² σ_j at both ends j of each interval.
-        for end in (steps, steps + 1):
-            for sign in (1.0, -1.0):
-                cols = np.stack([idx.rate[steps], idx.rate[steps + 1], idx.node_square[end]],
-                                axis=1)
-                vals = np.array([sign * rho, -sign * rho, -rho * h * W**2])
-                out.add_cones(dv, (cols, vals), bound, owner)
+        bounds = [((np.stack([idx.rate[steps], idx.rate[steps + 1], idx.node_square[end]],
+                             axis=1), np.array([sign * rho, -sign * rho, -rho * h * W**2])),
+                   bound) for end in (steps, steps + 1) for sign in (1.0, -1.0)]
+        cols.norm_cones(out, dv, bounds, owner)
 
 
 def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) -> AccelerationQP:
@@ -309,7 +360,9 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
     turns = dp.turns
     quartic = turns and not feasibility
     needs_nodes = turns and any(isinstance(c, AgentAcceleration) for c in prob.constraints)
-    idx = AccelerationIndex.layout(K, quartic, needs_nodes)
+    dim = int(f.offsets.shape[1])
+    idx = AccelerationIndex.layout(K, quartic, needs_nodes, dim)
+    cols = _Columns(idx.n)
     W = _rate_scale(dp)
     out = RowBuilder()
     labels = ["start pose", "goal pose", "dynamics (piecewise-constant acceleration)"]
@@ -319,7 +372,7 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
         out.fix(np.r_[idx.centroid[node], idx.heading[node], idx.velocity[node], idx.rate[node]],
                 np.r_[c, th, vel], owner)
     k = np.arange(K)
-    axes = [(idx.centroid[:, 0], idx.velocity[:, 0]), (idx.centroid[:, 1], idx.velocity[:, 1])]
+    axes = [(idx.centroid[:, a], idx.velocity[:, a]) for a in range(dim)]
     if turns:
         # A held heading has every node fixed: its dynamics rows would be redundant
         # (a singular KKT system that hides infeasibility).
@@ -350,21 +403,23 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
             _waypoint_rows(out, con, idx, times, h, owner)
         elif isinstance(con, TurnRate | CentroidSpeed | AgentSpeed | CentroidAcceleration
                         | AngularAcceleration | AgentAcceleration):
-            _rate_limits(out, con, idx, times, h, f.radius, owner, turns, W)
+            _rate_limits(out, cols, con, idx, times, h, f.radius, owner, turns, W)
         else:
             raise FormqpError(f"{type(con).__name__}: not supported with "
                               f"dynamics='acceleration' (regions, corridors and obstacles "
                               f"are planned with the paper's velocity dynamics only)")
 
+    idx = replace(idx, n=cols.next, norms=np.concatenate(cols.norms))
     n = idx.size
     mats = out.matrices(n)
     # P = Fᵀ diag(w) F with F the velocity differences per interval.
-    vel_cols = np.concatenate([idx.velocity, idx.rate[:, None]], axis=1)   # (K+1, 3)
-    rows = np.arange(3 * K)
-    F = sp.csc_matrix((np.r_[-np.ones(3 * K), np.ones(3 * K)],
+    vel_cols = np.concatenate([idx.velocity, idx.rate[:, None]], axis=1)   # (K+1, dim + 1)
+    m = (dim + 1) * K
+    rows = np.arange(m)
+    F = sp.csc_matrix((np.r_[-np.ones(m), np.ones(m)],
                        (np.r_[rows, rows], np.r_[vel_cols[:-1].ravel(), vel_cols[1:].ravel()])),
-                      shape=(3 * K, n))
-    w = np.tile(np.array([f.mass, f.mass, f.inertia]) / h, K)
+                      shape=(m, n))
+    w = np.tile(np.r_[np.full(dim, f.mass), f.inertia] / h, K)
     P = sp.csc_matrix(F.T @ sp.diags(w) @ F)
     q = np.zeros(n)
     if quartic:

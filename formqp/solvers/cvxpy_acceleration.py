@@ -27,7 +27,7 @@ from ..model.constraints import (
     TurnRate,
     Waypoint,
 )
-from ..qp.acceleration import GAUSS_NODES, AccelerationIndex, AccelerationQP
+from ..qp.acceleration import AccelerationIndex, AccelerationQP
 
 __all__ = ["build_acceleration"]
 
@@ -45,18 +45,19 @@ def build_acceleration(qp: AccelerationQP, cones: bool) -> tuple[
         raise SolverError("cvxpy: a turning formation with dynamics='acceleration' needs a "
                           "conic solver for its θ̇⁴ terms (CLARABEL, ECOS, SCS), not this one")
     f, times, K, h = prob.formation, prob.times, prob.steps, prob.step
-    rel = cp.Variable((K + 1, 2), name="centroid_offset")
-    c = rel + np.broadcast_to(f.start_centroid, (K + 1, 2))
-    v = cp.Variable((K + 1, 2), name="centroid_velocity")
+    dim = int(f.start_centroid.size)
+    rel = cp.Variable((K + 1, dim), name="centroid_offset")
+    c = rel + np.broadcast_to(f.start_centroid, (K + 1, dim))
+    v = cp.Variable((K + 1, dim), name="centroid_velocity")
     th = cp.Variable(K + 1, name="heading")
     w = cp.Variable(K + 1, name="turn_rate")
     acc = (v[1:] - v[:-1]) / h
     alpha = (w[1:] - w[:-1]) / h
     cost = 0.5 * h * (f.mass * cp.sum_squares(acc) + f.inertia * cp.sum_squares(alpha))
     cons: list[cp.Constraint] = [
-        rel[0] == 0.0, th[0] == 0.0, v[0] == dp.start_velocity[:2], w[0] == dp.start_velocity[2],
-        c[K] == f.goal_centroid, th[K] == prob.heading_change,
-        v[K] == dp.goal_velocity[:2], w[K] == dp.goal_velocity[2],
+        rel[0] == 0.0, th[0] == 0.0, v[0] == dp.start_velocity[:dim],
+        w[0] == dp.start_velocity[dim], c[K] == f.goal_centroid, th[K] == prob.heading_change,
+        v[K] == dp.goal_velocity[:dim], w[K] == dp.goal_velocity[dim],
         # Constant acceleration on each interval: the position gains the mean velocity.
         c[1:] - c[:-1] == 0.5 * h * (v[1:] + v[:-1]),
         th[1:] - th[:-1] == 0.5 * h * (w[1:] + w[:-1]),
@@ -124,13 +125,7 @@ def build_acceleration(qp: AccelerationQP, cones: bool) -> tuple[
         x[idx.velocity] = v.value
         x[idx.heading] = th.value
         x[idx.rate] = w.value
-        W, rate = qp.rate_scale, np.asarray(w.value)
-        if idx.square.size:
-            y = ((1.0 - GAUSS_NODES) * rate[:-1, None] + GAUSS_NODES * rate[1:, None]) / W
-            x[idx.square] = y**2
-            x[idx.fourth] = y**4
-        if idx.node_square.size:
-            x[idx.node_square] = (rate / W) ** 2
+        qp.complete(x)
         return x
 
     return problem, point

@@ -18,9 +18,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import SolverUnavailableError
-from ...model.formation import make_formation
 from ...model.problem import reduced_problem
+from ...model.spatial import any_formation
 from .full_problem import rigidity_edges
+from .full_spatial import rigidity_edges_3d
 
 __all__ = ["FullAccelerationSolution", "solve_full_acceleration"]
 
@@ -33,7 +34,7 @@ class FullAccelerationSolution:
     ----------
     cost : float
         ``½ Σ_k Σ_i m_i h |a_i,k|²`` of the returned path.
-    positions, velocities : ndarray, shape (K+1, N, 2)
+    positions, velocities : ndarray, shape (K+1, N, 2) or (K+1, N, 3)
     status : str
     success : bool
     iterations : int
@@ -66,18 +67,20 @@ def solve_full_acceleration(start: ArrayLike, goal: ArrayLike, duration: float =
     except ImportError as exc:
         raise SolverUnavailableError(
             'the full-problem baseline needs casadi: pip install "formqp[baseline]"') from exc
-    formation = make_formation(start, goal, weights)
+    formation = any_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps)
     s, g, w = formation.start, formation.goal, formation.weights
     n, K, h = formation.n_agents, problem.steps, problem.step
-    edges = rigidity_edges(s)
+    d = s.shape[1]
+    # 3-D: agents in R³ with roll and pitch free (3N − 6 edges).
+    edges = rigidity_edges(s) if d == 2 else rigidity_edges_3d(s)
 
     t0 = time.perf_counter()
     opti = casadi.Opti()
-    X = opti.variable(2 * n, K + 1)
-    U = opti.variable(2 * n, K + 1)
-    A = opti.variable(2 * n, K)
-    mass = np.repeat(w, 2)
+    X = opti.variable(d * n, K + 1)
+    U = opti.variable(d * n, K + 1)
+    A = opti.variable(d * n, K)
+    mass = np.repeat(w, d)
     opti.minimize(0.5 * h * casadi.sum2(casadi.sum1(casadi.diag(mass) @ (A * A))))
     opti.subject_to(X[:, 1:] == X[:, :-1] + h * U[:, :-1] + 0.5 * h**2 * A)
     opti.subject_to(U[:, 1:] == U[:, :-1] + h * A)
@@ -88,15 +91,14 @@ def solve_full_acceleration(start: ArrayLike, goal: ArrayLike, duration: float =
     if K > 1 and edges.size:
         a, b = edges[:, 0], edges[:, 1]
         inner = X[:, 1:K]
-        dx = inner[2 * a, :] - inner[2 * b, :]
-        dy = inner[2 * a + 1, :] - inner[2 * b + 1, :]
+        sq = sum((inner[d * a + j, :] - inner[d * b + j, :]) ** 2 for j in range(d))
         length2 = np.sum((s[a] - s[b]) ** 2, axis=1)
-        opti.subject_to(dx * dx + dy * dy == np.repeat(length2[:, None], K - 1, 1))
+        opti.subject_to(sq == np.repeat(length2[:, None], K - 1, 1))
     frac = problem.times / problem.duration
     smooth = (3.0 * frac**2 - 2.0 * frac**3)[:, None, None]
     rate = (6.0 * frac * (1.0 - frac) / problem.duration)[:, None, None]
-    opti.set_initial(X, ((1.0 - smooth) * s + smooth * g).reshape(K + 1, 2 * n).T)
-    opti.set_initial(U, (rate * (g - s)).reshape(K + 1, 2 * n).T)
+    opti.set_initial(X, ((1.0 - smooth) * s + smooth * g).reshape(K + 1, d * n).T)
+    opti.set_initial(U, (rate * (g - s)).reshape(K + 1, d * n).T)
     options = {"print_level": 0, "sb": "yes", "tol": 1e-10, **(ipopt_options or {})}
     opti.solver("ipopt", {"print_time": False}, options)
     t1 = time.perf_counter()
@@ -104,8 +106,8 @@ def solve_full_acceleration(start: ArrayLike, goal: ArrayLike, duration: float =
     t2 = time.perf_counter()
 
     stats = opti.stats()
-    path = np.asarray(sol.value(X)).T.reshape(K + 1, n, 2)
-    vel = np.asarray(sol.value(U)).T.reshape(K + 1, n, 2)
+    path = np.asarray(sol.value(X)).T.reshape(K + 1, n, d)
+    vel = np.asarray(sol.value(U)).T.reshape(K + 1, n, d)
     acc = np.diff(vel, axis=0) / h
     cost = float(0.5 * h * np.sum(w * np.sum(acc**2, axis=-1)))
     i, j = np.triu_indices(n, 1)
