@@ -154,6 +154,13 @@ def any_formation(start: ArrayLike, goal: ArrayLike,
     except (TypeError, ValueError):
         shape = ()
     if len(shape) == 2 and shape[1] == 3:
+        try:
+            other = np.shape(goal)
+        except (TypeError, ValueError):
+            other = ()
+        if len(other) == 2 and other[1] != 3:
+            raise FormationError(f"start: has 3 coordinates per agent but the goal has "
+                                 f"{other[1]}: give both as (N, 2) or both as (N, 3)")
         return make_spatial_formation(start, goal, weights)
     if len(shape) == 2 and shape[1] not in (2, 3):
         raise FormationError(f"start: expected shape (N, 2) or (N, 3) with N >= 1, got "
