@@ -140,6 +140,7 @@ ANGLE_KEYS: dict[str, dict[str, str]] = {
     "HeadingRange": {"lower_deg": "lower", "upper_deg": "upper"},
     "Waypoint": {"heading_deg": "heading"},
     "TurnRate": {"max_deg_per_s": "max"},
+    "AngularAcceleration": {"max_deg_per_s2": "max"},
 }
 
 

@@ -17,7 +17,15 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from ..errors import FormationError
-from .formation import CONGRUENCE_TOL, Formation, _as_weights, _fit, make_formation
+from .formation import (
+    _ROUNDING_ULPS,
+    CONGRUENCE_TOL,
+    Formation,
+    _about_centroid,
+    _as_weights,
+    _fit,
+    make_formation,
+)
 
 __all__ = ["SpatialFormation", "any_formation", "make_spatial_formation"]
 
@@ -127,12 +135,15 @@ def make_spatial_formation(start: ArrayLike, goal: ArrayLike,
         raise FormationError(f"goal: has {g.shape[0]} agents but start has {s.shape[0]}")
     w = _as_weights(weights, s.shape[0])
     mass = float(w.sum())
-    c0, c1 = w @ s / mass, w @ g / mass
-    offsets, moved = s - c0, g - c1
+    c0, offsets = _about_centroid(s, w, mass)
+    c1, moved = _about_centroid(g, w, mass)
     phi = _fit(offsets[:, :2], moved[:, :2], w)
     residual = np.linalg.norm(moved - offsets @ _yaw(phi).T, axis=1)
     flat = np.linalg.norm(offsets[:, :2], axis=1)
-    atol = tol * max(1.0, float(np.linalg.norm(offsets, axis=1).max()))
+    # As for planar formations: relative to the size, plus the coordinates' rounding.
+    size = 2.0 * float(np.linalg.norm(offsets, axis=1).max())
+    magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
+    atol = tol * size + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
     if residual.max() > atol:
         raise FormationError("goal: not the start moved by a translation and a turn about "
                              "the vertical: " + _diagnose(s, g, offsets, moved, w, atol)
@@ -142,7 +153,7 @@ def make_spatial_formation(start: ArrayLike, goal: ArrayLike,
     return SpatialFormation(
         start=s, goal=g, weights=w, offsets=offsets, mass=mass,
         inertia=float(np.sum(w * flat**2)), radius=float(flat.max()), start_centroid=c0,
-        goal_centroid=c1, rotation=phi, fit_error=float(residual.max()))
+        goal_centroid=c1, rotation=phi, fit_error=float(residual.max()), tolerance=atol)
 
 
 def any_formation(start: ArrayLike, goal: ArrayLike,
