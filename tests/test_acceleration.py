@@ -191,7 +191,7 @@ def test_infeasible_limits_name_the_constraint():
     cons = [formqp.CentroidAcceleration(1.0), formqp.CentroidSpeed(10.0)]
     with pytest.raises(formqp.InfeasibleError) as err:
         _plan(START, GOAL, duration=1.5, steps=30, constraints=cons)
-    assert err.value.constraints == ("CentroidAcceleration(max=1.0)",)
+    assert err.value.constraints == (cons[0],)
     with pytest.raises(formqp.InfeasibleError, match="CentroidBox"):
         _plan(START, GOAL, duration=1.5, steps=30, constraints=[formqp.CentroidBox(upper=(1, 9))])
 

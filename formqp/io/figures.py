@@ -121,7 +121,7 @@ def _draw_scene(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
             keys.setdefault("obstacle", Patch(facecolor="0.25", edgecolor="0.1"))
         if isinstance(con, Waypoint) and con.centroid is not None:
             ax.plot(*con.centroid, **_WAYPOINT_STYLE)
-            ax.annotate(f"t = {con.time:g} s", con.centroid, xytext=(6, 6),
+            ax.annotate(f"t = {con.time:g} s", (con.centroid[0], con.centroid[1]), xytext=(6, 6),
                         textcoords="offset points", fontsize=8)
             keys.setdefault("waypoint (centroid)", Line2D([], [], **_WAYPOINT_STYLE))
     return list(zip(keys.values(), keys, strict=True))
