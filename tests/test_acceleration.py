@@ -110,7 +110,10 @@ def test_rotation_lies_between_its_bounds(key, turn):
     for steps in (40, 80):
         p = _plan(START, goal, solver, settings, duration=1.5, steps=steps, weights=WEIGHTS)
         assert p.solution.status is formqp.Status.OPTIMAL
-        assert p.solution.objective == pytest.approx(p.cost, rel=rtol)
+        # The objective carries the θ̇⁴ epigraph auxiliaries (ε >= y⁴, tight only to the
+        # interior point's tolerance); Plan.cost integrates the node rates exactly.
+        assert p.solution.objective == pytest.approx(p.cost, rel=1e-6)
+        assert p.solution.objective >= p.cost * (1 - 1e-9)
         lower, upper = _bounds(p)
         cubic = _discrete_cubic_heading(p)
         assert abs(cubic.heading[-1] - p.heading[-1]) <= 1e-12

@@ -176,10 +176,11 @@ class AccelerationQP(QP):
         assert isinstance(self.index, AccelerationIndex)
         return z[self.index.velocity], z[self.index.rate]
 
-    def scaled(self) -> tuple[QP, NDArray[np.float64], NDArray[np.float64]]:
+    def scaled(self, lifted: bool = True) -> tuple[QP, NDArray[np.float64],
+                                                   NDArray[np.float64]]:
         """As :meth:`QP.scaled`: lengths in L, headings in L / r_g, rates divided by
         t_f as well, the cone auxiliaries already O(1), and the cost in units of
-        M L² / t_f³."""
+        M L² / t_f³; ``lifted=False`` leaves out the cost factor."""
         assert isinstance(self.index, AccelerationIndex)
         prob = self.problem
         f, T = prob.formation, prob.duration
@@ -206,7 +207,8 @@ class AccelerationQP(QP):
 
         P = columns(self.P)
         P.data *= sigma * scale[P.indices]
-        factor, weights = self.cost_factor, self.cost_weights
+        factor = self.cost_factor if lifted else None
+        weights = self.cost_weights if lifted else None
         if factor is not None and weights is not None:
             factor = columns(factor)
             r = np.maximum(abs(factor).max(axis=1).toarray().ravel(), np.finfo(float).tiny)
@@ -219,6 +221,7 @@ class AccelerationQP(QP):
             H=columns(self.H), eta=self.H @ offset + self.eta, row_owner=self.row_owner,
             cone_owner=self.cone_owner, labels=self.labels, index=self.index,
             problem=self.problem, cost_factor=factor, cost_weights=weights,
+            row_unit=self.row_unit, cone_unit=self.cone_unit,
             dynamics_problem=self.dynamics_problem, rate_scale=self.rate_scale,
             quartic=self.quartic)
         return out, offset, scale
