@@ -38,7 +38,7 @@ from .model.constraints import (
 from .model.formation import Formation, make_formation
 from .model.regions import Corridor, Obstacle, Region
 from .planner import closed_form, plan
-from .recovery.info import SCPInfo
+from .recovery.info import RouteInfo, SCPInfo
 from .recovery.plan import Plan
 from .solvers import available_solvers
 from .solvers.base import Solution, Status
@@ -64,6 +64,7 @@ __all__ = [
     "Obstacle",
     "Plan",
     "Region",
+    "RouteInfo",
     "SCPInfo",
     "Scenario",
     "ScenarioError",

@@ -15,7 +15,7 @@ from .model.dynamics import DYNAMICS, acceleration_problem
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .model.spatial import SpatialFormation, any_formation
-from .obstacles import GEOMETRIC, MODES, plan_geometric
+from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .qp.acceleration import assemble_acceleration
 from .qp.assembly import assemble
 from .qp.spatial import assemble_spatial
@@ -52,7 +52,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
          solver: str = "auto", constraints: Iterable[Constraint] = (),
          weights: ArrayLike | None = None, winding: int = 0,
          settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
-         mode: str = "exact", initial: Any = None, dynamics: str = "velocity",
+         mode: str = "global", initial: Any = None, dynamics: str = "velocity",
          start_velocity: ArrayLike | None = None,
          goal_velocity: ArrayLike | None = None) -> Plan:
     """Plan the minimum-energy motion of a rigid formation from ``start`` to ``goal``.
@@ -86,12 +86,16 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         The carried body: a convex polygon in start-frame coordinates. Regions,
         corridors and obstacles apply to the convex hull of the body and the agents
         (without a body, of the agents: the segment of a two-agent pipe).
-    mode : {"exact", "conservative"}
-        With regions, corridors or obstacles: sequential convex programming on the
-        true constraints, or a single QP that keeps a disc of the body's radius
-        about the centroid clear (see :mod:`formqp.obstacles`). Recorded in the plan.
+    mode : {"global", "exact", "conservative"}
+        With regions, corridors or obstacles: a route through configuration-space
+        cells polished by the exact mode (see :mod:`formqp.obstacles.global_mode`);
+        sequential convex programming on the true constraints from the straight
+        line (or ``initial``); or a single QP that keeps a disc of the body's radius
+        about the centroid clear (see :mod:`formqp.obstacles`). Recorded in the
+        plan.
     initial : Plan or (centroid, heading), optional
-        A route to start the exact mode from (default: the unconstrained optimum).
+        A route to start the exact mode from (default: the unconstrained optimum);
+        in the global mode a further start for the polish.
     dynamics : {"velocity", "acceleration"}
         ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt.
         ``"acceleration"``: smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt
@@ -142,13 +146,15 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         raise FormqpError(f"{extra[0].label()}: only applies with dynamics='acceleration' "
                           f"(velocity plans have no finite acceleration)")
     if mode not in MODES:
-        raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
+        raise FormqpError(f"mode: expected one of {', '.join(map(repr, MODES))}, got {mode!r}")
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
         if str(solver).lower() == AUTO:
             # One backend for the whole mode: its steps may carry cones (remainder
             # bounds), and one solver keeps the sequence of steps the same as tested.
             solver = pick_for(frozenset({"matrices", "cones"}))
         try:
+            if mode == "global":
+                return plan_global(problem, solver, settings, body, initial)
             return plan_geometric(problem, solver, settings, body, mode, initial)
         except InfeasibleError as exc:
             # The geometric modes name constraints by label: give the caller the objects.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["SCPInfo"]
+__all__ = ["RouteInfo", "SCPInfo"]
 
 
 @dataclass(frozen=True)
@@ -64,3 +64,57 @@ class SCPInfo:
     assignments_tried: int = 1
     line_shifts_tried: int = 0
     first_plan_steps: int = 0
+
+
+@dataclass(frozen=True)
+class RouteInfo:
+    """How a plan of the global mode was found: a route through configuration-space
+    cells, one QP per route, then the exact mode's polish.
+
+    Attributes
+    ----------
+    cells : int
+        Cells of the finest heading resolution built.
+    slice_width : float
+        Width of the heading slices of that resolution (radians).
+    route : tuple of int
+        The chosen route's cells (indices of the cell set).
+    route_cells : tuple of tuple of tuple of float
+        Each of those cells' polygon, as vertices (for figures).
+    route_slices : tuple of tuple of float
+        Each of those cells' heading slice ``(lo, hi)`` (radians).
+    switch_nodes : tuple of int
+        The nodes where the chosen route passes from one cell to the next.
+    routes_tried : int
+        Routes solved (one convex QP each, plus their re-splits).
+    route_qps : int
+        Convex QPs solved along all routes.
+    route_cost : float
+        The chosen route plan's cost, before the polish.
+    polished : bool
+        The returned plan is the polish (else the route plan: the polish failed or
+        was not cheaper).
+    polish_steps : int
+        Convex steps of the polish (0 if it failed before its first step).
+    polish_error : str
+        Why the polish did not give a better plan ("" if it did).
+    cells_time, graph_time, route_time, polish_time : float
+        Wall time of each stage (seconds).
+    """
+
+    cells: int
+    slice_width: float
+    route: tuple[int, ...]
+    route_cells: tuple[tuple[tuple[float, float], ...], ...]
+    route_slices: tuple[tuple[float, float], ...]
+    switch_nodes: tuple[int, ...]
+    routes_tried: int
+    route_qps: int
+    route_cost: float
+    polished: bool
+    polish_steps: int
+    polish_error: str
+    cells_time: float
+    graph_time: float
+    route_time: float
+    polish_time: float

@@ -15,7 +15,7 @@ from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
 from .checks import EXACT_PAIRS_LIMIT, constraint_violations, distance_error
-from .info import SCPInfo
+from .info import RouteInfo, SCPInfo
 from .trajectory import Trajectory
 
 __all__ = ["Plan", "recover"]
@@ -59,12 +59,16 @@ class Plan(Trajectory):
         The centroid minus the start centroid at the nodes, to full precision, when
         the planner knows it (:func:`formqp.closed_form`): far from the origin the
         absolute nodes keep few digits of a small motion, and the cost uses it.
+    route : RouteInfo or None
+        In the global mode: the cells, the route, the routes tried, the polish and
+        each stage's time (see :class:`formqp.RouteInfo`).
     """
 
     solution: Solution = field(kw_only=True)
     shift: NDArray[np.float64] | None = field(default=None, kw_only=True)
     mode: str | None = field(default=None, kw_only=True)
     scp: SCPInfo | None = field(default=None, kw_only=True)
+    route: RouteInfo | None = field(default=None, kw_only=True)
 
     @cached_property
     def cost(self) -> float:

@@ -1,0 +1,250 @@
+r"""Heading-sliced configuration-space cells: convex sets of poses that are all clear.
+
+A pose is ``(c, θ)``; the protected shape (the agents' hull and the body, body-frame
+vertices ``b_j``) then occupies ``c + R(θ) B``. The heading range is cut into
+slices ``[θ_a, θ_b]``. Over a slice the shape stays inside one convex polygon
+``S_ab``: the hull of ``R(θ_a) B`` and ``R(θ_b) B`` padded by the sagitta bound
+``ρ (1 − cos(w/2))`` (``ρ = max_j |b_j|``, ``w = θ_b − θ_a``), since each vertex
+strays from its chord by at most that while it turns.
+
+For one slice
+    * the centroids that keep ``S_ab`` clear of an obstacle ``O`` with clearance
+      ``d`` are the outside of the Minkowski sum ``(O ⊕ disc(d)) ⊕ (−S_ab)``;
+    * the centroids that keep ``S_ab`` inside a convex region are the region eroded
+      by ``S_ab``: each edge's half-plane ``n·x <= β`` moved in by ``h_S(n)``, the
+      support of ``S_ab`` in the normal's direction.
+
+The free set of the slice is the admissible set (the eroded regions, or a box round
+the problem when there are none) minus the union of the sums; shapely computes it,
+and decomposes it into convex pieces (its constrained Delaunay triangles, then
+adjacent pieces merged while their union stays convex). A :class:`Cell` is one piece
+times the slice: convex in ``(c, θ)``, and every pose in it is clear, so a straight
+move between two poses of one cell (the centroid on a segment, the heading at a
+constant rate) keeps the shape clear at every instant.
+
+The clearance disc is approximated by shapely's inscribed polygon, so its radius is
+raised by ``1 / cos(π / (4 q))`` (``q`` segments per quarter circle) to make it
+circumscribed; the sagitta pad (small) is added by moving every edge of the sum out
+(a mitred offset, which holds the pad's disc); every sum is pushed out by a back-off
+on top, so that poses on a cell's boundary are clear by a margin, not only up to
+rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+
+from ..geometry import convex_hull, halfplanes, rotation_matrix
+
+__all__ = ["Cell", "CellSet", "build_cells", "slice_edges", "swept_hull"]
+
+#: Segments per quarter circle of the buffered discs.
+QUAD_SEGS = 2
+#: Margin added to every forbidden set, relative to the problem's length scale.
+BACKOFF = 1e-6
+#: Cells whose area is below this fraction of the length scale squared are dropped.
+MIN_AREA = 1e-10
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A convex polygon of centroids times a heading slice; every pose in it is clear.
+
+    Attributes
+    ----------
+    slice : int
+        Index of the heading slice.
+    lo, hi : float
+        The slice's heading bounds (radians).
+    vertices : ndarray, shape (M, 2)
+        The polygon, counter-clockwise.
+    normals, offsets : ndarray, shapes (M, 2), (M,)
+        Its half-planes ``normals @ c <= offsets``.
+    """
+
+    slice: int
+    lo: float
+    hi: float
+    vertices: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    offsets: NDArray[np.float64]
+
+    def contains(self, centroid: NDArray[np.float64], heading: float, tol: float = 0.0) -> bool:
+        """Whether the pose lies in the cell (up to ``tol`` metres and radians)."""
+        return bool(self.lo - tol <= heading <= self.hi + tol
+                    and np.all(self.normals @ centroid <= self.offsets + tol))
+
+
+@dataclass(frozen=True)
+class CellSet:
+    """The cells of every slice of a heading range.
+
+    Attributes
+    ----------
+    cells : tuple of Cell
+    edges : ndarray
+        Slice boundaries, increasing; slice ``i`` is ``[edges[i], edges[i + 1]]``.
+    width : float
+        The largest slice width (radians).
+    polygons : tuple of shapely.Polygon
+        The cells' polygons, for the adjacency search.
+    """
+
+    cells: tuple[Cell, ...]
+    edges: NDArray[np.float64]
+    width: float
+    polygons: tuple[shapely.Polygon, ...]
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+
+def slice_edges(lo: float, hi: float, width: float) -> NDArray[np.float64]:
+    """Boundaries of slices of at most ``width`` covering ``[lo, hi]``, with 0 (the
+    start heading) among them."""
+    below = max(1, math.ceil(-lo / width - 1e-12)) if lo < 0 else 0
+    above = max(1, math.ceil(hi / width - 1e-12)) if hi > 0 else 0
+    return width * np.arange(-below, above + 1, dtype=float)
+
+
+def swept_hull(shape: NDArray[np.float64], lo: float, hi: float
+               ) -> tuple[NDArray[np.float64], float]:
+    """Hull of the shape at both ends of ``[lo, hi]`` and the pad (the sagitta bound)
+    that makes it cover the shape at every heading in between."""
+    ends = np.einsum("tab,mb->tma", rotation_matrix(np.array([lo, hi])), shape).reshape(-1, 2)
+    radius = float(np.linalg.norm(shape, axis=1).max())
+    return convex_hull(ends), radius * (1.0 - math.cos(0.5 * (hi - lo)))
+
+
+def _disc_radius(r: float) -> float:
+    """Radius of shapely's buffer whose inscribed polygon circumscribes a disc of r."""
+    return r / math.cos(math.pi / (4 * QUAD_SEGS))
+
+
+def _halfplane_clip(poly: shapely.Geometry, normal: NDArray, offset: float,
+                    size: float) -> shapely.Geometry:
+    """``poly ∩ {x : normal·x <= offset}`` with the half-plane as a large square."""
+    t = np.array([-normal[1], normal[0]])
+    foot = normal * offset
+    square = shapely.Polygon([foot + size * t, foot - size * t,
+                              foot - size * t - 2 * size * normal,
+                              foot + size * t - 2 * size * normal])
+    return poly.intersection(square)
+
+
+Key = tuple[tuple[float, ...], ...]
+
+
+@lru_cache(maxsize=4096)
+def _free_set(shape: Key, lo: float, hi: float, obstacles: tuple[tuple[Key, float], ...],
+              regions: tuple[Key, ...], box: tuple[float, float, float, float],
+              backoff: float) -> shapely.Geometry:
+    """The centroids that keep the shape clear over the slice (cached per shape,
+    obstacles, regions and slice)."""
+    hull, pad = swept_hull(np.array(shape), lo, hi)
+    size = 10.0 * max(box[2] - box[0], box[3] - box[1], 1.0)
+    admissible: shapely.Geometry = shapely.box(*box)
+    for region in regions:
+        normals, offsets = halfplanes(np.array(region))
+        support = (hull @ normals.T).max(axis=0) + pad + backoff
+        for n, beta in zip(normals, offsets - support, strict=True):
+            admissible = _halfplane_clip(admissible, n, float(beta), size)
+    if admissible.is_empty:
+        return admissible
+    sums = []
+    for verts, clearance in obstacles:
+        obst = np.array(verts)
+        if clearance > 0.0:
+            grown = shapely.Polygon(obst).buffer(_disc_radius(clearance), quad_segs=QUAD_SEGS)
+            obst = np.asarray(grown.exterior.coords)[:-1]
+        pairs = (obst[:, None, :] - hull[None, :, :]).reshape(-1, 2)
+        total = shapely.MultiPoint(pairs).convex_hull
+        # The pad by mitred offsets: each edge moved out by it, which holds the disc
+        # of that radius round every vertex (a bevel cuts no nearer than that either).
+        sums.append(total.buffer(pad + backoff, join_style="mitre", mitre_limit=2.0))
+    if not sums:
+        return admissible
+    return admissible.difference(shapely.union_all(sums))
+
+
+def _convex_pieces(free: shapely.Geometry, tol: float) -> list[NDArray[np.float64]]:
+    """Convex pieces covering ``free``: its constrained Delaunay triangles, merged
+    across their shared edges (longest first) while the union stays convex."""
+    if free.is_empty:
+        return []
+    tris = [t for t in shapely.constrained_delaunay_triangles(free).geoms if t.area > tol]
+    pieces: list[shapely.Polygon] = list(tris)
+    parent = list(range(len(tris)))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    owners: dict[tuple[tuple[float, float], tuple[float, float]], list[int]] = {}
+    for i, tri in enumerate(tris):
+        ring = [tuple(p) for p in np.asarray(tri.exterior.coords)[:3]]
+        for a in range(3):
+            key = tuple(sorted((ring[a], ring[(a + 1) % 3])))
+            owners.setdefault(key, []).append(i)  # type: ignore[arg-type]
+    shared = [(math.dist(*k), v) for k, v in owners.items() if len(v) == 2]
+    for _, (i, j) in sorted(shared, key=lambda e: -e[0]):
+        a, b = find(i), find(j)
+        if a == b:
+            continue
+        merged = pieces[a].union(pieces[b])
+        if merged.geom_type == "Polygon" and merged.convex_hull.area - merged.area <= tol:
+            pieces[a] = merged.convex_hull
+            parent[b] = a
+    return [convex_hull(np.asarray(pieces[r].exterior.coords)[:-1])
+            for r in {find(i) for i in range(len(tris))}]
+
+
+def _key(poly: NDArray[np.float64]) -> Key:
+    return tuple(tuple(float(x) for x in p) for p in poly)
+
+
+def build_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, float]],
+                regions: Sequence[NDArray], box: tuple[float, float, float, float],
+                edges: NDArray[np.float64], length_scale: float) -> CellSet:
+    """Cells of every slice between consecutive ``edges``.
+
+    Parameters
+    ----------
+    shape : ndarray, shape (m, 2)
+        Body-frame vertices of the protected shape.
+    obstacles : sequence of (vertices, clearance)
+    regions : sequence of vertex arrays
+        Convex regions the shape must stay inside (all of them at once).
+    box : (xmin, ymin, xmax, ymax)
+        The admissible centroids when there is no region (else intersected with it).
+    edges : ndarray
+        Slice boundaries, increasing.
+    length_scale : float
+        Sets the back-off and the smallest area kept.
+    """
+    key_shape = _key(shape)
+    key_obst = tuple((_key(v), float(d)) for v, d in obstacles)
+    key_regions = tuple(_key(r) for r in regions)
+    tol = MIN_AREA * length_scale**2
+    cells: list[Cell] = []
+    polys: list[shapely.Polygon] = []
+    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        free = _free_set(key_shape, float(lo), float(hi), key_obst, key_regions, box,
+                         BACKOFF * length_scale)
+        for verts in _convex_pieces(free, tol):
+            if len(verts) < 3:
+                continue
+            normals, offsets = halfplanes(verts)
+            cells.append(Cell(i, float(lo), float(hi), verts, normals, offsets))
+            polys.append(shapely.Polygon(verts))
+    width = float(np.diff(edges).max()) if edges.size > 1 else 0.0
+    return CellSet(tuple(cells), edges, width, tuple(polys))

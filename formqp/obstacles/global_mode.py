@@ -1,0 +1,317 @@
+r"""The global mode: a route through configuration-space cells, then the exact polish.
+
+1. **Cells** (:mod:`.cells`): the heading range (both turning directions, a
+   quarter turn beyond the start and goal headings, half a turn once refined) cut
+   into slices of at most ``width``; per slice the free centroids decomposed into
+   convex polygons.
+2. **Routes** (:mod:`.graph`): the k shortest cell sequences from the start pose
+   to the goal pose, in the plane of ``(c, s θ)``, ``s = √(I/M)``.
+3. **One QP per route** (:mod:`.routes`): linear rows only; the cheapest route
+   plan is clear by construction, between nodes too.
+4. **Polish**: the exact mode (:func:`plan_geometric` with ``mode="exact"``)
+   started from that plan removes the cells' conservatism. The result is never
+   worse than the route plan: if the polish fails or costs more, the route plan
+   is returned (checked densely like every plan).
+
+When the cell graph has no route, the slices are halved, down to
+:data:`MIN_WIDTH`; only when even the finest has no route is the problem reported
+infeasible, with the narrowest passage and the shape's smallest width. A failure of
+the QPs or of the polish is never reported as infeasibility.
+
+Regions and obstacles with a time window, and corridors (whose regions are visited
+in order), have no cells yet: with them the global mode runs the exact mode and
+the plan says ``mode="exact"``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import ConvergenceError, InfeasibleError, SolverError
+from ..geometry import body_hull, containment_violation, halfplanes, separation
+from ..model.problem import ReducedProblem
+from ..model.regions import Corridor, Obstacle, Region, validate_body
+from ..qp.assembly import QP, assemble
+from ..recovery.checks import geometric_violations
+from ..recovery.info import RouteInfo
+from ..recovery.plan import Plan
+from ..recovery.trajectory import Trajectory
+from ..solvers import accepts, get_solver
+from ..solvers.base import Solution
+from .cells import CellSet, build_cells, slice_edges
+from .graph import Route, cell_routes
+from .routes import RoutePlan, solve_route
+from .modes import plan_geometric
+from .setup import GEOMETRIC, STEP_SETTINGS
+
+__all__ = ["MIN_WIDTH", "ROUTES", "WIDTH", "plan_global"]
+
+#: Default and finest heading slice width (radians).
+WIDTH = math.radians(10.0)
+MIN_WIDTH = WIDTH / 8
+#: Routes solved (distinct cell sequences among the shortest).
+ROUTES = 5
+#: Heading range beyond the start and goal headings, both ways (radians): a quarter
+#: turn at the first resolution (a shape symmetric under a half turn, such as a pipe
+#: or a table, takes every orientation in it), a half turn at the finer ones.
+TURN_MARGIN = (math.pi / 2, math.pi)
+#: Containment tolerance relative to the length scale; the dense check's too.
+TOL = 1e-9
+
+
+def _supported(problem: ReducedProblem) -> bool:
+    geo = [c for c in problem.constraints if isinstance(c, GEOMETRIC)]
+    return all(isinstance(c, Region | Obstacle) and c.start is None and c.end is None
+               for c in geo)
+
+
+def _check_ends(problem: ReducedProblem, shape: NDArray, tol: float) -> None:
+    """The start and goal poses are fixed: a violation there is plain infeasibility."""
+    f = problem.formation
+    for name, c, th in (("start", f.start_centroid, 0.0),
+                        ("goal", f.goal_centroid, problem.heading_change)):
+        rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+        pts = c + shape @ rot.T
+        for con in problem.constraints:
+            if isinstance(con, Region):
+                bad, what = float(containment_violation(pts, con.array)), "inside the region"
+            elif isinstance(con, Obstacle):
+                bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
+                what = "clear of the obstacle"
+            else:
+                continue
+            if bad > tol:
+                raise InfeasibleError(f"the {name} pose is not {what} (by {bad:.3g} m): "
+                                      f"{con.label()}", constraints=(con.label(),))
+
+
+def _smallest_width(shape: NDArray) -> float:
+    if len(shape) < 3:
+        return 0.0
+    normals, _ = halfplanes(shape)
+    return float(np.ptp(shape @ normals.T, axis=0).min())
+
+
+def _narrowest(obstacles: list[Obstacle], regions: list[Region]) -> tuple[float, str]:
+    """The smallest gap between two obstacles, or an obstacle and a region's edge."""
+    best, where = math.inf, ""
+    for i, a in enumerate(obstacles):
+        for b in obstacles[i + 1:]:
+            gap = float(separation(a.array, b.array)[1]) - a.clearance - b.clearance
+            if 0.0 < gap < best:
+                best, where = gap, f"between {a.label()} and {b.label()}"
+        for r in regions:
+            normals, offsets = halfplanes(r.array)
+            gaps = offsets - (a.array @ normals.T).max(axis=0) - a.clearance
+            gap = float(gaps.min())
+            if 0.0 < gap < best:
+                best, where = gap, f"between {a.label()} and the edge of {r.label()}"
+    return best, where
+
+
+def _no_route(problem: ReducedProblem, shape: NDArray, width: float) -> InfeasibleError:
+    obstacles = [c for c in problem.constraints if isinstance(c, Obstacle)]
+    regions = [c for c in problem.constraints if isinstance(c, Region)]
+    gap, where = _narrowest(obstacles, regions)
+    passage = (f"the narrowest passage is {gap:.4g} m ({where})" if where else
+               "no passage between the constraints was found")
+    labels = tuple(c.label() for c in (*obstacles, *regions))
+    return InfeasibleError(
+        f"no route exists: the configuration-space cells (heading slices down to "
+        f"{math.degrees(width):.3g}°) connect no path from the start pose to the goal "
+        f"pose; {passage}, and the protected shape's smallest width is "
+        f"{_smallest_width(shape):.4g} m", constraints=labels)
+
+
+def _box(problem: ReducedProblem, shape: NDArray, length: float
+         ) -> tuple[float, float, float, float]:
+    """Admissible centroids without a region: a box round the start, goal and
+    obstacles, wide enough for the shape to pass round any of them."""
+    f = problem.formation
+    pts = [f.start_centroid[None], f.goal_centroid[None]]
+    pts += [c.array for c in problem.constraints if isinstance(c, Obstacle)]
+    clear = max((c.clearance for c in problem.constraints if isinstance(c, Obstacle)),
+                default=0.0)
+    allp = np.concatenate(pts)
+    margin = 2.0 * float(np.linalg.norm(shape, axis=1).max()) + clear + 0.5 * length
+    lo, hi = allp.min(axis=0) - margin, allp.max(axis=0) + margin
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
+           length: float) -> CellSet:
+    obstacles = [(c.array, c.clearance) for c in problem.constraints if isinstance(c, Obstacle)]
+    regions = [c.array for c in problem.constraints if isinstance(c, Region)]
+    turn = problem.heading_change
+    edges = slice_edges(min(0.0, turn) - margin, max(0.0, turn) + margin, width)
+    return build_cells(shape, obstacles, regions, _box(problem, shape, length), edges, length)
+
+
+def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:
+    return Plan(formation=problem.formation, times=problem.times, centroid=rp.centroid,
+                heading=rp.heading, solution=rp.solution, constraints=problem.constraints,
+                body=body, mode="global")
+
+
+def _violation(problem: ReducedProblem, c: NDArray, th: NDArray, body: NDArray | None
+               ) -> float:
+    viol = geometric_violations(Trajectory(problem.formation, problem.times, c, th,
+                                           problem.constraints, body))
+    return max(viol.values(), default=0.0)
+
+
+def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], scale: float,
+                solve: Any, body: NDArray | None, tol: float
+                ) -> tuple[RoutePlan | None, RoutePlan | None, int]:
+    """The cheapest feasible route plan, the cheapest loose one (standard constraints
+    ignored, a start for the polish), and the QPs solved."""
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    base = assemble(replace(problem, constraints=standard))
+    bare = assemble(replace(problem, constraints=())) if standard else None
+    best: RoutePlan | None = None
+    loose: RoutePlan | None = None
+    qps = 0
+    for route in routes:
+        rp = solve_route(base, cells, route, scale, solve, bare)
+        if rp is None:
+            continue
+        qps += rp.qps
+        if not rp.feasible:
+            if loose is None or rp.cost < loose.cost:
+                loose = rp
+            continue
+        # Clear by construction; the dense check guards the construction itself.
+        if _violation(problem, rp.centroid, rp.heading, body) > tol:
+            continue
+        if best is None or rp.cost < best.cost:
+            best = rp
+    return best, loose, qps
+
+
+def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+            body: ArrayLike | None, start: tuple[NDArray, NDArray]
+            ) -> tuple[Plan | None, str]:
+    try:
+        return plan_geometric(problem, solver, settings, body, mode="exact",
+                              initial=start), ""
+    except (InfeasibleError, ConvergenceError, SolverError) as exc:
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def plan_global(problem: ReducedProblem, solver: str = "clarabel",
+                settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
+                initial: Any = None, width: float = WIDTH, routes: int = ROUTES) -> Plan:
+    """Plan under regions and obstacles by a global route, then the exact polish.
+
+    Parameters
+    ----------
+    problem, solver, settings, body
+        As for :func:`plan_geometric`.
+    initial : Plan or (centroid, heading), optional
+        A further start for the polish; the cheaper polished plan is kept.
+    width : float
+        Largest heading slice (radians); halved while no route is found, down to
+        ``width / 8``.
+    routes : int
+        Distinct cell sequences solved (the shortest ones).
+
+    Returns
+    -------
+    Plan
+        ``mode="global"`` with ``route`` (a :class:`RouteInfo`), and ``scp`` when the
+        polish gave the plan; ``mode="exact"`` when the constraints have no cells
+        (windows, corridors), see the module's notes.
+
+    Raises
+    ------
+    InfeasibleError
+        A start or goal pose is not clear, or no route exists at the finest slices.
+    ConvergenceError
+        Routes exist but no route QP gave a plan and neither did the polish from the
+        straight line (a local failure, not a proof of infeasibility).
+    """
+    if not _supported(problem):
+        return plan_geometric(problem, solver, settings, body, mode="exact", initial=initial)
+    if "matrices" not in accepts(solver):
+        raise SolverError(f"{solver}: this backend models the problem again from the "
+                          "constraint objects and has no model of regions or obstacles; "
+                          "use a backend that reads the assembled matrices")
+    f = problem.formation
+    body_arr = None if body is None else validate_body(body)
+    shape = body_hull(f.offsets, body_arr, f.start_centroid)
+    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
+                 float(np.linalg.norm(shape, axis=1).max()))
+    tol = TOL * length
+    _check_ends(problem, shape, tol)
+    scale = math.sqrt(f.inertia / f.mass)
+    run = get_solver(solver)
+    options = {**STEP_SETTINGS.get(solver, {}), **(settings or {})}
+
+    def solve(qp: QP) -> Solution:
+        return run(qp, **options)
+
+    t_cells = t_graph = 0.0
+    w = width
+    while True:
+        t = time.perf_counter()
+        cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
+        t_cells += time.perf_counter() - t
+        t = time.perf_counter()
+        found = cell_routes(cells, (f.start_centroid, 0.0),
+                            (f.goal_centroid, problem.heading_change), scale, routes,
+                            1e-7 * length)
+        t_graph += time.perf_counter() - t
+        if found or w <= MIN_WIDTH * (1 + 1e-9):
+            break
+        w /= 2
+    if not found:
+        raise _no_route(problem, shape, w)
+    t = time.perf_counter()
+    best, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
+    t_route = time.perf_counter() - t
+    t = time.perf_counter()
+    first = best if best is not None else loose
+    starts = [] if first is None else [(first.centroid, first.heading)]
+    if initial is not None:
+        starts.append(initial)
+    polished, errors = None, []
+    for start in starts:
+        p, err = _polish(problem, solver, settings, body, start)
+        if err:
+            errors.append(err)
+        elif polished is None or (p is not None and p.cost < polished.cost):
+            polished = p
+    t_polish = time.perf_counter() - t
+    if best is None and polished is None:
+        raise ConvergenceError(
+            f"global mode: {len(found)} route(s) through the cells exist, but no route QP "
+            f"gave a plan ({qps} QPs with {solver}), and no polish did"
+            + (f" ({'; '.join(errors)})" if errors else ""), None)
+    use_polish = polished is not None and (best is None or polished.cost <= best.cost)
+    chosen = first
+    info = RouteInfo(
+        cells=len(cells), slice_width=w,
+        route=chosen.route.cells if chosen else (),
+        route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
+                          for i in (chosen.route.cells if chosen else ())),
+        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi)
+                           for i in (chosen.route.cells if chosen else ())),
+        switch_nodes=chosen.switches if chosen else (),
+        routes_tried=len(found), route_qps=qps,
+        route_cost=chosen.cost if chosen else math.nan,
+        polished=use_polish,
+        polish_steps=polished.scp.iterations if polished is not None and polished.scp else 0,
+        polish_error="; ".join(errors) if not use_polish else "",
+        cells_time=t_cells, graph_time=t_graph, route_time=t_route, polish_time=t_polish)
+    if use_polish:
+        assert polished is not None
+        return replace(polished, mode="global", route=info)
+    assert best is not None
+    return replace(_route_plan(problem, best, body_arr), route=info)

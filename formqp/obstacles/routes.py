@@ -1,0 +1,197 @@
+r"""One convex QP per route of cells: a plan that is clear by construction.
+
+For a route of cells :math:`C_1, \dots, C_m` and switch nodes
+:math:`0 < s_1 < \dots < s_{m-1} < K` (:math:`s_0 = 0`, :math:`s_m = K`), nodes
+:math:`s_{r-1}, \dots, s_r` lie in :math:`C_r`, so each switch node lies in two
+cells. The QP is the problem's own (energy, start and goal poses, the standard
+constraints) plus linear rows only:
+
+.. math::
+
+    \min_z \tfrac12 z^\top P z \quad \text{s.t.} \quad l \le A z \le u, \quad
+    N_r c_k \le o_r, \quad \theta^{lo}_r \le \theta_k \le \theta^{hi}_r
+    \quad (s_{r-1} \le k \le s_r,\; r = 1, \dots, m),
+
+with :math:`N_r, o_r` the half-planes of :math:`C_r`'s polygon and
+:math:`[\theta^{lo}_r, \theta^{hi}_r]` its slice. Every interval has both ends in
+one cell, which is convex in ``(c, θ)`` and clear, so the whole motion is clear,
+between nodes too.
+
+The switch nodes start in proportion to the route's scaled length up to each
+crossing point; after a solve they are moved to where the plan's own scaled arc
+length puts them (at the optimum of a fixed path the speed is constant), a few
+times while the cost falls.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from ..qp.assembly import QP
+from ..solvers.base import Solution, Status
+from .cells import CellSet
+from .graph import Route
+
+__all__ = ["RoutePlan", "energy", "initial_switches", "solve_route"]
+
+#: Re-splits of the time along a route after its first solve.
+RESPLITS = 3
+
+
+@dataclass(frozen=True)
+class RoutePlan:
+    """The best plan found along one route (``feasible=False``: it ignores the
+    standard constraints, see :func:`solve_route`)."""
+
+    route: Route
+    switches: tuple[int, ...]
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    cost: float
+    solution: Solution
+    qps: int
+    feasible: bool = True
+
+
+def _monotone(nodes: NDArray[np.float64], K: int) -> tuple[int, ...] | None:
+    """Switch nodes rounded, strictly increasing inside ``1 … K − 1``."""
+    m = nodes.size
+    if m > K - 1:
+        return None
+    out = np.clip(np.round(nodes).astype(int), 1, K - 1)
+    for r in range(1, m):
+        out[r] = max(out[r], out[r - 1] + 1)
+    for r in range(m - 1, -1, -1):
+        out[r] = min(out[r], K - 1 - (m - 1 - r))
+        if r + 1 < m:
+            out[r] = min(out[r], out[r + 1] - 1)
+    return tuple(int(x) for x in out) if m == 0 or out[0] >= 1 else None
+
+
+def initial_switches(route: Route, scale: float, K: int) -> tuple[int, ...] | None:
+    """Switch nodes in proportion to the scaled length up to each crossing."""
+    seg = np.linalg.norm(np.diff(route.points * np.array([1.0, 1.0, scale]), axis=0), axis=1)
+    arc = np.cumsum(seg)
+    total = arc[-1] if arc.size and arc[-1] > 0 else 1.0
+    return _monotone(arc[:-1] / total * K, K)
+
+
+def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...]) -> QP:
+    K = base.problem.steps
+    bounds = [0, *switches, K]
+    rows, cols, vals, upper = [], [], [], []
+    hrows, hlo, hhi = [], [], []
+    count = 0
+    for r, ci in enumerate(route.cells):
+        cell = cells.cells[ci]
+        nodes = np.arange(bounds[r], bounds[r + 1] + 1)
+        e = cell.normals.shape[0]
+        rr = count + np.arange(nodes.size * e)
+        kk = np.repeat(nodes, e)
+        nn = np.tile(cell.normals, (nodes.size, 1))
+        rows += [rr, rr]
+        cols += [base.index.centroid[kk, 0], base.index.centroid[kk, 1]]
+        vals += [nn[:, 0], nn[:, 1]]
+        upper.append(np.tile(cell.offsets, nodes.size))
+        count += rr.size
+        hrows.append(nodes)
+        hlo.append(np.full(nodes.size, cell.lo))
+        hhi.append(np.full(nodes.size, cell.hi))
+    hn = np.concatenate(hrows)
+    hr = count + np.arange(hn.size)
+    rows.append(hr)
+    cols.append(base.index.heading[hn])
+    vals.append(np.ones(hn.size))
+    extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(count + hn.size, base.n))
+    label = len(base.labels)
+    return replace(base, A=sp.vstack([base.A, extra], format="csc"),
+                   l=np.concatenate([base.l, np.full(count, -np.inf), np.concatenate(hlo)]),
+                   u=np.concatenate([base.u, np.concatenate(upper), np.concatenate(hhi)]),
+                   row_owner=np.concatenate([base.row_owner, np.full(extra.shape[0], label)]),
+                   labels=(*base.labels, "route cells"))
+
+
+def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
+    """``Σ_k (M |Δc_k|² + I Δθ_k²) / (2 h_k)`` at the nodes."""
+    f, dt = base.problem.formation, np.diff(base.problem.times)
+    dc, dth = np.diff(centroid, axis=0), np.diff(heading)
+    return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
+                        / (2.0 * dt)))
+
+
+def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
+                  scale: float, K: int) -> tuple[int, ...] | None:
+    """Switch nodes where the plan's own scaled arc length would put them at
+    constant speed."""
+    step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
+                    scale * np.diff(heading))
+    arc = np.concatenate([[0.0], np.cumsum(step)])
+    if arc[-1] <= 0:
+        return switches
+    return _monotone(arc[list(switches)] / arc[-1] * K, K)
+
+
+def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
+           solve: Callable[[QP], Solution]) -> tuple[NDArray, NDArray, Solution] | None:
+    qp = _route_qp(base, cells, route, switches)
+    solution = solve(qp)
+    if solution.x is None or solution.status not in (Status.OPTIMAL, Status.INACCURATE):
+        return None
+    c, th = qp.unpack(solution.x)
+    return c, th, solution
+
+
+def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
+                solve: Callable[[QP], Solution], bare: QP | None = None
+                ) -> RoutePlan | None:
+    """The cheapest plan found along ``route`` (None if no split gave one).
+
+    With ``bare`` (the same problem without its standard constraints), a split that
+    the standard constraints (a speed limit, say) reject is mended first: the bare
+    QP is solved on it and the switches moved to that plan's constant-speed split.
+    If even then no plan meets them, the bare plan is returned with
+    ``feasible=False``: a start for the polish, not a plan.
+    """
+    K = base.problem.steps
+    switches = initial_switches(route, scale, K)
+    if switches is None:
+        return None
+    qps = 1
+    got = _solve(base, cells, route, switches, solve)
+    if got is None and bare is not None:
+        loose = _solve(bare, cells, route, switches, solve)
+        qps += 1
+        if loose is None:
+            return None
+        mended = _arc_switches(loose[0], loose[1], switches, scale, K)
+        if mended is not None and mended != switches:
+            got = _solve(base, cells, route, mended, solve)
+            qps += 1
+            switches = mended
+        if got is None:
+            c, th, sol = loose
+            return RoutePlan(route, switches, c, th, energy(base, c, th), sol, qps, False)
+    if got is None:
+        return None
+    best = RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], qps)
+    seen = {switches}
+    for _ in range(RESPLITS):
+        switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K)
+        if switches is None or switches in seen:
+            break
+        seen.add(switches)
+        got = _solve(base, cells, route, switches, solve)
+        qps += 1
+        if got is None:
+            break
+        cost = energy(base, got[0], got[1])
+        if cost >= best.cost:
+            break
+        best = RoutePlan(route, switches, got[0], got[1], cost, got[2], qps)
+    return replace(best, qps=qps)
