@@ -32,6 +32,7 @@ rounding.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -237,7 +238,7 @@ def build_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, f
     tol = MIN_AREA * length_scale**2
     cells: list[Cell] = []
     polys: list[shapely.Polygon] = []
-    for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+    for i, (lo, hi) in enumerate(itertools.pairwise(edges)):
         free = _free_set(key_shape, float(lo), float(hi), key_obst, key_regions, box,
                          BACKOFF * length_scale)
         for verts in _convex_pieces(free, tol):

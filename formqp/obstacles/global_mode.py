@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import ConvergenceError, InfeasibleError, SolverError
 from ..geometry import body_hull, containment_violation, halfplanes, separation
 from ..model.problem import ReducedProblem
-from ..model.regions import Corridor, Obstacle, Region, validate_body
+from ..model.regions import Obstacle, Region, validate_body
 from ..qp.assembly import QP, assemble
 from ..recovery.checks import geometric_violations
 from ..recovery.info import RouteInfo
@@ -58,6 +58,8 @@ WIDTH = math.radians(10.0)
 MIN_WIDTH = WIDTH / 8
 #: Routes solved (distinct cell sequences among the shortest).
 ROUTES = 5
+#: A second route is polished too when its plan costs at most this times the first's.
+SECOND = 1.25
 #: Heading range beyond the start and goal headings, both ways (radians): a quarter
 #: turn at the first resolution (a shape symmetric under a half turn, such as a pipe
 #: or a table, takes every orientation in it), a half turn at the finer ones.
@@ -169,13 +171,13 @@ def _violation(problem: ReducedProblem, c: NDArray, th: NDArray, body: NDArray |
 
 def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], scale: float,
                 solve: Any, body: NDArray | None, tol: float
-                ) -> tuple[RoutePlan | None, RoutePlan | None, int]:
-    """The cheapest feasible route plan, the cheapest loose one (standard constraints
-    ignored, a start for the polish), and the QPs solved."""
+                ) -> tuple[list[RoutePlan], RoutePlan | None, int]:
+    """The feasible route plans, cheapest first, the cheapest loose one (standard
+    constraints ignored, a start for the polish), and the QPs solved."""
     standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
     base = assemble(replace(problem, constraints=standard))
     bare = assemble(replace(problem, constraints=())) if standard else None
-    best: RoutePlan | None = None
+    plans: list[RoutePlan] = []
     loose: RoutePlan | None = None
     qps = 0
     for route in routes:
@@ -190,9 +192,25 @@ def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], sc
         # Clear by construction; the dense check guards the construction itself.
         if _violation(problem, rp.centroid, rp.heading, body) > tol:
             continue
-        if best is None or rp.cost < best.cost:
-            best = rp
-    return best, loose, qps
+        plans.append(rp)
+    return sorted(plans, key=lambda rp: rp.cost), loose, qps
+
+
+def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
+            ) -> list[RoutePlan]:
+    """Route plans to polish: the cheapest, and the next cheapest when it is within
+    :data:`SECOND` of it and goes another way (its path strays from the first's by
+    more than the shape's radius): the polish keeps a route's side of each obstacle,
+    and the cells' conservatism may rank the two sides wrongly."""
+    if not plans:
+        return [] if loose is None else [loose]
+    out = [plans[0]]
+    for rp in plans[1:]:
+        apart = float(np.linalg.norm(rp.centroid - plans[0].centroid, axis=1).max())
+        if rp.cost <= SECOND * plans[0].cost and apart > radius:
+            out.append(rp)
+            break
+    return out
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
@@ -274,38 +292,41 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     if not found:
         raise _no_route(problem, shape, w)
     t = time.perf_counter()
-    best, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
+    plans, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
     t_route = time.perf_counter() - t
     t = time.perf_counter()
-    first = best if best is not None else loose
-    starts = [] if first is None else [(first.centroid, first.heading)]
+    starts: list[Any] = [(rp, (rp.centroid, rp.heading))
+                         for rp in _starts(plans, loose, float(np.linalg.norm(shape, axis=1)
+                                                               .max()))]
     if initial is not None:
-        starts.append(initial)
-    polished, errors = None, []
-    for start in starts:
+        starts.append((None, initial))
+    polished: Plan | None = None
+    polished_from: RoutePlan | None = None
+    errors: list[str] = []
+    for rp, start in starts:
         p, err = _polish(problem, solver, settings, body, start)
         if err:
             errors.append(err)
-        elif polished is None or (p is not None and p.cost < polished.cost):
-            polished = p
+        elif p is not None and (polished is None or p.cost < polished.cost):
+            polished, polished_from = p, rp
     t_polish = time.perf_counter() - t
+    best = plans[0] if plans else None
     if best is None and polished is None:
         raise ConvergenceError(
             f"global mode: {len(found)} route(s) through the cells exist, but no route QP "
             f"gave a plan ({qps} QPs with {solver}), and no polish did"
             + (f" ({'; '.join(errors)})" if errors else ""), None)
     use_polish = polished is not None and (best is None or polished.cost <= best.cost)
-    chosen = first
+    chosen = (polished_from or best or loose) if use_polish else best
+    ids = chosen.route.cells if chosen is not None else ()
     info = RouteInfo(
-        cells=len(cells), slice_width=w,
-        route=chosen.route.cells if chosen else (),
+        cells=len(cells), slice_width=w, route=ids,
         route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
-                          for i in (chosen.route.cells if chosen else ())),
-        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi)
-                           for i in (chosen.route.cells if chosen else ())),
-        switch_nodes=chosen.switches if chosen else (),
+                          for i in ids),
+        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
+        switch_nodes=chosen.switches if chosen is not None else (),
         routes_tried=len(found), route_qps=qps,
-        route_cost=chosen.cost if chosen else math.nan,
+        route_cost=best.cost if best is not None else math.nan,
         polished=use_polish,
         polish_steps=polished.scp.iterations if polished is not None and polished.scp else 0,
         polish_error="; ".join(errors) if not use_polish else "",
