@@ -39,7 +39,7 @@ from ..model.regions import Corridor, Obstacle, Region
 from ..recovery.checks import shape_at
 from ..recovery.plan import Plan
 
-__all__ = ["render_animation", "render_figure", "render_figure_3d"]
+__all__ = ["draw_route_cells", "render_animation", "render_figure", "render_figure_3d"]
 
 # Above this many agents the picture is thinned: few snapshots, a subset of the paths.
 _MANY_AGENTS = 12
@@ -190,6 +190,7 @@ def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
     (centroid,) = ax.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red", linewidth=1.8,
                           zorder=4)
     ax.autoscale_view()
+    draw_route_cells(ax, plan)
     ax.set_aspect("equal", adjustable="datalim")
     ax.apply_aspect()
     keys += _draw_boxes(ax, plan)
@@ -441,3 +442,12 @@ def render_figure_3d(plan: Plan, *, title: str = "", snapshots: int = 5,
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
+def draw_route_cells(ax: Axes, plan: Plan) -> None:
+    """The centroid polygons of the cells on a global plan's route, faintly, under
+    everything else (nothing for other plans). They are added as plain artists, which
+    leave the data limits alone: a cell may reach far past the trajectory."""
+    if plan.route is None:
+        return
+    for cell in plan.route.route_cells:
+        ax.add_artist(Polygon(np.asarray(cell), closed=True, facecolor="tab:blue",
+                              alpha=0.05, edgecolor="tab:blue", linewidth=0.5, zorder=0))

@@ -23,7 +23,7 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     winding = 0
     settings = { max_iter = 200 }     # the backend's own settings
     # body = [[-1, -0.3], [1, -0.3], [1, 0.3], [-1, 0.3]]  # carried polygon, start frame
-    # mode = "exact"                  # or "conservative" (with Region/Corridor/Obstacle)
+    # mode = "global"                 # or "exact", "conservative" (Region/Corridor/Obstacle)
     # dynamics = "acceleration"       # smooth plans: min ½ ∫ Σ m_i |r̈_i|² (default "velocity")
     # start_velocity = [0, 0, 0]      # (v_x, v_y, turn rate) at the ends; default at rest
     # goal_velocity = [0, 0, 0]
@@ -80,6 +80,7 @@ from ..model import regions as _regions
 from ..model.constraints import Constraint
 from ..model.dynamics import DYNAMICS
 from ..model.spatial import any_formation
+from ..obstacles import MODES
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
 from ..solvers import NAMES, get_solver, split_name
@@ -195,7 +196,7 @@ class Scenario:
     settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     expect: Expect | None = None
     body: NDArray[np.float64] | None = None
-    mode: str = "exact"
+    mode: str = "global"
     dynamics: str = "velocity"
     start_velocity: tuple[float, ...] | None = None
     goal_velocity: tuple[float, ...] | None = None
@@ -467,9 +468,10 @@ class _Validator:
                 body = _regions.validate_body(table["body"])
             except FormqpError as exc:
                 raise self.fail("body", str(exc).partition(": ")[2]) from None
-        mode = self.string("mode", table.get("mode", "exact"))
-        if mode not in ("exact", "conservative"):
-            raise self.fail("mode", f"expected 'exact' or 'conservative', got {mode!r}")
+        mode = self.string("mode", table.get("mode", "global"))
+        if mode not in MODES:
+            raise self.fail("mode", f"expected one of {', '.join(map(repr, MODES))}, "
+                                    f"got {mode!r}")
         dynamics, rates = self.dynamics(table, cons, int(start.shape[1]))
         return Scenario(name=name, duration=duration, start=start, goal=goal,
                         description=description, steps=steps, solver=solver, weights=weights,
@@ -653,6 +655,15 @@ class ScenarioResult:
                 lines.append(f"  {p.scp.mode:<15} {p.scp.iterations} convex steps, "
                              f"converged {p.scp.converged}, QP time "
                              f"{p.scp.qp_time * 1e3:.1f} ms in all")
+                if p.route is not None:
+                    r = p.route
+                    lines.append(f"  global route    {len(r.route)} of {r.cells} cells, "
+                                 f"{r.routes_tried} routes, cost {r.route_cost:.6f} before "
+                                 f"the polish ({'kept' if r.polished else 'not kept'}); "
+                                 f"cells {r.cells_time * 1e3:.0f} ms, graph "
+                                 f"{r.graph_time * 1e3:.0f} ms, route QPs "
+                                 f"{r.route_time * 1e3:.0f} ms, polish "
+                                 f"{r.polish_time * 1e3:.0f} ms")
                 lines.append(f"  times           total {self.wall_time * 1e3:.1f} ms")
             else:
                 lines.append(f"  times           setup {sol.setup_time * 1e3:.2f} ms, solve "

@@ -1,0 +1,163 @@
+"""The global mode: routes through configuration-space cells, then the exact polish.
+
+Cells are checked by plain geometry (:func:`formqp.geometry.separation`, the dense
+check of :mod:`formqp.recovery.checks`), not by the cell code; costs against
+IPOPT started from the plan (an independent solver of the non-convex problem) or
+against the exact mode started from hand-made routes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import formqp
+from formqp import InfeasibleError, Obstacle, Region
+from formqp.geometry import body_hull, containment_violation, rotation_matrix, separation
+from formqp.model.formation import make_formation
+from formqp.model.problem import reduced_problem
+from formqp.obstacles import global_mode
+from formqp.obstacles.cells import build_cells, slice_edges
+from formqp.recovery.checks import geometric_violations
+from formqp.recovery.trajectory import Trajectory
+
+PIPE_START = [[-2.0, -0.8], [-2.0, 0.8]]
+PIPE_GOAL = [[2.0, -0.8], [2.0, 0.8]]
+THIN_DOOR = [Obstacle([[-0.1, 0.35], [0.1, 0.35], [0.1, 5.0], [-0.1, 5.0]]),
+             Obstacle([[-0.1, -5.0], [0.1, -5.0], [0.1, -0.35], [-0.1, -0.35]])]
+ROOM = Region([[-3.5, -3.0], [3.5, -3.0], [3.5, 3.0], [-3.5, 3.0]])
+
+
+def _table(a: float, b: float, x: float, y: float = 0.0) -> np.ndarray:
+    return np.array([[x - a / 2, y - b / 2], [x + a / 2, y - b / 2], [x + a / 2, y + b / 2],
+                     [x - a / 2, y + b / 2]])
+
+
+def _wall(thick: float, gap: float) -> list[Obstacle]:
+    t, g = thick / 2, gap / 2
+    return [Obstacle([[-t, g], [t, g], [t, 3.5], [-t, 3.5]]),
+            Obstacle([[-t, -3.5], [t, -3.5], [t, -g], [-t, -g]])]
+
+
+def _checked(p: formqp.Plan) -> formqp.Plan:
+    """Every global plan: clear on the dense check, never worse than its route."""
+    assert p.mode == "global" and p.route is not None
+    assert p.max_violation <= 1e-9 * 4.0
+    assert p.cost <= p.route.route_cost * (1 + 1e-12)
+    return p
+
+
+def _ipopt_from(p: formqp.Plan, **kw: object) -> float:
+    nonconvex = pytest.importorskip("formqp.bench.baselines.nonconvex")
+    pytest.importorskip("casadi")
+    r = nonconvex.solve_nonconvex(initial=(p.centroid, p.heading), **kw)
+    assert r.success
+    return float(r.cost)
+
+
+def test_upright_pipe_through_a_narrower_door():
+    # The pipe (1.6 m) is longer than the door (0.7 m) and starts upright: the straight
+    # line gives the heading no first-order reason to turn. Best known: 4.8215.
+    p = _checked(formqp.plan(PIPE_START, PIPE_GOAL, 4.0, 100, constraints=THIN_DOOR))
+    assert p.cost == pytest.approx(4.8215, abs=5e-4)
+    ipopt = _ipopt_from(p, start=PIPE_START, goal=PIPE_GOAL, duration=4.0, steps=100,
+                        constraints=THIN_DOOR)
+    assert p.cost <= ipopt * (1 + 1e-5)
+
+
+def test_box_on_the_straight_line():
+    start, goal = [[-2.5, -0.6], [-2.5, 0.6]], [[2.5, -0.6], [2.5, 0.6]]
+    box = [Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])]
+    p = _checked(formqp.plan(start, goal, 4.0, 30, constraints=box))
+    # The exact mode from detours above and below (by hand): the global plan is as good.
+    s = np.linspace(0, 1, 31)
+    costs = []
+    for side in (1.0, -1.0):
+        c = np.stack([-2.5 + 5 * s, side * 1.6 * np.sin(np.pi * s)], axis=1)
+        q = formqp.plan(start, goal, 4.0, 30, constraints=box, mode="exact",
+                        initial=(c, np.zeros(31)))
+        costs.append(q.cost)
+    assert p.cost <= min(costs) * (1 + 1e-4)
+
+
+def test_table_through_a_door():
+    start, goal = _table(1.2, 0.5, -2.0), _table(1.2, 0.5, 2.0, 0.3)
+    cons = [ROOM, *_wall(0.2, 0.75)]
+    p = _checked(formqp.plan(start, goal, 5.0, 30, constraints=cons))
+    ipopt = _ipopt_from(p, start=start, goal=goal, duration=5.0, steps=30, constraints=cons)
+    assert p.cost <= ipopt * (1 + 1e-4)
+
+
+def test_door_narrower_than_the_shape_has_no_route():
+    # A 1.2 × 0.5 table cannot pass a 0.4 m gap in any heading.
+    start, goal = _table(1.2, 0.5, -2.0), _table(1.2, 0.5, 2.0)
+    with pytest.raises(InfeasibleError, match="no route exists") as err:
+        formqp.plan(start, goal, 5.0, 20, constraints=[ROOM, *_wall(0.2, 0.4)])
+    assert "narrowest passage is 0.4 m" in str(err.value)
+    assert "smallest width is 0.5 m" in str(err.value)
+
+
+def test_start_not_clear_names_the_constraint():
+    start, goal = _table(1.2, 0.5, -0.05, 0.5), _table(1.2, 0.5, 2.0)
+    with pytest.raises(InfeasibleError, match="start pose is not clear") as err:
+        formqp.plan(start, goal, 5.0, 20, constraints=_wall(0.2, 0.8))
+    assert err.value.constraints
+
+
+def test_random_poses_in_cells_are_clear():
+    rng = np.random.default_rng(3)
+    shape = np.array([[0.0, -0.8], [0.3, 0.0], [0.0, 0.8]])     # counter-clockwise
+    obstacles = [(o.array, 0.05) for o in THIN_DOOR]
+    region = ROOM.array
+    cells = build_cells(shape, obstacles, [region], (-3.5, -3.0, 3.5, 3.0),
+                        slice_edges(-math.pi / 2, math.pi / 2, math.radians(10)), 4.0)
+    assert len(cells) > 20
+    for n in rng.integers(0, len(cells), 300):
+        cell = cells.cells[n]
+        w = rng.dirichlet(np.ones(len(cell.vertices)))
+        c, th = w @ cell.vertices, rng.uniform(cell.lo, cell.hi)
+        pts = c + shape @ rotation_matrix(th).T
+        for obst, clearance in obstacles:
+            assert separation(pts, obst)[1] >= clearance
+        assert containment_violation(pts, region) == 0.0
+
+
+def test_a_move_inside_one_cell_is_clear_between_nodes():
+    # Two random poses of one cell joined by a straight move, checked densely.
+    rng = np.random.default_rng(5)
+    f = make_formation(PIPE_START, PIPE_GOAL)
+    shape = body_hull(f.offsets)
+    cells = build_cells(shape, [(o.array, 0.0) for o in THIN_DOOR], [], (-5, -5, 5, 5),
+                        slice_edges(-math.pi / 2, math.pi / 2, math.radians(10)), 4.0)
+    problem = reduced_problem(f, 1.0, 1, 0, THIN_DOOR)
+    for n in rng.integers(0, len(cells), 100):
+        cell = cells.cells[n]
+        a, b = (rng.dirichlet(np.ones(len(cell.vertices))) @ cell.vertices for _ in range(2))
+        th = rng.uniform(cell.lo, cell.hi, 2)
+        path = Trajectory(f, problem.times, np.stack([a, b]), th, problem.constraints)
+        assert max(geometric_violations(path, samples=64).values()) == 0.0
+
+
+def test_route_plan_stands_when_the_polish_fails(monkeypatch):
+    def fail(*args: object, **kwargs: object) -> None:
+        raise formqp.ConvergenceError("no polish here", None)
+
+    monkeypatch.setattr(global_mode, "plan_geometric", fail)
+    p = _checked(formqp.plan(PIPE_START, PIPE_GOAL, 4.0, 30, constraints=THIN_DOOR))
+    assert not p.route.polished and "no polish here" in p.route.polish_error
+    assert p.cost == pytest.approx(p.route.route_cost)
+    assert len(p.route.route_cells) == len(p.route.route) >= 2
+
+
+def test_windowed_obstacle_runs_the_exact_mode():
+    late = [Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], start=3.0)]
+    p = formqp.plan([[-2.0, 0.0], [-1.0, 0.0]], [[2.0, 0.0], [3.0, 0.0]], 4.0, 20,
+                    constraints=late)
+    assert p.mode == "exact" and p.route is None
+
+
+def test_unknown_mode_lists_the_modes():
+    with pytest.raises(formqp.FormqpError, match="'global', 'exact', 'conservative'"):
+        formqp.plan(PIPE_START, PIPE_GOAL, 4.0, 10, constraints=THIN_DOOR, mode="local")
