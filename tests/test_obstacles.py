@@ -238,7 +238,7 @@ def test_door_narrower_than_the_body_is_infeasible():
     thick = s.start.mean(axis=0) + np.array([[-1, -0.15], [1, -0.15], [1, 0.15], [-1, 0.15]])
     with pytest.raises(formqp.InfeasibleError) as info:
         formqp.plan(s.start, s.goal, duration=s.duration, steps=30,
-                    constraints=[room, *walls], body=thick)
+                    constraints=[room, *walls], body=thick, mode="exact")
     text = str(info.value)
     assert "convex steps" in text and "trust region" in text
     assert "narrower than the body's thinnest width 0.3" in text
@@ -266,7 +266,7 @@ def test_no_convergence_is_an_error_with_the_numbers(monkeypatch, solved):
     monkeypatch.setattr(modes, "MAX_STEPS", 3)
     with pytest.raises(formqp.ConvergenceError) as info:
         formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
-                    constraints=s.constraints)
+                    constraints=s.constraints, mode="exact")
     assert info.value.info.iterations == 3 and not info.value.info.converged
     assert info.value.info.qp_time > 0
     assert "did not converge" in str(info.value)
@@ -392,7 +392,7 @@ def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
     assert 1 < p.scp.first_plan_steps < p.scp.iterations
     monkeypatch.setattr(searches, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
     first = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
-                        constraints=s.constraints)
+                        constraints=s.constraints, mode="exact")
     assert first.scp.converged
     assert p.cost < first.cost * (1 - 5e-4)
 

@@ -9,9 +9,12 @@ r"""The global mode: a route through configuration-space cells, then the exact p
 3. **One QP per route** (:mod:`.routes`): linear rows only; the cheapest route
    plan is clear by construction, between nodes too.
 4. **Polish**: the exact mode (:func:`plan_geometric` with ``mode="exact"``)
-   started from that plan removes the cells' conservatism. The result is never
-   worse than the route plan: if the polish fails or costs more, the route plan
-   is returned (checked densely like every plan).
+   started from that plan (and from the next cheapest route's, when it goes
+   another way at a similar cost) removes the cells' conservatism. The result is
+   never worse than the route plan: if the polish fails or costs more, the route
+   plan is returned (checked densely like every plan). When no route plan meets the
+   standard constraints (a speed limit with too little time in some cell), the
+   polish starts from a route plan without them, and last from the straight line.
 
 When the cell graph has no route, the slices are halved, down to
 :data:`MIN_WIDTH`; only when even the finest has no route is the problem reported
@@ -214,8 +217,7 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: tuple[NDArray, NDArray]
-            ) -> tuple[Plan | None, str]:
+            body: ArrayLike | None, start: Any) -> tuple[Plan | None, str]:
     try:
         return plan_geometric(problem, solver, settings, body, mode="exact",
                               initial=start), ""
@@ -259,8 +261,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         return plan_geometric(problem, solver, settings, body, mode="exact", initial=initial)
     if "matrices" not in accepts(solver):
         raise SolverError(f"{solver}: this backend models the problem again from the "
-                          "constraint objects and has no model of regions or obstacles; "
-                          "use a backend that reads the assembled matrices")
+                          "constraint objects and has no model of regions, corridors or "
+                          "obstacles; use 'clarabel' or 'osqp'")
     f = problem.formation
     body_arr = None if body is None else validate_body(body)
     shape = body_hull(f.offsets, body_arr, f.start_centroid)
@@ -309,8 +311,14 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
             errors.append(err)
         elif p is not None and (polished is None or p.cost < polished.cost):
             polished, polished_from = p, rp
-    t_polish = time.perf_counter() - t
     best = plans[0] if plans else None
+    if best is None and polished is None:
+        # No route plan met the standard constraints and no polish of a loose one
+        # converged: the exact mode from the straight line is the last try.
+        polished, err = _polish(problem, solver, settings, body, None)
+        if err:
+            errors.append(err)
+    t_polish = time.perf_counter() - t
     if best is None and polished is None:
         raise ConvergenceError(
             f"global mode: {len(found)} route(s) through the cells exist, but no route QP "

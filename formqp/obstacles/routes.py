@@ -58,22 +58,24 @@ class RoutePlan:
     feasible: bool = True
 
 
-def _monotone(nodes: NDArray[np.float64], K: int) -> tuple[int, ...] | None:
-    """Switch nodes rounded, strictly increasing inside ``1 … K − 1``."""
+def _monotone(nodes: NDArray[np.float64], K: int) -> tuple[int, ...]:
+    """Switch nodes rounded inside ``1 … K − 1``, strictly increasing when there are
+    nodes enough; else some cells get no interval of their own, and their switch node
+    has to lie in three or more cells at once (the QP says whether it can)."""
     m = nodes.size
+    out = np.clip(np.round(nodes).astype(int), 1, max(K - 1, 1))
     if m > K - 1:
-        return None
-    out = np.clip(np.round(nodes).astype(int), 1, K - 1)
+        return tuple(int(x) for x in np.maximum.accumulate(out))
     for r in range(1, m):
         out[r] = max(out[r], out[r - 1] + 1)
     for r in range(m - 1, -1, -1):
         out[r] = min(out[r], K - 1 - (m - 1 - r))
         if r + 1 < m:
             out[r] = min(out[r], out[r + 1] - 1)
-    return tuple(int(x) for x in out) if m == 0 or out[0] >= 1 else None
+    return tuple(int(x) for x in out)
 
 
-def initial_switches(route: Route, scale: float, K: int) -> tuple[int, ...] | None:
+def initial_switches(route: Route, scale: float, K: int) -> tuple[int, ...]:
     """Switch nodes in proportion to the scaled length up to each crossing."""
     seg = np.linalg.norm(np.diff(route.points * np.array([1.0, 1.0, scale]), axis=0), axis=1)
     arc = np.cumsum(seg)
@@ -126,7 +128,7 @@ def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
 
 
 def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
-                  scale: float, K: int) -> tuple[int, ...] | None:
+                  scale: float, K: int) -> tuple[int, ...]:
     """Switch nodes where the plan's own scaled arc length would put them at
     constant speed."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
@@ -160,8 +162,6 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     """
     K = base.problem.steps
     switches = initial_switches(route, scale, K)
-    if switches is None:
-        return None
     qps = 1
     got = _solve(base, cells, route, switches, solve)
     if got is None and bare is not None:
@@ -170,7 +170,7 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
         if loose is None:
             return None
         mended = _arc_switches(loose[0], loose[1], switches, scale, K)
-        if mended is not None and mended != switches:
+        if mended != switches:
             got = _solve(base, cells, route, mended, solve)
             qps += 1
             switches = mended
@@ -183,7 +183,7 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     seen = {switches}
     for _ in range(RESPLITS):
         switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K)
-        if switches is None or switches in seen:
+        if switches in seen:
             break
         seen.add(switches)
         got = _solve(base, cells, route, switches, solve)
