@@ -227,10 +227,15 @@ def _random_start(case: Case, steps: int, rng: np.random.Generator
     return centroid, heading
 
 
-def run(case: Case, steps: int, starts: int, seed: int) -> None:
+def run(case: Case, steps: int, starts: int, seed: int,
+        methods: tuple[str, ...] = METHODS) -> None:
     for mode in ("global", "exact", "conservative"):
-        case.results[mode] = _formqp(case, steps, mode)
-    case.results["ipopt"] = _ipopt(case, steps)
+        if mode in methods:
+            case.results[mode] = _formqp(case, steps, mode)
+    if "ipopt" in methods:
+        case.results["ipopt"] = _ipopt(case, steps)
+    if "ipopt_best" not in methods:
+        return
     rng = np.random.default_rng(seed)
     best: dict[str, Any] = {"status": "failed", "cost": math.nan, "time": 0.0}
     total = 0.0
@@ -296,17 +301,24 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--csv", default=None, help="write every result to this file")
+    parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS,
+                        help="methods to run (the table needs all of them)")
+    parser.add_argument("--only", nargs="*", default=None, metavar="PREFIX",
+                        help="run only the cases whose names start so")
     args = parser.parse_args()
-    all_cases = cases(args.cases, args.seed)
+    all_cases = [c for c in cases(args.cases, args.seed)
+                 if not args.only or c.name.startswith(tuple(args.only))]
     # The first call imports the backends and casadi: keep it out of the timing.
     _formqp(all_cases[0], 4, "global")
     _ipopt(all_cases[0], 4)
     for n, case in enumerate(all_cases):
-        run(case, args.steps, args.starts, args.seed + n)
+        run(case, args.steps, args.starts, args.seed + n, tuple(args.methods))
         r = case.results
         print(f"{case.name:<28}" + "  ".join(
             f"{m} {r[m]['status'][:10]} {r[m]['cost']:.4f} {r[m]['time']:.2f}s"
-            for m in METHODS), flush=True)
+            for m in METHODS if m in r), flush=True)
+    if len(args.methods) < len(METHODS):
+        return
     report(all_cases, args.starts)
     if args.csv:
         with open(args.csv, "w", newline="") as fh:

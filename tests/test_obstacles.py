@@ -274,7 +274,7 @@ def test_no_convergence_is_an_error_with_the_numbers(monkeypatch, solved):
 
 def test_osqp_backend_agrees_on_a_small_case():
     s = load_scenario(SCENARIOS / "between_obstacles.toml")
-    kw = dict(duration=s.duration, steps=12, constraints=s.constraints)
+    kw = dict(duration=s.duration, steps=12, constraints=s.constraints, mode="exact")
     a = formqp.plan(s.start, s.goal, **kw)
     b = formqp.plan(s.start, s.goal, solver="osqp", **kw)
     assert b.scp.converged

@@ -135,9 +135,10 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
 def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
                 scale: float, k: int, tol: float) -> list[Route]:
     """Up to ``k`` routes (distinct cell sequences) from start to goal: the shortest,
-    then each next one the shortest once the cells used so far cost
-    :data:`DETOUR` times more, which finds the other ways round an obstacle rather
-    than near copies of the first route.
+    then each next one the shortest once the cells used so far, and the cells their
+    centroid paths cross in other slices, cost :data:`DETOUR` times more, which
+    finds the other ways round an obstacle rather than near copies of the first
+    route.
 
     Parameters
     ----------
@@ -153,6 +154,8 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
     weights, edges, pts, owner = _graph(cells, start, goal, scale, tol)
     if not edges.size:
         return []
+    polys = np.array(cells.polygons, dtype=object)
+    ends = np.unique(owner[(edges[:, 0] < 2) | (edges[:, 1] < 2)])
     cell_of = {(int(a), int(b)): int(c) for (a, b), c in zip(edges, owner, strict=True)}
     w = np.array([1.0, 1.0, scale])
     factor = np.ones(len(cells))
@@ -172,12 +175,17 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         seq = [cell_of[(min(a, b), max(a, b))] for a, b in itertools.pairwise(path)]
         keep = [0] + [n for n in range(1, len(seq)) if seq[n] != seq[n - 1]]
         route = tuple(seq[n] for n in keep)
+        via = pts[[path[n] for n in keep[1:]]] if len(keep) > 1 else np.zeros((0, 3))
+        poly = np.concatenate([pts[:1], via, pts[1:2]])
+        # Dearer: every cell the route's centroid path crosses, in any slice, but the
+        # cells of the start and goal poses, which every route shares.
+        crossed = shapely.intersects(polys, shapely.LineString(poly[:, :2]))
+        crossed[ends] = False
+        factor[crossed] *= DETOUR
         factor[list(route)] *= DETOUR
         if route in seen:
             continue
         seen.add(route)
-        via = pts[[path[n] for n in keep[1:]]] if len(keep) > 1 else np.zeros((0, 3))
-        poly = np.concatenate([pts[:1], via, pts[1:2]])
         length = float(np.linalg.norm(np.diff(poly * w, axis=0), axis=1).sum())
         routes.append(Route(route, poly, length))
         if len(routes) >= k:
