@@ -290,7 +290,7 @@ def report(all_cases: list[Case], starts: int) -> None:
     print(f"  'no route' on infeasible cases:  {no_route} of {len(infeas)} "
           f"({100 * no_route / max(len(infeas), 1):.0f} %, target 100 %)")
     print(f"  cost within 0.1 % of IPOPT best of {starts}: {within} of {len(feas)} "
-          f"({100 * within / max(len(feas), 1):.0f} %, target >= 95 %)")
+          f"({100 * within / max(len(feas), 1):.1f} %, target >= 95 %)")
     print(f"  median wall time / IPOPT single start: {ratio:.2f} (target <= 1)")
 
 

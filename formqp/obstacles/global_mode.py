@@ -240,7 +240,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         Largest heading slice (radians); halved while no route is found, down to
         ``width / 8``.
     routes : int
-        Distinct cell sequences solved (the shortest ones).
+        Distinct cell sequences sought by each of the two searches for alternatives
+        (see :func:`.graph.cell_routes`); the union is solved.
 
     Returns
     -------
@@ -284,9 +285,14 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
         t_cells += time.perf_counter() - t
         t = time.perf_counter()
-        found = cell_routes(cells, (f.start_centroid, 0.0),
-                            (f.goal_centroid, problem.heading_change), scale, routes,
-                            1e-7 * length)
+        # Alternatives that go round the other way, and ones that turn otherwise.
+        found: list[Route] = []
+        for spread in (True, False):
+            for route in cell_routes(cells, (f.start_centroid, 0.0),
+                                     (f.goal_centroid, problem.heading_change), scale,
+                                     routes, 1e-7 * length, spread):
+                if all(route.cells != r.cells for r in found):
+                    found.append(route)
         t_graph += time.perf_counter() - t
         if found or w <= MIN_WIDTH * (1 + 1e-9):
             break

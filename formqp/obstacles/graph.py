@@ -133,7 +133,7 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
 
 
 def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
-                scale: float, k: int, tol: float) -> list[Route]:
+                scale: float, k: int, tol: float, spread: bool = True) -> list[Route]:
     """Up to ``k`` routes (distinct cell sequences) from start to goal: the shortest,
     then each next one the shortest once the cells used so far, and the cells their
     centroid paths cross in other slices, cost :data:`DETOUR` times more, which
@@ -150,6 +150,9 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         Routes wanted.
     tol : float
         Containment and overlap tolerance (metres).
+    spread : bool
+        Make the crossed cells of other slices dearer too (else only the route's own
+        cells: the alternatives then mostly differ in heading).
     """
     weights, edges, pts, owner = _graph(cells, start, goal, scale, tol)
     if not edges.size:
@@ -179,9 +182,10 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         poly = np.concatenate([pts[:1], via, pts[1:2]])
         # Dearer: every cell the route's centroid path crosses, in any slice, but the
         # cells of the start and goal poses, which every route shares.
-        crossed = shapely.intersects(polys, shapely.LineString(poly[:, :2]))
-        crossed[ends] = False
-        factor[crossed] *= DETOUR
+        if spread:
+            crossed = shapely.intersects(polys, shapely.LineString(poly[:, :2]))
+            crossed[ends] = False
+            factor[crossed] *= DETOUR
         factor[list(route)] *= DETOUR
         if route in seen:
             continue
