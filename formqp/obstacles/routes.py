@@ -116,6 +116,9 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
                    l=np.concatenate([base.l, np.full(count, -np.inf), np.concatenate(hlo)]),
                    u=np.concatenate([base.u, np.concatenate(upper), np.concatenate(hhi)]),
                    row_owner=np.concatenate([base.row_owner, np.full(extra.shape[0], label)]),
+                   # Metres and radians: the user's units.
+                   row_unit=None if base.row_unit is None else
+                   np.concatenate([base.row_unit, np.ones(extra.shape[0])]),
                    labels=(*base.labels, "route cells"))
 
 
