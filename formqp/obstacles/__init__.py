@@ -1,6 +1,28 @@
 """Obstacles, regions and corridors: a conservative single QP, or exact sequential
 convex programming (SCP) whose every step is a QP on the usual backends.
 
+Every agent and the carried body stay inside the protected shape, the convex hull of
+the agents and the body. Each region edge, and each obstacle on each interval, gives
+one half-plane that every vertex of the shape must keep at both ends of the
+interval with the arc's sagitta as margin, which keeps the whole swept shape on its
+side between nodes. The modules, in the order a plan passes through them:
+
+- :mod:`~formqp.obstacles.setup`: the problem with its geometry (base QP, protected
+  shape, scales), the checks of the fixed start and goal, the starting routes;
+- :mod:`~formqp.obstacles.rows`: the half-plane rows and the obstacles' separating
+  lines at an iterate;
+- :mod:`~formqp.obstacles.step`: the QP of one step, its rows linearised, with the
+  named column map :class:`~formqp.obstacles.step.StepColumns`;
+- :mod:`~formqp.obstacles.exact`: the SCP loop (trust regions, exact penalty,
+  second-order correction, remainder bounds, dense check);
+- :mod:`~formqp.obstacles.conservative`: one QP with the shape as a disc;
+- :mod:`~formqp.obstacles.searches`: the corridor switch and line-pattern searches;
+- :mod:`~formqp.obstacles.modes`: :func:`plan_geometric`, which runs them;
+- :mod:`~formqp.obstacles.cells`, :mod:`~formqp.obstacles.graph`,
+  :mod:`~formqp.obstacles.routes` and :mod:`~formqp.obstacles.global_mode`: the global
+  mode, a route through configuration-space cells polished by the exact mode.
+"""
+
 from .global_mode import plan_global
 from .modes import MODES as LOCAL_MODES
 from .modes import plan_geometric

@@ -50,8 +50,8 @@ from ..solvers import accepts, get_solver
 from ..solvers.base import Solution
 from .cells import CellSet, build_cells, slice_edges
 from .graph import Route, cell_routes
-from .routes import RoutePlan, solve_route
 from .modes import plan_geometric
+from .routes import RoutePlan, solve_route
 from .setup import GEOMETRIC, STEP_SETTINGS
 
 __all__ = ["MIN_WIDTH", "ROUTES", "WIDTH", "plan_global"]
