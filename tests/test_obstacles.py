@@ -463,8 +463,8 @@ def test_a_symmetric_door_is_passed_from_another_start(monkeypatch):
     with monkeypatch.context() as m:
         m.setattr(modes, "_alternatives", lambda *a: iter(()))  # the straight route only
         with pytest.raises(formqp.InfeasibleError, match="settled"):
-            formqp.plan(start, goal, **kw)
-    p = formqp.plan(start, goal, **kw)
+            formqp.plan(start, goal, mode="exact", **kw)
+    p = formqp.plan(start, goal, mode="exact", **kw)
     assert p.scp.converged
     assert _violations(p, None, _dense(p)) <= TOL
     pytest.importorskip("casadi")
