@@ -17,7 +17,7 @@ from .model.regions import validate_body
 from .model.spatial import SpatialFormation, any_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .qp.acceleration import assemble_acceleration
-from .qp.assembly import assemble
+from .qp.assembly import QP, assemble
 from .qp.spatial import assemble_spatial
 from .recovery.plan import Plan, recover
 from .solvers import AUTO, accepts, get_solver, pick_for
@@ -126,18 +126,37 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     FormqpError
         Any other bad argument (duration, steps, winding, a constraint).
     """
-    formation = any_formation(start, goal, weights)
-    problem = reduced_problem(formation, duration, steps, winding, constraints)
+    problem = reduced_problem(any_formation(start, goal, weights), duration, steps, winding,
+                              constraints)
     settings = as_settings(str(solver), settings)
+    _check_arguments(problem, body, mode, dynamics, start_velocity, goal_velocity)
+    if dynamics == "acceleration":
+        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        return _plan_geometric(problem, solver, settings, body, mode, initial)
+    spatial = isinstance(problem.formation, SpatialFormation)
+    build = assemble_spatial if spatial else assemble
+    qp = build(problem)
+    solution = _solve(qp, problem, solver, settings, build)
+    return recover(qp, solution)
+
+
+def _check_arguments(problem: ReducedProblem, body: ArrayLike | None, mode: str,
+                     dynamics: str, start_velocity: ArrayLike | None,
+                     goal_velocity: ArrayLike | None) -> None:
+    """The arguments of :func:`plan` that only some kinds of problem take."""
     if body is not None:
         validate_body(body)  # also when no region or obstacle uses it: junk is an error
     if dynamics not in DYNAMICS:
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
-    if isinstance(formation, SpatialFormation):
-        return _plan_spatial(problem, solver, settings, dynamics, start_velocity,
-                             goal_velocity, body)
+    if mode not in MODES:
+        raise FormqpError(f"mode: expected one of {', '.join(map(repr, MODES))}, got {mode!r}")
+    if isinstance(problem.formation, SpatialFormation) and (
+            body is not None or any(isinstance(c, GEOMETRIC) for c in problem.constraints)):
+        raise FormqpError("constraints: regions, corridors, obstacles and bodies are planar; "
+                          "they are not supported for 3-D formations")
     if dynamics == "acceleration":
-        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+        return
     if start_velocity is not None or goal_velocity is not None:
         raise FormqpError("start_velocity, goal_velocity: only apply with "
                           "dynamics='acceleration' (velocity plans jump to their rates)")
@@ -145,52 +164,36 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     if extra:
         raise FormqpError(f"{extra[0].label()}: only applies with dynamics='acceleration' "
                           f"(velocity plans have no finite acceleration)")
-    if mode not in MODES:
-        raise FormqpError(f"mode: expected one of {', '.join(map(repr, MODES))}, got {mode!r}")
-    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
-        if str(solver).lower() == AUTO:
-            # One backend for the whole mode: its steps may carry cones (remainder
-            # bounds), and one solver keeps the sequence of steps the same as tested.
-            solver = pick_for(frozenset({"matrices", "cones"}))
-        try:
-            if mode == "global":
-                return plan_global(problem, solver, settings, body, initial)
-            return plan_geometric(problem, solver, settings, body, mode, initial)
-        except InfeasibleError as exc:
-            # The geometric modes name constraints by label: give the caller the objects.
-            by_label = {c.label(): c for c in problem.constraints}
-            exc.constraints = tuple(by_label.get(c, c) if isinstance(c, str) else c
-                                    for c in exc.constraints)
-            raise
-    qp = assemble(problem)
+
+
+def _solve(qp: QP, problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+           build: Callable[[ReducedProblem], QP]) -> Solution:
+    """Solve ``qp``; an infeasible one raises :class:`InfeasibleError` naming an
+    irreducible conflicting set (``build`` poses each trial problem)."""
     solve = get_solver(solver)
     options = dict(settings or {})
     solution = solve(qp, **options)
-    _raise_infeasible(problem, solution, lambda p: solve(assemble(p), **options))
-    return recover(qp, solution)
+    _raise_infeasible(problem, solution, lambda p: solve(build(p), **options))
+    return solution
 
 
-def _plan_spatial(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-                  dynamics: str, start_velocity: ArrayLike | None,
-                  goal_velocity: ArrayLike | None, body: ArrayLike | None) -> Plan:
-    """The plan of a 3-D formation (translation in R³ and yaw), see :func:`plan`."""
-    if body is not None or any(isinstance(c, GEOMETRIC) for c in problem.constraints):
-        raise FormqpError("constraints: regions, corridors, obstacles and bodies are planar; "
-                          "they are not supported for 3-D formations")
-    if dynamics == "acceleration":
-        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
-    if start_velocity is not None or goal_velocity is not None:
-        raise FormqpError("start_velocity, goal_velocity: only apply with "
-                          "dynamics='acceleration' (velocity plans jump to their rates)")
-    extra = [c for c in problem.constraints if isinstance(c, ACCELERATION_ONLY)]
-    if extra:
-        raise FormqpError(f"{extra[0].label()}: only applies with dynamics='acceleration'")
-    solve = get_solver(solver)
-    options = dict(settings or {})
-    qp = assemble_spatial(problem)
-    solution = solve(qp, **options)
-    _raise_infeasible(problem, solution, lambda p: solve(assemble_spatial(p), **options))
-    return recover(qp, solution)
+def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                    body: ArrayLike | None, mode: str, initial: Any) -> Plan:
+    """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`)."""
+    if str(solver).lower() == AUTO:
+        # One backend for the whole mode: its steps may carry cones (remainder
+        # bounds), and one solver keeps the sequence of steps the same as tested.
+        solver = pick_for(frozenset({"matrices", "cones"}))
+    try:
+        if mode == "global":
+            return plan_global(problem, solver, settings, body, initial)
+        return plan_geometric(problem, solver, settings, body, mode, initial)
+    except InfeasibleError as exc:
+        # The geometric modes name constraints by label: give the caller the objects.
+        by_label = {c.label(): c for c in problem.constraints}
+        exc.constraints = tuple(by_label.get(c, c) if isinstance(c, str) else c
+                                for c in exc.constraints)
+        raise
 
 
 def _plan_acceleration(problem: ReducedProblem, solver: str,
