@@ -40,6 +40,7 @@ from .model.regions import Corridor, Obstacle, Region
 from .planner import closed_form, plan
 from .recovery.info import RouteInfo, SCPInfo
 from .recovery.plan import Plan
+from .replan import Replanner
 from .solvers import available_solvers
 from .solvers.base import Solution, Status
 
@@ -64,6 +65,7 @@ __all__ = [
     "Obstacle",
     "Plan",
     "Region",
+    "Replanner",
     "RouteInfo",
     "SCPInfo",
     "Scenario",

@@ -206,20 +206,23 @@ def _reordering(start: NDArray, goal: NDArray, atol: float) -> list[tuple[int, i
 
 
 def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
-              residual: NDArray, atol: float) -> str:
-    """Explain why no proper rigid motion takes start onto goal (O(N) memory)."""
+              residual: NDArray, atol: float, names: tuple[str, str] = ("start", "goal")
+              ) -> str:
+    """Explain why no proper rigid motion takes start onto goal, called ``names``
+    (O(N) memory)."""
+    a, b = names
     n = start.shape[0]
     if n <= _PAIRWISE_LIMIT:
         worst = _changed_pairs(start, goal)
         if worst and worst[0][0] > atol:
             pairs = _reordering(start, goal, atol)
             if pairs:
-                text = ", ".join(f"goal agent {j} matches start agent {i}" for j, i in pairs[:5])
-                return f"the goal agents appear to be reordered ({text})"
+                text = ", ".join(f"{b} agent {j} matches {a} agent {i}" for j, i in pairs[:5])
+                return f"the {b} agents appear to be reordered ({text})"
             parts = []
             for change, i, j, d0, d1 in (w for w in worst if w[0] > atol):
-                a, b = _digits(d0, d1)
-                parts.append(f"agents {i} and {j} are {a} apart at the start but {b} at the goal "
+                x, y = _digits(d0, d1)
+                parts.append(f"agents {i} and {j} are {x} apart at the {a} but {y} at the {b} "
                              f"(changed by {change:.3g})")
             return f"pairwise distances change, most for the first pair: {'; '.join(parts)}"
     # Distances agree (or N is too large to compare them all): try a reflection.
@@ -231,11 +234,11 @@ def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
         arms = offsets[1:] - offsets[0]
         j = int(np.argmax(np.linalg.norm(arms, axis=1)))
         k = int(np.argmax(np.abs(arms[j, 0] * arms[:, 1] - arms[j, 1] * arms[:, 0])))
-        return (f"the goal is a mirror image of the start: all distances match, but the "
+        return (f"the {b} is a mirror image of the {a}: all distances match, but the "
                 f"triangle of agents 0, {j + 1}, {k + 1} is turned over")
     far = np.argsort(-residual)[:3]
     text = ", ".join(f"agent {int(i)} is {residual[i]:.3g} off" for i in far)
-    return f"no rigid motion maps start onto goal ({text})"
+    return f"no rigid motion maps {a} onto {b} ({text})"
 
 
 def _about_centroid(points: NDArray, weights: NDArray, mass: float) -> tuple[NDArray, NDArray]:
@@ -247,7 +250,8 @@ def _about_centroid(points: NDArray, weights: NDArray, mass: float) -> tuple[NDA
 
 
 def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None = None,
-                   tol: float = CONGRUENCE_TOL) -> Formation:
+                   tol: float = CONGRUENCE_TOL, *,
+                   names: tuple[str, str] = ("start", "goal")) -> Formation:
     """Validate start and goal and build their :class:`Formation`.
 
     Parameters
@@ -260,6 +264,9 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
         Congruence tolerance, relative to the formation's size 2ρ; the rounding of
         the coordinates' magnitude is added to it. Agents closer together than
         about 1e-146 (where ρ² underflows) count as coincident: a point formation.
+    names : (str, str)
+        What to call start and goal in messages (a re-planner checks poses against
+        its shape).
 
     Raises
     ------
@@ -267,10 +274,11 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
         Wrong shapes, non-finite values, non-positive weights, or a goal that is not
         the start moved by a proper rigid motion (the message says which agents).
     """
-    s = _as_points(start, "start")
-    g = _as_points(goal, "goal")
+    a, b = names
+    s = _as_points(start, a)
+    g = _as_points(goal, b)
     if g.shape != s.shape:
-        raise FormationError(f"goal: has {g.shape[0]} agents but start has {s.shape[0]}")
+        raise FormationError(f"{b}: has {g.shape[0]} agents but {a} has {s.shape[0]}")
     w = _as_weights(weights, s.shape[0])
     mass = float(w.sum())
     c0, offsets = _about_centroid(s, w, mass)
@@ -286,9 +294,9 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
     phi = _fit(offsets, moved, w)
     residual = np.linalg.norm(moved - offsets @ rotation_matrix(phi).T, axis=1)
     if residual.max() > atol:
-        reason = _diagnose(s, g, offsets, moved, residual, atol)
+        reason = _diagnose(s, g, offsets, moved, residual, atol, names)
         raise FormationError(
-            f"goal: not congruent to start by a proper rigid motion: {reason} "
+            f"{b}: not congruent to {a} by a proper rigid motion: {reason} "
             f"(tolerance {atol:.3g})")
     if phi <= -np.pi:
         phi += 2.0 * np.pi

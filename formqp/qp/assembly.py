@@ -6,7 +6,7 @@ Everything here is vectorised and O(K) to build, whatever the number of agents.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -177,14 +177,37 @@ class QP:
         shrink = np.cos(np.pi / sides)
         eye = sp.identity(self.n_cones, format="csr")
         rows = sp.kron(eye, dirs) @ self.G - shrink * sp.kron(eye, np.ones((sides, 1))) @ self.H
-        upper = shrink * np.repeat(self.eta, sides) - sp.kron(eye, dirs) @ self.g
         A = sp.vstack([self.A, rows], format="csc")
-        lower = np.concatenate([self.l, np.full(upper.size, -np.inf)])
-        return (A, lower, np.concatenate([self.u, upper]),
+        lower, upper = self._polygon_bounds(sides)
+        return (A, lower, upper,
                 np.concatenate([self.row_owner, np.repeat(self.cone_owner, sides)]))
 
-    def scaled(self, lifted: bool = True) -> tuple[QP, NDArray[np.float64],
-                                                   NDArray[np.float64]]:
+    def _polygon_bounds(self, sides: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``l, u`` of :meth:`polyhedral`'s rows: the polygon rows' upper bounds are
+        ``cos(π/sides) η_j − a_s·g_j``, affine in the cone vectors."""
+        ang = 2.0 * np.pi * np.arange(sides) / sides
+        v = self.g.reshape(-1, 2)
+        poly = (np.cos(np.pi / sides) * np.repeat(self.eta, sides)
+                - (np.cos(ang) * v[:, :1] + np.sin(ang) * v[:, 1:]).ravel())
+        return (np.concatenate([self.l, np.full(poly.size, -np.inf)]),
+                np.concatenate([self.u, poly]))
+
+    def with_vectors(self, problem: ReducedProblem, l: NDArray[np.float64],  # noqa: E741
+                     u: NDArray[np.float64], g: NDArray[np.float64] | None = None,
+                     eta: NDArray[np.float64] | None = None) -> QP:
+        """This QP's matrices with new bounds and cone vectors (``g``, ``eta``: these
+        unless given), for another motion of the same formation, horizon and
+        constraints; :attr:`polygon_rows` shares this QP's matrix (built once)."""
+        new = replace(self, problem=problem, l=l, u=u, g=self.g if g is None else g,
+                      eta=self.eta if eta is None else eta)
+        if self.n_cones:
+            # The cached property lives in the instance dict.
+            A, _, _, owner = self.polygon_rows
+            new.__dict__["polygon_rows"] = (A, *new._polygon_bounds(POLYGON_SIDES), owner)
+        return new
+
+    def scaled(self, lifted: bool = True, length: float | None = None) -> tuple[
+            QP, NDArray[np.float64], NDArray[np.float64]]:
         """The same QP in well-scaled variables: ``(qp, offset, scale)`` with
         ``z = offset + scale * ẑ``; ``lifted=False`` leaves out the cost factor (for a
         backend that does not solve the lifted form).
@@ -197,11 +220,15 @@ class QP:
         divided by M L² / t_f, so its optimum is O(1) as well. The native backends
         solve this form; its objective is the original one times that factor (P only
         sees differences of nodes, so the shift adds no constant).
+
+        ``length`` fixes L instead (a re-planner keeps one L for every motion, so that
+        the scaled matrices stay the same and only the bounds move with the start).
         """
         f = self.problem.formation
         gyration = np.sqrt(f.inertia / f.mass)
-        move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
-        length = max(move, gyration * abs(self.problem.heading_change), f.radius)
+        if length is None:
+            move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
+            length = max(move, gyration * abs(self.problem.heading_change), f.radius)
         length = length if length > 0.0 else 1.0
         offset = np.zeros(self.n)
         offset[self.index.centroid] = f.start_centroid

@@ -16,13 +16,13 @@ from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
-from ..errors import SolverUnavailableError
+from ..errors import SolverError, SolverUnavailableError
 from ..qp.assembly import QP
-from .base import RESIDUAL_TOL, Solution, Status
+from .base import RESIDUAL_TOL, ReplanSession, Solution, Status
 
 __all__ = ["AUTO", "FEATURES", "NAMES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status",
-           "accepts", "auto_choices", "available_solvers", "get_solver", "pick", "pick_for",
-           "split_name"]
+           "accepts", "auto_choices", "available_solvers", "get_session", "get_solver", "pick",
+           "pick_for", "split_name"]
 
 #: What a backend may declare in its ``ACCEPTS``:
 #: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
@@ -175,3 +175,28 @@ def _auto_solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with :func:`pick`'s backend; ``settings`` go to it (so name the
     backend when you pass settings: each has its own)."""
     return get_solver(pick(qp))(qp, **settings)
+
+
+def get_session(name: str) -> type[ReplanSession]:
+    """The re-planning session class of backend ``name``: built once on a scaled
+    template QP, it re-solves after vector updates (see :class:`formqp.Replanner`).
+
+    Raises
+    ------
+    SolverUnavailableError
+        As :func:`get_solver`.
+    SolverError
+        The backend has no data-update API formqp uses, or ``name`` is ``"auto"``
+        (which picks per QP: resolve it with :func:`pick` first).
+    """
+    if split_name(name) == (AUTO, None):
+        raise SolverError("solver: a re-planning session needs a backend; 'auto' picks one "
+                          "per QP (see pick)")
+    get_solver(name)
+    module = _load(split_name(name)[0])
+    session: type[ReplanSession] | None = getattr(module, "Session", None)
+    if session is None:
+        have = [n for n in available_solvers() if getattr(_load(n), "Session", None)]
+        raise SolverError(f"solver: backend {name!r} cannot re-plan by updating its data; "
+                          f"backends that can: {', '.join(have) or 'none'}")
+    return session

@@ -8,7 +8,7 @@ import math
 import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,8 +17,8 @@ from ..errors import SolverError
 from ..qp.assembly import QP
 from ..qp.residuals import Multipliers, dual_residual, duality_gap, primal_residual
 
-__all__ = ["RESIDUAL_TOL", "SettingsSpec", "Solution", "Status", "as_settings", "check_settings",
-           "finish"]
+__all__ = ["RESIDUAL_TOL", "ReplanSession", "SettingsSpec", "Solution", "Status", "as_settings",
+           "check_settings", "finish"]
 
 #: A solver answer counts as optimal only if formqp's own primal residual, dual
 #: residual and duality gap are below this (relative, see :mod:`formqp.qp.residuals`).
@@ -129,6 +129,24 @@ class Solution:
         if primal is None or not primal <= tol:
             return False
         return all(r is None or r <= tol for r in (self.dual_residual(), self.duality_gap()))
+
+
+class ReplanSession(Protocol):
+    """What a backend's ``Session`` class is: built once on a scaled template QP
+    (:meth:`QP.scaled` with a fixed length and ``lifted=``:attr:`lifted`), it re-solves
+    QPs that share the template's matrices (:meth:`QP.with_vectors`) and returns
+    Solutions judged as the backend's ``solve`` judges a cold one."""
+
+    #: The scaled form the session solves (with the cost factor or without).
+    lifted: ClassVar[bool]
+
+    def __init__(self, template: QP, **settings: Any) -> None: ...
+
+    def solve(self, qp: QP, sqp: QP, offset: NDArray[np.float64], scale: NDArray[np.float64],
+              warm: NDArray[np.float64] | None = None) -> Solution:
+        """Solve ``qp`` through its scaled form ``sqp`` (``z = offset + scale * ẑ``);
+        ``warm`` is a starting ẑ for backends that use one."""
+        ...
 
 
 def _fmt(value: float | None) -> str:

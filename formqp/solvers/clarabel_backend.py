@@ -55,6 +55,25 @@ _STATUS = {
 }
 
 
+def _row_kinds(qp: QP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row masks of ``qp``: equalities, finite upper bounds, finite lower bounds (the
+    last two without the equalities)."""
+    finite_l, finite_u = np.isfinite(qp.l), np.isfinite(qp.u)
+    eq = finite_l & finite_u & (qp.l == qp.u)
+    return eq, finite_u & ~eq, finite_l & ~eq
+
+
+def _conic_b(qp: QP, eq: np.ndarray, up: np.ndarray, lo: np.ndarray, lifting: int
+             ) -> np.ndarray:
+    """The ``b`` of :func:`conic_form` for the row masks of :func:`_row_kinds` and
+    ``lifting`` rows of the lifted form."""
+    cone_b = np.empty(3 * qp.n_cones)
+    cone_b[0::3] = qp.eta
+    cone_b[1::3] = qp.g[0::2]
+    cone_b[2::3] = qp.g[1::2]
+    return np.concatenate([np.zeros(lifting), qp.u[eq], qp.u[up], -qp.l[lo], cone_b])
+
+
 def conic_form(qp: QP, lifted: bool = True) -> tuple[
         sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list[Any], np.ndarray,
         Callable[[np.ndarray], Multipliers]]:
@@ -70,10 +89,7 @@ def conic_form(qp: QP, lifted: bool = True) -> tuple[
     growing with it. The first ``qp.n`` entries of x are z.
     """
     n = qp.n
-    finite_l, finite_u = np.isfinite(qp.l), np.isfinite(qp.u)
-    eq = finite_l & finite_u & (qp.l == qp.u)
-    up = finite_u & ~eq
-    lo = finite_l & ~eq
+    eq, up, lo = _row_kinds(qp)
     p = qp.n_cones
     lifted = lifted and qp.cost_factor is not None and qp.cost_weights is not None
     m = qp.cost_factor.shape[0] if lifted and qp.cost_factor is not None else 0
@@ -104,11 +120,7 @@ def conic_form(qp: QP, lifted: bool = True) -> tuple[
         P = upper_triangle(qp.P)
         q = qp.q
     A = stack_rows(n + m, blocks, base + 3 * p)
-    cone_b = np.empty(3 * p)
-    cone_b[0::3] = qp.eta
-    cone_b[1::3] = qp.g[0::2]
-    cone_b[2::3] = qp.g[1::2]
-    b = np.concatenate([np.zeros(m), qp.u[eq], qp.u[up], -qp.l[lo], cone_b])
+    b = _conic_b(qp, eq, up, lo, m)
     cones: list[Any] = []
     if n_eq:
         cones.append(clarabel.ZeroConeT(n_eq))
@@ -170,3 +182,70 @@ def solve(qp: QP, **settings: Any) -> Solution:
 #: (scripts/bench_core.py) the plain form was faster at K = 300 to 3000 (about 1.5× at
 #: K = 1000 on a four-agent plan) and equal at 10 000, so it is the default.
 LIFTED = False
+
+
+class Session:
+    """One Clarabel solver for fixed scaled matrices, re-solved after updates of ``q``
+    and ``b``.
+
+    ``template`` is a scaled QP (see :meth:`QP.scaled` with a fixed length and ``lifted``
+    as :attr:`lifted`); every QP given to :meth:`solve` must share its P, A, G and H and
+    differ only in ``q``, ``l``, ``u``, ``g`` and ``eta`` (see :meth:`QP.with_vectors`),
+    with the same rows finite and the same rows equalities. Clarabel keeps its
+    equilibration, KKT pattern and symbolic factorisation across updates; an
+    interior-point method has no use for a warm start, so ``warm`` is ignored. Answers
+    are judged as :func:`solve` judges a cold one.
+    """
+
+    #: The scaled form this session solves (as :func:`solve`).
+    lifted = LIFTED
+
+    def __init__(self, template: QP, **settings: Any) -> None:
+        self.options = check_settings(NAME, settings, DEFAULTS, VALID)
+        P, q, A, b, cones, self.owner, self._multipliers = conic_form(template, self.lifted)
+        self._eq, self._up, self._lo = _row_kinds(template)
+        # The lifted form's extra unknowns v = F z, one per lifting row (none if plain).
+        self._lifting = P.shape[0] - template.n
+        native = clarabel.DefaultSettings()
+        for key, value in self.options.items():
+            setattr(native, key, value)
+        try:
+            self.solver = clarabel.DefaultSolver(P, q, A, b, cones, native)
+        except Exception as exc:
+            raise SolverError(f"clarabel failed: {exc}") from exc
+        if not self.solver.is_data_update_allowed():
+            raise SolverError("clarabel: data updates are not allowed with these settings "
+                              "(presolve removed rows, or structural zeros were dropped)")
+        self.n = template.n
+
+    def solve(self, qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray,
+              warm: np.ndarray | None = None) -> Solution:
+        """Solve ``qp`` (original variables) through its scaled form ``sqp`` with
+        ``z = offset + scale * ẑ``."""
+        del warm  # see the class docstring
+        b = _conic_b(sqp, self._eq, self._up, self._lo, self._lifting)
+        try:
+            t0 = time.perf_counter()
+            self.solver.update(q=np.concatenate([sqp.q, np.zeros(self._lifting)]), b=b)
+            t1 = time.perf_counter()
+            result = self.solver.solve()
+            t2 = time.perf_counter()
+        except Exception as exc:
+            raise SolverError(f"clarabel failed: {exc}") from exc
+        native_status = str(result.status)
+        status = _STATUS.get(native_status, Status.UNSOLVED)
+        point = (np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE
+                 else None)
+        z = np.asarray(result.z, dtype=float)
+        x = xs = mult = None
+        if point is not None and np.all(np.isfinite(point)) and np.all(np.isfinite(z)):
+            xs = point[:self.n]
+            x = offset + scale * xs
+            mult = self._multipliers(z)
+        return finish(Solution(
+            solver=NAME, status=status, native_status=native_status, x=x,
+            objective=float("nan"), iterations=int(result.iterations), setup_time=t1 - t0,
+            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+            infeasible=certificate_owners(sqp, self.owner, z)
+            if status is Status.PRIMAL_INFEASIBLE else (), settings=self.options),
+            status is Status.OPTIMAL)

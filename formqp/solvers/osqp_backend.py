@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from numpy.typing import NDArray
 
 from ..errors import SolverError
 from ..qp.assembly import POLYGON_SIDES, QP
@@ -120,3 +121,77 @@ def solve(qp: QP, **settings: Any) -> Solution:
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
         infeasible=certificate_owners(sqp, owner, cert), settings=options),
         status is Status.OPTIMAL)
+
+
+class Session:
+    """One OSQP workspace for a fixed set of scaled matrices, re-solved after vector updates.
+
+    ``template`` is a scaled QP (see :meth:`QP.scaled` with a fixed length and ``lifted``
+    as :attr:`lifted`); every QP given to :meth:`solve` must share its P, A, G and H and
+    differ only in ``q``, ``l``, ``u``, ``g`` and ``eta`` (see :meth:`QP.with_vectors`).
+    The factorisation is computed once, each solve starts from the previous answer (or
+    the point given), and the answer is judged as :func:`solve` judges a cold one.
+    """
+
+    #: The scaled form this session solves (as :func:`solve`: without the cost factor).
+    lifted = False
+
+    def __init__(self, template: QP, **settings: Any) -> None:
+        self.options = check_settings(NAME, settings, DEFAULTS, VALID)
+        A, lower, upper, self.owner = template.polygon_rows
+        self._infinity = osqp.constant("OSQP_INFTY")
+        self._y: NDArray[np.float64] | None = None
+        try:
+            self.solver = osqp.OSQP()
+            self.solver.setup(template.P, template.q, A, *self._clip(lower, upper),
+                              **self.options)
+        except Exception as exc:
+            raise SolverError(f"osqp failed: {exc}") from exc
+
+    def _clip(self, lower: NDArray, upper: NDArray) -> tuple[NDArray, NDArray]:
+        # OSQP treats |bound| >= 1e30 as infinite.
+        return np.maximum(lower, -self._infinity), np.minimum(upper, self._infinity)
+
+    def solve(self, qp: QP, sqp: QP, offset: NDArray[np.float64], scale: NDArray[np.float64],
+              warm: NDArray[np.float64] | None = None) -> Solution:
+        """Solve ``qp`` (original variables) through its scaled form ``sqp`` with
+        ``z = offset + scale * ẑ``; ``warm`` is a starting ẑ (default: the last answer)."""
+        _, lower, upper, _ = sqp.polygon_rows
+        lower, upper = self._clip(lower, upper)
+        # The extension's own solver object: the wrapper's solve() copies every info field
+        # into a new namespace on each call, which at K = 50 costs half as much as the
+        # warm-started solve itself.
+        ext = self.solver._solver
+        try:
+            t0 = time.perf_counter()
+            ext.update_data_vec(q=sqp.q, l=lower, u=upper)
+            if warm is not None:
+                ext.warm_start(warm, self._y)
+            t1 = time.perf_counter()
+            ext.solve()
+            t2 = time.perf_counter()
+        except Exception as exc:
+            raise SolverError(f"osqp failed: {exc}") from exc
+        info, result = ext.info, ext.solution
+        native_status = str(info.status)
+        status = _STATUS.get(native_status, Status.UNSOLVED)
+        x = xs = mult = None
+        self._y = None
+        if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
+            # Copies: the next solve writes into the extension's buffers.
+            point = np.array(result.x, dtype=float)
+            y = np.array(result.y, dtype=float)
+            if np.all(np.isfinite(point)) and np.all(np.isfinite(y)):
+                xs, x = point, offset + scale * point
+                mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
+                self._y = y
+        cert = (np.asarray(result.prim_inf_cert, dtype=float)
+                if status is Status.PRIMAL_INFEASIBLE else None)
+        return finish(Solution(
+            solver=NAME, status=status, native_status=native_status, x=x,
+            objective=float("nan"), iterations=int(info.iter), setup_time=t1 - t0,
+            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+            approximation=(f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones
+                           else None),
+            infeasible=certificate_owners(sqp, self.owner, cert), settings=self.options),
+            status is Status.OPTIMAL)

@@ -1,0 +1,270 @@
+"""Re-planning in a control loop: one QP set up per formation, horizon and constraint set,
+re-solved for each new start and goal by updating its vectors only.
+
+For a fixed formation (M, I and ρ do not depend on its pose), time grid and constraint
+set, the QP of :func:`formqp.plan` has the same matrices for every start and goal:
+the pose enters only the bounds of the start and goal rows. In the scaled variables the
+backends solve, the centroid is taken relative to the start centroid, which moves every
+row that reads a centroid by the same shift: a vector again. The scale itself must stay
+fixed, so a :class:`Replanner` picks one length per horizon (see :func:`fixed_length`)
+instead of one per motion; the backend session then keeps its factorisation (OSQP:
+``update`` of l, u and a warm start from the previous answer moved to the new end poses;
+Clarabel: ``update`` of q and b, which keeps its symbolic factorisation and workspace).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import FormqpError
+from .model.constraints import Constraint
+from .model.formation import CONGRUENCE_TOL, Formation, make_formation
+from .model.problem import ReducedProblem, reduced_problem
+from .obstacles import GEOMETRIC
+from .planner import plan as cold_plan
+from .qp.assembly import QP, assemble
+from .recovery.plan import Plan, recover
+from .solvers import get_session
+from .solvers.base import Status
+
+__all__ = ["Replanner", "fixed_length"]
+
+
+def fixed_length(formation: Formation) -> float:
+    """The length L of the scaled variables for every motion of a re-planner: the
+    formation radius ρ (1 for a single agent).
+
+    :meth:`QP.scaled` takes L = max(|Δc|, r_g |Δθ|, ρ) per motion, so a cold plan never
+    uses a length below ρ. A re-planner cannot follow the motion without changing the
+    matrices; with L = ρ its scaled unknowns and cost are never smaller than a cold
+    plan's, only larger for long moves, which both backends' relative tolerances absorb
+    (the tests hold moves of 10⁻³ to 10⁴ ρ to the tolerance table). A length far above
+    the motion would shrink the scaled cost below Clarabel's absolute gap tolerance and
+    lose digits (at L = 40 |Δc|, 10⁻⁶ of the cost instead of 10⁻⁹), so an upper bound
+    of the motion such as v t_f is the wrong choice.
+    """
+    return formation.radius if formation.radius > 0.0 else 1.0
+
+
+class Replanner:
+    """Plans of one formation over one horizon and constraint set, for changing start and
+    goal poses, reusing the solver's factorisation and its previous answer.
+
+    Parameters
+    ----------
+    shape : array_like, shape (N, 2)
+        The agents' positions in any pose: every start and goal must be a proper rigid
+        motion of it.
+    duration, steps, constraints, solver, settings, weights
+        As :func:`formqp.plan`. Only the non-geometric constraints (no Region,
+        Corridor or Obstacle: those need the sequential convex mode). ``solver`` must
+        have a data-update session (``"clarabel"`` or ``"osqp"``).
+    length : float, optional
+        The length of the scaled variables (default :func:`fixed_length`, the formation
+        radius); give the typical size of a move for a single agent in other units
+        than metres-and-seconds-sized numbers.
+
+    Raises
+    ------
+    FormationError
+        A bad shape or weights.
+    FormqpError
+        A geometric constraint, or any bad argument :func:`formqp.plan` rejects.
+    SolverError
+        Unknown settings, or a backend without a data-update session.
+
+    Examples
+    --------
+    >>> rp = Replanner([(0, 0), (1, 0), (0, 1)], duration=1.0, steps=50, solver="osqp")
+    >>> p = rp.plan([(0, 0), (1, 0), (0, 1)], [(2, 0), (3, 0), (2, 1)])
+    >>> round(p.cost, 6)
+    6.0
+    """
+
+    def __init__(self, shape: ArrayLike, duration: float = 1.0, steps: int = 100,
+                 constraints: Iterable[Constraint] = (), solver: str = "clarabel",
+                 settings: Mapping[str, Any] | None = None, weights: ArrayLike | None = None,
+                 length: float | None = None) -> None:
+        template = make_formation(shape, shape, weights, names=("shape", "shape"))
+        problem = reduced_problem(template, duration, steps, 0, constraints)
+        for i, con in enumerate(problem.constraints):
+            if isinstance(con, GEOMETRIC):
+                raise FormqpError(
+                    f"constraints[{i}]: {type(con).__name__} is geometric (not convex in the "
+                    f"heading) and needs the sequential convex mode of formqp.plan; a "
+                    f"Replanner takes centroid, heading and speed constraints only")
+        if length is not None and not (math.isfinite(length) and length > 0.0):
+            raise FormqpError(f"length: must be finite and > 0, got {length!r}")
+        self.shape = template.start
+        self.weights = template.weights
+        self._template = template
+        # What _pose needs: normalised weights, the offsets and their weighted
+        # (dot, cross) partners, and the congruence tolerance of make_formation, squared.
+        self._w = template.weights / template.mass
+        self._offsets = template.offsets
+        w = template.weights[:, None]
+        self._dot = w * template.offsets
+        self._cross = w * template.offsets[:, ::-1] * np.array([-1.0, 1.0])
+        self._tol2 = (CONGRUENCE_TOL * max(1.0, template.radius)) ** 2
+        self.solver = str(solver).lower()
+        self.settings = dict(settings or {})
+        self.length = fixed_length(template) if length is None else float(length)
+        qp = assemble(problem)
+        session = get_session(self.solver)
+        sqp, _, self._scale = qp.scaled(lifted=session.lifted, length=self.length)
+        self._qp, self._sqp, self._problem = qp, sqp, problem
+        self._session = session(sqp, **self.settings)
+        self._prepare_updates(qp)
+        self._last: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def _prepare_updates(self, qp: QP) -> None:
+        """What each solve writes: the end rows' coefficients on the end poses and the
+        shift of every row and cone by a unit start centroid."""
+        index, K = qp.index, qp.problem.steps
+        self._ends = []
+        for owner, node in ((0, 0), (1, K)):
+            rows = np.flatnonzero(qp.row_owner == owner)
+            block = qp.A[rows]
+            cols = np.r_[index.centroid[node], index.heading[node]]
+            coef = block[:, cols].toarray()
+            if abs(block).sum() != abs(coef).sum():
+                raise FormqpError(f"{qp.labels[owner]}: rows read more than the end node")
+            self._ends.append((rows, coef))
+        others = ~np.isin(qp.row_owner, (0, 1))
+        finite = np.concatenate([qp.l[others], qp.u[others], qp.eta, qp.g])
+        self._static_scale = float(np.abs(finite[np.isfinite(finite)]).max(initial=0.0))
+        self._unit = []
+        for axis in range(2):
+            e = np.zeros(qp.n)
+            e[index.centroid[:, axis]] = 1.0
+            self._unit.append((e, qp.A @ e, qp.G @ e, qp.H @ e))
+        # Node weights of the end poses in the warm start: the unconstrained optimum is
+        # linear in them, (1 − s) start + s goal.
+        s = np.repeat(qp.problem.times / qp.problem.duration, 3)
+        self._blend = (1.0 - s, s)
+
+    @property
+    def steps(self) -> int:
+        return self._problem.steps
+
+    @property
+    def duration(self) -> float:
+        return self._problem.duration
+
+    @property
+    def constraints(self) -> tuple[Constraint, ...]:
+        return self._problem.constraints
+
+    def _pose(self, name: str, points: ArrayLike) -> tuple[NDArray, NDArray, float]:
+        """``(positions, centroid, heading)`` of a pose of the shape; a pose that is no
+        proper rigid motion of it is a FormationError naming the agents."""
+        try:
+            pts = np.asarray(points, dtype=float)
+        except (TypeError, ValueError):
+            pts = np.empty(0)
+        if pts.shape != self.shape.shape or not np.isfinite(pts).all():
+            make_formation(self.shape, points, self.weights, names=("shape", name))
+        centroid = self._w @ pts
+        moved = pts - centroid
+        # The least-squares rotation of the shape onto the pose, as make_formation fits it.
+        heading = math.atan2(float(np.vdot(self._cross, moved)), float(np.vdot(self._dot, moved)))
+        c, s = math.cos(heading), math.sin(heading)
+        err = moved - self._offsets @ np.array([[c, s], [-s, c]])
+        if float(np.einsum("na,na->n", err, err).max()) > self._tol2:
+            make_formation(self.shape, pts, self.weights, names=("shape", name))
+        return pts, centroid, heading
+
+    def _formation(self, start: ArrayLike, goal: ArrayLike) -> Formation:
+        """The formation of a (start, goal) pair, both checked against the shape; the same
+        geometry :func:`make_formation` gives (up to rounding), without its diagnostics."""
+        s, c0, h0 = self._pose("start", start)
+        g, c1, h1 = self._pose("goal", goal)
+        offsets = s - c0
+        turn = math.remainder(h1 - h0, 2.0 * math.pi)
+        turn = math.pi if turn == -math.pi else turn
+        c, si = math.cos(turn), math.sin(turn)
+        err = (g - c1) - offsets @ np.array([[c, si], [-si, c]])
+        return Formation(start=s, goal=g, weights=self.weights, offsets=offsets,
+                         mass=self._template.mass, inertia=self._template.inertia,
+                         radius=self._template.radius, start_centroid=c0, goal_centroid=c1,
+                         rotation=turn,
+                         fit_error=float(np.sqrt(np.einsum("na,na->n", err, err).max())))
+
+    def _vectors(self, formation: Formation, heading_change: float) -> tuple[
+            QP, QP, NDArray[np.float64]]:
+        """The QP of this motion and its scaled form (new vectors, the same matrices)."""
+        qp, sqp = self._qp, self._sqp
+        c0, c1 = formation.start_centroid, formation.goal_centroid
+        lower, upper = qp.l.copy(), qp.u.copy()
+        top = self._static_scale
+        for (rows, coef), pose in zip(self._ends, ((c0[0], c0[1], 0.0),
+                                                   (c1[0], c1[1], heading_change)), strict=True):
+            values = coef @ pose
+            lower[rows] = upper[rows] = values
+            top = max(top, float(np.abs(values).max(initial=0.0)))
+        offset = c0[0] * self._unit[0][0] + c0[1] * self._unit[1][0]
+        row_shift = c0[0] * self._unit[0][1] + c0[1] * self._unit[1][1]
+        g = qp.g + c0[0] * self._unit[0][2] + c0[1] * self._unit[1][2]
+        eta = qp.eta + c0[0] * self._unit[0][3] + c0[1] * self._unit[1][3]
+        problem = ReducedProblem(formation=formation, times=self._problem.times,
+                                 heading_change=heading_change,
+                                 constraints=self._problem.constraints)
+        new = qp.with_vectors(problem, lower, upper)
+        # QP.scale of the new bounds without its concatenation: only the end rows changed
+        # (the cached property lives in the instance dict).
+        new.__dict__["scale"] = max(1.0, top)
+        scaled = sqp.with_vectors(problem, lower - row_shift, upper - row_shift, g, eta)
+        return new, scaled, offset
+
+    def _warm(self, z_ends: NDArray[np.float64], offset: NDArray[np.float64]
+              ) -> NDArray[np.float64] | None:
+        """The previous answer with its end poses moved to the new ones (exact for the
+        unconstrained optimum), in the scaled variables."""
+        if self._last is None:
+            return None
+        z, ends = self._last
+        delta = z_ends - ends
+        start, goal = np.tile(delta[:3], self.steps + 1), np.tile(delta[3:], self.steps + 1)
+        moved = z + self._blend[0] * start + self._blend[1] * goal
+        return (moved - offset) / self._scale
+
+    def plan(self, start: ArrayLike, goal: ArrayLike, winding: int = 0) -> Plan:
+        """The plan from ``start`` to ``goal`` (poses of the shape), as :func:`formqp.plan`
+        would give it with the same solver and settings.
+
+        Raises
+        ------
+        FormationError
+            A pose that is not a proper rigid motion of the shape (the message names the
+            pose and the agents).
+        InfeasibleError
+            The constraints admit no plan for this motion (found by a cold
+            :func:`formqp.plan`, which names an irreducible conflicting set).
+        SolverError
+            The backend failed.
+        """
+        formation = self._formation(start, goal)
+        if isinstance(winding, bool) or not isinstance(winding, int | np.integer):
+            raise FormqpError(f"winding: expected an integer, got {winding!r}")
+        heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(
+            int(winding))
+        qp, sqp, offset = self._vectors(formation, heading_change)
+        c0, c1 = formation.start_centroid, formation.goal_centroid
+        ends = np.array([c0[0], c0[1], 0.0, c1[0], c1[1], heading_change])
+        solution = self._session.solve(qp, sqp, offset, self._scale,
+                                       warm=self._warm(ends, offset))
+        if solution.status is Status.PRIMAL_INFEASIBLE:
+            self._last = None
+            # The cold planner names an irreducible conflicting set (or, should the
+            # session have been wrong, plans).
+            return cold_plan(start, goal, self.duration, self.steps, self.solver,
+                             self.constraints, self.weights, int(winding), self.settings)
+        result = recover(qp, solution)
+        assert solution.x is not None  # recover raised otherwise
+        self._last = (solution.x, ends)
+        return result
