@@ -195,3 +195,57 @@ def test_single_agent_and_a_plan_after_an_infeasible_one():
         rp.plan([(0.0, 0.0)], [(30.0, 0.0)])
     again = rp.plan([(1.0, 0.0)], [(1.0, 1.0)])
     assert again.cost == pytest.approx(0.5, rel=1e-6)
+
+
+def test_lazy_positions_equal_the_eager_ones(tmp_path):
+    from formqp.io.scenario import trajectory_csv, write_trajectory_csv
+    from formqp.recovery.checks import distance_error
+
+    rng = np.random.default_rng(3)
+    start = rng.normal(size=(120, 2)) * 3.0 + [500.0, -200.0]
+    goal = rotate(start - start.mean(0), 2.0) + start.mean(0) + [4.0, 1.0]
+    lazy = formqp.plan(start, goal, 1.0, 37, constraints=[formqp.TurnRate(2.5)])
+    eager = formqp.plan(start, goal, 1.0, 37, constraints=[formqp.TurnRate(2.5)])
+    # The lazy checks do not build the positions array.
+    checks = (lazy.distance_error, lazy.goal_error, lazy.start_error)
+    assert "positions" not in lazy.__dict__
+    whole = eager.positions
+    assert checks == (eager.distance_error, eager.goal_error, eager.start_error)
+    assert checks[0] == distance_error(start, whole, chunk=5)
+    assert 0.0 < checks[0] <= 1e-12
+    for i in (0, 57, 119, -1):
+        assert np.array_equal(lazy.agent(i), whole[:, i])
+    seen = 0
+    for nodes, x, y in lazy.node_blocks(points=1000):
+        assert np.array_equal(x, whole[nodes, :, 0]) and np.array_equal(y, whole[nodes, :, 1])
+        seen += x.shape[0]
+    assert seen == 38 and "positions" not in lazy.__dict__
+    with open(tmp_path / "t.csv", "wb") as out:
+        size = write_trajectory_csv(lazy, out, points=500)
+    data = (tmp_path / "t.csv").read_bytes()
+    assert size == len(data) and data == trajectory_csv(eager)
+    with pytest.raises(IndexError, match="agent"):
+        lazy.agent(120)
+
+
+def test_lazy_positions_of_a_3d_formation(tmp_path):
+    from formqp.io.scenario import trajectory_csv, write_trajectory_csv
+
+    rng = np.random.default_rng(5)
+    start = rng.normal(size=(30, 3)) + [10.0, -5.0, 30.0]
+    c = start.mean(0)
+    yaw = np.array([[np.cos(0.9), -np.sin(0.9), 0.0], [np.sin(0.9), np.cos(0.9), 0.0],
+                    [0.0, 0.0, 1.0]])
+    goal = (start - c) @ yaw.T + c + [3.0, 1.0, 2.0]
+    lazy = formqp.plan(start, goal, 2.0, 21)
+    eager = formqp.plan(start, goal, 2.0, 21)
+    whole = eager.positions
+    assert whole.shape == (22, 30, 3)
+    for i in (0, 13, -1):
+        assert np.array_equal(lazy.agent(i), whole[:, i])
+    assert (lazy.goal_error, lazy.start_error) == (eager.goal_error, eager.start_error)
+    with open(tmp_path / "t.csv", "wb") as out:
+        size = write_trajectory_csv(lazy, out)
+    assert (tmp_path / "t.csv").read_bytes() == trajectory_csv(eager) and size > 0
+    with pytest.raises(formqp.FormqpError, match="node_blocks: planar"):
+        next(lazy.node_blocks())

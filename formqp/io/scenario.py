@@ -48,6 +48,7 @@ import dataclasses
 import difflib
 import functools
 import hashlib
+import io
 import json
 import math
 import numbers
@@ -61,7 +62,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -96,6 +97,7 @@ __all__ = [
     "replace_outputs",
     "run_scenario",
     "write_files",
+    "write_trajectory_csv",
 ]
 
 #: ``type`` value of a ``[[constraints]]`` table -> constraint class. The table's
@@ -841,22 +843,38 @@ def trajectory_csv(p: Plan) -> bytes:
     """One row per node and agent; floats in full precision (``repr``), so reading the
     file back gives the plan's positions exactly. ``heading_rad`` is in radians,
     relative to the start heading (the yaw of a 3-D formation, whose rows also have
-    ``z`` and ``centroid_z``, see :data:`TRAJECTORY_COLUMNS_3D`)."""
-    if p.positions.shape[-1] == 3:
-        return _trajectory_csv_3d(p)
-    k1, n = p.positions.shape[:2]
-    # Formatting each float once and joining strings is several times faster than
-    # csv.writer here, which matters for batches of many small plans.
-    xs = list(map(repr, p.positions[..., 0].ravel().tolist()))
-    ys = list(map(repr, p.positions[..., 1].ravel().tolist()))
-    heads = [f"{k},{t!r}," for k, t in enumerate(p.times.tolist())]
+    ``z`` and ``centroid_z``, see :data:`TRAJECTORY_COLUMNS_3D`).
+    :func:`write_trajectory_csv` streams the same bytes to a file."""
+    buffer = io.BytesIO()
+    write_trajectory_csv(p, buffer)
+    return buffer.getvalue()
+
+
+def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
+    """Write :func:`trajectory_csv`'s bytes to the binary file ``out`` block by block of
+    nodes (about ``points`` rows at a time, from :meth:`Plan.node_blocks`), so that
+    neither the positions nor the text of a large planar plan is ever held whole (a 3-D
+    plan's are written at once). Returns the number of bytes written."""
+    if p.formation.start.shape[1] == 3:
+        return out.write(_trajectory_csv_3d(p))
+    written = out.write((",".join(TRAJECTORY_COLUMNS) + "\n").encode())
+    n = p.formation.n_agents
+    times = p.times.tolist()
     tails = [f",{cx!r},{cy!r},{h!r}" for (cx, cy), h in zip(p.centroid.tolist(),
                                                             p.heading.tolist(), strict=True)]
-    lines = [",".join(TRAJECTORY_COLUMNS)]
-    lines.extend(f"{heads[k]}{i},{xs[k * n + i]},{ys[k * n + i]}{tails[k]}"
-                 for k in range(k1) for i in range(n))
-    lines.append("")
-    return "\n".join(lines).encode()
+    for nodes, x, y in p.node_blocks(points):
+        # Formatting each float once and joining strings is several times faster than
+        # csv.writer here, which matters for batches of many small plans.
+        xs = list(map(repr, x.ravel().tolist()))
+        ys = list(map(repr, y.ravel().tolist()))
+        lines: list[str] = []
+        for row, k in enumerate(range(nodes.start, nodes.stop)):
+            head, tail = f"{k},{times[k]!r},", tails[k]
+            base = row * n
+            lines.extend(f"{head}{i},{xs[base + i]},{ys[base + i]}{tail}" for i in range(n))
+        lines.append("")
+        written += out.write("\n".join(lines).encode())
+    return written
 
 
 #: Columns of ``trajectory.csv`` for a 3-D formation.

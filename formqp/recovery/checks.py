@@ -8,6 +8,8 @@ solver's vector.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -28,8 +30,9 @@ from ..model.constraints import (
 from ..model.regions import Corridor, Obstacle, Region
 from .trajectory import Trajectory
 
-__all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_error",
-           "geometric_violations", "rigid_fit", "shape_at"]
+__all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_bound", "distance_error",
+           "geometric_violations", "path_distance_error", "rigid_fit", "rigid_fit_xy",
+           "shape_at"]
 
 #: Up to this many agents distance_error compares every pair; above it, it is a bound.
 EXACT_PAIRS_LIMIT = 50
@@ -39,19 +42,36 @@ def rigid_fit(reference: NDArray, points: NDArray) -> tuple[NDArray, NDArray, ND
     """Best proper rigid motion (unweighted) taking ``reference`` (N, 2) onto each of
     ``points`` (..., N, 2): returns ``(angle (...), centroid (..., 2), residual (...))``
     with residual ``max_i |points_i − (centroid + R(angle)(reference_i − mean))|``."""
+    return rigid_fit_xy(reference, points[..., 0], points[..., 1])
+
+
+def rigid_fit_xy(reference: NDArray, px: NDArray, py: NDArray, overwrite: bool = False
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+    """:func:`rigid_fit` with the points' coordinates apart: ``px``, ``py`` (..., N);
+    ``overwrite`` works in their memory (no temporary of their size but one)."""
     ref = reference - reference.mean(axis=0)
-    rx, ry = ref[:, 0], ref[:, 1]
-    px, py = points[..., 0], points[..., 1]
-    # Means as matrix-vector products: numpy's reduction over the agent axis of an
-    # (..., N, 2) array is several times slower.
+    return _fit_centred(np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1]),
+                        px, py, overwrite)
+
+
+def _fit_centred(rx: NDArray, ry: NDArray, px: NDArray, py: NDArray, overwrite: bool
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+    """:func:`rigid_fit_xy` for a reference already centred, as (rx, ry)."""
+    # Sums over the agent axis as einsum's own loops: as fast as a BLAS product on one
+    # core, and unlike threaded BLAS, not slowed down many times when the machine's
+    # cores are all busy.
     mean = np.full(rx.size, 1.0 / rx.size)
-    cx, cy = px @ mean, py @ mean
+    cx, cy = np.einsum("...n,n->...", px, mean), np.einsum("...n,n->...", py, mean)
     centre = np.stack([cx, cy], axis=-1)
-    mx = px - cx[..., None]
-    my = py - cy[..., None]
-    # Matrix-vector products (BLAS) rather than einsum: this runs over N·K points.
-    dot = mx @ rx + my @ ry
-    cross = my @ rx - mx @ ry
+    if overwrite:
+        mx, my = px, py
+        mx -= cx[..., None]
+        my -= cy[..., None]
+    else:
+        mx = px - cx[..., None]
+        my = py - cy[..., None]
+    dot = np.einsum("...n,n->...", mx, rx) + np.einsum("...n,n->...", my, ry)
+    cross = np.einsum("...n,n->...", my, rx) - np.einsum("...n,n->...", mx, ry)
     angle = np.arctan2(cross, dot)
     c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
     # In place: (mx, my) -= R(angle) ref, then the squared distance.
@@ -92,20 +112,50 @@ def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_
             d = np.linalg.norm(block[:, i] - block[:, j], axis=-1)
             worst = max(worst, float(np.abs(d - d0).max()))
         return worst
+    if start.shape[1] == 3:
+        return _distance_bound_3d(start, positions, chunk)
+    # Copies of each block's coordinates: the bound works in place.
+    return distance_bound(start, ((positions[lo:lo + chunk, :, 0].copy(),
+                                   positions[lo:lo + chunk, :, 1].copy())
+                                  for lo in range(0, positions.shape[0], chunk)))
+
+
+def distance_bound(start: NDArray, blocks: Iterable[tuple[NDArray, NDArray]]) -> float:
+    """The O(N·K) bound of :func:`distance_error` from blocks ``(x, y)`` of positions,
+    each (k, N): ``2 max_k ε_k``, one block at a time (the fit of :func:`rigid_fit`,
+    in place: it overwrites the blocks)."""
+    ref = start - start.mean(axis=0)
+    rx, ry = np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1])
+    worst = 0.0
+    for x, y in blocks:
+        worst = max(worst, float(_fit_centred(rx, ry, x, y, overwrite=True)[2].max()))
+    return 2.0 * worst
+
+
+def _distance_bound_3d(start: NDArray, positions: NDArray, chunk: int) -> float:
+    """The bound of :func:`distance_error` for a level 3-D formation, block by block of
+    ``chunk`` nodes: the yaw fit of the horizontal positions, and the vertical offsets
+    about the mean, give the rigid image (T(s_i) for a yaw)."""
     worst = 0.0
     for lo in range(0, positions.shape[0], chunk):
         block = positions[lo:lo + chunk]
-        if start.shape[1] == 3:
-            # A level 3-D formation: the yaw fit of the horizontal positions, and the
-            # vertical offsets about the mean, give the rigid image (T(s_i) for a yaw).
-            flat = rigid_fit(start[:, :2], block[..., :2])[2]
-            dz = (block[..., 2] - block[..., 2].mean(axis=-1, keepdims=True)
-                  - (start[:, 2] - start[:, 2].mean()))
-            fit = np.sqrt(flat**2 + np.abs(dz).max(axis=-1) ** 2)
-        else:
-            fit = rigid_fit(start, block)[2]
+        flat = rigid_fit(start[:, :2], block[..., :2])[2]
+        dz = (block[..., 2] - block[..., 2].mean(axis=-1, keepdims=True)
+              - (start[:, 2] - start[:, 2].mean()))
+        fit = np.sqrt(flat**2 + np.abs(dz).max(axis=-1) ** 2)
         worst = max(worst, float(fit.max()))
     return 2.0 * worst
+
+
+def path_distance_error(path: Trajectory) -> float:
+    """:func:`distance_error` of a path's nodes; above the exact limit the positions are
+    computed block by block (:meth:`Trajectory.node_blocks`), never all at once, for a
+    planar formation (a 3-D one's are computed whole)."""
+    start = path.formation.start
+    if (start.shape[0] <= EXACT_PAIRS_LIMIT or "positions" in path.__dict__
+            or start.shape[1] == 3):
+        return distance_error(start, path.positions)
+    return distance_bound(start, ((x, y) for _, x, y in path.node_blocks()))
 
 
 def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:

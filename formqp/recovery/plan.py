@@ -14,7 +14,7 @@ from ..geometry import rotation_matrix
 from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
-from .checks import EXACT_PAIRS_LIMIT, constraint_violations, distance_error
+from .checks import EXACT_PAIRS_LIMIT, constraint_violations, path_distance_error
 from .info import RouteInfo, SCPInfo
 from .trajectory import Trajectory
 
@@ -128,7 +128,7 @@ class Plan(Trajectory):
         Exact for N <= :data:`formqp.recovery.checks.EXACT_PAIRS_LIMIT`; above it a rigorous
         O(N·K) upper bound (see :func:`formqp.recovery.checks.distance_error`).
         """
-        return distance_error(self.formation.start, self.positions)
+        return path_distance_error(self)
 
     @property
     def distance_error_is_bound(self) -> bool:
@@ -137,12 +137,18 @@ class Plan(Trajectory):
     @cached_property
     def goal_error(self) -> float:
         """max_i |r_i(duration) − goal_i| against the goal as given."""
-        return float(np.linalg.norm(self.positions[-1] - self.formation.goal, axis=1).max())
+        return float(np.linalg.norm(self._node(-1) - self.formation.goal, axis=1).max())
 
     @cached_property
     def start_error(self) -> float:
         """max_i |r_i(0) − start_i|."""
-        return float(np.linalg.norm(self.positions[0] - self.formation.start, axis=1).max())
+        return float(np.linalg.norm(self._node(0) - self.formation.start, axis=1).max())
+
+    def _node(self, k: int) -> NDArray[np.float64]:
+        """Positions at node ``k``, (N, 2), equal to ``positions[k]`` without the others."""
+        if "positions" in self.__dict__:
+            return self.positions[k]
+        return self.formation.place(self.centroid[k], self.heading[k])
 
     @cached_property
     def violations(self) -> dict[str, float]:

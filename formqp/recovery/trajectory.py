@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..errors import FormqpError
 from ..model.constraints import Constraint
 from ..model.formation import Formation
 
-__all__ = ["Trajectory"]
+__all__ = ["BLOCK_POINTS", "Trajectory"]
+
+#: Agent positions per block of :meth:`Trajectory.node_blocks` (512 kB per coordinate):
+#: large enough for numpy to run at full speed, small enough to stay in cache.
+BLOCK_POINTS = 1 << 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,7 +88,8 @@ class Trajectory:
 
     @cached_property
     def positions(self) -> NDArray[np.float64]:
-        """Agent positions at the nodes, shape (K+1, N, 2)."""
+        """Agent positions at the nodes, shape (K+1, N, 2): 16 N (K+1) bytes, 1.6 GB at
+        N = 10⁵, K = 1000; :meth:`agent` and :meth:`node_blocks` give parts of it."""
         return self.formation.place(self.centroid, self.heading)
 
     def pose(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -139,3 +146,58 @@ class Trajectory:
         ((N, 3), (T, N, 3) for a 3-D formation)."""
         c, th = self.pose(t)
         return self.formation.place(c, th)
+
+    def agent(self, i: int) -> NDArray[np.float64]:
+        """Agent ``i``'s positions at the nodes, shape (K+1, 2) ((K+1, 3) for a 3-D
+        formation), equal to ``positions[:, i]`` without computing the other agents."""
+        n = self.formation.n_agents
+        if isinstance(i, bool) or not isinstance(i, int | np.integer) or not -n <= i < n:
+            raise IndexError(f"agent: expected an agent number in [0, {n}), got {i!r}")
+        d = self.formation.offsets[i]
+        dx, dy = d[0], d[1]
+        cos, sin = np.cos(self.heading), np.sin(self.heading)
+        out = np.empty((self.times.size, d.size))
+        # The operations of Formation.place, in its order, so the numbers are the same.
+        out[:, 0] = self.centroid[:, 0] + cos * dx - sin * dy
+        out[:, 1] = self.centroid[:, 1] + sin * dx + cos * dy
+        if d.size == 3:
+            out[:, 2] = self.centroid[:, 2] + d[2]
+        return out
+
+    def node_blocks(self, points: int = BLOCK_POINTS) -> Iterator[
+            tuple[slice, NDArray[np.float64], NDArray[np.float64]]]:
+        """Agent positions block by block of nodes, about ``points`` positions per block:
+        ``(nodes, x, y)`` with ``x`` and ``y`` of shape (k, N), equal to
+        ``positions[nodes, :, 0]`` and ``positions[nodes, :, 1]`` (the operations of
+        :meth:`Formation.place`, in its order). The whole array is never held; the
+        blocks are buffers that the next block overwrites. Planar formations only.
+
+        Raises
+        ------
+        FormqpError
+            A 3-D formation (its positions have a third coordinate; use
+            :attr:`positions` or :meth:`agent`).
+        """
+        if self.formation.offsets.shape[1] != 2:
+            raise FormqpError("node_blocks: planar formations only; a 3-D formation's "
+                              "positions are in positions or agent(i)")
+        dx, dy = self.formation.offsets[:, 0], self.formation.offsets[:, 1]
+        step = max(1, points // dx.size)
+        x = np.empty((step, dx.size))
+        y = np.empty((step, dx.size))
+        tmp = np.empty((step, dx.size))
+        for lo in range(0, self.times.size, step):
+            nodes = slice(lo, min(lo + step, self.times.size))
+            k = nodes.stop - lo
+            bx, by, bt = x[:k], y[:k], tmp[:k]
+            th = self.heading[nodes, None]
+            cos, sin = np.cos(th), np.sin(th)
+            np.multiply(cos, dx, out=bx)
+            np.add(self.centroid[nodes, 0, None], bx, out=bx)
+            np.multiply(sin, dy, out=bt)
+            bx -= bt
+            np.multiply(sin, dx, out=by)
+            np.add(self.centroid[nodes, 1, None], by, out=by)
+            np.multiply(cos, dy, out=bt)
+            by += bt
+            yield nodes, bx, by
