@@ -11,6 +11,10 @@
 2. Flat in N: the QP part (assembly + solve) at N = 10 000 against N = 2
    (K = 1000); the whole plan at N = 10 000, K = 1000, and its time per N·K.
 3. Reduced QP against the full 2N-state problem by CasADi/IPOPT, K = 200.
+4. Replanner (OSQP, Clarabel) against a cold formqp.plan with the same solver, tick by
+   tick of a control loop, K = 50 and 100.
+5. One plan at N = 100 000, K = 1000 with its checks, never holding the positions array:
+   time and peak memory.
 
 Each timing is the median of R runs; runs of the things compared are
 interleaved so that machine noise hits both alike.
@@ -210,6 +214,98 @@ def bench_full(repeats: int, sizes: tuple[int, ...]) -> None:
               f"({full.status}) |")
 
 
+# ---------------------------------------------------------------------------
+# Re-planning in a control loop, and one very large plan
+
+#: The control-loop problem: 4 agents, T = 2 s, a centroid box on [0.5, 1.5] s and a
+#: turn-rate limit on [0, 1] s.
+LOOP_SHAPE = np.array([[0.0, 0.0], [0.8, 0.0], [0.8, 0.5], [0.0, 0.5]])
+LOOP_CONSTRAINTS = (
+    formqp.CentroidBox(lower=(-1.0, -1.0), upper=(1.6, 1.6), start=0.5, end=1.5),
+    formqp.TurnRate(0.8, start=0.0, end=1.0),
+)
+
+
+def loop_poses(ticks: int, dt: float = 0.02) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(start, goal) per tick: the formation drifts while its goal circles and turns."""
+    from formqp.geometry import rotation_matrix
+
+    body = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
+    out = []
+    for i in range(ticks):
+        t = i * dt
+        start = body @ rotation_matrix(0.3 * np.sin(0.5 * t)).T + [0.4 * t, 0.2 * np.sin(t)]
+        goal = (body @ rotation_matrix(1.2 + 0.8 * np.sin(0.4 * t)).T
+                + [2.5 + np.cos(0.6 * t), 1.0 + np.sin(0.6 * t)])
+        out.append((start, goal))
+    return out
+
+
+def bench_replanner(ticks: int) -> None:
+    print(f"\n## Replanner against cold formqp.plan, {ticks} successive ticks, side by side\n")
+    print("4 agents, T = 2 s, centroid box on [0.5, 1.5] s, turn-rate limit on [0, 1] s; "
+          "each tick a new start and goal; medians per tick.\n")
+    print("| solver | K | Replanner [ms] | cold plan [ms] | ratio | max rel. cost gap | "
+          "iterations (re / cold) | ticks with a binding constraint |")
+    print("|---|---|---|---|---|---|---|---|")
+    poses = loop_poses(ticks)
+    for solver in ("osqp", "clarabel"):
+        for steps in (50, 100):
+            rp = formqp.Replanner(LOOP_SHAPE, duration=2.0, steps=steps,
+                                  constraints=LOOP_CONSTRAINTS, solver=solver)
+            rp.plan(*poses[0])  # the first plan of a session starts cold
+            fast, slow, gaps, its, bind = [], [], [], [], 0
+            for start, goal in poses:
+                t0 = time.perf_counter()
+                warm = rp.plan(start, goal)
+                t1 = time.perf_counter()
+                cold = formqp.plan(start, goal, 2.0, steps, solver=solver,
+                                   constraints=LOOP_CONSTRAINTS)
+                t2 = time.perf_counter()
+                fast.append(t1 - t0)
+                slow.append(t2 - t1)
+                gaps.append(abs(warm.cost - cold.cost) / cold.cost)
+                its.append((warm.solution.iterations, cold.solution.iterations))
+                free = formqp.closed_form(start, goal, 2.0, steps).cost
+                bind += cold.cost > free * (1.0 + 1e-6)
+            f, c = statistics.median(fast), statistics.median(slow)
+            print(f"| {solver} | {steps} | {1e3 * f:.3f} | {1e3 * c:.2f} | {c / f:.1f}x | "
+                  f"{max(gaps):.1e} | {statistics.median(i for i, _ in its):.0f} / "
+                  f"{statistics.median(j for _, j in its):.0f} | {bind} of {ticks} |")
+
+
+def bench_scale(n: int, steps: int, repeats: int) -> None:
+    import resource
+    import tracemalloc
+
+    print(f"\n## one plan at N = {n}, K = {steps} without the positions array\n")
+    start, goal = motion(n)
+
+    def job() -> formqp.Plan:
+        plan = formqp.plan(start, goal, 1.0, steps, constraints=CONSTRAINTS)
+        _ = plan.distance_error, plan.goal_error, plan.start_error, plan.agent(n - 1)
+        return plan
+
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        plan = job()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    tracemalloc.start()
+    job()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    whole = 16 * n * (steps + 1)
+    print(f"plan + distance bound + goal and start errors + one agent's path: "
+          f"wall {statistics.median(walls):.2f} s (median of {repeats}), "
+          f"CPU {statistics.median(cpus):.2f} s; distance error {plan.distance_error:.1e}, "
+          f"goal error {plan.goal_error:.1e}")
+    print(f"peak traced memory of one such plan {peak / 2**20:.0f} MiB (the positions array "
+          f"would be {whole / 2**30:.2f} GiB); process peak RSS "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:.0f} MiB")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
@@ -224,6 +320,8 @@ def main() -> None:
         return
     bench_agents(args.repeats, 1000 if args.quick else 10_000)
     bench_full(args.repeats, (2, 4, 10) if args.quick else (2, 4, 10, 30, 100))
+    bench_replanner(40 if args.quick else 300)
+    bench_scale(10_000 if args.quick else 100_000, 1000, 1 if args.quick else 3)
 
 
 if __name__ == "__main__":
