@@ -15,6 +15,7 @@ Clarabel: ``update`` of q and b, which keeps its symbolic factorisation and work
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -43,10 +44,10 @@ def fixed_length(formation: Formation) -> float:
     uses a length below ρ. A re-planner cannot follow the motion without changing the
     matrices; with L = ρ its scaled unknowns and cost are never smaller than a cold
     plan's, only larger for long moves, which both backends' relative tolerances absorb
-    (the tests hold moves of 10⁻³ to 10⁴ ρ to the tolerance table). A length far above
-    the motion would shrink the scaled cost below Clarabel's absolute gap tolerance and
-    lose digits (at L = 40 |Δc|, 10⁻⁶ of the cost instead of 10⁻⁹), so an upper bound
-    of the motion such as v t_f is the wrong choice.
+    (the tests hold moves of 10⁻⁴ ρ to 2·10³ ρ, at coordinates up to 10⁴, to the
+    tolerance table). A length far above the motion would shrink the scaled cost below
+    Clarabel's absolute gap tolerance and lose digits (at L = 40 |Δc|, 10⁻⁶ of the cost
+    instead of 10⁻⁹), so an upper bound of the motion such as v t_f is the wrong choice.
     """
     return formation.radius if formation.radius > 0.0 else 1.0
 
@@ -66,8 +67,8 @@ class Replanner:
         have a data-update session (``"clarabel"`` or ``"osqp"``).
     length : float, optional
         The length of the scaled variables (default :func:`fixed_length`, the formation
-        radius); give the typical size of a move for a single agent in other units
-        than metres-and-seconds-sized numbers.
+        radius, or 1 for a single agent; give a single agent the typical size of its
+        moves when that is far from 1).
 
     Raises
     ------
@@ -77,6 +78,11 @@ class Replanner:
         A geometric constraint, or any bad argument :func:`formqp.plan` rejects.
     SolverError
         Unknown settings, or a backend without a data-update session.
+
+    Notes
+    -----
+    A Replanner holds one solver workspace and the previous answer: calls follow one
+    another (one Replanner per thread), and each starts from the last successful one.
 
     Examples
     --------
@@ -98,8 +104,10 @@ class Replanner:
                     f"constraints[{i}]: {type(con).__name__} is geometric (not convex in the "
                     f"heading) and needs the sequential convex mode of formqp.plan; a "
                     f"Replanner takes centroid, heading and speed constraints only")
-        if length is not None and not (math.isfinite(length) and length > 0.0):
-            raise FormqpError(f"length: must be finite and > 0, got {length!r}")
+        if length is not None and (isinstance(length, bool)
+                                   or not isinstance(length, numbers.Real)
+                                   or not (math.isfinite(length) and length > 0.0)):
+            raise FormqpError(f"length: expected a finite number > 0, got {length!r}")
         self.shape = template.start
         self.weights = template.weights
         self._template = template

@@ -176,7 +176,6 @@ class Session:
         native_status = str(info.status)
         status = _STATUS.get(native_status, Status.UNSOLVED)
         x = xs = mult = None
-        self._y = None
         if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
             # Copies: the next solve writes into the extension's buffers.
             point = np.array(result.x, dtype=float)
@@ -184,10 +183,9 @@ class Session:
             if np.all(np.isfinite(point)) and np.all(np.isfinite(y)):
                 xs, x = point, offset + scale * point
                 mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
-                self._y = y
         cert = (np.asarray(result.prim_inf_cert, dtype=float)
                 if status is Status.PRIMAL_INFEASIBLE else None)
-        return finish(Solution(
+        solution = finish(Solution(
             solver=NAME, status=status, native_status=native_status, x=x,
             objective=float("nan"), iterations=int(info.iter), setup_time=t1 - t0,
             solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
@@ -195,3 +193,7 @@ class Session:
                            else None),
             infeasible=certificate_owners(sqp, self.owner, cert), settings=self.options),
             status is Status.OPTIMAL)
+        # Only an accepted answer's multipliers seed the next solve.
+        self._y = (mult.rows if mult is not None
+                   and solution.status in (Status.OPTIMAL, Status.INACCURATE) else None)
+        return solution
