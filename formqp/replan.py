@@ -146,15 +146,17 @@ class Replanner:
         others = ~np.isin(qp.row_owner, (0, 1))
         finite = np.concatenate([qp.l[others], qp.u[others], qp.eta, qp.g])
         self._static_scale = float(np.abs(finite[np.isfinite(finite)]).max(initial=0.0))
-        self._unit = []
-        for axis in range(2):
-            e = np.zeros(qp.n)
-            e[index.centroid[:, axis]] = 1.0
-            self._unit.append((e, qp.A @ e, qp.G @ e, qp.H @ e))
+        # Rows: the offset, the row shift, the cone shifts (g, η) per unit of c0_x, c0_y.
+        units = np.zeros((qp.n, 2))
+        units[index.centroid[:, 0], 0] = 1.0
+        units[index.centroid[:, 1], 1] = 1.0
+        self._unit = (np.ascontiguousarray(units.T),
+                      *(np.ascontiguousarray((M @ units).T) for M in (qp.A, qp.G, qp.H)))
         # Node weights of the end poses in the warm start: the unconstrained optimum is
         # linear in them, (1 − s) start + s goal.
         s = np.repeat(qp.problem.times / qp.problem.duration, 3)
-        self._blend = (1.0 - s, s)
+        self._blend = np.stack([1.0 - s, s])
+        self._axis = np.tile(np.arange(3), qp.problem.steps + 1)
 
     @property
     def steps(self) -> int:
@@ -215,10 +217,10 @@ class Replanner:
             values = coef @ pose
             lower[rows] = upper[rows] = values
             top = max(top, float(np.abs(values).max(initial=0.0)))
-        offset = c0[0] * self._unit[0][0] + c0[1] * self._unit[1][0]
-        row_shift = c0[0] * self._unit[0][1] + c0[1] * self._unit[1][1]
-        g = qp.g + c0[0] * self._unit[0][2] + c0[1] * self._unit[1][2]
-        eta = qp.eta + c0[0] * self._unit[0][3] + c0[1] * self._unit[1][3]
+        offset = c0 @ self._unit[0]
+        row_shift = c0 @ self._unit[1]
+        g, eta = (qp.g + c0 @ self._unit[2], qp.eta + c0 @ self._unit[3]) if qp.n_cones \
+            else (qp.g, qp.eta)
         problem = ReducedProblem(formation=formation, times=self._problem.times,
                                  heading_change=heading_change,
                                  constraints=self._problem.constraints)
@@ -236,9 +238,8 @@ class Replanner:
         if self._last is None:
             return None
         z, ends = self._last
-        delta = z_ends - ends
-        start, goal = np.tile(delta[:3], self.steps + 1), np.tile(delta[3:], self.steps + 1)
-        moved = z + self._blend[0] * start + self._blend[1] * goal
+        delta = (z_ends - ends).reshape(2, 3)[:, self._axis]  # per end, on each node's axis
+        moved = z + np.einsum("en,en->n", self._blend, delta)
         return (moved - offset) / self._scale
 
     def plan(self, start: ArrayLike, goal: ArrayLike, winding: int = 0) -> Plan:
