@@ -245,9 +245,10 @@ def bench_replanner(ticks: int) -> None:
     print(f"\n## Replanner against cold formqp.plan, {ticks} successive ticks, side by side\n")
     print("4 agents, T = 2 s, centroid box on [0.5, 1.5] s, turn-rate limit on [0, 1] s; "
           "each tick a new start and goal; medians per tick.\n")
-    print("| solver | K | Replanner [ms] | cold plan [ms] | ratio | max rel. cost gap | "
-          "iterations (re / cold) | ticks with a binding constraint |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| solver | K | Replanner [ms] | cold plan [ms] | ratio | best of each [ms] | "
+          "best ratio | max rel. cost gap | iterations (re / cold) | ticks with a binding "
+          "constraint |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     poses = loop_poses(ticks)
     for solver in ("osqp", "clarabel"):
         for steps in (50, 100):
@@ -269,7 +270,10 @@ def bench_replanner(ticks: int) -> None:
                 free = formqp.closed_form(start, goal, 2.0, steps).cost
                 bind += cold.cost > free * (1.0 + 1e-6)
             f, c = statistics.median(fast), statistics.median(slow)
+            # The fastest tick of each is what an unloaded core gives.
+            bf, bc = min(fast), min(slow)
             print(f"| {solver} | {steps} | {1e3 * f:.3f} | {1e3 * c:.2f} | {c / f:.1f}x | "
+                  f"{1e3 * bf:.3f} / {1e3 * bc:.2f} | {bc / bf:.1f}x | "
                   f"{max(gaps):.1e} | {statistics.median(i for i, _ in its):.0f} / "
                   f"{statistics.median(j for _, j in its):.0f} | {bind} of {ticks} |")
 
