@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import FormqpError
+from .errors import FormationError, FormqpError
 from .model.constraints import Constraint
-from .model.formation import CONGRUENCE_TOL, Formation, make_formation
+from .model.formation import Formation, make_formation
 from .model.problem import ReducedProblem, reduced_problem
 from .obstacles import GEOMETRIC
 from .planner import plan as cold_plan
@@ -111,14 +111,11 @@ class Replanner:
         self.shape = template.start
         self.weights = template.weights
         self._template = template
-        # What _pose needs: normalised weights, the offsets and their weighted
-        # (dot, cross) partners, and the congruence tolerance of make_formation, squared.
-        self._w = template.weights / template.mass
+        # What the shape check needs: the offsets and their weighted (dot, cross) partners.
         self._offsets = template.offsets
         w = template.weights[:, None]
         self._dot = w * template.offsets
         self._cross = w * template.offsets[:, ::-1] * np.array([-1.0, 1.0])
-        self._tol2 = (CONGRUENCE_TOL * max(1.0, template.radius)) ** 2
         self.solver = str(solver).lower()
         self.settings = dict(settings or {})
         self.length = fixed_length(template) if length is None else float(length)
@@ -170,40 +167,27 @@ class Replanner:
     def constraints(self) -> tuple[Constraint, ...]:
         return self._problem.constraints
 
-    def _pose(self, name: str, points: ArrayLike) -> tuple[NDArray, NDArray, float]:
-        """``(positions, centroid, heading)`` of a pose of the shape; a pose that is no
-        proper rigid motion of it is a FormationError naming the agents."""
-        try:
-            pts = np.asarray(points, dtype=float)
-        except (TypeError, ValueError):
-            pts = np.empty(0)
-        if pts.shape != self.shape.shape or not np.isfinite(pts).all():
-            make_formation(self.shape, points, self.weights, names=("shape", name))
-        centroid = self._w @ pts
-        moved = pts - centroid
-        # The least-squares rotation of the shape onto the pose, as make_formation fits it.
-        heading = math.atan2(float(np.vdot(self._cross, moved)), float(np.vdot(self._dot, moved)))
-        c, s = math.cos(heading), math.sin(heading)
-        err = moved - self._offsets @ np.array([[c, s], [-s, c]])
-        if float(np.einsum("na,na->n", err, err).max()) > self._tol2:
-            make_formation(self.shape, pts, self.weights, names=("shape", name))
-        return pts, centroid, heading
-
     def _formation(self, start: ArrayLike, goal: ArrayLike) -> Formation:
-        """The formation of a (start, goal) pair, both checked against the shape; the same
-        geometry :func:`make_formation` gives (up to rounding), without its diagnostics."""
-        s, c0, h0 = self._pose("start", start)
-        g, c1, h1 = self._pose("goal", goal)
-        offsets = s - c0
-        turn = math.remainder(h1 - h0, 2.0 * math.pi)
-        turn = math.pi if turn == -math.pi else turn
-        c, si = math.cos(turn), math.sin(turn)
-        err = (g - c1) - offsets @ np.array([[c, si], [-si, c]])
-        return Formation(start=s, goal=g, weights=self.weights, offsets=offsets,
-                         mass=self._template.mass, inertia=self._template.inertia,
-                         radius=self._template.radius, start_centroid=c0, goal_centroid=c1,
-                         rotation=turn,
-                         fit_error=float(np.sqrt(np.einsum("na,na->n", err, err).max())))
+        """The formation of a (start, goal) pair, as :func:`formqp.plan` builds it, with the
+        start checked against the shape too (the goal then is, through the start)."""
+        try:
+            formation = make_formation(start, goal, self.weights)
+        except FormationError:
+            # Name the pose at fault against the shape; a pair that only fails between
+            # themselves keeps the original message.
+            make_formation(self.shape, start, self.weights, names=("shape", "start"))
+            make_formation(self.shape, goal, self.weights, names=("shape", "goal"))
+            raise
+        # The least-squares rotation of the shape onto the start, as make_formation fits
+        # it, and the same tolerance.
+        offsets = formation.offsets
+        heading = math.atan2(float(np.vdot(self._cross, offsets)),
+                             float(np.vdot(self._dot, offsets)))
+        c, s = math.cos(heading), math.sin(heading)
+        err = offsets - self._offsets @ np.array([[c, s], [-s, c]])
+        if float(np.einsum("na,na->n", err, err).max()) > formation.tolerance ** 2:
+            make_formation(self.shape, formation.start, self.weights, names=("shape", "start"))
+        return formation
 
     def _vectors(self, formation: Formation, heading_change: float) -> tuple[
             QP, QP, NDArray[np.float64]]:
