@@ -226,37 +226,46 @@ LOOP_CONSTRAINTS = (
 )
 
 
-def loop_poses(ticks: int, dt: float = 0.02) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(start, goal) per tick: the formation drifts while its goal circles and turns."""
+def loop_goal(tick: int, dt: float = 0.02) -> np.ndarray:
+    """The goal of the control loop at a tick: it circles and turns."""
     from formqp.geometry import rotation_matrix
 
+    t = tick * dt
     body = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
-    out = []
-    for i in range(ticks):
-        t = i * dt
-        start = body @ rotation_matrix(0.3 * np.sin(0.5 * t)).T + [0.4 * t, 0.2 * np.sin(t)]
-        goal = (body @ rotation_matrix(1.2 + 0.8 * np.sin(0.4 * t)).T
-                + [2.5 + np.cos(0.6 * t), 1.0 + np.sin(0.6 * t)])
-        out.append((start, goal))
-    return out
+    return (body @ rotation_matrix(1.2 + 0.8 * np.sin(0.4 * t)).T
+            + [2.5 + np.cos(0.6 * t), 1.0 + np.sin(0.6 * t)])
+
+
+def push(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A random rigid disturbance of a pose: a twist about its centroid and a shift."""
+    from formqp.geometry import rotation_matrix
+
+    centre = pose.mean(axis=0)
+    return ((pose - centre) @ rotation_matrix(rng.normal(0.0, 0.01)).T + centre
+            + rng.normal(0.0, 0.01, size=2))
 
 
 def bench_replanner(ticks: int) -> None:
-    print(f"\n## Replanner against cold formqp.plan, {ticks} successive ticks, side by side\n")
-    print("4 agents, T = 2 s, centroid box on [0.5, 1.5] s, turn-rate limit on [0, 1] s; "
-          "each tick a new start and goal; medians per tick.\n")
+    print(f"\n## Replanner against cold formqp.plan, {ticks} ticks of a control loop, "
+          "side by side\n")
+    print("4 agents, T = 2 s, centroid box on [0.5, 1.5] s, turn-rate limit on [0, 1] s. "
+          "Each tick plans from the current pose to the goal's, moves along the plan's first "
+          "interval and is pushed at random; the cold plan solves the same start and goal. "
+          "Medians per tick, and the fastest tick of each.\n")
     print("| solver | K | Replanner [ms] | cold plan [ms] | ratio | best of each [ms] | "
           "best ratio | max rel. cost gap | iterations (re / cold) | ticks with a binding "
           "constraint |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    poses = loop_poses(ticks)
     for solver in ("osqp", "clarabel"):
         for steps in (50, 100):
+            rng = np.random.default_rng(7)
             rp = formqp.Replanner(LOOP_SHAPE, duration=2.0, steps=steps,
                                   constraints=LOOP_CONSTRAINTS, solver=solver)
-            rp.plan(*poses[0])  # the first plan of a session starts cold
+            start = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
+            rp.plan(start, loop_goal(0))  # the first plan of a session starts cold
             fast, slow, gaps, its, bind = [], [], [], [], 0
-            for start, goal in poses:
+            for tick in range(ticks):
+                goal = loop_goal(tick)
                 t0 = time.perf_counter()
                 warm = rp.plan(start, goal)
                 t1 = time.perf_counter()
@@ -269,6 +278,7 @@ def bench_replanner(ticks: int) -> None:
                 its.append((warm.solution.iterations, cold.solution.iterations))
                 free = formqp.closed_form(start, goal, 2.0, steps).cost
                 bind += cold.cost > free * (1.0 + 1e-6)
+                start = push(warm.at(warm.times[1]), rng)
             f, c = statistics.median(fast), statistics.median(slow)
             # The fastest tick of each is what an unloaded core gives.
             bf, bc = min(fast), min(slow)
