@@ -26,10 +26,16 @@ __all__ = ["MAX_HEADING_CHANGE", "ReducedProblem", "memory_estimate", "reduced_p
 MAX_HEADING_CHANGE = 2.0 * math.pi * 1e6
 
 # Bytes per time interval of a plan (assembly, solve, recovery and checks), measured
-# with Clarabel: a base, per constraint, and per agent (positions and checks).
+# with Clarabel: a base, per constraint, and per agent. The distance, goal and start
+# checks work block by block of nodes (a plan at N = 10^5, K = 1000 peaks at about
+# 10 MB with them), so what an agent may cost is the positions array, 16 bytes per
+# node, and only when it is asked for. A 3-D formation's checks still use its whole
+# positions array and their temporaries, as measured before the planar ones were made
+# blockwise.
 _BYTES_PER_STEP = 5000.0
 _BYTES_PER_STEP_CONSTRAINT = 2700.0
-_BYTES_PER_STEP_AGENT = 500.0
+_BYTES_PER_STEP_AGENT = 16.0
+_BYTES_PER_STEP_AGENT_3D = 500.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,10 +95,12 @@ def _integer(name: str, value: Any, minimum: int | None = None) -> int:
     return int(value)
 
 
-def memory_estimate(steps: int, n_constraints: int, n_agents: int) -> float:
+def memory_estimate(steps: int, n_constraints: int, n_agents: int, dimension: int = 2
+                    ) -> float:
     """Bytes a plan of ``steps`` intervals needs, about (measured, see the constants)."""
+    per_agent = _BYTES_PER_STEP_AGENT if dimension == 2 else _BYTES_PER_STEP_AGENT_3D
     return steps * (_BYTES_PER_STEP + _BYTES_PER_STEP_CONSTRAINT * n_constraints
-                    + _BYTES_PER_STEP_AGENT * n_agents)
+                    + per_agent * n_agents)
 
 
 def _available_memory() -> float | None:
@@ -177,7 +185,7 @@ def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 10
             f"winding: {w} turns are more than can be represented exactly enough (at most "
             f"{MAX_HEADING_CHANGE / (2 * math.pi):.0f}: beyond, the rounding of the heading "
             f"makes the plan miss the goal)")
-    need = memory_estimate(k, len(cons), formation.n_agents)
+    need = memory_estimate(k, len(cons), formation.n_agents, formation.start.shape[1])
     have = _available_memory()
     if have is not None and need > have:
         raise FormqpError(

@@ -28,7 +28,7 @@ from ..model.constraints import (
     Waypoint,
 )
 from ..model.regions import Corridor, Obstacle, Region
-from .trajectory import Trajectory
+from .trajectory import BLOCK_POINTS, Trajectory
 
 __all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_bound", "distance_error",
            "geometric_violations", "path_distance_error", "rigid_fit", "rigid_fit_xy",
@@ -159,12 +159,17 @@ def path_distance_error(path: Trajectory) -> float:
 
 
 def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:
-    """Weighted centroid and unwrapped heading re-derived from agent positions at ``times``."""
+    """Weighted centroid and unwrapped heading re-derived from agent positions at ``times``,
+    block by block of times (the positions at every sample would be 16 N T bytes)."""
     w = path.formation.weights
-    pts = path.at(times)
-    centroid = np.einsum("n,...na->...a", w, pts) / w.sum()
-    # In 3-D the yaw is the rotation of the horizontal positions.
-    angle = rigid_fit(path.formation.start[:, :2], pts[..., :2])[0]
+    step = max(1, BLOCK_POINTS // w.size)
+    centroids, angles = [], []
+    for lo in range(0, times.size, step):
+        pts = path.at(times[lo:lo + step])
+        centroids.append(np.einsum("n,...na->...a", w, pts) / w.sum())
+        # In 3-D the yaw is the rotation of the horizontal positions.
+        angles.append(rigid_fit(path.formation.start[:, :2], pts[..., :2])[0])
+    centroid, angle = np.concatenate(centroids), np.concatenate(angles)
     return centroid, np.unwrap(angle) - (angle[0] if times[0] == 0 else 0.0)
 
 
