@@ -12,7 +12,7 @@ from formqp.qp.assembly import assemble
 
 SHAPE = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0], [1.0, 1.6]])
 #: Backends with a data-update session, with the tolerance table's relative cost tolerance.
-SESSIONS = [key for key in ("clarabel", "osqp") if key in formqp.available_solvers()]
+SESSIONS = [key for key in ("clarabel", "osqp", "piqp") if key in formqp.available_solvers()]
 
 
 def pose(x: float, y: float, heading: float, shape: np.ndarray = SHAPE) -> np.ndarray:
@@ -136,12 +136,23 @@ def test_updated_vectors_are_those_of_a_fresh_assembly():
                           solver=SESSIONS[0])
     for a, b in MOVES[:4]:
         formation = formqp.make_formation(pose(*a), pose(*b))
-        qp, _, _ = rp._vectors(formation, formation.rotation)
+        qp, sqp, _ = rp._vectors(formation, formation.rotation)
         fresh = assemble(reduced_problem(formation, 2.0, 20, 0, CONSTRAINTS))
         assert np.array_equal(qp.l, fresh.l) and np.array_equal(qp.u, fresh.u)
         assert qp.scale == fresh.scale
         assert (qp.A != fresh.A).nnz == 0
         assert np.allclose(qp.P.toarray(), fresh.P.toarray(), rtol=1e-14, atol=0.0)
+        # The polygon rows (what OSQP and PIQP solve, and their residuals judge) of the
+        # updated QP and of its scaled form, against those built from scratch.
+        assert qp.n_cones and (qp.polygon_rows[0] != fresh.polyhedral()[0]).nnz == 0
+        for mine, theirs in zip(qp.polygon_rows[1:3], fresh.polyhedral()[1:3], strict=True):
+            assert np.array_equal(mine, theirs)
+        scaled = fresh.scaled(lifted=rp._session.lifted, length=rp.length)[0]
+        for mine, theirs in zip(sqp.polygon_rows[1:3], scaled.polyhedral()[1:3], strict=True):
+            assert np.array_equal(np.isfinite(mine), np.isfinite(theirs))
+            finite = np.isfinite(theirs)
+            assert np.allclose(mine[finite], theirs[finite], rtol=0.0,
+                               atol=1e-13 * max(1.0, float(np.abs(theirs[finite]).max())))
 
 
 def test_bad_poses_name_the_pose_and_the_agents():
