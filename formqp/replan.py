@@ -9,7 +9,9 @@ row that reads a centroid by the same shift: a vector again. The scale itself mu
 fixed, so a :class:`Replanner` picks one length per horizon (see :func:`fixed_length`)
 instead of one per motion; the backend session then keeps its factorisation (OSQP:
 ``update`` of l, u and a warm start from the previous answer moved to the new end poses;
-Clarabel: ``update`` of q and b, which keeps its symbolic factorisation and workspace).
+Clarabel: ``update`` of q and b, which keeps its symbolic factorisation and workspace;
+PIQP: ``update`` of c, b, h_l and h_u, which keeps its KKT pattern and symbolic
+factorisation).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ class Replanner:
     duration, steps, constraints, solver, settings, weights
         As :func:`formqp.plan`. Only the non-geometric constraints (no Region,
         Corridor or Obstacle: those need the sequential convex mode). ``solver`` must
-        have a data-update session (``"clarabel"`` or ``"osqp"``).
+        have a data-update session (``"clarabel"``, ``"osqp"`` or ``"piqp"``).
     length : float, optional
         The length of the scaled variables (default :func:`fixed_length`, the formation
         radius, or 1 for a single agent; give a single agent the typical size of its

@@ -120,3 +120,73 @@ def solve(qp: QP, **settings: Any) -> Solution:
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
         infeasible=certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
         else (), settings=options), status is Status.OPTIMAL)
+
+
+class Session:
+    """One PIQP solver for fixed scaled matrices, re-solved after updates of ``c``, ``b``,
+    ``h_l`` and ``h_u``.
+
+    ``template`` is a scaled QP (see :meth:`QP.scaled` with a fixed length and
+    ``lifted=False``); every QP given to :meth:`solve` must share its P, A, G and H and
+    differ only in ``q``, ``l``, ``u``, ``g`` and ``eta`` (see :meth:`QP.with_vectors`),
+    with the same rows equalities and the same rows bounded. PIQP's ``update`` of the
+    vectors keeps its KKT pattern and symbolic factorisation (and, with the setting
+    ``preconditioner_reuse_on_update``, its scaling); an interior-point method has no use
+    for a warm start, so ``warm`` is ignored. Answers are judged as :func:`solve` judges
+    a cold one.
+    """
+
+    #: The scaled form this session solves (as :func:`solve`: without the cost factor).
+    lifted = False
+
+    def __init__(self, template: QP, **settings: Any) -> None:
+        self.options = check_settings(NAME, settings, DEFAULTS, VALID)
+        rows, lower, upper, self.owner = template.polygon_rows
+        A, b, G, h_l, h_u, self._eq, self._ineq = split_rows(rows, lower, upper)
+        self.solver = piqp.SparseSolver()
+        try:
+            for key, value in self.options.items():
+                setattr(self.solver.settings, key, value)
+            self.solver.setup(upper_triangle(template.P), template.q, A, b, G, h_l, h_u)
+        except Exception as exc:  # the extension raises plain Exceptions on bad data
+            raise SolverError(f"piqp failed: {exc}") from exc
+
+    def solve(self, qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray,
+              warm: np.ndarray | None = None) -> Solution:
+        """Solve ``qp`` (original variables) through its scaled form ``sqp`` with
+        ``z = offset + scale * ẑ``."""
+        del warm  # see the class docstring
+        rows, lower, upper, _ = sqp.polygon_rows
+        try:
+            t0 = time.perf_counter()
+            self.solver.update(c=sqp.q, b=upper[self._eq], h_l=lower[self._ineq],
+                               h_u=upper[self._ineq])
+            t1 = time.perf_counter()
+            native = self.solver.solve()
+            t2 = time.perf_counter()
+        except Exception as exc:
+            raise SolverError(f"piqp failed: {exc}") from exc
+        native_status = native.name
+        if native_status == "PIQP_INVALID_SETTINGS":
+            raise SolverError(f"piqp: invalid settings {self.options}")
+        status = _STATUS.get(native_status, Status.UNSOLVED)
+        result = self.solver.result
+        y = np.zeros(rows.shape[0])
+        y[self._eq] = result.y
+        y[self._ineq] = np.asarray(result.z_u) - np.asarray(result.z_l)
+        x = xs = mult = None
+        # Copies: the next solve writes into the solver's result.
+        point = np.array(result.x, dtype=float)
+        if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
+                and np.all(np.isfinite(point)) and np.all(np.isfinite(y))):
+            xs, x = point, offset + scale * point
+            _pin(qp, x)
+            mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
+        return finish(Solution(
+            solver=NAME, status=status, native_status=native_status, x=x,
+            objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
+            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+            approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
+            infeasible=certificate_owners(sqp, self.owner, y)
+            if status is Status.PRIMAL_INFEASIBLE else (), settings=self.options),
+            status is Status.OPTIMAL)
