@@ -32,8 +32,8 @@ from .obstacles import GEOMETRIC
 from .planner import plan as cold_plan
 from .qp.assembly import QP, assemble
 from .recovery.plan import Plan, recover
-from .solvers import get_session
-from .solvers.base import Status
+from .solvers import AUTO, get_session, pick
+from .solvers.base import Status, as_settings
 
 __all__ = ["Replanner", "fixed_length"]
 
@@ -66,11 +66,22 @@ class Replanner:
     duration, steps, constraints, solver, settings, weights
         As :func:`formqp.plan`. Only the non-geometric constraints (no Region,
         Corridor or Obstacle: those need the sequential convex mode). ``solver`` must
-        have a data-update session (``"clarabel"``, ``"osqp"`` or ``"piqp"``).
+        have a data-update session (``"clarabel"``, ``"osqp"`` or ``"piqp"``);
+        ``"auto"`` (default) picks as :func:`formqp.plan` does for the same constraints
+        (:func:`formqp.solvers.pick`: PIQP for linear rows only, Clarabel with norm
+        cones).
     length : float, optional
         The length of the scaled variables (default :func:`fixed_length`, the formation
         radius, or 1 for a single agent; give a single agent the typical size of its
         moves when that is far from 1).
+
+    Attributes
+    ----------
+    solver : str
+        The backend that runs (the one ``"auto"`` picked); ``Plan.solution.solver``
+        names it too.
+    settings : dict
+        The settings given, passed to that backend.
 
     Raises
     ------
@@ -80,6 +91,9 @@ class Replanner:
         A geometric constraint, or any bad argument :func:`formqp.plan` rejects.
     SolverError
         Unknown settings, or a backend without a data-update session.
+    SolverUnavailableError
+        The backend is not installed, or ``"auto"`` found none that takes the
+        constraints exactly.
 
     Notes
     -----
@@ -95,7 +109,7 @@ class Replanner:
     """
 
     def __init__(self, shape: ArrayLike, duration: float = 1.0, steps: int = 100,
-                 constraints: Iterable[Constraint] = (), solver: str = "clarabel",
+                 constraints: Iterable[Constraint] = (), solver: str = AUTO,
                  settings: Mapping[str, Any] | None = None, weights: ArrayLike | None = None,
                  length: float | None = None) -> None:
         template = make_formation(shape, shape, weights, names=("shape", "shape"))
@@ -118,10 +132,12 @@ class Replanner:
         w = template.weights[:, None]
         self._dot = w * template.offsets
         self._cross = w * template.offsets[:, ::-1] * np.array([-1.0, 1.0])
-        self.solver = str(solver).lower()
-        self.settings = dict(settings or {})
+        self.settings = as_settings(str(solver), settings)
         self.length = fixed_length(template) if length is None else float(length)
         qp = assemble(problem)
+        # As a cold plan picks for its QP: every motion's QP has this one's rows and
+        # cones, so one pick holds for all of them.
+        self.solver = pick(qp) if str(solver).lower() == AUTO else str(solver).lower()
         session = get_session(self.solver)
         sqp, _, self._scale = qp.scaled(lifted=session.lifted, length=self.length)
         self._qp, self._sqp, self._problem = qp, sqp, problem

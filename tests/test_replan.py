@@ -260,3 +260,19 @@ def test_lazy_positions_of_a_3d_formation(tmp_path):
     assert (tmp_path / "t.csv").read_bytes() == trajectory_csv(eager) and size > 0
     with pytest.raises(formqp.FormqpError, match="node_blocks: planar"):
         next(lazy.node_blocks())
+
+
+@pytest.mark.parametrize("constraints", [CONSTRAINTS[:2], CONSTRAINTS], ids=["linear", "cones"])
+def test_auto_picks_as_a_cold_plan_and_matches_it(constraints):
+    # Linear rows only: auto is PIQP; a speed cone: Clarabel (each where installed).
+    rp = formqp.Replanner(SHAPE, duration=2.0, steps=40, constraints=constraints)
+    qp = assemble(reduced_problem(formqp.make_formation(SHAPE, SHAPE), 2.0, 40, 0, constraints))
+    assert rp.solver == formqp.solvers.pick(qp)
+    assert (qp.n_cones > 0) == ("cones" in formqp.solvers.accepts(rp.solver))
+    rtol = BACKENDS[rp.solver][2]
+    for a, b in (MOVES[0], MOVES[1], MOVES[3], MOVES[4]):
+        start, goal = pose(*a), pose(*b)
+        reference = formqp.plan(start, goal, 2.0, 40, constraints=constraints)
+        plan = rp.plan(start, goal)
+        assert plan.solution.solver == reference.solution.solver == rp.solver
+        assert_same_plan(plan, reference, rtol)
