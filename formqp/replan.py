@@ -268,7 +268,8 @@ class Replanner:
         c0, c1 = formation.start_centroid, formation.goal_centroid
         ends = np.array([c0[0], c0[1], 0.0, c1[0], c1[1], heading_change])
         solution = self._session.solve(qp, sqp, offset, self._scale,
-                                       warm=self._warm(ends, offset))
+                                       warm=self._warm(ends, offset) if self._session.warm_start
+                                       else None)
         if solution.status is Status.PRIMAL_INFEASIBLE:
             self._last = None
             # The cold planner names an irreducible conflicting set (or, should the

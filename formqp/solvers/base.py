@@ -139,6 +139,8 @@ class ReplanSession(Protocol):
 
     #: The scaled form the session solves (with the cost factor or without).
     lifted: ClassVar[bool]
+    #: Whether :meth:`solve` uses ``warm`` (else the caller need not compute one).
+    warm_start: ClassVar[bool]
 
     def __init__(self, template: QP, **settings: Any) -> None: ...
 

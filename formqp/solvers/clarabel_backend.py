@@ -199,6 +199,7 @@ class Session:
 
     #: The scaled form this session solves (as :func:`solve`).
     lifted = LIFTED
+    warm_start = False
 
     def __init__(self, template: QP, **settings: Any) -> None:
         self.options = check_settings(NAME, settings, DEFAULTS, VALID)

@@ -138,6 +138,7 @@ class Session:
 
     #: The scaled form this session solves (as :func:`solve`: without the cost factor).
     lifted = False
+    warm_start = False
 
     def __init__(self, template: QP, **settings: Any) -> None:
         self.options = check_settings(NAME, settings, DEFAULTS, VALID)
