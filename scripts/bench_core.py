@@ -1,6 +1,6 @@
 """Benchmark of the core planner, measured side by side in one run.
 
-    python scripts/bench_core.py [--repeats R] [--quick]
+    python scripts/bench_core.py [--repeats R] [--quick] [--targets-only | --replanner-only]
 
 1. The issue-11 problem (4 agents, T = 2, a centroid box on [0.5, 1.5] s and a turn
    limit on [0, 1] s, both binding): the default plan (``solver="auto"``: build, solve,
@@ -11,8 +11,8 @@
 2. Flat in N: the QP part (assembly + solve) at N = 10 000 against N = 2
    (K = 1000); the whole plan at N = 10 000, K = 1000, and its time per N·K.
 3. Reduced QP against the full 2N-state problem by CasADi/IPOPT, K = 200.
-4. Replanner (OSQP, Clarabel) against a cold formqp.plan with the same solver, tick by
-   tick of a control loop, K = 50 and 100.
+4. Replanner (OSQP, Clarabel, PIQP) against a cold formqp.plan with the same solver, tick
+   by tick of a control loop, K = 50 and 100.
 5. One plan at N = 100 000, K = 1000 with its checks, never holding the positions array:
    time and peak memory.
 
@@ -256,7 +256,7 @@ def bench_replanner(ticks: int) -> None:
           "best ratio | max rel. cost gap | iterations (re / cold) | ticks with a binding "
           "constraint |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for solver in ("osqp", "clarabel"):
+    for solver in ("osqp", "clarabel", "piqp"):
         for steps in (50, 100):
             rng = np.random.default_rng(7)
             rp = formqp.Replanner(LOOP_SHAPE, duration=2.0, steps=steps,
@@ -326,8 +326,13 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     parser.add_argument("--targets-only", action="store_true",
                         help="only the cvxpy comparison and formqp's share")
+    parser.add_argument("--replanner-only", action="store_true",
+                        help="only the Replanner against cold plans (section 4)")
     args = parser.parse_args()
     print(f"formqp {formqp.__version__}; median of {args.repeats} interleaved runs")
+    if args.replanner_only:
+        bench_replanner(40 if args.quick else 300)
+        return
     bench_default(args.repeats)
     bench_overhead(args.repeats)
     if args.targets_only:
