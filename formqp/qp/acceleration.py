@@ -176,17 +176,18 @@ class AccelerationQP(QP):
         assert isinstance(self.index, AccelerationIndex)
         return z[self.index.velocity], z[self.index.rate]
 
-    def scaled(self, lifted: bool = True) -> tuple[QP, NDArray[np.float64],
-                                                   NDArray[np.float64]]:
+    def scaled(self, lifted: bool = True, length: float | None = None) -> tuple[
+            QP, NDArray[np.float64], NDArray[np.float64]]:
         """As :meth:`QP.scaled`: lengths in L, headings in L / r_g, rates divided by
         t_f as well, the cone auxiliaries already O(1), and the cost in units of
-        M L² / t_f³; ``lifted=False`` leaves out the cost factor."""
+        M L² / t_f³; ``lifted=False`` leaves out the cost factor, ``length`` fixes L."""
         assert isinstance(self.index, AccelerationIndex)
         prob = self.problem
         f, T = prob.formation, prob.duration
         gyration = float(np.sqrt(f.inertia / f.mass))
-        move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
-        length = max(move, gyration * abs(prob.heading_change), f.radius)
+        if length is None:
+            move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
+            length = max(move, gyration * abs(prob.heading_change), f.radius)
         length = length if length > 0.0 else 1.0
         turn = length / gyration if gyration > 0.0 else 1.0
         idx = self.index
