@@ -1,6 +1,6 @@
 """Benchmark of the core planner, measured side by side in one run.
 
-    python scripts/bench_core.py [--repeats R] [--quick]
+    python scripts/bench_core.py [--repeats R] [--quick] [--targets-only | --replanner-only]
 
 1. The issue-11 problem (4 agents, T = 2, a centroid box on [0.5, 1.5] s and a turn
    limit on [0, 1] s, both binding): the default plan (``solver="auto"``: build, solve,
@@ -11,6 +11,10 @@
 2. Flat in N: the QP part (assembly + solve) at N = 10 000 against N = 2
    (K = 1000); the whole plan at N = 10 000, K = 1000, and its time per N·K.
 3. Reduced QP against the full 2N-state problem by CasADi/IPOPT, K = 200.
+4. Replanner (OSQP, Clarabel, PIQP) against a cold formqp.plan with the same solver, tick
+   by tick of a control loop, K = 50 and 100.
+5. One plan at N = 100 000, K = 1000 with its checks, never holding the positions array:
+   time and peak memory.
 
 Each timing is the median of R runs; runs of the things compared are
 interleaved so that machine noise hits both alike.
@@ -210,20 +214,133 @@ def bench_full(repeats: int, sizes: tuple[int, ...]) -> None:
               f"({full.status}) |")
 
 
+# ---------------------------------------------------------------------------
+# Re-planning in a control loop, and one very large plan
+
+#: The control-loop problem: 4 agents, T = 2 s, a centroid box on [0.5, 1.5] s and a
+#: turn-rate limit on [0, 1] s.
+LOOP_SHAPE = np.array([[0.0, 0.0], [0.8, 0.0], [0.8, 0.5], [0.0, 0.5]])
+LOOP_CONSTRAINTS = (
+    formqp.CentroidBox(lower=(-1.0, -1.0), upper=(1.6, 1.6), start=0.5, end=1.5),
+    formqp.TurnRate(0.8, start=0.0, end=1.0),
+)
+
+
+def loop_goal(tick: int, dt: float = 0.02) -> np.ndarray:
+    """The goal of the control loop at a tick: it circles and turns."""
+    from formqp.geometry import rotation_matrix
+
+    t = tick * dt
+    body = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
+    return (body @ rotation_matrix(1.2 + 0.8 * np.sin(0.4 * t)).T
+            + [2.5 + np.cos(0.6 * t), 1.0 + np.sin(0.6 * t)])
+
+
+def push(pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A random rigid disturbance of a pose: a twist about its centroid and a shift."""
+    from formqp.geometry import rotation_matrix
+
+    centre = pose.mean(axis=0)
+    return ((pose - centre) @ rotation_matrix(rng.normal(0.0, 0.01)).T + centre
+            + rng.normal(0.0, 0.01, size=2))
+
+
+def bench_replanner(ticks: int) -> None:
+    print(f"\n## Replanner against cold formqp.plan, {ticks} ticks of a control loop, "
+          "side by side\n")
+    print("4 agents, T = 2 s, centroid box on [0.5, 1.5] s, turn-rate limit on [0, 1] s. "
+          "Each tick plans from the current pose to the goal's, moves along the plan's first "
+          "interval and is pushed at random; the cold plan solves the same start and goal. "
+          "Medians per tick, and the fastest tick of each.\n")
+    print("| solver | K | Replanner [ms] | cold plan [ms] | ratio | best of each [ms] | "
+          "best ratio | max rel. cost gap | iterations (re / cold) | ticks with a binding "
+          "constraint |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for solver in ("osqp", "clarabel", "piqp"):
+        for steps in (50, 100):
+            rng = np.random.default_rng(7)
+            rp = formqp.Replanner(LOOP_SHAPE, duration=2.0, steps=steps,
+                                  constraints=LOOP_CONSTRAINTS, solver=solver)
+            start = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
+            rp.plan(start, loop_goal(0))  # the first plan of a session starts cold
+            fast, slow, gaps, its, bind = [], [], [], [], 0
+            for tick in range(ticks):
+                goal = loop_goal(tick)
+                t0 = time.perf_counter()
+                warm = rp.plan(start, goal)
+                t1 = time.perf_counter()
+                cold = formqp.plan(start, goal, 2.0, steps, solver=solver,
+                                   constraints=LOOP_CONSTRAINTS)
+                t2 = time.perf_counter()
+                fast.append(t1 - t0)
+                slow.append(t2 - t1)
+                gaps.append(abs(warm.cost - cold.cost) / cold.cost)
+                its.append((warm.solution.iterations, cold.solution.iterations))
+                free = formqp.closed_form(start, goal, 2.0, steps).cost
+                bind += cold.cost > free * (1.0 + 1e-6)
+                start = push(warm.at(warm.times[1]), rng)
+            f, c = statistics.median(fast), statistics.median(slow)
+            # The fastest tick of each is what an unloaded core gives.
+            bf, bc = min(fast), min(slow)
+            print(f"| {solver} | {steps} | {1e3 * f:.3f} | {1e3 * c:.2f} | {c / f:.1f}x | "
+                  f"{1e3 * bf:.3f} / {1e3 * bc:.2f} | {bc / bf:.1f}x | "
+                  f"{max(gaps):.1e} | {statistics.median(i for i, _ in its):.0f} / "
+                  f"{statistics.median(j for _, j in its):.0f} | {bind} of {ticks} |")
+
+
+def bench_scale(n: int, steps: int, repeats: int) -> None:
+    import resource
+    import tracemalloc
+
+    print(f"\n## one plan at N = {n}, K = {steps} without the positions array\n")
+    start, goal = motion(n)
+
+    def job() -> formqp.Plan:
+        plan = formqp.plan(start, goal, 1.0, steps, constraints=CONSTRAINTS)
+        _ = plan.distance_error, plan.goal_error, plan.start_error, plan.agent(n - 1)
+        return plan
+
+    walls, cpus = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        plan = job()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    tracemalloc.start()
+    job()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    whole = 16 * n * (steps + 1)
+    print(f"plan + distance bound + goal and start errors + one agent's path: "
+          f"wall {statistics.median(walls):.2f} s (median of {repeats}), "
+          f"CPU {statistics.median(cpus):.2f} s; distance error {plan.distance_error:.1e}, "
+          f"goal error {plan.goal_error:.1e}")
+    print(f"peak traced memory of one such plan {peak / 2**20:.0f} MiB (the positions array "
+          f"would be {whole / 2**30:.2f} GiB); process peak RSS "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:.0f} MiB")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     parser.add_argument("--targets-only", action="store_true",
                         help="only the cvxpy comparison and formqp's share")
+    parser.add_argument("--replanner-only", action="store_true",
+                        help="only the Replanner against cold plans (section 4)")
     args = parser.parse_args()
     print(f"formqp {formqp.__version__}; median of {args.repeats} interleaved runs")
+    if args.replanner_only:
+        bench_replanner(40 if args.quick else 300)
+        return
     bench_default(args.repeats)
     bench_overhead(args.repeats)
     if args.targets_only:
         return
     bench_agents(args.repeats, 1000 if args.quick else 10_000)
     bench_full(args.repeats, (2, 4, 10) if args.quick else (2, 4, 10, 30, 100))
+    bench_replanner(40 if args.quick else 300)
+    bench_scale(10_000 if args.quick else 100_000, 1000, 1 if args.quick else 3)
 
 
 if __name__ == "__main__":
