@@ -162,10 +162,16 @@ def test_closed_form_is_exact_far_from_the_origin(x):
         assert p.solution.objective == pytest.approx(exact, rel=1e-12)
 
 
-def test_qp_objective_is_the_cost_of_its_nodes_far_from_the_origin():
+@pytest.mark.parametrize("solver", ["clarabel", "osqp", "piqp"])
+def test_a_plan_far_from_the_origin_costs_what_it_costs_at_the_origin(solver):
+    # The offset is exact in floating point, so the problem is the same one; the cost
+    # comes from the motion the backend solved (scaled, relative to the start), not
+    # from differences of map-sized nodes.
     s, g = np.array(S) + [1e10, 0.0], np.array(G) + [1e10, 0.0]
-    p = formqp.plan(s, g, steps=100)
-    assert p.solution.objective == pytest.approx(p.cost, rel=1e-12)
+    p = formqp.plan(s, g, steps=100, solver=solver)
+    near = formqp.plan(S, G, steps=100, solver=solver)
+    assert p.cost == pytest.approx(near.cost, rel=1e-9)
+    assert p.solution.objective == pytest.approx(p.cost, rel=1e-7)
 
 
 # 8-10, 21. The command line ----------------------------------------------------------

@@ -218,4 +218,18 @@ def recover(qp: QP, solution: Solution) -> Plan:
         velocity, rate = qp.velocities(solution.x)
     return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
                 heading=heading, solution=solution, constraints=problem.constraints,
-                centroid_rate=velocity, heading_rate=rate)
+                centroid_rate=velocity, heading_rate=rate, shift=_shift(qp, solution))
+
+
+def _shift(qp: QP, solution: Solution) -> NDArray[np.float64] | None:
+    """The centroid relative to its start at the nodes, from the scaled point the
+    backend solved: far from the origin the absolute nodes keep few digits of the
+    motion. The ends are the given poses' (from the agents' own displacements)."""
+    xs, scale = solution.solved_x, solution.scale
+    if xs is None or scale is None or xs.size < qp.n or scale.size != qp.n:
+        return None
+    shift = (scale * xs[:qp.n])[qp.index.centroid]
+    f = qp.problem.formation
+    shift[0] = 0.0
+    shift[-1] = f.weights @ (f.goal - f.start) / f.mass
+    return shift

@@ -72,6 +72,11 @@ class Solution:
     solved, solved_x, multipliers : QP, ndarray, Multipliers, or None
         The problem in the variables the backend solved (well scaled), its point and
         the solver's multipliers there; None where the backend exposes none.
+    scale : ndarray or None
+        The scale of each unknown of ``solved_x`` (``x = offset + scale * solved_x``,
+        the offset being the start centroid): ``scale * solved_x`` is the motion
+        relative to the start to full precision, even where ``x``'s map-sized
+        coordinates keep few digits of it.
     """
 
     solver: str
@@ -89,6 +94,7 @@ class Solution:
     solved: QP | None = field(default=None, repr=False)
     solved_x: NDArray[np.float64] | None = field(default=None, repr=False)
     multipliers: Multipliers | None = field(default=None, repr=False)
+    scale: NDArray[np.float64] | None = field(default=None, repr=False)
 
     @property
     def ok(self) -> bool:

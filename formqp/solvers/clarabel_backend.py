@@ -172,7 +172,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
         objective=float("nan"), iterations=int(result.iterations), setup_time=t1 - t0,
-        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         infeasible=certificate_owners(sqp, owner, z) if status is Status.PRIMAL_INFEASIBLE
         else (), settings=options), status is Status.OPTIMAL)
 
@@ -246,7 +246,7 @@ class Session:
         return finish(Solution(
             solver=NAME, status=status, native_status=native_status, x=x,
             objective=float("nan"), iterations=int(result.iterations), setup_time=t1 - t0,
-            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
             infeasible=certificate_owners(sqp, self.owner, z)
             if status is Status.PRIMAL_INFEASIBLE else (), settings=self.options),
             status is Status.OPTIMAL)

@@ -117,7 +117,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
         objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
-        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
         infeasible=certificate_owners(sqp, owner, cert), settings=options),
         status is Status.OPTIMAL)
@@ -189,7 +189,7 @@ class Session:
         solution = finish(Solution(
             solver=NAME, status=status, native_status=native_status, x=x,
             objective=float("nan"), iterations=int(info.iter), setup_time=t1 - t0,
-            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
             approximation=(f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones
                            else None),
             infeasible=certificate_owners(sqp, self.owner, cert), settings=self.options),

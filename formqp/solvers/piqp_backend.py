@@ -116,7 +116,7 @@ def solve(qp: QP, **settings: Any) -> Solution:
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
         objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
-        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
         infeasible=certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
         else (), settings=options), status is Status.OPTIMAL)
@@ -186,7 +186,7 @@ class Session:
         return finish(Solution(
             solver=NAME, status=status, native_status=native_status, x=x,
             objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
-            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult,
+            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
             approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
             infeasible=certificate_owners(sqp, self.owner, y)
             if status is Status.PRIMAL_INFEASIBLE else (), settings=self.options),
