@@ -97,17 +97,26 @@ def solve(qp: QP, **settings: Any) -> Solution:
         t2 = time.perf_counter()
     except Exception as exc:  # the extension raises plain Exceptions on bad data
         raise SolverError(f"piqp failed: {exc}") from exc
-    native_status = native.name
+    return _solution(qp, sqp, offset, scale, native.name, solver.result, eq, ineq, owner,
+                     options, t1 - t0, t2 - t1)
+
+
+def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, native_status: str,
+              result: Any, eq: np.ndarray, ineq: np.ndarray, owner: np.ndarray,
+              options: dict[str, Any], setup_time: float, solve_time: float) -> Solution:
+    """The :class:`Solution` of ``qp`` from PIQP's ``result`` on its scaled form ``sqp``
+    (``z = offset + scale * ẑ``), with ``eq``/``ineq`` the row masks of
+    :func:`split_rows` and ``owner`` the polygon rows' owners."""
     if native_status == "PIQP_INVALID_SETTINGS":
         raise SolverError(f"piqp: invalid settings {options}")
     status = _STATUS.get(native_status, Status.UNSOLVED)
-    result = solver.result
     # formqp's row multipliers: y on equalities, z_u − z_l (positive on an upper bound).
-    y = np.zeros(rows.shape[0])
+    y = np.zeros(eq.size)
     y[eq] = result.y
     y[ineq] = np.asarray(result.z_u) - np.asarray(result.z_l)
     x = xs = mult = None
-    point = np.asarray(result.x, dtype=float)
+    # A copy: a session's next solve writes into the solver's result.
+    point = np.array(result.x, dtype=float)
     if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
             and np.all(np.isfinite(point)) and np.all(np.isfinite(y))):
         xs, x = point, offset + scale * point
@@ -115,8 +124,8 @@ def solve(qp: QP, **settings: Any) -> Solution:
         mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
-        objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
-        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
+        objective=float("nan"), iterations=int(result.info.iter), setup_time=setup_time,
+        solve_time=solve_time, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
         infeasible=certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
         else (), settings=options), status is Status.OPTIMAL)
@@ -157,7 +166,7 @@ class Session:
         """Solve ``qp`` (original variables) through its scaled form ``sqp`` with
         ``z = offset + scale * ẑ``."""
         del warm  # see the class docstring
-        rows, lower, upper, _ = sqp.polygon_rows
+        _, lower, upper, _ = sqp.polygon_rows
         try:
             t0 = time.perf_counter()
             self.solver.update(c=sqp.q, b=upper[self._eq], h_l=lower[self._ineq],
@@ -167,27 +176,5 @@ class Session:
             t2 = time.perf_counter()
         except Exception as exc:
             raise SolverError(f"piqp failed: {exc}") from exc
-        native_status = native.name
-        if native_status == "PIQP_INVALID_SETTINGS":
-            raise SolverError(f"piqp: invalid settings {self.options}")
-        status = _STATUS.get(native_status, Status.UNSOLVED)
-        result = self.solver.result
-        y = np.zeros(rows.shape[0])
-        y[self._eq] = result.y
-        y[self._ineq] = np.asarray(result.z_u) - np.asarray(result.z_l)
-        x = xs = mult = None
-        # Copies: the next solve writes into the solver's result.
-        point = np.array(result.x, dtype=float)
-        if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
-                and np.all(np.isfinite(point)) and np.all(np.isfinite(y))):
-            xs, x = point, offset + scale * point
-            _pin(qp, x)
-            mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
-        return finish(Solution(
-            solver=NAME, status=status, native_status=native_status, x=x,
-            objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
-            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
-            approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
-            infeasible=certificate_owners(sqp, self.owner, y)
-            if status is Status.PRIMAL_INFEASIBLE else (), settings=self.options),
-            status is Status.OPTIMAL)
+        return _solution(qp, sqp, offset, scale, native.name, self.solver.result, self._eq,
+                         self._ineq, self.owner, self.options, t1 - t0, t2 - t1)
