@@ -146,7 +146,6 @@ def solve(qp: QP, **settings: Any) -> Solution:
     # on the original problem.
     sqp, offset, scale = qp.scaled(lifted=LIFTED)
     P, q, A, b, cones, owner, multipliers = conic_form(sqp, lifted=LIFTED)
-    n = sqp.n
     native = clarabel.DefaultSettings()
     for key, value in options.items():
         setattr(native, key, value)
@@ -158,6 +157,16 @@ def solve(qp: QP, **settings: Any) -> Solution:
         t2 = time.perf_counter()
     except Exception as exc:  # the extension raises plain Exceptions on bad data
         raise SolverError(f"clarabel failed: {exc}") from exc
+    return _solution(qp, sqp, offset, scale, result, owner, multipliers, options, t1 - t0,
+                     t2 - t1)
+
+
+def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, result: Any,
+              owner: np.ndarray, multipliers: Callable[[np.ndarray], Multipliers],
+              options: dict[str, Any], setup_time: float, solve_time: float) -> Solution:
+    """The :class:`Solution` of ``qp`` from Clarabel's ``result`` on the
+    :func:`conic_form` of its scaled form ``sqp`` (``z = offset + scale * ẑ``), with that
+    form's row ``owner`` and ``multipliers``."""
     native_status = str(result.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
     point = (np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE
@@ -165,14 +174,14 @@ def solve(qp: QP, **settings: Any) -> Solution:
     z = np.asarray(result.z, dtype=float)
     x = xs = mult = None
     if point is not None and np.all(np.isfinite(point)) and np.all(np.isfinite(z)):
-        xs = point[:n]
+        xs = point[:sqp.n]
         x = offset + scale * xs
         # Multipliers of the plain problem (the lifting rows only define v = F z).
         mult = multipliers(z)
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
-        objective=float("nan"), iterations=int(result.iterations), setup_time=t1 - t0,
-        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
+        objective=float("nan"), iterations=int(result.iterations), setup_time=setup_time,
+        solve_time=solve_time, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         infeasible=certificate_owners(sqp, owner, z) if status is Status.PRIMAL_INFEASIBLE
         else (), settings=options), status is Status.OPTIMAL)
 
@@ -217,7 +226,6 @@ class Session:
         if not self.solver.is_data_update_allowed():
             raise SolverError("clarabel: data updates are not allowed with these settings "
                               "(presolve removed rows, or structural zeros were dropped)")
-        self.n = template.n
 
     def solve(self, qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray,
               warm: np.ndarray | None = None) -> Solution:
@@ -233,20 +241,5 @@ class Session:
             t2 = time.perf_counter()
         except Exception as exc:
             raise SolverError(f"clarabel failed: {exc}") from exc
-        native_status = str(result.status)
-        status = _STATUS.get(native_status, Status.UNSOLVED)
-        point = (np.asarray(result.x, dtype=float) if status is not Status.PRIMAL_INFEASIBLE
-                 else None)
-        z = np.asarray(result.z, dtype=float)
-        x = xs = mult = None
-        if point is not None and np.all(np.isfinite(point)) and np.all(np.isfinite(z)):
-            xs = point[:self.n]
-            x = offset + scale * xs
-            mult = self._multipliers(z)
-        return finish(Solution(
-            solver=NAME, status=status, native_status=native_status, x=x,
-            objective=float("nan"), iterations=int(result.iterations), setup_time=t1 - t0,
-            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
-            infeasible=certificate_owners(sqp, self.owner, z)
-            if status is Status.PRIMAL_INFEASIBLE else (), settings=self.options),
-            status is Status.OPTIMAL)
+        return _solution(qp, sqp, offset, scale, result, self.owner, self._multipliers,
+                         self.options, t1 - t0, t2 - t1)
