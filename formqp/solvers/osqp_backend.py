@@ -101,23 +101,33 @@ def solve(qp: QP, **settings: Any) -> Solution:
         t2 = time.perf_counter()
     except Exception as exc:
         raise SolverError(f"osqp failed: {exc}") from exc
-    native_status = str(result.info.status)
+    return _solution(qp, sqp, offset, scale, result.info, result, owner, options, t1 - t0,
+                     t2 - t1)
+
+
+def _solution(qp: QP, sqp: QP, offset: NDArray[np.float64], scale: NDArray[np.float64],
+              info: Any, result: Any, owner: NDArray[np.int64], options: dict[str, Any],
+              setup_time: float, solve_time: float) -> Solution:
+    """The :class:`Solution` of ``qp`` from OSQP's ``info`` and ``result`` on the polygon
+    rows of its scaled form ``sqp`` (``z = offset + scale * ẑ``), ``owner`` their owners."""
+    native_status = str(info.status)
     status = _STATUS.get(native_status, Status.UNSOLVED)
     x = xs = mult = None
     if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
-        point = np.asarray(result.x, dtype=float)
-        y = np.asarray(result.y, dtype=float)
+        # Copies: a session's next solve writes into the extension's buffers.
+        point = np.array(result.x, dtype=float)
+        y = np.array(result.y, dtype=float)
         if np.all(np.isfinite(point)) and np.all(np.isfinite(y)):
             xs, x = point, offset + scale * point
             # OSQP's y is formqp's convention (positive on an upper bound); the rows
             # are the polygon rows when there are cones.
             mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
-    cert = np.asarray(result.prim_inf_cert, dtype=float) if status is Status.PRIMAL_INFEASIBLE \
-        else None
+    cert = (np.asarray(result.prim_inf_cert, dtype=float)
+            if status is Status.PRIMAL_INFEASIBLE else None)
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
-        objective=float("nan"), iterations=int(result.info.iter), setup_time=t1 - t0,
-        solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
+        objective=float("nan"), iterations=int(info.iter), setup_time=setup_time,
+        solve_time=solve_time, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
         infeasible=certificate_owners(sqp, owner, cert), settings=options),
         status is Status.OPTIMAL)
@@ -173,28 +183,10 @@ class Session:
             t2 = time.perf_counter()
         except Exception as exc:
             raise SolverError(f"osqp failed: {exc}") from exc
-        info, result = ext.info, ext.solution
-        native_status = str(info.status)
-        status = _STATUS.get(native_status, Status.UNSOLVED)
-        x = xs = mult = None
-        if status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE):
-            # Copies: the next solve writes into the extension's buffers.
-            point = np.array(result.x, dtype=float)
-            y = np.array(result.y, dtype=float)
-            if np.all(np.isfinite(point)) and np.all(np.isfinite(y)):
-                xs, x = point, offset + scale * point
-                mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
-        cert = (np.asarray(result.prim_inf_cert, dtype=float)
-                if status is Status.PRIMAL_INFEASIBLE else None)
-        solution = finish(Solution(
-            solver=NAME, status=status, native_status=native_status, x=x,
-            objective=float("nan"), iterations=int(info.iter), setup_time=t1 - t0,
-            solve_time=t2 - t1, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
-            approximation=(f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones
-                           else None),
-            infeasible=certificate_owners(sqp, self.owner, cert), settings=self.options),
-            status is Status.OPTIMAL)
+        solution = _solution(qp, sqp, offset, scale, ext.info, ext.solution, self.owner,
+                             self.options, t1 - t0, t2 - t1)
         # Only an accepted answer's multipliers seed the next solve.
+        mult = solution.multipliers
         self._y = (mult.rows if mult is not None
                    and solution.status in (Status.OPTIMAL, Status.INACCURATE) else None)
         return solution
