@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...errors import SolverUnavailableError
 from ...model.problem import reduced_problem
 from ...model.spatial import any_formation
+from ._ipopt import distance_error, import_casadi, run_ipopt
 from .full_problem import rigidity_edges
 from .full_spatial import rigidity_edges_3d
 
@@ -62,11 +62,7 @@ def solve_full_acceleration(start: ArrayLike, goal: ArrayLike, duration: float =
     The initial guess moves each agent on its straight line from start to goal with
     the smooth-step timing ``3s² − 2s³`` (nothing of the reduction).
     """
-    try:
-        import casadi
-    except ImportError as exc:
-        raise SolverUnavailableError(
-            'the full-problem baseline needs casadi: pip install "formqp[baseline]"') from exc
+    casadi = import_casadi("full-problem")
     formation = any_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps)
     s, g, w = formation.start, formation.goal, formation.weights
@@ -99,22 +95,12 @@ def solve_full_acceleration(start: ArrayLike, goal: ArrayLike, duration: float =
     rate = (6.0 * frac * (1.0 - frac) / problem.duration)[:, None, None]
     opti.set_initial(X, ((1.0 - smooth) * s + smooth * g).reshape(K + 1, d * n).T)
     opti.set_initial(U, (rate * (g - s)).reshape(K + 1, d * n).T)
-    options = {"print_level": 0, "sb": "yes", "tol": 1e-10, **(ipopt_options or {})}
-    opti.solver("ipopt", {"print_time": False}, options)
-    t1 = time.perf_counter()
-    sol = opti.solve_limited()
-    t2 = time.perf_counter()
-
-    stats = opti.stats()
-    path = np.asarray(sol.value(X)).T.reshape(K + 1, n, d)
-    vel = np.asarray(sol.value(U)).T.reshape(K + 1, n, d)
+    run = run_ipopt(opti, t0, ipopt_options, tol=1e-10)
+    path = np.asarray(run.sol.value(X)).T.reshape(K + 1, n, d)
+    vel = np.asarray(run.sol.value(U)).T.reshape(K + 1, n, d)
     acc = np.diff(vel, axis=0) / h
     cost = float(0.5 * h * np.sum(w * np.sum(acc**2, axis=-1)))
-    i, j = np.triu_indices(n, 1)
-    d0 = np.linalg.norm(s[i] - s[j], axis=-1)
-    err = float(np.abs(np.linalg.norm(path[:, i] - path[:, j], axis=-1) - d0).max(initial=0.0))
     return FullAccelerationSolution(
-        cost=cost, positions=path, velocities=vel,
-        status=str(stats.get("return_status", "")), success=bool(stats.get("success", False)),
-        iterations=int(stats.get("iter_count", 0)), setup_time=t1 - t0, solve_time=t2 - t1,
-        distance_error=err)
+        cost=cost, positions=path, velocities=vel, status=run.status, success=run.success,
+        iterations=run.iterations, setup_time=run.setup_time, solve_time=run.solve_time,
+        distance_error=distance_error(path, s))

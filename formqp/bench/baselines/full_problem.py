@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...errors import FormqpError, SolverUnavailableError
+from ...errors import FormqpError
 from ...model.formation import make_formation
 from ...model.problem import reduced_problem
+from ._ipopt import distance_error, import_casadi, run_ipopt
 
 __all__ = ["FullSolution", "rigidity_edges", "solve_full"]
 
@@ -116,11 +117,7 @@ def solve_full(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: 
     -------
     FullSolution
     """
-    try:
-        import casadi
-    except ImportError as exc:
-        raise SolverUnavailableError(
-            'the full-problem baseline needs casadi: pip install "formqp[baseline]"') from exc
+    casadi = import_casadi("full-problem")
     if initial not in ("linear", "rigid"):
         raise FormqpError(f"initial: expected 'linear' or 'rigid', got {initial!r}")
     formation = make_formation(start, goal, weights)
@@ -152,21 +149,12 @@ def solve_full(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: 
              + frac[:, :, 0] * formation.goal_centroid)
         guess = formation.place(c, frac[:, 0, 0] * problem.heading_change)
     opti.set_initial(X, guess.reshape(K + 1, 2 * n).T)
-    options = {"print_level": 0, "sb": "yes", "tol": 1e-10, **(ipopt_options or {})}
-    opti.solver("ipopt", {"print_time": False}, options)
-    t1 = time.perf_counter()
-    sol = opti.solve_limited()
-    t2 = time.perf_counter()
-
-    stats = opti.stats()
-    path = np.asarray(sol.value(X)).reshape(2 * n, K + 1).T.reshape(K + 1, n, 2)
+    run = run_ipopt(opti, t0, ipopt_options, tol=1e-10)
+    path = np.asarray(run.sol.value(X)).reshape(2 * n, K + 1).T.reshape(K + 1, n, 2)
     step = np.diff(path, axis=0)
     cost = float(np.sum(w * np.sum(step**2, axis=-1)) / (2.0 * h))
-    i, j = np.triu_indices(n, 1)
-    d0 = np.linalg.norm(s[i] - s[j], axis=-1)
-    err = float(np.abs(np.linalg.norm(path[:, i] - path[:, j], axis=-1) - d0).max(initial=0.0))
     return FullSolution(
-        cost=cost, times=problem.times, positions=path, edges=edges,
-        status=str(stats.get("return_status", "")), success=bool(stats.get("success", False)),
-        iterations=int(stats.get("iter_count", 0)), setup_time=t1 - t0, solve_time=t2 - t1,
-        distance_error=err, n_variables=int(opti.nx), n_constraints=int(opti.ng))
+        cost=cost, times=problem.times, positions=path, edges=edges, status=run.status,
+        success=run.success, iterations=run.iterations, setup_time=run.setup_time,
+        solve_time=run.solve_time, distance_error=distance_error(path, s),
+        n_variables=int(opti.nx), n_constraints=int(opti.ng))

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...errors import SolverUnavailableError
 from ...model.spatial import make_spatial_formation
+from ._ipopt import distance_error, import_casadi, run_ipopt
 
 __all__ = ["FullSpatialSolution", "rigidity_edges_3d", "solve_full_spatial"]
 
@@ -67,11 +67,7 @@ def solve_full_spatial(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
                        ipopt_options: dict | None = None) -> FullSpatialSolution:
     """Solve the full 3N-state problem with CasADi Opti + IPOPT, each agent started on
     its straight line from start to goal (nothing of the reduction)."""
-    try:
-        import casadi
-    except ImportError as exc:
-        raise SolverUnavailableError(
-            'the full-problem baseline needs casadi: pip install "formqp[baseline]"') from exc
+    casadi = import_casadi("full-problem")
     formation = make_spatial_formation(start, goal, weights)
     s, g, w = formation.start, formation.goal, formation.weights
     n, K = formation.n_agents, int(steps)
@@ -93,18 +89,10 @@ def solve_full_spatial(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
         opti.subject_to(sq == np.repeat(length2[:, None], K - 1, 1))
     frac = np.linspace(0.0, 1.0, K + 1)[:, None, None]
     opti.set_initial(X, ((1.0 - frac) * s + frac * g).reshape(K + 1, 3 * n).T)
-    opti.solver("ipopt", {"print_time": False},
-                {"print_level": 0, "sb": "yes", "tol": 1e-10, **(ipopt_options or {})})
-    t1 = time.perf_counter()
-    sol = opti.solve_limited()
-    t2 = time.perf_counter()
-    stats = opti.stats()
-    path = np.asarray(sol.value(X)).T.reshape(K + 1, n, 3)
+    run = run_ipopt(opti, t0, ipopt_options, tol=1e-10)
+    path = np.asarray(run.sol.value(X)).T.reshape(K + 1, n, 3)
     cost = float(np.sum(w * np.sum(np.diff(path, axis=0) ** 2, axis=-1)) / (2.0 * h))
-    i, j = np.triu_indices(n, 1)
-    d0 = np.linalg.norm(s[i] - s[j], axis=-1)
-    err = float(np.abs(np.linalg.norm(path[:, i] - path[:, j], axis=-1) - d0).max(initial=0.0))
     return FullSpatialSolution(
-        cost=cost, positions=path, status=str(stats.get("return_status", "")),
-        success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", 0)),
-        setup_time=t1 - t0, solve_time=t2 - t1, distance_error=err)
+        cost=cost, positions=path, status=run.status, success=run.success,
+        iterations=run.iterations, setup_time=run.setup_time, solve_time=run.solve_time,
+        distance_error=distance_error(path, s))

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...errors import FormqpError, SolverUnavailableError
+from ...errors import FormqpError
 from ...geometry import body_hull, halfplanes
 from ...model.constraints import (
     AgentSpeed,
@@ -45,6 +45,7 @@ from ...model.constraints import (
 from ...model.formation import make_formation
 from ...model.problem import reduced_problem
 from ...model.regions import Corridor, Obstacle, Region, validate_body
+from ._ipopt import import_casadi, run_ipopt
 
 __all__ = ["NonconvexSolution", "solve_nonconvex"]
 
@@ -120,11 +121,7 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
     -------
     NonconvexSolution
     """
-    try:
-        import casadi
-    except ImportError as exc:
-        raise SolverUnavailableError(
-            'the non-convex baseline needs casadi: pip install "formqp[baseline]"') from exc
+    casadi = import_casadi("non-convex")
     formation = make_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, constraints)
     f, times, K, h = formation, problem.times, problem.steps, problem.step
@@ -157,23 +154,16 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
     _constraints(opti, casadi, problem, shape, (C, TH, dC, dTH), c0, switch_nodes)
     opti.set_initial(C, c0.T)
     opti.set_initial(TH, th0[None, :])
-    options = {"print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": 3000,
-               **(ipopt_options or {})}
-    opti.solver("ipopt", {"print_time": False}, options)
-    t1 = time.perf_counter()
-    sol = opti.solve_limited()
-    t2 = time.perf_counter()
-    stats = opti.stats()
-    centroid = np.asarray(sol.value(C)).reshape(2, K + 1).T
-    heading = np.asarray(sol.value(TH)).reshape(K + 1)
+    run = run_ipopt(opti, t0, ipopt_options, tol=1e-9, max_iter=3000)
+    centroid = np.asarray(run.sol.value(C)).reshape(2, K + 1).T
+    heading = np.asarray(run.sol.value(TH)).reshape(K + 1)
     dc = np.diff(centroid, axis=0)
     cost = float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
                  / (2.0 * h))
     return NonconvexSolution(
-        cost=cost, times=times, centroid=centroid, heading=heading,
-        status=str(stats.get("return_status", "")), success=bool(stats.get("success", False)),
-        iterations=int(stats.get("iter_count", 0)), setup_time=t1 - t0, solve_time=t2 - t1,
-        n_variables=int(opti.nx), n_constraints=int(opti.ng))
+        cost=cost, times=times, centroid=centroid, heading=heading, status=run.status,
+        success=run.success, iterations=run.iterations, setup_time=run.setup_time,
+        solve_time=run.solve_time, n_variables=int(opti.nx), n_constraints=int(opti.ng))
 
 
 def _constraints(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables: tuple,
