@@ -104,21 +104,37 @@ def _box_edges(box: CentroidBox, view: tuple[float, float, float, float]
     return edges
 
 
+def _draw_areas(ax: Axes, con: Any) -> list[str]:
+    """Draw ``con`` if it is an area: a region or a corridor's regions (green outlines),
+    an obstacle (dark grey). Returns the legend kinds drawn (keys of ``_AREA_KEYS``)."""
+    kinds = []
+    regions = con.regions if isinstance(con, Corridor) else (
+        (con,) if isinstance(con, Region) else ())
+    for region in regions:
+        ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
+                             edgecolor="green", linewidth=1.0))
+        kinds.append("safe region")
+    if isinstance(con, Obstacle):
+        ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
+                             alpha=0.85, zorder=2))
+        kinds.append("obstacle")
+    return kinds
+
+
+#: Legend entries of the kinds :func:`_draw_areas` draws (made anew for each figure).
+_AREA_KEYS: dict[str, Callable[[], Patch]] = {
+    "safe region": lambda: Patch(facecolor=(0, 0.5, 0, 0.1), edgecolor="green"),
+    "obstacle": lambda: Patch(facecolor="0.25", edgecolor="0.1"),
+}
+
+
 def _draw_scene(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
     """The static scene: regions, corridor regions, obstacles, centroid boxes and
     waypoints. Returns one legend entry (handle, label) per kind drawn."""
     keys: dict[str, Any] = {}
     for con in plan.constraints:
-        regions = con.regions if isinstance(con, Corridor) else (
-            (con,) if isinstance(con, Region) else ())
-        for region in regions:
-            ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
-                                 edgecolor="green", linewidth=1.0))
-            keys.setdefault("safe region", Patch(facecolor=(0, 0.5, 0, 0.1), edgecolor="green"))
-        if isinstance(con, Obstacle):
-            ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
-                                 alpha=0.85, zorder=2))
-            keys.setdefault("obstacle", Patch(facecolor="0.25", edgecolor="0.1"))
+        for kind in _draw_areas(ax, con):
+            keys.setdefault(kind, _AREA_KEYS[kind]())
         if isinstance(con, Waypoint) and con.centroid is not None:
             ax.plot(*con.centroid, **_WAYPOINT_STYLE)
             ax.annotate(f"t = {con.time:g} s", (con.centroid[0], con.centroid[1]), xytext=(6, 6),
@@ -374,18 +390,8 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
 def _draw_geometry(ax: Axes, plan: Plan, times: NDArray[np.float64]) -> None:
     """Regions and corridor regions (green outlines), obstacles (dark grey) and, when the
     plan carries a body polygon, that body at ``times``."""
-    from ..model.regions import Corridor, Obstacle, Region
-    from ..recovery.checks import shape_at
-
     for con in plan.constraints:
-        regions = con.regions if isinstance(con, Corridor) else (
-            (con,) if isinstance(con, Region) else ())
-        for region in regions:
-            ax.add_patch(Polygon(region.array, closed=True, facecolor="green", alpha=0.06,
-                                 edgecolor="green", linewidth=1.0))
-        if isinstance(con, Obstacle):
-            ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
-                                 alpha=0.85, zorder=2))
+        _draw_areas(ax, con)
     if plan.body is not None:
         for shape in shape_at(plan, times):
             ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
