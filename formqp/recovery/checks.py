@@ -313,6 +313,20 @@ def _derivative(path: Trajectory, t: NDArray, delta: float, order: int) -> tuple
             (centre[2] - 2 * centre[1] + centre[0]) / delta**2, (up - down) / delta**2)
 
 
+def _rate_excess(con: TurnRate | CentroidSpeed | AgentSpeed | AngularAcceleration
+                 | CentroidAcceleration | AgentAcceleration, agents: NDArray, centre: NDArray,
+                 turn: NDArray) -> float:
+    """How far the largest rate ``con`` limits (of the heading, of the centroid, or of
+    the fastest agent, from :func:`_derivative`) exceeds ``con.max``; 0 when it does not."""
+    if isinstance(con, TurnRate | AngularAcceleration):
+        value = np.abs(turn)
+    elif isinstance(con, CentroidSpeed | CentroidAcceleration):
+        value = np.linalg.norm(centre, axis=-1)
+    else:
+        value = np.linalg.norm(agents, axis=-1).max(axis=-1)
+    return float(np.maximum(0.0, value - con.max).max(initial=0.0))
+
+
 def _smooth_violation(path: Trajectory, con: Constraint, inside: NDArray, at: NDArray,
                       h: float, samples: int) -> float:
     """Rate limits of a minimum-acceleration plan, on central differences of the agent
@@ -321,23 +335,9 @@ def _smooth_violation(path: Trajectory, con: Constraint, inside: NDArray, at: ND
     jump at nodes). Second differences reach h / (4 samples) either side of a sample,
     which keeps them inside its interval."""
     if isinstance(con, TurnRate | CentroidSpeed | AgentSpeed):
-        agents, centre, turn = _derivative(path, at, 1e-4 * h, 1)
-        if isinstance(con, TurnRate):
-            value = np.abs(turn)
-        elif isinstance(con, CentroidSpeed):
-            value = np.linalg.norm(centre, axis=-1)
-        else:
-            value = np.linalg.norm(agents, axis=-1).max(axis=-1)
-        return float(np.maximum(0.0, value - con.max).max(initial=0.0))
+        return _rate_excess(con, *_derivative(path, at, 1e-4 * h, 1))
     if isinstance(con, CentroidAcceleration | AngularAcceleration | AgentAcceleration):
         if not inside.size:
             return 0.0
-        agents, centre, turn = _derivative(path, inside, h / (4.0 * samples), 2)
-        if isinstance(con, AngularAcceleration):
-            value = np.abs(turn)
-        elif isinstance(con, CentroidAcceleration):
-            value = np.linalg.norm(centre, axis=-1)
-        else:
-            value = np.linalg.norm(agents, axis=-1).max(axis=-1)
-        return float(np.maximum(0.0, value - con.max).max(initial=0.0))
+        return _rate_excess(con, *_derivative(path, inside, h / (4.0 * samples), 2))
     raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent paths")
