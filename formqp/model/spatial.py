@@ -48,14 +48,10 @@ class SpatialFormation(Formation):
         """Agent positions for poses: ``centroid`` (..., 3), yaw ``heading`` (...) →
         (..., N, 3)."""
         c = np.asarray(centroid, dtype=float)
-        th = np.asarray(heading, dtype=float)[..., None]
-        cos, sin = np.cos(th), np.sin(th)
-        dx, dy, dz = self.offsets[:, 0], self.offsets[:, 1], self.offsets[:, 2]
-        out = np.empty((*th.shape[:-1], dx.size, 3))
-        out[..., 0] = c[..., 0, None] + cos * dx - sin * dy
-        out[..., 1] = c[..., 1, None] + sin * dx + cos * dy
-        out[..., 2] = c[..., 2, None] + dz
-        return out
+        # A yaw turns the horizontal coordinates as in the plane and leaves the heights.
+        flat = super().place(c[..., :2], heading)
+        up = c[..., 2, None] + self.offsets[:, 2]
+        return np.concatenate([flat, up[..., None]], axis=-1)
 
 
 def _as_points(value: Any, name: str) -> NDArray[np.float64]:
