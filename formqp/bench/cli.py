@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         geometric, backends, ipopt, args.quick, progress=progress), columns=OBSTACLE_COLUMNS)
     from .acceleration_compare import ACCELERATION_COLUMNS, run_acceleration, run_spatial
 
-    reduced = tuple(m.name for m in methods if m.name in ("clarabel", "osqp", "cvxpy"))
+    reduced = tuple(m.name for m in methods if m.name in ("piqp", "clarabel", "osqp", "cvxpy"))
     smooth = write_csv(out / "acceleration.csv", [
         *run_acceleration(args.quick, reduced, ipopt, progress),
         *run_spatial(args.quick, reduced, ipopt, progress)], columns=ACCELERATION_COLUMNS)

@@ -1,6 +1,6 @@
 """The methods of the comparison: one registry entry per way of solving a case.
 
-Every QP backend (Clarabel, OSQP, each cvxpy solver), the closed form and the full
+Every QP backend (PIQP, Clarabel, OSQP, each cvxpy solver), the closed form and the full
 2N-state problem by CasADi/IPOPT is a :class:`Method` that declares its settings
 per tier, the name of its native time limit, what "default" means for it, which
 cases it applies to, and how it solves one. The runner and the report ask these
@@ -9,6 +9,7 @@ entries; neither knows a method by its name.
 
 from __future__ import annotations
 
+import importlib
 import math
 import time
 import warnings
@@ -21,7 +22,7 @@ import numpy as np
 from ..errors import FormqpError
 from ..planner import closed_form
 from ..recovery.plan import Plan
-from ..solvers import available_solvers, get_solver
+from ..solvers import REGISTRY, available_solvers, get_solver
 from ..solvers.base import Solution, Status
 from .config import IPOPT_MAX_AGENTS
 from .residuals import full_problem_residual, qp_residuals
@@ -55,12 +56,20 @@ _CLARABEL: dict[str, Any] = {
     "time_limit": "time_limit"}
 _OSQP: dict[str, Any] = {"default": {}, "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
                          "time_limit": "time_limit"}
+# PIQP has no time limit of its own: a solve is judged against the limit after it
+# returns, and one that ran over fails, charged the limit (its iterations are bounded
+# by max_iter). Its own defaults are already 1e-8 absolute and 1e-9 relative; the
+# high tier asks for 1e-8 on every criterion, as for the others.
+_PIQP: dict[str, Any] = {"default": {}, "high": {
+    "eps_abs": 1e-8, "eps_rel": 1e-8, "eps_duality_gap_abs": 1e-8,
+    "eps_duality_gap_rel": 1e-8}}
 SETTINGS: dict[str, dict[str, Any]] = {
+    "piqp": _PIQP,
     "clarabel": _CLARABEL,
     "osqp": _OSQP,
     "cvxpy/CLARABEL": _CLARABEL,
     "cvxpy/OSQP": _OSQP,
-    # PIQP has no time limit of its own.
+    # cvxpy hands PIQP's names through; the duality-gap ones are left at cvxpy's.
     "cvxpy/PIQP": {"default": {}, "high": {"eps_abs": 1e-8, "eps_rel": 1e-8}},
     "cvxpy/SCS": {"default": {}, "high": {"eps_abs": 1e-8, "eps_rel": 1e-8},
                   "time_limit": "time_limit_secs"},
@@ -131,14 +140,35 @@ def _show(settings: Mapping[str, Any]) -> str:
     return ", ".join(f"`{k}={v!r}`" for k, v in shown.items()) or "the solver's own defaults"
 
 
-def _qp_method(name: str, backend: str, extra: Mapping[str, Any] | None = None) -> Method:
-    from ..solvers import clarabel_backend, osqp_backend
+def _piqp_defaults() -> str:
+    """PIQP's own defaults of the settings the high tier names, read from PIQP."""
+    import piqp
 
+    own = piqp.SparseSolver().settings
+    names = [*_PIQP["high"], "max_iter"]
+    return "PIQP's own: " + _show({k: getattr(own, k) for k in names})
+
+
+def _defaults(backend: str) -> str:
+    """What the default tier means for a method on formqp backend ``backend``."""
+    if backend == "cvxpy":
+        return "cvxpy's / the solver's own defaults"
+    if backend == "clarabel":
+        from ..solvers import clarabel_backend
+
+        return _show(clarabel_backend.DEFAULTS)
+    if backend == "osqp":
+        from ..solvers import osqp_backend
+
+        return "formqp's: " + _show(osqp_backend.DEFAULTS)
+    if backend == "piqp":
+        return _piqp_defaults()
+    return "the backend's defaults"
+
+
+def _qp_method(name: str, backend: str, extra: Mapping[str, Any] | None = None) -> Method:
     entry = SETTINGS.get(name, {"default": {}, "high": {}})
-    native = name.removeprefix("cvxpy/").lower()
-    defaults = {"clarabel": _show(clarabel_backend.DEFAULTS),
-                "osqp": "formqp's: " + _show(osqp_backend.DEFAULTS)}.get(
-        native, "cvxpy's / the solver's own defaults")
+    defaults = _defaults(backend)
     return Method(name=name, solve=_solve_qp,
                   tiers={k: v for k, v in entry.items() if k != "time_limit"},
                   time_limit=entry.get("time_limit"), defaults=defaults, backend=backend,
@@ -160,8 +190,10 @@ def available_methods() -> list[Method]:
     then the full problem if CasADi is installed."""
     methods: list[Method] = []
     installed = available_solvers()
-    for name in ("clarabel", "osqp"):
-        if name in installed:
+    # The native backends in registry (auto's) order; a modelling backend (cvxpy) is
+    # one method per solver it offers, below.
+    for name in installed:
+        if not hasattr(importlib.import_module(REGISTRY[name][0]), "SUBSOLVER_SETTING"):
             methods.append(_qp_method(name, name))
     if "cvxpy" in installed:
         from ..solvers.cvxpy_backend import qp_solvers

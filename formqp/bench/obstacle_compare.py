@@ -45,7 +45,7 @@ __all__ = [
 ]
 
 #: QP backends that run the exact mode, in report order.
-EXACT_BACKENDS = ("clarabel", "osqp")
+EXACT_BACKENDS = ("clarabel", "piqp", "osqp")
 #: OSQP's settings for the convex steps (the exact mode's own default).
 OSQP_EXACT_SETTINGS: dict[str, Any] = dict(STEP_SETTINGS["osqp"])
 #: K of a full run (at least the scenario's own K); ``--quick`` keeps the scenario's K.

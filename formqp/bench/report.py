@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -17,6 +18,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from ..solvers import accepts, auto_choices
 from .config import IPOPT_MAX_AGENTS, TIER_TITLE, TIER_TOLERANCE
 from .document import Document
 from .methods import Method
@@ -33,8 +35,8 @@ from .stats import (
 
 __all__ = ["RunInfo", "write_report"]
 
-_PACKAGES = ("formqp", "numpy", "scipy", "clarabel", "osqp", "cvxpy", "scs", "highspy",
-             "casadi", "matplotlib")
+_PACKAGES = ("formqp", "numpy", "scipy", "piqp", "clarabel", "osqp", "cvxpy", "scs",
+             "highspy", "casadi", "matplotlib")
 
 
 @dataclass(frozen=True)
@@ -131,11 +133,26 @@ def _header(doc: Document, outs: Sequence[Outcome], n_rows: int, info: RunInfo) 
     doc.p("Package versions: " + ", ".join(f"{p} {_version(p)}" for p in _PACKAGES) + ".")
 
 
-def _settings_section(doc: Document, methods: Sequence[Method]) -> None:
+def _polygon_methods(rows: Sequence[dict[str, Any]], methods: Sequence[Method]) -> list[str]:
+    """The QP methods that solved some case's cones as polygons, as their rows say."""
+    said = {r["solver"] for r in rows if r["approximation"]}
+    return [m.name for m in methods if m.backend is not None and m.name in said]
+
+
+def _short(approximation: str) -> str:
+    """``"inscribed 64-gon per norm cone"`` -> ``"64-gon"``; else the first word."""
+    polygon = re.search(r"\d+-gon", approximation)
+    return polygon.group(0) if polygon else approximation.split()[0]
+
+
+def _settings_section(doc: Document, methods: Sequence[Method],
+                      polygon: Sequence[str]) -> None:
     doc.h(2, "Settings")
     doc.p("Each tier's settings, in each solver's own names (the single table "
           "`formqp.bench.methods.SETTINGS`). The time limit is passed through the named "
-          "native setting. A solve succeeds when formqp's status is optimal **and** formqp's "
+          "native setting; a solver without one (—) runs to its own end (its iteration "
+          "limit), and is judged against the time limit after it returns, as every solve "
+          "is. A solve succeeds when formqp's status is optimal **and** formqp's "
           "own residuals, recomputed from the QP and the solution vector, are within the "
           f"tier's tolerance: default {TIER_TOLERANCE['default']:g} (formqp's own check), "
           f"high {TIER_TOLERANCE['high']:g}.")
@@ -145,7 +162,8 @@ def _settings_section(doc: Document, methods: Sequence[Method]) -> None:
         rows.append([m.name, m.defaults,
                      ", ".join(f"`{k}={v!r}`" for k, v in (high or {}).items())
                      or ("as default" if high is not None else "—"),
-                     f"`{m.time_limit}`" if m.time_limit else "—"])
+                     f"`{m.time_limit}`" if m.time_limit
+                     else "— (none: over the limit after the solve = failure)"])
     doc.table(["solver", "default tier", "high tier", "time limit setting"], rows)
     doc.p("Residuals (all relative): primal = largest row or cone violation in the row's own "
           "units (rate rows and speed cones divided by h) / max(1, largest bound of that "
@@ -153,10 +171,28 @@ def _settings_section(doc: Document, methods: Sequence[Method]) -> None:
           "dual = |Pz + q + Jᵀy|∞ / max(1, |Pz + q|∞) and gap = Σ y·|slack| / max(1, |J|), "
           "with y least-squares multipliers (sign-constrained) of the constraints active at "
           "the solution (`formqp.qp.residuals.estimated_residuals`): the solver's own "
-          "multipliers are not used. For solvers without cones (OSQP) the residuals are those "
-          "of the problem they solve, with each cone replaced by its inscribed 64-gon; what "
-          "that costs shows in the cost error. The reference cost is the closed form when it "
-          "satisfies every constraint, else a Clarabel solve at 1e-10.")
+          "multipliers are not used. For solvers without cones ("
+          + (", ".join(polygon) or "none in this run")
+          + ") the residuals are those of the problem they solve, with each cone replaced "
+          "by its inscribed polygon (`approximation` in the rows); what that costs shows in "
+          "the cost error, marked with the polygon in the tables. The reference cost is the "
+          "closed form when it satisfies every constraint, else a Clarabel solve at 1e-10.")
+
+
+def _auto_section(doc: Document, methods: Sequence[Method]) -> None:
+    """Which backend ``solver="auto"`` (formqp's default) picks, as the solvers say."""
+    doc.h(2, "What `auto` picks")
+    doc.p("`solver=\"auto\"`, formqp's default, solves each QP with the first installed "
+          "backend in registry (speed) order whose `ACCEPTS` covers what the QP needs "
+          "(`formqp.solvers.auto_choices()`), so that no cone becomes a polygon. Its rows "
+          "here are those of the backend it picks, on the cases of that kind.")
+    compared = {m.name for m in methods}
+    rows = []
+    for kind, chosen in auto_choices().items():
+        rows.append([kind, f"`{chosen}`" if chosen else "none installed",
+                     ", ".join(sorted(accepts(chosen))) if chosen else "—",
+                     "yes" if chosen in compared else "no"])
+    doc.table(["QP", "auto picks", "it accepts", "compared here"], rows)
 
 
 def _limitations_section(doc: Document, left_out: Sequence[tuple[str, str]],
@@ -171,7 +207,8 @@ def _limitations_section(doc: Document, left_out: Sequence[tuple[str, str]],
         "backend's setup + solve (for cvxpy: model building and compilation + solve); "
         "end-to-end adds formation, QP assembly and recovery of the agent paths.",
         "Native time limits bound the solve phase only; cvxpy's compilation and the setup "
-        "of OSQP are not interrupted. A solve that ran over is still a failure charged the "
+        "of OSQP are not interrupted, and PIQP has no time limit at all (its solve runs "
+        "to its iteration limit). A solve that ran over is still a failure charged the "
         "limit. In a generated family, once a solver times out, its larger cases are "
         "recorded as `not run` and charged the limit too.",
         "The full problem (IPOPT) puts agents on chords between nodes while the reduced plan "
@@ -212,7 +249,9 @@ def _tiers_section(doc: Document, outs: Sequence[Outcome], tiers: Sequence[str],
                   [[r.solver + (" †" if r.partial else ""), str(r.cases),
                     f"{100 * r.success_rate:.0f} %", _fmt(r.time_ratio), _ms(r.time_sgm),
                     _fmt(r.primal_ratio), _fmt(r.dual_ratio), _fmt(r.gap_ratio),
-                    _fmt(r.max_cost_error, 2)] for r in table])
+                    _fmt(r.max_cost_error, 2) + (f" ({_short(r.cost_error_approximation)})"
+                                                 if r.cost_error_approximation else "")]
+                   for r in table])
     return plot_profiles(outs, tiers, solvers, partial)
 
 
@@ -419,7 +458,8 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     figures.mkdir(parents=True, exist_ok=True)
     doc = Document()
     _header(doc, outs, len(rows), info)
-    _settings_section(doc, methods)
+    _settings_section(doc, methods, _polygon_methods(rows, methods))
+    _auto_section(doc, methods)
     _limitations_section(doc, left_out, info.warnings)
     png = _tiers_section(doc, outs, tiers, methods, info.time_limit)
     (figures / "performance_profile.png").write_bytes(png)

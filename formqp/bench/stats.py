@@ -73,6 +73,9 @@ class Outcome:
     reference_cost: float
     failure: str
     distance_error: float
+    #: What the method solved in place of the case's problem (e.g. the inscribed
+    #: polygon of each cone), "" if the problem itself.
+    approximation: str = ""
 
     @property
     def success(self) -> bool:
@@ -107,7 +110,8 @@ def outcomes(rows: Sequence[dict[str, Any]]) -> list[Outcome]:
             rel_cost_error=_median([r["rel_cost_error"] for r in rs]),
             cost=_median([r["cost"] for r in rs]),
             reference_cost=float(rs[0]["reference_cost"]),
-            failure="; ".join(failures), distance_error=_median([r["distance_error"] for r in rs])))
+            failure="; ".join(failures), distance_error=_median([r["distance_error"] for r in rs]),
+            approximation=next((r["approximation"] for r in rs if r["approximation"]), "")))
     return out
 
 
@@ -131,6 +135,8 @@ class SummaryRow:
     gap_ratio: float
     max_cost_error: float
     partial: bool
+    #: The approximation of the case with the largest cost error ("" if none).
+    cost_error_approximation: str = ""
 
 
 def summary_table(outs: Sequence[Outcome], tier: str, solvers: Sequence[str],
@@ -172,15 +178,18 @@ def summary_table(outs: Sequence[Outcome], tier: str, solvers: Sequence[str],
             best = [sgm(s, pool, metric) for s in full if all(c in by[s] for c in pool)]
             best = [b for b in best if not math.isnan(b)]
             ratios[metric] = mine / min(best) if best and min(best) > 0 else math.nan
-        errors = [by[solver][c].rel_cost_error for c in cases if by[solver][c].success]
-        errors = [e for e in errors if not math.isnan(e)]
+        solved = [by[solver][c] for c in cases if by[solver][c].success
+                  and not math.isnan(by[solver][c].rel_cost_error)]
+        worst = max(solved, key=lambda o: o.rel_cost_error, default=None)
         runs = sum(by[solver][c].runs for c in cases)
         wins = sum(by[solver][c].successes for c in cases)
         table.append(SummaryRow(
             solver=solver, cases=len(cases), success_rate=wins / runs if runs else math.nan,
             time_ratio=ratios["time"], time_sgm=sgm(solver, cases, "time"),
             primal_ratio=ratios["primal"], dual_ratio=ratios["dual"], gap_ratio=ratios["gap"],
-            max_cost_error=max(errors) if errors else math.nan, partial=solver in partial))
+            max_cost_error=worst.rel_cost_error if worst else math.nan,
+            partial=solver in partial,
+            cost_error_approximation=worst.approximation if worst else ""))
     return table
 
 
