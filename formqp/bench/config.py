@@ -45,7 +45,8 @@ QUICK_TIME_LIMIT = 1.0
 DEFAULT_REPEATS = 3
 
 CSV_COLUMNS = (
-    "scenario", "family", "N", "K", "n_variables", "n_constraints", "solver", "tier",
+    "scenario", "family", "N", "K", "n_variables", "n_constraints", "n_cones", "solver",
+    "tier",
     "repeat", "status", "native_status", "success", "failure", "time_limit", "setup_time",
     "solve_time", "total_time", "charged_time", "wall_time", "iterations", "cost",
     "reference_cost", "reference_source", "rel_cost_error", "primal_residual",

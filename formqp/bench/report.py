@@ -18,7 +18,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from ..solvers import accepts, auto_choices
+from ..errors import SolverUnavailableError
+from ..solvers import pick_for
 from .config import IPOPT_MAX_AGENTS, TIER_TITLE, TIER_TOLERANCE
 from .document import Document
 from .methods import Method
@@ -179,20 +180,38 @@ def _settings_section(doc: Document, methods: Sequence[Method],
           "closed form when it satisfies every constraint, else a Clarabel solve at 1e-10.")
 
 
-def _auto_section(doc: Document, methods: Sequence[Method]) -> None:
-    """Which backend ``solver="auto"`` (formqp's default) picks, as the solvers say."""
+#: The two kinds of QP auto tells apart, and what each needs (as ``formqp.solvers.pick``).
+_AUTO_KINDS = (("linear rows only", False, frozenset({"matrices"})),
+               ("with norm cones", True, frozenset({"matrices", "cones"})))
+
+
+def _auto_section(doc: Document, outs: Sequence[Outcome], methods: Sequence[Method]) -> None:
+    """Which backend ``solver="auto"`` (formqp's default) picks, as the solvers say, and
+    how each native backend did on the cases of each kind."""
     doc.h(2, "What `auto` picks")
     doc.p("`solver=\"auto\"`, formqp's default, solves each QP with the first installed "
           "backend in registry (speed) order whose `ACCEPTS` covers what the QP needs "
-          "(`formqp.solvers.auto_choices()`), so that no cone becomes a polygon. Its rows "
-          "here are those of the backend it picks, on the cases of that kind.")
-    compared = {m.name for m in methods}
+          "(`formqp.solvers.pick_for`, as `formqp solvers` prints it), so that no cone "
+          "becomes a polygon. Per kind of case in this run: the default tier's time "
+          "(shifted geometric mean of the charged time, ms) and success rate of each native "
+          "backend; the one auto picks is in bold.")
+    native = [m.name for m in methods if m.backend is not None and m.backend == m.name]
     rows = []
-    for kind, chosen in auto_choices().items():
-        rows.append([kind, f"`{chosen}`" if chosen else "none installed",
-                     ", ".join(sorted(accepts(chosen))) if chosen else "—",
-                     "yes" if chosen in compared else "no"])
-    doc.table(["QP", "auto picks", "it accepts", "compared here"], rows)
+    for kind, cones, needs in _AUTO_KINDS:
+        try:
+            chosen: str | None = pick_for(needs)
+        except SolverUnavailableError:
+            chosen = None
+        mine = [o for o in outs if (o.cones > 0) == cones]
+        table = {r.solver: r for r in summary_table(mine, "default", native)}
+        cells = []
+        for name in native:
+            r = table.get(name)
+            cell = (f"{_ms(r.time_sgm)} ({100 * r.success_rate:.0f} %)" if r else "—")
+            cells.append(f"**{cell}**" if name == chosen else cell)
+        rows.append([kind, str(len({o.scenario for o in mine})),
+                     f"`{chosen}`" if chosen else "none installed", *cells])
+    doc.table(["QP", "cases", "auto picks", *native], rows)
 
 
 def _limitations_section(doc: Document, left_out: Sequence[tuple[str, str]],
@@ -459,7 +478,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     doc = Document()
     _header(doc, outs, len(rows), info)
     _settings_section(doc, methods, _polygon_methods(rows, methods))
-    _auto_section(doc, methods)
+    _auto_section(doc, outs, methods)
     _limitations_section(doc, left_out, info.warnings)
     png = _tiers_section(doc, outs, tiers, methods, info.time_limit)
     (figures / "performance_profile.png").write_bytes(png)

@@ -104,6 +104,8 @@ def new_row(prep: Prepared, method: str, tier: str, repeat: int,
     return {
         "scenario": c.name, "family": c.family, "N": c.n_agents, "K": c.steps,
         "n_variables": qp.n, "n_constraints": qp.A.shape[0] + qp.n_cones,
+        # The case's own cones (what auto picks by), whatever the method solved.
+        "n_cones": qp.n_cones,
         "solver": method, "tier": tier, "repeat": repeat, "status": "", "native_status": "",
         "success": False, "failure": "", "time_limit": time_limit,
         "setup_time": math.nan, "solve_time": math.nan, "total_time": math.nan,

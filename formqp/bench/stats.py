@@ -76,6 +76,8 @@ class Outcome:
     #: What the method solved in place of the case's problem (e.g. the inscribed
     #: polygon of each cone), "" if the problem itself.
     approximation: str = ""
+    #: The number of norm cones of the case's QP.
+    cones: int = 0
 
     @property
     def success(self) -> bool:
@@ -111,7 +113,8 @@ def outcomes(rows: Sequence[dict[str, Any]]) -> list[Outcome]:
             cost=_median([r["cost"] for r in rs]),
             reference_cost=float(rs[0]["reference_cost"]),
             failure="; ".join(failures), distance_error=_median([r["distance_error"] for r in rs]),
-            approximation=next((r["approximation"] for r in rs if r["approximation"]), "")))
+            approximation=next((r["approximation"] for r in rs if r["approximation"]), ""),
+            cones=int(rs[0]["n_cones"])))
     return out
 
 
