@@ -18,9 +18,9 @@ import formqp
 from formqp.bench import cases, cli, config, methods, obstacle_compare, residuals, runner
 from formqp.bench.baselines.nonconvex import solve_nonconvex
 from formqp.model.problem import reduced_problem
-from formqp.qp.assembly import assemble
+from formqp.qp.assembly import POLYGON_SIDES, assemble
 from formqp.qp.residuals import primal_residual
-from formqp.solvers import get_solver
+from formqp.solvers import auto_choices, get_solver
 from formqp.solvers.cvxpy_backend import qp_solvers as cvxpy_qp_solvers
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def test_every_case_solver_and_tier_has_a_row(quick):
     keys = {(r["scenario"], r["solver"], r["tier"]) for r in rows}
     assert len(keys) == len(rows)  # one repeat with --quick
     cases = {r["scenario"] for r in rows}
-    qp_solvers = ["clarabel", "osqp"] + [f"cvxpy/{s}" for s in cvxpy_qp_solvers()]
+    qp_solvers = ["piqp", "clarabel", "osqp"] + [f"cvxpy/{s}" for s in cvxpy_qp_solvers()]
     for case in cases:
         for solver in qp_solvers:
             for tier in ("default", "high"):
@@ -96,20 +96,28 @@ def test_failures_are_charged_the_time_limit(quick):
             assert r["failure"]
 
 
-def test_successes_really_are_within_their_tier(quick):
-    """Re-solve every successful QP row and judge the answer here: the primal residual
-    from the QP, the cost against the reference of the problem the solver solved."""
-    _, rows = quick
+def _quick_cases() -> dict[str, cases.Case]:
+    """The cases of ``--quick`` by name: the shipped scenarios and the generated ones."""
     by_name = {c.name: c for c in cases.generated_cases(quick=True)}
     lib, _, broken = cases.library_cases([SCENARIOS])
     assert not broken
     by_name.update({c.name: c for c in lib})
+    return by_name
+
+
+def _case_qp(case: cases.Case):
+    return assemble(reduced_problem(formqp.make_formation(case.start, case.goal, case.weights),
+                                    case.duration, case.steps, case.winding, case.constraints))
+
+
+def test_successes_really_are_within_their_tier(quick):
+    """Re-solve every successful QP row and judge the answer here: the primal residual
+    from the QP, the cost against the reference of the problem the solver solved."""
+    _, rows = quick
+    by_name = _quick_cases()
     checked = 0
     for name in ("table_speed_zone", "waypoints", "crossing-K100", "drone_grid_25_turn"):
-        case = by_name[name]
-        qp = assemble(reduced_problem(formqp.make_formation(case.start, case.goal, case.weights),
-                                      case.duration, case.steps, case.winding,
-                                      case.constraints))
+        qp = _case_qp(by_name[name])
         tight = dict(config.REFERENCE_SETTINGS)
         cone_ref = get_solver("clarabel")(qp, **tight).objective
         # The problem without cones (inscribed polygons), posed again for Clarabel.
@@ -131,6 +139,72 @@ def test_successes_really_are_within_their_tier(quick):
             assert abs(_f(r["cost"]) - ref) <= 10 * tol * max(1.0, abs(ref)), r
             checked += 1
     assert checked >= 12
+
+
+def test_native_piqp_rows_pass_the_success_rules(quick):
+    """Native PIQP takes every QP case in both tiers and solves each one: its answers,
+    solved again here, meet the tier in formqp's residuals (not PIQP's own), cones as
+    the inscribed polygon, with the cost of that polygon problem as Clarabel finds it."""
+    _, rows = quick
+    mine = [r for r in rows if r["solver"] == "piqp"]
+    qp_cases = {r["scenario"] for r in rows if r["solver"] == "clarabel"}
+    assert {(r["scenario"], r["tier"]) for r in mine} == {
+        (c, t) for c in qp_cases for t in config.TIERS}
+    assert all(r["success"] == "True" for r in mine), [r for r in mine if not r["success"]]
+    piqp = next(m for m in methods.available_methods() if m.name == "piqp")
+    assert piqp.time_limit is None and not piqp.partial
+    by_name = _quick_cases()
+    cones = 0
+    refs: dict[str, float] = {}
+    for r in mine:
+        qp = _case_qp(by_name[r["scenario"]])
+        assert int(r["n_cones"]) == qp.n_cones
+        sol = get_solver("piqp")(qp, **piqp.options(r["tier"]))
+        if r["status"] == "primal_infeasible":
+            assert r["scenario"] == "infeasible_speed_limit" and sol.x is None
+            continue
+        tol = config.TIER_TOLERANCE[r["tier"]]
+        solved = qp
+        if qp.n_cones:
+            cones += 1
+            assert r["approximation"] == f"inscribed {POLYGON_SIDES}-gon per norm cone"
+            solved = _polygon_qp(qp)
+            assert int(r["n_constraints"]) == solved.A.shape[0]
+        else:
+            assert not r["approximation"]
+        assert primal_residual(solved, sol.x) <= tol
+        mine_res = residuals.qp_residuals(qp, sol.x, polygon=True)
+        assert max(mine_res) <= tol
+        for got, want in zip((r["primal_residual"], r["dual_residual"], r["duality_gap"]),
+                             mine_res, strict=True):
+            assert _f(got) == pytest.approx(want, rel=1e-3, abs=1e-3 * tol)
+        if r["scenario"] not in refs:
+            refs[r["scenario"]] = get_solver("clarabel")(
+                solved, **config.REFERENCE_SETTINGS).objective
+        ref = refs[r["scenario"]]
+        assert _f(r["cost"]) == pytest.approx(sol.objective, rel=1e-7)
+        assert abs(_f(r["cost"]) - ref) <= 10 * tol * max(1.0, abs(ref)), r
+    assert cones >= 8  # the speed zones, the turning grid and the crossing families
+
+
+def test_report_says_what_auto_picks_and_marks_polygon_errors(quick):
+    out, rows = quick
+    md = (out / "report.md").read_text()
+    block = md.split("## What `auto` picks\n", 1)[1].split("\n## ", 1)[0]
+    cells = {ln.split("|")[1].strip(): [c.strip() for c in ln.strip("|").split("|")]
+             for ln in block.splitlines() if ln.startswith("| ") and "cases" not in ln}
+    for kind, chosen in auto_choices().items():
+        assert cells[kind][2] == f"`{chosen}`"
+        cones = "cones" in kind
+        assert cells[kind][1] == str(len({r["scenario"] for r in rows
+                                          if (int(r["n_cones"]) > 0) == cones}))
+    assert auto_choices() == {"linear rows only": "piqp",
+                                             "with norm cones": "clarabel"}
+    # PIQP's largest cost error is that of a case with cones: the 64-gon, and said so.
+    for title in ("Default settings", "High accuracy (1e-8)"):
+        table = _table(md, title)
+        assert table["piqp"][8].endswith(f"({POLYGON_SIDES}-gon)")
+        assert "(" not in table["clarabel"][8]  # Clarabel solves the cones themselves
 
 
 def _polygon_qp(qp):

@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
 
     rows = write_csv(out / "results.csv", run_comparison(cases, methods, repeats, limit,
                                                          progress=progress))
-    backends = [m.name for m in methods if m.name in EXACT_BACKENDS]
+    # In EXACT_BACKENDS' order: --quick and the conservative mode take the first.
+    backends = [b for b in EXACT_BACKENDS if any(m.name == b for m in methods)]
     ipopt = any(m.name == FULL_PROBLEM for m in methods)
     geometric = obstacle_scenarios(paths) if backends and paths else []
     obstacles = write_csv(out / "obstacles.csv", run_obstacles(
