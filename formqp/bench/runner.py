@@ -94,7 +94,8 @@ def write_csv(path: Path, rows: Iterable[dict[str, Any]],
         writer.writeheader()
         for row in rows:
             writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v)
-                                 else repr(v) if isinstance(v, float) else v)
+                                 # float() first: numpy 2 writes np.float64(...)
+                                 else repr(float(v)) if isinstance(v, float) else v)
                              for k, v in row.items()})
             fh.flush()
             done.append(row)
