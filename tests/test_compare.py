@@ -85,6 +85,14 @@ def test_every_case_solver_and_tier_has_a_row(quick):
     assert not any(r["solver"] == "ipopt" and int(r["N"]) > 100 for r in rows)
 
 
+def test_csv_numbers_read_back_as_floats(quick):
+    _, rows = quick
+    for r in rows:
+        for key in ("rel_cost_error", "primal_residual", "dual_residual", "duality_gap",
+                    "cost", "total_time", "max_violation"):
+            _f(r[key])  # a numpy repr such as np.float64(...) would raise here
+
+
 def test_failures_are_charged_the_time_limit(quick):
     _, rows = quick
     for r in rows:
