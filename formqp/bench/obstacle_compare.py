@@ -29,6 +29,7 @@ from ..obstacles import GEOMETRIC, STEP_SETTINGS
 from ..planner import plan
 from ..recovery.plan import Plan
 from .baselines.nonconvex import NonconvexSolution, solve_nonconvex
+from .methods import SETTINGS
 
 __all__ = [
     "EXACT_BACKENDS",
@@ -149,9 +150,11 @@ def _judge(row: dict[str, Any], ok: bool) -> None:
 def _formqp_row(s: Scenario, steps: int, method: str, solver: str, time_limit: float,
                 settings: Mapping[str, Any]) -> tuple[dict[str, Any], Plan | None]:
     row = _row(s, steps, method, solver, time_limit)
-    # The native limit bounds each convex step; the whole plan is judged on its wall time.
-    p, wall, status, message = run_plan(s, steps, solver, method,
-                                        {**settings, "time_limit": time_limit})
+    # The native limit, where the backend has one (PIQP has none), bounds each convex
+    # step; the whole plan is judged on its wall time.
+    native = SETTINGS.get(solver, {}).get("time_limit")
+    limit = {native: time_limit} if native else {}
+    p, wall, status, message = run_plan(s, steps, solver, method, {**settings, **limit})
     row.update(status=status, native_status=message[:200], wall_time=wall)
     if p is not None and p.scp is not None:
         info = p.scp
