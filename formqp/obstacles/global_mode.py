@@ -46,21 +46,29 @@ from ..recovery.checks import geometric_violations
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..recovery.trajectory import Trajectory
-from ..solvers import accepts, get_solver
+from ..solvers import accepts, available_solvers, get_solver
 from ..solvers.base import Solution
 from .cells import CellSet, build_cells, slice_edges
 from .graph import Route, cell_routes
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
+from .searches import MAX_TOTAL_STEPS
 from .setup import GEOMETRIC, STEP_SETTINGS
 
-__all__ = ["MIN_WIDTH", "ROUTES", "WIDTH", "plan_global"]
+__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "plan_global"]
 
 #: Default and finest heading slice width (radians).
 WIDTH = math.radians(10.0)
 MIN_WIDTH = WIDTH / 8
 #: Routes solved (distinct cell sequences among the shortest).
 ROUTES = 5
+#: Convex steps allowed to each polish, its line-pattern search included: the first
+#: converged plan comes within a few dozen steps of a route plan, and most of the
+#: search's later shifts gain nothing (see :func:`plan_global`).
+POLISH_STEPS = 80
+#: Backend of the route QPs when installed (linear rows only; PIQP solves them about
+#: three times faster than Clarabel at K = 100 and the polish starts from its plan).
+ROUTE_SOLVER = "piqp"
 #: A second route is polished too when its plan costs at most this times the first's.
 SECOND = 1.25
 #: Heading range beyond the start and goal headings, both ways (radians): a quarter
@@ -217,17 +225,19 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: Any) -> tuple[Plan | None, str]:
+            body: ArrayLike | None, start: Any, steps: int) -> tuple[Plan | None, str]:
     try:
+        # A start from a plan: far region rows can be screened from the first step.
         return plan_geometric(problem, solver, settings, body, mode="exact",
-                              initial=start), ""
+                              initial=start, max_steps=steps, screen=start is not None), ""
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
         return None, f"{type(exc).__name__}: {exc}"
 
 
 def plan_global(problem: ReducedProblem, solver: str = "clarabel",
                 settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
-                initial: Any = None, width: float = WIDTH, routes: int = ROUTES) -> Plan:
+                initial: Any = None, width: float = WIDTH, routes: int = ROUTES,
+                polish_steps: int | None = None) -> Plan:
     """Plan under regions and obstacles by a global route, then the exact polish.
 
     Parameters
@@ -242,6 +252,12 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     routes : int
         Distinct cell sequences sought by each of the two searches for alternatives
         (see :func:`.graph.cell_routes`); the union is solved.
+    polish_steps : int, optional
+        Convex steps allowed to each polish, its first run and its line-pattern
+        search (default :data:`POLISH_STEPS`). A polish that has not converged when
+        they run out gives nothing and the route plan stands; one cut short in its
+        search gives its best converged plan. Either way the plan passed the dense
+        check and costs no more than the route plan.
 
     Returns
     -------
@@ -272,8 +288,11 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     tol = TOL * length
     _check_ends(problem, shape, tol)
     scale = math.sqrt(f.inertia / f.mass)
-    run = get_solver(solver)
-    options = {**STEP_SETTINGS.get(solver, {}), **(settings or {})}
+    route_solver = ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else solver
+    run = get_solver(route_solver)
+    # The user's settings are for their backend, the polish's.
+    options = ({**STEP_SETTINGS.get(solver, {}), **(settings or {})}
+               if route_solver == solver else {})
 
     def solve(qp: QP) -> Solution:
         return run(qp, **options)
@@ -312,7 +331,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     polished_from: RoutePlan | None = None
     errors: list[str] = []
     for rp, start in starts:
-        p, err = _polish(problem, solver, settings, body, start)
+        p, err = _polish(problem, solver, settings, body, start,
+                         POLISH_STEPS if polish_steps is None else polish_steps)
         if err:
             errors.append(err)
         elif p is not None and (polished is None or p.cost < polished.cost):
@@ -321,14 +341,14 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     if best is None and polished is None:
         # No route plan met the standard constraints and no polish of a loose one
         # converged: the exact mode from the straight line is the last try.
-        polished, err = _polish(problem, solver, settings, body, None)
+        polished, err = _polish(problem, solver, settings, body, None, MAX_TOTAL_STEPS)
         if err:
             errors.append(err)
     t_polish = time.perf_counter() - t
     if best is None and polished is None:
         raise ConvergenceError(
             f"global mode: {len(found)} route(s) through the cells exist, but no route QP "
-            f"gave a plan ({qps} QPs with {solver}), and no polish did"
+            f"gave a plan ({qps} QPs with {route_solver}), and no polish did"
             + (f" ({'; '.join(errors)})" if errors else ""), None)
     use_polish = polished is not None and (best is None or polished.cost <= best.cost)
     chosen = (polished_from or best or loose) if use_polish else best

@@ -31,7 +31,8 @@ TURN_BUMP = 0.2
 
 def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
-                   mode: str = "exact", initial: Any = None) -> Plan:
+                   mode: str = "exact", initial: Any = None, *,
+                   max_steps: int | None = None, screen: bool = False) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -51,6 +52,15 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     initial : Plan or (centroid, heading), optional
         Route to start from (its lines, in conservative mode); default the
         unconstrained optimum, or with a corridor the route through the overlaps.
+    max_steps : int, optional
+        Convex steps allowed in all, the searches included (default
+        :data:`MAX_TOTAL_STEPS`); the first run gets at most :data:`MAX_STEPS` of them.
+        The searches only ever replace the plan by a cheaper converged one, so a
+        budget that ends them early still returns a plan that passed the dense check.
+    screen : bool
+        Leave far region rows out of the first run's steps too (see
+        :data:`.exact.SCREEN`): for a start that is already a plan, such as a route
+        plan of the global mode.
 
     Returns
     -------
@@ -67,7 +77,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         (the heading turned either way, by up to :data:`TURN_BUMP`, and the violated
         lines pushing to either side) end so too.
     ConvergenceError
-        The exact mode ran out of steps before converging.
+        The exact mode ran out of steps (or of ``max_steps``) before converging.
     """
     if mode not in MODES:
         raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
@@ -83,20 +93,22 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     def run(sw: list[list[int]], frm: tuple[NDArray, NDArray], steps: int) -> _Run:
         if mode == "conservative":
             return _conservative(setup, start, sw)
-        return _exact(setup, *frm, sw, penalty, max_steps=steps)
+        return _exact(setup, *frm, sw, penalty, max_steps=steps, screen=screen)
 
-    best = run(switches, start, MAX_STEPS)
+    budget = MAX_TOTAL_STEPS if max_steps is None else max_steps
+    best = run(switches, start, min(MAX_STEPS, budget))
     if mode == "exact" and initial is None and not best.converged and best.stalled:
         # The steps settled short of a plan, which is no proof that none exists.
-        best = _other_starts(setup, best, switches, start, penalty)
+        best = _other_starts(setup, best, switches, start, penalty, budget)
     first_plan_steps = setup.steps if best.converged else 0
     tried = 1
     if setup.corridors and (best.converged or mode == "conservative"):
-        best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2)
+        best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2,
+                                               budget)
     shifts = 0
     if mode == "exact" and best.converged \
             and any(isinstance(c, Obstacle) for c in setup.geometric):
-        best, shifts = _line_search(setup, best, switches, penalty)
+        best, shifts = _line_search(setup, best, switches, penalty, budget)
     K = problem.steps
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
@@ -112,14 +124,15 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
 
 
 def _other_starts(setup: _Setup, best: _Run, switches: list[list[int]],
-                  start: tuple[NDArray, NDArray], penalty: float) -> _Run:
-    """Exact runs from the alternatives to the default start (:func:`_alternatives`):
-    the first that converges, else the run that failed."""
+                  start: tuple[NDArray, NDArray], penalty: float, limit: int) -> _Run:
+    """Exact runs from the alternatives to the default start (:func:`_alternatives`),
+    within ``limit`` steps in all: the first that converges, else the run that failed."""
     for (centroid, heading), angles in _alternatives(setup, switches, start):
-        if setup.steps >= MAX_TOTAL_STEPS:
+        if setup.steps >= limit:
             break
         try:
-            res = _exact(setup, centroid, heading, switches, penalty, MAX_STEPS,
+            res = _exact(setup, centroid, heading, switches, penalty,
+                         min(MAX_STEPS, limit - setup.steps),
                          angles=angles)
         except (InfeasibleError, SolverError):
             continue

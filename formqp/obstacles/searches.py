@@ -45,23 +45,26 @@ Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], _Run]
 
 
 def _switch_search(setup: _Setup, run: Runner, best: _Run, switches: list[list[int]],
-                   steps: int) -> tuple[_Run, list[list[int]], int]:
+                   steps: int, limit: int = MAX_TOTAL_STEPS
+                   ) -> tuple[_Run, list[list[int]], int]:
     """Move one switch node by one while the cost falls (each move a run of at most
-    ``steps`` steps from the best plan); the best plan, its switches, and how many
-    assignments were tried (the first one included)."""
+    ``steps`` steps from the best plan, while fewer than ``limit`` were taken in all);
+    the best plan, its switches, and how many assignments were tried (the first one
+    included)."""
     K = setup.problem.steps
     tried = 1
     seen = {repr(switches)}
     improved = True
-    while improved and setup.steps < MAX_TOTAL_STEPS:
+    while improved and setup.steps < limit:
         improved = False
         for cand in _moves(switches, K):
-            if repr(cand) in seen or setup.steps >= MAX_TOTAL_STEPS:
+            if repr(cand) in seen or setup.steps >= limit:
                 continue
             seen.add(repr(cand))
             tried += 1
             try:
-                res = run(cand, (best.centroid, best.heading), steps)
+                res = run(cand, (best.centroid, best.heading),
+                          min(steps, limit - setup.steps))
             except InfeasibleError:
                 continue
             if res.converged and res.cost < best.cost - 1e-9 * setup.cost_scale:
@@ -71,25 +74,27 @@ def _switch_search(setup: _Setup, run: Runner, best: _Run, switches: list[list[i
 
 
 def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
-                 penalty: float) -> tuple[_Run, int]:
+                 penalty: float, limit: int = MAX_TOTAL_STEPS) -> tuple[_Run, int]:
     """Shift each obstacle's lines by one interval either way from the best plan and
-    keep what is cheaper, until no shift helps; the best plan and the shifts tried."""
+    keep what is cheaper, until no shift helps or ``limit`` steps were taken in all
+    (a shift cut short by it is not converged, so the best plan stands); the best
+    plan and the shifts tried."""
     n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
     shifts = 0
     improved = True
-    while improved and setup.steps < MAX_TOTAL_STEPS:
+    while improved and setup.steps < limit:
         improved = False
         _, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
             lines = lines.turned(best.angles)
         for obstacle, by in ((o, d) for o in range(n_obstacles) for d in (1, -1)):
-            if setup.steps >= MAX_TOTAL_STEPS:
+            if setup.steps >= limit:
                 break
             shifts += 1
             try:
                 res = _exact(setup, best.centroid, best.heading, switches, penalty,
-                             max_steps=SHIFT_STEPS, angles=lines.shifted(obstacle, by),
-                             screen=True)
+                             max_steps=min(SHIFT_STEPS, limit - setup.steps),
+                             angles=lines.shifted(obstacle, by), screen=True)
             except (InfeasibleError, SolverError):
                 continue  # a pattern that does not work out; the best plan stands
             if res.converged and res.cost < best.cost * (1.0 - SHIFT_GAIN):
