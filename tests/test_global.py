@@ -161,3 +161,27 @@ def test_windowed_obstacle_runs_the_exact_mode():
 def test_unknown_mode_lists_the_modes():
     with pytest.raises(formqp.FormqpError, match="'global', 'exact', 'conservative'"):
         formqp.plan(PIPE_START, PIPE_GOAL, 4.0, 10, constraints=THIN_DOOR, mode="local")
+
+
+def test_a_budget_limited_polish_is_clear_and_no_worse_than_its_route():
+    # A box just off the line: the line-pattern search after the first converged plan
+    # takes many steps. Budgets that end the first run (the route plan stands) and the
+    # search (its best converged plan) both give plans clear on an independent dense
+    # check and no costlier than the route plan; a larger budget is never worse.
+    start, goal = [[-2.5, -0.6], [-2.5, 0.6]], [[2.5, -0.6], [2.5, 0.6]]
+    box = [Obstacle([[-0.5, -0.45], [0.5, -0.45], [0.5, 0.55], [-0.5, 0.55]])]
+    f = make_formation(start, goal)
+    problem = reduced_problem(f, 4.0, 30, 0, box)
+    costs, polished = [], []
+    for budget in (2, 45, 400):
+        p = _checked(global_mode.plan_global(problem, polish_steps=budget))
+        path = Trajectory(f, problem.times, p.centroid, p.heading, problem.constraints)
+        assert max(geometric_violations(path, samples=64).values()) <= 1e-9
+        if p.route.polished:
+            assert p.scp is not None and p.scp.iterations <= budget
+        costs.append(p.cost)
+        polished.append(p.route.polished)
+    # 2 steps end the first run; 45 end the search after the first converged plan.
+    assert polished == [False, True, True]
+    assert costs[0] == pytest.approx(p.route.route_cost)
+    assert costs[2] <= costs[1] * (1 + 1e-9) and costs[1] < costs[0]
