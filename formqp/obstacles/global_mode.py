@@ -62,10 +62,10 @@ WIDTH = math.radians(10.0)
 MIN_WIDTH = WIDTH / 8
 #: Routes solved (distinct cell sequences among the shortest).
 ROUTES = 5
-#: Convex steps allowed to each polish, its line-pattern search included: the first
-#: converged plan comes within a few dozen steps of a route plan, and most of the
-#: search's later shifts gain nothing (see :func:`plan_global`).
-POLISH_STEPS = 80
+#: Convex steps allowed to each polish, its line-pattern search included (else up to
+#: the exact mode's 400): on scripts/bench_global.py 150 lost no cost against the
+#: unbounded search, 80 lost 0.45 % on a Z passage, whose first plan took 63 steps.
+POLISH_STEPS = 150
 #: Backend of the route QPs when installed (linear rows only; PIQP solves them about
 #: three times faster than Clarabel at K = 100 and the polish starts from its plan).
 ROUTE_SOLVER = "piqp"
