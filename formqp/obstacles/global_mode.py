@@ -15,6 +15,7 @@ r"""The global mode: a route through configuration-space cells, then the exact p
    plan is returned (checked densely like every plan). When no route plan meets the
    standard constraints (a speed limit with too little time in some cell), the
    polish starts from a route plan without them, and last from the straight line.
+   Each polish from a route plan has a budget of :data:`POLISH_STEPS` convex steps.
 
 When the cell graph has no route, the slices are halved, down to
 :data:`MIN_WIDTH`; only when even the finest has no route is the problem reported
