@@ -15,7 +15,16 @@ import pytest
 from PIL import Image
 
 import formqp
-from formqp.bench import cases, cli, config, methods, obstacle_compare, residuals, runner
+from formqp.bench import (
+    cases,
+    cli,
+    config,
+    global_cases,
+    methods,
+    obstacle_compare,
+    residuals,
+    runner,
+)
 from formqp.bench.baselines.nonconvex import solve_nonconvex
 from formqp.model.problem import reduced_problem
 from formqp.qp.assembly import POLYGON_SIDES, assemble
@@ -37,7 +46,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str
     """One ``formqp compare --quick`` run in a fresh interpreter, as a user runs it."""
     out = tmp_path_factory.mktemp("compare")
     res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--quick", "--out",
-                          str(out)], cwd=ROOT, capture_output=True, text=True, timeout=110)
+                          str(out)], cwd=ROOT, capture_output=True, text=True, timeout=150)
     assert res.returncode == 0, res.stderr
     with (out / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -270,10 +279,11 @@ def test_report_files(quick):
     out, _ = quick
     html = (out / "report.html").read_text()
     assert "<img" in html and 'src="figures/' not in html  # self-contained
-    assert len(re.findall(r"data:image/png;base64,", html)) == 4
+    assert len(re.findall(r"data:image/png;base64,", html)) == 5
     for header in ("CPU", "Cores", "Python", "clarabel", "Known limitations", "time_limit"):
         assert header in html
-    for name in ("performance_profile", "scaling_K", "scaling_N", "full_problem"):
+    for name in ("performance_profile", "scaling_K", "scaling_N", "full_problem",
+                 "global_profile"):
         with Image.open(out / "figures" / f"{name}.png") as im:
             assert im.format == "PNG" and im.size[0] >= 500
 
@@ -386,6 +396,79 @@ def test_obstacle_section_against_plans_made_here(quick):
     assert feasible_conservative == 1  # the corridor bend; the others need the exact mode
     md = (out / "report.md").read_text()
     assert not any(f"Left out: `{name}`" in md for name in GEOMETRIC_SCENARIOS)
+
+
+def _global_block(md: str) -> str:
+    block = md.split("## Obstacles, regions and corridors\n", 1)[1].split("\n## ", 1)[0]
+    return block.split("### Global benchmark\n", 1)[1]
+
+
+def _tables(block: str) -> list[list[list[str]]]:
+    """The Markdown tables of a block, their header and rule lines left out."""
+    out: list[list[list[str]]] = []
+    run: list[str] = []
+    for ln in [*block.splitlines(), ""]:
+        if ln.startswith("|"):
+            run.append(ln)
+        elif run:
+            out.append([[c.strip() for c in r.strip("|").split("|")] for r in run[2:]])
+            run = []
+    return out
+
+
+def test_global_section_comes_from_the_rows(quick):
+    """The global benchmark's rows: best known and ratios recomputed here from the
+    costs, the report's tables recounted from the rows, one plan made again here."""
+    out, _ = quick
+    with (out / "global.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    names, steps, _ = obstacle_compare.GLOBAL_QUICK
+    methods = ["global", "exact", "conservative", "ipopt", "ipopt_best"]
+    assert [r["case"] for r in rows] == [n for n in names for _ in methods]
+    assert all(int(r["K"]) == steps for r in rows)
+    for name in names:
+        mine = {r["method"]: r for r in rows if r["case"] == name}
+        assert list(mine) == methods
+        costs = [_f(r["cost"]) for r in mine.values() if r["status"] == "ok"]
+        best = min(costs, default=math.nan)
+        for r in mine.values():
+            assert _f(r["best_known"]) == pytest.approx(best, rel=1e-12, nan_ok=True)
+            if r["status"] == "ok":
+                ratio = _f(r["cost"]) / best
+                assert _f(r["cost_vs_best"]) == pytest.approx(ratio, rel=1e-12)
+                assert r["near_best"] == str(ratio <= 1.0 + obstacle_compare.NEAR_BEST)
+    # One plan again: the door's global-mode cost is the row's.
+    case = next(c for c in global_cases.cases(64, 0) if c.name == names[0])
+    p = formqp.plan(case.start, case.goal, case.duration, steps, constraints=case.constraints,
+                    mode="global")
+    row = next(r for r in rows if r["case"] == names[0] and r["method"] == "global")
+    assert _f(row["cost"]) == pytest.approx(p.cost, rel=1e-7)
+    # The infeasible door: the global mode says there is no route.
+    bad = next(r for r in rows if r["feasible"] == "False" and r["method"] == "global")
+    assert bad["status"] == "infeasible" and bad["no_route"] == "True"
+
+    block = _global_block((out / "report.md").read_text())
+    summary, per_case = _tables(block)
+    feasible = {r["case"] for r in rows if r["feasible"] == "True"}
+    assert [c[0] for c in summary] == methods
+    for cells in summary:
+        mine = [r for r in rows if r["method"] == cells[0]]
+        ok = sum(r["success"] == "True" for r in mine if r["case"] in feasible)
+        right = sum(r["success"] == "True" for r in mine if r["case"] not in feasible)
+        near = sum(r["near_best"] == "True" for r in mine)
+        assert cells[1] == f"{ok}/{len(feasible)}"
+        assert cells[2] == f"{right}/{len(names) - len(feasible)}"
+        assert cells[3] == f"{near}/{len(feasible)}"
+        wall = float(np.median([_f(r["wall_time"]) for r in mine]))
+        assert cells[6] == f"{wall:.3g}"
+    assert [c[0] for c in per_case] == list(names)
+    for cells in per_case:
+        for m, cell in zip(methods, cells[3:], strict=True):
+            r = next(r for r in rows if r["case"] == cells[0] and r["method"] == m)
+            what = (f"{_f(r['cost_vs_best']):.6f}" if r["feasible"] == "True"
+                    and r["success"] == "True" else r["status"])
+            assert cell == f"{what} ({_f(r['wall_time']):.3g} s)"
+    assert "![Global benchmark" in block and "figures/global_profile.png" in block
 
 
 def test_obstacle_timeouts_are_rows_charged_the_limit():

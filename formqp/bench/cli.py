@@ -4,7 +4,8 @@ Every case (a shipped scenario that is one QP, or a member of a generated family
 is posed once and solved by every method of :mod:`formqp.bench.methods` in two
 tolerance tiers, a number of repeats each (:mod:`formqp.bench.runner`, rows in
 ``results.csv``); the scenarios with regions, corridors or obstacles are planned
-by :mod:`formqp.bench.obstacle_compare` (``obstacles.csv``); :mod:`formqp.bench.report`
+by :mod:`formqp.bench.obstacle_compare` (``obstacles.csv``), next to the global
+benchmark's generated cases (``global.csv``); :mod:`formqp.bench.report`
 writes ``report.md`` and ``report.html``. ``formqp.cli`` registers the subcommand
 with :func:`add_parser`.
 """
@@ -23,7 +24,14 @@ from ..io.discovery import SHIPPED_FOLDER, shipped_scenarios
 from .cases import generated_cases, library_cases
 from .config import DEFAULT_REPEATS, DEFAULT_TIME_LIMIT, QUICK_TIME_LIMIT
 from .methods import FULL_PROBLEM, select_methods, skipped_parts
-from .obstacle_compare import EXACT_BACKENDS, OBSTACLE_COLUMNS, obstacle_scenarios, run_obstacles
+from .obstacle_compare import (
+    EXACT_BACKENDS,
+    GLOBAL_COLUMNS,
+    OBSTACLE_COLUMNS,
+    obstacle_scenarios,
+    run_global,
+    run_obstacles,
+)
 from .report import RunInfo, write_report
 from .runner import run_comparison, write_csv
 
@@ -75,7 +83,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "compare", help="write the solver comparison report",
         description="Solve every case with every backend in two tolerance tiers and write "
-                    "results.csv, obstacles.csv, report.md and report.html to DIR.")
+                    "results.csv, obstacles.csv, global.csv, report.md and report.html to DIR.")
     _configure(parser)
 
 
@@ -122,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
     geometric = obstacle_scenarios(paths) if backends and paths else []
     obstacles = write_csv(out / "obstacles.csv", run_obstacles(
         geometric, backends, ipopt, args.quick, progress=progress), columns=OBSTACLE_COLUMNS)
+    # The global benchmark (the global mode plans with Clarabel) joins the obstacle section.
+    run_bench = bool(geometric) and "clarabel" in backends
+    global_rows = write_csv(out / "global.csv", run_global(args.quick, ipopt, progress)
+                            if run_bench else iter(()), columns=GLOBAL_COLUMNS)
     from .acceleration_compare import ACCELERATION_COLUMNS, run_acceleration, run_spatial
 
     reduced = tuple(m.name for m in methods if m.name in ("piqp", "clarabel", "osqp", "cvxpy"))
@@ -136,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
                    elapsed=time.time() - started, command=command,
                    scenarios=", ".join(map(str, paths)) or "none", warnings=warnings)
     write_report(out, rows, info, left_out=left_out + broken, obstacles=obstacles,
-                 acceleration=smooth)
+                 global_rows=global_rows, acceleration=smooth)
     print(f"wrote {out / 'results.csv'}, {out / 'obstacles.csv'}, {out / 'report.md'}, "
           f"{out / 'report.html'} ({len(rows)} + {len(obstacles)} rows, "
           f"{time.time() - started:.0f} s)")

@@ -10,6 +10,12 @@ Every attempt is one row of :data:`OBSTACLE_COLUMNS`, a failure or a timeout
 included (charged the time limit); ``formqp compare`` writes them to
 ``obstacles.csv`` and :mod:`formqp.bench.report` to the section "Obstacles, regions and
 corridors". ``scripts/bench_obstacles.py`` uses the same functions.
+
+The same section holds the global benchmark (:mod:`formqp.bench.global_cases`, run by
+:func:`run_global`): generated doors, passages, clutter and infeasible doors, each
+planned by the global, exact and conservative modes and by IPOPT (from the straight
+line, and the best of random starts); its rows (:data:`GLOBAL_COLUMNS`, in
+``global.csv``) give each method's success, cost against the best known and wall time.
 """
 
 from __future__ import annotations
@@ -34,12 +40,17 @@ from .methods import SETTINGS
 __all__ = [
     "EXACT_BACKENDS",
     "FULL_STEPS",
+    "GLOBAL_COLUMNS",
+    "GLOBAL_FULL",
+    "GLOBAL_QUICK",
+    "NEAR_BEST",
     "OBSTACLE_COLUMNS",
     "OBSTACLE_TIME_LIMIT",
     "OSQP_EXACT_SETTINGS",
     "QUICK_OBSTACLE_TIME_LIMIT",
     "compare_scenario",
     "obstacle_scenarios",
+    "run_global",
     "run_ipopt",
     "run_obstacles",
     "run_plan",
@@ -59,6 +70,20 @@ OBSTACLE_COLUMNS = (
     "scenario", "N", "K", "method", "solver", "status", "native_status", "success",
     "failure", "time_limit", "wall_time", "qp_time", "charged_time", "iterations",
     "converged", "cost", "max_violation", "cost_ratio_ipopt", "saving_vs_conservative",
+)
+
+
+#: A plan within this relative cost of the best known counts as solved in the profile.
+NEAR_BEST = 1e-3
+#: The global benchmark's full run: cases, K, IPOPT's random starts.
+GLOBAL_FULL = (64, 50, 20)
+#: The quick run: a door, a box on the straight line, an infeasible door (names among
+#: the 64 cases), at a small K with two random starts.
+GLOBAL_QUICK = (("door_pipe_0", "box_on_line_1", "door_table_infeasible_0"), 12, 2)
+
+GLOBAL_COLUMNS = (
+    "case", "feasible", "K", "method", "status", "success", "no_route", "cost",
+    "best_known", "cost_vs_best", "near_best", "wall_time",
 )
 
 
@@ -274,3 +299,57 @@ def run_obstacles(scenarios: Sequence[Scenario], backends: Sequence[str], ipopt:
             progress(f"[obstacles {i + 1}/{len(scenarios)}] {s.name} (N={s.n_agents}, "
                      f"K={steps})")
         yield from compare_scenario(s, steps, chosen, ipopt, limit)
+
+
+def _global_rows(case: Any, steps: int, methods: Sequence[str]) -> list[dict[str, Any]]:
+    """One row per method of a case run by :func:`formqp.bench.global_cases.run`."""
+    ok = {m: case.results[m]["status"] == "ok" for m in methods}
+    best = min((case.results[m]["cost"] for m in methods if ok[m]), default=math.nan)
+    rows = []
+    for m in methods:
+        r = case.results[m]
+        cost = r["cost"] if ok[m] else math.nan
+        # On an infeasible case the right answer is to say so (IPOPT only fails).
+        right = ok[m] if case.feasible else (r["status"] == "infeasible"
+                                              or (m.startswith("ipopt") and not ok[m]))
+        ratio = cost / best if ok[m] else math.nan
+        rows.append({"case": case.name, "feasible": case.feasible, "K": steps, "method": m,
+                     "status": r["status"], "success": bool(right),
+                     "no_route": bool(r.get("no_route", False)), "cost": cost,
+                     "best_known": best, "cost_vs_best": ratio,
+                     "near_best": bool(ok[m] and ratio <= 1.0 + NEAR_BEST),
+                     "wall_time": r["time"]})
+    return rows
+
+
+def run_global(quick: bool, ipopt: bool, progress: Callable[[str], None] | None = None,
+               seed: int = 0) -> Iterator[dict[str, Any]]:
+    """Yield the global benchmark's rows (see :data:`GLOBAL_COLUMNS`).
+
+    Parameters
+    ----------
+    quick : bool
+        :data:`GLOBAL_QUICK` (three of the cases, small K, two random IPOPT
+        starts), else :data:`GLOBAL_FULL`.
+    ipopt : bool
+        Whether IPOPT takes part (from the straight line and the best of random
+        starts); without it the best known is formqp's own best.
+    progress : callable, optional
+        Called with a line per case.
+    seed : int
+        Seed of the generated cases and of IPOPT's random starts.
+    """
+    from .global_cases import METHODS, cases, run, run_formqp
+
+    methods = tuple(m for m in METHODS if ipopt or not m.startswith("ipopt"))
+    n, steps, starts = GLOBAL_FULL
+    chosen = cases(n, seed)
+    if quick:
+        names, steps, starts = GLOBAL_QUICK
+        chosen = [c for c in chosen if c.name in names]
+    run_formqp(chosen[0], 4, "global")  # first-call set-up, untimed
+    for i, case in enumerate(chosen):
+        if progress:
+            progress(f"[global {i + 1}/{len(chosen)}] {case.name} (K={steps})")
+        run(case, steps, starts, seed + i, methods)
+        yield from _global_rows(case, steps, methods)

@@ -13,7 +13,7 @@ from .config import TIER_TITLE
 from .methods import REFERENCE_BACKEND
 from .stats import Outcome, performance_profile
 
-__all__ = ["plot_full", "plot_profiles", "plot_scaling"]
+__all__ = ["plot_full", "plot_global_profile", "plot_profiles", "plot_scaling"]
 
 
 def _figure_png(fig: Any) -> bytes:
@@ -148,3 +148,42 @@ def plot_full(rows: list[dict[str, Any]]) -> bytes:
     bx.legend(fontsize=8, loc="upper left")
     return _figure_png(fig)
 
+
+
+def plot_global_profile(rows: Sequence[dict[str, Any]], near: float) -> bytes:
+    """Success against time on the global benchmark's feasible cases: per method, the
+    fraction of cases it solved to within ``near`` (relative) of the best known cost
+    in at most the time on the x axis."""
+    import matplotlib.pyplot as plt
+
+    feasible = sorted({r["case"] for r in rows if r["feasible"]})
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    style = _styles(methods)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    times = [r["wall_time"] for r in rows if r["feasible"] and r["near_best"]]
+    lo = min(times, default=1e-2) / 1.5
+    hi = max([r["wall_time"] for r in rows] + [lo * 10]) * 1.5
+    # Dashes of their own: equal curves (often at 0 or 1) must not hide each other.
+    dashes = ["-", "--", "-.", ":", (0, (6, 2, 1, 2, 1, 2))]
+    for k, m in enumerate(methods):
+        t = np.sort([r["wall_time"] for r in rows
+                     if r["method"] == m and r["feasible"] and r["near_best"]])
+        frac = np.arange(1, t.size + 1) / max(len(feasible), 1)
+        x = np.concatenate([[lo], t, [hi]])
+        y = np.concatenate([[0.0], frac, [frac[-1] if frac.size else 0.0]])
+        ax.step(x, y, where="post", label=f"{m} ({t.size}/{len(feasible)})",
+                color=style[m]["color"], linestyle=dashes[k % len(dashes)], linewidth=1.8)
+    _log_axes(ax, "wall time (s)",
+              f"fraction of feasible cases within {100 * near:g} % of best known",
+              f"Global benchmark: success against time ({len(feasible)} feasible cases)",
+              log_y=False)
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    # Plain seconds at 1, 2, 5 × 10^k: a range of a decade or two has few powers of ten.
+    ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(lo, hi)
+    ax.legend(fontsize=8, loc="upper left", title="method (solved)", title_fontsize=8)
+    return _figure_png(fig)

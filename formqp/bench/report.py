@@ -18,12 +18,14 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import SolverUnavailableError
 from ..solvers import pick_for
 from .config import IPOPT_MAX_AGENTS, TIER_TITLE, TIER_TOLERANCE
 from .document import Document
 from .methods import Method
-from .plots import plot_full, plot_profiles, plot_scaling
+from .plots import plot_full, plot_global_profile, plot_profiles, plot_scaling
 from .stats import (
     FAILED_RESIDUAL,
     RESIDUAL_SHIFT,
@@ -413,6 +415,85 @@ def _obstacles_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
         doc.table(["scenario", "method", "failure", "reason"], fails)
 
 
+def _global_summary(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> list[list[str]]:
+    """Per method: plans on feasible cases, right answers on infeasible ones, plans
+    within :data:`~formqp.bench.obstacle_compare.NEAR_BEST` of the best known, the
+    cost ratio's median and worst, the median wall time and its ratio to IPOPT's."""
+    feasible = {r["case"] for r in rows if r["feasible"]}
+    infeasible = {r["case"] for r in rows if not r["feasible"]}
+    ipopt = {r["case"]: r["wall_time"] for r in rows if r["method"] == "ipopt"}
+    table = []
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        feas = [r for r in mine if r["feasible"]]
+        ratios = [r["cost_vs_best"] for r in feas if r["success"]]
+        vs_ipopt = [r["wall_time"] / ipopt[r["case"]] for r in mine if ipopt.get(r["case"])]
+        table.append([
+            m, f"{sum(r['success'] for r in feas)}/{len(feasible)}",
+            f"{sum(r['success'] for r in mine if not r['feasible'])}/{len(infeasible)}",
+            f"{sum(r['near_best'] for r in feas)}/{len(feasible)}",
+            f"{_median(ratios):.6f}" if ratios else "—",
+            f"{max(ratios):.6f}" if ratios else "—",
+            f"{_median([r['wall_time'] for r in mine]):.3g}",
+            f"{_median(vs_ipopt):.3g}" if vs_ipopt else "—"])
+    return table
+
+
+def _median(values: Sequence[float]) -> float:
+    return float(np.median(np.asarray(values, dtype=float)))
+
+
+def _global_section(doc: Document, rows: Sequence[dict[str, Any]], figures: Path) -> None:
+    """The tables and the success-against-time profile of the global benchmark's rows
+    (:func:`formqp.bench.obstacle_compare.run_global`)."""
+    from .obstacle_compare import NEAR_BEST
+
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    n_feas = len({r["case"] for r in rows if r["feasible"]})
+    steps = ", ".join(sorted({str(r["K"]) for r in rows}))
+    doc.h(3, "Global benchmark")
+    doc.p(f"{len(cases)} generated cases ({n_feas} feasible, {len(cases) - n_feas} "
+          f"infeasible: a door narrower than the shape's smallest width), K = {steps}: pipes "
+          "and tables through doors, L, U and Z passages, clutter, boxes on the straight "
+          "line (`formqp.bench.global_cases`, also run by `scripts/bench_global.py`). "
+          "Methods: the **global** mode (a route through configuration-space cells, then "
+          "the exact polish), the **exact** and **conservative** modes from the straight "
+          "line, IPOPT from the straight line (**ipopt**) and the best of random starts "
+          "(**ipopt_best**, its time the sum of the starts'). A plan counts when the dense "
+          "check passes; on an infeasible case the right answer is an `InfeasibleError` "
+          "(IPOPT can only fail). Best known: the cheapest plan of any method on the case. "
+          "Time: the wall time of the whole call, one run each. Rows: `global.csv`.")
+    doc.table(["method", "plans (feasible)", "right answer (infeasible)",
+               f"within {100 * NEAR_BEST:g} % of best", "median cost / best",
+               "worst cost / best", "median time (s)", "median time / IPOPT"],
+              _global_summary(rows, methods))
+    no_route = sum(r["no_route"] for r in rows if r["method"] == "global" and not r["feasible"])
+    if "global" in methods:
+        doc.p(f"The global mode said 'no route exists' on {no_route} of "
+              f"{len(cases) - n_feas} infeasible cases.")
+    png = plot_global_profile(rows, NEAR_BEST)
+    (figures / "global_profile.png").write_bytes(png)
+    doc.figure("global_profile.png",
+               f"Global benchmark: fraction of the feasible cases solved within "
+               f"{100 * NEAR_BEST:g} % of the best known cost, against wall time", png)
+    table = []
+    for case in cases:
+        mine = {r["method"]: r for r in rows if r["case"] == case}
+        first = next(iter(mine.values()))
+        cells = []
+        for m in methods:
+            r = mine[m]
+            what = (f"{r['cost_vs_best']:.6f}" if r["feasible"] and r["success"]
+                    else str(r["status"]))
+            cells.append(f"{what} ({r['wall_time']:.3g} s)")
+        best = first["best_known"]
+        table.append([case, "yes" if first["feasible"] else "no",
+                      f"{best:.6f}" if math.isfinite(best) else "—", *cells])
+    doc.p("Per case: cost over the best known (or the status) and wall time.")
+    doc.table(["case", "feasible", "best known", *methods], table)
+
+
 def _acceleration_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
     """The table of :mod:`formqp.bench.acceleration_compare`'s rows."""
     doc.h(2, "Smooth plans and 3-D formations")
@@ -448,6 +529,7 @@ def _acceleration_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None
 def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
                  left_out: Sequence[tuple[str, str]] = (),
                  obstacles: Sequence[dict[str, Any]] = (),
+                 global_rows: Sequence[dict[str, Any]] = (),
                  acceleration: Sequence[dict[str, Any]] = ()) -> None:
     """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``.
 
@@ -463,6 +545,9 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     obstacles : sequence of dict
         Rows of :data:`formqp.bench.obstacle_compare.OBSTACLE_COLUMNS`: with them, the
         section "Obstacles, regions and corridors".
+    global_rows : sequence of dict
+        Rows of :data:`formqp.bench.obstacle_compare.GLOBAL_COLUMNS`: with them, the
+        global benchmark's tables and profile in that section.
     acceleration : sequence of dict
         Rows of :data:`formqp.bench.acceleration_compare.ACCELERATION_COLUMNS`: with them,
         the section on smooth plans.
@@ -491,6 +576,8 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     _full_problem_section(doc, outs, figures)
     if obstacles:
         _obstacles_section(doc, obstacles)
+    if global_rows:
+        _global_section(doc, global_rows, figures)
     if acceleration:
         _acceleration_section(doc, acceleration)
     (out / "report.md").write_text(doc.markdown())
