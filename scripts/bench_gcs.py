@@ -4,7 +4,9 @@ For each feasible case of the global benchmark (:mod:`formqp.bench.global_cases`
 the global mode plans, then Drake's graph of convex sets searches the same cells
 for the minimum-energy path (its convex relaxation and rounding, with its bundled
 Clarabel; :mod:`formqp.bench.gcs_peer`). Printed per case: the route plan's cost
-(before the polish), the polished cost, GCS's cost and their ratios; the route
+(before the polish), the polished cost, GCS's cost, Drake's convex problem on the
+global mode's route alone ("on route": free switch times, one straight move per
+cell), and the ratios; the route
 search's time (cells, graph, route QPs), the polish's, GCS's (build and solve) and
 the ratio, measured side by side in one run. Needs ``pip install formqp[gcs]``.
 
@@ -37,13 +39,14 @@ def main() -> None:
     chosen = [c for c in cases(args.cases, args.seed) if c.feasible][::args.every]
     compare_case(chosen[0], 4)  # imports and Drake's first-call set-up, untimed
     rows = []
-    print(f"{'case':<22}{'cells':>6}{'route':>9}{'polished':>10}{'GCS':>9}{'GCS/route':>10}"
+    print(f"{'case':<22}{'cells':>6}{'route':>9}{'polished':>10}{'GCS':>9}{'on route':>9}"
+          f"{'GCS/route':>10}"
           f"{'GCS/pol':>9}{'search s':>9}{'polish s':>9}{'GCS s':>8}{'GCS/search':>11}")
     for c in chosen:
         r = compare_case(c, args.steps)
         rows.append(r)
         print(f"{r['case']:<22}{r['cells']:>6}{r['route_cost']:>9.4f}{r['polished_cost']:>10.4f}"
-              f"{r['gcs_cost']:>9.4f}{r['gcs_vs_route']:>10.3f}{r['gcs_vs_polished']:>9.3f}"
+              f"{r['gcs_cost']:>9.4f}{r['gcs_on_route']:>9.4f}{r['gcs_vs_route']:>10.3f}{r['gcs_vs_polished']:>9.3f}"
               f"{r['search_time']:>9.3f}{r['polish_time']:>9.3f}{r['gcs_time']:>8.2f}"
               f"{r['gcs_vs_search_time']:>11.1f}  {r['status']}", flush=True)
     ok = [r for r in rows if r["status"] == "ok"]

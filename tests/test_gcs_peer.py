@@ -34,3 +34,6 @@ def test_gcs_in_a_room_finds_the_straight_line():
     assert r.cost == pytest.approx(closed, rel=1e-5)
     assert r.drake_cost == pytest.approx(r.cost, rel=1e-6)
     assert r.max_outside <= 1e-6
+    # Drake's convex problem on that path alone: the same straight line.
+    again = gcs_peer.solve_gcs(problem, None, math.radians(10.0), 10 * closed, route=r.path)
+    assert again.route_cost == pytest.approx(closed, rel=1e-5)

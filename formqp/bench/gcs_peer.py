@@ -28,8 +28,10 @@ The library never imports this module.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,7 +57,8 @@ ZMAX_FACTOR = 10.0
 
 GCS_COLUMNS = (
     "case", "cells", "edges", "route_cost", "polished_cost", "gcs_cost", "drake_cost",
-    "gcs_vs_route", "gcs_vs_polished", "search_time", "polish_time", "gcs_time",
+    "gcs_on_route", "gcs_vs_route", "gcs_vs_polished", "gcs_on_route_vs_route",
+    "search_time", "polish_time", "gcs_time",
     "gcs_build_time", "gcs_vs_search_time", "gcs_cells_visited", "gcs_outside", "status",
 )
 
@@ -97,6 +100,8 @@ class GcsResult:
         Seconds to build Drake's graph and to solve (relaxation and rounding).
     max_outside : float
         Largest distance of a returned pose outside its cell (metres or radians).
+    route_cost : float
+        Energy of Drake's convex problem on the given route alone (NaN without one).
     """
 
     status: str
@@ -108,6 +113,7 @@ class GcsResult:
     build_time: float
     solve_time: float
     max_outside: float
+    route_cost: float = math.nan
 
 
 def _box(problem: ReducedProblem, shape: NDArray, length: float
@@ -160,8 +166,76 @@ def _vertex_set(cell: Any, tf: float, zmax: float) -> Any:
     return _drake("geometry.optimization").HPolyhedron(A, b)
 
 
+def _graph(problem: ReducedProblem, cells: CellSet, zmax: float, tol: float
+           ) -> tuple[Any, Any, Any, list[Any], dict[tuple[str, str], Any]]:
+    """Drake's graph: the source and target vertices, one vertex per cell, and the
+    edges by their ends' names."""
+    opt, solvers = _drake("geometry.optimization"), _drake("solvers")
+    f = problem.formation
+    tf = float(problem.times[-1] - problem.times[0])
+    start = np.r_[f.start_centroid, 0.0]
+    goal = np.r_[f.goal_centroid, problem.heading_change]
+    gcs = opt.GraphOfConvexSets()
+    source = gcs.AddVertex(opt.Point(np.r_[start, 0.0]), "source")
+    target = gcs.AddVertex(opt.Point(np.r_[goal, tf]), "target")
+    # y = (z, 2T, √M Δc, √I Δθ) with z · 2T >= |y[2:]|²: the cell's energy bound.
+    A = np.zeros((5, 9))
+    A[0, 8] = 1.0
+    A[1, 6], A[1, 7] = -2.0, 2.0
+    A[2:5, 0:3] = -np.diag([math.sqrt(f.mass), math.sqrt(f.mass), math.sqrt(f.inertia)])
+    A[2:5, 3:6] = -A[2:5, 0:3]
+    cone = solvers.RotatedLorentzConeConstraint(A, np.zeros(5))
+    cost = solvers.LinearCost(np.eye(9)[8], 0.0)
+    verts = []
+    for i, cell in enumerate(cells.cells):
+        v = gcs.AddVertex(_vertex_set(cell, tf, zmax), f"cell{i}")
+        v.AddConstraint(solvers.Binding[solvers.Constraint](cone, v.x()))
+        v.AddCost(solvers.Binding[solvers.Cost](cost, v.x()))
+        verts.append(v)
+    # Leaving pose and time of one vertex (x[3:6], x[7]) = entering ones of the next.
+    out, into = [3, 4, 5, 7], [0, 1, 2, 6]
+    edges: dict[tuple[str, str], Any] = {}
+
+    def join(u: Any, v: Any, head: list[int], tail: list[int]) -> None:
+        e = gcs.AddEdge(u, v)
+        for a, b in zip(head, tail, strict=True):
+            e.AddConstraint(u.x()[a] == v.x()[b])
+        edges[u.name(), v.name()] = e
+
+    pairs, _ = crossings(cells, tol)
+    for i, j in pairs:
+        join(verts[i], verts[j], out, into)
+        join(verts[j], verts[i], out, into)
+    for i, cell in enumerate(cells.cells):
+        if cell.contains(start[:2], 0.0, tol):
+            join(source, verts[i], [0, 1, 2, 3], into)
+        if cell.contains(goal[:2], float(goal[2]), tol):
+            join(verts[i], target, out, [0, 1, 2, 3])
+    return gcs, source, target, verts, edges
+
+
+def _energy(problem: ReducedProblem, cells: CellSet, verts: list[Any], ids: Sequence[int],
+            result: Any, tol: float) -> tuple[float, float]:
+    """Energy of the moves of a solved path, from its poses and times, and the
+    largest distance of a pose outside its cell."""
+    f = problem.formation
+    energy, outside = 0.0, 0.0
+    for i in ids:
+        x = verts[i].GetSolution(result)
+        d, T = x[3:6] - x[0:3], x[7] - x[6]
+        if T > 0.0:
+            energy += (f.mass * (d[0] ** 2 + d[1] ** 2) + f.inertia * d[2] ** 2) / (2.0 * T)
+        elif np.linalg.norm(d) > tol:
+            energy = math.inf
+        c = cells.cells[i]
+        for p in (x[0:3], x[3:6]):
+            outside = max(outside, float((c.normals @ p[:2] - c.offsets).max()),
+                          c.lo - p[2], p[2] - c.hi)
+    return energy, max(outside, 0.0)
+
+
 def solve_gcs(problem: ReducedProblem, body: NDArray | None, width: float,
-              zmax: float) -> GcsResult:
+              zmax: float, route: Sequence[int] = ()) -> GcsResult:
     """Minimum-energy path through the cells by GCS (relaxation and rounding).
 
     Parameters
@@ -174,82 +248,39 @@ def solve_gcs(problem: ReducedProblem, body: NDArray | None, width: float,
     zmax : float
         Upper bound on one cell's energy (keeps the sets bounded, which the
         relaxation needs to be tight); a known plan's cost times a margin.
+    route : sequence of int, optional
+        A cell sequence (the global mode's route): Drake's convex problem on that
+        path alone is solved too (``route_cost``), which tells the relaxation's and
+        rounding's loss from the cells' own.
     """
     opt, solvers = _drake("geometry.optimization"), _drake("solvers")
-    GraphOfConvexSets, Point = opt.GraphOfConvexSets, opt.Point
-    Binding, Constraint, Cost = solvers.Binding, solvers.Constraint, solvers.Cost
-
     t0 = time.perf_counter()
-    f = problem.formation
     cells, length = gcs_cells(problem, body, width)
-    tf = float(problem.times[-1] - problem.times[0])
-    M, inertia = f.mass, f.inertia
-    start = np.r_[f.start_centroid, 0.0]
-    goal = np.r_[f.goal_centroid, problem.heading_change]
-    gcs = GraphOfConvexSets()
-    source = gcs.AddVertex(Point(np.r_[start, 0.0]), "source")
-    target = gcs.AddVertex(Point(np.r_[goal, tf]), "target")
-    # y = (z, 2T, √M Δc, √I Δθ) with z · 2T >= |y[2:]|²: the cell's energy bound.
-    A = np.zeros((5, 9))
-    A[0, 8] = 1.0
-    A[1, 6], A[1, 7] = -2.0, 2.0
-    A[2:5, 0:3] = -np.diag([math.sqrt(M), math.sqrt(M), math.sqrt(inertia)])
-    A[2:5, 3:6] = -A[2:5, 0:3]
-    cone = solvers.RotatedLorentzConeConstraint(A, np.zeros(5))
-    cost = solvers.LinearCost(np.eye(9)[8], 0.0)
-    verts = []
-    for i, cell in enumerate(cells.cells):
-        v = gcs.AddVertex(_vertex_set(cell, tf, zmax), f"cell{i}")
-        v.AddConstraint(Binding[Constraint](cone, v.x()))
-        v.AddCost(Binding[Cost](cost, v.x()))
-        verts.append(v)
     tol = 1e-7 * length
-
-    # Leaving pose and time of one vertex (x[3:6], x[7]) = entering ones of the next.
-    out, into = [3, 4, 5, 7], [0, 1, 2, 6]
-
-    def join(u: Any, v: Any, head: list[int], tail: list[int]) -> None:
-        e = gcs.AddEdge(u, v)
-        for a, b in zip(head, tail, strict=True):
-            e.AddConstraint(u.x()[a] == v.x()[b])
-
-    pairs, _ = crossings(cells, tol)
-    for i, j in pairs:
-        join(verts[i], verts[j], out, into)
-        join(verts[j], verts[i], out, into)
-    for i, cell in enumerate(cells.cells):
-        if cell.contains(start[:2], 0.0, tol):
-            join(source, verts[i], [0, 1, 2, 3], into)
-        if cell.contains(goal[:2], float(goal[2]), tol):
-            join(verts[i], target, out, [0, 1, 2, 3])
+    gcs, source, target, verts, edges = _graph(problem, cells, zmax, tol)
     options = opt.GraphOfConvexSetsOptions()
     options.convex_relaxation = True
-    options.preprocessing = False
+    options.preprocessing = False  # one small program per edge: slower than it saves here
     options.max_rounded_paths = ROUNDED_PATHS
     options.solver = solvers.ClarabelSolver()
     t1 = time.perf_counter()
     result = gcs.SolveShortestPath(source, target, options)
     t2 = time.perf_counter()
-    n_edges = gcs.num_edges()
+    restricted = math.nan
+    names = ["source", *(f"cell{i}" for i in route), "target"]
+    if route and all(k in edges for k in itertools.pairwise(names)):
+        res = gcs.SolveConvexRestriction([edges[k] for k in itertools.pairwise(names)],
+                                         options)
+        if res.is_success():
+            restricted = _energy(problem, cells, verts, route, res, tol)[0]
     if not result.is_success():
         return GcsResult(str(result.get_solution_result()), math.nan, math.nan, len(cells),
-                         n_edges, (), t1 - t0, t2 - t1, math.nan)
+                         gcs.num_edges(), (), t1 - t0, t2 - t1, math.nan, restricted)
     path = gcs.GetSolutionPath(source, target, result)
     ids = tuple(int(e.v().name()[4:]) for e in path[:-1])
-    energy, outside = 0.0, 0.0
-    for i in ids:
-        x = verts[i].GetSolution(result)
-        d, T = x[3:6] - x[0:3], x[7] - x[6]
-        if T > 0.0:
-            energy += (M * (d[0] ** 2 + d[1] ** 2) + inertia * d[2] ** 2) / (2.0 * T)
-        elif np.linalg.norm(d) > tol:
-            energy = math.inf
-        c = cells.cells[i]
-        for p in (x[0:3], x[3:6]):
-            outside = max(outside, float((c.normals @ p[:2] - c.offsets).max()),
-                          c.lo - p[2], p[2] - c.hi)
-    return GcsResult("ok", energy, float(result.get_optimal_cost()), len(cells), n_edges,
-                     ids, t1 - t0, t2 - t1, max(outside, 0.0))
+    energy, outside = _energy(problem, cells, verts, ids, result, tol)
+    return GcsResult("ok", energy, float(result.get_optimal_cost()), len(cells),
+                     gcs.num_edges(), ids, t1 - t0, t2 - t1, outside, restricted)
 
 
 def compare_case(case: Any, steps: int) -> dict[str, Any]:
@@ -265,7 +296,9 @@ def compare_case(case: Any, steps: int) -> dict[str, Any]:
         A row of :data:`GCS_COLUMNS`. ``search_time`` is the global mode's cells,
         graph and route-QP stages, ``gcs_time`` Drake's build and solve;
         ``gcs_vs_route`` and ``gcs_vs_polished`` are GCS's cost over the route
-        plan's and the polished plan's.
+        plan's and the polished plan's; ``gcs_on_route`` is Drake's convex problem
+        on the global mode's route alone (not timed), over the route plan's in
+        ``gcs_on_route_vs_route``.
     """
     import warnings
 
@@ -289,12 +322,14 @@ def compare_case(case: Any, steps: int) -> dict[str, Any]:
     f = make_formation(case.start, case.goal)
     problem = reduced_problem(f, case.duration, steps, 0, case.constraints)
     bound = ZMAX_FACTOR * (info.route_cost if math.isfinite(info.route_cost) else p.cost)
-    r = solve_gcs(problem, case.body, info.slice_width, bound)
+    r = solve_gcs(problem, case.body, info.slice_width, bound, info.route)
     row.update(cells=r.cells, edges=r.edges, gcs_cost=r.cost, drake_cost=r.drake_cost,
                gcs_time=r.build_time + r.solve_time, gcs_build_time=r.build_time,
                gcs_cells_visited=len(r.path), gcs_outside=r.max_outside, status=r.status)
     if r.cells != info.cells:
         row["status"] = f"cells differ: {r.cells} here, {info.cells} in the global mode"
+    row["gcs_on_route"] = r.route_cost
+    row["gcs_on_route_vs_route"] = r.route_cost / info.route_cost
     row["gcs_vs_route"] = r.cost / info.route_cost
     row["gcs_vs_polished"] = r.cost / p.cost
     row["gcs_vs_search_time"] = row["gcs_time"] / row["search_time"]
