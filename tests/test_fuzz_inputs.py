@@ -101,7 +101,9 @@ def test_malformed_api_arguments_name_their_field(name, value):
             expected = {"body": "body", "settings": "setting", "solver": "solver"}.get(name, name)
             assert expected in text.split(":")[0] + text, exc
             if name not in ("settings", "solver"):
-                assert text.startswith(expected), exc
+                # A start that is valid on its own may still not match the goal.
+                accepted = ("start", "goal") if name == "start" else (expected,)
+                assert text.startswith(accepted), exc
 
 
 CONSTRAINTS = {

@@ -108,6 +108,10 @@ def _real_array(value: Any, name: str, what: str) -> NDArray[np.float64]:
         raw = np.asarray(value)
     except (TypeError, ValueError) as exc:
         raise FormationError(f"{name}: expected {what} ({exc})") from None
+    if raw.dtype.kind in "iuf" and not isinstance(value, np.ndarray) and any(
+            isinstance(v, bool | np.bool_) for v in np.asarray(value, dtype=object).flat):
+        # numpy casts booleans mixed with numbers to numbers without a word.
+        raise FormationError(f"{name}: expected {what}, got booleans")
     if raw.dtype.kind not in "iuf" and not (raw.dtype.kind == "O" and all(
             isinstance(v, numbers.Real) and not isinstance(v, bool) for v in raw.flat)):
         kind = {"c": "complex numbers", "b": "booleans", "U": "strings", "S": "strings"}.get(
