@@ -298,46 +298,16 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     def solve(qp: QP) -> Solution:
         return run(qp, **options)
 
-    t_cells = t_graph = 0.0
-    w = width
-    while True:
-        t = time.perf_counter()
-        cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
-        t_cells += time.perf_counter() - t
-        t = time.perf_counter()
-        # Alternatives that go round the other way, and ones that turn otherwise.
-        found: list[Route] = []
-        for spread in (True, False):
-            for route in cell_routes(cells, (f.start_centroid, 0.0),
-                                     (f.goal_centroid, problem.heading_change), scale,
-                                     routes, 1e-7 * length, spread):
-                if all(route.cells != r.cells for r in found):
-                    found.append(route)
-        t_graph += time.perf_counter() - t
-        if found or w <= MIN_WIDTH * (1 + 1e-9):
-            break
-        w /= 2
+    cells, found, w, t_cells, t_graph = _search(problem, shape, width, routes, scale, length)
     if not found:
         raise _no_route(problem, shape, w)
     t = time.perf_counter()
     plans, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
     t_route = time.perf_counter() - t
     t = time.perf_counter()
-    starts: list[Any] = [(rp, (rp.centroid, rp.heading))
-                         for rp in _starts(plans, loose, float(np.linalg.norm(shape, axis=1)
-                                                               .max()))]
-    if initial is not None:
-        starts.append((None, initial))
-    polished: Plan | None = None
-    polished_from: RoutePlan | None = None
-    errors: list[str] = []
-    for rp, start in starts:
-        p, err = _polish(problem, solver, settings, body, start,
-                         POLISH_STEPS if polish_steps is None else polish_steps)
-        if err:
-            errors.append(err)
-        elif p is not None and (polished is None or p.cost < polished.cost):
-            polished, polished_from = p, rp
+    polished, polished_from, errors = _polish_routes(
+        problem, solver, settings, body, plans, loose, shape, initial,
+        POLISH_STEPS if polish_steps is None else polish_steps)
     best = plans[0] if plans else None
     if best is None and polished is None:
         # No route plan met the standard constraints and no polish of a loose one
@@ -371,3 +341,52 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         return replace(polished, mode="global", route=info)
     assert best is not None
     return replace(_route_plan(problem, best, body_arr), route=info)
+
+
+def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, routes: int,
+            scale: float, length: float) -> tuple[Any, list[Route], float, float, float]:
+    """Cells and routes through them, the slices halved while none is found:
+    ``(cells, routes, slice width, cells time, graph time)``."""
+    f = problem.formation
+    t_cells = t_graph = 0.0
+    w = width
+    while True:
+        t = time.perf_counter()
+        cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
+        t_cells += time.perf_counter() - t
+        t = time.perf_counter()
+        # Alternatives that go round the other way, and ones that turn otherwise.
+        found: list[Route] = []
+        for spread in (True, False):
+            for route in cell_routes(cells, (f.start_centroid, 0.0),
+                                     (f.goal_centroid, problem.heading_change), scale,
+                                     routes, 1e-7 * length, spread):
+                if all(route.cells != r.cells for r in found):
+                    found.append(route)
+        t_graph += time.perf_counter() - t
+        if found or w <= MIN_WIDTH * (1 + 1e-9):
+            return cells, found, w, t_cells, t_graph
+        w /= 2
+
+
+def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                   body: ArrayLike | None, plans: list[RoutePlan], loose: Any,
+                   shape: NDArray[np.float64], initial: Any, steps: int
+                   ) -> tuple[Plan | None, RoutePlan | None, list[str]]:
+    """The cheapest polish of the route plans worth polishing (and of ``initial``):
+    ``(plan or None, the route plan it came from, the polishes' errors)``."""
+    radius = float(np.linalg.norm(shape, axis=1).max())
+    starts: list[Any] = [(rp, (rp.centroid, rp.heading))
+                         for rp in _starts(plans, loose, radius)]
+    if initial is not None:
+        starts.append((None, initial))
+    polished: Plan | None = None
+    polished_from: RoutePlan | None = None
+    errors: list[str] = []
+    for rp, start in starts:
+        p, err = _polish(problem, solver, settings, body, start, steps)
+        if err:
+            errors.append(err)
+        elif p is not None and (polished is None or p.cost < polished.cost):
+            polished, polished_from = p, rp
+    return polished, polished_from, errors
