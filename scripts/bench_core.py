@@ -2,7 +2,7 @@
 
     python scripts/bench_core.py [--repeats R] [--quick] [--targets-only | --replanner-only]
 
-1. The issue-11 problem (4 agents, T = 2, a centroid box on [0.5, 1.5] s and a turn
+1. The reference problem (4 agents, T = 2, a centroid box on [0.5, 1.5] s and a turn
    limit on [0, 1] s, both binding): the default plan (``solver="auto"``: build, solve,
    recovery, checks) against an independent cvxpy + CLARABEL model of the same problem
    written here, K = 100 and 1000; costs compared. Then formqp's own share of the default
@@ -85,7 +85,7 @@ ISSUE_CONSTRAINTS = (
 ISSUE_DURATION = 2.0
 
 
-def issue_plan(start, goal, steps, solver="auto"):
+def reference_plan(start, goal, steps, solver="auto"):
     plan = formqp.plan(start, goal, ISSUE_DURATION, steps, solver=solver,
                        constraints=ISSUE_CONSTRAINTS)
     _ = plan.positions, plan.distance_error, plan.goal_error
@@ -117,17 +117,17 @@ def cvxpy_model(start, goal, steps) -> float:
 
 
 def bench_default(repeats: int) -> None:
-    print("\n## default plan vs an independent cvxpy + CLARABEL model (issue-11 problem)\n")
+    print("\n## default plan vs an independent cvxpy + CLARABEL model (reference problem)\n")
     print("| K | default plan (backend) [ms] | cvxpy + CLARABEL [ms] | ratio | target | "
           "cost difference (relative) |")
     print("|---|---|---|---|---|---|")
     start, goal = motion(4)
     for steps, target in ((100, 10.0), (1000, 5.0)):
-        plan = issue_plan(start, goal, steps)
+        plan = reference_plan(start, goal, steps)
         free = formqp.closed_form(start, goal, ISSUE_DURATION, steps).cost
         assert plan.cost > free * 1.001, "the constraints must bind"
         ref = cvxpy_model(start, goal, steps)
-        t = side_by_side({"plan": lambda s=steps: issue_plan(start, goal, s),
+        t = side_by_side({"plan": lambda s=steps: reference_plan(start, goal, s),
                           "cvxpy": lambda s=steps: cvxpy_model(start, goal, s)}, repeats)
         diff = abs(plan.cost - ref) / max(1.0, abs(ref))
         ratio = t["cvxpy"] / t["plan"]
@@ -157,7 +157,7 @@ def bench_overhead(repeats: int) -> None:
             for label, solver, lifted in runs:
                 clarabel_backend.LIFTED = lifted
                 t0 = time.perf_counter()
-                plan = issue_plan(start, goal, steps, solver)
+                plan = reference_plan(start, goal, steps, solver)
                 whole[label].append(time.perf_counter() - t0)
                 inner[label].append(plan.solution.setup_time + plan.solution.solve_time)
                 iters[label] = plan.solution.iterations
