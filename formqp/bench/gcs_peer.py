@@ -42,7 +42,7 @@ from ..geometry import body_hull
 from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle, Region
 from ..obstacles.cells import CellSet, build_cells, slice_edges
-from ..obstacles.global_mode import WIDTH
+from ..obstacles.global_mode import WIDTH, admissible_box
 from ..obstacles.graph import crossings
 
 __all__ = ["GCS_COLUMNS", "GcsResult", "available", "compare_case", "gcs_cells", "solve_gcs"]
@@ -116,20 +116,6 @@ class GcsResult:
     route_cost: float = math.nan
 
 
-def _box(problem: ReducedProblem, shape: NDArray, length: float
-         ) -> tuple[float, float, float, float]:
-    """The admissible centroids without a region, as the global mode takes them."""
-    f = problem.formation
-    pts = [f.start_centroid[None], f.goal_centroid[None]]
-    pts += [c.array for c in problem.constraints if isinstance(c, Obstacle)]
-    clear = max((c.clearance for c in problem.constraints if isinstance(c, Obstacle)),
-                default=0.0)
-    allp = np.concatenate(pts)
-    margin = 2.0 * float(np.linalg.norm(shape, axis=1).max()) + clear + 0.5 * length
-    lo, hi = allp.min(axis=0) - margin, allp.max(axis=0) + margin
-    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-
-
 def gcs_cells(problem: ReducedProblem, body: NDArray | None, width: float
               ) -> tuple[CellSet, float]:
     """The global mode's cells at slice ``width`` and its length scale."""
@@ -143,7 +129,7 @@ def gcs_cells(problem: ReducedProblem, body: NDArray | None, width: float
     turn = problem.heading_change
     margin = TURN_MARGIN[bool(width < WIDTH * (1 - 1e-9))]
     edges = slice_edges(min(0.0, turn) - margin, max(0.0, turn) + margin, width)
-    return build_cells(shape, obstacles, regions, _box(problem, shape, length), edges,
+    return build_cells(shape, obstacles, regions, admissible_box(problem, shape, length), edges,
                        length), length
 
 

@@ -56,7 +56,7 @@ from .routes import RoutePlan, solve_route
 from .searches import MAX_TOTAL_STEPS
 from .setup import GEOMETRIC, STEP_SETTINGS
 
-__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "plan_global"]
+__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "plan_global"]
 
 #: Default and finest heading slice width (radians).
 WIDTH = math.radians(10.0)
@@ -144,7 +144,7 @@ def _no_route(problem: ReducedProblem, shape: NDArray, width: float) -> Infeasib
         f"{_smallest_width(shape):.4g} m", constraints=labels)
 
 
-def _box(problem: ReducedProblem, shape: NDArray, length: float
+def admissible_box(problem: ReducedProblem, shape: NDArray, length: float
          ) -> tuple[float, float, float, float]:
     """Admissible centroids without a region: a box round the start, goal and
     obstacles, wide enough for the shape to pass round any of them."""
@@ -165,7 +165,8 @@ def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
     regions = [c.array for c in problem.constraints if isinstance(c, Region)]
     turn = problem.heading_change
     edges = slice_edges(min(0.0, turn) - margin, max(0.0, turn) + margin, width)
-    return build_cells(shape, obstacles, regions, _box(problem, shape, length), edges, length)
+    return build_cells(shape, obstacles, regions, admissible_box(problem, shape, length),
+                       edges, length)
 
 
 def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:
