@@ -123,10 +123,10 @@ def _real_array(value: Any, name: str, what: str) -> NDArray[np.float64]:
         raise FormationError(f"{name}: expected {what} ({exc})") from None
 
 
-def _as_points(value: Any, name: str) -> NDArray[np.float64]:
-    arr = _real_array(value, name, "an (N, 2) array of numbers")
-    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
-        raise FormationError(f"{name}: expected shape (N, 2) with N >= 1, got {arr.shape}")
+def _as_points(value: Any, name: str, dim: int = 2) -> NDArray[np.float64]:
+    arr = _real_array(value, name, f"an (N, {dim}) array of numbers")
+    if arr.ndim != 2 or arr.shape[1] != dim or arr.shape[0] < 1:
+        raise FormationError(f"{name}: expected shape (N, {dim}) with N >= 1, got {arr.shape}")
     bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
     if bad.size:
         i = int(bad[0])

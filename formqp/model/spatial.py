@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -22,6 +21,7 @@ from .formation import (
     CONGRUENCE_TOL,
     Formation,
     _about_centroid,
+    _as_points,
     _as_weights,
     _fit,
     make_formation,
@@ -52,20 +52,6 @@ class SpatialFormation(Formation):
         flat = super().place(c[..., :2], heading)
         up = c[..., 2, None] + self.offsets[:, 2]
         return np.concatenate([flat, up[..., None]], axis=-1)
-
-
-def _as_points(value: Any, name: str) -> NDArray[np.float64]:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise FormationError(f"{name}: expected an (N, 3) array of numbers ({exc})") from None
-    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] < 1:
-        raise FormationError(f"{name}: expected shape (N, 3) with N >= 1, got {arr.shape}")
-    bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
-    if bad.size:
-        i = int(bad[0])
-        raise FormationError(f"{name}: agent {i} has a non-finite position {arr[i].tolist()}")
-    return arr
 
 
 def _yaw(angle: float) -> NDArray[np.float64]:
@@ -125,8 +111,8 @@ def make_spatial_formation(start: ArrayLike, goal: ArrayLike,
         moved by a translation and a yaw; a goal that needs roll or pitch names the tilt
         ("goal is tilted by 11.5° about the x axis: ...").
     """
-    s = _as_points(start, "start")
-    g = _as_points(goal, "goal")
+    s = _as_points(start, "start", dim=3)
+    g = _as_points(goal, "goal", dim=3)
     if g.shape != s.shape:
         raise FormationError(f"goal: has {g.shape[0]} agents but start has {s.shape[0]}")
     w = _as_weights(weights, s.shape[0])
