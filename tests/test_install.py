@@ -35,10 +35,28 @@ def _builds_offline() -> bool:
     return version >= (70, 1) or importlib.util.find_spec("wheel") is not None
 
 
+def _site_dirs() -> list[str]:
+    """This interpreter's package folders: its own site-packages in a venv, the system ones
+    otherwise (and the user's, when enabled). Not the source tree, which would hide the
+    installed copy."""
+    return [p for p in sys.path if p and Path(p).name in ("site-packages", "dist-packages")]
+
+
+def _see_these_packages(python: Path, cwd: Path, env: dict[str, str]) -> None:
+    """Give the new venv this interpreter's dependencies. ``--system-site-packages`` would
+    not: run from a venv, it means the *base* interpreter's packages, which need not hold
+    any of them. A ``.pth`` of bare paths adds the folders without running their own
+    ``.pth`` files, so an editable install of this tree stays out of the venv."""
+    purelib = _run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                   cwd, env, 60).stdout.strip()
+    Path(purelib, "_parent_site.pth").write_text("\n".join(_site_dirs()) + "\n")
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str]]:
     """A venv with formqp installed from a copy of this tree, not editable; its
-    dependencies come from this interpreter's site-packages."""
+    dependencies come from this interpreter's site-packages, whether that interpreter is a
+    venv's or the system's."""
     tmp = tmp_path_factory.mktemp("install")
     # A copy, so that the build leaves no build/ or egg-info in the source tree.
     src = tmp / "src"
@@ -53,9 +71,9 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     env.update(PIP_DISABLE_PIP_VERSION_CHECK="1", PIP_NO_INPUT="1")
     # Without its own pip: this interpreter's pip and setuptools install into the venv.
-    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
-         tmp, env, 120)
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], tmp, env, 120)
     python = venv / ("Scripts" if os.name == "nt" else "bin") / "python"
+    _see_these_packages(python, tmp, env)
     pip = [str(python), "-m", "pip", "install", "--no-deps", "--force-reinstall"]
     if _builds_offline():
         pip.append("--no-build-isolation")
