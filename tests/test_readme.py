@@ -266,3 +266,27 @@ def test_constraint_table_names_every_constraint() -> None:
               and getattr(formqp, n) is not formqp.Constraint}
     errors += [f"{n}: a constraint class without a row" for n in sorted(public - documented)]
     assert not errors, "README.md's constraint table:\n" + "\n".join(errors)
+
+
+# Scenario files as the docs write them -----------------------------------------
+
+_TOML = re.compile(r"^```toml[^\n]*\n(.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
+TOML_BLOCKS = [(path.relative_to(ROOT).as_posix(), text.count("\n", 0, m.start()) + 1,
+                m.group(1))
+               for path in (README, *DOCS)
+               for text in [path.read_text("utf-8")]
+               for m in _TOML.finditer(text)]
+
+
+def test_toml_blocks_found() -> None:
+    assert any(name == "README.md" for name, _, _ in TOML_BLOCKS)
+
+
+@pytest.mark.parametrize(("name", "line", "text"), TOML_BLOCKS,
+                         ids=[f"{name}:{line}" for name, line, _ in TOML_BLOCKS])
+def test_toml_block_is_a_scenario_that_meets_its_expect(name: str, line: int, text: str,
+                                                        tmp_path: Path) -> None:
+    path = tmp_path / "scenario.toml"
+    path.write_text(text, "utf-8")
+    result = formqp.run_scenario(formqp.load_scenario(path))
+    assert result.ok, f"{name} block at line {line}:\n{result.report()}"
