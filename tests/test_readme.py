@@ -58,14 +58,33 @@ def test_extractor_finds_blocks() -> None:
     assert python_blocks(sample) == [(2, "x = 1\n"), (8, "y = 2\n")]
 
 
+def _slug(heading: str) -> str:
+    """The anchor GitHub gives a heading."""
+    kept = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return kept.replace(" ", "-")
+
+
 def test_readme_links_to_docs_that_exist() -> None:
     text = README.read_text("utf-8")
     links = set(re.findall(r"\]\((docs/[^)#]+)", text))
     assert links, "the README links to no page of docs/"
-    for link in sorted(links):
-        assert (ROOT / link).is_file(), f"README.md links to {link}, which does not exist"
     for page in DOCS:
         assert f"docs/{page.name}" in links, f"README.md does not link to docs/{page.name}"
+
+
+@pytest.mark.parametrize("page", [README, *DOCS], ids=lambda p: p.name)
+def test_relative_links_resolve(page: Path) -> None:
+    text = page.read_text("utf-8")
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target):
+            continue
+        file, _, anchor = target.partition("#")
+        path = (page.parent / file) if file else page
+        assert path.is_file(), f"{page.name} links to {target}: no such file"
+        if anchor:
+            headings = re.findall(r"^#+ (.*)$", path.read_text("utf-8"), re.MULTILINE)
+            assert anchor in {_slug(h) for h in headings}, (
+                f"{page.name} links to {target}: no such heading in {path.name}")
 
 
 @pytest.mark.parametrize(("name", "line", "code"), BLOCKS,
