@@ -83,7 +83,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="K for the door case")
     parser.add_argument("--backends", nargs="+", default=["clarabel", "osqp"])
-    # OSQP needs far more than its usual iterations on these steps (see the README).
+    # OSQP needs far more than its usual iterations on these steps (see docs/benchmarks.md).
     parser.add_argument("--osqp-settings", nargs="*",
                         default=[f"{k}={v}" for k, v in OSQP_EXACT_SETTINGS.items()],
                         help="OSQP settings for the door case, as name=value")
