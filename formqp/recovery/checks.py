@@ -297,20 +297,31 @@ def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDAr
 
 def _derivative(path: Trajectory, t: NDArray, delta: float, order: int) -> tuple[
         NDArray, NDArray, NDArray]:
-    """Central differences of the agent positions (T, N, 2), of the weighted centroid
-    (T, 2) and of the heading (T,) re-derived from them, of order 1 or 2."""
-    pts = path.at(np.clip(np.concatenate([t - delta, t, t + delta]), 0.0, path.duration))
-    pts = pts.reshape(3, t.size, *pts.shape[1:])
+    """Finite differences of the agent positions (T, N, 2), of the weighted centroid
+    (T, 2) and of the heading (T,) re-derived from them, of order 1 or 2.
+
+    Order 1 is taken one-sided on either side of each time (second-order stencils,
+    both sides stacked: 2T values): at a node the accelerations jump, and a central
+    difference across it would be off by ``delta`` times the jump. Order 2 is central
+    (it is only asked inside intervals)."""
+    steps = np.arange(-2, 3) if order == 1 else np.arange(-1, 2)
+    pts = path.at(np.clip((t[None, :] + delta * steps[:, None]).ravel(), 0.0, path.duration))
+    pts = pts.reshape(steps.size, t.size, *pts.shape[1:])
     w = path.formation.weights
     centre = np.einsum("n,...na->...a", w, pts) / w.sum()
     angle = rigid_fit(path.formation.start[:, :2], pts[..., :2])[0]
-    up = np.angle(np.exp(1j * (angle[2] - angle[1])))
-    down = np.angle(np.exp(1j * (angle[1] - angle[0])))
+    mid = steps.size // 2
+    turn = np.angle(np.exp(1j * (angle - angle[mid])))  # relative to the middle time
     if order == 1:
-        return ((pts[2] - pts[0]) / (2 * delta), (centre[2] - centre[0]) / (2 * delta),
-                (up + down) / (2 * delta))
+        def both(x: NDArray) -> NDArray:
+            right = (-3.0 * x[2] + 4.0 * x[3] - x[4]) / (2 * delta)
+            left = (3.0 * x[2] - 4.0 * x[1] + x[0]) / (2 * delta)
+            return np.concatenate([left, right])
+
+        return both(pts), both(centre), both(turn)
     return ((pts[2] - 2 * pts[1] + pts[0]) / delta**2,
-            (centre[2] - 2 * centre[1] + centre[0]) / delta**2, (up - down) / delta**2)
+            (centre[2] - 2 * centre[1] + centre[0]) / delta**2,
+            (turn[2] + turn[0]) / delta**2)
 
 
 def _rate_excess(con: TurnRate | CentroidSpeed | AgentSpeed | AngularAcceleration
