@@ -1,17 +1,27 @@
 """Constraints on the reduced variables (centroid c and heading θ).
 
 Each constraint is plain data, validated on construction. How it becomes rows
-of the QP lives in :mod:`formqp.qp.assembly`, how cvxpy models it in
-:mod:`formqp.solvers.cvxpy_backend`, and how it is checked on the recovered
-agent paths in :mod:`formqp.recovery.checks`: three independent readings of one
-definition.
+of the QP is written once per class in :data:`formqp.qp.canon.CANON_METHODS`, for
+every kind of plan; cvxpy models it again in :mod:`formqp.solvers.cvxpy_backend`
+and the IPOPT baseline in :mod:`formqp.bench.baselines.nonconvex` (independent
+cross-checks), and it is checked on the recovered agent paths in
+:mod:`formqp.recovery.checks`. All of them read windows through the methods here.
 
 Time windows ``[start, end]`` are in seconds; ``None`` means the start or the
-end of the horizon. A constraint holds throughout its window: a limit on rates
-applies to every interval that overlaps the window (the rates are constant on an
-interval), a bound on positions to both nodes of every such interval (c and θ are
-linear between nodes, so holding at both ends means holding all along), and a
-window of zero length to the interval that contains it. Angles are in radians.
+end of the horizon. A constraint holds throughout its window, between nodes too:
+
+* a limit on rates applies to every interval that overlaps the window
+  (:meth:`Constraint.interval_mask`), and a window of zero length to the
+  intervals that contain it;
+* a bound on the pose applies to the nodes in the window and to the whole of
+  every interval that overlaps it (:meth:`Constraint.bound_nodes`): for velocity
+  plans c and θ are linear between nodes, so both nodes of such an interval; for
+  smooth plans (``dynamics="acceleration"``) the pose is a quadratic Bézier curve
+  on each interval, so its three control points ``x_k``, ``x_k + (h/2) ẋ_k`` and
+  ``x_{k+1}``. Either way the bound holds at every instant of the window, exactly;
+  on an interval the window only partly covers it holds on the whole interval.
+
+Angles are in radians.
 """
 
 from __future__ import annotations
@@ -126,12 +136,18 @@ class Constraint:
         slack = _TIME_SLACK * float(times[-1])
         return (times >= lo - slack) & (times <= hi + slack)
 
+    def overlap_mask(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Intervals ``[t_k, t_{k+1}]`` that share more than an instant with the window."""
+        lo, hi = self.window(float(times[-1]))
+        slack = _TIME_SLACK * float(times[-1])
+        return (times[:-1] < hi - slack) & (times[1:] > lo + slack)
+
     def interval_mask(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
         """Intervals ``[t_k, t_{k+1}]`` that overlap the window (for a window of zero
         length: the intervals that contain it), where a rate limit applies."""
         lo, hi = self.window(float(times[-1]))
         slack = _TIME_SLACK * float(times[-1])
-        overlap = (times[:-1] < hi - slack) & (times[1:] > lo + slack)
+        overlap = self.overlap_mask(times)
         if not overlap.any():
             overlap = (times[:-1] <= hi + slack) & (times[1:] >= lo - slack)
         return overlap
@@ -156,8 +172,9 @@ class CentroidBox(Constraint):
     """Keep the centroid in the box ``lower <= c <= upper`` (use ±inf for no bound);
     three bounds each for a 3-D formation (the third: altitude limits).
 
-    Exact: the centroid moves on straight segments between nodes, so holding at
-    the nodes means holding at all times.
+    Exact: it is imposed where the centroid's path between nodes is the convex hull
+    of (the nodes, or a smooth plan's Bézier control points), so it holds at all
+    times of the window.
     """
 
     lower: tuple[float, ...] = (-math.inf, -math.inf)

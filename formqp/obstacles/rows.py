@@ -186,9 +186,7 @@ def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
 def _window(con: Constraint, times: NDArray) -> tuple[NDArray, NDArray]:
     """Intervals overlapping the window (so the whole of each is constrained) and the
     window's nodes that no such interval covers, as −(k+1)."""
-    lo, hi = con.window(float(times[-1]))
-    slack = 1e-9 * float(times[-1])
-    intervals = np.flatnonzero((times[:-1] < hi - slack) & (times[1:] > lo + slack))
+    intervals = np.flatnonzero(con.overlap_mask(times))
     nodes = np.flatnonzero(con.node_mask(times))
     covered = np.zeros(times.size, bool)
     covered[intervals] = covered[intervals + 1] = True

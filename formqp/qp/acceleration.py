@@ -15,24 +15,15 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from ..errors import FormqpError, SolverError
-from ..model.constraints import (
-    AgentAcceleration,
-    AgentSpeed,
-    AngularAcceleration,
-    CentroidAcceleration,
-    CentroidBox,
-    CentroidSpeed,
-    HeadingRange,
-    TurnRate,
-    Waypoint,
-)
+from ..errors import SolverError
+from ..model.constraints import AgentAcceleration
 from ..model.dynamics import AccelerationProblem
 from .assembly import QP, IndexMap
-from .rows import RowBuilder
+from .canon import Quantities, read_constraints
+from .rows import Lin, RowBuilder, fill_norms
 
 __all__ = ["GAUSS_NODES", "GAUSS_WEIGHTS", "AccelerationIndex", "AccelerationQP",
-           "assemble_acceleration"]
+           "SmoothQuantities", "assemble_acceleration"]
 
 #: Three-point Gauss–Legendre rule on [0, 1]: exact for polynomials of degree <= 5, so
 #: for the quartic ``θ̇(t)⁴`` of a turn rate that is linear on the interval.
@@ -165,10 +156,7 @@ class AccelerationQP(QP):
             z[idx.fourth] = y**4
         if idx.node_square.size:
             z[idx.node_square] = (rate / W) ** 2
-        if idx.norms.size:
-            z[idx.norms[:, 0]] = 0.0
-            inner = (self.G @ z + self.g).reshape(-1, 2)
-            z[idx.norms[:, 0]] = np.linalg.norm(inner[idx.norms[:, 1]], axis=1)
+        fill_norms(z, idx.norms, self.G, self.g)
 
     def velocities(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64],
                                                           NDArray[np.float64]]:
@@ -243,113 +231,53 @@ def _square_cones(out: RowBuilder, x_cols: NDArray, x_vals: NDArray, s_cols: NDA
     out.add_cones(rows, (s_cols, np.full(1, _R2)), np.full(p, 0.5 * _R2), owner)
 
 
-class _Columns:
-    """Hands out auxiliary columns after the fixed layout and records the 3-D norms."""
+class SmoothQuantities(Quantities):
+    """The quantities of a smooth plan: on each interval the pose is the quadratic
+    Bézier curve with control points ``x_k``, ``x_k + (h/2) ẋ_k``, ``x_{k+1}`` (in whose
+    hull it stays), the rates are linear (in the hull of their node values) and the
+    accelerations constant, ``(ẋ_{k+1} − ẋ_k) / h``."""
 
-    def __init__(self, start: int) -> None:
-        self.next = start
-        self.norms: list[NDArray[np.int64]] = [np.zeros((0, 2), np.int64)]
+    def __init__(self, dp: AccelerationProblem, idx: AccelerationIndex, rate_scale: float
+                 ) -> None:
+        f = dp.problem.formation
+        super().__init__(dp.problem.times, int(idx.centroid.shape[1]), f.radius, dp.turns,
+                         "not supported with dynamics='acceleration' (regions, corridors "
+                         "and obstacles are planned with the paper's velocity dynamics "
+                         "only)")
+        self.pos = [*idx.centroid.T, idx.heading]
+        self.vel = [*idx.velocity.T, idx.rate]
+        self.node_square = idx.node_square
+        self.rate_scale = rate_scale
 
-    def norm_cones(self, out: RowBuilder, rows: list[tuple[NDArray, NDArray, NDArray]],
-                   bounds: list[tuple[tuple[NDArray, NDArray], NDArray]], owner: int) -> None:
-        """``|rows| <= h·z + η`` for each ``(h, η)`` of ``bounds``, with 2 or 3 rows;
-        three become nested 2-D cones, ``|(x, y)| <= s`` once and ``|(s, z)| <= h·z + η``
-        per bound (exact)."""
-        if len(rows) == 2:
-            for h, eta in bounds:
-                out.add_cones(rows, h, eta, owner)
-            return
-        p = bounds[0][1].size
-        aux = self.next + np.arange(p)
-        self.next += p
-        self.norms.append(np.stack([aux, out.p + np.arange(p)], axis=1))
-        out.add_cones(rows[:2], (aux[:, None], np.ones(1)), np.zeros(p), owner)
-        for h, eta in bounds:
-            out.add_cones([(aux[:, None], np.ones(1), np.zeros(p)), rows[2]], h, eta, owner)
+    def pose_hull(self, axis: int, nodes: NDArray[np.int64],
+                  steps: NDArray[np.int64]) -> list[Lin]:
+        pos, vel = self.pos[axis], self.vel[axis]
+        return [Lin.of(pos[nodes]),
+                Lin.of(np.stack([pos[steps], vel[steps]], axis=1), [1.0, 0.5 * self.step])]
+
+    def pose_at(self, axis: int, k: int, alpha: float) -> Lin:
+        # x(t) = x_k + τ ẋ_k + τ²/(2h) (ẋ_{k+1} − ẋ_k) with τ = t − t_k.
+        tau, h = alpha * self.step, self.step
+        return Lin.of([[self.pos[axis][k], self.vel[axis][k], self.vel[axis][k + 1]]],
+                      [1.0, tau - tau**2 / (2.0 * h), tau**2 / (2.0 * h)])
+
+    def rates(self, steps: NDArray[np.int64]) -> tuple[list[Lin], Lin, float]:
+        nodes = _ends(steps)
+        return [Lin.of(v[nodes]) for v in self.vel[:-1]], Lin.of(self.vel[-1][nodes]), 1.0
+
+    def accelerations(self, steps: NDArray[np.int64]) -> tuple[list[Lin], Lin, float]:
+        diff = [Lin.of(np.stack([v[steps], v[steps + 1]], axis=1), [-1.0, 1.0])
+                for v in self.vel]
+        return diff[:-1], diff[-1], self.step
+
+    def turn_rate_squared(self, nodes: NDArray[np.int64]) -> Lin:
+        # σ_k >= (θ̇_k / W)² (rotated cones of the assembler).
+        return Lin.of(self.node_square[nodes], self.rate_scale**2)
 
 
 def _ends(steps: NDArray) -> NDArray:
     """Nodes at either end of the given intervals."""
     return np.unique(np.concatenate([steps, steps + 1])).astype(np.int64)
-
-
-def _pose_rows(out: RowBuilder, con: CentroidBox | HeadingRange, idx: AccelerationIndex,
-               times: NDArray, h: float, owner: int) -> None:
-    """Bounds at the nodes in the window and at the middle Bézier control points
-    ``x_k + (h/2) ẋ_k`` of the intervals between two such nodes: a quadratic stays in
-    the hull of its control points, so the bound then holds at every instant."""
-    bound = con.node_mask(times)
-    nodes = np.flatnonzero(bound)
-    inner = np.flatnonzero(bound[:-1] & bound[1:])
-    if isinstance(con, CentroidBox):
-        axes = [(idx.centroid[:, a], idx.velocity[:, a], con.lower[a], con.upper[a])
-                for a in range(len(con.lower))]
-    else:
-        axes = [(idx.heading, idx.rate, con.lower, con.upper)]
-    for pos, vel, lo, hi in axes:
-        if not (np.isfinite(lo) or np.isfinite(hi)):
-            continue
-        out.add(pos[nodes, None], np.ones(1), np.full(nodes.size, lo), np.full(nodes.size, hi),
-                owner)
-        out.add(np.stack([pos[inner], vel[inner]], axis=1), np.array([1.0, 0.5 * h]),
-                np.full(inner.size, lo), np.full(inner.size, hi), owner)
-
-
-def _waypoint_rows(out: RowBuilder, con: Waypoint, idx: AccelerationIndex, times: NDArray,
-                   h: float, owner: int) -> None:
-    """``x(t) = x_k + τ ẋ_k + τ²/(2h) (ẋ_{k+1} − ẋ_k)`` with τ = t − t_k: linear rows."""
-    if not 0.0 <= con.time <= float(times[-1]):
-        raise FormqpError(f"{con.label()}: time {con.time} is outside [0, {times[-1]}]")
-    k, alpha = con.bracket(times)
-    tau = alpha * h
-    coef = np.array([1.0, tau - tau**2 / (2.0 * h), tau**2 / (2.0 * h)])
-    targets = []
-    if con.centroid is not None:
-        targets += [(idx.centroid[:, a], idx.velocity[:, a], value)
-                    for a, value in enumerate(con.centroid)]
-    if con.heading is not None:
-        targets.append((idx.heading, idx.rate, con.heading))
-    for pos, vel, value in targets:
-        out.add(np.array([[pos[k], vel[k], vel[k + 1]]]), coef, np.array([value]),
-                np.array([value]), owner)
-
-
-def _rate_limits(out: RowBuilder, cols: _Columns, con: object, idx: AccelerationIndex,
-                 times: NDArray, h: float, rho: float, owner: int, turns: bool,
-                 W: float) -> None:
-    """Speed and acceleration limits. Velocities are linear on each interval, so a
-    convex bound on them holds on the interval iff it holds at both ends."""
-    assert isinstance(con, TurnRate | CentroidSpeed | AgentSpeed | CentroidAcceleration
-                      | AngularAcceleration | AgentAcceleration)
-    steps = np.flatnonzero(con.interval_mask(times))
-    nodes = _ends(steps)
-    zero = np.zeros(nodes.size)
-    if isinstance(con, TurnRate):
-        out.add(idx.rate[nodes, None], np.ones(1), np.full(nodes.size, -con.max),
-                np.full(nodes.size, con.max), owner)
-    elif isinstance(con, CentroidSpeed | AgentSpeed):
-        dim = idx.velocity.shape[1]
-        g = [(idx.velocity[nodes, a, None], np.ones(1), zero) for a in range(dim)]
-        signs = (1.0, -1.0) if isinstance(con, AgentSpeed) and turns else (0.0,)
-        # |ċ| <= max ∓ ρ θ̇ at each node: |ċ| + ρ|θ̇| <= max.
-        cols.norm_cones(out, g, [((idx.rate[nodes, None], np.full(1, sign * rho)),
-                                  np.full(nodes.size, con.max)) for sign in signs], owner)
-    elif isinstance(con, AngularAcceleration):
-        out.add(np.stack([idx.rate[steps], idx.rate[steps + 1]], axis=1), np.array([-1.0, 1.0]),
-                np.full(steps.size, -con.max * h), np.full(steps.size, con.max * h), owner)
-    else:
-        dv = [(np.stack([idx.velocity[steps, a], idx.velocity[steps + 1, a]], axis=1),
-               np.array([-1.0, 1.0]), np.zeros(steps.size))
-              for a in range(idx.velocity.shape[1])]
-        bound = np.full(steps.size, con.max * h)
-        if isinstance(con, CentroidAcceleration) or not turns:
-            cols.norm_cones(out, dv, [((idx.rate[steps, None], np.zeros(1)), bound)], owner)
-            return
-        # |Δv| <= a h ∓ ρ Δω − ρ h W² σ_j at both ends j of each interval.
-        bounds = [((np.stack([idx.rate[steps], idx.rate[steps + 1], idx.node_square[end]],
-                             axis=1), np.array([sign * rho, -sign * rho, -rho * h * W**2])),
-                   bound) for end in (steps, steps + 1) for sign in (1.0, -1.0)]
-        cols.norm_cones(out, dv, bounds, owner)
 
 
 def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) -> AccelerationQP:
@@ -360,15 +288,14 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
     solver that stalled on the full one.
     """
     prob = dp.problem
-    f, times, K, h = prob.formation, prob.times, prob.steps, prob.step
+    f, K, h = prob.formation, prob.steps, prob.step
     turns = dp.turns
     quartic = turns and not feasibility
     needs_nodes = turns and any(isinstance(c, AgentAcceleration) for c in prob.constraints)
     dim = int(f.offsets.shape[1])
     idx = AccelerationIndex.layout(K, quartic, needs_nodes, dim)
-    cols = _Columns(idx.n)
     W = _rate_scale(dp)
-    out = RowBuilder()
+    out = RowBuilder(idx.n)
     labels = ["start pose", "goal pose", "dynamics (piecewise-constant acceleration)"]
     ends = [(0, f.start_centroid, 0.0, dp.start_velocity, 0),
             (K, f.goal_centroid, prob.heading_change, dp.goal_velocity, 1)]
@@ -398,22 +325,9 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
         if needs_nodes:
             _square_cones(out, idx.rate[:, None], np.full(1, 1.0 / W), idx.node_square, owner)
 
-    for con in prob.constraints:
-        owner = len(labels)
-        labels.append(con.label())
-        if isinstance(con, CentroidBox | HeadingRange):
-            _pose_rows(out, con, idx, times, h, owner)
-        elif isinstance(con, Waypoint):
-            _waypoint_rows(out, con, idx, times, h, owner)
-        elif isinstance(con, TurnRate | CentroidSpeed | AgentSpeed | CentroidAcceleration
-                        | AngularAcceleration | AgentAcceleration):
-            _rate_limits(out, cols, con, idx, times, h, f.radius, owner, turns, W)
-        else:
-            raise FormqpError(f"{type(con).__name__}: not supported with "
-                              f"dynamics='acceleration' (regions, corridors and obstacles "
-                              f"are planned with the paper's velocity dynamics only)")
+    read_constraints(prob.constraints, SmoothQuantities(dp, idx, W), out, labels)
 
-    idx = replace(idx, n=cols.next, norms=np.concatenate(cols.norms))
+    idx = replace(idx, n=out.n, norms=out.norm_columns())
     n = idx.size
     mats = out.matrices(n)
     # P = Fᵀ diag(w) F with F the velocity differences per interval.

@@ -14,17 +14,11 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from ..errors import FormqpError
-from ..model.constraints import (
-    AgentSpeed,
-    CentroidBox,
-    CentroidSpeed,
-    HeadingRange,
-    TurnRate,
-    Waypoint,
-)
 from ..model.problem import ReducedProblem
+from .canon import Quantities, read_constraints
+from .rows import Lin, PatternCache, RowBuilder
 
-__all__ = ["POLYGON_SIDES", "QP", "IndexMap", "assemble", "stack_rows"]
+__all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
 
 #: Sides of the inscribed polygon that replaces a 2-D norm cone for backends
 #: without cones (an inner approximation: speeds lose at most 1 − cos(π/64) ≈ 0.12 %).
@@ -265,6 +259,10 @@ class QP:
                  cone_unit=self.cone_unit)
         return out, offset, scale
 
+    def complete(self, z: NDArray[np.float64]) -> None:
+        """Set the auxiliary unknowns of ``z`` to their tight values, given the rest
+        (this QP has none)."""
+
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Centroid (K+1, 2) and heading (K+1,) from a QP vector."""
         return z[self.index.centroid], z[self.index.heading]
@@ -295,8 +293,7 @@ def _pattern_key(M: sp.spmatrix) -> tuple[object, ...]:
 
 
 #: Stacking patterns by layout (see :func:`stack_rows`); a few layouts recur per run.
-_STACK_PLANS: dict[tuple[object, ...], tuple[NDArray, NDArray, NDArray]] = {}
-_STACK_PLANS_MAX = 64
+STACK_PLANS: PatternCache[tuple[NDArray, NDArray, NDArray]] = PatternCache(64)
 
 
 def _stack_plan(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[
@@ -331,92 +328,10 @@ def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], floa
               for M, rows, sign, col in blocks]
     key = (n, m, tuple((_pattern_key(M), np.asarray(rows).tobytes(), col)
                        for M, rows, _, col in blocks))
-    plan = _STACK_PLANS.get(key)
-    if plan is None:
-        if len(_STACK_PLANS) >= _STACK_PLANS_MAX:
-            _STACK_PLANS.pop(next(iter(_STACK_PLANS)))
-        plan = _STACK_PLANS[key] = _stack_plan(
-            n, m, [(M, np.asarray(rows), col) for M, rows, _, col in blocks])
-    indices, indptr, source = plan
+    indices, indptr, source = STACK_PLANS.get(key, lambda: _stack_plan(
+        n, m, [(M, np.asarray(rows), col) for M, rows, _, col in blocks]))
     data = np.concatenate([sign * M.data for M, _, sign, _ in blocks]) if blocks else np.zeros(0)
     return sp.csc_matrix((data[source], indices, indptr), shape=(m, n))
-
-
-class _Rows:
-    """Collects sparse rows (COO triplets) and 2-D norm cones while assembling."""
-
-    def __init__(self) -> None:
-        self.rows: list[tuple[NDArray, ...]] = []
-        self.cones: list[tuple[NDArray, ...]] = []
-        self.m = 0
-        self.p = 0
-
-    def add(self, cols: NDArray, vals: NDArray | float, lower: NDArray, upper: NDArray,
-            owner: int, unit: float = 1.0) -> None:
-        """Rows ``lower[r] <= Σ_j vals[j] z[cols[r, j]] <= upper[r]``, whose value is
-        ``unit`` times a quantity in the user's units (see :attr:`QP.row_unit`)."""
-        cols = np.atleast_2d(cols)
-        r = self.m + np.repeat(np.arange(cols.shape[0]), cols.shape[1])
-        self.rows.append((r, cols.ravel(), np.broadcast_to(vals, cols.shape).ravel(),
-                          np.asarray(lower, float), np.asarray(upper, float),
-                          np.full(cols.shape[0], owner), np.full(cols.shape[0], unit)))
-        self.m += cols.shape[0]
-
-    def add_cones(self, gcols: NDArray, gvals: NDArray, hcols: NDArray, hvals: NDArray,
-                  eta: NDArray, owner: int, unit: float = 1.0) -> None:
-        """Cones ``|(gvals·z[gcols[j, 0]], gvals·z[gcols[j, 1]])|``
-        ``<= hvals·z[hcols[j]] + eta[j]``."""
-        p = eta.size
-        gr = 2 * self.p + np.repeat(np.arange(2 * p), gcols.shape[-1])
-        hr = self.p + np.repeat(np.arange(p), hcols.shape[-1])
-        self.cones.append((gr, gcols.ravel(), np.broadcast_to(gvals, gcols.shape).ravel(),
-                           hr, hcols.ravel(), np.broadcast_to(hvals, hcols.shape).ravel(),
-                           np.asarray(eta, float), np.full(p, owner), np.full(p, unit)))
-        self.p += p
-
-    def matrices(self, n: int) -> dict[str, object]:
-        """The QP fields ``A, l, u, row_owner, row_unit, G, g, H, eta, cone_owner,
-        cone_unit``."""
-        r, c, v, lower, upper, row_owner, row_unit = (
-            np.concatenate(x) for x in zip(*self.rows, strict=True))
-        out: dict[str, object] = dict(A=_csc(r, c, v, (self.m, n)), l=lower, u=upper,
-                                      row_owner=row_owner, row_unit=row_unit)
-        if not self.cones:
-            empty = sp.csc_matrix((0, n))
-            return {**out, "G": empty, "g": np.zeros(0), "H": empty, "eta": np.zeros(0),
-                    "cone_owner": np.zeros(0, int), "cone_unit": np.zeros(0)}
-        gr, gc, gv, hr, hc, hv, eta, cone_owner, cone_unit = (
-            np.concatenate(x) for x in zip(*self.cones, strict=True))
-        return {**out, "G": _csc(gr, gc, gv, (2 * self.p, n)), "g": np.zeros(2 * self.p),
-                "H": _csc(hr, hc, hv, (self.p, n)), "eta": eta, "cone_owner": cone_owner,
-                "cone_unit": cone_unit}
-
-
-#: CSC patterns of assembled matrices by layout (see :func:`_csc`).
-_PATTERNS: dict[tuple[object, ...], tuple[NDArray, NDArray, NDArray]] = {}
-
-
-def _csc(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]) -> sp.csc_matrix:
-    """The CSC matrix of COO triplets without explicit zeros. Its pattern (row indices,
-    column pointers and the order of the entries) is computed once per layout, the
-    same for every plan with the same K and constraint windows; a plan only gathers
-    its values into it."""
-    keep = v != 0.0
-    r, c, v = r[keep], c[keep], v[keep]
-    key = (shape, r.tobytes(), c.tobytes())
-    pattern = _PATTERNS.get(key)
-    if pattern is None:
-        order = np.lexsort((r, c))
-        rs, cs = r[order], c[order]
-        if np.any((np.diff(rs) == 0) & (np.diff(cs) == 0)):  # repeated entries add up
-            return sp.csc_matrix((v, (r, c)), shape=shape)
-        if len(_PATTERNS) >= _STACK_PLANS_MAX:
-            _PATTERNS.pop(next(iter(_PATTERNS)))
-        indptr = np.zeros(shape[1] + 1, dtype=np.int32)
-        np.cumsum(np.bincount(cs, minlength=shape[1]), out=indptr[1:])
-        pattern = _PATTERNS[key] = (rs.astype(np.int32), indptr, order)
-    indices, indptr, order = pattern
-    return sp.csc_matrix((v[order], indices, indptr), shape=shape)
 
 
 @functools.lru_cache(maxsize=16)
@@ -447,84 +362,50 @@ def _cost(problem: ReducedProblem, index: IndexMap) -> tuple[sp.csc_matrix, sp.c
     return P, F, np.tile(w, K)
 
 
-def _node_rows(out: _Rows, index: IndexMap, nodes: NDArray, lower: NDArray, upper: NDArray,
-               owner: int) -> None:
-    """Bounds on (c_x, c_y, θ) at nodes; ``lower``/``upper`` have shape (len(nodes), 3)."""
-    cols = np.concatenate([index.centroid[nodes], index.heading[nodes, None]], axis=1)
-    keep = np.isfinite(lower) | np.isfinite(upper)
-    out.add(cols[keep][:, None], 1.0, lower[keep], upper[keep], owner)
+class VelocityQuantities(Quantities):
+    """The quantities of a velocity plan (planar or 3-D): the pose is linear between
+    nodes, the rates constant on each interval, written as node differences (rate × h).
+    """
+
+    def __init__(self, problem: ReducedProblem, centroid: NDArray[np.int64],
+                 heading: NDArray[np.int64], refusal: str) -> None:
+        f = problem.formation
+        super().__init__(problem.times, int(centroid.shape[1]), f.radius, True, refusal)
+        self.axes = [*centroid.T, heading]
+
+    def pose_hull(self, axis: int, nodes: NDArray[np.int64],
+                  steps: NDArray[np.int64]) -> list[Lin]:
+        return [Lin.of(self.axes[axis][nodes])]
+
+    def pose_at(self, axis: int, k: int, alpha: float) -> Lin:
+        col = self.axes[axis]
+        return Lin.of([[col[k], col[k + 1]]], [1.0 - alpha, alpha])
+
+    def rates(self, steps: NDArray[np.int64]) -> tuple[list[Lin], Lin, float]:
+        diff = [Lin.of(np.stack([col[steps], col[steps + 1]], axis=1), [-1.0, 1.0])
+                for col in self.axes]
+        return diff[:-1], diff[-1], self.step
 
 
 def assemble(problem: ReducedProblem) -> QP:
     """Build the :class:`QP` of a :class:`ReducedProblem` (vectorised, O(K))."""
-    f, times, K, h = problem.formation, problem.times, problem.steps, problem.step
+    f, K = problem.formation, problem.steps
     index = IndexMap.for_steps(K)
-    out = _Rows()
+    out = RowBuilder(index.size)
     labels = ["start pose", "goal pose"]
-    inf = np.inf
-
-    start = np.r_[f.start_centroid, 0.0][None]
-    goal = np.r_[f.goal_centroid, problem.heading_change][None]
-    _node_rows(out, index, np.array([0]), start, start, 0)
-    _node_rows(out, index, np.array([K]), goal, goal, 1)
+    out.fix(np.r_[index.centroid[0], index.heading[0]], np.r_[f.start_centroid, 0.0], 0)
+    out.fix(np.r_[index.centroid[K], index.heading[K]],
+            np.r_[f.goal_centroid, problem.heading_change], 1)
     if problem.pins_heading:
         labels.append("heading of a point formation (pinned)")
         line = np.linspace(0.0, problem.heading_change, K + 1)[1:-1]
-        out.add(index.heading[1:-1, None], 1.0, line, line, 2)
-
-    free = np.full(3, inf)
-    for con in problem.constraints:
-        owner = len(labels)
-        labels.append(con.label())
-        nodes = np.flatnonzero(con.bound_nodes(times))
-        steps = np.flatnonzero(con.interval_mask(times))
-        if isinstance(con, CentroidBox):
-            lo = np.r_[con.lower, -inf]
-            hi = np.r_[con.upper, inf]
-            _node_rows(out, index, nodes, np.tile(lo, (nodes.size, 1)),
-                       np.tile(hi, (nodes.size, 1)), owner)
-        elif isinstance(con, HeadingRange):
-            lo = np.r_[-free[:2], con.lower]
-            hi = np.r_[free[:2], con.upper]
-            _node_rows(out, index, nodes, np.tile(lo, (nodes.size, 1)),
-                       np.tile(hi, (nodes.size, 1)), owner)
-        elif isinstance(con, TurnRate):
-            cols = np.stack([index.heading[steps], index.heading[steps + 1]], axis=1)
-            bound = np.full(steps.size, con.max * h)
-            out.add(cols, np.array([-1.0, 1.0]), -bound, bound, owner, unit=h)
-        elif isinstance(con, Waypoint):
-            if not 0.0 <= con.time <= problem.duration:
-                raise FormqpError(f"{con.label()}: time {con.time} is outside "
-                                  f"[0, {problem.duration}]")
-            k, alpha = con.bracket(times)
-            pose = [*(con.centroid or (np.nan, np.nan)),
-                    np.nan if con.heading is None else con.heading]
-            for axis, value in enumerate(pose):
-                if np.isnan(value):
-                    continue
-                col = index.centroid[:, axis] if axis < 2 else index.heading
-                out.add(np.array([[col[k], col[k + 1]]]), np.array([1.0 - alpha, alpha]),
-                        np.array([value]), np.array([value]), owner)
-        elif isinstance(con, CentroidSpeed | AgentSpeed):
-            # Δc_k as the two rows of G; for AgentSpeed, two cones |Δc| <= v h ∓ ρ Δθ.
-            c0 = index.centroid[steps]
-            c1 = index.centroid[steps + 1]
-            gcols = np.stack([c0, c1], axis=-1)                       # (s, 2 axes, 2)
-            gvals = np.array([-1.0, 1.0])
-            th = np.stack([index.heading[steps], index.heading[steps + 1]], axis=1)
-            eta = np.full(steps.size, con.max * h)
-            if isinstance(con, CentroidSpeed):
-                out.add_cones(gcols, gvals, th, np.zeros(2), eta, owner, unit=h)
-            else:
-                rho = f.radius
-                for sign in (-1.0, 1.0):
-                    out.add_cones(gcols, gvals, th, sign * rho * np.array([-1.0, 1.0]),
-                                  eta, owner, unit=h)
-        else:
-            raise FormqpError(f"{type(con).__name__}: not a constraint formqp knows")
-
+        out.fix(index.heading[1:-1], line, 2)
+    quantities = VelocityQuantities(
+        problem, index.centroid, index.heading,
+        "not read by the QP assembly (regions, corridors and obstacles are planned by "
+        "formqp.obstacles)")
+    read_constraints(problem.constraints, quantities, out, labels)
     n = index.size
     P, F, w = _cost(problem, index)
-    return QP(P=P, q=np.zeros(n), **out.matrices(n),  # type: ignore[arg-type]
-              labels=tuple(labels), index=index, problem=problem, cost_factor=F,
-              cost_weights=w)
+    return QP(P=P, q=np.zeros(n), **out.matrices(n), labels=tuple(labels), index=index,
+              problem=problem, cost_factor=F, cost_weights=w)

@@ -1,28 +1,154 @@
-"""Sparse rows and 3-D second-order cones collected as COO triplets while assembling,
-with constant terms in the cones (``|G z + g| <= h·z + η``)."""
+"""Sparse rows and second-order cones collected as COO triplets while assembling, with
+constant terms in the cones (``|G z + g| <= h·z + η``) and each row's unit.
+
+Also the pattern caches the assemblers and backends share: plain dictionaries are not
+safe when plans run in threads (Dask's threaded workers), so :class:`PatternCache`
+takes a lock around every look-up and insertion.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["RowBuilder"]
+__all__ = ["Lin", "PatternCache", "RowBuilder", "csc_from_triplets", "fill_norms"]
+
+T = TypeVar("T")
+
+
+class PatternCache(Generic[T]):
+    """A bounded mapping from layouts to the patterns built for them, safe in threads.
+
+    The oldest layout is evicted first. A pattern is built outside the lock (two threads
+    meeting a new layout may both build it; both results are the same), so a slow build
+    never holds up the other threads' look-ups.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[Hashable, T] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: Hashable, build: Callable[[], T]) -> T:
+        """The pattern of ``key``, built by ``build()`` the first time."""
+        with self._lock:
+            if key in self._items:
+                return self._items[key]
+        value = build()
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return value
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
+#: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`).
+PATTERNS: PatternCache[tuple[NDArray, NDArray, NDArray] | None] = PatternCache(64)
+
+
+def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
+                      ) -> sp.csc_matrix:
+    """The CSC matrix of COO triplets without explicit zeros. Its pattern (row indices,
+    column pointers and the order of the entries) is computed once per layout, the
+    same for every plan with the same K and constraint windows; a plan only gathers
+    its values into it. Repeated entries add up."""
+    keep = v != 0.0
+    r, c, v = r[keep], c[keep], v[keep]
+
+    def build() -> tuple[NDArray, NDArray, NDArray] | None:
+        order = np.lexsort((r, c))
+        rs, cs = r[order], c[order]
+        if np.any((np.diff(rs) == 0) & (np.diff(cs) == 0)):
+            return None  # repeated entries: no gather pattern
+        indptr = np.zeros(shape[1] + 1, dtype=np.int32)
+        np.cumsum(np.bincount(cs, minlength=shape[1]), out=indptr[1:])
+        return rs.astype(np.int32), indptr, order
+
+    pattern = PATTERNS.get((shape, r.tobytes(), c.tobytes()), build)
+    if pattern is None:
+        return sp.csc_matrix((v, (r, c)), shape=shape)
+    indices, indptr, order = pattern
+    return sp.csc_matrix((v[order], indices, indptr), shape=shape)
+
+
+@dataclass(frozen=True)
+class Lin:
+    """``p`` linear expressions of the unknowns: row r is ``Σ_j vals[r, j] z[cols[r, j]]``.
+
+    The assemblers name quantities (a pose at a node, a rate on an interval) as such
+    expressions; ``+``, ``-`` and scalar ``*`` combine them row by row.
+    """
+
+    cols: NDArray[np.int64]
+    vals: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, cols: Any, vals: Any = 1.0) -> Lin:
+        """From columns of shape (p,) (one unknown a row) or (p, a), with ``vals``
+        broadcast to them."""
+        c = np.asarray(cols, dtype=np.int64)
+        c = c[:, None] if c.ndim == 1 else c
+        return cls(c, np.broadcast_to(np.asarray(vals, float), c.shape).copy())
+
+    @classmethod
+    def zero(cls, p: int) -> Lin:
+        """``p`` expressions equal to 0."""
+        return cls(np.zeros((p, 0), np.int64), np.zeros((p, 0)))
+
+    @property
+    def size(self) -> int:
+        return int(self.cols.shape[0])
+
+    def __add__(self, other: Lin) -> Lin:
+        return Lin(np.concatenate([self.cols, other.cols], axis=1),
+                   np.concatenate([self.vals, other.vals], axis=1))
+
+    def __mul__(self, factor: float) -> Lin:
+        return Lin(self.cols, self.vals * factor)
+
+    __rmul__ = __mul__
+
+    def __neg__(self) -> Lin:
+        return self * -1.0
+
+    def __sub__(self, other: Lin) -> Lin:
+        return self + (-other)
 
 
 class RowBuilder:
-    """Linear rows and 3-D cones ``|(G₀ z + g₀, G₁ z + g₁)| <= H z + η`` as triplets."""
+    """Linear rows and cones ``|(G₀ z + g₀, G₁ z + g₁)| <= H z + η`` as triplets.
 
-    def __init__(self) -> None:
+    ``n`` is the number of unknowns so far: :meth:`norm_le` adds auxiliary unknowns
+    after them for norms of three components.
+    """
+
+    def __init__(self, n: int = 0) -> None:
         self.rows: list[tuple[NDArray, ...]] = []
         self.cones: list[tuple[Any, ...]] = []
         self.m = self.p = 0
+        self.n = n
+        self._norms: list[NDArray[np.int64]] = [np.zeros((0, 2), np.int64)]
 
-    def add(self, cols: NDArray, vals: NDArray, lower: NDArray, upper: NDArray,
-            owner: int) -> None:
-        """Rows ``lower[r] <= Σ_j vals[r, j] z[cols[r, j]] <= upper[r]`` (vals broadcast)."""
+    def add(self, cols: NDArray, vals: NDArray | float, lower: NDArray | float,
+            upper: NDArray | float, owner: int, unit: float = 1.0) -> None:
+        """Rows ``lower[r] <= Σ_j vals[r, j] z[cols[r, j]] <= upper[r]`` (vals broadcast),
+        whose value is ``unit`` times a quantity in the user's units (see
+        :attr:`formqp.qp.assembly.QP.row_unit`)."""
         cols = np.atleast_2d(cols)
         if not cols.shape[0]:
             return
@@ -31,8 +157,13 @@ class RowBuilder:
         self.rows.append((r, cols.ravel(), vals.ravel(),
                           np.broadcast_to(lower, cols.shape[:1]).astype(float),
                           np.broadcast_to(upper, cols.shape[:1]).astype(float),
-                          np.full(cols.shape[0], owner)))
+                          np.full(cols.shape[0], owner), np.full(cols.shape[0], unit)))
         self.m += cols.shape[0]
+
+    def bound(self, expr: Lin, lower: NDArray | float, upper: NDArray | float, owner: int,
+              unit: float = 1.0) -> None:
+        """Rows ``lower <= expr <= upper``."""
+        self.add(expr.cols, expr.vals, lower, upper, owner, unit)
 
     def fix(self, cols: NDArray, values: NDArray, owner: int) -> None:
         """Equalities ``z[cols] = values``."""
@@ -40,7 +171,8 @@ class RowBuilder:
         self.add(np.asarray(cols).reshape(-1, 1), np.ones(1), values, values, owner)
 
     def add_cones(self, g: list[tuple[NDArray, NDArray, NDArray]],
-                  h: tuple[NDArray, NDArray], eta: NDArray, owner: int) -> None:
+                  h: tuple[NDArray, NDArray], eta: NDArray, owner: int,
+                  unit: float = 1.0) -> None:
         """p cones; ``g`` holds two ``(cols (p, a), vals (p, a), const (p,))`` rows,
         ``h = (cols (p, b), vals (p, b))``."""
         eta = np.asarray(eta, float)
@@ -57,24 +189,57 @@ class RowBuilder:
         hc = np.asarray(h[0]).reshape(p, -1)
         hr = np.repeat(self.p + np.arange(p), hc.shape[1])
         self.cones.append((parts, hr, hc.ravel(), np.broadcast_to(h[1], hc.shape).ravel(),
-                           eta, np.full(p, owner)))
+                           eta, np.full(p, owner), np.full(p, unit)))
         self.p += p
 
-    def matrices(self, n: int) -> dict[str, NDArray | sp.csc_matrix]:
-        r, c, v, lower, upper, owner = (np.concatenate(x) for x in zip(*self.rows, strict=True))
-        out: dict[str, NDArray | sp.csc_matrix] = {
-            "A": sp.csc_matrix((v, (r, c)), shape=(self.m, n)), "l": lower, "u": upper,
-            "row_owner": owner}
+    def norm_le(self, axes: list[Lin], bounds: list[tuple[Lin, NDArray]], owner: int,
+                unit: float = 1.0) -> None:
+        """``|(axes)| <= expr + η`` for each ``(expr, η)`` of ``bounds``, row by row, with
+        two or three axes. Three become nested 2-D cones, ``|(x, y)| <= s`` once and
+        ``|(s, z)| <= expr + η`` per bound, with a new unknown s per row (exact)."""
+        def rows(parts: list[Lin]) -> list[tuple[NDArray, NDArray, NDArray]]:
+            return [(e.cols, e.vals, np.zeros(e.size)) for e in parts]
+
+        if len(axes) == 2:
+            for expr, eta in bounds:
+                self.add_cones(rows(axes), (expr.cols, expr.vals), eta, owner, unit)
+            return
+        p = axes[0].size
+        if not p:
+            return
+        aux = self.n + np.arange(p)
+        self.n += p
+        self._norms.append(np.stack([aux, self.p + np.arange(p)], axis=1))
+        self.add_cones(rows(axes[:2]), (aux[:, None], np.ones(1)), np.zeros(p), owner, unit)
+        for expr, eta in bounds:
+            self.add_cones(rows([Lin.of(aux), axes[2]]), (expr.cols, expr.vals), eta, owner,
+                           unit)
+
+    def norm_columns(self) -> NDArray[np.int64]:
+        """``(column, cone)`` of each auxiliary of :meth:`norm_le`: the unknown in that
+        column bounds the norm of that cone's two rows."""
+        return np.concatenate(self._norms)
+
+    def matrices(self, n: int | None = None) -> dict[str, Any]:
+        """The QP fields ``A, l, u, row_owner, row_unit, G, g, H, eta, cone_owner,
+        cone_unit`` with ``n`` columns (default: the unknowns so far)."""
+        n = self.n if n is None else n
+        r, c, v, lower, upper, owner, unit = (np.concatenate(x)
+                                              for x in zip(*self.rows, strict=True))
+        out: dict[str, Any] = {
+            "A": csc_from_triplets(r, c, v, (self.m, n)), "l": lower, "u": upper,
+            "row_owner": owner, "row_unit": unit}
         g = np.zeros(2 * self.p)
-        gr: list[NDArray] = []
-        gc: list[NDArray] = []
-        gv: list[NDArray] = []
-        hr: list[NDArray] = []
-        hc: list[NDArray] = []
-        hv: list[NDArray] = []
+        gr: list[NDArray] = [np.zeros(0, np.int64)]
+        gc: list[NDArray] = [np.zeros(0, np.int64)]
+        gv: list[NDArray] = [np.zeros(0)]
+        hr: list[NDArray] = [np.zeros(0, np.int64)]
+        hc: list[NDArray] = [np.zeros(0, np.int64)]
+        hv: list[NDArray] = [np.zeros(0)]
         eta: list[NDArray] = [np.zeros(0)]
         cone_owner: list[NDArray] = [np.zeros(0, dtype=np.int64)]
-        for parts, hrow, hcol, hval, e, o in self.cones:
+        cone_unit: list[NDArray] = [np.zeros(0)]
+        for parts, hrow, hcol, hval, e, o, u in self.cones:
             for rows, cols, vals, crow, const in parts:
                 gr.append(rows)
                 gc.append(cols)
@@ -85,16 +250,25 @@ class RowBuilder:
             hv.append(hval)
             eta.append(e)
             cone_owner.append(o)
+            cone_unit.append(u)
 
         def mat(rows: list[NDArray], cols: list[NDArray], vals: list[NDArray],
                 m: int) -> sp.csc_matrix:
-            if not rows:
-                return sp.csc_matrix((m, n))
-            M = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                      np.concatenate(cols))), shape=(m, n))
-            M.eliminate_zeros()
-            return M
+            return csc_from_triplets(np.concatenate(rows), np.concatenate(cols),
+                                     np.concatenate(vals), (m, n))
 
         out.update(G=mat(gr, gc, gv, 2 * self.p), g=g, H=mat(hr, hc, hv, self.p),
-                   eta=np.concatenate(eta), cone_owner=np.concatenate(cone_owner))
+                   eta=np.concatenate(eta), cone_owner=np.concatenate(cone_owner),
+                   cone_unit=np.concatenate(cone_unit))
         return out
+
+
+def fill_norms(z: NDArray[np.float64], norms: NDArray[np.int64], G: sp.csc_matrix,
+               g: NDArray[np.float64]) -> None:
+    """Set the auxiliaries of :meth:`RowBuilder.norm_le` in ``z`` to their tight values:
+    each to the norm of the two rows of its cone (which do not involve it)."""
+    if not norms.size:
+        return
+    z[norms[:, 0]] = 0.0
+    inner = (G @ z + g).reshape(-1, 2)
+    z[norms[:, 0]] = np.linalg.norm(inner[norms[:, 1]], axis=1)

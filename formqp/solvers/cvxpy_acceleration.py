@@ -70,19 +70,22 @@ def build_acceleration(qp: AccelerationQP, cones: bool) -> tuple[
         cons += [th[1:K] == 0.0, w[1:K] == 0.0]
     rho = f.radius
     for con in prob.constraints:
-        nodes = np.flatnonzero(con.node_mask(times))
+        # The window read as model/constraints.py says: a pose bound on the nodes
+        # in the window and on the whole of every interval it overlaps, a rate limit
+        # on every interval it overlaps.
+        nodes = np.flatnonzero(con.bound_nodes(times))
         steps = np.flatnonzero(con.interval_mask(times))
         ends = np.unique(np.r_[steps, steps + 1])
-        inner = np.flatnonzero(con.node_mask(times)[:-1] & con.node_mask(times)[1:])
         if isinstance(con, CentroidBox | HeadingRange):
-            # The nodes and the middle control points of the quadratic pieces.
+            # A quadratic piece stays in the hull of its Bézier control points: the
+            # nodes and the middle points x_k + (h/2) ẋ_k.
             pos, vel = (c, v) if isinstance(con, CentroidBox) else (th, w)
             lo = np.atleast_1d(con.lower)
             hi = np.atleast_1d(con.upper)
             for axis in range(lo.size):
                 p = pos[:, axis] if isinstance(con, CentroidBox) else pos
                 dv = vel[:, axis] if isinstance(con, CentroidBox) else vel
-                for expr in (p[nodes], p[inner] + 0.5 * h * dv[inner]):
+                for expr in (p[nodes], p[steps] + 0.5 * h * dv[steps]):
                     if np.isfinite(lo[axis]):
                         cons.append(expr >= lo[axis])
                     if np.isfinite(hi[axis]):

@@ -28,7 +28,6 @@ from ..model.constraints import (
 )
 from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import POLYGON_SIDES, QP
-from ..qp.spatial import SpatialIndex
 from .base import Solution, Status, check_settings, finish
 from .cvxpy_acceleration import build_acceleration
 
@@ -145,8 +144,7 @@ def _point(qp: QP, c: cp.Expression, th: cp.Expression) -> np.ndarray | None:
     x = np.zeros(qp.n)
     x[qp.index.centroid] = c.value
     x[qp.index.heading] = th.value
-    if isinstance(qp.index, SpatialIndex):
-        qp.index.fill(x)
+    qp.complete(x)
     return x
 
 

@@ -90,9 +90,7 @@ class NonconvexSolution:
 
 def _intervals(con: Constraint, times: NDArray) -> NDArray[np.int64]:
     """Intervals overlapping the constraint's window."""
-    lo, hi = con.window(float(times[-1]))
-    slack = 1e-9 * float(times[-1])
-    return np.flatnonzero((times[:-1] < hi - slack) & (times[1:] > lo + slack))
+    return np.flatnonzero(con.overlap_mask(times))
 
 
 def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
