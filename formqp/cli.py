@@ -15,7 +15,6 @@ import os
 import sys
 import traceback
 from collections.abc import Iterator, Sequence
-from importlib import metadata
 from pathlib import Path
 
 from . import __version__
@@ -24,6 +23,7 @@ from .errors import BatchUsageError, FormqpError
 from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
 from .io.scenario import load_scenario, replace_outputs, run_scenario
 from .solvers import NAMES, REGISTRY, accepts, auto_choices, available_solvers, split_name
+from .versions import package_version
 
 __all__ = ["build_parser", "main"]
 
@@ -224,10 +224,7 @@ def cmd_solvers(args: argparse.Namespace) -> int:
     installed = available_solvers()
     for name, (_, extra) in REGISTRY.items():
         if name in installed:
-            try:
-                version = metadata.version(name)
-            except metadata.PackageNotFoundError:
-                version = "?"
+            version = package_version(name) or "?"
             cones = ("native cones" if "cones" in accepts(name)
                      else "cones as inscribed polygons")
             rows = "" if "matrices" in accepts(name) else ", no obstacle modes"
@@ -239,7 +236,7 @@ def cmd_solvers(args: argparse.Namespace) -> int:
 
         print(f"{'':10s} cvxpy's solvers here (as cvxpy/NAME): {', '.join(qp_solvers())}")
     for what, package, extra, use in _OPTIONAL:
-        found = _package_version(package)
+        found = package_version(package)
         state = (f"installed, version {found}" if found else
                  f"not installed: pip install \"{extra}\"")
         print(f"{what:10s} {state} ({use})")
@@ -256,13 +253,6 @@ _OPTIONAL = (
      "IPOPT, the full-problem and non-convex baselines of `formqp compare`"),
     ("dask", "distributed", "formqp[distributed]", "`formqp batch --scheduler`"),
 )
-
-
-def _package_version(package: str) -> str | None:
-    try:
-        return metadata.version(package)
-    except metadata.PackageNotFoundError:
-        return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

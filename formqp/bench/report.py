@@ -14,7 +14,6 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,7 @@ import numpy as np
 
 from ..errors import SolverUnavailableError
 from ..solvers import pick_for
+from ..versions import package_version
 from .config import IPOPT_MAX_AGENTS, TIER_TITLE, TIER_TOLERANCE
 from .document import Document
 from .methods import Method
@@ -84,13 +84,6 @@ def _cpu() -> str:
     return platform.processor() or platform.machine()
 
 
-def _version(name: str) -> str:
-    try:
-        return metadata.version(name)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
 def _fmt(x: float, digits: int = 3) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "—"
@@ -133,7 +126,8 @@ def _header(doc: Document, outs: Sequence[Outcome], n_rows: int, info: RunInfo) 
         ["Rows", f"{n_rows} (case × solver × tier × repeat)"],
         ["Repeats", str(info.repeats)], ["Time limit", f"{info.time_limit:g} s per solve"],
         ["Run time", f"{info.elapsed:.0f} s" + (" (--quick)" if info.quick else "")]])
-    doc.p("Package versions: " + ", ".join(f"{p} {_version(p)}" for p in _PACKAGES) + ".")
+    doc.p("Package versions: " + ", ".join(f"{p} {package_version(p) or 'not installed'}"
+                                           for p in _PACKAGES) + ".")
 
 
 def _polygon_methods(rows: Sequence[dict[str, Any]], methods: Sequence[Method]) -> list[str]:

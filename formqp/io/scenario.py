@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import functools
 import hashlib
 import io
 import json
@@ -60,7 +59,6 @@ import tomllib
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -85,6 +83,7 @@ from ..obstacles import MODES
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
 from ..solvers import NAMES, get_solver, split_name
+from ..versions import package_version
 
 __all__ = [
     "CONSTRAINT_TYPES",
@@ -934,21 +933,12 @@ def atomic_write(path: Path, content: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
-@functools.cache
-def _version(name: str) -> str | None:
-    # Reading package metadata takes about a millisecond: once per process is enough.
-    try:
-        return metadata.version(name)
-    except metadata.PackageNotFoundError:
-        return None
-
-
 def versions(solver: str) -> dict[str, str | None]:
     """Versions of Python, formqp and the numerical packages a run depends on."""
     names = ["formqp", "numpy", "scipy", split_name(solver)[0]]
     out: dict[str, str | None] = {"python": platform.python_version()}
     for name in dict.fromkeys(names):
-        out[name] = _version(name)
+        out[name] = package_version(name)
     return out
 
 
