@@ -1,42 +1,31 @@
-"""Shared fixtures: the installed backends and how closely each must match a reference."""
+"""Shared fixtures (the installed backends) and the markers of the slow tests.
+
+Solved problems and tolerances live in :mod:`solved_problems`; test modules import
+them from there.
+"""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
+from solved_problems import BACKENDS, installed_backends
 
-import formqp
-
-SQRT3_2 = float(np.sqrt(3.0) / 2.0)
-#: The worked example: two agents, t_f = 1, J* = 0.635526.
-EXAMPLE_START = np.array([[0.0, 0.0], [0.0, 1.0]])
-EXAMPLE_GOAL = np.array([[0.5, 0.0], [1.0, SQRT3_2]])
-EXAMPLE_COST = 0.635526
-
-#: backend id -> (solver, settings, relative cost tolerance against an exact reference).
-#: Clarabel, PIQP and OSQP as formqp configures them (OSQP: eps 1e-7 with polishing;
-#: PIQP at its own defaults, eps_abs 1e-8);
-#: cvxpy with SCS is a first-order conic solver, its defaults give ~1e-6.
-BACKENDS: dict[str, tuple[str, dict | None, float]] = {
-    "clarabel": ("clarabel", None, 1e-8),
-    "piqp": ("piqp", None, 1e-7),
-    "osqp": ("osqp", None, 1e-6),
-    "cvxpy-clarabel": ("cvxpy", {"solver": "CLARABEL"}, 1e-7),
-    "cvxpy-osqp": ("cvxpy", {"solver": "OSQP"}, 1e-6),
-}
+#: Markers of tests that leave the process or the interpreter; each makes a test slow,
+#: so that ``python -m pytest -m "not slow"`` runs the fast suite alone.
+SLOW_KINDS = ("subprocess", "venv", "dask", "readme")
+#: Whole modules of one kind.
+MODULE_KINDS = {"test_install.py": "venv", "test_readme.py": "readme"}
 
 
-def _installed() -> list[str]:
-    have = set(formqp.available_solvers())
-    return [key for key, (solver, _, _) in BACKENDS.items() if solver in have]
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        kind = MODULE_KINDS.get(item.path.name)
+        if kind is not None:
+            item.add_marker(kind)
+        if any(item.get_closest_marker(k) for k in SLOW_KINDS):
+            item.add_marker("slow")
 
 
-@pytest.fixture(params=_installed())
+@pytest.fixture(params=installed_backends())
 def backend(request: pytest.FixtureRequest) -> tuple[str, dict | None, float]:
     """Each installed backend: ``(solver, settings, rtol)``."""
     return BACKENDS[request.param]
-
-
-def rotate(points: np.ndarray, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return points @ np.array([[c, -s], [s, c]]).T

@@ -7,9 +7,9 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import BACKENDS, rotate
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from solved_problems import BACKENDS, rotate
 
 import formqp
 

@@ -85,6 +85,8 @@ def test_whole_library_passes(library_run):
     assert "| infeasible_speed_limit | infeasible |" in md
 
 
+@pytest.mark.subprocess
+@pytest.mark.dask
 def test_same_summary_on_a_dask_cluster(library_run, tmp_path):
     distributed = pytest.importorskip("distributed")
     _, local = library_run
@@ -155,6 +157,7 @@ max = 1.0
 """
 
 
+@pytest.mark.subprocess
 def test_mixed_folder_saves_good_results_and_reports_each_bad_one(tmp_path):
     src = small_copies(tmp_path, ["paper_example1_pipe", "waypoints"])
     (src / "broken.toml").write_text('name = "broken"\nduration = [1.0\n')
@@ -229,6 +232,7 @@ if not hasattr(batch, "real_run_job"):  # dask may run a preload more than once
 """
 
 
+@pytest.mark.dask
 def test_a_dying_dask_worker_costs_only_its_scenario(tmp_path):
     dask = pytest.importorskip("dask")
     distributed = pytest.importorskip("distributed")
@@ -259,6 +263,7 @@ def test_a_dying_dask_worker_costs_only_its_scenario(tmp_path):
                for n in names if n != "waypoints")
 
 
+@pytest.mark.subprocess
 def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
     src = tmp_path / "many"
     src.mkdir()

@@ -31,6 +31,7 @@ def read_positions(path: Path, n_agents: int) -> np.ndarray:
     return np.array([[float(r["x"]), float(r["y"])] for r in rows]).reshape(-1, n_agents, 2)
 
 
+@pytest.mark.subprocess
 def test_plan_writes_csv_json_and_figure(tmp_path):
     out = tmp_path / "pipe"
     res = run("plan", "scenarios/table_speed_zone.toml", "--out", str(out))
@@ -66,6 +67,7 @@ def test_plan_writes_csv_json_and_figure(tmp_path):
     assert not list(out.glob(".*.tmp"))
 
 
+@pytest.mark.subprocess
 def test_plan_options_no_plot_solver_steps_animate(tmp_path):
     out = tmp_path / "o"
     res = run("plan", "scenarios/paper_example1_pipe.toml", "--out", str(out), "--no-plot",
@@ -81,6 +83,7 @@ def test_plan_options_no_plot_solver_steps_animate(tmp_path):
         assert min(gif.size) >= 150
 
 
+@pytest.mark.subprocess
 def test_expected_infeasible_is_success_and_unmet_expect_is_failure(tmp_path):
     res = run("plan", "scenarios/infeasible_speed_limit.toml", "--out", str(tmp_path / "a"))
     assert res.returncode == 0, res.stderr
@@ -94,6 +97,7 @@ def test_expected_infeasible_is_success_and_unmet_expect_is_failure(tmp_path):
     assert "fail" in res.stdout and "[expect] not met" in res.stderr
 
 
+@pytest.mark.subprocess
 def test_user_errors_have_no_traceback_unless_debug(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\nduration = 1.0\nstart = [[0, 0], [0, 1]]\n'
@@ -108,6 +112,7 @@ def test_user_errors_have_no_traceback_unless_debug(tmp_path):
     assert res.returncode == 1 and "Traceback" in res.stderr and "ScenarioError" in res.stderr
 
 
+@pytest.mark.subprocess
 def test_usage_errors_exit_2(tmp_path):
     res = run("plan", str(tmp_path / "missing.toml"))
     assert res.returncode == 2 and "no such file" in res.stderr
@@ -122,6 +127,7 @@ def test_usage_errors_exit_2(tmp_path):
     assert "Traceback" not in res.stderr
 
 
+@pytest.mark.subprocess
 def test_solvers_lists_every_backend_through_the_installed_script():
     exe = shutil.which("formqp")
     assert exe is not None, "the formqp console script is not installed (pip install -e .)"
@@ -159,6 +165,7 @@ def test_the_drawn_body_is_the_convex_hull():
     assert body_outline(np.array([[0, 0], [1, 1], [2, 2]])).tolist() == [[0, 0], [2, 2]]
 
 
+@pytest.mark.subprocess
 def test_plan_reports_the_convex_steps_of_an_exact_plan(tmp_path):
     res = run("plan", "scenarios/door_pipe.toml", "--out", str(tmp_path), "--no-plot")
     assert res.returncode == 0, res.stderr

@@ -57,6 +57,7 @@ def _f(text: str) -> float:
     return float(text) if text else math.nan
 
 
+@pytest.mark.subprocess
 def test_example1_closed_form_cost(quick):
     assert EXAMPLE1_COST == pytest.approx(0.635526, abs=5e-7)
     _, rows = quick
@@ -76,6 +77,7 @@ def test_example1_closed_form_cost(quick):
             assert 0.0 < gap < (math.pi / 6.0 / 100) ** 2
 
 
+@pytest.mark.subprocess
 def test_every_case_solver_and_tier_has_a_row(quick):
     _, rows = quick
     keys = {(r["scenario"], r["solver"], r["tier"]) for r in rows}
@@ -94,6 +96,7 @@ def test_every_case_solver_and_tier_has_a_row(quick):
     assert not any(r["solver"] == "ipopt" and int(r["N"]) > 100 for r in rows)
 
 
+@pytest.mark.subprocess
 def test_csv_numbers_read_back_as_floats(quick):
     _, rows = quick
     for r in rows:
@@ -102,6 +105,7 @@ def test_csv_numbers_read_back_as_floats(quick):
             _f(r[key])  # a numpy repr such as np.float64(...) would raise here
 
 
+@pytest.mark.subprocess
 def test_failures_are_charged_the_time_limit(quick):
     _, rows = quick
     for r in rows:
@@ -127,6 +131,7 @@ def _case_qp(case: cases.Case):
                                     case.duration, case.steps, case.winding, case.constraints))
 
 
+@pytest.mark.subprocess
 def test_successes_really_are_within_their_tier(quick):
     """Re-solve every successful QP row and judge the answer here: the primal residual
     from the QP, the cost against the reference of the problem the solver solved."""
@@ -158,6 +163,7 @@ def test_successes_really_are_within_their_tier(quick):
     assert checked >= 12
 
 
+@pytest.mark.subprocess
 def test_native_piqp_rows_pass_the_success_rules(quick):
     """Native PIQP takes every QP case in both tiers and solves each one: its answers,
     solved again here, meet the tier in formqp's residuals (not PIQP's own), cones as
@@ -204,6 +210,7 @@ def test_native_piqp_rows_pass_the_success_rules(quick):
     assert cones >= 8  # the speed zones, the turning grid and the crossing families
 
 
+@pytest.mark.subprocess
 def test_report_says_what_auto_picks_and_marks_polygon_errors(quick):
     out, rows = quick
     md = (out / "report.md").read_text()
@@ -232,6 +239,7 @@ def _polygon_qp(qp):
                     labels=qp.labels, index=qp.index, problem=qp.problem)
 
 
+@pytest.mark.subprocess
 def test_infeasible_scenario_counts_detection_as_success(quick):
     _, rows = quick
     mine = [r for r in rows if r["scenario"] == "infeasible_speed_limit"]
@@ -252,6 +260,7 @@ def _table(md: str, title: str) -> dict[str, list[str]]:
     return {c[0].rstrip(" †"): c for c in cells}
 
 
+@pytest.mark.subprocess
 def test_report_tables_match_the_csv(quick):
     out, rows = quick
     md = (out / "report.md").read_text()
@@ -275,6 +284,7 @@ def test_report_tables_match_the_csv(quick):
     assert f"{EXAMPLE1_COST:.8g}" in line
 
 
+@pytest.mark.subprocess
 def test_report_files(quick):
     out, _ = quick
     html = (out / "report.html").read_text()
@@ -315,6 +325,7 @@ def test_time_limit_failures_never_disappear():
                for r in rows)
 
 
+@pytest.mark.subprocess
 def test_usage_errors():
     assert cli.main(["--solvers", "nonesuch", "--quick"]) == 2
     res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--help"], cwd=ROOT,
@@ -346,6 +357,7 @@ def _obstacle_cells(md: str) -> list[list[str]]:
     return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
 
 
+@pytest.mark.subprocess
 def test_obstacle_section_against_plans_made_here(quick):
     """Every obstacle scenario planned again here, exact and conservative with Clarabel
     and by IPOPT: the rows of obstacles.csv and the report's table must say the same."""
@@ -416,6 +428,7 @@ def _tables(block: str) -> list[list[list[str]]]:
     return out
 
 
+@pytest.mark.subprocess
 def test_global_section_comes_from_the_rows(quick):
     """The global benchmark's rows: best known and ratios recomputed here from the
     costs, the report's tables recounted from the rows, one plan made again here."""

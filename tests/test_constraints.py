@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import rotate
+from solved_problems import rotate
 
 import formqp
 

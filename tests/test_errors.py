@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import EXAMPLE_GOAL, EXAMPLE_START, rotate
+from solved_problems import EXAMPLE_GOAL, EXAMPLE_START, rotate
 
 import formqp
 

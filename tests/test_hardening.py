@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START, rotate
+from solved_problems import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START, rotate
 
 import formqp
 from formqp.cli import main
@@ -214,6 +214,7 @@ def test_bad_scheduler_addresses_are_usage_errors(tmp_path, capsys, address):
     assert code == 2 and err.startswith("formqp: error: --scheduler") and err.count("\n") == 1
 
 
+@pytest.mark.subprocess
 def test_plan_into_a_closed_pipe_has_no_traceback(tmp_path):
     # Python's own stdout, closed by the reader after the first line.
     cmd = [sys.executable, "-m", "formqp.cli", "plan", str(PIPE), "--out", str(tmp_path),

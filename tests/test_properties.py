@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import BACKENDS, rotate
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from solved_problems import BACKENDS, closed_form_cost, rotate
 
 import formqp
 
@@ -50,6 +50,60 @@ _PROFILE = settings(max_examples=150, deadline=None,
 @given(motions())
 def test_clarabel_matches_closed_form(motion):
     _check_against_closed_form(*BACKENDS["clarabel"], motion)
+
+
+@_PROFILE
+@given(motions())
+def test_piqp_matches_closed_form(motion):
+    _check_against_closed_form(*BACKENDS["piqp"], motion)
+    # And the closed form written from the geometry alone, not by formqp.
+    start, goal, weights, duration, steps, _ = motion
+    plan = formqp.plan(start, goal, duration, steps, solver="piqp", weights=weights)
+    scale = max(1.0, float(np.abs(start).max()), float(np.abs(goal).max()))
+    exact = closed_form_cost(start, goal, duration, weights)
+    assert abs(plan.cost - exact) <= 1e-6 * max(exact, 1e-12) + 1e-12 * scale**2
+
+
+@st.composite
+def limited_motions(draw):
+    """A motion with a box that cuts into it up to a time between nodes and a turn-rate
+    limit on another window: both bind, and both are linear rows (PIQP's problems)."""
+    n = draw(st.integers(2, 12))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    scale = draw(st.sampled_from([0.1, 1.0, 30.0]))
+    shape = rng.normal(size=(n, 2)) * scale
+    turn = draw(st.floats(-3.0, 3.0).filter(lambda t: abs(t) > 0.1))
+    move = np.array([draw(st.floats(1.0, 10.0)), draw(st.floats(-3.0, 3.0))]) * scale
+    start = rotate(shape, rng.uniform(-np.pi, np.pi)) + rng.uniform(-100, 100, size=2)
+    goal = rotate(start - start.mean(0), turn) + start.mean(0) + move
+    duration = draw(st.floats(0.5, 20.0))
+    steps = draw(st.integers(4, 60))
+    h = duration / steps
+    # A window end strictly between two nodes.
+    end = (draw(st.integers(1, steps - 2)) + draw(st.floats(0.05, 0.95))) * h
+    reach = draw(st.floats(0.1, 0.8)) * end / duration
+    c0 = start.mean(0)
+    box = formqp.CentroidBox(upper=(c0[0] + reach * move[0], np.inf), end=end)
+    lo = draw(st.floats(0.0, 0.5)) * duration
+    rate = formqp.TurnRate(max=draw(st.floats(0.2, 0.9)) * abs(turn) / duration,
+                           start=lo, end=lo + draw(st.floats(0.1, 0.5)) * duration)
+    return start, goal, duration, steps, [box, rate]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(limited_motions())
+def test_piqp_keeps_windows_that_end_between_nodes(motion):
+    """PIQP (what ``auto`` uses for linear rows) against the cvxpy model, written from
+    the constraint objects, and the limits measured on the agent paths."""
+    start, goal, duration, steps, cons = motion
+    plan = formqp.plan(start, goal, duration, steps, solver="piqp", constraints=cons)
+    ref = formqp.plan(start, goal, duration, steps, solver="cvxpy", constraints=cons,
+                      settings={"solver": "CLARABEL"})
+    assert plan.solution.status is ref.solution.status is formqp.Status.OPTIMAL
+    assert abs(plan.cost - ref.cost) <= 1e-6 * ref.cost
+    size = max(1.0, float(np.abs(goal - start).max()))
+    assert plan.violations[cons[0].label()] <= 1e-7 * size
+    assert plan.violations[cons[1].label()] <= 1e-7 * cons[1].max
 
 
 @_PROFILE

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import BACKENDS, rotate
+from solved_problems import BACKENDS, rotate
 
 import formqp
 from formqp.model.problem import reduced_problem

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START
+from solved_problems import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START
 
 import formqp
 from formqp import solvers

@@ -7,10 +7,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import BACKENDS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
+from solved_problems import BACKENDS
 
 import formqp
 

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START
+from solved_problems import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START
 
 import formqp
 from formqp.bench import methods
@@ -108,12 +108,14 @@ def test_obstacle_plan_reports_the_total_qp_time(tmp_path):
     assert scp.iterations == 1 or row["solve_time"] > last.setup_time + last.solve_time
 
 
+@pytest.mark.subprocess
 def test_plan_on_a_folder_suggests_batch():
     res = cli("plan", "scenarios")
     assert res.returncode == 2
     assert "is a folder" in res.stderr and "formqp batch scenarios" in res.stderr
 
 
+@pytest.mark.subprocess
 def test_help_texts_name_the_choices():
     res = cli("solvers", "--help")
     assert "CasADi/IPOPT" in res.stdout and "dask" in res.stdout
@@ -122,6 +124,7 @@ def test_help_texts_name_the_choices():
     assert "cvxpy/NAME" in res.stdout
 
 
+@pytest.mark.subprocess
 def test_solvers_lists_the_optional_parts():
     res = cli("solvers")
     assert res.returncode == 0
@@ -145,6 +148,8 @@ def test_compare_names_what_it_skips(monkeypatch):
     assert any('formqp[cvxpy]' in s for s in skipped)
 
 
+@pytest.mark.subprocess
+@pytest.mark.dask
 def test_unreachable_scheduler_says_what_it_waits_for(tmp_path):
     pytest.importorskip("distributed")
     began = time.monotonic()
@@ -199,6 +204,7 @@ def test_infeasible_error_keeps_the_objects():
     assert info.value.labels == (speed.label(),)
 
 
+@pytest.mark.subprocess
 def test_compare_with_ipopt_alone_has_no_warning(tmp_path):
     pytest.importorskip("casadi")
     res = cli("compare", "--quick", "--solvers", "ipopt", "--out", str(tmp_path), timeout=300)
