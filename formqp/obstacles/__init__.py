@@ -24,8 +24,7 @@ side between nodes. The modules, in the order a plan passes through them:
 """
 
 from .global_mode import plan_global
-from .modes import MODES as LOCAL_MODES
-from .modes import plan_geometric
+from .modes import LOCAL_MODES, plan_geometric
 from .setup import GEOMETRIC, STEP_SETTINGS
 
 #: Every mode: "global" (route through cells, then the exact polish), then the local ones.

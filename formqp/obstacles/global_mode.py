@@ -39,22 +39,28 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConvergenceError, InfeasibleError, SolverError
-from ..geometry import body_hull, containment_violation, halfplanes, separation
+from ..geometry import halfplanes, separation
 from ..model.problem import ReducedProblem
-from ..model.regions import Obstacle, Region, validate_body
+from ..model.regions import Obstacle, Region
 from ..qp.assembly import QP, assemble
-from ..recovery.checks import geometric_violations
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
-from ..recovery.trajectory import Trajectory
-from ..solvers import accepts, available_solvers, get_solver
+from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
 from .cells import CellSet, build_cells, slice_edges
 from .graph import Route, cell_routes
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
 from .searches import MAX_TOTAL_STEPS
-from .setup import GEOMETRIC, STEP_SETTINGS
+from .setup import (
+    GEOMETRIC,
+    STEP_SETTINGS,
+    check_ends,
+    dense_violation,
+    protected_shape,
+    require_matrices,
+    smallest_width,
+)
 
 __all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "plan_global"]
 
@@ -86,33 +92,6 @@ def _supported(problem: ReducedProblem) -> bool:
                for c in geo)
 
 
-def _check_ends(problem: ReducedProblem, shape: NDArray, tol: float) -> None:
-    """The start and goal poses are fixed: a violation there is plain infeasibility."""
-    f = problem.formation
-    for name, c, th in (("start", f.start_centroid, 0.0),
-                        ("goal", f.goal_centroid, problem.heading_change)):
-        rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
-        pts = c + shape @ rot.T
-        for con in problem.constraints:
-            if isinstance(con, Region):
-                bad, what = float(containment_violation(pts, con.array)), "inside the region"
-            elif isinstance(con, Obstacle):
-                bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
-                what = "clear of the obstacle"
-            else:
-                continue
-            if bad > tol:
-                raise InfeasibleError(f"the {name} pose is not {what} (by {bad:.3g} m): "
-                                      f"{con.label()}", constraints=(con.label(),))
-
-
-def _smallest_width(shape: NDArray) -> float:
-    if len(shape) < 3:
-        return 0.0
-    normals, _ = halfplanes(shape)
-    return float(np.ptp(shape @ normals.T, axis=0).min())
-
-
 def _narrowest(obstacles: list[Obstacle], regions: list[Region]) -> tuple[float, str]:
     """The smallest gap between two obstacles, or an obstacle and a region's edge."""
     best, where = math.inf, ""
@@ -141,7 +120,7 @@ def _no_route(problem: ReducedProblem, shape: NDArray, width: float) -> Infeasib
         f"no route exists: the configuration-space cells (heading slices down to "
         f"{math.degrees(width):.3g}°) connect no path from the start pose to the goal "
         f"pose; {passage}, and the protected shape's smallest width is "
-        f"{_smallest_width(shape):.4g} m", constraints=labels)
+        f"{smallest_width(shape):.4g} m", constraints=labels)
 
 
 def admissible_box(problem: ReducedProblem, shape: NDArray, length: float
@@ -175,13 +154,6 @@ def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) ->
                 body=body, mode="global")
 
 
-def _violation(problem: ReducedProblem, c: NDArray, th: NDArray, body: NDArray | None
-               ) -> float:
-    viol = geometric_violations(Trajectory(problem.formation, problem.times, c, th,
-                                           problem.constraints, body))
-    return max(viol.values(), default=0.0)
-
-
 def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], scale: float,
                 solve: Any, body: NDArray | None, tol: float
                 ) -> tuple[list[RoutePlan], RoutePlan | None, int]:
@@ -203,7 +175,7 @@ def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], sc
                 loose = rp
             continue
         # Clear by construction; the dense check guards the construction itself.
-        if _violation(problem, rp.centroid, rp.heading, body) > tol:
+        if dense_violation(problem, body, rp.centroid, rp.heading)[0] > tol:
             continue
         plans.append(rp)
     return sorted(plans, key=lambda rp: rp.cost), loose, qps
@@ -278,17 +250,11 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     """
     if not _supported(problem):
         return plan_geometric(problem, solver, settings, body, mode="exact", initial=initial)
-    if "matrices" not in accepts(solver):
-        raise SolverError(f"{solver}: this backend models the problem again from the "
-                          "constraint objects and has no model of regions, corridors or "
-                          "obstacles; use 'clarabel' or 'osqp'")
+    require_matrices(solver)
     f = problem.formation
-    body_arr = None if body is None else validate_body(body)
-    shape = body_hull(f.offsets, body_arr, f.start_centroid)
-    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
-                 float(np.linalg.norm(shape, axis=1).max()))
+    body_arr, shape, length = protected_shape(problem, body)
     tol = TOL * length
-    _check_ends(problem, shape, tol)
+    check_ends(problem, shape, length)
     scale = math.sqrt(f.inertia / f.mass)
     route_solver = ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else solver
     run = get_solver(route_solver)

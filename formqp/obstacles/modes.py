@@ -20,9 +20,11 @@ from .searches import MAX_TOTAL_STEPS, _line_search, _region_of_nodes, _switch_s
 from .setup import _check_ends, _corridor_route, _initial, _narrow_gaps, _Setup, _setup, _straight
 from .step import _Run
 
-__all__ = ["MODES", "plan_geometric"]
+__all__ = ["LOCAL_MODES", "plan_geometric"]
 
-MODES = ("exact", "conservative")
+#: The modes :func:`plan_geometric` runs (the global mode is :func:`~formqp.obstacles.plan_global`;
+#: every mode: :data:`formqp.obstacles.MODES`).
+LOCAL_MODES = ("exact", "conservative")
 #: Convex steps allowed for one SCP run (half of it for a corridor move).
 MAX_STEPS = 150
 #: Largest heading bump (radians) of the retries from a turned route.
@@ -79,8 +81,9 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     ConvergenceError
         The exact mode ran out of steps (or of ``max_steps``) before converging.
     """
-    if mode not in MODES:
-        raise FormqpError(f"mode: expected 'exact' or 'conservative', got {mode!r}")
+    if mode not in LOCAL_MODES:
+        raise FormqpError(f"mode: expected one of {', '.join(map(repr, LOCAL_MODES))}, "
+                          f"got {mode!r}")
     setup = _setup(problem, solver, settings, body)
     _check_ends(setup)
     if setup.corridors and initial is None:

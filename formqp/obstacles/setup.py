@@ -44,7 +44,8 @@ from ..recovery.trajectory import Trajectory
 from ..solvers import accepts, get_solver
 from ..solvers.base import Solution
 
-__all__ = ["GEOMETRIC", "STEP_SETTINGS"]
+__all__ = ["GEOMETRIC", "STEP_SETTINGS", "check_ends", "dense_violation", "protected_shape",
+           "require_matrices", "smallest_width"]
 
 #: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
 GEOMETRIC = (Region, Corridor, Obstacle)
@@ -102,31 +103,51 @@ class _Setup:
 
     def dense_violation(self, centroid: NDArray, heading: NDArray) -> tuple[float, str]:
         """Largest true violation of the geometric constraints on the recovered paths."""
-        p = self.problem
-        viol = geometric_violations(Trajectory(p.formation, p.times, centroid, heading,
-                                               p.constraints, self.body))
-        if not viol:
-            return 0.0, ""
-        worst = max(viol, key=lambda k: viol[k])
-        return viol[worst], worst
+        return dense_violation(self.problem, self.body, centroid, heading)
+
+
+def require_matrices(solver: str) -> None:
+    """Refuse a backend that cannot take the geometric rows (it reads no matrices)."""
+    if "matrices" not in accepts(solver):
+        raise SolverError(f"{solver}: this backend models the problem again from the "
+                          "constraint objects and has no model of regions, corridors or "
+                          "obstacles; use 'clarabel' or 'osqp'")
+
+
+def protected_shape(problem: ReducedProblem, body: ArrayLike | None) -> tuple[
+        NDArray[np.float64] | None, NDArray[np.float64], float]:
+    """``(body, shape, length)``: the validated body, the body-frame vertices of the
+    protected shape, and the length scale (the motion or the shape's radius)."""
+    f = problem.formation
+    body_arr = None if body is None else validate_body(body)
+    shape = body_hull(f.offsets, body_arr, f.start_centroid)
+    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
+                 float(np.linalg.norm(shape, axis=1).max()))
+    return body_arr, shape, length
+
+
+def dense_violation(problem: ReducedProblem, body: NDArray[np.float64] | None,
+                    centroid: NDArray, heading: NDArray) -> tuple[float, str]:
+    """Largest true violation of the geometric constraints on the recovered paths, and
+    the label of the constraint violated most ("" when none is)."""
+    viol = geometric_violations(Trajectory(problem.formation, problem.times, centroid,
+                                           heading, problem.constraints, body))
+    if not viol:
+        return 0.0, ""
+    worst = max(viol, key=lambda k: viol[k])
+    return viol[worst], worst
 
 
 def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
            body: ArrayLike | None) -> _Setup:
     f = problem.formation
     solve = get_solver(solver)
-    if "matrices" not in accepts(solver):
-        raise SolverError(f"{solver}: this backend models the problem again from the "
-                          "constraint objects and has no model of regions, corridors or "
-                          "obstacles; use 'clarabel' or 'osqp'")
+    require_matrices(solver)
     standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
     base = assemble(ReducedProblem(formation=f, times=problem.times,
                                    heading_change=problem.heading_change,
                                    constraints=standard))
-    body_arr = None if body is None else validate_body(body)
-    shape = body_hull(f.offsets, body_arr, f.start_centroid)
-    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
-                 float(np.linalg.norm(shape, axis=1).max()))
+    body_arr, shape, length = protected_shape(problem, body)
     turn = problem.heading_change
     cost = (f.mass * length**2 + f.inertia * max(turn * turn, 1.0)) / (2.0 * problem.duration)
     labels = {}
@@ -157,13 +178,20 @@ def _cost(setup: _Setup, centroid: NDArray, heading: NDArray) -> float:
 
 
 def _check_ends(setup: _Setup) -> None:
-    """The start and goal poses are fixed: a violation there is plain infeasibility."""
-    p, f = setup.problem, setup.problem.formation
+    """:func:`check_ends` of the set-up problem."""
+    check_ends(setup.problem, setup.shape, setup.length_scale)
+
+
+def check_ends(p: ReducedProblem, shape: NDArray[np.float64], length: float) -> None:
+    """The start and goal poses are fixed: a violation there is plain infeasibility
+    (an :class:`InfeasibleError` naming the constraint)."""
+    f = p.formation
     poses = {"start": (0, f.start_centroid, 0.0),
              "goal": (p.steps, f.goal_centroid, p.heading_change)}
+    geometric = [c for c in p.constraints if isinstance(c, GEOMETRIC)]
     for name, (node, c, th) in poses.items():
-        pts = _shape_at(setup, c, np.asarray(th))
-        for con in setup.geometric:
+        pts = c + shape @ rotation_matrix(np.asarray(th)).T
+        for con in geometric:
             if isinstance(con, Corridor):
                 region = con.regions[0 if name == "start" else -1]
                 bad = float(containment_violation(pts, region.array))
@@ -177,11 +205,13 @@ def _check_ends(setup: _Setup) -> None:
                 assert isinstance(con, Obstacle)
                 bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
                 what = "clear of the obstacle"
-            if bad > 1e-9 * setup.length_scale:
+            if bad > 1e-9 * length:
                 raise InfeasibleError(
                     f"the {name} pose is not {what} (by {bad:.3g} m): {con.label()}",
                     constraints=(con.label(),))
-    for con in setup.corridors:
+    for con in geometric:
+        if not isinstance(con, Corridor):
+            continue
         for i in range(len(con.regions) - 1):
             common = intersect_polygons(con.regions[i].array, con.regions[i + 1].array)
             if len(common) < 3:
@@ -191,15 +221,18 @@ def _check_ends(setup: _Setup) -> None:
                     constraints=(con.label(),))
 
 
+def smallest_width(shape: NDArray[np.float64]) -> float:
+    """The thinnest width of a convex polygon (0 for a point or a segment)."""
+    if len(shape) < 3:
+        return 0.0
+    normals, _ = halfplanes(shape)
+    return float(np.ptp(shape @ normals.T, axis=0).min())
+
+
 def _narrow_gaps(setup: _Setup) -> list[str]:
     """Pairs of obstacles closer together than the body's thinnest width (a hint for
     an infeasibility message)."""
-    shape = setup.shape
-    if len(shape) >= 3:
-        normals, _ = halfplanes(shape)
-        width = float(np.ptp(shape @ normals.T, axis=0).min())
-    else:
-        width = 0.0
+    width = smallest_width(setup.shape)
     obstacles = [c for c in setup.geometric if isinstance(c, Obstacle)]
     out = []
     for i, a in enumerate(obstacles):
