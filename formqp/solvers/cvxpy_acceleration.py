@@ -10,6 +10,8 @@ only if both are right.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -33,6 +35,96 @@ __all__ = ["build_acceleration"]
 
 _LOBATTO_NODES = np.array([0.0, 0.5 - 0.5 / np.sqrt(5.0), 0.5 + 0.5 / np.sqrt(5.0), 1.0])
 _LOBATTO_WEIGHTS = np.array([1.0, 5.0, 5.0, 1.0]) / 12.0
+
+
+@dataclass(frozen=True)
+class _Smooth:
+    """The model's expressions and the time grid, for the constraint functions. The
+    window is read as :mod:`formqp.model.constraints` says: a pose bound on the nodes
+    in the window and on the whole of every interval it overlaps, a rate limit on
+    every interval it overlaps."""
+
+    c: cp.Expression
+    v: cp.Expression
+    th: cp.Expression
+    w: cp.Expression
+    times: np.ndarray
+    h: float
+    radius: float
+
+    def steps(self, con: Any) -> NDArray[np.int64]:
+        return np.flatnonzero(con.interval_mask(self.times))
+
+    def ends(self, con: Any) -> NDArray[np.int64]:
+        steps = self.steps(con)
+        return np.unique(np.r_[steps, steps + 1])
+
+    def bezier(self, con: Any, pos: cp.Expression, vel: cp.Expression, lower: float,
+               upper: float) -> list[cp.Constraint]:
+        """A quadratic piece stays in the hull of its Bézier control points: the nodes
+        and the middle points x_k + (h/2) ẋ_k."""
+        nodes = np.flatnonzero(con.bound_nodes(self.times))
+        steps = self.steps(con)
+        out = []
+        for expr in (pos[nodes], pos[steps] + 0.5 * self.h * vel[steps]):
+            if np.isfinite(lower):
+                out.append(expr >= lower)
+            if np.isfinite(upper):
+                out.append(expr <= upper)
+        return out
+
+    @property
+    def acc(self) -> cp.Expression:
+        return (self.v[1:] - self.v[:-1]) / self.h
+
+    @property
+    def alpha(self) -> cp.Expression:
+        return (self.w[1:] - self.w[:-1]) / self.h
+
+
+def _box(con: Any, m: _Smooth) -> list[cp.Constraint]:
+    return [r for axis, (lo, hi) in enumerate(zip(con.lower, con.upper, strict=True))
+            for r in m.bezier(con, m.c[:, axis], m.v[:, axis], lo, hi)]
+
+
+def _heading(con: Any, m: _Smooth) -> list[cp.Constraint]:
+    return m.bezier(con, m.th, m.w, con.lower, con.upper)
+
+
+def _waypoint(con: Any, m: _Smooth) -> list[cp.Constraint]:
+    k, a = con.bracket(m.times)
+    tau, h = a * m.h, m.h
+    out = []
+    if con.centroid is not None:
+        out.append(m.c[k] + tau * m.v[k] + tau**2 / (2 * h) * (m.v[k + 1] - m.v[k])
+                   == np.asarray(con.centroid))
+    if con.heading is not None:
+        out.append(m.th[k] + tau * m.w[k] + tau**2 / (2 * h) * (m.w[k + 1] - m.w[k])
+                   == con.heading)
+    return out
+
+
+def _agent_acceleration(con: Any, m: _Smooth) -> list[cp.Constraint]:
+    steps = m.steps(con)
+    peak = cp.maximum(cp.square(m.w[steps]), cp.square(m.w[steps + 1]))
+    return [cp.norm(m.acc[steps], 2, axis=1) + m.radius * (cp.abs(m.alpha[steps]) + peak)
+            <= con.max]
+
+
+#: This model's own reading of each constraint class (a cross-check of
+#: :data:`formqp.qp.canon.CANON_METHODS`, written independently of it).
+MODELS: dict[type, Callable[[Any, _Smooth], list[cp.Constraint]]] = {
+    CentroidBox: _box,
+    HeadingRange: _heading,
+    Waypoint: _waypoint,
+    TurnRate: lambda con, m: [cp.abs(m.w[m.ends(con)]) <= con.max],
+    CentroidSpeed: lambda con, m: [cp.norm(m.v[m.ends(con)], 2, axis=1) <= con.max],
+    AgentSpeed: lambda con, m: [cp.norm(m.v[m.ends(con)], 2, axis=1)
+                                + m.radius * cp.abs(m.w[m.ends(con)]) <= con.max],
+    CentroidAcceleration: lambda con, m: [cp.norm(m.acc[m.steps(con)], 2, axis=1) <= con.max],
+    AngularAcceleration: lambda con, m: [cp.abs(m.alpha[m.steps(con)]) <= con.max],
+    AgentAcceleration: _agent_acceleration,
+}
 
 
 def build_acceleration(qp: AccelerationQP, cones: bool) -> tuple[
@@ -68,54 +160,13 @@ def build_acceleration(qp: AccelerationQP, cones: bool) -> tuple[
             cost += 0.5 * f.inertia * h * weight * cp.sum(cp.power(rate, 4))
     if not dp.turns:
         cons += [th[1:K] == 0.0, w[1:K] == 0.0]
-    rho = f.radius
+    model = _Smooth(c=c, v=v, th=th, w=w, times=times, h=h, radius=f.radius)
     for con in prob.constraints:
-        # The window read as model/constraints.py says: a pose bound on the nodes
-        # in the window and on the whole of every interval it overlaps, a rate limit
-        # on every interval it overlaps.
-        nodes = np.flatnonzero(con.bound_nodes(times))
-        steps = np.flatnonzero(con.interval_mask(times))
-        ends = np.unique(np.r_[steps, steps + 1])
-        if isinstance(con, CentroidBox | HeadingRange):
-            # A quadratic piece stays in the hull of its Bézier control points: the
-            # nodes and the middle points x_k + (h/2) ẋ_k.
-            pos, vel = (c, v) if isinstance(con, CentroidBox) else (th, w)
-            lo = np.atleast_1d(con.lower)
-            hi = np.atleast_1d(con.upper)
-            for axis in range(lo.size):
-                p = pos[:, axis] if isinstance(con, CentroidBox) else pos
-                dv = vel[:, axis] if isinstance(con, CentroidBox) else vel
-                for expr in (p[nodes], p[steps] + 0.5 * h * dv[steps]):
-                    if np.isfinite(lo[axis]):
-                        cons.append(expr >= lo[axis])
-                    if np.isfinite(hi[axis]):
-                        cons.append(expr <= hi[axis])
-        elif isinstance(con, Waypoint):
-            k, a = con.bracket(times)
-            tau = a * h
-            if con.centroid is not None:
-                cons.append(c[k] + tau * v[k] + tau**2 / (2 * h) * (v[k + 1] - v[k])
-                            == np.asarray(con.centroid))
-            if con.heading is not None:
-                cons.append(th[k] + tau * w[k] + tau**2 / (2 * h) * (w[k + 1] - w[k])
-                            == con.heading)
-        elif isinstance(con, TurnRate):
-            cons.append(cp.abs(w[ends]) <= con.max)
-        elif isinstance(con, CentroidSpeed):
-            cons.append(cp.norm(v[ends], 2, axis=1) <= con.max)
-        elif isinstance(con, AgentSpeed):
-            cons.append(cp.norm(v[ends], 2, axis=1) + rho * cp.abs(w[ends]) <= con.max)
-        elif isinstance(con, CentroidAcceleration):
-            cons.append(cp.norm(acc[steps], 2, axis=1) <= con.max)
-        elif isinstance(con, AngularAcceleration):
-            cons.append(cp.abs(alpha[steps]) <= con.max)
-        elif isinstance(con, AgentAcceleration):
-            peak = cp.maximum(cp.square(w[steps]), cp.square(w[steps + 1]))
-            cons.append(cp.norm(acc[steps], 2, axis=1) + rho * (cp.abs(alpha[steps]) + peak)
-                        <= con.max)
-        else:
+        write = MODELS.get(type(con))
+        if write is None:
             raise SolverError(f"cvxpy backend: no model for {type(con).__name__} with "
                               f"dynamics='acceleration'")
+        cons += write(con, model)
     problem = cp.Problem(cp.Minimize(cost), cons)
 
     def point() -> NDArray[np.float64] | None:

@@ -10,6 +10,8 @@ cones, norm limits use the same inscribed polygon as the OSQP backend.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
@@ -81,6 +83,75 @@ def _norm_le(v: cp.Expression, bound: Any, cones: bool) -> list[cp.Constraint]:
     return [v @ dirs <= np.cos(np.pi / POLYGON_SIDES) * cp.reshape(bound, (-1, 1), order="C")]
 
 
+@dataclass(frozen=True)
+class _Model:
+    """The model's expressions and the time grid, for the constraint functions."""
+
+    c: cp.Expression
+    th: cp.Expression
+    times: np.ndarray
+    h: float
+    radius: float
+    cones: bool
+
+    @property
+    def dc(self) -> cp.Expression:
+        return self.c[1:] - self.c[:-1]
+
+    @property
+    def dth(self) -> cp.Expression:
+        return self.th[1:] - self.th[:-1]
+
+
+def _bounds(expr: cp.Expression, lower: float, upper: float) -> list[cp.Constraint]:
+    return ([expr >= lower] if np.isfinite(lower) else []) + (
+        [expr <= upper] if np.isfinite(upper) else [])
+
+
+def _box(con: Any, m: _Model) -> list[cp.Constraint]:
+    # c is linear between nodes: the nodes of every interval the window overlaps.
+    nodes = np.flatnonzero(con.bound_nodes(m.times))
+    return [r for axis, (lo, hi) in enumerate(zip(con.lower, con.upper, strict=True))
+            for r in _bounds(m.c[nodes, axis], lo, hi)]
+
+
+def _heading(con: Any, m: _Model) -> list[cp.Constraint]:
+    return _bounds(m.th[np.flatnonzero(con.bound_nodes(m.times))], con.lower, con.upper)
+
+
+def _turn_rate(con: Any, m: _Model) -> list[cp.Constraint]:
+    return [cp.abs(m.dth[np.flatnonzero(con.interval_mask(m.times))]) <= con.max * m.h]
+
+
+def _waypoint(con: Any, m: _Model) -> list[cp.Constraint]:
+    # c and θ are linear in time between nodes.
+    k, a = con.bracket(m.times)
+    out = []
+    if con.centroid is not None:
+        out.append((1 - a) * m.c[k] + a * m.c[k + 1] == np.asarray(con.centroid))
+    if con.heading is not None:
+        out.append((1 - a) * m.th[k] + a * m.th[k + 1] == con.heading)
+    return out
+
+
+def _centroid_speed(con: Any, m: _Model) -> list[cp.Constraint]:
+    steps = np.flatnonzero(con.interval_mask(m.times))
+    return _norm_le(m.dc[steps], np.full(steps.size, con.max * m.h), m.cones)
+
+
+def _agent_speed(con: Any, m: _Model) -> list[cp.Constraint]:
+    steps = np.flatnonzero(con.interval_mask(m.times))
+    return _norm_le(m.dc[steps], con.max * m.h - m.radius * cp.abs(m.dth[steps]), m.cones)
+
+
+#: This model's own reading of each constraint class (a cross-check of
+#: :data:`formqp.qp.canon.CANON_METHODS`, written independently of it).
+MODELS: dict[type, Callable[[Any, _Model], list[cp.Constraint]]] = {
+    CentroidBox: _box, HeadingRange: _heading, TurnRate: _turn_rate, Waypoint: _waypoint,
+    CentroidSpeed: _centroid_speed, AgentSpeed: _agent_speed,
+}
+
+
 def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Expression]:
     """The cvxpy model ``(problem, centroid (K+1, 2), heading (K+1,))`` of ``qp.problem``."""
     prob = qp.problem
@@ -95,9 +166,8 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
     gyration = float(np.sqrt(f.inertia / f.mass)) or 1.0
     arc = cp.Variable(K + 1, name="heading_arc")
     th = arc / gyration
-    dc = c[1:] - c[:-1]
-    dth = th[1:] - th[:-1]
-    cost = (f.mass * cp.sum_squares(dc) + f.inertia * cp.sum_squares(dth)) / (2.0 * h)
+    model = _Model(c=c, th=th, times=times, h=h, radius=f.radius, cones=cones)
+    cost = (f.mass * cp.sum_squares(model.dc) + f.inertia * cp.sum_squares(model.dth)) / (2.0 * h)
     cons: list[cp.Constraint] = [
         rel[0] == 0.0, arc[0] == 0.0,
         c[K] == f.goal_centroid, th[K] == prob.heading_change,
@@ -105,35 +175,10 @@ def build(qp: QP, cones: bool = True) -> tuple[cp.Problem, cp.Expression, cp.Exp
     if prob.pins_heading:
         cons.append(th == np.linspace(0.0, prob.heading_change, K + 1))
     for con in prob.constraints:
-        nodes = np.flatnonzero(con.bound_nodes(times))
-        steps = np.flatnonzero(con.interval_mask(times))
-        if isinstance(con, CentroidBox):
-            for axis in range(dim):
-                if np.isfinite(con.lower[axis]):
-                    cons.append(c[nodes, axis] >= con.lower[axis])
-                if np.isfinite(con.upper[axis]):
-                    cons.append(c[nodes, axis] <= con.upper[axis])
-        elif isinstance(con, HeadingRange):
-            if np.isfinite(con.lower):
-                cons.append(th[nodes] >= con.lower)
-            if np.isfinite(con.upper):
-                cons.append(th[nodes] <= con.upper)
-        elif isinstance(con, TurnRate):
-            cons.append(cp.abs(dth[steps]) <= con.max * h)
-        elif isinstance(con, Waypoint):
-            # c and θ are linear in time between nodes.
-            k, a = con.bracket(times)
-            if con.centroid is not None:
-                cons.append((1 - a) * c[k] + a * c[k + 1] == np.asarray(con.centroid))
-            if con.heading is not None:
-                cons.append((1 - a) * th[k] + a * th[k + 1] == con.heading)
-        elif isinstance(con, CentroidSpeed):
-            cons += _norm_le(dc[steps], np.full(steps.size, con.max * h), cones)
-        elif isinstance(con, AgentSpeed):
-            limit = con.max * h - f.radius * cp.abs(dth[steps])
-            cons += _norm_le(dc[steps], limit, cones)
-        else:
+        write = MODELS.get(type(con))
+        if write is None:
             raise SolverError(f"cvxpy backend: no model for {type(con).__name__}")
+        cons += write(con, model)
     return cp.Problem(cp.Minimize(cost), cons), c, th
 
 
