@@ -24,7 +24,7 @@ assignment, so it is an input (``switch_nodes``).
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -227,38 +227,71 @@ def _constraints(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables
             _standard(opti, con, problem, C, TH, dC, dTH)
 
 
+@dataclass(frozen=True)
+class _Opti:
+    """The Opti problem, its node expressions and the grid, for the functions of
+    :data:`STANDARD` (windows read by :mod:`formqp.model.constraints`)."""
+
+    opti: Any
+    C: Any
+    TH: Any
+    dC: Any
+    dTH: Any
+    times: NDArray[np.float64]
+    h: float
+    radius: float
+
+    def nodes(self, con: Constraint) -> list[int]:
+        return np.flatnonzero(con.bound_nodes(self.times)).tolist()
+
+    def steps(self, con: Constraint) -> list[int]:
+        return np.flatnonzero(con.interval_mask(self.times)).tolist()
+
+    def bounds(self, expr: Any, lower: float, upper: float) -> None:
+        if np.isfinite(lower):
+            self.opti.subject_to(expr >= lower)
+        if np.isfinite(upper):
+            self.opti.subject_to(expr <= upper)
+
+
+def _box(con: Any, m: _Opti) -> None:
+    for axis in range(2):
+        m.bounds(m.C[axis, m.nodes(con)], con.lower[axis], con.upper[axis])
+
+
+def _waypoint(con: Any, m: _Opti) -> None:
+    k, a = con.bracket(m.times)
+    if con.centroid is not None:
+        m.opti.subject_to((1 - a) * m.C[:, k] + a * m.C[:, k + 1] == np.asarray(con.centroid))
+    if con.heading is not None:
+        m.opti.subject_to((1 - a) * m.TH[k] + a * m.TH[k + 1] == con.heading)
+
+
+def _speed(con: Any, m: _Opti, signs: tuple[float, ...]) -> None:
+    steps = m.steps(con)
+    for sign in signs:
+        room = con.max * m.h - sign * m.radius * m.dTH[steps]
+        if sign:
+            m.opti.subject_to(room >= 0)
+        m.opti.subject_to(m.dC[0, steps] ** 2 + m.dC[1, steps] ** 2 <= room ** 2)
+
+
+#: The constraints of :mod:`formqp.model.constraints`, written for IPOPT: this
+#: baseline's own reading of each class.
+STANDARD: dict[type, Callable[[Any, _Opti], None]] = {
+    CentroidBox: _box,
+    HeadingRange: lambda con, m: m.bounds(m.TH[m.nodes(con)], con.lower, con.upper),
+    TurnRate: lambda con, m: m.opti.subject_to(m.dTH[m.steps(con)] ** 2 <= (con.max * m.h) ** 2),
+    Waypoint: _waypoint,
+    CentroidSpeed: lambda con, m: _speed(con, m, (0.0,)),
+    AgentSpeed: lambda con, m: _speed(con, m, (1.0, -1.0)),
+}
+
+
 def _standard(opti: Any, con: Constraint, problem: Any, C: Any, TH: Any, dC: Any,
               dTH: Any) -> None:
-    """The constraints of :mod:`formqp.model.constraints`, written for IPOPT."""
-    times, h = problem.times, problem.step
-    nodes = np.flatnonzero(con.bound_nodes(times)).tolist()
-    steps = np.flatnonzero(con.interval_mask(times)).tolist()
-    if isinstance(con, CentroidBox):
-        for axis in range(2):
-            if np.isfinite(con.lower[axis]):
-                opti.subject_to(C[axis, nodes] >= con.lower[axis])
-            if np.isfinite(con.upper[axis]):
-                opti.subject_to(C[axis, nodes] <= con.upper[axis])
-    elif isinstance(con, HeadingRange):
-        if np.isfinite(con.lower):
-            opti.subject_to(TH[nodes] >= con.lower)
-        if np.isfinite(con.upper):
-            opti.subject_to(TH[nodes] <= con.upper)
-    elif isinstance(con, TurnRate):
-        opti.subject_to(dTH[steps] ** 2 <= (con.max * h) ** 2)
-    elif isinstance(con, Waypoint):
-        k, a = con.bracket(times)
-        if con.centroid is not None:
-            opti.subject_to((1 - a) * C[:, k] + a * C[:, k + 1] == np.asarray(con.centroid))
-        if con.heading is not None:
-            opti.subject_to((1 - a) * TH[k] + a * TH[k + 1] == con.heading)
-    elif isinstance(con, CentroidSpeed):
-        opti.subject_to(dC[0, steps] ** 2 + dC[1, steps] ** 2 <= (con.max * h) ** 2)
-    elif isinstance(con, AgentSpeed):
-        rho = problem.formation.radius
-        for sign in (1.0, -1.0):
-            room = con.max * h - sign * rho * dTH[steps]
-            opti.subject_to(room >= 0)
-            opti.subject_to(dC[0, steps] ** 2 + dC[1, steps] ** 2 <= room ** 2)
-    else:
+    write = STANDARD.get(type(con))
+    if write is None:
         raise FormqpError(f"{type(con).__name__}: the non-convex baseline has no model of it")
+    write(con, _Opti(opti, C, TH, dC, dTH, problem.times, problem.step,
+                     problem.formation.radius))
