@@ -8,7 +8,9 @@ solver's vector.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -192,10 +194,8 @@ def constraint_violations(path: Trajectory, samples: int = 8) -> dict[str, float
                                       np.clip(edges, 0.0, path.duration)]))
     centroid, heading = _poses(path, dense)
     node_c, node_th = _poses(path, times)
-    out: dict[str, float] = {}
-    for con in path.constraints:
-        out[con.label()] = _violation(path, con, dense, centroid, heading, node_c, node_th, h)
-    return out
+    at = _Samples(path, dense, centroid, heading, node_c, node_th, h)
+    return {con.label(): _violation(path, con, at) for con in path.constraints}
 
 
 def shape_at(path: Trajectory, times: NDArray) -> NDArray:
@@ -241,58 +241,115 @@ def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
     return float(np.maximum(0.0, con.clearance - gap).max())
 
 
-def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDArray,
-               heading: NDArray, node_c: NDArray, node_th: NDArray, h: float) -> float:
-    times = path.times
-    if isinstance(con, Region | Corridor | Obstacle):
-        return _geometric(con, dense, shape_at(path, dense))
-    if isinstance(con, Waypoint):
-        c, th = _poses(path, np.array([0.0, con.time]))
-        err = 0.0
-        if con.centroid is not None:
-            err = max(err, float(np.linalg.norm(c[1] - np.asarray(con.centroid))))
-        if con.heading is not None:
-            # Unwrap through the node headings so that whole turns count.
-            node = int(np.clip(np.searchsorted(times, con.time) - 1, 0, times.size - 2))
-            base = node_th[node]
-            turn = np.angle(np.exp(1j * (th[1] - base)))
-            err = max(err, abs(float(base + turn) - con.heading))
-        return err
-    # Where the constraint must hold: the samples in its window (its edges are among
-    # them), and for rates every interval that overlaps it.
-    mask = con.node_mask(dense)
-    interval = np.clip(np.searchsorted(times, dense, side="right") - 1, 0, times.size - 2)
+@dataclass(frozen=True)
+class _Samples:
+    """What the checks of one path share: the dense times (nodes, samples inside each
+    interval, window edges), the poses there and at the nodes, re-derived from the
+    agent positions."""
+
+    path: Trajectory
+    dense: NDArray
+    centroid: NDArray
+    heading: NDArray
+    node_c: NDArray
+    node_th: NDArray
+    h: float
+
+    def inside(self, con: Constraint) -> NDArray[np.bool_]:
+        """The dense times in the window."""
+        return con.node_mask(self.dense)
+
+    def interval(self) -> NDArray[np.int64]:
+        """The interval of each dense time."""
+        times = self.path.times
+        return np.clip(np.searchsorted(times, self.dense, side="right") - 1, 0, times.size - 2)
+
+
+def _waypoint(con: Any, s: _Samples) -> float:
+    times = s.path.times
+    c, th = _poses(s.path, np.array([0.0, con.time]))
+    err = 0.0
+    if con.centroid is not None:
+        err = max(err, float(np.linalg.norm(c[1] - np.asarray(con.centroid))))
+    if con.heading is not None:
+        # Unwrap through the node headings so that whole turns count.
+        node = int(np.clip(np.searchsorted(times, con.time) - 1, 0, times.size - 2))
+        base = s.node_th[node]
+        turn = np.angle(np.exp(1j * (th[1] - base)))
+        err = max(err, abs(float(base + turn) - con.heading))
+    return err
+
+
+def _box(con: Any, s: _Samples) -> float:
+    c = s.centroid[s.inside(con)]
+    lo, hi = np.asarray(con.lower), np.asarray(con.upper)
+    return float(np.maximum(0.0, np.maximum(lo - c, c - hi)).max(initial=0.0))
+
+
+def _heading_range(con: Any, s: _Samples) -> float:
+    th = s.heading[s.inside(con)]
+    return float(np.maximum(0.0, np.maximum(con.lower - th, th - con.upper)).max(initial=0.0))
+
+
+def _centroid_speed(con: Any, s: _Samples) -> float:
+    steps = con.interval_mask(s.path.times)
+    speed = np.linalg.norm(np.diff(s.node_c, axis=0), axis=1)[steps] / s.h
+    return float(np.maximum(0.0, speed - con.max).max(initial=0.0))
+
+
+def _turn_rate(con: Any, s: _Samples) -> float:
+    steps = con.interval_mask(s.path.times)
+    rate = np.abs(np.diff(s.node_th))[steps] / s.h
+    return float(np.maximum(0.0, rate - con.max).max(initial=0.0))
+
+
+def _agent_speed(con: Any, s: _Samples) -> float:
+    inside = ~np.isin(s.dense, s.path.times)
+    t = s.dense[s.inside(con) & inside]
+    if not t.size:  # a window of zero length at a node: the intervals beside it
+        t = s.dense[con.interval_mask(s.path.times)[s.interval()] & inside]
+    if not t.size:
+        return 0.0
+    delta = 1e-4 * s.h
+    vel = (s.path.at(t + delta) - s.path.at(t - delta)) / (2 * delta)
+    return float(np.maximum(0.0, np.linalg.norm(vel, axis=-1).max(axis=-1) - con.max).max())
+
+
+def _smooth(con: Any, s: _Samples) -> float:
+    """Rate limits of a minimum-acceleration plan: at the samples of every interval
+    that overlaps the window and at its nodes."""
+    times = s.path.times
     steps = con.interval_mask(times)
-    if path.dynamics == "acceleration" and not isinstance(con, CentroidBox | HeadingRange):
-        inside = dense[steps[interval] & ~np.isin(dense, times)]
-        at = np.unique(np.concatenate([inside, times[np.flatnonzero(steps)],
-                                       times[np.flatnonzero(steps) + 1]]))
-        return _smooth_violation(path, con, inside, at, h, dense.size // times.size)
-    if isinstance(con, CentroidBox):
-        c = centroid[mask]
-        lo, hi = np.asarray(con.lower), np.asarray(con.upper)
-        return float(np.maximum(0.0, np.maximum(lo - c, c - hi)).max(initial=0.0))
-    if isinstance(con, HeadingRange):
-        th = heading[mask]
-        return float(np.maximum(0.0, np.maximum(con.lower - th, th - con.upper)).max(initial=0.0))
-    if isinstance(con, CentroidSpeed):
-        speed = np.linalg.norm(np.diff(node_c, axis=0), axis=1)[steps] / h
-        return float(np.maximum(0.0, speed - con.max).max(initial=0.0))
-    if isinstance(con, TurnRate):
-        rate = np.abs(np.diff(node_th))[steps] / h
-        return float(np.maximum(0.0, rate - con.max).max(initial=0.0))
-    if isinstance(con, AgentSpeed):
-        inside = ~np.isin(dense, times)
-        t = dense[mask & inside]
-        if not t.size:  # a window of zero length at a node: the intervals beside it
-            t = dense[steps[interval] & inside]
-        if not t.size:
-            return 0.0
-        delta = 1e-4 * h
-        vel = (path.at(t + delta) - path.at(t - delta)) / (2 * delta)
-        return float(np.maximum(0.0, np.linalg.norm(vel, axis=-1).max(axis=-1) - con.max).max())
-    # A new constraint class must get a check here, never be skipped.
-    raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent paths")
+    inside = s.dense[steps[s.interval()] & ~np.isin(s.dense, times)]
+    at = np.unique(np.concatenate([inside, times[np.flatnonzero(steps)],
+                                   times[np.flatnonzero(steps) + 1]]))
+    return _smooth_violation(s.path, con, inside, at, s.h, s.dense.size // times.size)
+
+
+#: Each constraint class checked on the agent paths, for velocity and for smooth
+#: plans (the positions' checks are the same for both; rates differ).
+CHECKS: dict[type, tuple[Callable[[Any, _Samples], float], Callable[[Any, _Samples], float]]] = {
+    Waypoint: (_waypoint, _waypoint),
+    CentroidBox: (_box, _box),
+    HeadingRange: (_heading_range, _heading_range),
+    CentroidSpeed: (_centroid_speed, _smooth),
+    TurnRate: (_turn_rate, _smooth),
+    AgentSpeed: (_agent_speed, _smooth),
+    CentroidAcceleration: (_smooth, _smooth),
+    AngularAcceleration: (_smooth, _smooth),
+    AgentAcceleration: (_smooth, _smooth),
+}
+
+
+def _violation(path: Trajectory, con: Constraint, samples: _Samples) -> float:
+    if isinstance(con, Region | Corridor | Obstacle):
+        return _geometric(con, samples.dense, shape_at(path, samples.dense))
+    check = CHECKS.get(type(con))
+    if check is None:
+        # A new constraint class must get a check here, never be skipped.
+        raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent "
+                          f"paths")
+    return check[path.dynamics == "acceleration"](con, samples)
 
 
 def _derivative(path: Trajectory, t: NDArray, delta: float, order: int) -> tuple[
