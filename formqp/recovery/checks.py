@@ -326,30 +326,32 @@ def _smooth(con: Any, s: _Samples) -> float:
     return _smooth_violation(s.path, con, inside, at, s.h, s.dense.size // times.size)
 
 
+_Check = Callable[[Any, _Samples], float]
 #: Each constraint class checked on the agent paths, for velocity and for smooth
-#: plans (the positions' checks are the same for both; rates differ).
-CHECKS: dict[type, tuple[Callable[[Any, _Samples], float], Callable[[Any, _Samples], float]]] = {
+#: plans (the positions' checks are the same for both; rates differ; None: the
+#: constraint does not apply to velocity plans).
+CHECKS: dict[type, tuple[_Check | None, _Check]] = {
     Waypoint: (_waypoint, _waypoint),
     CentroidBox: (_box, _box),
     HeadingRange: (_heading_range, _heading_range),
     CentroidSpeed: (_centroid_speed, _smooth),
     TurnRate: (_turn_rate, _smooth),
     AgentSpeed: (_agent_speed, _smooth),
-    CentroidAcceleration: (_smooth, _smooth),
-    AngularAcceleration: (_smooth, _smooth),
-    AgentAcceleration: (_smooth, _smooth),
+    CentroidAcceleration: (None, _smooth),
+    AngularAcceleration: (None, _smooth),
+    AgentAcceleration: (None, _smooth),
 }
 
 
 def _violation(path: Trajectory, con: Constraint, samples: _Samples) -> float:
     if isinstance(con, Region | Corridor | Obstacle):
         return _geometric(con, samples.dense, shape_at(path, samples.dense))
-    check = CHECKS.get(type(con))
+    # A new constraint class must get a check here, never be skipped.
+    check = CHECKS.get(type(con), (None, None))[path.dynamics == "acceleration"]
     if check is None:
-        # A new constraint class must get a check here, never be skipped.
         raise FormqpError(f"{type(con).__name__}: no check of this constraint on the agent "
-                          f"paths")
-    return check[path.dynamics == "acceleration"](con, samples)
+                          f"paths of a plan with dynamics={path.dynamics!r}")
+    return check(con, samples)
 
 
 def _derivative(path: Trajectory, t: NDArray, delta: float, order: int) -> tuple[
