@@ -150,3 +150,43 @@ def test_an_unknown_constraint_class_is_an_error() -> None:
         with pytest.raises(formqp.FormqpError, match="Sideways"):
             formqp.plan(TRIANGLE[:, :2], TRIANGLE[:, :2] + 1.0, constraints=[Sideways()],
                         dynamics=dynamics)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_kind_of_plan_gives_its_rows_their_units(kind: str) -> None:
+    """Rate rows of velocity plans bound node differences (rate × h); a smooth plan
+    bounds node rates (unit 1) and velocity differences (acceleration × h); poses are
+    in their own units. Residuals divide by these units for every kind of plan."""
+    from formqp.model.dynamics import acceleration_problem
+    from formqp.model.problem import reduced_problem
+    from formqp.model.spatial import any_formation
+    from formqp.qp.acceleration import assemble_acceleration
+    from formqp.qp.assembly import assemble
+    from formqp.qp.spatial import assemble_spatial
+
+    dim, dynamics = KINDS[kind]
+    start = TRIANGLE[:, :dim]
+    cons = [TurnRate(max=0.6, end=0.505), _constraint("box", dim, None, 0.505),
+            CentroidSpeed(max=3.0)]
+    if dynamics == "acceleration":
+        cons.append(AngularAcceleration(max=3.5))
+    problem = reduced_problem(any_formation(start, _yaw(start, TURN) + SHIFT[:dim]), 1.0,
+                              STEPS, 0, cons)
+    if dynamics == "acceleration":
+        qp = assemble_acceleration(acceleration_problem(problem, None, None))
+    else:
+        qp = (assemble if dim == 2 else assemble_spatial)(problem)
+    h = 1.0 / STEPS
+    rate_unit = h if dynamics == "velocity" else 1.0
+
+    def units(con: Constraint, cones: bool = False) -> set[float]:
+        owner = qp.labels.index(con.label())
+        unit, owners = (qp.cone_unit, qp.cone_owner) if cones else (qp.row_unit, qp.row_owner)
+        assert unit is not None
+        return set(np.unique(unit[owners == owner]).tolist())
+
+    assert units(cons[0]) == {rate_unit}
+    assert units(cons[1]) == {1.0}
+    assert units(cons[2], cones=True) == {rate_unit}
+    if dynamics == "acceleration":
+        assert units(cons[3]) == {h}

@@ -346,4 +346,5 @@ def assemble_acceleration(dp: AccelerationProblem, feasibility: bool = False) ->
         P=P, q=q, A=mats["A"], l=mats["l"], u=mats["u"], G=mats["G"], g=mats["g"],
         H=mats["H"], eta=mats["eta"], row_owner=mats["row_owner"],
         cone_owner=mats["cone_owner"], labels=tuple(labels), index=idx, problem=prob,
-        cost_factor=F, cost_weights=w, dynamics_problem=dp, rate_scale=W, quartic=quartic)
+        cost_factor=F, cost_weights=w, row_unit=mats["row_unit"], cone_unit=mats["cone_unit"],
+        dynamics_problem=dp, rate_scale=W, quartic=quartic)

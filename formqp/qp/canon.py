@@ -4,8 +4,11 @@ Each constraint class of :mod:`formqp.model.constraints` is written once, in
 :data:`CANON_METHODS`, as rows on named quantities: the pose at the nodes and the
 control points of the intervals its window covers, the pose at a time, the
 centroid velocity and turn rate on an interval, the accelerations. Each entry says
-how its window is read (see :mod:`formqp.model.constraints`) and what the units of
-its rows are. Each kind of plan (planar or 3-D velocity plans, smooth plans) is a
+how its window is read (see :mod:`formqp.model.constraints`). Every row carries its
+unit into :attr:`~formqp.qp.assembly.QP.row_unit` (and ``cone_unit``): a quantity
+states its own (rates of velocity plans are node differences, rate × h; a smooth
+plan's node rates are in the user's units), and residuals judge each row in it, for
+every kind of plan. Each kind of plan (planar or 3-D velocity plans, smooth plans) is a
 :class:`Quantities` that maps those quantities to its unknowns; an assembler hands
 its quantities to :func:`read_constraints`, and a constraint class without an entry
 is an error, never skipped.
@@ -113,13 +116,10 @@ class Reading:
         :meth:`~formqp.model.constraints.Constraint.interval_mask`); ``"rate"``: on
         every interval it overlaps; ``"instant"``: at the constraint's own time.
         ``held`` is ``(nodes, intervals)`` of that reading.
-    units : str
-        What the rows bound, in the user's units.
     """
 
     rows: Callable[[Constraint, Held, Quantities, RowBuilder, int], None]
     window: str
-    units: str
 
 
 def _held(con: Constraint, window: str, times: NDArray[np.float64]) -> Held:
@@ -206,15 +206,15 @@ def _acceleration(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
 
 #: The one reading of each constraint class (like cvxpy's ``CANON_METHODS``).
 CANON_METHODS: dict[type[Constraint], Reading] = {
-    CentroidBox: Reading(_centroid_box, "pose", "length"),
-    HeadingRange: Reading(_heading_range, "pose", "rad"),
-    Waypoint: Reading(_waypoint, "instant", "length, rad"),
-    TurnRate: Reading(_turn_rate, "rate", "rad/s"),
-    CentroidSpeed: Reading(_speed, "rate", "length/s"),
-    AgentSpeed: Reading(_speed, "rate", "length/s"),
-    AngularAcceleration: Reading(_angular_acceleration, "rate", "rad/s²"),
-    CentroidAcceleration: Reading(_acceleration, "rate", "length/s²"),
-    AgentAcceleration: Reading(_acceleration, "rate", "length/s²"),
+    CentroidBox: Reading(_centroid_box, "pose"),
+    HeadingRange: Reading(_heading_range, "pose"),
+    Waypoint: Reading(_waypoint, "instant"),
+    TurnRate: Reading(_turn_rate, "rate"),
+    CentroidSpeed: Reading(_speed, "rate"),
+    AgentSpeed: Reading(_speed, "rate"),
+    AngularAcceleration: Reading(_angular_acceleration, "rate"),
+    CentroidAcceleration: Reading(_acceleration, "rate"),
+    AgentAcceleration: Reading(_acceleration, "rate"),
 }
 
 
