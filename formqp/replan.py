@@ -141,6 +141,9 @@ class Replanner:
         session = get_session(self.solver)
         sqp, _, self._scale = qp.scaled(lifted=session.lifted, length=self.length)
         self._qp, self._sqp, self._problem = qp, sqp, problem
+        # The scaled form's rows and cones are divided by these (see QP.scaled).
+        self._row_scale = np.ones(qp.A.shape[0]) if sqp.row_scale is None else sqp.row_scale
+        self._cone_scale = np.ones(qp.n_cones) if sqp.cone_scale is None else sqp.cone_scale
         self._session = session(sqp, **self.settings)
         self._prepare_updates(qp)
         self._last: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -223,6 +226,15 @@ class Replanner:
         row_shift = c0 @ self._unit[1]
         g, eta = (qp.g + c0 @ self._unit[2], qp.eta + c0 @ self._unit[3]) if qp.n_cones \
             else (qp.g, qp.eta)
+        low, high = lower - row_shift, upper - row_shift
+        # The end rows relative to the start from the agents' own displacements (as
+        # QP.scaled writes them): far from the origin c1 − c0 keeps few digits.
+        move = formation.weights @ (formation.goal - formation.start) / formation.mass
+        for (rows, coef), pose in zip(self._ends, ((0.0, 0.0, 0.0),
+                                                   (move[0], move[1], heading_change)),
+                                      strict=True):
+            low[rows] = high[rows] = coef @ pose
+        rs, cs = self._row_scale, self._cone_scale
         problem = ReducedProblem(formation=formation, times=self._problem.times,
                                  heading_change=heading_change,
                                  constraints=self._problem.constraints)
@@ -230,7 +242,7 @@ class Replanner:
         # QP.scale of the new bounds without its concatenation: only the end rows changed
         # (the cached property lives in the instance dict).
         new.__dict__["scale"] = max(1.0, top)
-        scaled = sqp.with_vectors(problem, lower - row_shift, upper - row_shift, g, eta)
+        scaled = sqp.with_vectors(problem, low / rs, high / rs, g / np.repeat(cs, 2), eta / cs)
         return new, scaled, offset
 
     def _warm(self, z_ends: NDArray[np.float64], offset: NDArray[np.float64]

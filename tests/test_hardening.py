@@ -151,7 +151,7 @@ def test_window_outside_the_plan_in_a_scenario_names_the_constraint():
 
 # 7. Costs from differences ----------------------------------------------------------
 
-@pytest.mark.parametrize("x", [1e10, 1e15])
+@pytest.mark.parametrize("x", [1e8, 1e10])
 def test_closed_form_is_exact_far_from_the_origin(x):
     s, g = np.array(S) + [x, 0.0], np.array(G) + [x, 0.0]
     dc = (g - s).mean(axis=0)

@@ -29,6 +29,10 @@ _ROUNDING_ULPS = 64
 # this many agents they are skipped.
 _PAIRWISE_LIMIT = 20000
 _PAIR_BLOCK = 256
+#: The coordinates must hold the motion and the shape to this fraction of their size:
+#: far from the origin the float spacing of map coordinates grows (0.125 m at 1e15), and
+#: agent paths written in them would not have the motion (nor the cost) planned.
+DIGITS_TOL = 1e-5
 # A radius below this makes the inertia ρ² underflow: the agents cannot be told apart.
 _TINY_RADIUS = float(np.sqrt(np.finfo(float).tiny)) * 1e8
 
@@ -253,6 +257,20 @@ def _about_centroid(points: NDArray, weights: NDArray, mass: float) -> tuple[NDA
     return points[0] + shift, rel - shift
 
 
+def check_digits(magnitude: float, size: float, c0: NDArray, c1: NDArray,
+                 names: tuple[str, str] = ("start", "goal")) -> None:
+    """Refuse coordinates of ``magnitude`` whose float spacing exceeds :data:`DIGITS_TOL`
+    of the larger of the formation's ``size`` and its motion ``|c1 − c0|``."""
+    length = max(size, float(np.linalg.norm(c1 - c0)))
+    spacing = float(np.spacing(magnitude))
+    if length > 0.0 and spacing > DIGITS_TOL * length:
+        raise FormationError(
+            f"{names[0]}, {names[1]}: coordinates of magnitude {magnitude:.3g} are held to "
+            f"steps of {spacing:.3g} only, more than {DIGITS_TOL:g} of the formation's size "
+            f"and motion ({length:.3g}): the agents' paths could not carry the motion planned "
+            f"nor its cost; give the positions relative to a point near the formation")
+
+
 def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None = None,
                    tol: float = CONGRUENCE_TOL, *,
                    names: tuple[str, str] = ("start", "goal")) -> Formation:
@@ -290,6 +308,7 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
     radius = float(np.linalg.norm(offsets, axis=1).max())
     magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
     atol = tol * 2.0 * radius + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    check_digits(magnitude, 2.0 * radius, c0, c1, names)
     if radius < _TINY_RADIUS:
         # Too close to tell apart (ρ² underflows): the agents coincide, at the goal too.
         offsets = np.zeros_like(offsets)

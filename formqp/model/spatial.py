@@ -24,6 +24,7 @@ from .formation import (
     _as_points,
     _as_weights,
     _fit,
+    check_digits,
     make_formation,
 )
 
@@ -126,6 +127,7 @@ def make_spatial_formation(start: ArrayLike, goal: ArrayLike,
     size = 2.0 * float(np.linalg.norm(offsets, axis=1).max())
     magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
     atol = tol * size + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    check_digits(magnitude, size, c0, c1)
     if residual.max() > atol:
         raise FormationError("goal: not the start moved by a translation and a turn about "
                              "the vertical: " + _diagnose(s, g, offsets, moved, w, atol)

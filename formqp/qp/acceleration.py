@@ -28,7 +28,7 @@ from ..model.constraints import (
     Waypoint,
 )
 from ..model.dynamics import AccelerationProblem
-from .assembly import QP, IndexMap
+from .assembly import QP, IndexMap, balanced, relative_ends
 from .rows import RowBuilder
 
 __all__ = ["GAUSS_NODES", "GAUSS_WEIGHTS", "AccelerationIndex", "AccelerationQP",
@@ -216,16 +216,18 @@ class AccelerationQP(QP):
             factor = sp.csc_matrix(sp.diags(1.0 / r) @ factor)
             weights = sigma * weights * r**2
         shift = self.A @ offset
+        lower, upper = self.l - shift, self.u - shift
+        relative_ends(self, lower, upper)
         out = AccelerationQP(
             P=P, q=sigma * scale * (self.P @ offset + self.q), A=columns(self.A),
-            l=self.l - shift, u=self.u - shift, G=columns(self.G), g=self.G @ offset + self.g,
+            l=lower, u=upper, G=columns(self.G), g=self.G @ offset + self.g,
             H=columns(self.H), eta=self.H @ offset + self.eta, row_owner=self.row_owner,
             cone_owner=self.cone_owner, labels=self.labels, index=self.index,
             problem=self.problem, cost_factor=factor, cost_weights=weights,
             row_unit=self.row_unit, cone_unit=self.cone_unit,
             dynamics_problem=self.dynamics_problem, rate_scale=self.rate_scale,
             quartic=self.quartic)
-        return out, offset, scale
+        return balanced(out), offset, scale
 
 
 def _rate_scale(dp: AccelerationProblem) -> float:

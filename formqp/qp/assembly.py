@@ -126,6 +126,8 @@ class QP:
     cost_weights: NDArray[np.float64] | None = None
     row_unit: NDArray[np.float64] | None = None
     cone_unit: NDArray[np.float64] | None = None
+    row_scale: NDArray[np.float64] | None = None
+    cone_scale: NDArray[np.float64] | None = None
 
     @property
     def n(self) -> int:
@@ -257,17 +259,61 @@ class QP:
             np.maximum.at(r, factor.indices, data)
             factor = _with_data(factor, np.sign(factor.data) * data / r[factor.indices])
             weights = sigma * weights * r**2
+        lower, upper = self.l - shift, self.u - shift
+        relative_ends(self, lower, upper)
         out = QP(P=P, q=sigma * scale * (self.P @ offset + self.q), A=A,
-                 l=self.l - shift, u=self.u - shift, G=G, g=g, H=H, eta=eta,
+                 l=lower, u=upper, G=G, g=g, H=H, eta=eta,
                  row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
                  index=self.index, problem=self.problem,
                  cost_factor=factor, cost_weights=weights, row_unit=self.row_unit,
                  cone_unit=self.cone_unit)
-        return out, offset, scale
+        return balanced(out), offset, scale
 
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Centroid (K+1, 2) and heading (K+1,) from a QP vector."""
         return z[self.index.centroid], z[self.index.heading]
+
+
+def relative_ends(qp: QP, lower: NDArray[np.float64], upper: NDArray[np.float64]) -> None:
+    """Write the start and goal rows on the centroid of ``qp``'s scaled form (bounds
+    ``lower``, ``upper``, relative to the start centroid) from the agents' own
+    displacements, in place: far from the origin ``goal centroid − start centroid``
+    keeps few digits of the motion, and the solver would plan another one."""
+    if qp.labels[:2] != ("start pose", "goal pose"):
+        return
+    f, A = qp.problem.formation, qp.A
+    move = f.weights @ (f.goal - f.start) / f.mass
+    count = np.bincount(A.indices, minlength=A.shape[0])
+    last = qp.index.centroid.shape[0] - 1
+    for owner, node, target in ((0, 0, np.zeros_like(move)), (1, last, move)):
+        for axis, col in enumerate(qp.index.centroid[node]):
+            lo, hi = A.indptr[col], A.indptr[col + 1]
+            rows = A.indices[lo:hi]
+            mine = ((qp.row_owner[rows] == owner) & (count[rows] == 1)
+                    & (lower[rows] == upper[rows]))
+            lower[rows[mine]] = upper[rows[mine]] = A.data[lo:hi][mine] * target[axis]
+
+
+def balanced(qp: QP) -> QP:
+    """``qp`` with each row and each cone divided by its largest coefficient (recorded in
+    ``row_scale`` and ``cone_scale``): the same feasible set, but rows of every size
+    (a formation of 1e-8 m, headings in radians) weigh alike in a solver's tolerances."""
+    def largest(M: sp.csc_matrix) -> NDArray[np.float64]:
+        out = np.zeros(M.shape[0])
+        np.maximum.at(out, M.indices, np.abs(M.data))
+        return out
+
+    r = largest(qp.A)
+    r[r == 0.0] = 1.0
+    c = np.maximum(largest(qp.H), largest(qp.G).reshape(-1, 2).max(axis=1, initial=0.0))
+    c[c == 0.0] = 1.0
+
+    def rows(M: sp.csc_matrix, by: NDArray[np.float64]) -> sp.csc_matrix:
+        return _with_data(M, M.data / by[M.indices])
+
+    return replace(qp, A=rows(qp.A, r), l=qp.l / r, u=qp.u / r, G=rows(qp.G, np.repeat(c, 2)),
+                   g=qp.g / np.repeat(c, 2), H=rows(qp.H, c), eta=qp.eta / c, row_scale=r,
+                   cone_scale=c)
 
 
 def _with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:

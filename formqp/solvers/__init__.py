@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import importlib
 from collections.abc import Callable
+from dataclasses import replace
 from types import ModuleType
 from typing import Any
 
@@ -171,10 +172,30 @@ def auto_choices() -> dict[str, str | None]:
     return out
 
 
+#: Outcomes after which auto tries the next backend that accepts the QP: the first one
+#: stopped without an answer or a verdict (not infeasibility, which is an answer).
+_GAVE_UP = frozenset({Status.MAX_ITERATIONS, Status.NUMERICAL_ERROR, Status.UNSOLVED,
+                      Status.INACCURATE})
+
+
 def _auto_solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with :func:`pick`'s backend; ``settings`` go to it (so name the
-    backend when you pass settings: each has its own)."""
-    return get_solver(pick(qp))(qp, **settings)
+    backend when you pass settings: each has its own). Without settings, a backend that
+    gives up (:data:`_GAVE_UP`) hands the QP to the next one that accepts it, and the
+    answer says so in ``Solution.fallback``."""
+    first = pick(qp)
+    solution = get_solver(first)(qp, **settings)
+    if settings or solution.status not in _GAVE_UP:
+        return solution
+    needs = _needs(qp)
+    why = f"{first}: {solution.status.value} ({solution.native_status})"
+    for name in available_solvers():
+        if name == first or not needs <= accepts(name):
+            continue
+        other = get_solver(name)(qp)
+        if other.status is Status.OPTIMAL:
+            return replace(other, fallback=why)
+    return solution
 
 
 def get_session(name: str) -> type[ReplanSession]:

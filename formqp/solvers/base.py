@@ -77,6 +77,10 @@ class Solution:
         the offset being the start centroid): ``scale * solved_x`` is the motion
         relative to the start to full precision, even where ``x``'s map-sized
         coordinates keep few digits of it.
+    fallback : str or None
+        With ``solver="auto"``: why the backend picked first did not give this answer
+        and another one did (``"piqp: max_iterations (PIQP_MAX_ITER_REACHED)"``);
+        None when the first pick answered.
     """
 
     solver: str
@@ -95,6 +99,7 @@ class Solution:
     solved_x: NDArray[np.float64] | None = field(default=None, repr=False)
     multipliers: Multipliers | None = field(default=None, repr=False)
     scale: NDArray[np.float64] | None = field(default=None, repr=False)
+    fallback: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -104,6 +109,7 @@ class Solution:
         # The QP vector and the settings stay out: they are long, and attributes.
         n = "no x" if self.x is None else f"x: {self.x.size} values"
         extra = f", approximation={self.approximation!r}" if self.approximation else ""
+        extra += f", fallback={self.fallback!r}" if self.fallback else ""
         return (f"Solution(solver={self.solver!r}, status={self.status.value}, "
                 f"objective={self.objective:.10g}, iterations={self.iterations}, "
                 f"solve_time={self.solve_time * 1e3:.3g} ms, "

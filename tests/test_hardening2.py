@@ -1,0 +1,77 @@
+"""Second round of careless and unlucky inputs: each reproduces a reported case first."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import rotate
+
+import formqp
+import formqp.solvers.piqp_backend as piqp_backend
+from formqp.solvers import Status
+
+TRIANGLE = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]])
+
+
+def _moved(points: np.ndarray, angle: float, shift: tuple[float, float]) -> np.ndarray:
+    centre = points.mean(axis=0)
+    return rotate(points - centre, angle) + centre + np.asarray(shift)
+
+
+# 1. Tiny formations plan ---------------------------------------------------------------
+
+@pytest.mark.parametrize("solver", ["auto", *formqp.available_solvers()])
+def test_a_formation_of_1e_8_plans_at_its_closed_form_cost(solver):
+    start = 1e-8 * TRIANGLE
+    goal = _moved(start, 2.0, (3e-8, 0.0))
+    p = formqp.plan(start, goal, solver=solver)
+    exact = formqp.closed_form(start, goal)
+    assert p.solution.status is Status.OPTIMAL
+    assert p.cost == pytest.approx(exact.cost, rel=1e-6)
+    assert p.goal_error <= p.formation.tolerance
+
+
+def test_auto_hands_a_qp_its_first_pick_gives_up_on_to_the_next(monkeypatch):
+    solve = piqp_backend.solve
+    monkeypatch.setattr(piqp_backend, "solve", lambda qp, **s: solve(qp, max_iter=1))
+    p = formqp.plan(TRIANGLE, _moved(TRIANGLE, 1.0, (2.0, 0.0)))
+    assert p.solution.solver != "piqp"
+    assert p.solution.fallback is not None and p.solution.fallback.startswith("piqp: ")
+    assert "fallback" in repr(p.solution)
+    assert p.cost == pytest.approx(formqp.closed_form(TRIANGLE, p.formation.goal).cost,
+                                   rel=1e-7)
+
+
+# 2. Far from the origin: the cost is the paths' cost, or a clear refusal ----------------
+
+def _path_energy(p: formqp.Plan, per_step: int = 16) -> float:
+    t = np.linspace(0.0, p.duration, p.steps * per_step + 1)
+    pos = p.at(t)
+    dt = np.diff(t)
+    v = np.diff(pos, axis=0) / dt[:, None, None]
+    return float(0.5 * np.sum(p.formation.weights[None, :, None] * v**2 * dt[:, None, None]))
+
+
+@pytest.mark.parametrize("x", [0.0, 1e8, 1e10])
+def test_far_plans_cost_what_their_paths_cost(x):
+    start = TRIANGLE + x
+    goal = _moved(TRIANGLE, 2.0, (3.0, 0.0)) + x
+    p = formqp.plan(start, goal)
+    assert p.cost == pytest.approx(formqp.closed_form(start, goal).cost, rel=1e-9)
+    assert _path_energy(p) == pytest.approx(p.cost, rel=1e-5)
+
+
+@pytest.mark.parametrize("x", [1e12, 1e15])
+def test_coordinates_too_coarse_for_the_motion_are_refused(x):
+    start = TRIANGLE + x
+    goal = _moved(TRIANGLE, 2.0, (3.0, 0.0)) + x
+    for run in (formqp.plan, formqp.closed_form):
+        with pytest.raises(formqp.FormationError, match=r"start, goal: coordinates of "
+                           r"magnitude .* steps of .*relative to a point near"):
+            run(start, goal)
+
+
+def test_3d_coordinates_too_coarse_are_refused():
+    start = np.c_[TRIANGLE, np.zeros(3)] + 1e15
+    with pytest.raises(formqp.FormationError, match="coordinates of magnitude"):
+        formqp.plan(start, start + [3.0, 0.0, 0.0])
