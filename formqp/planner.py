@@ -255,7 +255,7 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
     ``6 M |Δc|² / t_f³``. A turning formation has no closed form (a FormqpError).
     """
     formation = any_formation(start, goal, weights)
-    problem = reduced_problem(formation, duration, steps, winding)
+    problem = reduced_problem(formation, duration, steps, winding, solved=False)
     if dynamics not in DYNAMICS:
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
     # From the agents' own displacements: map coordinates far from the origin would

@@ -75,3 +75,43 @@ def test_3d_coordinates_too_coarse_are_refused():
     start = np.c_[TRIANGLE, np.zeros(3)] + 1e15
     with pytest.raises(formqp.FormationError, match="coordinates of magnitude"):
         formqp.plan(start, start + [3.0, 0.0, 0.0])
+
+
+# 3. One memory rule for the closed form and plan ------------------------------------------
+
+S = [(0.0, 0.0), (0.0, 1.0)]
+G = [(0.5, 0.0), (1.0, 3**0.5 / 2)]
+
+
+def test_closed_form_and_plan_refuse_by_the_same_rule_on_their_own_needs(monkeypatch):
+    import formqp.model.problem as problem
+
+    steps = 10**6
+    closed = problem.memory_estimate(steps, 0, 2, solved=False)
+    solved = problem.memory_estimate(steps, 0, 2)
+    assert closed < solved
+    # Room for the closed form but not for a QP: the closed form plans, plan refuses.
+    monkeypatch.setattr(problem, "_available_memory", lambda: 0.5 * (closed + solved))
+    assert formqp.closed_form(S, G, steps=steps).steps == steps
+    with pytest.raises(formqp.FormqpError, match=r"^steps: a plan with 1000000 steps needs"):
+        formqp.plan(S, G, steps=steps)
+    # Room for neither: both refuse, each naming what it would build.
+    monkeypatch.setattr(problem, "_available_memory", lambda: 0.5 * closed)
+    with pytest.raises(formqp.FormqpError, match=r"^steps: the closed form with 1000000 "):
+        formqp.closed_form(S, G, steps=steps)
+
+
+def test_the_closed_forms_estimate_bounds_what_it_allocates():
+    import tracemalloc
+
+    from formqp.model.problem import memory_estimate
+
+    steps = 10**5
+    tracemalloc.start()
+    try:
+        p = formqp.closed_form(S, G, steps=steps)
+        p.summary(), p.violations, p.positions
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= memory_estimate(steps, 0, 2, solved=False)

@@ -33,6 +33,9 @@ MAX_HEADING_CHANGE = 2.0 * math.pi * 1e6
 # positions array and their temporaries, as measured before the planar ones were made
 # blockwise.
 _BYTES_PER_STEP = 5000.0
+# The closed form builds no QP: its nodes, the Plan's arrays and the checks, measured
+# with tracemalloc at about 950 bytes per interval (two agents, checks included).
+_BYTES_PER_STEP_CLOSED = 1500.0
 _BYTES_PER_STEP_CONSTRAINT = 2700.0
 _BYTES_PER_STEP_AGENT = 16.0
 _BYTES_PER_STEP_AGENT_3D = 500.0
@@ -95,11 +98,13 @@ def _integer(name: str, value: Any, minimum: int | None = None) -> int:
     return int(value)
 
 
-def memory_estimate(steps: int, n_constraints: int, n_agents: int, dimension: int = 2
-                    ) -> float:
-    """Bytes a plan of ``steps`` intervals needs, about (measured, see the constants)."""
+def memory_estimate(steps: int, n_constraints: int, n_agents: int, dimension: int = 2,
+                    solved: bool = True) -> float:
+    """Bytes a plan of ``steps`` intervals needs, about (measured, see the constants);
+    ``solved=False``: the closed form's, which builds and solves no QP."""
     per_agent = _BYTES_PER_STEP_AGENT if dimension == 2 else _BYTES_PER_STEP_AGENT_3D
-    return steps * (_BYTES_PER_STEP + _BYTES_PER_STEP_CONSTRAINT * n_constraints
+    base = _BYTES_PER_STEP if solved else _BYTES_PER_STEP_CLOSED
+    return steps * (base + _BYTES_PER_STEP_CONSTRAINT * n_constraints
                     + per_agent * n_agents)
 
 
@@ -155,9 +160,13 @@ def _constraints(value: Any) -> tuple[Constraint, ...]:
 
 
 def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 100,
-                    winding: int = 0, constraints: Iterable[Constraint] | Constraint = ()
-                    ) -> ReducedProblem:
+                    winding: int = 0, constraints: Iterable[Constraint] | Constraint = (),
+                    solved: bool = True) -> ReducedProblem:
     """Validate the time grid and constraints and pose the :class:`ReducedProblem`.
+
+    One memory rule for every planner: the plan is refused before anything is
+    allocated when :func:`memory_estimate` of what it builds (``solved``: a QP and its
+    solve; else the closed form's nodes only) exceeds the memory available.
 
     Raises
     ------
@@ -185,11 +194,13 @@ def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 10
             f"winding: {w} turns are more than can be represented exactly enough (at most "
             f"{MAX_HEADING_CHANGE / (2 * math.pi):.0f}: beyond, the rounding of the heading "
             f"makes the plan miss the goal)")
-    need = memory_estimate(k, len(cons), formation.n_agents, formation.start.shape[1])
+    need = memory_estimate(k, len(cons), formation.n_agents, formation.start.shape[1],
+                           solved)
     have = _available_memory()
     if have is not None and need > have:
         raise FormqpError(
-            f"steps: a plan with {k} steps needs about {need / 2**30:.3g} GiB of memory, more "
+            f"steps: {'a plan' if solved else 'the closed form'} with {k} steps needs about "
+            f"{need / 2**30:.3g} GiB of memory, more "
             f"than the {have / 2**30:.3g} GiB available; use fewer steps")
     return ReducedProblem(formation=formation, times=np.linspace(0.0, t_f, k + 1),
                           heading_change=heading_change, constraints=cons)
