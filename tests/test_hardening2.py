@@ -115,3 +115,44 @@ def test_the_closed_forms_estimate_bounds_what_it_allocates():
     finally:
         tracemalloc.stop()
     assert peak <= memory_estimate(steps, 0, 2, solved=False)
+
+
+# 4. A first-order backend at its limit on an infeasible problem ------------------------------
+
+#: A two-agent formation 0.1 m wide, far from the origin, whose turn needs 1 % more than
+#: the turn-rate limit: OSQP ran its 50 000 iterations and raised SolverError.
+NEAR_INFEASIBLE = (
+    np.array([[-18526.69081329529, -106499.5941087133],
+              [-18526.76165432154, -106499.51005821339]]),
+    np.array([[-18515.000563392467, -106427.1012554641],
+              [-18515.100742921066, -106427.05601168459]]),
+    0.18753694136533108, 200, 2.3558324161907747)
+
+
+@pytest.mark.parametrize("solver", formqp.available_solvers())
+def test_a_turn_rate_just_too_low_is_infeasible_on_every_backend(solver):
+    start, goal, duration, steps, rate = NEAR_INFEASIBLE
+    with pytest.raises(formqp.InfeasibleError, match=r"TurnRate\(max=2.355.*\) cannot hold"):
+        formqp.plan(start, goal, duration=duration, steps=steps, solver=solver,
+                    constraints=[formqp.TurnRate(rate)])
+
+
+@pytest.mark.parametrize("solver", ["osqp", "piqp"])
+def test_a_backend_stopped_at_its_limit_gets_an_infeasibility_certificate(solver):
+    from formqp.model.problem import reduced_problem
+    from formqp.model.spatial import any_formation
+    from formqp.qp.assembly import assemble
+    from formqp.solvers import get_solver
+
+    S2 = [(0.0, 0.0), (0.0, 1.0)]
+    G2 = [(0.5, 0.0), (1.0, 3**0.5 / 2)]
+    qp = assemble(reduced_problem(any_formation(S2, G2), 1.0, 100, 0,
+                                  [formqp.TurnRate(0.5)]))
+    sol = get_solver(solver)(qp, max_iter=2)
+    assert sol.status is Status.PRIMAL_INFEASIBLE
+    assert "certified by clarabel" in sol.native_status
+    assert "TurnRate(max=0.5)" in sol.infeasible
+    # A feasible problem stopped at its limit stays what it is.
+    qp = assemble(reduced_problem(any_formation(S2, G2), 1.0, 100, 0,
+                                  [formqp.TurnRate(0.6)]))
+    assert get_solver(solver)(qp, max_iter=2).status is Status.MAX_ITERATIONS

@@ -295,18 +295,20 @@ def relative_ends(qp: QP, lower: NDArray[np.float64], upper: NDArray[np.float64]
 
 
 def balanced(qp: QP) -> QP:
-    """``qp`` with each row and each cone divided by its largest coefficient (recorded in
-    ``row_scale`` and ``cone_scale``): the same feasible set, but rows of every size
-    (a formation of 1e-8 m, headings in radians) weigh alike in a solver's tolerances."""
+    """``qp`` with each row and each cone whose coefficients are all below 1 divided by
+    its largest one (recorded in ``row_scale`` and ``cone_scale``): the same feasible
+    set, but the rows of a formation of 1e-8 m are no longer below every solver
+    tolerance. Rows are never scaled down: the user's units (metres, radians) are what
+    a tolerance means, and shrinking them would hide a margin of infeasibility."""
     def largest(M: sp.csc_matrix) -> NDArray[np.float64]:
         out = np.zeros(M.shape[0])
         np.maximum.at(out, M.indices, np.abs(M.data))
         return out
 
     r = largest(qp.A)
-    r[r == 0.0] = 1.0
+    r[(r == 0.0) | (r > 1.0)] = 1.0
     c = np.maximum(largest(qp.H), largest(qp.G).reshape(-1, 2).max(axis=1, initial=0.0))
-    c[c == 0.0] = 1.0
+    c[(c == 0.0) | (c > 1.0)] = 1.0
 
     def rows(M: sp.csc_matrix, by: NDArray[np.float64]) -> sp.csc_matrix:
         return _with_data(M, M.data / by[M.indices])

@@ -186,6 +186,30 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, result: An
         else (), settings=options), status is Status.OPTIMAL)
 
 
+def certify_infeasible(sqp: QP, rows: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray,
+                       owner: np.ndarray) -> tuple[bool, tuple[str, ...]]:
+    """Whether Clarabel certifies the linear rows ``lower <= rows z <= upper`` of the
+    scaled QP ``sqp`` (a backend's polygon rows, ``owner`` their owners) infeasible, and
+    the labels its certificate names. For a backend that stopped at its limit: a
+    first-order method may run out of iterations on an infeasible problem before its
+    own certificate converges; an interior point finds one in a few iterations."""
+    empty = sp.csc_matrix((0, sqp.n))
+    rows_qp = QP(P=sp.csc_matrix((sqp.n, sqp.n)), q=np.zeros(sqp.n), A=sp.csc_matrix(rows),
+                 l=lower, u=upper, G=empty, g=np.zeros(0), H=empty, eta=np.zeros(0),
+                 row_owner=owner, cone_owner=np.zeros(0, np.int64), labels=sqp.labels,
+                 index=sqp.index, problem=sqp.problem)
+    P, q, A, b, cones, kinds, _ = conic_form(rows_qp, lifted=False)
+    native = clarabel.DefaultSettings()
+    native.verbose = False
+    try:
+        result = clarabel.DefaultSolver(P, q, A, b, cones, native).solve()
+    except Exception:  # no certificate is no verdict
+        return False, ()
+    if _STATUS.get(str(result.status)) is not Status.PRIMAL_INFEASIBLE:
+        return False, ()
+    return True, certificate_owners(sqp, kinds, np.asarray(result.z, dtype=float))
+
+
 #: Whether Clarabel gets the lifted form (see :func:`conic_form`). The lifted form
 #: takes a few fewer iterations at large K, but each is dearer: side by side
 #: (scripts/bench_core.py) the plain form was faster at K = 300 to 3000 (about 1.5× at

@@ -32,6 +32,7 @@ from .base import (
     finish,
     kinds_of,
 )
+from .clarabel_backend import certify_infeasible
 
 NAME = "osqp"
 #: No cones: each norm cone becomes the inscribed polygon.
@@ -124,12 +125,22 @@ def _solution(qp: QP, sqp: QP, offset: NDArray[np.float64], scale: NDArray[np.fl
             mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
     cert = (np.asarray(result.prim_inf_cert, dtype=float)
             if status is Status.PRIMAL_INFEASIBLE else None)
+    infeasible = certificate_owners(sqp, owner, cert)
+    if status in (Status.MAX_ITERATIONS, Status.TIME_LIMIT):
+        # ADMM's certificate (the limit of its multipliers' steps) may not have
+        # converged at the limit: ask an interior point whether the rows admit a point.
+        A, lower, upper, _ = sqp.polygon_rows
+        certified, named = certify_infeasible(sqp, A, lower, upper, owner)
+        if certified:
+            status, infeasible = Status.PRIMAL_INFEASIBLE, named
+            native_status += "; primal infeasible (certified by clarabel)"
+            x = xs = mult = None
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
         objective=float("nan"), iterations=int(info.iter), setup_time=setup_time,
         solve_time=solve_time, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
-        infeasible=certificate_owners(sqp, owner, cert), settings=options),
+        infeasible=infeasible, settings=options),
         status is Status.OPTIMAL)
 
 

@@ -30,6 +30,7 @@ from .base import (
     finish,
     kinds_of,
 )
+from .clarabel_backend import certify_infeasible
 
 NAME = "piqp"
 #: No cones: each norm cone becomes the inscribed polygon.
@@ -122,13 +123,22 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, native_sta
         xs, x = point, offset + scale * point
         _pin(qp, x)
         mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
+    infeasible = (certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
+                  else ())
+    if status is Status.MAX_ITERATIONS:
+        # An infeasible problem can also stall PIQP: ask Clarabel for a certificate.
+        rows, lower, upper, _ = sqp.polygon_rows
+        certified, named = certify_infeasible(sqp, rows, lower, upper, owner)
+        if certified:
+            status, infeasible = Status.PRIMAL_INFEASIBLE, named
+            native_status += "; primal infeasible (certified by clarabel)"
+            x = xs = mult = None
     return finish(Solution(
         solver=NAME, status=status, native_status=native_status, x=x,
         objective=float("nan"), iterations=int(result.info.iter), setup_time=setup_time,
         solve_time=solve_time, qp=qp, solved=sqp, solved_x=xs, multipliers=mult, scale=scale,
         approximation=f"inscribed {POLYGON_SIDES}-gon per norm cone" if qp.n_cones else None,
-        infeasible=certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
-        else (), settings=options), status is Status.OPTIMAL)
+        infeasible=infeasible, settings=options), status is Status.OPTIMAL)
 
 
 class Session:
