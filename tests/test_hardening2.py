@@ -156,3 +156,72 @@ def test_a_backend_stopped_at_its_limit_gets_an_infeasibility_certificate(solver
     qp = assemble(reduced_problem(any_formation(S2, G2), 1.0, 100, 0,
                                   [formqp.TurnRate(0.6)]))
     assert get_solver(solver)(qp, max_iter=2).status is Status.MAX_ITERATIONS
+
+
+# 5. Units ----------------------------------------------------------------------------------
+
+POSED = """
+name = "posed"
+duration = 2.0
+steps = 20
+shape = [[0.0, 0.0], [1.0, 0.0]]
+start_pose = {{ x = 0.0, y = 0.0, heading_deg = 0 }}
+goal_pose = {{ x = 3.0, y = 0.0, heading_deg = {goal} }}
+"""
+
+
+@pytest.mark.parametrize("value", [1.5708, 0.5236, 0.7854, 1.0472, 3.1416, 6.2832, -1.5708])
+def test_radians_under_a_degree_key_warn(value):
+    from formqp.io.scenario import parse_scenario
+
+    with pytest.warns(formqp.UnitsWarning, match=r"<string>: goal_pose.heading_deg = .* looks "
+                                                  r"like radians"):
+        parse_scenario(POSED.format(goal=value))
+
+
+@pytest.mark.parametrize("key, value", [("max_deg_per_s", 0.7854), ("upper_deg", 1.5708),
+                                        ("lower_deg", -0.5236)])
+def test_radians_under_a_constraints_degree_key_warn(key, value):
+    from formqp.io.scenario import parse_scenario
+
+    kind = "TurnRate" if key == "max_deg_per_s" else "HeadingRange"
+    text = POSED.format(goal=90) + f'\n[[constraints]]\ntype = "{kind}"\n{key} = {value}\n'
+    with pytest.warns(formqp.UnitsWarning, match=rf"constraints\[0\].{key} = .* radians"):
+        parse_scenario(text)
+
+
+@pytest.mark.parametrize("goal", [90, 45, 30.5, 1.5, 720, 1.57])
+def test_degrees_that_are_degrees_do_not_warn(goal):
+    import warnings
+
+    from formqp.io.scenario import parse_scenario
+
+    text = POSED.format(goal=goal) + ('\n[[constraints]]\ntype = "TurnRate"\n'
+                                      'max_deg_per_s = 720\n'
+                                      '\n[[constraints]]\ntype = "HeadingRange"\n'
+                                      'lower_deg = -1000\nupper_deg = 1000\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parse_scenario(text)
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: formqp.TurnRate(45), r"TurnRate.max = 45 rad/s .*radians per second"),
+    (lambda: formqp.HeadingRange(-10, 10), r"HeadingRange.lower = -10 rad is -573°"),
+    (lambda: formqp.HeadingRange(0, 4), r"HeadingRange.upper = 4 rad"),
+])
+def test_degrees_passed_to_the_api_warn(make, match):
+    with pytest.warns(formqp.UnitsWarning, match=match):
+        make()
+
+
+@pytest.mark.parametrize("make", [lambda: formqp.TurnRate(2 * np.pi),
+                                  lambda: formqp.TurnRate(3.0),
+                                  lambda: formqp.HeadingRange(-3, 3),
+                                  lambda: formqp.HeadingRange(-np.pi, 3.5)])
+def test_radians_passed_to_the_api_do_not_warn(make):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make()

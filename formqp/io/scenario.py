@@ -74,6 +74,7 @@ from ..errors import (
     InfeasibleError,
     ScenarioError,
     SolverError,
+    UnitsWarning,
 )
 from ..geometry import rotation_matrix
 from ..model import constraints as _constraints
@@ -286,6 +287,18 @@ class _Validator:
             raise self.fail(field, f"must be > 0, got {value!r}")
         return x
 
+    def degrees(self, field: str, value: float) -> float:
+        """``value`` of a degree key; radians written there (a multiple of π/12 to four
+        digits that is no whole number of degrees: 1.5708, 0.7854) warn."""
+        if not math.isfinite(value):
+            return value
+        k = round(value / (math.pi / 12.0))
+        if k and value != round(value) and round(value, 4) == round(k * math.pi / 12.0, 4):
+            warnings.warn(f"{self.source}: {field} = {value:g}° looks like radians "
+                          f"({math.degrees(value):.4g}° in degrees); the key is in degrees",
+                          UnitsWarning, stacklevel=2)
+        return value
+
     def integer(self, field: str, value: Any, minimum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(field, f"expected an integer, got {_show(value)}")
@@ -328,7 +341,9 @@ class _Validator:
             raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y and "
                                    f"heading_deg, in degrees, and z for a 3-D shape)")
         keys = (*_POSE_KEYS, "z") if "z" in pose else _POSE_KEYS
-        return tuple(self.number(f"{field}.{k}", pose[k]) for k in keys)
+        out = tuple(self.number(f"{field}.{k}", pose[k]) for k in keys)
+        self.degrees(f"{field}.heading_deg", out[2])
+        return out
 
     def geometry(self, table: dict[str, Any]) -> tuple[NDArray, NDArray]:
         explicit: list[str] = [k for k in ("start", "goal") if k in table]
@@ -388,9 +403,14 @@ class _Validator:
                 value = spec.pop(deg)
                 if isinstance(value, bool) or not isinstance(value, numbers.Real):
                     raise self.fail(f"{field}.{deg}", f"expected a number, got {_show(value)}")
-                spec[rad] = math.radians(value)
+                spec[rad] = math.radians(self.degrees(f"{field}.{deg}", float(value)))
         try:
-            return cls(**spec)
+            with warnings.catch_warnings():
+                # The file's angles are degrees converted here: the API's warnings about
+                # degrees passed as radians do not apply to them.
+                if angles:
+                    warnings.simplefilter("ignore", UnitsWarning)
+                return cls(**spec)
         except FormqpError as exc:
             raise self.fail(f"{field} ({kind})", str(exc)) from None
         except TypeError as exc:

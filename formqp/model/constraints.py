@@ -74,6 +74,16 @@ def _heading(owner: str, name: str, value: float) -> float:
     return value
 
 
+def _whole_heading(owner: str, name: str, value: float) -> float:
+    """Warn about a heading bound that is a whole number above π (``HeadingRange(-10,
+    10)``): degrees were probably meant (a bound of many turns already warned)."""
+    if math.pi < abs(value) <= HEADING_WARN and value == round(value):
+        warnings.warn(f"{owner}.{name} = {value:g} rad is {math.degrees(value):.4g}°; "
+                      f"headings are in radians (math.radians({value:g}) = "
+                      f"{math.radians(value):.6g})", UnitsWarning, stacklevel=4)
+    return value
+
+
 def _point(owner: str, name: str, value: Any) -> tuple[float, ...]:
     """Two numbers (x, y), or three (x, y, z) for a 3-D formation."""
     if isinstance(value, str | bytes):
@@ -213,7 +223,13 @@ class TurnRate(Constraint):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "max", _number("TurnRate", "max", self.max, positive=True))
+        rate = _number("TurnRate", "max", self.max, positive=True)
+        if math.isfinite(rate) and rate > 2.0 * math.pi:
+            warnings.warn(f"TurnRate.max = {rate:g} rad/s is {rate / (2 * math.pi):.3g} turns "
+                          f"per second; turn rates are in radians per second "
+                          f"(math.radians({rate:g}) = {math.radians(rate):.6g})", UnitsWarning,
+                          stacklevel=3)
+        object.__setattr__(self, "max", rate)
 
 
 @dataclass(frozen=True)
@@ -225,10 +241,10 @@ class HeadingRange(Constraint):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        lo = _heading("HeadingRange", "lower",
-                      _number("HeadingRange", "lower", self.lower, allow_inf=True))
-        hi = _heading("HeadingRange", "upper",
-                      _number("HeadingRange", "upper", self.upper, allow_inf=True))
+        lo = _whole_heading("HeadingRange", "lower", _heading(
+            "HeadingRange", "lower", _number("HeadingRange", "lower", self.lower, allow_inf=True)))
+        hi = _whole_heading("HeadingRange", "upper", _heading(
+            "HeadingRange", "upper", _number("HeadingRange", "upper", self.upper, allow_inf=True)))
         if lo == math.inf or hi == -math.inf:
             name, value = ("lower", lo) if lo == math.inf else ("upper", hi)
             raise FormqpError(f"HeadingRange.{name}: the bound {value} can never hold (use "
