@@ -23,7 +23,15 @@ from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError
 from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
 from .io.scenario import load_scenario, replace_outputs, run_scenario
-from .solvers import NAMES, REGISTRY, accepts, auto_choices, available_solvers, split_name
+from .solvers import (
+    NAMES,
+    REGISTRY,
+    accepts,
+    auto_choices,
+    available_solvers,
+    split_name,
+    unknown_message,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -42,8 +50,7 @@ def _positive_int(text: str) -> int:
 
 def _solver_name(text: str) -> str:
     if split_name(text)[0] not in NAMES:
-        raise argparse.ArgumentTypeError(
-            f"unknown solver {text!r} (known: {', '.join(NAMES)}, or cvxpy/NAME)")
+        raise argparse.ArgumentTypeError(unknown_message(text))
     return text
 
 

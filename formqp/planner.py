@@ -92,7 +92,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         sequential convex programming on the true constraints from the straight
         line (or ``initial``); or a single QP that keeps a disc of the body's radius
         about the centroid clear (see :mod:`formqp.obstacles`). Recorded in the
-        plan.
+        plan. Names of modes, dynamics and solvers take any case.
     initial : Plan or (centroid, heading), optional
         A route to start the exact mode from (default: the unconstrained optimum);
         in the global mode a further start for the polish.
@@ -129,6 +129,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     problem = reduced_problem(any_formation(start, goal, weights), duration, steps, winding,
                               constraints)
     settings = as_settings(str(solver), settings)
+    mode, dynamics = _lower(mode), _lower(dynamics)
     _check_arguments(problem, body, mode, dynamics, start_velocity, goal_velocity)
     if dynamics == "acceleration":
         return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
@@ -139,6 +140,11 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     qp = build(problem)
     solution = _solve(qp, problem, solver, settings, build)
     return recover(qp, solution)
+
+
+def _lower(name: Any) -> Any:
+    """A name in lower case: solver, mode and dynamics names take any case."""
+    return name.lower() if isinstance(name, str) else name
 
 
 def _check_arguments(problem: ReducedProblem, body: ArrayLike | None, mode: str,
@@ -256,6 +262,7 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
     """
     formation = any_formation(start, goal, weights)
     problem = reduced_problem(formation, duration, steps, winding, solved=False)
+    dynamics = _lower(dynamics)
     if dynamics not in DYNAMICS:
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
     # From the agents' own displacements: map coordinates far from the origin would

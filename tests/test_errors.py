@@ -133,8 +133,11 @@ def test_unknown_cvxpy_solver():
 
 def test_unknown_backend_lists_installed():
     installed = ", ".join(formqp.available_solvers())
-    with pytest.raises(formqp.SolverUnavailableError, match=f"installed: {installed}"):
+    with pytest.raises(formqp.SolverError,
+                       match=f"unknown solver 'gurobi'; installed: {installed}") as info:
         formqp.plan(EXAMPLE_START, EXAMPLE_GOAL, solver="gurobi")
+    # Unavailable is for a known backend whose package is missing.
+    assert not isinstance(info.value, formqp.SolverUnavailableError)
 
 
 def test_missing_backend_names_the_pip_extra(monkeypatch):

@@ -225,3 +225,50 @@ def test_radians_passed_to_the_api_do_not_warn(make):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         make()
+
+
+# 6. Names: one case rule, and an unknown solver is not a missing one -----------------------
+
+OBSTACLE = [formqp.Obstacle([(1.4, -0.3), (1.6, -0.3), (1.6, 0.3), (1.4, 0.3)])]
+
+
+def test_solver_mode_and_dynamics_names_take_any_case():
+    start, goal = TRIANGLE, _moved(TRIANGLE, 0.3, (3.0, 0.0))
+    lower = formqp.plan(start, goal, steps=20, solver="clarabel", mode="global",
+                        dynamics="velocity", constraints=OBSTACLE)
+    upper = formqp.plan(start, goal, steps=20, solver="Clarabel", mode="Global",
+                        dynamics="VELOCITY", constraints=OBSTACLE)
+    assert upper.mode == lower.mode == "global"
+    assert upper.cost == pytest.approx(lower.cost, rel=1e-9)
+    smooth = formqp.closed_form(start, start + 1.0, dynamics="Acceleration")
+    assert smooth.cost == pytest.approx(
+        formqp.closed_form(start, start + 1.0, dynamics="acceleration").cost)
+
+
+def test_scenario_names_take_any_case():
+    from formqp.io.scenario import parse_scenario
+
+    s = parse_scenario(POSED.format(goal=90) + 'mode = "Exact"\ndynamics = "Velocity"\n'
+                       'solver = "PIQP"\n')
+    assert (s.mode, s.dynamics) == ("exact", "velocity")
+
+
+@pytest.mark.parametrize("name", ["gurobi", "Gurobi", "mosek/x"])
+def test_an_unknown_solver_names_the_installed_ones(name):
+    installed = ", ".join(formqp.available_solvers())
+    with pytest.raises(formqp.SolverError,
+                       match=f"^solver: unknown solver '{name}'; installed: {installed}") as info:
+        formqp.plan(TRIANGLE, TRIANGLE + 1.0, solver=name)
+    assert not isinstance(info.value, formqp.SolverUnavailableError)
+
+
+def test_the_cli_and_files_say_the_same_of_an_unknown_solver(tmp_path, capsys):
+    from formqp.cli import main
+    from formqp.io.scenario import parse_scenario
+
+    with pytest.raises(formqp.ScenarioError, match="solver: unknown solver 'gurobi'; installed"):
+        parse_scenario(POSED.format(goal=90) + 'solver = "gurobi"\n')
+    path = tmp_path / "posed.toml"
+    path.write_text(POSED.format(goal=90))
+    assert main(["plan", str(path), "--solver", "gurobi", "--out", str(tmp_path / "out")]) == 2
+    assert "unknown solver 'gurobi'; installed: " in capsys.readouterr().err

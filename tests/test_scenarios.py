@@ -127,7 +127,7 @@ BAD_INPUTS = [
     (PIPE.replace('name = "pipe"', 'name = "../pipe"'), "name", ["folder"]),
     (PIPE + "steps = 0\n", "steps", [">= 1"]),
     (PIPE + "steps = 1.5\n", "steps", ["expected an integer"]),
-    (PIPE + 'solver = "gurobi"\n', "solver", ["unknown backend"]),
+    (PIPE + 'solver = "gurobi"\n', "solver", ["unknown solver 'gurobi'; installed: "]),
     (TRIANGLE, "goal", ["missing field"]),
     (TRIANGLE + "goal = [[0.0, 0.0], [2.0, 0.0, 1.0], [0.0, 1.0]]\n", "goal[1]",
      ["agent 1", "pair"]),

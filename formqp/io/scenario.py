@@ -85,7 +85,7 @@ from ..model.spatial import any_formation
 from ..obstacles import MODES
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
-from ..solvers import NAMES, get_solver, split_name
+from ..solvers import NAMES, get_solver, split_name, unknown_message
 
 __all__ = [
     "CONSTRAINT_TYPES",
@@ -459,8 +459,7 @@ class _Validator:
         if "solver" in table:
             solver = self.string("solver", table["solver"])
             if split_name(solver)[0] not in NAMES:
-                raise self.fail("solver", f"unknown backend {solver!r} (known: "
-                                          f"{', '.join(NAMES)})")
+                raise self.fail("solver", unknown_message(solver))
         settings = self.table("settings", table.get("settings", {}))
         start, goal = self.geometry(table)
         weights = None
@@ -490,7 +489,8 @@ class _Validator:
                 body = _regions.validate_body(table["body"])
             except FormqpError as exc:
                 raise self.fail("body", str(exc).partition(": ")[2]) from None
-        mode = self.string("mode", table.get("mode", "global"))
+        # Names are case-insensitive, as in the Python API.
+        mode = self.string("mode", table.get("mode", "global")).lower()
         if mode not in MODES:
             raise self.fail("mode", f"expected one of {', '.join(map(repr, MODES))}, "
                                     f"got {mode!r}")
@@ -504,7 +504,7 @@ class _Validator:
     def dynamics(self, table: dict[str, Any], cons: tuple[Constraint, ...], dim: int) -> tuple[
             str, tuple[tuple[float, ...] | None, ...]]:
         """``dynamics`` and the end rates that go with it (``dim`` + 1 numbers each)."""
-        dynamics = self.string("dynamics", table.get("dynamics", "velocity"))
+        dynamics = self.string("dynamics", table.get("dynamics", "velocity")).lower()
         if dynamics not in DYNAMICS:
             raise self.fail("dynamics", f"expected one of {', '.join(DYNAMICS)}, got "
                                         f"{dynamics!r}")

@@ -23,7 +23,7 @@ from .base import RESIDUAL_TOL, ReplanSession, Solution, Status
 
 __all__ = ["AUTO", "FEATURES", "NAMES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status",
            "accepts", "auto_choices", "available_solvers", "get_session", "get_solver", "pick",
-           "pick_for", "split_name"]
+           "pick_for", "split_name", "unknown_message"]
 
 #: What a backend may declare in its ``ACCEPTS``:
 #: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
@@ -89,23 +89,30 @@ def accepts(name: str) -> frozenset[str]:
     return declared
 
 
+def unknown_message(name: str) -> str:
+    """What is said of a solver name that no backend has (names are case-insensitive)."""
+    return (f"unknown solver {name!r}; installed: {', '.join(available_solvers()) or 'none'} "
+            f"(names: {', '.join(NAMES)}, or cvxpy/NAME; any case)")
+
+
 def get_solver(name: str) -> Callable[..., Solution]:
-    """The ``solve`` function of backend ``name``.
+    """The ``solve`` function of backend ``name`` (any case: ``"Clarabel"`` is
+    ``"clarabel"``).
 
     Raises
     ------
+    SolverError
+        ``name`` is no backend's (the message names the installed ones).
     SolverUnavailableError
-        ``name`` is unknown or its package is missing; the message names the
-        installed backends and the pip extra to add.
+        The backend's package is missing; the message names the installed backends
+        and the pip extra to add.
     """
     key, sub = split_name(name)
     if key == AUTO and sub is None:
         return _auto_solve
     # Only an error lists the installed backends: that imports all of them (cvxpy too).
     if key not in REGISTRY:
-        raise SolverUnavailableError(
-            f"solver: unknown backend {name!r}; known: {', '.join(NAMES)}; "
-            f"installed: {', '.join(available_solvers()) or 'none'}")
+        raise SolverError(f"solver: {unknown_message(name)}")
     module = _load(key)
     if module is None:
         raise SolverUnavailableError(
