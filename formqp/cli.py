@@ -13,14 +13,16 @@ import contextlib
 import logging
 import os
 import sys
+import time
 import traceback
+import warnings
 from collections.abc import Iterator, Sequence
 from importlib import metadata
 from pathlib import Path
 
 from . import __version__
 from .bench import cli as compare_cli
-from .errors import BatchUsageError, FormqpError
+from .errors import BatchUsageError, FormqpError, LargeOutputWarning
 from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
 from .io.scenario import load_scenario, replace_outputs, run_scenario
 from .solvers import (
@@ -161,18 +163,41 @@ def cmd_plan(args: argparse.Namespace) -> int:
         result = run_scenario(scenario, solver=args.solver, steps=args.steps)
     options = RunOptions(solver=args.solver, steps=args.steps, plot=not args.no_plot,
                          animate=args.animate)
-    files = result.files(plot=options.plot, animate=options.animate, options=options.as_dict())
+    began = time.perf_counter()
+    with warnings.catch_warnings():
+        # A large trajectory says so before it is written, as one line of ours.
+        warnings.simplefilter("always", LargeOutputWarning)
+        warnings.showwarning = _say_warning
+        files = result.files(plot=options.plot, animate=options.animate,
+                             options=options.as_dict(), progress=not args.quiet)
     try:
         replace_outputs(out, files)
     except OSError as exc:
         raise BatchUsageError(f"--out: cannot write to {out}: {exc.strerror or exc}") from None
+    written = time.perf_counter() - began
     print(result.report())
     print(f"  wrote           {', '.join(str(out / name) for name in files)}")
+    size = sum(len(content) for content in files.values())
+    print(f"  files           {_size(size)} in {written:.2f} s; total with the files "
+          f"{result.wall_time + written:.2f} s")
     if not result.ok:
         reason = result.error or f"[expect] not met (status {result.status}, cost {result.cost})"
         print(f"formqp plan: {scenario.name} failed: {reason}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _say_warning(message: Warning | str, category: type[Warning], *_: object,
+                 **__: object) -> None:
+    print(f"formqp plan: warning: {message}", file=sys.stderr)
+
+
+def _size(count: int) -> str:
+    """Bytes as a person reads them."""
+    for unit, factor in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if count >= factor:
+            return f"{count / factor:.3g} {unit}"
+    return f"{count} bytes"
 
 
 @contextlib.contextmanager

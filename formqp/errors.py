@@ -25,6 +25,7 @@ __all__ = [
     "FormqpError",
     "InaccurateSolutionWarning",
     "InfeasibleError",
+    "LargeOutputWarning",
     "ScenarioError",
     "ScenarioPathError",
     "SolverError",
@@ -121,3 +122,8 @@ class InaccurateSolutionWarning(UserWarning):
 class UnitsWarning(UserWarning):
     """A value that is valid but most likely in the wrong unit (a heading of many
     turns: degrees where radians are meant)."""
+
+
+class LargeOutputWarning(UserWarning):
+    """An output file that will be large (a trajectory of millions of rows): it takes
+    a while and much disk; fewer steps give a smaller file."""

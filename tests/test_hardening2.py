@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import rotate
@@ -272,3 +275,43 @@ def test_the_cli_and_files_say_the_same_of_an_unknown_solver(tmp_path, capsys):
     path.write_text(POSED.format(goal=90))
     assert main(["plan", str(path), "--solver", "gurobi", "--out", str(tmp_path / "out")]) == 2
     assert "unknown solver 'gurobi'; installed: " in capsys.readouterr().err
+
+
+# 7. A large trajectory.csv warns, shows its progress and is counted ---------------------------
+
+PIPE = Path(__file__).resolve().parents[1] / "scenarios" / "paper_example1_pipe.toml"
+
+
+def test_the_trajectory_size_estimate_is_close():
+    from formqp.io.scenario import trajectory_csv, trajectory_csv_size
+
+    for steps in (10, 20_000):
+        p = formqp.plan(TRIANGLE, _moved(TRIANGLE, 1.0, (2.0, 0.0)), steps=steps)
+        assert trajectory_csv_size(p) == pytest.approx(len(trajectory_csv(p)), rel=0.05)
+
+
+def test_a_large_trajectory_warns_shows_progress_and_is_counted(tmp_path, capsys, monkeypatch):
+    import formqp.io.scenario as scenario
+    from formqp.cli import main
+
+    monkeypatch.setattr(scenario, "TRAJECTORY_WARN_BYTES", 100_000)
+    assert main(["plan", str(PIPE), "--steps", "2000", "--out", str(tmp_path), "--no-plot"]) == 0
+    out, err = capsys.readouterr()
+    size = (tmp_path / "trajectory.csv").stat().st_size
+    assert size > 100_000
+    assert "formqp plan: warning: trajectory.csv: about " in err
+    assert "trajectory.csv:" in err and "node" in err  # the progress bar
+    assert re.search(r"  files +\S+ KiB in [0-9.]+ s; total with the files [0-9.]+ s", out)
+    # Python callers get the warning as a warning.
+    result = scenario.run_scenario(PIPE, steps=2000)
+    with pytest.warns(formqp.LargeOutputWarning, match="fewer steps give a smaller file"):
+        result.files(plot=False)
+
+
+def test_a_small_trajectory_neither_warns_nor_shows_progress(tmp_path, capsys):
+    from formqp.cli import main
+
+    assert main(["plan", str(PIPE), "--out", str(tmp_path), "--no-plot"]) == 0
+    out, err = capsys.readouterr()
+    assert "warning" not in err and "node/s" not in err
+    assert "total with the files" in out

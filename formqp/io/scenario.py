@@ -55,6 +55,7 @@ import numbers
 import os
 import platform
 import re
+import sys
 import time
 import tomllib
 import warnings
@@ -66,12 +67,14 @@ from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
 from ..errors import (
     FormationError,
     FormqpError,
     InaccurateSolutionWarning,
     InfeasibleError,
+    LargeOutputWarning,
     ScenarioError,
     SolverError,
     UnitsWarning,
@@ -97,6 +100,7 @@ __all__ = [
     "parse_scenario",
     "replace_outputs",
     "run_scenario",
+    "trajectory_csv_size",
     "write_files",
     "write_trajectory_csv",
 ]
@@ -703,16 +707,27 @@ class ScenarioResult:
         return "\n".join(lines)
 
     def files(self, *, plot: bool = True, animate: bool = False,
-              options: Mapping[str, Any] | None = None) -> dict[str, bytes]:
+              options: Mapping[str, Any] | None = None,
+              progress: bool = False) -> dict[str, bytes]:
         """The run's output files, name -> content: ``trajectory.csv`` and the figure
         ``plan.png`` (and ``plan.gif`` with ``animate``) when there is a plan, and
         always ``plan.json`` (last, so its presence marks a complete set).
 
-        ``options`` are recorded in ``plan.json`` (how the run was asked for).
+        ``options`` are recorded in ``plan.json`` (how the run was asked for). A
+        trajectory above :data:`TRAJECTORY_WARN_BYTES` warns
+        (:class:`~formqp.LargeOutputWarning`), and ``progress`` shows its writing.
         """
         out: dict[str, bytes] = {}
         if self.plan is not None:
-            out["trajectory.csv"] = trajectory_csv(self.plan)
+            size = trajectory_csv_size(self.plan)
+            big = size > TRAJECTORY_WARN_BYTES
+            if big:
+                p = self.plan
+                warnings.warn(
+                    f"trajectory.csv: about {size / 2**30:.3g} GiB ({p.steps + 1} nodes × "
+                    f"{p.formation.n_agents} agents); writing it takes a while, fewer steps "
+                    f"give a smaller file", LargeOutputWarning, stacklevel=2)
+            out["trajectory.csv"] = trajectory_csv(self.plan, progress=progress and big)
             if plot or animate:
                 from . import figures  # matplotlib is only loaded for figures
 
@@ -859,22 +874,45 @@ TRAJECTORY_COLUMNS = ("node", "time", "agent", "x", "y", "centroid_x", "centroid
                       "heading_rad")
 
 
-def trajectory_csv(p: Plan) -> bytes:
+#: Above this estimated size, writing ``trajectory.csv`` warns
+#: (:class:`~formqp.LargeOutputWarning`) and ``formqp plan`` shows its progress.
+TRAJECTORY_WARN_BYTES = 100 * 2**20
+
+
+def trajectory_csv_size(p: Plan, samples: int = 64) -> int:
+    """About how many bytes :func:`trajectory_csv` writes: the mean length of the rows
+    of ``samples`` nodes spread over the plan, formatted as the file formats them,
+    times the number of rows."""
+    nodes = np.unique(np.linspace(0, p.steps, min(samples, p.steps + 1)).astype(int))
+    chars, times = 0, p.times.tolist()
+    for k in nodes.tolist():
+        pos = p.formation.place(p.centroid[k], p.heading[k])
+        tail = len(",".join(repr(float(v)) for v in (*p.centroid[k], p.heading[k])))
+        chars += sum(len(f"{k},{times[k]!r},{i},") + len(",".join(map(repr, row.tolist())))
+                     + tail + 2 for i, row in enumerate(pos))
+    header = len(",".join(TRAJECTORY_COLUMNS_3D)) + 1
+    return header + round(chars / nodes.size * (p.steps + 1))
+
+
+def trajectory_csv(p: Plan, progress: bool = False) -> bytes:
     """One row per node and agent; floats in full precision (``repr``), so reading the
     file back gives the plan's positions exactly. ``heading_rad`` is in radians,
     relative to the start heading (the yaw of a 3-D formation, whose rows also have
     ``z`` and ``centroid_z``, see :data:`TRAJECTORY_COLUMNS_3D`).
-    :func:`write_trajectory_csv` streams the same bytes to a file."""
+    :func:`write_trajectory_csv` streams the same bytes to a file; ``progress`` shows
+    a bar on standard error."""
     buffer = io.BytesIO()
-    write_trajectory_csv(p, buffer)
+    write_trajectory_csv(p, buffer, progress=progress)
     return buffer.getvalue()
 
 
-def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
+def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16,
+                         progress: bool = False) -> int:
     """Write :func:`trajectory_csv`'s bytes to the binary file ``out`` block by block of
     nodes (about ``points`` rows at a time, from :meth:`Plan.node_blocks`), so that
     neither the positions nor the text of a large planar plan is ever held whole (a 3-D
-    plan's are written at once). Returns the number of bytes written."""
+    plan's are written at once). Returns the number of bytes written; ``progress``
+    shows a bar of the nodes written on standard error."""
     if p.formation.start.shape[1] == 3:
         return out.write(_trajectory_csv_3d(p))
     written = out.write((",".join(TRAJECTORY_COLUMNS) + "\n").encode())
@@ -882,7 +920,10 @@ def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
     times = p.times.tolist()
     tails = [f",{cx!r},{cy!r},{h!r}" for (cx, cy), h in zip(p.centroid.tolist(),
                                                             p.heading.tolist(), strict=True)]
+    bar = tqdm(total=p.steps + 1, unit="node", desc="trajectory.csv", file=sys.stderr,
+               disable=not progress, leave=False, unit_scale=True)
     for nodes, x, y in p.node_blocks(points):
+        bar.update(nodes.stop - nodes.start)
         # Formatting each float once and joining strings is several times faster than
         # csv.writer here, which matters for batches of many small plans.
         xs = list(map(repr, x.ravel().tolist()))
@@ -894,6 +935,7 @@ def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
             lines.extend(f"{head}{i},{xs[base + i]},{ys[base + i]}{tail}" for i in range(n))
         lines.append("")
         written += out.write("\n".join(lines).encode())
+    bar.close()
     return written
 
 
