@@ -315,3 +315,22 @@ def test_a_small_trajectory_neither_warns_nor_shows_progress(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert "warning" not in err and "node/s" not in err
     assert "total with the files" in out
+
+
+# 8. A scenario file without a name is called after itself -----------------------------------
+
+def test_a_scenario_without_a_name_takes_the_files_stem(tmp_path):
+    from formqp.io.scenario import load_scenario, parse_scenario
+
+    text = POSED.format(goal=90).replace('name = "posed"\n', "")
+    path = tmp_path / "door-left.v2.toml"
+    path.write_text(text)
+    assert load_scenario(path).name == "door-left.v2"
+    # Text without a file has no stem: the name is required there.
+    with pytest.raises(formqp.ScenarioError, match="<string>: name: missing field"):
+        parse_scenario(text)
+    # A stem that cannot name a folder is said to be the stem.
+    odd = tmp_path / "my door.toml"
+    odd.write_text(text)
+    with pytest.raises(formqp.ScenarioError, match=r"'my door' \(the file's stem"):
+        load_scenario(odd)

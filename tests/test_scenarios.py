@@ -123,7 +123,7 @@ BAD_INPUTS = [
     (PIPE + "durration = 2\n", "durration", ["unknown key", "did you mean 'duration'"]),
     (PIPE.replace("duration = 1.0", 'duration = "1"'), "duration", ["expected a number"]),
     (PIPE.replace("duration = 1.0", "duration = -1.0"), "duration", ["must be > 0"]),
-    (PIPE.replace('name = "pipe"', ""), "name", ["missing field"]),
+    (PIPE.replace('name = "pipe"', 'name = 3'), "name", ["expected a string"]),
     (PIPE.replace('name = "pipe"', 'name = "../pipe"'), "name", ["folder"]),
     (PIPE + "steps = 0\n", "steps", [">= 1"]),
     (PIPE + "steps = 1.5\n", "steps", ["expected an integer"]),

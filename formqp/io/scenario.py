@@ -7,9 +7,9 @@ plans it, checks the ``[expect]`` table and returns a :class:`ScenarioResult`,
 which renders the run's output files (``trajectory.csv``, ``plan.json``, the
 figure and optionally a GIF).
 
-File format (every field but ``name``, ``duration`` and the geometry is optional)::
+File format (every field but ``duration`` and the geometry is optional)::
 
-    name = "pipe"                     # also the output folder's name
+    name = "pipe"                     # the output folder's name (default: the file's stem)
     description = "free text"
     duration = 1.0                    # seconds
     steps = 100                       # time intervals K
@@ -445,13 +445,17 @@ class _Validator:
 
     def scenario(self, table: dict[str, Any], digest: str) -> Scenario:
         self.unknown_keys("", table, _KNOWN)
+        stem = None if self.source.startswith("<") else Path(self.source).stem
         for key in _REQUIRED:
-            if key not in table:
+            if key not in table and not (key == "name" and stem):
                 raise self.fail(key, "missing field")
-        name = self.string("name", table["name"])
+        # Without a name, a file is called after itself (its stem).
+        name = self.string("name", table["name"]) if "name" in table else str(stem)
         if not _NAME.fullmatch(name):
-            raise self.fail("name", f"{name!r} must start with a letter or digit and use only "
-                                    f"letters, digits, '_', '-' and '.' (it names a folder)")
+            given = "" if "name" in table else " (the file's stem: the file gives no name)"
+            raise self.fail("name", f"{name!r}{given} must start with a letter or digit and "
+                                    f"use only letters, digits, '_', '-' and '.' (it names a "
+                                    f"folder)")
         if len(name) > NAME_MAX:
             raise self.fail("name", f"{len(name)} characters, at most {NAME_MAX} (it names a "
                                     f"folder)")
