@@ -334,3 +334,33 @@ def test_a_scenario_without_a_name_takes_the_files_stem(tmp_path):
     odd.write_text(text)
     with pytest.raises(formqp.ScenarioError, match=r"'my door' \(the file's stem"):
         load_scenario(odd)
+
+
+# 9. The OSQP re-planning session uses OSQP's public API ---------------------------------------
+
+def test_the_osqp_session_reads_no_private_attribute_of_osqp():
+    import ast
+    import inspect
+
+    import formqp.solvers.osqp_backend as backend
+
+    tree = ast.parse(inspect.getsource(backend))
+    private = {node.attr for node in ast.walk(tree)
+               if isinstance(node, ast.Attribute) and node.attr.startswith("_")
+               and not node.attr.startswith("__")
+               and not (isinstance(node.value, ast.Name) and node.value.id == "self")}
+    assert private == set()
+
+
+def test_the_osqp_session_still_plans_what_a_cold_plan_does():
+    shape = TRIANGLE
+    rp = formqp.Replanner(shape, duration=2.0, steps=30, solver="osqp",
+                          constraints=[formqp.TurnRate(0.8), formqp.CentroidSpeed(2.0)])
+    start = shape
+    for angle in (0.5, 1.0, -0.7):
+        goal = _moved(shape, angle, (2.0, 1.0))
+        warm = rp.plan(start, goal)
+        cold = formqp.plan(start, goal, 2.0, 30, solver="osqp",
+                           constraints=[formqp.TurnRate(0.8), formqp.CentroidSpeed(2.0)])
+        assert warm.cost == pytest.approx(cold.cost, rel=1e-6)
+        start = warm.at(warm.times[3])

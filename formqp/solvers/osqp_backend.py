@@ -179,22 +179,18 @@ class Session:
         """Solve ``qp`` (original variables) through its scaled form ``sqp`` with
         ``z = offset + scale * ẑ``; ``warm`` is a starting ẑ (default: the last answer)."""
         _, lower, upper, _ = sqp.polygon_rows
-        lower, upper = self._clip(lower, upper)
-        # The extension's own solver object: the wrapper's solve() copies every info field
-        # into a new namespace on each call, which at K = 50 costs half as much as the
-        # warm-started solve itself.
-        ext = self.solver._solver
         try:
             t0 = time.perf_counter()
-            ext.update_data_vec(q=sqp.q, l=lower, u=upper)
+            # The public update clips the bounds to OSQP's infinity itself.
+            self.solver.update(q=sqp.q, l=lower, u=upper)
             if warm is not None:
-                ext.warm_start(warm, self._y)
+                self.solver.warm_start(x=warm, y=self._y)
             t1 = time.perf_counter()
-            ext.solve()
+            result = self.solver.solve(raise_error=False)
             t2 = time.perf_counter()
         except Exception as exc:
             raise SolverError(f"osqp failed: {exc}") from exc
-        solution = _solution(qp, sqp, offset, scale, ext.info, ext.solution, self.owner,
+        solution = _solution(qp, sqp, offset, scale, result.info, result, self.owner,
                              self.options, t1 - t0, t2 - t1)
         # Only an accepted answer's multipliers seed the next solve.
         mult = solution.multipliers
