@@ -7,9 +7,9 @@ plans it, checks the ``[expect]`` table and returns a :class:`ScenarioResult`,
 which renders the run's output files (``trajectory.csv``, ``plan.json``, the
 figure and optionally a GIF).
 
-File format (every field but ``name``, ``duration`` and the geometry is optional)::
+File format (every field but ``duration`` and the geometry is optional)::
 
-    name = "pipe"                     # also the output folder's name
+    name = "pipe"                     # the output folder's name (default: the file's stem)
     description = "free text"
     duration = 1.0                    # seconds
     steps = 100                       # time intervals K
@@ -54,6 +54,7 @@ import numbers
 import os
 import platform
 import re
+import sys
 import time
 import tomllib
 import warnings
@@ -64,14 +65,17 @@ from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
 from ..errors import (
     FormationError,
     FormqpError,
     InaccurateSolutionWarning,
     InfeasibleError,
+    LargeOutputWarning,
     ScenarioError,
     SolverError,
+    UnitsWarning,
 )
 from ..geometry import rotation_matrix
 from ..model import constraints as _constraints
@@ -82,7 +86,7 @@ from ..model.spatial import any_formation
 from ..obstacles import MODES
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
-from ..solvers import NAMES, get_solver, split_name
+from ..solvers import NAMES, get_solver, split_name, unknown_message
 from ..versions import package_version
 
 __all__ = [
@@ -95,6 +99,7 @@ __all__ = [
     "parse_scenario",
     "replace_outputs",
     "run_scenario",
+    "trajectory_csv_size",
     "write_files",
     "write_trajectory_csv",
 ]
@@ -285,6 +290,18 @@ class _Validator:
             raise self.fail(field, f"must be > 0, got {value!r}")
         return x
 
+    def degrees(self, field: str, value: float) -> float:
+        """``value`` of a degree key; radians written there (a multiple of π/12 to four
+        digits that is no whole number of degrees: 1.5708, 0.7854) warn."""
+        if not math.isfinite(value):
+            return value
+        k = round(value / (math.pi / 12.0))
+        if k and value != round(value) and round(value, 4) == round(k * math.pi / 12.0, 4):
+            warnings.warn(f"{self.source}: {field} = {value:g}° looks like radians "
+                          f"({math.degrees(value):.4g}° in degrees); the key is in degrees",
+                          UnitsWarning, stacklevel=2)
+        return value
+
     def integer(self, field: str, value: Any, minimum: int | None = None) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(field, f"expected an integer, got {_show(value)}")
@@ -327,7 +344,9 @@ class _Validator:
             raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y and "
                                    f"heading_deg, in degrees, and z for a 3-D shape)")
         keys = (*_POSE_KEYS, "z") if "z" in pose else _POSE_KEYS
-        return tuple(self.number(f"{field}.{k}", pose[k]) for k in keys)
+        out = tuple(self.number(f"{field}.{k}", pose[k]) for k in keys)
+        self.degrees(f"{field}.heading_deg", out[2])
+        return out
 
     def geometry(self, table: dict[str, Any]) -> tuple[NDArray, NDArray]:
         explicit: list[str] = [k for k in ("start", "goal") if k in table]
@@ -387,9 +406,14 @@ class _Validator:
                 value = spec.pop(deg)
                 if isinstance(value, bool) or not isinstance(value, numbers.Real):
                     raise self.fail(f"{field}.{deg}", f"expected a number, got {_show(value)}")
-                spec[rad] = math.radians(value)
+                spec[rad] = math.radians(self.degrees(f"{field}.{deg}", float(value)))
         try:
-            return cls(**spec)
+            with warnings.catch_warnings():
+                # The file's angles are degrees converted here: the API's warnings about
+                # degrees passed as radians do not apply to them.
+                if angles:
+                    warnings.simplefilter("ignore", UnitsWarning)
+                return cls(**spec)
         except FormqpError as exc:
             raise self.fail(f"{field} ({kind})", str(exc)) from None
         except TypeError as exc:
@@ -420,13 +444,17 @@ class _Validator:
 
     def scenario(self, table: dict[str, Any], digest: str) -> Scenario:
         self.unknown_keys("", table, _KNOWN)
+        stem = None if self.source.startswith("<") else Path(self.source).stem
         for key in _REQUIRED:
-            if key not in table:
+            if key not in table and not (key == "name" and stem):
                 raise self.fail(key, "missing field")
-        name = self.string("name", table["name"])
+        # Without a name, a file is called after itself (its stem).
+        name = self.string("name", table["name"]) if "name" in table else str(stem)
         if not _NAME.fullmatch(name):
-            raise self.fail("name", f"{name!r} must start with a letter or digit and use only "
-                                    f"letters, digits, '_', '-' and '.' (it names a folder)")
+            given = "" if "name" in table else " (the file's stem: the file gives no name)"
+            raise self.fail("name", f"{name!r}{given} must start with a letter or digit and "
+                                    f"use only letters, digits, '_', '-' and '.' (it names a "
+                                    f"folder)")
         if len(name) > NAME_MAX:
             raise self.fail("name", f"{len(name)} characters, at most {NAME_MAX} (it names a "
                                     f"folder)")
@@ -438,8 +466,7 @@ class _Validator:
         if "solver" in table:
             solver = self.string("solver", table["solver"])
             if split_name(solver)[0] not in NAMES:
-                raise self.fail("solver", f"unknown backend {solver!r} (known: "
-                                          f"{', '.join(NAMES)})")
+                raise self.fail("solver", unknown_message(solver))
         settings = self.table("settings", table.get("settings", {}))
         start, goal = self.geometry(table)
         weights = None
@@ -469,7 +496,8 @@ class _Validator:
                 body = _regions.validate_body(table["body"])
             except FormqpError as exc:
                 raise self.fail("body", str(exc).partition(": ")[2]) from None
-        mode = self.string("mode", table.get("mode", "global"))
+        # Names are case-insensitive, as in the Python API.
+        mode = self.string("mode", table.get("mode", "global")).lower()
         if mode not in MODES:
             raise self.fail("mode", f"expected one of {', '.join(map(repr, MODES))}, "
                                     f"got {mode!r}")
@@ -483,7 +511,7 @@ class _Validator:
     def dynamics(self, table: dict[str, Any], cons: tuple[Constraint, ...], dim: int) -> tuple[
             str, tuple[tuple[float, ...] | None, ...]]:
         """``dynamics`` and the end rates that go with it (``dim`` + 1 numbers each)."""
-        dynamics = self.string("dynamics", table.get("dynamics", "velocity"))
+        dynamics = self.string("dynamics", table.get("dynamics", "velocity")).lower()
         if dynamics not in DYNAMICS:
             raise self.fail("dynamics", f"expected one of {', '.join(DYNAMICS)}, got "
                                         f"{dynamics!r}")
@@ -682,16 +710,27 @@ class ScenarioResult:
         return "\n".join(lines)
 
     def files(self, *, plot: bool = True, animate: bool = False,
-              options: Mapping[str, Any] | None = None) -> dict[str, bytes]:
+              options: Mapping[str, Any] | None = None,
+              progress: bool = False) -> dict[str, bytes]:
         """The run's output files, name -> content: ``trajectory.csv`` and the figure
         ``plan.png`` (and ``plan.gif`` with ``animate``) when there is a plan, and
         always ``plan.json`` (last, so its presence marks a complete set).
 
-        ``options`` are recorded in ``plan.json`` (how the run was asked for).
+        ``options`` are recorded in ``plan.json`` (how the run was asked for). A
+        trajectory above :data:`TRAJECTORY_WARN_BYTES` warns
+        (:class:`~formqp.LargeOutputWarning`), and ``progress`` shows its writing.
         """
         out: dict[str, bytes] = {}
         if self.plan is not None:
-            out["trajectory.csv"] = trajectory_csv(self.plan)
+            size = trajectory_csv_size(self.plan)
+            big = size > TRAJECTORY_WARN_BYTES
+            if big:
+                p = self.plan
+                warnings.warn(
+                    f"trajectory.csv: about {size / 2**30:.3g} GiB ({p.steps + 1} nodes × "
+                    f"{p.formation.n_agents} agents); writing it takes a while, fewer steps "
+                    f"give a smaller file", LargeOutputWarning, stacklevel=2)
+            out["trajectory.csv"] = trajectory_csv(self.plan, progress=progress and big)
             if plot or animate:
                 from . import figures  # matplotlib is only loaded for figures
 
@@ -838,22 +877,45 @@ TRAJECTORY_COLUMNS = ("node", "time", "agent", "x", "y", "centroid_x", "centroid
                       "heading_rad")
 
 
-def trajectory_csv(p: Plan) -> bytes:
+#: Above this estimated size, writing ``trajectory.csv`` warns
+#: (:class:`~formqp.LargeOutputWarning`) and ``formqp plan`` shows its progress.
+TRAJECTORY_WARN_BYTES = 100 * 2**20
+
+
+def trajectory_csv_size(p: Plan, samples: int = 64) -> int:
+    """About how many bytes :func:`trajectory_csv` writes: the mean length of the rows
+    of ``samples`` nodes spread over the plan, formatted as the file formats them,
+    times the number of rows."""
+    nodes = np.unique(np.linspace(0, p.steps, min(samples, p.steps + 1)).astype(int))
+    chars, times = 0, p.times.tolist()
+    for k in nodes.tolist():
+        pos = p.formation.place(p.centroid[k], p.heading[k])
+        tail = len(",".join(repr(float(v)) for v in (*p.centroid[k], p.heading[k])))
+        chars += sum(len(f"{k},{times[k]!r},{i},") + len(",".join(map(repr, row.tolist())))
+                     + tail + 2 for i, row in enumerate(pos))
+    header = len(",".join(TRAJECTORY_COLUMNS_3D)) + 1
+    return header + round(chars / nodes.size * (p.steps + 1))
+
+
+def trajectory_csv(p: Plan, progress: bool = False) -> bytes:
     """One row per node and agent; floats in full precision (``repr``), so reading the
     file back gives the plan's positions exactly. ``heading_rad`` is in radians,
     relative to the start heading (the yaw of a 3-D formation, whose rows also have
     ``z`` and ``centroid_z``, see :data:`TRAJECTORY_COLUMNS_3D`).
-    :func:`write_trajectory_csv` streams the same bytes to a file."""
+    :func:`write_trajectory_csv` streams the same bytes to a file; ``progress`` shows
+    a bar on standard error."""
     buffer = io.BytesIO()
-    write_trajectory_csv(p, buffer)
+    write_trajectory_csv(p, buffer, progress=progress)
     return buffer.getvalue()
 
 
-def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
+def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16,
+                         progress: bool = False) -> int:
     """Write :func:`trajectory_csv`'s bytes to the binary file ``out`` block by block of
     nodes (about ``points`` rows at a time, from :meth:`Plan.node_blocks`), so that
     neither the positions nor the text of a large planar plan is ever held whole (a 3-D
-    plan's are written at once). Returns the number of bytes written."""
+    plan's are written at once). Returns the number of bytes written; ``progress``
+    shows a bar of the nodes written on standard error."""
     if p.formation.start.shape[1] == 3:
         return out.write(_trajectory_csv_3d(p))
     written = out.write((",".join(TRAJECTORY_COLUMNS) + "\n").encode())
@@ -861,7 +923,10 @@ def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
     times = p.times.tolist()
     tails = [f",{cx!r},{cy!r},{h!r}" for (cx, cy), h in zip(p.centroid.tolist(),
                                                             p.heading.tolist(), strict=True)]
+    bar = tqdm(total=p.steps + 1, unit="node", desc="trajectory.csv", file=sys.stderr,
+               disable=not progress, leave=False, unit_scale=True)
     for nodes, x, y in p.node_blocks(points):
+        bar.update(nodes.stop - nodes.start)
         # Formatting each float once and joining strings is several times faster than
         # csv.writer here, which matters for batches of many small plans.
         xs = list(map(repr, x.ravel().tolist()))
@@ -873,6 +938,7 @@ def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16) -> int:
             lines.extend(f"{head}{i},{xs[base + i]},{ys[base + i]}{tail}" for i in range(n))
         lines.append("")
         written += out.write("\n".join(lines).encode())
+    bar.close()
     return written
 
 

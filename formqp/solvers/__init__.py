@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import importlib
 from collections.abc import Callable
+from dataclasses import replace
 from types import ModuleType
 from typing import Any
 
@@ -22,7 +23,7 @@ from .base import RESIDUAL_TOL, ReplanSession, Solution, Status
 
 __all__ = ["AUTO", "FEATURES", "NAMES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status",
            "accepts", "auto_choices", "available_solvers", "get_session", "get_solver", "pick",
-           "pick_for", "split_name"]
+           "pick_for", "split_name", "unknown_message"]
 
 #: What a backend may declare in its ``ACCEPTS``:
 #: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
@@ -88,23 +89,30 @@ def accepts(name: str) -> frozenset[str]:
     return declared
 
 
+def unknown_message(name: str) -> str:
+    """What is said of a solver name that no backend has (names are case-insensitive)."""
+    return (f"unknown solver {name!r}; installed: {', '.join(available_solvers()) or 'none'} "
+            f"(names: {', '.join(NAMES)}, or cvxpy/NAME; any case)")
+
+
 def get_solver(name: str) -> Callable[..., Solution]:
-    """The ``solve`` function of backend ``name``.
+    """The ``solve`` function of backend ``name`` (any case: ``"Clarabel"`` is
+    ``"clarabel"``).
 
     Raises
     ------
+    SolverError
+        ``name`` is no backend's (the message names the installed ones).
     SolverUnavailableError
-        ``name`` is unknown or its package is missing; the message names the
-        installed backends and the pip extra to add.
+        The backend's package is missing; the message names the installed backends
+        and the pip extra to add.
     """
     key, sub = split_name(name)
     if key == AUTO and sub is None:
         return _auto_solve
     # Only an error lists the installed backends: that imports all of them (cvxpy too).
     if key not in REGISTRY:
-        raise SolverUnavailableError(
-            f"solver: unknown backend {name!r}; known: {', '.join(NAMES)}; "
-            f"installed: {', '.join(available_solvers()) or 'none'}")
+        raise SolverError(f"solver: {unknown_message(name)}")
     module = _load(key)
     if module is None:
         raise SolverUnavailableError(
@@ -171,10 +179,30 @@ def auto_choices() -> dict[str, str | None]:
     return out
 
 
+#: Outcomes after which auto tries the next backend that accepts the QP: the first one
+#: stopped without an answer or a verdict (not infeasibility, which is an answer).
+_GAVE_UP = frozenset({Status.MAX_ITERATIONS, Status.NUMERICAL_ERROR, Status.UNSOLVED,
+                      Status.INACCURATE})
+
+
 def _auto_solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with :func:`pick`'s backend; ``settings`` go to it (so name the
-    backend when you pass settings: each has its own)."""
-    return get_solver(pick(qp))(qp, **settings)
+    backend when you pass settings: each has its own). Without settings, a backend that
+    gives up (:data:`_GAVE_UP`) hands the QP to the next one that accepts it, and the
+    answer says so in ``Solution.fallback``."""
+    first = pick(qp)
+    solution = get_solver(first)(qp, **settings)
+    if settings or solution.status not in _GAVE_UP:
+        return solution
+    needs = _needs(qp)
+    why = f"{first}: {solution.status.value} ({solution.native_status})"
+    for name in available_solvers():
+        if name == first or not needs <= accepts(name):
+            continue
+        other = get_solver(name)(qp)
+        if other.status is Status.OPTIMAL:
+            return replace(other, fallback=why)
+    return solution
 
 
 def get_session(name: str) -> type[ReplanSession]:
