@@ -26,6 +26,12 @@ from .solvers.base import Solution, Status, as_settings
 __all__ = ["closed_form", "conflicting", "plan"]
 
 
+#: Whether ``solver="auto"`` picks a backend per convex step of the geometric modes
+#: (the linear-row backend for most steps, which have no cones). PIQP solves the door
+#: steps about three times faster than Clarabel (scripts/bench_global.py --levers).
+PER_STEP = True
+
+
 def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
                 settings: Mapping[str, Any]) -> tuple[Constraint, ...]:
     """An irreducible set of the user's constraints that admits no plan (deletion filter).
@@ -71,7 +77,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         each QP with the fastest installed backend that takes it exactly (PIQP for
         linear rows, Clarabel with norm cones; see :func:`formqp.solvers.pick`), and
         ``plan.solution.solver`` names it. With regions, corridors or obstacles it
-        picks once for the mode, a backend with cones (the steps may have some).
+        picks per convex step too (a step with remainder bounds has cones); with
+        ``settings``, once for the mode, a backend with cones.
     constraints : iterable of Constraint
         Extra constraints on the centroid, heading and agent speeds, and
         :class:`~formqp.Region`, :class:`~formqp.Corridor` and
@@ -180,9 +187,8 @@ def _solve(qp: QP, problem: ReducedProblem, solver: str, settings: Mapping[str, 
 def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
                     body: ArrayLike | None, mode: str, initial: Any) -> Plan:
     """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`)."""
-    if str(solver).lower() == AUTO:
-        # One backend for the whole mode: its steps may carry cones (remainder
-        # bounds), and one solver keeps the sequence of steps the same as tested.
+    if str(solver).lower() == AUTO and (settings or not PER_STEP):
+        # Settings are for one backend: that one (with cones) solves every step.
         solver = pick_for(frozenset({"matrices", "cones"}))
     try:
         if mode == "global":

@@ -12,17 +12,121 @@ the global mode's wall time to IPOPT's single start (measured side by side).
 
     python scripts/bench_global.py                 # 64 cases, K = 50
     python scripts/bench_global.py --cases 20 --steps 40 --starts 5 --csv out.csv
+    python scripts/bench_global.py --levers        # held-out cases, polish levers on/off
+
+``--levers`` runs the held-out cases (:func:`formqp.bench.global_cases.held_out`: a
+pipe through a narrow door, a table, a sofa with its body, an 8-box warehouse at
+K = 120 and 400, a box off the line, a drone grid through a window) with the polish's
+speed levers all off ("before"), all on ("after"), and all on but one, one case at a
+time so that every configuration meets the same load; next to IPOPT from the straight
+line and IPOPT started from the "after" plan (the best known cost).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import importlib
 import math
+import time
+import warnings
 
 import numpy as np
 
-from formqp.bench.global_cases import METHODS, Case, cases, run, run_formqp, run_ipopt
+import formqp
+from formqp.bench.global_cases import (
+    METHODS,
+    Case,
+    cases,
+    held_out,
+    run,
+    run_formqp,
+    run_ipopt,
+)
+
+#: The polish's speed levers: name -> (module, switch).
+LEVERS = {
+    "hopeless": ("formqp.obstacles.searches", "HOPELESS"),
+    "per_step": ("formqp.planner", "PER_STEP"),
+    "screen_lines": ("formqp.obstacles.exact", "SCREEN_LINES"),
+    "search_within": ("formqp.obstacles.global_mode", "SEARCH_WITHIN"),
+}
+#: A lever's setting when on (off: False, or None for a threshold).
+ON = {"search_within": 5e-3}
+
+
+def _set_levers(on: set[str]) -> None:
+    for name, (module, switch) in LEVERS.items():
+        value = ON.get(name, True) if name in on else (None if name in ON else False)
+        setattr(importlib.import_module(module), switch, value)
+
+
+def _timed_plan(case: Case, steps: int) -> dict:
+    t = time.perf_counter()
+    try:
+        p = formqp.plan(case.start, case.goal, case.duration, steps,
+                        constraints=case.constraints, body=case.body)
+    except formqp.FormqpError as exc:
+        return {"status": type(exc).__name__, "time": time.perf_counter() - t,
+                "cost": math.nan}
+    wall = time.perf_counter() - t
+    r = p.route
+    return {"status": "ok" if p.max_violation <= 1e-6 else "violates", "time": wall,
+            "cost": p.cost, "plan": p,
+            "route_cost": r.route_cost if r else math.nan,
+            "qps": (r.route_qps + r.polish_qps) if r else math.nan,
+            "polish_qps": r.polish_qps if r else math.nan,
+            "stages": "" if r is None else
+            f"cells {r.cells_time:.2f} graph {r.graph_time:.2f} routes {r.route_time:.2f} "
+            f"polish {r.polish_time:.2f}"}
+
+
+def levers(todo: list[tuple[Case, int]], each: bool = True) -> None:
+    """The cases under each lever configuration (with ``each``, all on but one too;
+    else only before and after), side by side."""
+    warnings.simplefilter("ignore")
+    configs = {"before": set(), "after": set(LEVERS)}
+    if each:
+        configs.update({f"no {n}": set(LEVERS) - {n} for n in LEVERS})
+    rows = []
+    for case, K in todo:
+        ipopt = run_ipopt(case, K, limit=300.0)
+        res = {}
+        for name, on in configs.items():
+            if K >= 300 and name != "after":
+                continue   # only the final configuration on the K = 400 warehouse
+            _set_levers(on)
+            res[name] = _timed_plan(case, K)
+        _set_levers(set(LEVERS))
+        after = res["after"]
+        best = [ipopt["cost"]] + [r["cost"] for r in res.values()]
+        if after["status"] == "ok":
+            p = after["plan"]
+            warm = run_ipopt(case, K, initial=(p.centroid, p.heading), limit=300.0)
+            best.append(warm["cost"])
+        known = min((b for b in best if b == b), default=math.nan)
+        rows.append((case.name, K, ipopt, res, known))
+        print(f"\n{case.name} (K = {K}): IPOPT {ipopt['status']} {ipopt['cost']:.6f} "
+              f"{ipopt['time']:.2f}s, best known {known:.6f}", flush=True)
+        for name, r in res.items():
+            print(f"  {name:<16} {r['status']:<10} {r['time']:7.2f}s "
+                  f"{r['time'] / ipopt['time']:6.2f}x IPOPT  cost {r['cost']:.6f} "
+                  f"({100 * (r['cost'] / known - 1):+.3f} % of best, route "
+                  f"{100 * (r.get('route_cost', math.nan) / r['cost'] - 1):+.1f} %)  "
+                  f"QPs {r.get('qps', math.nan)} (polish {r.get('polish_qps', math.nan)})  "
+                  f"{r.get('stages', '')}", flush=True)
+    print(f"\n{'configuration':<16}{'median t/IPOPT':>16}{'max t/IPOPT':>13}"
+          f"{'median s':>10}{'worst % of best':>17}{'QPs':>8}{'no plan':>9}")
+    for name in configs:
+        got = [(r[name], ip, known) for _, _, ip, r, known in rows if name in r]
+        ratio = [g["time"] / ip["time"] for g, ip, _ in got]
+        worst = max((100 * (g["cost"] / k - 1) for g, _, k in got
+                     if k == k and g["status"] == "ok"), default=0.0)
+        failed = sum(g["status"] != "ok" for g, _, k in got if k == k)
+        qps = sum(g.get("qps", 0) for g, _, _ in got)
+        print(f"{name:<16}{np.median(ratio):>16.2f}{max(ratio):>13.2f}"
+              f"{np.median([g['time'] for g, _, _ in got]):>10.2f}{worst:>17.3f}{qps:>8}"
+              f"{failed:>9}")
 
 
 def report(all_cases: list[Case], starts: int) -> None:
@@ -82,7 +186,22 @@ def main() -> None:
                         help="methods to run (the table needs all of them)")
     parser.add_argument("--only", nargs="*", default=None, metavar="PREFIX",
                         help="run only the cases whose names start so")
+    parser.add_argument("--levers", action="store_true",
+                        help="the held-out cases with the polish's levers on and off")
+    parser.add_argument("--skip-slow", action="store_true",
+                        help="with --levers: leave out the K = 400 warehouse")
+    parser.add_argument("--generated", action="store_true",
+                        help="with --levers: the generated cases at --steps instead, "
+                        "before and after only")
     args = parser.parse_args()
+    if args.levers:
+        if args.generated:
+            levers([(c, args.steps) for c in cases(args.cases, args.seed)
+                    if c.feasible and (not args.only or c.name.startswith(tuple(args.only)))],
+                   each=False)
+        else:
+            levers(held_out(with_slow=not args.skip_slow))
+        return
     all_cases = [c for c in cases(args.cases, args.seed)
                  if not args.only or c.name.startswith(tuple(args.only))]
     # The first call imports the backends and casadi: keep it out of the timing.

@@ -386,13 +386,17 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
 def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
     """On the door, which interval's chord wraps round each jamb is a discrete choice;
     the first converged plan is a local optimum for its choice, and shifting the
-    lines finds a cheaper one."""
-    s, p = solved["door_pipe"]
+    lines finds a cheaper one. (Which wrap the first run lands on depends on the
+    steps' backend: with Clarabel's steps it is the costlier one.)"""
+    s, auto = solved["door_pipe"]
+    p = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
+                    constraints=s.constraints, mode="exact", solver="clarabel")
     assert p.scp.line_shifts_tried >= 2
     assert 1 < p.scp.first_plan_steps < p.scp.iterations
+    assert auto.cost <= p.cost * (1 + 1e-6)  # the default backends' steps: no worse
     monkeypatch.setattr(searches, "SHIFT_GAIN", 1.0)  # no shifted pattern is ever taken
     first = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps,
-                        constraints=s.constraints, mode="exact")
+                        constraints=s.constraints, mode="exact", solver="clarabel")
     assert first.scp.converged
     assert p.cost < first.cost * (1 - 5e-4)
 

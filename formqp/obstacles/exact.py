@@ -58,6 +58,9 @@ STALL_STEPS, STALL_DROP = 10, 1e-3
 #: of it of one of them is solved again with every row. Not in the first run: it
 #: starts far from the plan, and its path of steps is sensitive to any change.
 SCREEN = 0.3
+#: Obstacle rows far from the shape are left out too, not only region rows: in a
+#: warehouse most boxes are far from most intervals.
+SCREEN_LINES = True
 
 
 @dataclass
@@ -102,6 +105,14 @@ def _stalled(violations: Sequence[float], floor: float) -> bool:
             and last[0] - last[-1] <= STALL_DROP * last[0])
 
 
+def _hopeless(history: Sequence[float], beat: float, tol: float) -> bool:
+    """After three accepted steps or more, the cost is at or above ``beat`` and no
+    lower than two accepted steps before: the run is heading for a plan no cheaper
+    than ``beat``. (A shifted pattern's first steps restore its clearance and raise
+    the cost; the runs that end cheaper fall again by their third step.)"""
+    return len(history) >= 3 and history[-1] >= beat and history[-1] > history[-3] - tol
+
+
 def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
            penalty: float) -> float:
     return _cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
@@ -113,7 +124,9 @@ def _screened_step(setup: _Setup, st: _State, penalty: float
     rows farther than ``SCREEN`` inside their edges left out; when the answer comes
     within half that of one of them, solved again with every row."""
     margin = SCREEN * setup.length_scale
-    far = (st.rows.line < 0) & (st.rows.value(st.centroid, st.heading) < -margin)
+    far = st.rows.value(st.centroid, st.heading) < -margin
+    if not SCREEN_LINES:
+        far &= st.rows.line < 0
     tries = (st.rows.subset(~far), st.rows) if far.any() and st.screen else (st.rows,)
     for rows in tries:
         qp, cols = _step_qp(setup, rows, st.centroid, st.heading, st.trust, penalty,
@@ -123,7 +136,13 @@ def _screened_step(setup: _Setup, st: _State, penalty: float
         if rows is st.rows or st.rows.value(c, th)[far].max() < -0.5 * margin:
             break
     assert step.x is not None
-    return cols.read(step.x, "xi"), step, c, th
+    xi = cols.read(step.x, "xi")
+    if rows is not st.rows and xi.size:
+        # A line with every row left out is free in the QP: it keeps its angle.
+        held = np.ones(xi.size, bool)
+        held[rows.line[rows.line >= 0]] = False
+        xi = np.where(held, setup.length_scale * st.lines.angle, xi)
+    return xi, step, c, th
 
 
 def _trial(setup: _Setup, st: _State, penalty: float, tol: float, limit: int) -> _Trial:
@@ -185,11 +204,12 @@ def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequen
 def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
            trust: float = TRUST_START, angles: NDArray | None = None,
-           screen: bool = False) -> _Run:
+           screen: bool = False, beat: float | None = None) -> _Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
     else from the geometry of the start; with ``screen``, far region rows are left
-    out of the steps (:data:`SCREEN`)."""
+    out of the steps (:data:`SCREEN`); with ``beat``, the run stops unconverged once
+    it is :func:`_hopeless` of a cost below it."""
     c, th = centroid.copy(), heading.copy()
     rows, lines = _rows(setup, c, th, switches, conservative=False)
     if angles is not None:
@@ -203,7 +223,10 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     trial: _Trial | None = None
     while setup.steps < limit:
         trial = _trial(setup, st, penalty, tol, limit)
+        accepted = st.accepted
         _advance(setup, st, trial, switches, penalty)
+        if beat is not None and st.accepted > accepted and _hopeless(st.history, beat, tol):
+            break
         if trial.predicted <= tol or st.trust < TRUST_MIN:
             viol, worst = setup.dense_violation(st.centroid, st.heading)
             if st.solution is not None and viol <= FEASIBLE_TOL * setup.length_scale:

@@ -72,6 +72,11 @@ POLISH_STEPS = 150
 ROUTE_SOLVER = "piqp"
 #: A second route is polished too when its plan costs at most this times the first's.
 SECOND = 1.25
+#: A later start's polish runs its line-pattern search only when its first plan is
+#: within this (relative) of the best polished plan so far, since the search gains
+#: fractions of a percent (at most 0.9 % on the held-out cases and 0.6 % on a door,
+#: from plans that the first start's polish already beat); None: always.
+SEARCH_WITHIN: float | None = 5e-3
 #: Heading range beyond the start and goal headings, both ways (radians): a quarter
 #: turn at the first resolution (a shape symmetric under a half turn, such as a pipe
 #: or a table, takes every orientation in it), a half turn at the finer ones.
@@ -227,13 +232,19 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: Any, steps: int) -> tuple[Plan | None, str]:
+            body: ArrayLike | None, start: Any, steps: int, below: float | None = None
+            ) -> tuple[Plan | None, str, int]:
+    """The exact mode from ``start`` (its line-pattern search only if its first plan
+    costs less than ``below``): ``(plan or None, error or "", QPs if known)``."""
     try:
         # A start from a plan: far region rows can be screened from the first step.
-        return plan_geometric(problem, solver, settings, body, mode="exact",
-                              initial=start, max_steps=steps, screen=start is not None), ""
+        p = plan_geometric(problem, solver, settings, body, mode="exact",
+                           initial=start, max_steps=steps, screen=start is not None,
+                           search_below=below)
+        return p, "", p.scp.iterations if p.scp is not None else 0
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
-        return None, f"{type(exc).__name__}: {exc}"
+        info = getattr(exc, "info", None)
+        return None, f"{type(exc).__name__}: {exc}", getattr(info, "iterations", 0)
 
 
 def plan_global(problem: ReducedProblem, solver: str = "clarabel",
@@ -306,14 +317,15 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     plans, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
     t_route = time.perf_counter() - t
     t = time.perf_counter()
-    polished, polished_from, errors = _polish_routes(
+    polished, polished_from, errors, counts = _polish_routes(
         problem, solver, settings, body, plans, loose, shape, initial,
         POLISH_STEPS if polish_steps is None else polish_steps)
     best = plans[0] if plans else None
     if best is None and polished is None:
         # No route plan met the standard constraints and no polish of a loose one
         # converged: the exact mode from the straight line is the last try.
-        polished, err = _polish(problem, solver, settings, body, None, MAX_TOTAL_STEPS)
+        polished, err, n = _polish(problem, solver, settings, body, None, MAX_TOTAL_STEPS)
+        counts = (counts[0] + 1, counts[1] + n)
         if err:
             errors.append(err)
     t_polish = time.perf_counter() - t
@@ -336,7 +348,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         polished=use_polish,
         polish_steps=polished.scp.iterations if polished is not None and polished.scp else 0,
         polish_error="; ".join(errors) if not use_polish else "",
-        cells_time=t_cells, graph_time=t_graph, route_time=t_route, polish_time=t_polish)
+        cells_time=t_cells, graph_time=t_graph, route_time=t_route, polish_time=t_polish,
+        polishes=counts[0], polish_qps=counts[1])
     if use_polish:
         assert polished is not None
         return replace(polished, mode="global", route=info)
@@ -373,9 +386,10 @@ def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, r
 def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
                    body: ArrayLike | None, plans: list[RoutePlan], loose: Any,
                    shape: NDArray[np.float64], initial: Any, steps: int
-                   ) -> tuple[Plan | None, RoutePlan | None, list[str]]:
+                   ) -> tuple[Plan | None, RoutePlan | None, list[str], tuple[int, int]]:
     """The cheapest polish of the route plans worth polishing (and of ``initial``):
-    ``(plan or None, the route plan it came from, the polishes' errors)``."""
+    ``(plan or None, the route plan it came from, the polishes' errors, (polishes,
+    their QPs))``."""
     radius = float(np.linalg.norm(shape, axis=1).max())
     starts: list[Any] = [(rp, (rp.centroid, rp.heading))
                          for rp in _starts(plans, loose, radius)]
@@ -384,10 +398,14 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
     polished: Plan | None = None
     polished_from: RoutePlan | None = None
     errors: list[str] = []
+    qps = 0
     for rp, start in starts:
-        p, err = _polish(problem, solver, settings, body, start, steps)
+        below = None if polished is None or SEARCH_WITHIN is None \
+            else polished.cost * (1.0 + SEARCH_WITHIN)
+        p, err, n = _polish(problem, solver, settings, body, start, steps, below)
+        qps += n
         if err:
             errors.append(err)
         elif p is not None and (polished is None or p.cost < polished.cost):
             polished, polished_from = p, rp
-    return polished, polished_from, errors
+    return polished, polished_from, errors, (len(starts), qps)

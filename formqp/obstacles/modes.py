@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator, Mapping
 from typing import Any, NoReturn
 
@@ -32,7 +33,8 @@ TURN_BUMP = 0.2
 def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                    mode: str = "exact", initial: Any = None, *,
-                   max_steps: int | None = None, screen: bool = False) -> Plan:
+                   max_steps: int | None = None, screen: bool = False,
+                   search_below: float | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -61,6 +63,10 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         Leave far region rows out of the first run's steps too (see
         :data:`.exact.SCREEN`): for a start that is already a plan, such as a route
         plan of the global mode.
+    search_below : float, optional
+        Run the line-pattern search only if the first plan costs less than this (the
+        global mode's other starts, against the plan it already has: the search
+        gains fractions of a percent).
 
     Returns
     -------
@@ -96,18 +102,21 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         return _exact(setup, *frm, sw, penalty, max_steps=steps, screen=screen)
 
     budget = MAX_TOTAL_STEPS if max_steps is None else max_steps
+    t0 = time.perf_counter()
     best = run(switches, start, min(MAX_STEPS, budget))
     if mode == "exact" and initial is None and not best.converged and best.stalled:
         # The steps settled short of a plan, which is no proof that none exists.
         best = _other_starts(setup, best, switches, start, penalty, budget)
     first_plan_steps = setup.steps if best.converged else 0
+    t1 = time.perf_counter()
     tried = 1
     if setup.corridors and (best.converged or mode == "conservative"):
         best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2,
                                                budget)
     shifts = 0
     if mode == "exact" and best.converged \
-            and any(isinstance(c, Obstacle) for c in setup.geometric):
+            and any(isinstance(c, Obstacle) for c in setup.geometric) \
+            and (search_below is None or best.cost < search_below):
         best, shifts = _line_search(setup, best, switches, penalty, budget)
     K = problem.steps
     info = SCPInfo(
@@ -117,7 +126,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         corridors=_region_of_nodes(switches, K) if setup.corridors else (),
         switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
         if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
-        first_plan_steps=first_plan_steps)
+        first_plan_steps=first_plan_steps, first_plan_time=t1 - t0,
+        search_time=time.perf_counter() - t1)
     if not best.converged:
         _fail(setup, best, mode, solver, tried, info)
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)

@@ -48,6 +48,9 @@ class SCPInfo:
     first_plan_steps : int
         Convex steps taken when the first plan that meets the constraints was found
         (the rest went to the corridor and line-pattern searches); 0 if none was.
+    first_plan_time, search_time : float
+        Wall time of the first run (to the first plan, or to the failure) and of the
+        corridor and line-pattern searches after it (seconds).
     """
 
     mode: str
@@ -64,6 +67,8 @@ class SCPInfo:
     assignments_tried: int = 1
     line_shifts_tried: int = 0
     first_plan_steps: int = 0
+    first_plan_time: float = 0.0
+    search_time: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,12 @@ class RouteInfo:
         Why the polish did not give a better plan ("" if it did).
     cells_time, graph_time, route_time, polish_time : float
         Wall time of each stage (seconds).
+    polish_qps : int
+        Convex QPs solved by every polish (each start's first run and searches, and
+        the polishes that failed); :attr:`polish_steps` counts the chosen one's.
+    polishes : int
+        Polishes run (route plans and the given ``initial``, plus the straight line
+        when no route plan met the standard constraints).
     """
 
     cells: int
@@ -118,3 +129,5 @@ class RouteInfo:
     graph_time: float
     route_time: float
     polish_time: float
+    polish_qps: int = 0
+    polishes: int = 0
