@@ -185,3 +185,44 @@ def test_a_budget_limited_polish_is_clear_and_no_worse_than_its_route():
     assert polished == [False, True, True]
     assert costs[0] == pytest.approx(p.route.route_cost)
     assert costs[2] <= costs[1] * (1 + 1e-9) and costs[1] < costs[0]
+
+
+def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
+    """The polish's speed levers (a shifted pattern's run stopped once hopeless, a
+    later start's search only near the best plan, far obstacle rows screened, a
+    backend per step) on, or off as before them."""
+    from formqp import planner
+    from formqp.obstacles import exact, searches
+    monkeypatch.setattr(searches, "HOPELESS", on)
+    monkeypatch.setattr(global_mode, "SEARCH_WITHIN", 5e-3 if on else None)
+    monkeypatch.setattr(exact, "SCREEN_LINES", on)
+    monkeypatch.setattr(planner, "PER_STEP", on)
+
+
+@pytest.mark.parametrize("case, steps", [
+    # A pipe through a door whose line-pattern search gains 0.38 % in four shifts,
+    # and a long pipe round a box just off the straight line (two starts).
+    ("door", 50), ("box", 80)])
+def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps):
+    from formqp.bench.global_cases import cases, held_out
+    if case == "door":
+        c = next(c for c in cases(64, 0) if c.name == "door_pipe_15")
+    else:
+        c = next(c for c, _ in held_out(with_slow=False) if c.name == "box_off_the_line")
+
+    def run() -> formqp.Plan:
+        return _checked(formqp.plan(c.start, c.goal, c.duration, steps,
+                                    constraints=c.constraints, body=c.body))
+
+    _levers(monkeypatch, False)
+    full = run()
+    _levers(monkeypatch, True)
+    fast = run()
+    # (Speed is the benchmark's to show; here the cost and the checks.)
+    assert fast.route.polished and fast.route.polish_qps >= fast.scp.iterations > 0
+    assert fast.cost <= full.cost * (1 + 1e-3)
+    assert fast.cost <= fast.route.route_cost
+    # An independent dense check of the returned path.
+    f = make_formation(c.start, c.goal)
+    path = Trajectory(f, fast.times, fast.centroid, fast.heading, fast.constraints, c.body)
+    assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9

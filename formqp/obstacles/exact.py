@@ -120,10 +120,12 @@ def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
 
 def _screened_step(setup: _Setup, st: _State, penalty: float
                    ) -> tuple[NDArray, Solution, NDArray, NDArray]:
-    """The step QP's answer (the lines' ξ, the solution, the poses) with the region
-    rows farther than ``SCREEN`` inside their edges left out; when the answer comes
-    within half that of one of them, solved again with every row."""
-    margin = SCREEN * setup.length_scale
+    """The step QP's answer (the lines' ξ, the solution, the poses) with the rows
+    farther than ``SCREEN`` inside their lines left out; when the answer comes within
+    half that of one of them (on the lines as the step turned them), solved again
+    with every row."""
+    L = setup.length_scale
+    margin = SCREEN * L
     far = st.rows.value(st.centroid, st.heading) < -margin
     if not SCREEN_LINES:
         far &= st.rows.line < 0
@@ -133,15 +135,17 @@ def _screened_step(setup: _Setup, st: _State, penalty: float
                             st.remainder, st.lines, st.line_trust)
         step = setup.run_qp(qp)
         c, th = qp.unpack(_accepted(setup, step, "exact mode step"))
-        if rows is st.rows or st.rows.value(c, th)[far].max() < -0.5 * margin:
+        xi = cols.read(step.x, "xi") if step.x is not None else np.zeros(0)
+        if rows is st.rows:
             break
-    assert step.x is not None
-    xi = cols.read(step.x, "xi")
-    if rows is not st.rows and xi.size:
-        # A line with every row left out is free in the QP: it keeps its angle.
-        held = np.ones(xi.size, bool)
-        held[rows.line[rows.line >= 0]] = False
-        xi = np.where(held, setup.length_scale * st.lines.angle, xi)
+        if xi.size:
+            # A line with every row left out is free in the QP: it keeps its angle.
+            held = np.ones(xi.size, bool)
+            held[rows.line[rows.line >= 0]] = False
+            xi = np.where(held, L * st.lines.angle, xi)
+        turned = st.lines.turned(xi / L).apply(st.rows) if xi.size else st.rows
+        if turned.value(c, th)[far].max() < -0.5 * margin:
+            break
     return xi, step, c, th
 
 

@@ -86,9 +86,10 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
     (a shift cut short by it is not converged, so the best plan stands); the best
     plan and the shifts tried.
 
-    After a shift that helped, the same shift is tried first and its reverse (back
-    to the pattern just left) not at all; each shift's run stops as soon as its cost
-    shows it will not beat the best plan (:data:`HOPELESS`)."""
+    After a shift that helped, the same shift is tried first (its reverse is still
+    tried: a shift that gained little need not have left the pattern); each shift's
+    run stops as soon as its cost shows it will not beat the best plan
+    (:data:`HOPELESS`)."""
     n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
     moves = [(o, d) for o in range(n_obstacles) for d in (1, -1)]
     last: tuple[int, int] | None = None
@@ -99,8 +100,8 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
         _, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
             lines = lines.turned(best.angles)
-        order = moves if last is None or not HOPELESS else \
-            [last, *(m for m in moves if m not in (last, (last[0], -last[1])))]
+        order = moves if last is None or not HOPELESS else [last, *(m for m in moves
+                                                                    if m != last)]
         for obstacle, by in order:
             if setup.steps >= limit:
                 break

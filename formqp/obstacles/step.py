@@ -270,8 +270,17 @@ def _remainder_cones(setup: _Setup, parts: _Parts, heading: NDArray
 
 
 def _widen(M: sp.spmatrix, n: int) -> sp.csr_matrix:
-    """``M`` with zero columns up to ``n``: the step's extra unknowns."""
-    return sp.hstack([M, sp.csr_matrix((M.shape[0], n - M.shape[1]))], format="csr")
+    """``M`` with zero columns up to ``n``: the step's extra unknowns (CSR keeps its
+    arrays, only the shape grows; this runs for every step)."""
+    M = sp.csr_matrix(M)
+    return sp.csr_matrix((M.data, M.indices, M.indptr), shape=(M.shape[0], n))
+
+
+def _pad(P: sp.spmatrix, n: int) -> sp.csc_matrix:
+    """Square ``P`` with zero rows and columns up to ``n``."""
+    P = sp.csc_matrix(P)
+    indptr = np.concatenate([P.indptr, np.full(n - P.shape[1], P.indptr[-1])])
+    return sp.csc_matrix((P.data, P.indices, indptr), shape=(n, n))
 
 
 def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
@@ -341,7 +350,7 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
         G, g, H = sp.vstack([G, G2]), np.r_[g, g2], sp.vstack([H, H2])
         eta = np.r_[eta, eta2]
         cone_owner = np.r_[cone_owner, np.full(eta2.size, len(base.labels) + 2)]
-    P = sp.block_diag([base.P, sp.csc_matrix((n - base.n, n - base.n))], format="csc")
+    P = _pad(base.P, n)
     q = np.zeros(n)
     q[cols.z] = base.q
     q[cols.s] = penalty
