@@ -162,7 +162,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     print(result.report())
     print(f"  wrote           {', '.join(str(out / name) for name in files)}")
     if not result.ok:
-        reason = result.error or f"[expect] not met (status {result.status}, cost {result.cost})"
+        reason = result.error or (
+            f"[expect] not met (status {result.status}, cost {result.cost})"
+            if scenario.expect is not None else
+            f"the plan's status is {result.status}, not optimal (the file has no [expect])")
         print(f"formqp plan: {scenario.name} failed: {reason}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK

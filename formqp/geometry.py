@@ -7,18 +7,23 @@ shapely's.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import shapely
 import shapely.geometry
+import shapely.validation
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "body_hull",
     "containment_violation",
     "convex_hull",
+    "convex_pieces",
     "halfplanes",
     "hull_separation",
     "intersect_polygons",
+    "outer_simplified",
     "rotation_matrix",
     "sagitta",
     "separation",
@@ -47,6 +52,72 @@ def is_simple_polygon(vertices: NDArray[np.float64]) -> bool:
     it does not cross or touch itself (a pentagram, a square wound twice are not)."""
     ring = shapely.geometry.Polygon(vertices)
     return bool(ring.is_valid and ring.exterior.is_simple)
+
+
+def self_crossing(vertices: NDArray[np.float64]) -> str:
+    """Where the closed ring through ``vertices`` crosses or touches itself, as shapely
+    explains it (``""`` when it is simple)."""
+    if is_simple_polygon(vertices):
+        return ""
+    ring = shapely.geometry.Polygon(vertices)
+    why = shapely.validation.explain_validity(ring) if not ring.is_valid else ""
+    return why if why and why != "Valid Geometry" else "the boundary touches itself"
+
+
+def convex_pieces(region: shapely.Geometry, tol: float) -> list[NDArray[np.float64]]:
+    """Convex pieces covering a polygon (holes and several parts allowed): its
+    constrained Delaunay triangles, merged across their shared edges (longest first)
+    while the union stays convex (within ``tol`` of area). Pieces are counter-clockwise;
+    pieces of area below ``tol`` are dropped."""
+    if region.is_empty:
+        return []
+    tris = [t for t in shapely.constrained_delaunay_triangles(region).geoms if t.area > tol]
+    pieces: list[shapely.Polygon] = list(tris)
+    parent = list(range(len(tris)))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    owners: dict[tuple[tuple[float, float], tuple[float, float]], list[int]] = {}
+    for i, tri in enumerate(tris):
+        ring = [tuple(p) for p in np.asarray(tri.exterior.coords)[:3]]
+        for a in range(3):
+            key = tuple(sorted((ring[a], ring[(a + 1) % 3])))
+            owners.setdefault(key, []).append(i)  # type: ignore[arg-type]
+    shared = [(math.dist(*k), v) for k, v in owners.items() if len(v) == 2]
+    for _, (i, j) in sorted(shared, key=lambda e: -e[0]):
+        a, b = find(i), find(j)
+        if a == b:
+            continue
+        merged = pieces[a].union(pieces[b])
+        if merged.geom_type == "Polygon" and merged.convex_hull.area - merged.area <= tol:
+            pieces[a] = merged.convex_hull
+            parent[b] = a
+    return [convex_hull(np.asarray(pieces[r].exterior.coords)[:-1])
+            for r in sorted({find(i) for i in range(len(tris))})]
+
+
+def outer_simplified(vertices: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
+    """A polygon with fewer vertices that contains the simple polygon ``vertices`` and
+    lies within ``1.5 tol`` of it: the polygon grown by ``tol`` (mitred), then
+    simplified within ``tol / 2`` (its boundary stays at least ``tol / 2`` outside the
+    original), and for a convex input its convex hull. Containment is checked; the
+    original is returned when the check fails."""
+    poly = shapely.geometry.Polygon(vertices)
+    grown = poly.buffer(tol, join_style="mitre", mitre_limit=2.0).simplify(0.5 * tol)
+    convex = poly.convex_hull.area - poly.area <= 1e-12 * max(poly.area, 1e-300)
+    if convex:
+        grown = grown.convex_hull
+    if grown.geom_type != "Polygon" or not grown.is_valid or not grown.contains(poly) \
+            or len(grown.exterior.coords) - 1 >= len(vertices):
+        return vertices
+    if convex:
+        return convex_hull(np.asarray(grown.exterior.coords)[:-1])
+    ring = shapely.geometry.polygon.orient(grown, sign=1.0)
+    return np.asarray(ring.exterior.coords)[:-1]
 
 
 def rotation_matrix(theta: ArrayLike) -> NDArray[np.float64]:

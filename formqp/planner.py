@@ -9,21 +9,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import FormqpError, InfeasibleError, SolverError
+from .errors import ConvergenceError, FormqpError, InfeasibleError, SolverError
 from .model.constraints import ACCELERATION_ONLY, Constraint
 from .model.dynamics import DYNAMICS, acceleration_problem
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .model.spatial import SpatialFormation, any_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
+from .obstacles.clutter import ConvexProblem, convex_problem
 from .qp.acceleration import assemble_acceleration
 from .qp.assembly import QP, assemble
 from .qp.spatial import assemble_spatial
+from .recovery.checks import constraint_violations, geometric_violations
 from .recovery.plan import Plan, recover
 from .solvers import AUTO, accepts, get_solver, pick_for
 from .solvers.base import Solution, Status, as_settings
 
-__all__ = ["closed_form", "conflicting", "plan"]
+__all__ = ["closed_form", "conflicting", "plan", "plan_tick"]
+
+#: A geometric plan holds when its dense check is within this (relative to its size).
+DENSE_TOL = 1e-6
 
 
 def conflicting(problem: ReducedProblem, solve: Callable[..., Solution],
@@ -184,16 +189,111 @@ def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str,
         # One backend for the whole mode: its steps may carry cones (remainder
         # bounds), and one solver keeps the sequence of steps the same as tested.
         solver = pick_for(frozenset({"matrices", "cones"}))
+    convex = _convex(problem, body, mode)
+    by_label = {**convex.origin, **{c.label(): c for c in problem.constraints}}
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    if standard:
+        # The standard constraints alone: no plan there is the error of a plan
+        # without obstacles, with its irreducible conflicting set.
+        _solve(assemble(replace(problem, constraints=standard)),
+               replace(problem, constraints=standard), solver, settings, assemble)
     try:
         if mode == "global":
-            return plan_global(problem, solver, settings, body, initial)
-        return plan_geometric(problem, solver, settings, body, mode, initial)
+            found = plan_global(convex.problem, solver, settings, body, initial)
+        else:
+            found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
         # The geometric modes name constraints by label: give the caller the objects.
-        by_label = {c.label(): c for c in problem.constraints}
         exc.constraints = tuple(by_label.get(c, c) if isinstance(c, str) else c
                                 for c in exc.constraints)
         raise
+    except ConvergenceError as exc:
+        if not standard:
+            raise
+        raise _binding(problem, solver, settings, body, mode, standard, exc) from exc
+    return _judged(replace(found, constraints=problem.constraints))
+
+
+def _convex(problem: ReducedProblem, body: ArrayLike | None, mode: str) -> ConvexProblem:
+    """The problem with convex geometric constraints: corridors are planned in the union
+    of their regions on the global mode's cells, which have no time windows."""
+    windows = any(c.start is not None or c.end is not None
+                  for c in problem.constraints if isinstance(c, GEOMETRIC))
+    return convex_problem(problem, body, union_corridors=mode == "global" and not windows)
+
+
+def plan_tick(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+              body: ArrayLike | None, initial: Any, max_steps: int) -> Plan:
+    """A re-planning tick: the exact mode from ``initial`` (the last plan moved to the
+    new ends) within ``max_steps`` convex steps, on the constraints the global mode
+    plans (corridors as unions), without the line-pattern search; the plan has the
+    status of :func:`plan` (see :func:`_judged`).
+
+    Raises
+    ------
+    InfeasibleError, ConvergenceError, SolverError
+        As the exact mode: the tick lost its route (the caller searches again).
+    """
+    convex = _convex(problem, body, "global")
+    found = plan_geometric(convex.problem, solver, settings, body, mode="exact",
+                           initial=initial, max_steps=max_steps, screen=True, search=False)
+    return _judged(replace(found, constraints=problem.constraints))
+
+
+def _binding(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+             body: ArrayLike | None, mode: str, standard: tuple[Constraint, ...],
+             exc: ConvergenceError) -> ConvergenceError:
+    """The error when the standard constraints have plans alone and so do the geometric
+    ones, but none was found with both: it names the standard constraints that the
+    plan with the geometric ones alone breaks (they bind on the way round)."""
+    geometric = tuple(c for c in problem.constraints if isinstance(c, GEOMETRIC))
+    try:
+        free = _plan_geometric(replace(problem, constraints=geometric), solver, settings,
+                               body, mode, None)
+    except (InfeasibleError, SolverError):
+        return exc
+    viol = {c.label(): v for c, v in ((c, constraint_violations(
+        replace(free, constraints=(c,))).get(c.label(), 0.0)) for c in standard)
+        if v > 1e-6 * max(1.0, _size(problem))}
+    names = "; ".join(f"{k} (exceeded by {v:.3g})" for k, v in viol.items()) or \
+        ", ".join(c.label() for c in standard)
+    return ConvergenceError(
+        f"no plan found that meets both the geometric and the standard constraints, though "
+        f"each set alone has one: the plan round the geometric ones breaks {names}; relax "
+        f"it, allow more time, or give initial= (a local failure, not a proof that no plan "
+        f"exists)", exc.info)
+
+
+def _size(problem: ReducedProblem) -> float:
+    f = problem.formation
+    return float(np.linalg.norm(f.goal_centroid - f.start_centroid))
+
+
+def _judged(found: Plan) -> Plan:
+    """The plan with a status that says whether it holds: OPTIMAL when it passes the
+    dense check of the user's geometric constraints (the steps converged, or the
+    route plan stood), whatever the last convex step's QP reported; that QP's status
+    is kept in ``scp.qp_status``."""
+    viol = geometric_violations(found)
+    worst = max(viol.values(), default=0.0)
+    f = found.formation
+    length = max(1e-3, _size_of(found), float(np.max(np.linalg.norm(f.offsets, axis=1))))
+    sol = found.solution
+    qp = f"{sol.solver} {sol.status.value} ({sol.native_status})"
+    held = worst <= DENSE_TOL * length and (found.scp is None or found.scp.converged)
+    how = ("route plan" if found.route is not None and not found.route.polished else
+           f"{found.scp.mode} mode converged in {found.scp.iterations} convex steps"
+           if found.scp is not None else "plan")
+    native = (f"{how}; dense check passed (worst {worst:.2g} m); last QP: {qp}" if held else
+              f"{how}; dense check failed by {worst:.3g} m; last QP: {qp}")
+    status = Status.OPTIMAL if held else Status.INACCURATE
+    scp = found.scp if found.scp is None else replace(found.scp, qp_status=qp)
+    return replace(found, solution=replace(sol, status=status, native_status=native),
+                   scp=scp)
+
+
+def _size_of(found: Plan) -> float:
+    return float(np.linalg.norm(found.centroid[-1] - found.centroid[0]))
 
 
 def _plan_acceleration(problem: ReducedProblem, solver: str,

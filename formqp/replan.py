@@ -12,6 +12,15 @@ instead of one per motion; the backend session then keeps its factorisation (OSQ
 Clarabel: ``update`` of q and b, which keeps its symbolic factorisation and workspace;
 PIQP: ``update`` of c, b, h_l and h_u, which keeps its KKT pattern and symbolic
 factorisation).
+
+Through clutter (regions, corridors, obstacles) the first plan is a cold plan of the
+global mode (cells, a route, the polish). Each later tick polishes the last plan, its
+rest stretched over the new horizon and its ends moved to the new poses, by the exact
+mode within :data:`TICK_STEPS` convex steps (the route kept: no cells, no route
+search, no line-pattern search); the cells of each heading slice stay cached. Only
+when that polish finds no plan (the route is lost: a new goal on the other side of
+an obstacle) does the tick plan cold again. Every tick's plan passed the dense check
+(its status says so, as :func:`formqp.plan`'s).
 """
 
 from __future__ import annotations
@@ -19,23 +28,29 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Iterable, Mapping
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import FormationError, FormqpError
+from .errors import ConvergenceError, FormationError, FormqpError, InfeasibleError, SolverError
 from .model.constraints import Constraint
 from .model.formation import Formation, make_formation
 from .model.problem import ReducedProblem, reduced_problem
+from .model.regions import validate_body
 from .obstacles import GEOMETRIC
+from .planner import _plan_geometric, plan_tick
 from .planner import plan as cold_plan
 from .qp.assembly import QP, assemble
 from .recovery.plan import Plan, recover
-from .solvers import AUTO, get_session, pick
+from .solvers import AUTO, get_session, pick, pick_for
 from .solvers.base import Status, as_settings
 
-__all__ = ["Replanner", "fixed_length"]
+__all__ = ["TICK_STEPS", "Replanner", "fixed_length"]
+
+#: Convex steps of a re-planning tick through clutter before it plans cold instead.
+TICK_STEPS = 30
 
 
 def fixed_length(formation: Formation) -> float:
@@ -64,12 +79,16 @@ class Replanner:
         The agents' positions in any pose: every start and goal must be a proper rigid
         motion of it.
     duration, steps, constraints, solver, settings, weights
-        As :func:`formqp.plan`. Only the non-geometric constraints (no Region,
-        Corridor or Obstacle: those need the sequential convex mode). ``solver`` must
-        have a data-update session (``"clarabel"``, ``"osqp"`` or ``"piqp"``);
-        ``"auto"`` (default) picks as :func:`formqp.plan` does for the same constraints
+        As :func:`formqp.plan`. Without geometric constraints ``solver`` must have a
+        data-update session (``"clarabel"``, ``"osqp"`` or ``"piqp"``); ``"auto"``
+        (default) picks as :func:`formqp.plan` does for the same constraints
         (:func:`formqp.solvers.pick`: PIQP for linear rows only, Clarabel with norm
-        cones).
+        cones). With Region, Corridor or Obstacle constraints each tick re-polishes
+        the last plan (see the module's notes), with a backend that reads the
+        matrices (``"auto"``: as :func:`formqp.plan` picks for them).
+    body : array_like, shape (M, 2), optional
+        The carried body, as :func:`formqp.plan` takes it, in the frame of ``shape``
+        (it moves with the formation from pose to pose).
     length : float, optional
         The length of the scaled variables (default :func:`fixed_length`, the formation
         radius, or 1 for a single agent; give a single agent the typical size of its
@@ -88,7 +107,7 @@ class Replanner:
     FormationError
         A bad shape or weights.
     FormqpError
-        A geometric constraint, or any bad argument :func:`formqp.plan` rejects.
+        Any bad argument :func:`formqp.plan` rejects.
     SolverError
         Unknown settings, or a backend without a data-update session.
     SolverUnavailableError
@@ -111,15 +130,9 @@ class Replanner:
     def __init__(self, shape: ArrayLike, duration: float = 1.0, steps: int = 100,
                  constraints: Iterable[Constraint] = (), solver: str = AUTO,
                  settings: Mapping[str, Any] | None = None, weights: ArrayLike | None = None,
-                 length: float | None = None) -> None:
+                 length: float | None = None, body: ArrayLike | None = None) -> None:
         template = make_formation(shape, shape, weights, names=("shape", "shape"))
         problem = reduced_problem(template, duration, steps, 0, constraints)
-        for i, con in enumerate(problem.constraints):
-            if isinstance(con, GEOMETRIC):
-                raise FormqpError(
-                    f"constraints[{i}]: {type(con).__name__} is geometric (not convex in the "
-                    f"heading) and needs the sequential convex mode of formqp.plan; a "
-                    f"Replanner takes centroid, heading and speed constraints only")
         if length is not None and (isinstance(length, bool)
                                    or not isinstance(length, numbers.Real)
                                    or not (math.isfinite(length) and length > 0.0)):
@@ -134,6 +147,15 @@ class Replanner:
         self._cross = w * template.offsets[:, ::-1] * np.array([-1.0, 1.0])
         self.settings = as_settings(str(solver), settings)
         self.length = fixed_length(template) if length is None else float(length)
+        self._problem = problem
+        self._clutter: _Clutter | None = None
+        if body is not None:
+            validate_body(body)
+        if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+            self.solver = (pick_for(frozenset({"matrices", "cones"}))
+                           if str(solver).lower() == AUTO else str(solver).lower())
+            self._clutter = _Clutter(problem, self.solver, self.settings, body)
+            return
         qp = assemble(problem)
         # As a cold plan picks for its QP: every motion's QP has this one's rows and
         # cones, so one pick holds for all of them.
@@ -264,6 +286,8 @@ class Replanner:
             raise FormqpError(f"winding: expected an integer, got {winding!r}")
         heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(
             int(winding))
+        if self._clutter is not None:
+            return self._clutter.plan(formation, heading_change)
         qp, sqp, offset = self._vectors(formation, heading_change)
         c0, c1 = formation.start_centroid, formation.goal_centroid
         ends = np.array([c0[0], c0[1], 0.0, c1[0], c1[1], heading_change])
@@ -280,3 +304,74 @@ class Replanner:
         assert solution.x is not None  # recover raised otherwise
         self._last = (solution.x, ends)
         return result
+
+
+class _Clutter:
+    """The ticks of a :class:`Replanner` with geometric constraints: a cold global plan
+    first, then the exact mode from the last plan while it finds one."""
+
+    def __init__(self, problem: ReducedProblem, solver: str, settings: Mapping[str, Any],
+                 body: ArrayLike | None) -> None:
+        self.problem, self.solver, self.settings = problem, solver, dict(settings)
+        template = problem.formation
+        self.body = None if body is None else validate_body(body) - template.start_centroid
+        self.template = template
+        self.last: Plan | None = None
+        #: Ticks that polished the last plan, and ticks that planned cold.
+        self.warm = self.cold = 0
+
+    def _body(self, formation: Formation) -> NDArray[np.float64] | None:
+        """The body in the frame of this motion's start pose."""
+        if self.body is None:
+            return None
+        angle = _turn(self.template, formation)
+        c, s = math.cos(angle), math.sin(angle)
+        return formation.start_centroid + self.body @ np.array([[c, s], [-s, c]])
+
+    def plan(self, formation: Formation, heading_change: float) -> Plan:
+        problem = replace(self.problem, formation=formation, heading_change=heading_change)
+        body = self._body(formation)
+        if self.last is not None:
+            start = _moved(self.last, problem)
+            try:
+                found = plan_tick(problem, self.solver, self.settings, body, start, TICK_STEPS)
+            except (InfeasibleError, ConvergenceError, SolverError):
+                found = None
+            if found is not None and found.solution.status is Status.OPTIMAL:
+                self.last, self.warm = found, self.warm + 1
+                return found
+        found = _plan_geometric(problem, self.solver, self.settings, body, "global", None)
+        self.last, self.cold = found, self.cold + 1
+        return found
+
+
+def _turn(a: Formation, b: Formation) -> float:
+    """The rotation from ``a``'s start pose to ``b``'s (the same shape)."""
+    w = a.weights
+    dot = float(np.sum(w * np.einsum("na,na->n", a.offsets, b.offsets)))
+    cross = float(np.sum(w * (a.offsets[:, 0] * b.offsets[:, 1]
+                              - a.offsets[:, 1] * b.offsets[:, 0])))
+    return math.atan2(cross, dot)
+
+
+def _moved(last: Plan, problem: ReducedProblem) -> tuple[NDArray, NDArray]:
+    """The last plan as a start for this motion: its rest after the pose nearest the new
+    start, stretched over the horizon, in the new start's frame, with its ends moved
+    to the new start and goal poses (linearly in time)."""
+    f = problem.formation
+    times, T = problem.times, problem.duration
+    c_old = last.centroid
+    th_old = last.heading - _turn(last.formation, f)
+    # The nearest node in the metric of the cost (c, r θ), r² = I / M.
+    r2 = f.inertia / f.mass if f.mass > 0 else 0.0
+    near = np.sum((c_old - f.start_centroid) ** 2, axis=1) + r2 * th_old**2
+    tau = float(last.times[int(np.argmin(near))])
+    t = tau + (last.duration - tau) * times / T
+    centroid = np.stack([np.interp(t, last.times, c_old[:, a]) for a in range(2)], axis=1)
+    heading = np.interp(t, last.times, th_old)
+    s = times / T
+    d0c, d0h = f.start_centroid - centroid[0], -heading[0]
+    d1c, d1h = f.goal_centroid - centroid[-1], problem.heading_change - heading[-1]
+    centroid = centroid + (1.0 - s)[:, None] * d0c + s[:, None] * d1c
+    heading = heading + (1.0 - s) * d0h + s * d1h
+    return centroid, heading

@@ -299,7 +299,8 @@ def test_bad_mode_is_an_error():
 
 @pytest.mark.parametrize("vertices, message", [
     ([[0, 0], [1, 0]], "at least 3"),
-    ([[0, 0], [2, 0], [1, 0.2], [1, 2]], "not convex:.*vertex 2"),
+    ([[0, 0], [1, 1], [1, 0], [0, 1]], r"crosses itself \(Self-intersection\[0.5 0.5\]\)"),
+    ([[0, 0], [2, 0], [2, 2], [1, -1], [0, 2]], "crosses itself"),
     ([[0, 0], [1, 0], [2, 0], [0, 1]], "vertex 1 .* straight line"),
     ([[0, 0], [0, 0], [1, 1]], "vertices 0 and 1 coincide"),
     ([[0, 0], [1, 0], [np.nan, 1]], "vertex 2 is not finite"),

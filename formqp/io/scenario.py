@@ -647,9 +647,10 @@ class ScenarioResult:
                 what = ("the last convex step's QP" if p.scp is not None else "the QP")
                 held = ("; the plan itself meets the constraints on the dense check between "
                         "nodes" if p.scp is not None and p.scp.converged else "")
+                other = "" if sol.solver.lower().endswith("clarabel") else ", or clarabel"
                 lines.append(f"  inaccurate      the solver stopped, but formqp's check of "
                              f"its answer to {what} (residuals, relative 1e-6) failed{held}; "
-                             f"try tighter tolerances in settings, or clarabel")
+                             f"try tighter tolerances in settings{other}")
             if sol.approximation:
                 lines.append(f"  approximation   {sol.approximation}: the cost is that of an "
                              f"inner approximation (up to 0.12 % above the cone's)")

@@ -1,10 +1,18 @@
 """Safe regions, corridors and obstacles: the geometric constraints, as validated data.
 
-A :class:`Region` is a convex polygon that the whole formation (every agent and
-the carried body) stays inside during its window; a :class:`Corridor` is an
-ordered chain of overlapping regions traversed in order, with the time in each
-region chosen by formqp; an :class:`Obstacle` is a convex polygon that no agent
-and no part of the body may come within ``clearance`` of, at any time.
+A :class:`Region` is a simple polygon that the whole formation (every agent and the
+carried body) stays inside during its window; a :class:`Corridor` is a chain of
+overlapping regions whose union the formation stays inside over the whole horizon;
+an :class:`Obstacle` is a simple polygon that no agent and no part of the body may
+come within ``clearance`` of, at any time.
+
+Polygons need not be convex (an L-shaped room or obstacle): the planners see a
+non-convex one as its convex pieces (shapely's constrained Delaunay triangles,
+merged while convex), an obstacle as the union of its pieces, a region as its
+bounding box minus the pieces of what lies outside it (its *walls*). An obstacle
+with more than :data:`SIMPLIFY_VERTICES` vertices (a circle drawn as 2000 points) is
+planned round a polygon with fewer vertices that contains it (within
+:data:`SIMPLIFY_TOL` of its size); the checks of a plan use the polygon as given.
 
 The carried body is the convex hull of the agents and of an optional polygon
 given in the start frame: keeping every vertex of that hull on the right side
@@ -20,31 +28,41 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
 from ..errors import FormqpError
-from ..geometry import is_simple_polygon
+from ..geometry import convex_pieces, is_simple_polygon, outer_simplified, self_crossing
 from .constraints import Constraint
 
-__all__ = ["Corridor", "Obstacle", "Region", "polygon", "validate_body"]
+__all__ = ["SIMPLIFY_TOL", "SIMPLIFY_VERTICES", "Corridor", "Obstacle", "Region", "polygon",
+           "validate_body"]
+
+#: Obstacles with more vertices than this are planned round a simpler outer polygon.
+SIMPLIFY_VERTICES = 32
+#: How far (relative to the obstacle's size) that polygon may lie outside the obstacle,
+#: times 1.5 (see :func:`formqp.geometry.outer_simplified`).
+SIMPLIFY_TOL = 5e-3
 
 # Relative tolerance (times the polygon's size) below which a turn at a vertex
 # counts as straight: such a vertex is an error, not silently dropped.
 _STRAIGHT_TOL = 1e-12
 
 
-def polygon(owner: str, name: str, value: Any) -> NDArray[np.float64]:
-    """Validate a convex polygon and return its vertices counter-clockwise, shape (M, 2).
+def polygon(owner: str, name: str, value: Any, convex: bool = True) -> NDArray[np.float64]:
+    """Validate a simple polygon and return its vertices counter-clockwise, shape (M, 2).
 
     Raises
     ------
     FormqpError
         Fewer than 3 vertices, non-finite or repeated vertices, zero area, a
-        vertex where the boundary goes straight on, or a reflex (non-convex) vertex;
-        the message names ``owner.name`` and the vertex.
+        vertex where the boundary goes straight on, a boundary that crosses or
+        touches itself, or (with ``convex``) a reflex vertex; the message names
+        ``owner.name`` and the vertex or the crossing.
     """
     where = f"{owner}.{name}"
     try:
@@ -74,6 +92,11 @@ def polygon(owner: str, name: str, value: Any) -> NDArray[np.float64]:
     area2 = float(np.sum(v[:, 0] * nxt[:, 1] - nxt[:, 0] * v[:, 1]))
     size = float(np.ptp(v, axis=0).max())
     if abs(area2) <= _STRAIGHT_TOL * size**2:
+        if not is_simple_polygon(v) and np.ptp(v @ np.array([-(v[1] - v[0])[1],
+                                                            (v[1] - v[0])[0]])) > 0:
+            raise FormqpError(f"{where}: the boundary crosses itself ({self_crossing(v)}): "
+                              f"a polygon must be simple, its boundary one loop that does "
+                              f"not cross or touch itself; got {v.tolist()}")
         raise FormqpError(f"{where}: the vertices are collinear (zero area)")
     order = np.arange(len(v)) if area2 > 0 else np.arange(len(v))[::-1]
     ccw = v[order]
@@ -84,17 +107,41 @@ def polygon(owner: str, name: str, value: Any) -> NDArray[np.float64]:
     scale = np.linalg.norm(e0, axis=1) * np.linalg.norm(e1, axis=1)
     for pos in range(len(v)):
         i = int(order[pos])
-        if turn[pos] < -_STRAIGHT_TOL * scale[pos]:
+        if convex and turn[pos] < -_STRAIGHT_TOL * scale[pos]:
             raise FormqpError(f"{where}: not convex: the boundary turns the wrong way at "
                               f"vertex {i} {v[i].tolist()}")
-        if turn[pos] <= _STRAIGHT_TOL * scale[pos]:
+        if abs(turn[pos]) <= _STRAIGHT_TOL * scale[pos]:
             raise FormqpError(f"{where}: vertex {i} {v[i].tolist()} lies on the straight line "
                               f"through its neighbours; remove it")
     # Turning the same way at every vertex also holds for a star or a ring wound twice.
     if not is_simple_polygon(ccw):
-        raise FormqpError(f"{where}: the boundary crosses itself (a convex polygon winds "
-                          f"once around its inside)")
+        raise FormqpError(f"{where}: the boundary crosses itself ({self_crossing(ccw)}): a "
+                          f"polygon must be simple, its boundary one loop that does not "
+                          f"cross or touch itself; got {v.tolist()}")
     return ccw
+
+
+def _is_convex(v: NDArray[np.float64]) -> bool:
+    hull = shapely.Polygon(v).convex_hull
+    return bool(hull.area - shapely.Polygon(v).area <= 1e-12 * hull.area)
+
+
+def _pieces(v: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    """Convex pieces whose union is the polygon (itself when convex)."""
+    if _is_convex(v):
+        return (v,)
+    poly = shapely.Polygon(v)
+    return tuple(convex_pieces(poly, 1e-12 * poly.area))
+
+
+def _walls(area: shapely.Geometry) -> tuple[NDArray[np.float64], tuple[NDArray[np.float64], ...]]:
+    """The bounding box of ``area`` (counter-clockwise) and convex pieces covering the
+    box minus ``area``: the shape is inside ``area`` exactly when it is inside the box
+    and clear of every piece."""
+    x0, y0, x1, y1 = area.bounds
+    box = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    rest = shapely.box(x0, y0, x1, y1).difference(area)
+    return box, tuple(convex_pieces(rest, 1e-12 * area.area))
 
 
 def _polygon_key(v: NDArray[np.float64]) -> tuple[tuple[float, float], ...]:
@@ -103,13 +150,14 @@ def _polygon_key(v: NDArray[np.float64]) -> tuple[tuple[float, float], ...]:
 
 @dataclass(frozen=True)
 class Region(Constraint):
-    """A convex polygon that every agent and the whole body stay inside during
+    """A simple polygon that every agent and the whole body stay inside during
     ``[start, end]`` (seconds; None for the start or end of the horizon).
 
     Parameters
     ----------
     vertices : sequence of (x, y)
-        Convex polygon, either orientation; stored counter-clockwise.
+        Simple polygon, either orientation, convex or not (an L-shaped room); stored
+        counter-clockwise. A self-crossing boundary is an error.
     """
 
     vertices: tuple[tuple[float, float], ...]
@@ -117,23 +165,35 @@ class Region(Constraint):
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "vertices", _polygon_key(polygon("Region", "vertices",
-                                                                  self.vertices)))
+                                                                  self.vertices, convex=False)))
 
     @property
     def array(self) -> NDArray[np.float64]:
         """Vertices, counter-clockwise, shape (M, 2)."""
         return np.array(self.vertices)
 
+    @cached_property
+    def convex(self) -> bool:
+        """Whether the polygon is convex."""
+        return _is_convex(self.array)
+
+    @cached_property
+    def walls(self) -> tuple[NDArray[np.float64], tuple[NDArray[np.float64], ...]]:
+        """The bounding box and the convex pieces of the box outside the region (none
+        for a rectangle): inside the region is inside the box and clear of them."""
+        return _walls(shapely.Polygon(self.array))
+
 
 @dataclass(frozen=True)
 class Obstacle(Constraint):
-    """A convex polygon that no agent and no part of the body may come closer to than
+    """A simple polygon that no agent and no part of the body may come closer to than
     ``clearance`` (metres), at any time in ``[start, end]``, between nodes too.
 
     Parameters
     ----------
     vertices : sequence of (x, y)
-        Convex polygon, either orientation; stored counter-clockwise.
+        Simple polygon, either orientation, convex or not; stored counter-clockwise.
+        A self-crossing boundary is an error.
     clearance : float
         Minimum distance, >= 0.
     """
@@ -144,7 +204,7 @@ class Obstacle(Constraint):
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "vertices", _polygon_key(polygon("Obstacle", "vertices",
-                                                                  self.vertices)))
+                                                                  self.vertices, convex=False)))
         if isinstance(self.clearance, bool) or not isinstance(self.clearance, numbers.Real):
             raise FormqpError(f"Obstacle.clearance: expected a number, got "
                               f"{self.clearance!r}")
@@ -160,12 +220,36 @@ class Obstacle(Constraint):
         """Vertices, counter-clockwise, shape (M, 2)."""
         return np.array(self.vertices)
 
+    @cached_property
+    def pieces(self) -> tuple[NDArray[np.float64], ...]:
+        """Convex pieces whose union is the obstacle (the obstacle itself when convex)."""
+        return _pieces(self.array)
+
+    @cached_property
+    def plan_pieces(self) -> tuple[NDArray[np.float64], ...]:
+        """Convex pieces whose union contains the obstacle, as the planners see it: with
+        more than :data:`SIMPLIFY_VERTICES` vertices, those of a simpler polygon that
+        contains it (see :func:`formqp.geometry.outer_simplified`), else :attr:`pieces`."""
+        v = self.array
+        if len(v) <= SIMPLIFY_VERTICES:
+            return self.pieces
+        size = float(np.ptp(v, axis=0).max())
+        return _pieces(outer_simplified(v, SIMPLIFY_TOL * size))
+
 
 @dataclass(frozen=True)
 class Corridor(Constraint):
-    """An ordered chain of overlapping convex regions, traversed in order over the
-    whole horizon. formqp chooses when the formation moves from one region to the
-    next; the plan reports which nodes went to which region.
+    """A chain of overlapping regions whose union the formation stays inside over the
+    whole horizon: a body may turn a corner of an L corridor even where it fits in
+    neither leg alone.
+
+    The global mode (the default of :func:`formqp.plan`) plans in the union itself,
+    on configuration-space cells of it. The local modes (``mode="exact"`` or
+    ``"conservative"``, and the global mode when a region or obstacle has a time
+    window) keep the formation inside one region at a time, in order, and choose
+    when it passes from one to the next (the plan's ``scp.corridors`` says which
+    nodes went to which region): a stricter plan, inside the union too, which their
+    convex regions need.
 
     Parameters
     ----------
@@ -195,8 +279,20 @@ class Corridor(Constraint):
                                       f"time window; the corridor allocates the time")
                 regions.append(item)
             else:
-                regions.append(Region(polygon("Corridor", f"regions[{i}]", item)))
+                regions.append(Region(polygon("Corridor", f"regions[{i}]", item,
+                                              convex=False)))
         object.__setattr__(self, "regions", tuple(regions))
+
+    @cached_property
+    def union(self) -> shapely.Geometry:
+        """The union of the regions (shapely)."""
+        return shapely.union_all([shapely.Polygon(r.array) for r in self.regions])
+
+    @cached_property
+    def walls(self) -> tuple[NDArray[np.float64], tuple[NDArray[np.float64], ...]]:
+        """The union's bounding box and the convex pieces of the box outside the union:
+        inside the union is inside the box and clear of them."""
+        return _walls(self.union)
 
     def label(self) -> str:
         return f"Corridor({len(self.regions)} regions: " + "; ".join(

@@ -42,7 +42,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from ..geometry import convex_hull, halfplanes, rotation_matrix
+from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
 
 __all__ = ["Cell", "CellSet", "build_cells", "slice_edges", "swept_hull"]
 
@@ -175,40 +175,6 @@ def _free_set(shape: Key, lo: float, hi: float, obstacles: tuple[tuple[Key, floa
     return admissible.difference(shapely.union_all(sums))
 
 
-def _convex_pieces(free: shapely.Geometry, tol: float) -> list[NDArray[np.float64]]:
-    """Convex pieces covering ``free``: its constrained Delaunay triangles, merged
-    across their shared edges (longest first) while the union stays convex."""
-    if free.is_empty:
-        return []
-    tris = [t for t in shapely.constrained_delaunay_triangles(free).geoms if t.area > tol]
-    pieces: list[shapely.Polygon] = list(tris)
-    parent = list(range(len(tris)))
-
-    def find(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    owners: dict[tuple[tuple[float, float], tuple[float, float]], list[int]] = {}
-    for i, tri in enumerate(tris):
-        ring = [tuple(p) for p in np.asarray(tri.exterior.coords)[:3]]
-        for a in range(3):
-            key = tuple(sorted((ring[a], ring[(a + 1) % 3])))
-            owners.setdefault(key, []).append(i)  # type: ignore[arg-type]
-    shared = [(math.dist(*k), v) for k, v in owners.items() if len(v) == 2]
-    for _, (i, j) in sorted(shared, key=lambda e: -e[0]):
-        a, b = find(i), find(j)
-        if a == b:
-            continue
-        merged = pieces[a].union(pieces[b])
-        if merged.geom_type == "Polygon" and merged.convex_hull.area - merged.area <= tol:
-            pieces[a] = merged.convex_hull
-            parent[b] = a
-    return [convex_hull(np.asarray(pieces[r].exterior.coords)[:-1])
-            for r in {find(i) for i in range(len(tris))}]
-
-
 def _key(poly: NDArray[np.float64]) -> Key:
     return tuple(tuple(float(x) for x in p) for p in poly)
 
@@ -241,7 +207,7 @@ def build_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, f
     for i, (lo, hi) in enumerate(itertools.pairwise(edges)):
         free = _free_set(key_shape, float(lo), float(hi), key_obst, key_regions, box,
                          BACKOFF * length_scale)
-        for verts in _convex_pieces(free, tol):
+        for verts in convex_pieces(free, tol):
             if len(verts) < 3:
                 continue
             normals, offsets = halfplanes(verts)

@@ -32,7 +32,8 @@ TURN_BUMP = 0.2
 def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                    mode: str = "exact", initial: Any = None, *,
-                   max_steps: int | None = None, screen: bool = False) -> Plan:
+                   max_steps: int | None = None, screen: bool = False,
+                   search: bool = True) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -61,6 +62,10 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         Leave far region rows out of the first run's steps too (see
         :data:`.exact.SCREEN`): for a start that is already a plan, such as a route
         plan of the global mode.
+    search : bool
+        After the first converged plan, search other line patterns round the
+        obstacles (:func:`.searches._line_search`); a re-planning tick from the last
+        plan skips it.
 
     Returns
     -------
@@ -106,7 +111,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2,
                                                budget)
     shifts = 0
-    if mode == "exact" and best.converged \
+    if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric):
         best, shifts = _line_search(setup, best, switches, penalty, budget)
     K = problem.steps
@@ -117,7 +122,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         corridors=_region_of_nodes(switches, K) if setup.corridors else (),
         switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
         if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
-        first_plan_steps=first_plan_steps)
+        first_plan_steps=first_plan_steps, qp_statuses=tuple(sorted(setup.statuses.items())))
     if not best.converged:
         _fail(setup, best, mode, solver, tried, info)
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)

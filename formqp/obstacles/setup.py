@@ -70,6 +70,7 @@ class _Setup:
     length_scale: float
     qp_time: float = 0.0
     steps: int = 0
+    statuses: dict[str, int] = dataclasses.field(default_factory=dict)
 
     @property
     def geometric(self) -> list[Constraint]:
@@ -87,6 +88,7 @@ class _Setup:
         solution = self.solve(qp, **self.settings)
         self.qp_time += solution.setup_time + solution.solve_time
         self.steps += 1
+        self.statuses[solution.status.value] = self.statuses.get(solution.status.value, 0) + 1
         # One line per convex step: a long run (OSQP takes minutes) shows it is alive.
         LOG.info("convex step %d: %s %s, %d iterations, %.3g s (QP time so far %.3g s)",
                  self.steps, solution.solver, solution.status.value, solution.iterations,

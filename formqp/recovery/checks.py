@@ -31,8 +31,8 @@ from ..model.regions import Corridor, Obstacle, Region
 from .trajectory import BLOCK_POINTS, Trajectory
 
 __all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_bound", "distance_error",
-           "geometric_violations", "path_distance_error", "rigid_fit", "rigid_fit_xy",
-           "shape_at"]
+           "geometric_violation", "geometric_violations", "path_distance_error", "rigid_fit",
+           "rigid_fit_xy", "shape_at"]
 
 #: Up to this many agents distance_error compares every pair; above it, it is a bound.
 EXACT_PAIRS_LIMIT = 50
@@ -212,9 +212,11 @@ def geometric_violations(path: Trajectory, samples: int = 8) -> dict[str, float]
     """Largest violation (metres) of each Region, Corridor and Obstacle, at the nodes and
     ``samples`` points inside each interval, from the agent positions and the body.
 
-    A region is violated by how far a vertex of the shape (the hull of agents and body)
-    pokes out of it; a corridor by that distance from the nearest of its regions; an
-    obstacle by ``clearance`` minus the signed distance between shape and obstacle.
+    A convex region is violated by how far a vertex of the shape (the hull of agents and
+    body) pokes out of it; a non-convex region and a corridor (the union of its
+    regions) by how far the shape pokes out of its bounding box or into a piece of
+    the box outside it (see :attr:`Region.walls`); an obstacle by ``clearance``
+    minus the signed distance between the shape and the nearest of its convex pieces.
     """
     times = path.times
     h = float(times[1] - times[0])
@@ -227,18 +229,51 @@ def geometric_violations(path: Trajectory, samples: int = 8) -> dict[str, float]
     return {con.label(): _geometric(con, dense, shapes) for con in geometric}
 
 
+def geometric_violation(con: Constraint, times: NDArray, shapes: NDArray) -> float:
+    """Largest violation (metres) of one Region, Corridor or Obstacle by shapes (T, m, 2)
+    at ``times`` (T,), as :func:`geometric_violations` measures it."""
+    return _geometric(con, times, shapes)
+
+
 def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
     mask = con.node_mask(dense)
     if isinstance(con, Region):
+        if not con.convex:
+            return _outside(con.walls, shapes[mask])
         return float(containment_violation(shapes[mask], con.array).max(initial=0.0))
     if isinstance(con, Corridor):
-        out = np.stack([containment_violation(shapes, r.array) for r in con.regions])
-        return float(out.min(axis=0).max(initial=0.0))
+        return _outside(con.walls, shapes)
     assert isinstance(con, Obstacle)
     if not mask.any():
         return 0.0
-    gap = separation(shapes[mask], con.array)[1]
-    return float(np.maximum(0.0, con.clearance - gap).max())
+    near = shapes[mask]
+    if con.plan_pieces is not con.pieces:
+        # The simpler polygon contains the obstacle: a shape clear of it by the
+        # clearance is clear of the obstacle, and only the others need its own pieces.
+        close = np.zeros(len(near), dtype=bool)
+        for piece in con.plan_pieces:
+            close |= separation(near, piece)[1] < con.clearance
+        near = near[close]
+        if not len(near):
+            return 0.0
+    worst = 0.0
+    for piece in con.pieces:
+        gap = separation(near, piece)[1]
+        worst = max(worst, float(np.maximum(0.0, con.clearance - gap).max()))
+    return worst
+
+
+def _outside(walls: tuple[NDArray, tuple[NDArray, ...]], shapes: NDArray) -> float:
+    """How far shapes (T, m, 2) leave a union of polygons given as its bounding box and
+    the convex pieces of the box outside it: the most a vertex pokes out of the box or a
+    shape overlaps a piece (its penetration depth)."""
+    if not shapes.size:
+        return 0.0
+    box, pieces = walls
+    worst = float(containment_violation(shapes, box).max(initial=0.0))
+    for piece in pieces:
+        worst = max(worst, float(np.maximum(0.0, -separation(shapes, piece)[1]).max()))
+    return worst
 
 
 def _violation(path: Trajectory, con: Constraint, dense: NDArray, centroid: NDArray,

@@ -48,6 +48,12 @@ class SCPInfo:
     first_plan_steps : int
         Convex steps taken when the first plan that meets the constraints was found
         (the rest went to the corridor and line-pattern searches); 0 if none was.
+    qp_status : str
+        Backend, status and native status of the QP whose answer is the plan (the
+        last convex step); the plan's own ``solution.status`` says whether the plan
+        holds (it passed the dense check), see :func:`formqp.plan`.
+    qp_statuses : tuple of (str, int)
+        How many convex steps ended with each status.
     """
 
     mode: str
@@ -64,6 +70,8 @@ class SCPInfo:
     assignments_tried: int = 1
     line_shifts_tried: int = 0
     first_plan_steps: int = 0
+    qp_status: str = ""
+    qp_statuses: tuple[tuple[str, int], ...] = ()
 
 
 @dataclass(frozen=True)
