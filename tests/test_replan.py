@@ -182,9 +182,9 @@ def test_bad_poses_name_the_pose_and_the_agents():
 
 
 def test_bad_replanners():
-    with pytest.raises(formqp.FormqpError, match=r"constraints\[1\]: Obstacle is geometric"):
-        formqp.Replanner(SHAPE, constraints=[
-            formqp.TurnRate(1.0), formqp.Obstacle([(5, 5), (6, 5), (6, 6)])])
+    with pytest.raises(formqp.FormqpError, match=r"body\.vertices"):
+        formqp.Replanner(SHAPE, constraints=[formqp.Obstacle([(5, 5), (6, 5), (6, 6)])],
+                         body=[(0, 0), (1, 1)])
     with pytest.raises(formqp.FormationError, match="shape: expected shape"):
         formqp.Replanner([1.0, 2.0])
     with pytest.raises(formqp.SolverError, match="unknown setting"):
