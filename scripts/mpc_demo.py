@@ -1,6 +1,7 @@
 """A formation tracks a moving goal under disturbances, re-planning every tick.
 
     python scripts/mpc_demo.py [--ticks 260] [--solver osqp] [--out out/mpc_demo] [--no-gif]
+    python scripts/mpc_demo.py --scene door [--ticks 40] [--out out/mpc_demo]
 
 Receding horizon: every tick a :class:`formqp.Replanner` plans from the current pose to
 where the goal is now, over the same horizon T; the formation moves along the first
@@ -11,6 +12,12 @@ of every plan's horizon, and a turn-rate limit over all of it.
 
 Writes ``mpc.png`` (paths, snapshots, per-tick solve times) and ``mpc.gif`` to ``--out``,
 and prints each tick's solve time.
+
+``--scene door``: a triangle of robots re-plans through a door in a wall (K = 50)
+towards a goal beyond it, moving two intervals along each plan. Each tick is timed,
+and so is a cold :func:`formqp.plan` of the same motion, side by side in one run; it
+prints their ratio and checks every tick's plan on the dense check. Writes
+``door.png``.
 """
 
 from __future__ import annotations
@@ -150,14 +157,78 @@ def animation(out: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
+DOOR_SHAPE = np.array([[-0.5, 0.0], [0.5, 0.0], [0.0, 0.3]])
+DOOR_ROOM = formqp.Region([(-3.5, -3.0), (3.5, -3.0), (3.5, 3.0), (-3.5, 3.0)])
+#: A wall at x = 0 with a door 0.9 m wide; the triangle is 1 m wide.
+DOOR_WALL = (formqp.Obstacle([(-0.1, 0.45), (0.1, 0.45), (0.1, 3.0), (-0.1, 3.0)]),
+             formqp.Obstacle([(-0.1, -3.0), (0.1, -3.0), (0.1, -0.45), (-0.1, -0.45)]))
+
+
+def door(ticks: int, solver: str, path: Path) -> None:
+    """Re-planning through the door: tick time against a cold plan of the same motion."""
+    T, K = 4.0, 50
+    cons = [DOOR_ROOM, *DOOR_WALL]
+    rp = formqp.Replanner(DOOR_SHAPE, T, K, constraints=cons, solver=solver)
+    pose, goal = DOOR_SHAPE + [-2.5, 1.2], DOOR_SHAPE + [2.5, -0.8]
+    warm, cold, centroids = [], [], []
+    for tick in range(ticks):
+        t0 = time.perf_counter()
+        p = rp.plan(pose, goal)
+        t_tick = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        q = formqp.plan(pose, goal, T, K, constraints=cons, solver=solver)
+        t_cold = time.perf_counter() - t0
+        if p.max_violation > 1e-9 or p.solution.status.value != "optimal":
+            raise SystemExit(f"tick {tick}: the plan fails the dense check "
+                             f"({p.max_violation:.3g} m, {p.solution.status.value})")
+        if tick:  # the first tick is the cold plan itself
+            warm.append(t_tick)
+            cold.append(t_cold)
+        centroids.append(p.centroid.copy())
+        print(f"tick {tick:3d}  re-plan {1e3 * t_tick:7.1f} ms  cold {1e3 * t_cold:7.1f} ms  "
+              f"ratio {t_cold / t_tick:5.1f}x  cost {p.cost:.5f} (cold {q.cost:.5f})  "
+              f"{p.scp.iterations if p.scp else 0} convex steps")
+        pose = p.at(2 * T / K)
+    ratio = np.array(cold) / np.array(warm)
+    print(f"\n{ticks} ticks at K = {K} through the door with {rp.solver}: re-plan median "
+          f"{1e3 * np.median(warm):.1f} ms, cold plan median {1e3 * np.median(cold):.1f} ms; "
+          f"cold / re-plan: median {np.median(ratio):.1f}x, smallest {ratio.min():.1f}x; "
+          f"{rp._clutter.cold if rp._clutter else 0} tick(s) planned cold; every tick "
+          f"passed the dense check")
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.8))
+    for obstacle in DOOR_WALL:
+        ax.fill(*obstacle.array.T, color="0.4")
+    for c in centroids[::max(1, ticks // 10)]:
+        ax.plot(*c.T, color="tab:green", lw=0.8)
+    ax.set_aspect("equal")
+    ax.set_title("planned centroid, some ticks")
+    bx.plot(1e3 * np.array(warm), label="re-plan tick")
+    bx.plot(1e3 * np.array(cold), label="cold plan, same motion")
+    bx.set_yscale("log")
+    bx.set_xlabel("tick")
+    bx.set_ylabel("ms")
+    bx.legend()
+    bx.set_title(f"median ratio {np.median(ratio):.1f}x")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--ticks", type=int, default=260)
+    parser.add_argument("--scene", choices=("track", "door"), default="track")
+    parser.add_argument("--ticks", type=int, default=None)
     parser.add_argument("--solver", default="osqp")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("out/mpc_demo"))
     parser.add_argument("--no-gif", action="store_true")
     args = parser.parse_args()
+    if args.scene == "door":
+        door(args.ticks or 40, "auto" if args.solver == "osqp" else args.solver,
+             args.out / "door.png")
+        return
+    args.ticks = args.ticks or 260
     out = run(args.ticks, args.solver, args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     figure(out, args.out / "mpc.png", args.solver)
