@@ -80,7 +80,11 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     constraints : iterable of Constraint
         Extra constraints on the centroid, heading and agent speeds, and
         :class:`~formqp.Region`, :class:`~formqp.Corridor` and
-        :class:`~formqp.Obstacle` constraints on the formation and its body.
+        :class:`~formqp.Obstacle` constraints on the formation and its body. Regions
+        and obstacles may be non-convex (split into convex pieces); a corridor
+        means the union of its regions in the global mode (planned on its cells),
+        a chain of convex regions visited in order in the local modes (see
+        :mod:`formqp.obstacles.clutter` and docs/obstacles.md).
     weights : array_like, shape (N,), optional
         Positive energy weights m_i: J = ½ ∫ Σ m_i |u_i|² dt.
     winding : int
@@ -115,15 +119,22 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     Returns
     -------
     Plan
+        With geometric constraints, ``solution.status`` is OPTIMAL when the plan
+        passed the dense check of the constraints as given and the steps converged
+        (or the global mode's route plan stood), whatever the last convex step's QP
+        reported; that QP's status is in ``scp.qp_status``.
 
     Raises
     ------
     FormationError
         Bad start, goal or weights.
     InfeasibleError
-        The constraints admit no plan.
+        The constraints admit no plan (with obstacles too, when the standard
+        constraints alone admit none: the same error, with their conflicting set).
     ConvergenceError
-        The exact mode did not converge (a :class:`SolverError`).
+        The exact mode did not converge (a :class:`SolverError`); when both the
+        geometric and the standard constraints have plans alone, it names the
+        standard constraints that the plan round the geometric ones breaks.
     SolverError
         Unknown settings, or the backend failed.
     SolverUnavailableError

@@ -22,9 +22,10 @@ When the cell graph has no route, the slices are halved, down to
 infeasible, with the narrowest passage and the shape's smallest width. A failure of
 the QPs or of the polish is never reported as infeasibility.
 
-Regions and obstacles with a time window, and corridors (whose regions are visited
-in order), have no cells yet: with them the global mode runs the exact mode and
-the plan says ``mode="exact"``.
+Regions and obstacles with a time window, and corridors kept as chains of regions
+visited in order, have no cells yet: with them the global mode runs the exact mode
+and the plan says ``mode="exact"``. :func:`formqp.plan` hands a corridor to the
+global mode as the union of its regions (:mod:`.clutter`), which has cells.
 """
 
 from __future__ import annotations
