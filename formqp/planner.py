@@ -221,7 +221,10 @@ def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str,
     except ConvergenceError as exc:
         if not standard:
             raise
-        raise _binding(problem, solver, settings, body, mode, standard, exc) from exc
+        outcome = _binding(problem, solver, settings, body, mode, standard, exc)
+        if isinstance(outcome, ConvergenceError):
+            raise outcome from exc
+        found = outcome
     return _judged(replace(found, constraints=problem.constraints))
 
 
@@ -253,10 +256,11 @@ def plan_tick(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] 
 
 def _binding(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
              body: ArrayLike | None, mode: str, standard: tuple[Constraint, ...],
-             exc: ConvergenceError) -> ConvergenceError:
+             exc: ConvergenceError) -> ConvergenceError | Plan:
     """The error when the standard constraints have plans alone and so do the geometric
     ones, but none was found with both: it names the standard constraints that the
-    plan with the geometric ones alone breaks (they bind on the way round)."""
+    plan with the geometric ones alone breaks (they bind on the way round). When that
+    plan breaks none of them, it is the plan."""
     geometric = tuple(c for c in problem.constraints if isinstance(c, GEOMETRIC))
     try:
         free = _plan_geometric(replace(problem, constraints=geometric), solver, settings,
@@ -266,8 +270,9 @@ def _binding(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] |
     viol = {c.label(): v for c, v in ((c, constraint_violations(
         replace(free, constraints=(c,))).get(c.label(), 0.0)) for c in standard)
         if v > 1e-6 * max(1.0, _size(problem))}
-    names = "; ".join(f"{k} (exceeded by {v:.3g})" for k, v in viol.items()) or \
-        ", ".join(c.label() for c in standard)
+    if not viol:
+        return free
+    names = "; ".join(f"{k} (exceeded by {v:.3g})" for k, v in viol.items())
     return ConvergenceError(
         f"no plan found that meets both the geometric and the standard constraints, though "
         f"each set alone has one: the plan round the geometric ones breaks {names}; relax "
