@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import numbers
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -172,9 +172,11 @@ class Constraint:
         return nodes
 
     def label(self) -> str:
-        """A short human-readable description, used in error messages and reports."""
-        fields = {k: v for k, v in self.__dict__.items() if v is not None}
-        return f"{type(self).__name__}(" + ", ".join(f"{k}={v!r}" for k, v in fields.items()) + ")"
+        """A short human-readable description, used in error messages and reports: the
+        dataclass fields that are set (not the cached properties stored beside them)."""
+        given = {f.name: getattr(self, f.name) for f in fields(self)}
+        return f"{type(self).__name__}(" + ", ".join(
+            f"{k}={v!r}" for k, v in given.items() if v is not None) + ")"
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                    mode: str = "exact", initial: Any = None, *,
                    max_steps: int | None = None, screen: bool = False,
-                   search_below: float | None = None) -> Plan:
+                   search: bool = True, search_below: float | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -65,6 +65,10 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         Leave far region rows out of the first run's steps too (see
         :data:`.exact.SCREEN`): for a start that is already a plan, such as a route
         plan of the global mode.
+    search : bool
+        After the first converged plan, search other line patterns round the
+        obstacles (:func:`.searches._line_search`); a re-planning tick from the last
+        plan skips it.
     search_below : float, optional
         Run the line-pattern search only if the first plan costs less than this (the
         global mode's other starts, against the plan it already has: the search
@@ -117,7 +121,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2,
                                                budget)
     shifts = 0
-    if mode == "exact" and best.converged \
+    if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric) \
             and (search_below is None or best.cost < search_below):
         best, shifts = _line_search(setup, best, switches, penalty, budget)
@@ -130,7 +134,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
         if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
         first_plan_steps=first_plan_steps, first_plan_time=t1 - t0,
-        search_time=time.perf_counter() - t1)
+        search_time=time.perf_counter() - t1,
+        qp_statuses=tuple(sorted(setup.statuses.items())))
     if not best.converged:
         _fail(setup, best, mode, solver, tried, info)
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)

@@ -51,6 +51,12 @@ class SCPInfo:
     first_plan_time, search_time : float
         Wall time of the first run (to the first plan, or to the failure) and of the
         corridor and line-pattern searches after it (seconds).
+    qp_status : str
+        Backend, status and native status of the QP whose answer is the plan (the
+        last convex step); the plan's own ``solution.status`` says whether the plan
+        holds (it passed the dense check), see :func:`formqp.plan`.
+    qp_statuses : tuple of (str, int)
+        How many convex steps ended with each status.
     """
 
     mode: str
@@ -69,6 +75,8 @@ class SCPInfo:
     first_plan_steps: int = 0
     first_plan_time: float = 0.0
     search_time: float = 0.0
+    qp_status: str = ""
+    qp_statuses: tuple[tuple[str, int], ...] = ()
 
 
 @dataclass(frozen=True)
