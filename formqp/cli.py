@@ -1,4 +1,4 @@
-"""The ``formqp`` command: ``plan``, ``batch``, ``solvers`` and ``compare``.
+"""The ``formqp`` command: ``plan``, ``batch``, ``solvers``, ``export`` and ``compare``.
 
 Exit codes: 0 when everything did what it should, 1 when a scenario failed (bad
 file, infeasible, solver failure, unmet ``[expect]``), 2 for a usage error (bad
@@ -52,6 +52,16 @@ def _seconds(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
+    return value
+
+
+def _hertz(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected samples per second, got {text!r}") from None
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be > 0 and finite, got {text}")
     return value
@@ -129,6 +139,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_debug(s)
     s.set_defaults(func=cmd_solvers)
 
+    e = sub.add_parser("export", help="resample a run's plan for a robot (CSV or ROS 2 bag)",
+                       description="Read a run's plan.json (and the trajectory.csv beside it), "
+                                   "resample the plan at RATE with its exact motion (arcs "
+                                   "between nodes) and write one CSV per agent, or a ROS 2 bag "
+                                   "(nav_msgs/Path per agent, a MultiDOFJointTrajectory of "
+                                   "all).")
+    e.add_argument("plan", metavar="PLAN", help="a run's plan.json, or its folder")
+    e.add_argument("--rate", type=_hertz, default=50.0, metavar="HZ",
+                   help="samples per second (default: 50)")
+    e.add_argument("--format", choices=("csv", "ros2"), default="csv",
+                   help="csv: DIR/agent_<i>.csv; ros2: a rosbag2 folder DIR (default: csv)")
+    e.add_argument("--out", metavar="DIR", type=Path, required=True,
+                   help="output folder (for ros2, the bag's folder, which must not exist)")
+    e.add_argument("--frame-id", default="map", help="ros2: the poses' frame (default: map)")
+    _add_debug(e)
+    e.set_defaults(func=cmd_export)
+
     compare_cli.add_parser(sub)
     try:
         _add_debug(sub.choices["compare"])
@@ -165,6 +192,22 @@ def cmd_plan(args: argparse.Namespace) -> int:
         reason = result.error or f"[expect] not met (status {result.status}, cost {result.cost})"
         print(f"formqp plan: {scenario.name} failed: {reason}", file=sys.stderr)
         return EXIT_FAILED
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """``formqp export``: a run's plan resampled at a rate, as CSV files or a ROS 2 bag."""
+    from .io.export import export, load_plan
+
+    if not Path(args.plan).exists():
+        print(f"formqp export: error: {args.plan}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    p = load_plan(args.plan)
+    written = export(p, args.out, format=args.format, rate=args.rate, frame_id=args.frame_id)
+    what = "files" if args.format == "csv" else "bag"
+    print(f"{p.formation.n_agents} agents, {p.duration:g} s at {args.rate:g} Hz "
+          f"({p.dynamics} plan)")
+    print(f"  wrote {what:<6}{', '.join(map(str, written))}")
     return EXIT_OK
 
 
@@ -255,6 +298,7 @@ _OPTIONAL = (
     ("casadi", "casadi", "formqp[baseline]",
      "IPOPT, the full-problem and non-convex baselines of `formqp compare`"),
     ("dask", "distributed", "formqp[distributed]", "`formqp batch --scheduler`"),
+    ("rosbags", "rosbags", "formqp[ros]", "`formqp export --format ros2`"),
 )
 
 

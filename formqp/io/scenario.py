@@ -726,6 +726,7 @@ class ScenarioResult:
                 "constraints": [c.label() for c in s.constraints],
                 "expect": None if s.expect is None else dataclasses.asdict(s.expect),
                 "start": s.start.tolist(), "goal": s.goal.tolist(),
+                "body": None if s.body is None else s.body.tolist(),
             },
             "options": dict(options or {}),
             "unconstrained_cost": (self.unconstrained_cost
@@ -744,6 +745,11 @@ class ScenarioResult:
                 "settings": dict(p.solution.settings),
                 "violations": p.violations,
             })
+            if p.centroid_rate is not None and p.heading_rate is not None:
+                # What the nodes of trajectory.csv do not say: a smooth plan's node rates
+                # (formqp.io.export.load_plan reads them back), in full precision.
+                meta["plan"]["node_rates"] = {"centroid": p.centroid_rate.tolist(),
+                                              "heading": p.heading_rate.tolist()}
         return meta
 
 

@@ -131,6 +131,46 @@ class Trajectory:
         return ((self.centroid[k + 1] - self.centroid[k]) / dt[..., None],
                 (self.heading[k + 1] - self.heading[k]) / dt)
 
+    def second_rates(self, t: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Centroid acceleration (..., 2) and turn acceleration (...) at times ``t`` of a
+        smooth plan: constant on each interval, ``(ẋ_{k+1} − ẋ_k) / h`` (at a node, the
+        interval after it; the rounding gap is linear in time and adds nothing).
+
+        Raises
+        ------
+        FormqpError
+            A velocity plan: its rates jump at the nodes (no finite acceleration).
+        """
+        if self.centroid_rate is None or self.heading_rate is None:
+            raise FormqpError("accelerations: a velocity plan's rates jump at the nodes; "
+                              "plan with dynamics='acceleration' for finite accelerations")
+        tt = np.asarray(t, dtype=float)
+        self.pose(tt)  # validates t
+        k = np.clip(np.searchsorted(self.times, tt, side="right") - 1, 0, self.steps - 1)
+        dt = self.times[k + 1] - self.times[k]
+        v, w = self.centroid_rate, self.heading_rate
+        return (v[k + 1] - v[k]) / dt[..., None], (w[k + 1] - w[k]) / dt
+
+    def acceleration_at(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Agent accelerations ``c̈ + θ̈ J R(θ) d_i − θ̇² R(θ) d_i`` at time(s) ``t`` of a
+        smooth plan: (N, 2) or (T, N, 2) ((..., 3) in 3-D, the turn about the vertical).
+
+        Raises
+        ------
+        FormqpError
+            A velocity plan (see :meth:`second_rates`).
+        """
+        a, alpha = self.second_rates(t)
+        c, th = self.pose(t)
+        _, w = self.rates(t)
+        arm = self.formation.place(np.zeros_like(c), th)
+        if arm.shape[-1] == 3:
+            arm[..., 2] = 0.0  # the turn moves the horizontal part of the offset only
+        perp = np.stack([-arm[..., 1], arm[..., 0], *([np.zeros_like(arm[..., 0])]
+                                                      if arm.shape[-1] == 3 else [])], axis=-1)
+        w = np.asarray(w)[..., None, None]
+        return a[..., None, :] + np.asarray(alpha)[..., None, None] * perp - w**2 * arm
+
     def velocity_at(self, t: ArrayLike) -> NDArray[np.float64]:
         """Agent velocities ``ċ + θ̇ J R(θ) d_i`` at time(s) ``t``: (N, 2) or (T, N, 2)."""
         c, th = self.pose(t)
