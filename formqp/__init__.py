@@ -22,6 +22,8 @@ from .errors import (
     SolverUnavailableError,
     UnitsWarning,
 )
+from .io.export import export, load_plan
+from .io.maps import OccupancyMap, load_map
 from .io.scenario import Scenario, ScenarioResult, load_scenario, run_scenario
 from .model.constraints import (
     AgentAcceleration,
@@ -63,6 +65,7 @@ __all__ = [
     "InaccurateSolutionWarning",
     "InfeasibleError",
     "Obstacle",
+    "OccupancyMap",
     "Plan",
     "Region",
     "Replanner",
@@ -81,6 +84,9 @@ __all__ = [
     "__version__",
     "available_solvers",
     "closed_form",
+    "export",
+    "load_map",
+    "load_plan",
     "load_scenario",
     "make_formation",
     "plan",

@@ -22,7 +22,13 @@ File format (every field but ``name``, ``duration`` and the geometry is optional
     weights = [1, 1]
     winding = 0
     settings = { max_iter = 200 }     # the backend's own settings
-    # body = [[-1, -0.3], [1, -0.3], [1, 0.3], [-1, 0.3]]  # carried polygon, start frame
+    # body = [[-1, -0.3], [1, -0.3], [1, 0.3], [-1, 0.3]]  # carried polygon: world
+    #                                 # coordinates at the start with start and goal, the
+    #                                 # shape's own frame with shape and poses
+    # map = "maps/warehouse.yaml"     # a ROS map_server occupancy grid (relative to this
+    #                                 # file): its bounds a Region, its occupied cells
+    #                                 # Obstacles (formqp.load_map); or a table
+    #                                 # { file = "...", clearance = 0.1, unknown = "free" }
     # mode = "global"                 # or "exact", "conservative" (Region/Corridor/Obstacle)
     # dynamics = "acceleration"       # smooth plans: min ½ ∫ Σ m_i |r̈_i|² (default "velocity")
     # start_velocity = [0, 0, 0]      # (v_x, v_y, turn rate) at the ends; default at rest
@@ -131,7 +137,7 @@ _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
                     "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
                     "constraints", "expect", "body", "mode", "dynamics", "start_velocity",
-                    "goal_velocity"})
+                    "goal_velocity", "map"})
 _POSE_KEYS = ("x", "y", "heading_deg")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
 # Names become folder names: keep them portable, and short enough for any file system.
@@ -464,12 +470,9 @@ class _Validator:
             except FormqpError as exc:
                 raise self.fail(f"constraints[{i}]", str(exc)) from None
         expect = self.expect(table["expect"]) if "expect" in table else None
-        body = None
-        if "body" in table:
-            try:
-                body = _regions.validate_body(table["body"])
-            except FormqpError as exc:
-                raise self.fail("body", str(exc).partition(": ")[2]) from None
+        body = self.body(table)
+        # After the file's own constraints, whose numbers the messages use.
+        cons = cons + self.map_constraints(table)
         mode = self.string("mode", table.get("mode", "global"))
         if mode not in MODES:
             raise self.fail("mode", f"expected one of {', '.join(map(repr, MODES))}, "
@@ -480,6 +483,47 @@ class _Validator:
                         winding=winding, constraints=cons, settings=settings, expect=expect,
                         body=body, mode=mode, dynamics=dynamics, start_velocity=rates[0],
                         goal_velocity=rates[1], source=self.source, source_hash=digest)
+
+    def body(self, table: dict[str, Any]) -> NDArray[np.float64] | None:
+        """The carried polygon in start-frame (world) coordinates: as given with start
+        and goal; in the shape's own frame with ``shape`` and poses, placed at the start
+        pose like the shape."""
+        if "body" not in table:
+            return None
+        try:
+            body = _regions.validate_body(table["body"])
+        except FormqpError as exc:
+            raise self.fail("body", str(exc).partition(": ")[2]) from None
+        if "shape" in table:
+            body = _place(body, self.pose("start_pose", table["start_pose"]))
+        return body
+
+    def map_constraints(self, table: dict[str, Any]) -> tuple[Constraint, ...]:
+        """The region and obstacles of ``map``: a map_server YAML file (relative to the
+        scenario file), or a table ``{ file = ..., clearance = ..., unknown = ... }``."""
+        if "map" not in table:
+            return ()
+        from .maps import UNKNOWN_AS, load_map
+
+        value = table["map"]
+        spec = {"file": value} if isinstance(value, str) else self.table("map", value)
+        self.unknown_keys("map", spec, ("file", "clearance", "unknown"))
+        if "file" not in spec:
+            raise self.fail("map.file", "missing field (the map's YAML file)")
+        name = self.string("map.file" if isinstance(value, dict) else "map", spec["file"])
+        clearance = self.number("map.clearance", spec.get("clearance", 0.0))
+        if clearance < 0:
+            raise self.fail("map.clearance", f"must be >= 0, got {clearance!r}")
+        unknown = self.string("map.unknown", spec.get("unknown", "occupied"))
+        if unknown not in UNKNOWN_AS:
+            raise self.fail("map.unknown", f"expected one of {', '.join(UNKNOWN_AS)}, got "
+                                           f"{unknown!r}")
+        base = Path(self.source).parent if self.source != "<string>" else Path.cwd()
+        try:
+            grid = load_map(base / name, clearance, unknown=unknown)
+        except FormqpError as exc:
+            raise self.fail("map", str(exc)) from None
+        return grid.constraints
 
     def dynamics(self, table: dict[str, Any], cons: tuple[Constraint, ...], dim: int) -> tuple[
             str, tuple[tuple[float, ...] | None, ...]]:
@@ -661,7 +705,7 @@ class ScenarioResult:
                     r = p.route
                     lines.append(f"  global route    {len(r.route)} of {r.cells} cells, "
                                  f"{r.routes_tried} routes, cost {r.route_cost:.6f} before "
-                                 f"the polish ({'kept' if r.polished else 'not kept'}); "
+                                 f"the polish ({_kept(r)}); "
                                  f"cells {r.cells_time * 1e3:.0f} ms, graph "
                                  f"{r.graph_time * 1e3:.0f} ms, route QPs "
                                  f"{r.route_time * 1e3:.0f} ms, polish "
@@ -751,6 +795,15 @@ class ScenarioResult:
                 meta["plan"]["node_rates"] = {"centroid": p.centroid_rate.tolist(),
                                               "heading": p.heading_rate.tolist()}
         return meta
+
+
+def _kept(route: Any) -> str:
+    """Which of the global mode's two plans the result is, for the report."""
+    if route.polished:
+        return "the polished plan kept"
+    if route.polish_error:
+        return f"the route plan kept: the polish failed ({route.polish_error})"
+    return "the route plan kept: the polish was not cheaper"
 
 
 def _unconstrained(scenario: Scenario, k: int, smooth: dict[str, Any]) -> float:

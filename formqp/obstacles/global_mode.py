@@ -54,7 +54,7 @@ from .graph import Route, cell_routes
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
 from .searches import MAX_TOTAL_STEPS
-from .setup import GEOMETRIC, STEP_SETTINGS
+from .setup import GEOMETRIC, STEP_SETTINGS, end_pose_error
 
 __all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "plan_global"]
 
@@ -86,7 +86,8 @@ def _supported(problem: ReducedProblem) -> bool:
                for c in geo)
 
 
-def _check_ends(problem: ReducedProblem, shape: NDArray, tol: float) -> None:
+def _check_ends(problem: ReducedProblem, shape: NDArray, tol: float,
+                body: NDArray | None = None) -> None:
     """The start and goal poses are fixed: a violation there is plain infeasibility."""
     f = problem.formation
     for name, c, th in (("start", f.start_centroid, 0.0),
@@ -102,8 +103,8 @@ def _check_ends(problem: ReducedProblem, shape: NDArray, tol: float) -> None:
             else:
                 continue
             if bad > tol:
-                raise InfeasibleError(f"the {name} pose is not {what} (by {bad:.3g} m): "
-                                      f"{con.label()}", constraints=(con.label(),))
+                raise end_pose_error(name, what, bad, con, f.offsets, c, th, body, tol,
+                                     con.array if isinstance(con, Region) else None)
 
 
 def _smallest_width(shape: NDArray) -> float:
@@ -288,7 +289,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
                  float(np.linalg.norm(shape, axis=1).max()))
     tol = TOL * length
-    _check_ends(problem, shape, tol)
+    _check_ends(problem, shape, tol, body_arr)
     scale = math.sqrt(f.inertia / f.mass)
     route_solver = ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else solver
     run = get_solver(route_solver)

@@ -178,9 +178,10 @@ def _check_ends(setup: _Setup) -> None:
                 bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
                 what = "clear of the obstacle"
             if bad > 1e-9 * setup.length_scale:
-                raise InfeasibleError(
-                    f"the {name} pose is not {what} (by {bad:.3g} m): {con.label()}",
-                    constraints=(con.label(),))
+                area = (region.array if isinstance(con, Corridor) else
+                        con.array if isinstance(con, Region) else None)
+                raise end_pose_error(name, what, bad, con, setup.problem.formation.offsets, c,
+                                     th, setup.body, 1e-9 * setup.length_scale, area)
     for con in setup.corridors:
         for i in range(len(con.regions) - 1):
             common = intersect_polygons(con.regions[i].array, con.regions[i + 1].array)
@@ -189,6 +190,30 @@ def _check_ends(setup: _Setup) -> None:
                     f"Corridor: regions {i} and {i + 1} do not overlap, so the formation "
                     f"cannot pass from one to the next: {con.label()}",
                     constraints=(con.label(),))
+
+
+def end_pose_error(name: str, what: str, bad: float, con: Constraint, offsets: NDArray,
+                   centroid: NDArray, heading: float, body: NDArray | None, tol: float,
+                   area: NDArray | None = None) -> InfeasibleError:
+    """The error for an end pose that breaks ``con`` by ``bad`` (an obstacle, or the
+    polygon ``area`` to stay inside): when the agents alone (the hull of their
+    positions) would meet it, the carried body is what does not, and the message says
+    so with the body's vertices as given (start frame)."""
+    message = f"the {name} pose is not {what} (by {bad:.3g} m)"
+    if body is not None:
+        th = float(heading)
+        rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        agents = centroid + body_hull(offsets) @ rot.T
+        if isinstance(con, Obstacle):
+            alone = max(0.0, con.clearance - float(separation(agents, con.array)[1]))
+        else:
+            assert area is not None
+            alone = float(containment_violation(agents, area))
+        if alone <= tol:
+            message = (f"the carried body is not {what} at the {name} pose (by {bad:.3g} m; "
+                       f"the agents alone are): body {np.round(body, 9).tolist()} "
+                       f"(start-frame coordinates)")
+    return InfeasibleError(f"{message}: {con.label()}", constraints=(con.label(),))
 
 
 def _narrow_gaps(setup: _Setup) -> list[str]:

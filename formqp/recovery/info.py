@@ -65,6 +65,14 @@ class SCPInfo:
     line_shifts_tried: int = 0
     first_plan_steps: int = 0
 
+    def __repr__(self) -> str:
+        # The history and the corridor nodes are long: attributes, not the repr.
+        regions = f", corridors={len(self.corridors)}" if self.corridors else ""
+        return (f"SCPInfo(mode={self.mode!r}, converged={self.converged}, "
+                f"iterations={self.iterations}, accepted={self.accepted}, "
+                f"qp_time={self.qp_time * 1e3:.1f} ms, max_violation={self.max_violation:.3g}"
+                f"{regions}, history=<{len(self.history)} costs>)")
+
 
 @dataclass(frozen=True)
 class RouteInfo:
@@ -118,3 +126,11 @@ class RouteInfo:
     graph_time: float
     route_time: float
     polish_time: float
+
+    def __repr__(self) -> str:
+        # The cells' polygons and slices are long: attributes, not the repr.
+        return (f"RouteInfo(cells={self.cells}, route=<{len(self.route)} cells>, "
+                f"routes_tried={self.routes_tried}, route_cost={self.route_cost:.6g}, "
+                f"polished={self.polished}, polish_steps={self.polish_steps}, time="
+                f"{(self.cells_time + self.graph_time + self.route_time + self.polish_time):.3g}"
+                f" s)")
