@@ -11,6 +11,7 @@ constraints, the reduced problem) → ``qp`` (assembly and transforms) →
 batch runs) and ``bench`` (the comparison report and the baselines).
 """
 
+from .duration import ShortestDuration, shortest_duration
 from .errors import (
     ConvergenceError,
     FormationError,
@@ -74,6 +75,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "ScenarioResult",
+    "ShortestDuration",
     "Solution",
     "SolverError",
     "SolverUnavailableError",
@@ -91,4 +93,5 @@ __all__ = [
     "make_formation",
     "plan",
     "run_scenario",
+    "shortest_duration",
 ]

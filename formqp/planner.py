@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .errors import FormqpError, InfeasibleError, SolverError
+from .model.bounds import least_duration
 from .model.constraints import ACCELERATION_ONLY, Constraint
 from .model.dynamics import DYNAMICS, acceleration_problem
 from .model.problem import ReducedProblem, reduced_problem
@@ -236,10 +237,14 @@ def _raise_infeasible(problem: ReducedProblem, solution: Solution,
                 f"{labels[0]} cannot hold" if len(labels) == 1 else
                 f"{' + '.join(labels)} cannot all hold (removing any one of them makes the "
                 f"problem feasible)")
+        need, limit = least_duration(problem.formation, problem.heading_change, culprits)
+        least = ("" if limit is None else
+                 f"; {limit.label()} needs at least {need:.6g} s (distance over speed, a "
+                 f"lower bound: formqp.shortest_duration finds the shortest that works)")
         raise InfeasibleError(
             f"the constraints admit no plan ({solution.solver}: {solution.native_status}): "
-            f"{what} on a path from the start pose to the goal pose in {problem.duration} s",
-            constraints=culprits)
+            f"{what} on a path from the start pose to the goal pose in {problem.duration} s"
+            f"{least}", constraints=culprits)
 
 
 def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,

@@ -116,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
     limit = args.time_limit or (QUICK_TIME_LIMIT if args.quick else DEFAULT_TIME_LIMIT)
     cases = library + generated_cases(args.quick)
     started = time.time()
+    began = time.time_ns()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -149,13 +150,21 @@ def run(args: argparse.Namespace) -> int:
                    scenarios=", ".join(map(str, paths)) or "none", warnings=warnings)
     write_report(out, rows, info, left_out=left_out + broken, obstacles=obstacles,
                  global_rows=global_rows, acceleration=smooth)
-    print(f"wrote {out / 'results.csv'}, {out / 'obstacles.csv'}, {out / 'report.md'}, "
-          f"{out / 'report.html'} ({len(rows)} + {len(obstacles)} rows, "
-          f"{time.time() - started:.0f} s)")
+    written = _written_since(out, began)
+    print(f"wrote {len(written)} files to {out} ({len(rows)} + {len(obstacles)} rows, "
+          f"{time.time() - started:.0f} s):")
+    for path in written:
+        print(f"  {path}")
     _warn(warnings)  # again at the end, where it is not lost among the progress lines
     for _, reason in broken:
         print(f"formqp compare: error: {reason}", file=sys.stderr)
     return 1 if broken else 0
+
+
+def _written_since(out: Path, began: int) -> list[Path]:
+    """Every file under ``out`` written since ``began`` (nanoseconds): this run's
+    outputs, the report's figures too, and not an earlier run's leftovers."""
+    return sorted(p for p in out.rglob("*") if p.is_file() and p.stat().st_mtime_ns >= began)
 
 
 def _command_line(argv: Sequence[str]) -> str:
