@@ -11,6 +11,7 @@ constraints, the reduced problem) → ``qp`` (assembly and transforms) →
 batch runs) and ``bench`` (the comparison report and the baselines).
 """
 
+from .duration import ShortestDuration, shortest_duration
 from .errors import (
     ConvergenceError,
     FormationError,
@@ -23,6 +24,8 @@ from .errors import (
     SolverUnavailableError,
     UnitsWarning,
 )
+from .io.export import export, load_plan
+from .io.maps import OccupancyMap, load_map
 from .io.scenario import Scenario, ScenarioResult, load_scenario, run_scenario
 from .model.constraints import (
     AgentAcceleration,
@@ -65,6 +68,7 @@ __all__ = [
     "InfeasibleError",
     "LargeOutputWarning",
     "Obstacle",
+    "OccupancyMap",
     "Plan",
     "Region",
     "Replanner",
@@ -73,6 +77,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "ScenarioResult",
+    "ShortestDuration",
     "Solution",
     "SolverError",
     "SolverUnavailableError",
@@ -83,8 +88,12 @@ __all__ = [
     "__version__",
     "available_solvers",
     "closed_form",
+    "export",
+    "load_map",
+    "load_plan",
     "load_scenario",
     "make_formation",
     "plan",
     "run_scenario",
+    "shortest_duration",
 ]

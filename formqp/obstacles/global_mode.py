@@ -266,7 +266,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     f = problem.formation
     body_arr, shape, length = protected_shape(problem, body)
     tol = TOL * length
-    check_ends(problem, shape, length)
+    check_ends(problem, shape, length, body_arr)
     scale = math.sqrt(f.inertia / f.mass)
     route_solver = ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else solver
     run = get_solver(route_solver)

@@ -181,12 +181,14 @@ def _cost(setup: _Setup, centroid: NDArray, heading: NDArray) -> float:
 
 def _check_ends(setup: _Setup) -> None:
     """:func:`check_ends` of the set-up problem."""
-    check_ends(setup.problem, setup.shape, setup.length_scale)
+    check_ends(setup.problem, setup.shape, setup.length_scale, setup.body)
 
 
-def check_ends(p: ReducedProblem, shape: NDArray[np.float64], length: float) -> None:
+def check_ends(p: ReducedProblem, shape: NDArray[np.float64], length: float,
+               body: NDArray[np.float64] | None = None) -> None:
     """The start and goal poses are fixed: a violation there is plain infeasibility
-    (an :class:`InfeasibleError` naming the constraint)."""
+    (an :class:`InfeasibleError` naming the constraint, and the carried ``body`` when
+    it is what does not fit, see :func:`end_pose_error`)."""
     f = p.formation
     poses = {"start": (0, f.start_centroid, 0.0),
              "goal": (p.steps, f.goal_centroid, p.heading_change)}
@@ -208,9 +210,10 @@ def check_ends(p: ReducedProblem, shape: NDArray[np.float64], length: float) -> 
                 bad = max(0.0, con.clearance - float(separation(pts, con.array)[1]))
                 what = "clear of the obstacle"
             if bad > 1e-9 * length:
-                raise InfeasibleError(
-                    f"the {name} pose is not {what} (by {bad:.3g} m): {con.label()}",
-                    constraints=(con.label(),))
+                area = (region.array if isinstance(con, Corridor) else
+                        con.array if isinstance(con, Region) else None)
+                raise end_pose_error(name, what, bad, con, f.offsets, c, th, body,
+                                     1e-9 * length, area)
     for con in geometric:
         if not isinstance(con, Corridor):
             continue
@@ -229,6 +232,30 @@ def smallest_width(shape: NDArray[np.float64]) -> float:
         return 0.0
     normals, _ = halfplanes(shape)
     return float(np.ptp(shape @ normals.T, axis=0).min())
+
+
+def end_pose_error(name: str, what: str, bad: float, con: Constraint, offsets: NDArray,
+                   centroid: NDArray, heading: float, body: NDArray | None, tol: float,
+                   area: NDArray | None = None) -> InfeasibleError:
+    """The error for an end pose that breaks ``con`` by ``bad`` (an obstacle, or the
+    polygon ``area`` to stay inside): when the agents alone (the hull of their
+    positions) would meet it, the carried body is what does not, and the message says
+    so with the body's vertices as given (start frame)."""
+    message = f"the {name} pose is not {what} (by {bad:.3g} m)"
+    if body is not None:
+        th = float(heading)
+        rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        agents = centroid + body_hull(offsets) @ rot.T
+        if isinstance(con, Obstacle):
+            alone = max(0.0, con.clearance - float(separation(agents, con.array)[1]))
+        else:
+            assert area is not None
+            alone = float(containment_violation(agents, area))
+        if alone <= tol:
+            message = (f"the carried body is not {what} at the {name} pose (by {bad:.3g} m; "
+                       f"the agents alone are): body {np.round(body, 9).tolist()} "
+                       f"(start-frame coordinates)")
+    return InfeasibleError(f"{message}: {con.label()}", constraints=(con.label(),))
 
 
 def _narrow_gaps(setup: _Setup) -> list[str]:
