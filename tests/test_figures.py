@@ -60,8 +60,8 @@ def test_box_edges_leave_out_sides_at_infinity():
 
 
 def test_many_agents_draw_an_even_subset_of_paths():
-    assert figures._shown(30).tolist() == list(range(30))
-    shown = figures._shown(1000)
+    assert figures.shown_agents(30).tolist() == list(range(30))
+    shown = figures.shown_agents(1000)
     assert len(shown) == figures._PATHS_SHOWN and shown[0] == 0 and shown[-1] == 999
 
 

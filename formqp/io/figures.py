@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import shapely
 from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -37,9 +38,14 @@ from ..geometry import convex_hull
 from ..model.constraints import CentroidBox, HeadingRange, Waypoint
 from ..model.regions import Corridor, Obstacle, Region
 from ..recovery.checks import shape_at
-from ..recovery.plan import Plan
+from ..recovery.trajectory import Trajectory
 
-__all__ = ["draw_route_cells", "render_animation", "render_figure", "render_figure_3d"]
+# Figures take any Trajectory (Plan.plot draws through this module, so this one cannot
+# import Plan); a plan's cost and route are read where they exist.
+
+__all__ = ["agent_colors", "draw_plan", "draw_plan_3d", "draw_route_cells", "plan_figure",
+           "plan_figure_3d", "render_animation", "render_figure", "render_figure_3d",
+           "shown_agents", "to_png"]
 
 # Above this many agents the picture is thinned: few snapshots, a subset of the paths.
 _MANY_AGENTS = 12
@@ -69,7 +75,15 @@ def _colors(n: int) -> NDArray[np.float64]:
     return np.asarray(cmap(np.linspace(0, 1, n) if n > _LEGEND_AGENTS else np.arange(n)))
 
 
-def _shown(n: int) -> NDArray[np.int64]:
+def agent_colors(n: int) -> list[str]:
+    """The agents' colours as ``#rrggbb`` (those of the figures: tab10 up to ten
+    agents, viridis above)."""
+    from matplotlib.colors import to_hex
+
+    return [to_hex(c) for c in _colors(n)]
+
+
+def shown_agents(n: int) -> NDArray[np.int64]:
     """Indices of the agents whose paths are drawn: all, or an even spread of them."""
     if n <= 2 * _PATHS_SHOWN:
         return np.arange(n)
@@ -106,7 +120,8 @@ def _box_edges(box: CentroidBox, view: tuple[float, float, float, float]
 
 def _draw_areas(ax: Axes, con: Any) -> list[str]:
     """Draw ``con`` if it is an area: a region or a corridor's regions (green outlines),
-    an obstacle (dark grey). Returns the legend kinds drawn (keys of ``_AREA_KEYS``)."""
+    an obstacle (dark grey) and the band of its clearance (dashed: no part of the body
+    may enter it). Returns the legend kinds drawn (keys of ``_AREA_KEYS``)."""
     kinds = []
     regions = con.regions if isinstance(con, Corridor) else (
         (con,) if isinstance(con, Region) else ())
@@ -115,20 +130,29 @@ def _draw_areas(ax: Axes, con: Any) -> list[str]:
                              edgecolor="green", linewidth=1.0))
         kinds.append("safe region")
     if isinstance(con, Obstacle):
+        if con.clearance > 0.0:
+            grown = shapely.Polygon(con.array).buffer(con.clearance, quad_segs=8)
+            ax.add_patch(Polygon(np.asarray(grown.exterior.coords), closed=True,
+                                 **_CLEARANCE_STYLE))
+            kinds.append("clearance")
         ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
                              alpha=0.85, zorder=2))
         kinds.append("obstacle")
     return kinds
 
 
+_CLEARANCE_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": "0.35", "linestyle": "--",
+                                    "linewidth": 0.9, "zorder": 2}
+
 #: Legend entries of the kinds :func:`_draw_areas` draws (made anew for each figure).
-_AREA_KEYS: dict[str, Callable[[], Patch]] = {
+_AREA_KEYS: dict[str, Callable[[], Any]] = {
     "safe region": lambda: Patch(facecolor=(0, 0.5, 0, 0.1), edgecolor="green"),
     "obstacle": lambda: Patch(facecolor="0.25", edgecolor="0.1"),
+    "clearance": lambda: Patch(**{k: v for k, v in _CLEARANCE_STYLE.items() if k != "zorder"}),
 }
 
 
-def _draw_scene(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
+def _draw_scene(ax: Axes, plan: Trajectory) -> list[tuple[Any, str]]:
     """The static scene: regions, corridor regions, obstacles, centroid boxes and
     waypoints. Returns one legend entry (handle, label) per kind drawn."""
     keys: dict[str, Any] = {}
@@ -143,7 +167,7 @@ def _draw_scene(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
     return list(zip(keys.values(), keys, strict=True))
 
 
-def _draw_boxes(ax: Axes, plan: Plan) -> list[tuple[Any, str]]:
+def _draw_boxes(ax: Axes, plan: Trajectory) -> list[tuple[Any, str]]:
     """Centroid boxes, drawn once the view is known (a side may be at infinity)."""
     boxes = [c for c in plan.constraints if isinstance(c, CentroidBox)]
     if not boxes:
@@ -183,7 +207,7 @@ def _window(con: Any, duration: float) -> tuple[float, float]:
     return start, end
 
 
-def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
+def _trajectory_panel(ax: Axes, plan: Trajectory, snapshots: int) -> None:
     n = plan.formation.n_agents
     colors = _colors(n)
     many = n > _MANY_AGENTS
@@ -194,7 +218,7 @@ def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
             ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
                                  linewidth=1.0, zorder=2))
         keys.append((Patch(facecolor="none", edgecolor="tab:brown"), "carried body"))
-    shown = _shown(n)
+    shown = shown_agents(n)
     paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))[:, shown]
     ax.add_collection(LineCollection(list(np.transpose(paths, (1, 0, 2))), colors=colors[shown],
                                      linestyles=":", linewidths=0.6 if many else 1.2))
@@ -203,10 +227,11 @@ def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
         _draw_body(ax, pts, alpha=0.15 + 0.35 * j / max(1, snapshots - 1))
         ax.scatter(pts[:, 0], pts[:, 1], c=colors, s=_marker_size(n), zorder=3,
                    edgecolors="none")
+    keys += _draw_ends(ax, plan, colors)
     (centroid,) = ax.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red", linewidth=1.8,
                           zorder=4)
     ax.autoscale_view()
-    draw_route_cells(ax, plan)
+    keys += draw_route_cells(ax, plan)
     ax.set_aspect("equal", adjustable="datalim")
     ax.apply_aspect()
     keys += _draw_boxes(ax, plan)
@@ -222,7 +247,21 @@ def _trajectory_panel(ax: Axes, plan: Plan, snapshots: int) -> None:
     ax.grid(True, alpha=0.3)
 
 
-def _pose_panels(top: Axes, bottom: Axes, plan: Plan) -> None:
+def _draw_ends(ax: Axes, plan: Trajectory, colors: NDArray[np.float64]
+               ) -> list[tuple[Any, str]]:
+    """Every agent's start (hollow circle) and goal (cross), in its colour."""
+    f = plan.formation
+    size = 2.5 * _marker_size(f.n_agents)
+    ax.scatter(f.start[:, 0], f.start[:, 1], s=size, facecolors="none",
+               edgecolors=list(map(tuple, colors)), linewidths=1.0, zorder=3.5)
+    ax.scatter(f.goal[:, 0], f.goal[:, 1], s=size, marker="x", c=colors, linewidths=1.2,
+               zorder=3.5)
+    return [(Line2D([], [], marker="o", markerfacecolor="none", markeredgecolor="0.2",
+                    linestyle="none"), "start"),
+            (Line2D([], [], marker="x", color="0.2", linestyle="none"), "goal")]
+
+
+def _pose_panels(top: Axes, bottom: Axes, plan: Trajectory) -> None:
     """Centroid x and y (m) above, heading (degrees) below: separate axes, so neither
     line hides the other and each keeps its own units. Boxes, heading ranges and
     waypoints are drawn where they apply."""
@@ -260,22 +299,58 @@ def _pose_panels(top: Axes, bottom: Axes, plan: Plan) -> None:
     top.tick_params(labelbottom=False)
 
 
-def _figure(plan: Plan, title: str, size: tuple[float, float],
+def _figure(plan: Trajectory, title: str, size: tuple[float, float],
             layout: Literal["constrained"] | None = "constrained") -> Figure:
     fig = Figure(figsize=size, layout=layout)
     FigureCanvasAgg(fig)
     if title:
-        fig.suptitle(f"{title}: J = {plan.cost:.6g}", fontsize=11)
+        cost = getattr(plan, "cost", None)
+        fig.suptitle(title if cost is None else f"{title}: J = {cost:.6g}", fontsize=11)
     return fig
 
 
-def render_figure(plan: Plan, *, title: str = "", snapshots: int | None = None,
-                  size: tuple[float, float] = (11.0, 4.8), dpi: int = 100) -> bytes:
-    """The paper-style figure of ``plan`` as PNG bytes.
+def to_png(fig: Figure, dpi: int = 100) -> bytes:
+    """A figure's PNG bytes."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def _snapshots(plan: Trajectory, snapshots: int | None) -> int:
+    """Formation snapshots to draw: 5, or 3 above twelve agents, at least 2."""
+    if snapshots is None:
+        snapshots = 3 if plan.formation.n_agents > _MANY_AGENTS else 5
+    return max(2, snapshots)
+
+
+def draw_plan(ax: Axes, plan: Trajectory, *, snapshots: int | None = None) -> Axes:
+    """Draw the trajectory panel of :func:`plan_figure` on ``ax`` (planar plans): the
+    scene, the agents' paths, formation snapshots, start and goal, with a legend.
+    Returns ``ax``."""
+    _trajectory_panel(ax, plan, _snapshots(plan, snapshots))
+    return ax
+
+
+def draw_plan_3d(ax: Any, plan: Trajectory, *, snapshots: int | None = None) -> Any:
+    """Draw a 3-D plan on ``ax``: the perspective view of :func:`plan_figure_3d` on 3-D
+    axes, its top view on planar ones. Returns ``ax``."""
+    count = 5 if snapshots is None else max(2, snapshots)
+    if getattr(ax, "name", "") == "3d":
+        _view_3d(ax, plan, count)
+    else:
+        _top_view(ax, plan, count)
+    return ax
+
+
+def plan_figure(plan: Trajectory, *, title: str = "", snapshots: int | None = None,
+                size: tuple[float, float] = (11.0, 4.8)) -> Figure:
+    """The paper-style figure of a planar plan as a matplotlib :class:`Figure` (on the
+    Agg canvas, no pyplot): the trajectory beside the centroid and heading against
+    time.
 
     Parameters
     ----------
-    plan : Plan
+    plan : Plan or Trajectory
     title : str
         Shown above the panels with the cost.
     snapshots : int, optional
@@ -283,24 +358,24 @@ def render_figure(plan: Plan, *, title: str = "", snapshots: int | None = None,
         or 3 above twelve agents so that the snapshots do not run into each other.
     size : (float, float)
         Figure size in inches.
-    dpi : int
-        Pixels per inch.
     """
-    if snapshots is None:
-        snapshots = 3 if plan.formation.n_agents > _MANY_AGENTS else 5
     fig = _figure(plan, title, size)
     grid = fig.add_gridspec(2, 2, width_ratios=[1.25, 1.0])
     left = fig.add_subplot(grid[:, 0])
     top = fig.add_subplot(grid[0, 1])
     bottom = fig.add_subplot(grid[1, 1], sharex=top)
-    _trajectory_panel(left, plan, max(2, snapshots))
+    _trajectory_panel(left, plan, _snapshots(plan, snapshots))
     _pose_panels(top, bottom, plan)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
+    return fig
 
 
-def _animation(plan: Plan, title: str, frames: int, width: float
+def render_figure(plan: Trajectory, *, title: str = "", snapshots: int | None = None,
+                  size: tuple[float, float] = (11.0, 4.8), dpi: int = 100) -> bytes:
+    """:func:`plan_figure` as PNG bytes, at ``dpi`` pixels per inch."""
+    return to_png(plan_figure(plan, title=title, snapshots=snapshots, size=size), dpi)
+
+
+def _animation(plan: Trajectory, title: str, frames: int, width: float
                ) -> tuple[Figure, Axes, Callable[[int], None], NDArray[np.float64]]:
     """The GIF's figure, its axes, the function that draws frame ``j`` and the frames'
     times (what :func:`render_animation` saves)."""
@@ -324,7 +399,7 @@ def _animation(plan: Plan, title: str, frames: int, width: float
     ax = fig.subplots()
     fig.subplots_adjust(left=0.14, right=0.97, bottom=0.12, top=0.9)
     keys = _draw_scene(ax, plan)
-    shown = _shown(n)
+    shown = shown_agents(n)
     ax.add_collection(LineCollection(list(np.transpose(paths[:, shown], (1, 0, 2))),
                                      colors=colors[shown], linestyles=":", linewidths=0.8,
                                      alpha=0.6))
@@ -369,16 +444,18 @@ def _animation(plan: Plan, title: str, frames: int, width: float
     return fig, ax, draw, times
 
 
-def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int = 10,
+def render_animation(plan: Trajectory, *, title: str = "", frames: int = 40, fps: int = 10,
                      width: float = 5.0, dpi: int = 72) -> bytes:
     """A GIF of the formation moving along ``plan`` (Pillow writer), as bytes.
 
     The scene is that of :func:`render_figure` (regions, obstacles, boxes,
     waypoints); the faint dotted lines are the agent paths; the body, the agents
     and the centroid trail advance frame by frame, at times between the nodes too
-    (agents move on arcs there, and :meth:`Plan.at` follows them).
+    (agents move on arcs there, and :meth:`Plan.at` follows them). A 3-D plan is
+    shown in perspective (axes in metres), its agents and centroid trail moving.
     """
-    fig, _, draw, times = _animation(plan, title, frames, width)
+    make = _animation_3d if _is_3d(plan) else _animation
+    fig, _, draw, times = make(plan, title, frames, width)
     anim = FuncAnimation(fig, draw, frames=len(times), blit=False)
     with tempfile.TemporaryDirectory() as tmp:
         target = Path(tmp) / "plan.gif"
@@ -386,74 +463,188 @@ def render_animation(plan: Plan, *, title: str = "", frames: int = 40, fps: int 
         return target.read_bytes()
 
 
-
-def _draw_geometry(ax: Axes, plan: Plan, times: NDArray[np.float64]) -> None:
-    """Regions and corridor regions (green outlines), obstacles (dark grey) and, when the
-    plan carries a body polygon, that body at ``times``."""
-    for con in plan.constraints:
-        _draw_areas(ax, con)
-    if plan.body is not None:
-        for shape in shape_at(plan, times):
-            ax.add_patch(Polygon(shape, closed=True, facecolor="none", edgecolor="tab:brown",
-                                 linewidth=1.0, zorder=2))
+def _is_3d(plan: Trajectory) -> bool:
+    return bool(plan.formation.offsets.shape[1] == 3)
 
 
-def render_figure_3d(plan: Plan, *, title: str = "", snapshots: int = 5,
-                     size: tuple[float, float] = (11.0, 4.8), dpi: int = 100) -> bytes:
-    """A 3-D formation's figure as PNG bytes: a perspective view of the agent paths
-    (dotted), the centroid path (red) and formation snapshots, beside the top view
-    (x, y) of the same, where the yaw shows.
-
-    Parameters
-    ----------
-    plan : Plan
-        A plan of a 3-D formation (positions of shape (K+1, N, 3)).
-    title, snapshots, size, dpi
-        As :func:`render_figure`.
-    """
+def _view_3d(ax: Any, plan: Trajectory, snapshots: int) -> None:
+    """The perspective view of a 3-D plan: agent paths (dotted), the centroid (red),
+    formation snapshots, start and goal, axes in metres, and the agents' colour key."""
     n = plan.formation.n_agents
     colors = _colors(n)
-    fig = _figure(plan, title, size)
-    view = fig.add_subplot(1, 2, 1, projection="3d")
-    top = fig.add_subplot(1, 2, 2)
     dense = np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1))
     paths = plan.at(dense)                                  # (T, N, 3)
     centre, _ = plan.pose(dense)
     width = 0.4 if n > _MANY_AGENTS else 1.0
-    snaps = plan.at(np.linspace(0.0, plan.duration, max(2, snapshots)))
-    for i in range(n):
-        view.plot(paths[:, i, 0], paths[:, i, 1], paths[:, i, 2], ":", color=colors[i],
-                  linewidth=width)
-    view.plot(centre[:, 0], centre[:, 1], centre[:, 2], color="red", linewidth=1.5)
+    for i in shown_agents(n):
+        ax.plot(paths[:, i, 0], paths[:, i, 1], paths[:, i, 2], ":", color=colors[i],
+                linewidth=width)
+    (line,) = ax.plot(centre[:, 0], centre[:, 1], centre[:, 2], color="red", linewidth=1.5)
+    snaps = plan.at(np.linspace(0.0, plan.duration, snapshots))
     for k, snap in enumerate(snaps):
-        view.scatter(snap[:, 0], snap[:, 1], snap[:, 2], s=_marker_size(n), c=colors,
-                     alpha=0.35 + 0.65 * k / max(1, len(snaps) - 1), depthshade=False)
-    view.set_xlabel("x")
-    view.set_ylabel("y")
-    view.set_zlabel("z")
-    view.set_title("3-D view", fontsize=10)
-    top.add_collection(LineCollection(list(np.transpose(paths[..., :2], (1, 0, 2))),
-                                      colors=colors, linestyles=":", linewidths=width))
-    top.plot(centre[:, 0], centre[:, 1], color="red", linewidth=1.5, label="centroid")
+        ax.scatter(snap[:, 0], snap[:, 1], snap[:, 2], s=_marker_size(n), c=colors,
+                   alpha=0.35 + 0.65 * k / max(1, len(snaps) - 1), depthshade=False)
+    f = plan.formation
+    size = 2.5 * _marker_size(n)
+    ax.scatter(f.start[:, 0], f.start[:, 1], f.start[:, 2], s=size, facecolors="none",
+               edgecolors=list(map(tuple, colors)), depthshade=False)
+    ax.scatter(f.goal[:, 0], f.goal[:, 1], f.goal[:, 2], s=size, marker="x", c=colors,
+               depthshade=False)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title("3-D view", fontsize=10)
+    keys = [(line, "centroid"),
+            (Line2D([], [], marker="o", markerfacecolor="none", markeredgecolor="0.2",
+                    linestyle="none"), "start"),
+            (Line2D([], [], marker="x", color="0.2", linestyle="none"), "goal"),
+            *_agent_key(ax, n)]
+    handles, labels = zip(*keys, strict=True)
+    ax.legend(handles, labels, loc="upper left", fontsize=7, ncols=2 if len(keys) > 6 else 1,
+              framealpha=0.8)
+
+
+def _top_view(ax: Axes, plan: Trajectory, snapshots: int) -> None:
+    """The top view (x, y) of a 3-D plan, where the yaw shows."""
+    n = plan.formation.n_agents
+    colors = _colors(n)
+    for con in plan.constraints:
+        _draw_areas(ax, con)
+    paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))
+    shown = shown_agents(n)
+    ax.add_collection(LineCollection(list(np.transpose(paths[:, shown, :2], (1, 0, 2))),
+                                     colors=colors[shown], linestyles=":",
+                                     linewidths=0.4 if n > _MANY_AGENTS else 1.0))
+    ax.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red", linewidth=1.5)
+    snaps = plan.at(np.linspace(0.0, plan.duration, snapshots))
     for k, snap in enumerate(snaps):
-        alpha = 0.15 + 0.35 * k / max(1, len(snaps) - 1)
-        _draw_body(top, snap[:, :2], alpha)
-        top.scatter(snap[:, 0], snap[:, 1], s=_marker_size(n), c=colors, zorder=3)
-    top.set_aspect("equal", adjustable="datalim")
-    top.autoscale_view()
-    top.set_xlabel("x")
-    top.set_ylabel("y")
-    top.set_title("top view", fontsize=10)
-    top.legend(loc="best", fontsize=8)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
-def draw_route_cells(ax: Axes, plan: Plan) -> None:
-    """The centroid polygons of the cells on a global plan's route, faintly, under
-    everything else (nothing for other plans). They are added as plain artists, which
-    leave the data limits alone: a cell may reach far past the trajectory."""
-    if plan.route is None:
-        return
-    for cell in plan.route.route_cells:
-        ax.add_artist(Polygon(np.asarray(cell), closed=True, facecolor="tab:blue",
-                              alpha=0.05, edgecolor="tab:blue", linewidth=0.5, zorder=0))
+        _draw_body(ax, snap[:, :2], 0.15 + 0.35 * k / max(1, len(snaps) - 1))
+        ax.scatter(snap[:, 0], snap[:, 1], s=_marker_size(n), c=colors, zorder=3)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("top view", fontsize=10)
+    ax.grid(True, alpha=0.3)
+
+
+def _altitude_yaw_panels(axes: list[Axes], plan: Trajectory) -> None:
+    """Centroid x and y, the altitude (centroid z) and the yaw against time."""
+    t = np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1))
+    centre, yaw = plan.pose(t)
+    xy, up, turn = axes
+    xy.plot(t, centre[:, 0], color="tab:blue", label="centroid x")
+    xy.plot(t, centre[:, 1], color="tab:orange", label="centroid y")
+    up.plot(t, centre[:, 2], color="tab:green", label="centroid z")
+    turn.plot(t, np.degrees(yaw), color="black", label="yaw")
+    for con in plan.constraints:
+        if isinstance(con, Waypoint) and con.centroid is not None:
+            xy.plot([con.time] * 2, con.centroid[:2], **_WAYPOINT_STYLE)
+            up.plot(con.time, con.centroid[2], **_WAYPOINT_STYLE)
+        if isinstance(con, Waypoint) and con.heading is not None:
+            turn.plot(con.time, math.degrees(con.heading), **_WAYPOINT_STYLE)
+        elif isinstance(con, HeadingRange):
+            t0, t1 = _window(con, plan.duration)
+            bounds = [math.degrees(b) for b in (con.lower, con.upper) if math.isfinite(b)]
+            turn.hlines(bounds, t0, t1, colors="tab:purple", linestyles="--", linewidth=1.2)
+    xy.set_ylabel("centroid (m)")
+    xy.set_title("centroid, altitude and yaw", fontsize=10)
+    up.set_ylabel("altitude z (m)")
+    turn.set_ylabel("yaw (deg)\nfrom the start")
+    turn.set_xlabel("time (s)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
+
+
+def plan_figure_3d(plan: Trajectory, *, title: str = "", snapshots: int = 5,
+                   size: tuple[float, float] = (14.0, 5.4)) -> Figure:
+    """A 3-D formation's figure as a matplotlib :class:`Figure`: a perspective view of
+    the agent paths (dotted), the centroid path (red), formation snapshots, starts and
+    goals, with the agents' colour key; the top view (x, y), where the yaw shows; and
+    the centroid, the altitude and the yaw against time. Lengths in metres, angles in
+    degrees.
+
+    Parameters
+    ----------
+    plan : Plan or Trajectory
+        A plan of a 3-D formation (positions of shape (K+1, N, 3)).
+    title, snapshots, size
+        As :func:`plan_figure`.
+    """
+    fig = _figure(plan, title, size)
+    grid = fig.add_gridspec(3, 3, width_ratios=[1.25, 1.0, 1.0])
+    view = fig.add_subplot(grid[:, 0], projection="3d")
+    top = fig.add_subplot(grid[:, 1])
+    first = fig.add_subplot(grid[0, 2])
+    panels = [first, fig.add_subplot(grid[1, 2], sharex=first),
+              fig.add_subplot(grid[2, 2], sharex=first)]
+    _view_3d(view, plan, max(2, snapshots))
+    _top_view(top, plan, max(2, snapshots))
+    _altitude_yaw_panels(panels, plan)
+    return fig
+
+
+def render_figure_3d(plan: Trajectory, *, title: str = "", snapshots: int = 5,
+                     size: tuple[float, float] = (14.0, 5.4), dpi: int = 100) -> bytes:
+    """:func:`plan_figure_3d` as PNG bytes."""
+    return to_png(plan_figure_3d(plan, title=title, snapshots=snapshots, size=size), dpi)
+
+
+def _animation_3d(plan: Trajectory, title: str, frames: int, width: float
+                  ) -> tuple[Figure, Any, Callable[[int], None], NDArray[np.float64]]:
+    """:func:`_animation` for a 3-D plan: a perspective view with the agents, the
+    centroid trail and the clock advancing frame by frame."""
+    n = plan.formation.n_agents
+    colors = _colors(n)
+    times = np.linspace(0.0, plan.duration, max(2, frames))
+    paths = plan.at(times)
+    centroid, _ = plan.pose(times)
+    fig = _figure(plan, title, (width, 0.85 * width), layout=None)
+    ax: Any = fig.add_subplot(projection="3d")
+    fig.subplots_adjust(left=0.02, right=0.95, bottom=0.04, top=0.9)
+    shown = shown_agents(n)
+    for i in shown:
+        ax.plot(paths[:, i, 0], paths[:, i, 1], paths[:, i, 2], ":", color=colors[i],
+                linewidth=0.6, alpha=0.6)
+    lo, hi = paths.reshape(-1, 3).min(axis=0), paths.reshape(-1, 3).max(axis=0)
+    pad = 0.05 * np.maximum(hi - lo, 1e-9)
+    ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+    ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
+    ax.set_zlim(lo[2] - pad[2], hi[2] + pad[2])
+    ax.set_xlabel("x (m)", fontsize=8)
+    ax.set_ylabel("y (m)", fontsize=8)
+    ax.set_zlabel("z (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    agents = ax.scatter(paths[0, :, 0], paths[0, :, 1], paths[0, :, 2], c=colors,
+                        s=_marker_size(n), depthshade=False)
+    (trail,) = ax.plot([], [], [], color="red", linewidth=1.8)
+    clock = ax.text2D(0.02, 0.95, "", transform=ax.transAxes, va="top", fontsize=9)
+
+    def draw(j: int) -> None:
+        agents._offsets3d = (paths[j, :, 0], paths[j, :, 1], paths[j, :, 2])
+        trail.set_data_3d(centroid[: j + 1, 0], centroid[: j + 1, 1], centroid[: j + 1, 2])
+        clock.set_text(f"t = {times[j]:.2f} s")
+
+    return fig, ax, draw, times
+
+
+def draw_route_cells(ax: Axes, plan: Trajectory) -> list[tuple[Any, str]]:
+    """The cells on a global plan's route, faintly, under everything else: each is the
+    polygon of centroid positions that keep the body clear of the obstacles over one
+    slice of headings, and the route passes through them in order. Nothing for other
+    plans. They are added as plain artists, which leave the data limits alone: a cell
+    may reach far past the trajectory. Returns the legend entry drawn, if any."""
+    route = getattr(plan, "route", None)
+    if route is None:
+        return []
+    for cell in route.route_cells:
+        ax.add_artist(Polygon(np.asarray(cell), closed=True, **_CELL_STYLE))
+    return [(Patch(**_CELL_STYLE), "route cell (centroid region)")]
+
+
+_CELL_STYLE: dict[str, Any] = {"facecolor": (0.12, 0.47, 0.71, 0.06),
+                               "edgecolor": (0.12, 0.47, 0.71, 0.5), "linewidth": 0.5,
+                               "zorder": 0}

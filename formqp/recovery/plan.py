@@ -5,6 +5,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -178,6 +179,40 @@ class Plan(Trajectory):
             "converged": None if self.scp is None else self.scp.converged,
             "qp_time": None if self.scp is None else self.scp.qp_time,
         }
+
+    def plot(self, ax: Any = None, *, snapshots: int | None = None) -> Any:
+        """Draw the plan on matplotlib axes and return them (for notebooks and scripts).
+
+        A planar plan draws the trajectory panel of :func:`formqp.io.figures.plan_figure`:
+        the scene (regions, obstacles and their clearance, route cells, boxes,
+        waypoints), the agents' paths, formation snapshots, start and goal, with a
+        legend. A 3-D plan draws its perspective view on 3-D axes, else its top view.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw; default a new figure of ``matplotlib.pyplot`` (shown inline
+            in a notebook).
+        snapshots : int, optional
+            Formation snapshots along the path (default 5, or 3 above twelve agents).
+
+        Returns
+        -------
+        matplotlib Axes
+        """
+        from ..io import figures  # matplotlib is loaded for figures only
+
+        spatial = self.formation.offsets.shape[1] == 3
+        if ax is None:
+            import matplotlib.pyplot as plt
+
+            fig = plt.figure(figsize=(7.0, 5.5))
+            ax = fig.add_subplot(projection="3d" if spatial else None)
+        if spatial:
+            figures.draw_plan_3d(ax, self, snapshots=snapshots)
+        else:
+            figures.draw_plan(ax, self, snapshots=snapshots)
+        return ax
 
     def __repr__(self) -> str:
         return (f"Plan(agents={self.formation.n_agents}, steps={self.steps}, cost={self.cost:.6g}, "
