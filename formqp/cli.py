@@ -1,4 +1,4 @@
-"""The ``formqp`` command: ``plan``, ``batch``, ``solvers`` and ``compare``.
+"""The ``formqp`` command: ``plan``, ``view``, ``batch``, ``solvers`` and ``compare``.
 
 Exit codes: 0 when everything did what it should, 1 when a scenario failed (bad
 file, infeasible, solver failure, unmet ``[expect]``), 2 for a usage error (bad
@@ -21,6 +21,7 @@ from pathlib import Path
 from . import __version__
 from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError
+from .io import progress
 from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
 from .io.scenario import load_scenario, replace_outputs, run_scenario
 from .solvers import NAMES, REGISTRY, accepts, auto_choices, available_solvers, split_name
@@ -88,11 +89,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default: out/NAME)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the figure")
     p.add_argument("--animate", action="store_true", help="also write plan.gif")
+    p.add_argument("--html", action="store_true",
+                   help="also write plan.html, an interactive view (open it in a browser)")
+    p.add_argument("--verbose", action="store_true",
+                   help="print a line per convex step (plans with regions, corridors or "
+                        "obstacles) instead of the progress bar")
     p.add_argument("--quiet", action="store_true",
-                   help="do not print a line per convex step (plans with regions, corridors "
-                        "or obstacles)")
+                   help="no progress bar (shown on stderr when a plan takes more than "
+                        f"{progress.DELAY:g} s) and no convex step lines")
     _add_debug(p)
     p.set_defaults(func=cmd_plan)
+
+    v = sub.add_parser("view", help="write an interactive HTML view of a plan",
+                       description="Write one self-contained HTML page (no network) showing "
+                                   "a plan: the scene, the agents moving, play/pause, a time "
+                                   "slider, centroid and heading against time. FILE is a "
+                                   "plan.json written by `formqp plan` (the plan is made again "
+                                   "from the scenario it records, with the same options) or a "
+                                   "scenario file.")
+    v.add_argument("file", metavar="FILE", help="plan.json, or a scenario file (TOML)")
+    v.add_argument("--out", metavar="HTML", type=Path,
+                   help="the page to write (default: plan.html beside plan.json, or "
+                        "out/NAME/plan.html for a scenario file)")
+    _add_debug(v)
+    v.set_defaults(func=cmd_view)
 
     b = sub.add_parser("batch", help="run every scenario under some paths",
                        description="Run every scenario under PATH (files, or folders searched "
@@ -150,11 +170,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("out") / scenario.name
     # Before the solve: a folder that cannot take the outputs is a usage error.
     check_output_folder(out)
-    with _step_log(not args.quiet):
+    verbose = args.verbose and not args.quiet
+    with _step_log(verbose), progress.Progress(
+            f"formqp plan {scenario.name}", show=not (args.quiet or verbose)) as bar:
         result = run_scenario(scenario, solver=args.solver, steps=args.steps)
-    options = RunOptions(solver=args.solver, steps=args.steps, plot=not args.no_plot,
-                         animate=args.animate)
-    files = result.files(plot=options.plot, animate=options.animate, options=options.as_dict())
+        options = RunOptions(solver=args.solver, steps=args.steps, plot=not args.no_plot,
+                             animate=args.animate)
+        files = result.files(plot=options.plot, animate=options.animate,
+                             options=options.as_dict(), html=args.html, stage=bar.stage)
     try:
         replace_outputs(out, files)
     except OSError as exc:
@@ -185,6 +208,33 @@ def _step_log(show: bool) -> Iterator[None]:
     finally:
         log.removeHandler(handler)
         log.setLevel(level)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """``formqp view``: the HTML page of a plan.json's plan (or of a scenario's)."""
+    from .io.saved import load_plan
+    from .io.view import write_html
+
+    source = Path(args.file)
+    if not source.is_file():
+        print(f"formqp view: error: {args.file}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    with progress.Progress(f"formqp view {source}", show=True) as bar:
+        bar.stage("planning again")
+        plan, name = load_plan(source)
+        out = args.out
+        if out is None:
+            out = (source.with_name("plan.html") if source.suffix != ".toml"
+                   else Path("out") / name / "plan.html")
+        bar.stage(f"writing {out.name}")
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            write_html(plan, out, title=name)
+        except OSError as exc:
+            raise BatchUsageError(f"--out: cannot write {out}: {exc.strerror or exc}") from None
+    print(f"wrote {out} ({plan.formation.n_agents} agents, {plan.steps} steps, cost "
+          f"{plan.cost:.6g}); open it in a browser")
+    return EXIT_OK
 
 
 # Above this many GIFs a batch says how long they take.

@@ -58,7 +58,7 @@ import re
 import time
 import tomllib
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -683,27 +683,42 @@ class ScenarioResult:
         return "\n".join(lines)
 
     def files(self, *, plot: bool = True, animate: bool = False,
-              options: Mapping[str, Any] | None = None) -> dict[str, bytes]:
+              options: Mapping[str, Any] | None = None, html: bool = False,
+              stage: Callable[[str], None] | None = None) -> dict[str, bytes]:
         """The run's output files, name -> content: ``trajectory.csv`` and the figure
-        ``plan.png`` (and ``plan.gif`` with ``animate``) when there is a plan, and
-        always ``plan.json`` (last, so its presence marks a complete set).
+        ``plan.png`` (and ``plan.gif`` with ``animate``, the interactive ``plan.html``
+        with ``html``) when there is a plan, and always ``plan.json`` (last, so its
+        presence marks a complete set).
 
-        ``options`` are recorded in ``plan.json`` (how the run was asked for).
+        ``options`` are recorded in ``plan.json`` (how the run was asked for);
+        ``stage`` is called with ``"writing NAME"`` before each file is made.
         """
+        def making(name: str) -> None:
+            if stage is not None:
+                stage(f"writing {name}")
+
         out: dict[str, bytes] = {}
         if self.plan is not None:
+            making("trajectory.csv")
             out["trajectory.csv"] = trajectory_csv(self.plan)
+            title = self.scenario.name
             if plot or animate:
                 from . import figures  # matplotlib is only loaded for figures
 
-                title = self.scenario.name
                 flat = self.plan.formation.offsets.shape[1] == 2
                 if plot:
+                    making("plan.png")
                     draw = figures.render_figure if flat else figures.render_figure_3d
                     out["plan.png"] = draw(self.plan, title=title)
-                # The animation is of planar plans; a 3-D plan has its two views.
-                if animate and flat:
+                if animate:
+                    making("plan.gif")
                     out["plan.gif"] = figures.render_animation(self.plan, title=title)
+            if html:
+                from .view import render_html
+
+                making("plan.html")
+                out["plan.html"] = render_html(self.plan, title=title).encode()
+        making("plan.json")
         meta = self.metadata(options)
         meta["files"] = sorted(out)
         out["plan.json"] = (json.dumps(meta, indent=2, allow_nan=False, default=_jsonable)
@@ -896,7 +911,7 @@ def _trajectory_csv_3d(p: Plan) -> bytes:
 
 
 #: Every file a run may write into its folder.
-OUTPUT_FILES = ("trajectory.csv", "plan.png", "plan.gif", "plan.json")
+OUTPUT_FILES = ("trajectory.csv", "plan.png", "plan.gif", "plan.html", "plan.json")
 
 
 def replace_outputs(directory: str | Path, files: Mapping[str, bytes]) -> None:
