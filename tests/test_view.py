@@ -8,9 +8,11 @@ slider with the mouse and the keyboard, and after play and pause.
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -241,3 +243,98 @@ def test_the_scene_holds_the_clearance_route_cells_and_boxes(turning_plan):
     cells = view.view_data(glob)["scene"]["route_cells"]
     assert len(cells) == len(glob.route.route_cells) >= 1
     assert np.allclose(np.array(cells[0]), np.array(glob.route.route_cells[0]))
+
+
+# ---------------------------------------------------------------------------
+# The command line: formqp plan --html, formqp view, --verbose and the progress bar
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_plan_html_and_view_write_the_same_page(tmp_path, capsys):
+    from formqp.cli import main
+
+    out = tmp_path / "pipe"
+    assert main(["plan", str(ROOT / "scenarios" / "paper_example1_pipe.toml"), "--out",
+                 str(out), "--html", "--no-plot"]) == 0
+    meta = json.loads((out / "plan.json").read_text())
+    assert "plan.html" in meta["files"]
+    page = (out / "plan.html").read_text()
+    assert "wrote" in capsys.readouterr().out
+    # `formqp view` makes the plan again from the recorded scenario and options.
+    again = tmp_path / "view.html"
+    assert main(["view", str(out / "plan.json"), "--out", str(again)]) == 0
+    assert f"wrote {again}" in capsys.readouterr().out
+    def data(text: str) -> dict:
+        found = re.search(r'type="application/json">(.*?)</script>', text, re.S)
+        assert found is not None
+        return json.loads(found.group(1))
+
+    assert data(again.read_text()) == data(page)
+    # The default is plan.html beside plan.json.
+    (out / "plan.html").unlink()
+    assert main(["view", str(out / "plan.json")]) == 0
+    assert (out / "plan.html").is_file()
+
+
+def test_view_refuses_a_changed_scenario_and_missing_files(tmp_path, capsys):
+    from formqp.cli import main
+
+    scenario = tmp_path / "pipe.toml"
+    shutil.copy(ROOT / "scenarios" / "paper_example1_pipe.toml", scenario)
+    assert main(["plan", str(scenario), "--out", str(tmp_path / "o"), "--no-plot"]) == 0
+    capsys.readouterr()
+    scenario.write_text(scenario.read_text().replace("duration = 1.0", "duration = 2.0"))
+    assert main(["view", str(tmp_path / "o" / "plan.json")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "changed since the plan was made" in err
+    assert main(["view", str(tmp_path / "nothing.json")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    assert main(["view", str(tmp_path / "bad.json")]) == 1
+    assert "not a plan.json" in capsys.readouterr().err
+
+
+def test_convex_steps_are_logged_under_verbose_only(tmp_path, capsys):
+    from formqp.cli import main
+
+    file = str(ROOT / "scenarios" / "between_obstacles.toml")
+    assert main(["plan", file, "--out", str(tmp_path / "a"), "--no-plot"]) == 0
+    quiet = capsys.readouterr()
+    assert "convex step" not in quiet.err
+    assert main(["plan", file, "--out", str(tmp_path / "b"), "--no-plot", "--verbose"]) == 0
+    loud = capsys.readouterr()
+    steps = json.loads((tmp_path / "b" / "plan.json").read_text())["plan"]["convex_steps"]
+    lines = [line for line in loud.err.splitlines() if line.strip().startswith("convex step")]
+    assert len(lines) == steps > 1
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_progress_bar_counts_steps_and_names_stages(monkeypatch):
+    import logging
+
+    from formqp.io import progress
+
+    screen = _Terminal()
+    monkeypatch.setattr(sys, "stderr", screen)
+    log = logging.getLogger("formqp.obstacles")
+    with progress.Progress("formqp plan x", delay=0.0) as bar:
+        for k in (1, 2, 3):
+            log.info("convex step %d: %s %s, %d iterations, %.3g s (QP time so far %.3g s)",
+                     k, "clarabel", "optimal", 12, 0.01, 0.03)
+        time.sleep(1.5 * progress.TICK)
+        assert "formqp plan x: planning, convex step 3 (clarabel optimal) [00:0" in (
+            screen.getvalue())
+        bar.stage("writing plan.png")
+        assert "formqp plan x: writing plan.png (3 convex steps)" in screen.getvalue()
+    assert screen.getvalue().endswith("\r")  # the bar is cleared at the end
+    # A short plan shows nothing at all.
+    screen.truncate(0)
+    screen.seek(0)
+    with progress.Progress("formqp plan y") as bar:
+        bar.stage("writing plan.json")
+    assert screen.getvalue() == ""

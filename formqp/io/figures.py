@@ -493,6 +493,8 @@ def _view_3d(ax: Any, plan: Trajectory, snapshots: int) -> None:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
+    # A smaller box inside the axes: the z label stays clear of the panel beside.
+    ax.set_box_aspect(None, zoom=0.85)
     ax.set_title("3-D view", fontsize=10)
     keys = [(line, "centroid"),
             (Line2D([], [], marker="o", markerfacecolor="none", markeredgecolor="0.2",
