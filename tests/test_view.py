@@ -103,6 +103,15 @@ def _fit_screen_map(driver, plan: formqp.Plan) -> None:
     assert sx[0] > 0 and sy[0] < 0 and sx[0] == pytest.approx(-sy[0], rel=1e-9)
     assert np.abs(np.polyval(sx, world[:, 0]) - screen[:, 0]).max() < 1e-6
     assert np.abs(np.polyval(sy, world[:, 1]) - screen[:, 1]).max() < 1e-6
+    # The grid's labels sit where the same map puts their values, over the whole plot.
+    ticks = driver.execute_script("return formqpView.ticks")
+    left, top, width, height = ticks["plot"]
+    for axis, fit, lo, size in (("x", sx, left, width), ("y", sy, top, height)):
+        marks = np.array(ticks[axis])
+        assert len(marks) >= 3
+        assert np.abs(np.polyval(fit, marks[:, 0]) - marks[:, 1]).max() < 1e-6
+        step = np.abs(np.diff(marks[:, 1])).max()
+        assert marks[:, 1].min() - lo <= step and lo + size - marks[:, 1].max() <= step
 
 
 @pytest.fixture(scope="module")
