@@ -347,3 +347,15 @@ def test_the_progress_bar_counts_steps_and_names_stages(monkeypatch):
     with progress.Progress("formqp plan y") as bar:
         bar.stage("writing plan.json")
     assert screen.getvalue() == ""
+
+
+def test_a_long_plan_is_embedded_as_even_samples_of_its_pose(monkeypatch):
+    p = formqp.plan([(0, 0), (0, 1)], [(3, 0), (2, 0)], duration=2.0, steps=40)
+    assert view.view_data(p)["note"] == ""
+    monkeypatch.setattr(view, "MAX_NODES", 11)
+    data = view.view_data(p)
+    times = np.linspace(0.0, 2.0, 11)
+    assert np.array_equal(data["times"], times)
+    centre, heading = p.pose(times)
+    assert np.array_equal(data["centroid"], centre) and np.array_equal(data["heading"], heading)
+    assert data["centroid_rate"] is None and "41 nodes" in data["note"]

@@ -38,9 +38,9 @@ from .figures import agent_colors, shown_agents
 
 __all__ = ["MAX_NODES", "render_html", "view_data", "write_html"]
 
-#: The most time nodes a page embeds (3 numbers each); above it, the pose sampled at
-#: this many even times.
-MAX_NODES = 200_000
+#: The most time nodes a page embeds (3 or 4 numbers each, 3 MB of JSON); above it,
+#: the pose sampled at this many even times (a time slider has 1000 steps).
+MAX_NODES = 50_000
 
 
 def _finite_or_none(values: Any) -> list[float | None]:
