@@ -37,7 +37,7 @@ class _StepCounter(logging.Handler):
         self.owner = owner
 
     def emit(self, record: logging.LogRecord) -> None:
-        if record.msg.startswith("convex step"):
+        if isinstance(record.msg, str) and record.msg.startswith("convex step"):
             # args: step, solver, status, iterations, seconds, QP time so far
             step, solver, status = record.args[:3] if isinstance(record.args, tuple) else (
                 "?", "?", "?")
@@ -72,7 +72,8 @@ class Progress:
         self._log = logging.getLogger("formqp.obstacles")
         self._level = self._log.level
         self._began = 0.0
-        self._drawn = False
+        self._open = False
+        self._lock = threading.Lock()
         # A terminal redraws the bar in place; a log file gets a line now and then.
         self._live = sys.stderr.isatty()
 
@@ -90,11 +91,19 @@ class Progress:
         return f"{self.label}: {self._stage} ({self.steps} convex steps)"
 
     def _draw(self) -> None:
-        if self._bar is None or time.monotonic() - self._began < self.delay:
+        if not self._open or time.monotonic() - self._began < self.delay:
             return
-        self._bar.set_description_str(self._text(), refresh=False)
-        self._bar.refresh()
-        self._drawn = True
+        with self._lock:
+            if self._bar is None:
+                # Made at the first draw, after the delay: a short plan never has one.
+                # A delay (however short) keeps tqdm from drawing before the clock
+                # is set.
+                self._bar = tqdm(total=None, file=sys.stderr, leave=False, delay=1e-9,
+                                 bar_format="{desc} [{elapsed}]", dynamic_ncols=True)
+                # The clock counts from the start of the plan, not from the bar's.
+                self._bar.start_t -= time.monotonic() - self._began
+            self._bar.set_description_str(self._text(), refresh=False)
+            self._bar.refresh()
 
     def _tick(self) -> None:
         while not self._done.wait(TICK if self._live else QUIET_TICK):
@@ -104,9 +113,7 @@ class Progress:
         if not self.show:
             return self
         self._began = time.monotonic()
-        # The bar is drawn by _draw only (after the delay), never by tqdm itself.
-        self._bar = tqdm(total=None, file=sys.stderr, leave=False, delay=1e9,
-                         bar_format="{desc} [{elapsed}]", dynamic_ncols=True)
+        self._open = True
         self._log.addHandler(self._handler)
         if self._log.getEffectiveLevel() > logging.INFO:
             self._log.setLevel(logging.INFO)
@@ -123,7 +130,7 @@ class Progress:
             self._ticker.join()
         self._log.removeHandler(self._handler)
         self._log.setLevel(self._level)
-        if self._bar is not None:
-            if self._drawn:
-                self._bar.clear()  # tqdm leaves a line it did not draw itself
-            self._bar.close()
+        with self._lock:
+            self._open = False
+            if self._bar is not None:
+                self._bar.close()
