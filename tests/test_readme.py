@@ -152,6 +152,7 @@ def written_parameters(args: str) -> list[tuple[str, str, Any]]:
     out = [(p.arg, "positional", d) for p, d in zip(plain, defaults, strict=True)]
     out += [(p.arg, "keyword", _MISSING if d is None else ast.literal_eval(d))
             for p, d in zip(a.kwonlyargs, a.kw_defaults, strict=True)]
+    out += [(p.arg, kind, _MISSING) for p, kind in ((a.vararg, "*"), (a.kwarg, "**")) if p]
     return out
 
 
@@ -160,7 +161,8 @@ def real_parameters(func: Callable[..., Any]) -> list[tuple[str, str, Any]]:
     for p in inspect.signature(func).parameters.values():
         if p.name == "self":
             continue
-        kind = "keyword" if p.kind is p.KEYWORD_ONLY else "positional"
+        kind = {p.KEYWORD_ONLY: "keyword", p.VAR_POSITIONAL: "*",
+                p.VAR_KEYWORD: "**"}.get(p.kind, "positional")
         out.append((p.name, kind, _MISSING if p.default is p.empty else p.default))
     return out
 
