@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -15,12 +15,15 @@ from .model.dynamics import DYNAMICS, acceleration_problem
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .model.spatial import SpatialFormation, any_formation
+from .model.transform import deformable_problem, make_deformable_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .qp.acceleration import assemble_acceleration
+from .qp.affine import assemble_deformable
 from .qp.assembly import QP, assemble
 from .qp.spatial import assemble_spatial
+from .recovery.affine import DeformablePlan, recover_deformable
 from .recovery.plan import Plan, recover
-from .solvers import AUTO, accepts, get_solver, pick_for
+from .solvers import AUTO, accepts, available_solvers, get_solver, pick, pick_for
 from .solvers.base import Solution, Status, as_settings
 
 __all__ = ["closed_form", "conflicting", "plan"]
@@ -48,14 +51,47 @@ def _conflicting(problem: ReducedProblem,
     return tuple(needed)
 
 
+@overload
+def plan(start: ArrayLike, goal: ArrayLike, duration: float = ..., steps: int = ...,
+         solver: str = ..., constraints: Iterable[Constraint] = ...,
+         weights: ArrayLike | None = ..., winding: int = ...,
+         settings: Mapping[str, Any] | None = ..., body: ArrayLike | None = ...,
+         mode: str = ..., initial: Any = ..., dynamics: str = ...,
+         start_velocity: ArrayLike | None = ..., goal_velocity: ArrayLike | None = ..., *,
+         transform: Literal["rigid"] = ..., scale: Any = ...) -> Plan: ...
+
+
+@overload
+def plan(start: ArrayLike, goal: ArrayLike, duration: float = ..., steps: int = ...,
+         solver: str = ..., constraints: Iterable[Constraint] = ...,
+         weights: ArrayLike | None = ..., winding: int = ...,
+         settings: Mapping[str, Any] | None = ..., body: ArrayLike | None = ...,
+         mode: str = ..., initial: Any = ..., dynamics: str = ...,
+         start_velocity: ArrayLike | None = ..., goal_velocity: ArrayLike | None = ..., *,
+         transform: Literal["similarity", "affine"], scale: Any = ...) -> DeformablePlan: ...
+
+
+@overload
+def plan(start: ArrayLike, goal: ArrayLike, duration: float = ..., steps: int = ...,
+         solver: str = ..., constraints: Iterable[Constraint] = ...,
+         weights: ArrayLike | None = ..., winding: int = ...,
+         settings: Mapping[str, Any] | None = ..., body: ArrayLike | None = ...,
+         mode: str = ..., initial: Any = ..., dynamics: str = ...,
+         start_velocity: ArrayLike | None = ..., goal_velocity: ArrayLike | None = ..., *,
+         transform: str = ..., scale: Any = ...) -> Plan | DeformablePlan: ...
+
+
 def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
          solver: str = "auto", constraints: Iterable[Constraint] = (),
          weights: ArrayLike | None = None, winding: int = 0,
          settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
          mode: str = "global", initial: Any = None, dynamics: str = "velocity",
          start_velocity: ArrayLike | None = None,
-         goal_velocity: ArrayLike | None = None) -> Plan:
-    """Plan the minimum-energy motion of a rigid formation from ``start`` to ``goal``.
+         goal_velocity: ArrayLike | None = None, *, transform: str = "rigid",
+         scale: Any = None) -> Plan | DeformablePlan:
+    """Plan the minimum-energy motion of a formation from ``start`` to ``goal``: rigid by
+    default, or one that may scale (``transform="similarity"``) or scale and shear
+    (``transform="affine"``) within ``scale``.
 
     Parameters
     ----------
@@ -106,10 +142,23 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     start_velocity, goal_velocity : array_like, shape (3,), optional
         ``(ċ_x, ċ_y, θ̇)``, centroid velocity and turn rate at the ends, for
         ``dynamics="acceleration"`` (default: at rest).
+    transform : {"rigid", "similarity", "affine"}
+        The family of shapes: ``r_i = c + A d_i`` with A a rotation (the default),
+        a turn and a uniform scale, or any map with ``det A > 0``; the goal must be the
+        start under the family (see :mod:`formqp.model.transform` and
+        ``docs/nonrigid.md``). Planar, velocity plans without regions, corridors,
+        obstacles or a body.
+    scale : (float, float), optional
+        ``(lo, hi)`` with ``0 <= lo <= 1 <= hi``: bounds on the scale |z| (similarity)
+        or on both singular values of A (affine) at every instant, relative to the start
+        shape; no pairwise distance then drops below ``lo`` times its start value.
+        Default: no bounds.
 
     Returns
     -------
-    Plan
+    Plan or DeformablePlan
+        A :class:`~formqp.recovery.affine.DeformablePlan` for a similarity or affine
+        transform.
 
     Raises
     ------
@@ -126,6 +175,10 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     FormqpError
         Any other bad argument (duration, steps, winding, a constraint).
     """
+    if transform != "rigid" or scale is not None:
+        return _plan_deformable(start, goal, duration, steps, solver, constraints, weights,
+                                winding, as_settings(str(solver), settings), body, dynamics,
+                                transform, scale)
     problem = reduced_problem(any_formation(start, goal, weights), duration, steps, winding,
                               constraints)
     settings = as_settings(str(solver), settings)
@@ -139,6 +192,38 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     qp = build(problem)
     solution = _solve(qp, problem, solver, settings, build)
     return recover(qp, solution)
+
+
+def _plan_deformable(start: ArrayLike, goal: ArrayLike, duration: float, steps: int,
+                     solver: str, constraints: Iterable[Constraint],
+                     weights: ArrayLike | None, winding: int, settings: Mapping[str, Any],
+                     body: ArrayLike | None, dynamics: str, transform: str,
+                     scale: Any) -> DeformablePlan:
+    """A plan of a formation that may scale and shear (see :func:`plan`)."""
+    if transform == "rigid":
+        raise FormqpError("scale: only applies with transform='similarity' or 'affine' (a "
+                          "rigid formation keeps its size)")
+    if body is not None:
+        raise FormqpError(f"body: a carried body cannot follow a formation that changes "
+                          f"shape (transform={transform!r}); plan without it, or use "
+                          f"transform='rigid'")
+    if dynamics != "velocity":
+        raise FormqpError(f"dynamics: transform={transform!r} plans minimum-velocity "
+                          f"motions only, got dynamics={dynamics!r}")
+    formation = make_deformable_formation(start, goal, weights, transform, scale)
+    problem = deformable_problem(formation, duration, steps, winding, constraints)
+    qp = assemble_deformable(problem)
+    name = pick(qp) if str(solver).lower() == AUTO else solver
+    if "matrices" not in accepts(name):
+        native = [n for n in available_solvers() if "matrices" in accepts(n)]
+        raise SolverError(f"solver: {name!r} models the rigid problem from its constraints "
+                          f"and has no model of transform={transform!r}; use a backend that "
+                          f"solves formqp's matrices: {', '.join(native) or 'none installed'}")
+    solve = get_solver(name)
+    solution = solve(qp, **settings)
+    _raise_infeasible(problem, solution,
+                      lambda p: solve(assemble_deformable(p), **settings))
+    return recover_deformable(qp, solution)
 
 
 def _check_arguments(problem: ReducedProblem, body: ArrayLike | None, mode: str,

@@ -225,15 +225,7 @@ class QP:
         the scaled matrices stay the same and only the bounds move with the start).
         """
         f = self.problem.formation
-        gyration = np.sqrt(f.inertia / f.mass)
-        if length is None:
-            move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
-            length = max(move, gyration * abs(self.problem.heading_change), f.radius)
-        length = length if length > 0.0 else 1.0
-        offset = np.zeros(self.n)
-        offset[self.index.centroid] = f.start_centroid
-        scale = np.full(self.n, length)
-        scale[self.index.heading] = length / gyration if gyration > 0.0 else 1.0
+        offset, scale, length = self._scaling(length)
 
         def shifted(M: sp.csc_matrix, b: NDArray[np.float64]) -> tuple[sp.csc_matrix, NDArray]:
             return _scale_columns(M, scale), M @ offset + b
@@ -264,6 +256,22 @@ class QP:
                  cost_factor=factor, cost_weights=weights, row_unit=self.row_unit,
                  cone_unit=self.cone_unit)
         return out, offset, scale
+
+    def _scaling(self, length: float | None) -> tuple[NDArray[np.float64],
+                                                      NDArray[np.float64], float]:
+        """``(offset, scale, L)`` of :meth:`scaled` (another kind of plan scales its own
+        unknowns)."""
+        f = self.problem.formation
+        gyration = np.sqrt(f.inertia / f.mass)
+        if length is None:
+            move = float(np.linalg.norm(f.goal_centroid - f.start_centroid))
+            length = max(move, gyration * abs(self.problem.heading_change), f.radius)
+        length = length if length > 0.0 else 1.0
+        offset = np.zeros(self.n)
+        offset[self.index.centroid] = f.start_centroid
+        scale = np.full(self.n, length)
+        scale[self.index.heading] = length / gyration if gyration > 0.0 else 1.0
+        return offset, scale, length
 
     def unpack(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Centroid (K+1, 2) and heading (K+1,) from a QP vector."""

@@ -18,7 +18,7 @@ from .checks import EXACT_PAIRS_LIMIT, constraint_violations, path_distance_erro
 from .info import RouteInfo, SCPInfo
 from .trajectory import Trajectory
 
-__all__ = ["Plan", "recover"]
+__all__ = ["Plan", "accept", "recover"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,7 +191,21 @@ def recover(qp: QP, solution: Solution) -> Plan:
     constraints of the solver's certificate; :func:`plan` refines that to an
     irreducible conflicting set.
     """
+    accept(qp, solution)
+    assert solution.x is not None
     problem = qp.problem
+    centroid, heading = qp.unpack(solution.x)
+    velocity = rate = None
+    if isinstance(qp, AccelerationQP):
+        velocity, rate = qp.velocities(solution.x)
+    return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
+                heading=heading, solution=solution, constraints=problem.constraints,
+                centroid_rate=velocity, heading_rate=rate, shift=_shift(qp, solution))
+
+
+def accept(qp: QP, solution: Solution) -> None:
+    """Refuse a solution no plan can be read from (an error), and warn about an
+    inaccurate one (see :func:`recover`)."""
     status = solution.status
     if status is Status.PRIMAL_INFEASIBLE:
         named = solution.infeasible or tuple(qp.labels[2:])
@@ -211,14 +225,7 @@ def recover(qp: QP, solution: Solution) -> Plan:
             f"{solution.native_status!r}; primal residual {fmt(solution.primal_residual())}, "
             f"dual residual {fmt(solution.dual_residual())}, gap "
             f"{fmt(solution.duality_gap())}); "
-            f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=3)
-    centroid, heading = qp.unpack(solution.x)
-    velocity = rate = None
-    if isinstance(qp, AccelerationQP):
-        velocity, rate = qp.velocities(solution.x)
-    return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
-                heading=heading, solution=solution, constraints=problem.constraints,
-                centroid_rate=velocity, heading_rate=rate, shift=_shift(qp, solution))
+            f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=4)
 
 
 def _shift(qp: QP, solution: Solution) -> NDArray[np.float64] | None:
