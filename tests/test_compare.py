@@ -348,7 +348,7 @@ def test_a_broken_file_is_reported_and_the_rest_still_runs(tmp_path, capsys):
     assert "bad.toml" in (out / "report.md").read_text()
 
 
-GEOMETRIC_SCENARIOS = ("between_obstacles", "door_pipe", "table_corridor_bend")
+GEOMETRIC_SCENARIOS = ("between_obstacles", "door_pipe", "table_corridor_bend", "warehouse_map")
 
 
 def _obstacle_cells(md: str) -> list[list[str]]:
@@ -379,12 +379,13 @@ def test_obstacle_section_against_plans_made_here(quick):
                                                 ("ipopt", "ipopt")))
         assert all(int(r["K"]) == s.steps for r in mine.values())
         kw = dict(duration=s.duration, steps=s.steps, constraints=s.constraints, body=s.body)
-        p = formqp.plan(s.start, s.goal, mode="exact", **kw)
+        # The rows name their backend (auto would pick one per convex step).
+        p = formqp.plan(s.start, s.goal, mode="exact", solver="clarabel", **kw)
         assert exact["success"] == "True" and exact["status"] == "converged"
         assert _f(exact["cost"]) == pytest.approx(p.cost, rel=1e-9)
         assert int(exact["iterations"]) == p.scp.iterations
         try:
-            q = formqp.plan(s.start, s.goal, mode="conservative", **kw)
+            q = formqp.plan(s.start, s.goal, mode="conservative", solver="clarabel", **kw)
         except formqp.InfeasibleError:
             q = None
         row = cells[(name, "exact / clarabel")]
