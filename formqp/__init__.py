@@ -41,6 +41,7 @@ from .model.constraints import (
 )
 from .model.formation import Formation, make_formation
 from .model.regions import Corridor, Obstacle, Region
+from .model.terrain import Terrain
 from .planner import closed_form, plan
 from .recovery.info import RouteInfo, SCPInfo
 from .recovery.plan import Plan
@@ -82,6 +83,7 @@ __all__ = [
     "SolverError",
     "SolverUnavailableError",
     "Status",
+    "Terrain",
     "TurnRate",
     "UnitsWarning",
     "Waypoint",

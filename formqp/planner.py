@@ -16,9 +16,11 @@ from .model.dynamics import DYNAMICS, acceleration_problem
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .model.spatial import SpatialFormation, any_formation
+from .model.terrain import Terrain, validate_terrain
 from .model.transform import deformable_problem, make_deformable_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .obstacles.clutter import ConvexProblem, convex_problem
+from .obstacles.terrain import plan_terrain
 from .qp.acceleration import assemble_acceleration
 from .qp.affine import assemble_deformable
 from .qp.assembly import QP, assemble
@@ -70,7 +72,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = ..., steps: int = 
          settings: Mapping[str, Any] | None = ..., body: ArrayLike | None = ...,
          mode: str = ..., initial: Any = ..., dynamics: str = ...,
          start_velocity: ArrayLike | None = ..., goal_velocity: ArrayLike | None = ..., *,
-         transform: Literal["rigid"] = ..., scale: Any = ...) -> Plan: ...
+         transform: Literal["rigid"] = ..., scale: Any = ...,
+         terrain: Iterable[Terrain] = ...) -> Plan: ...
 
 
 @overload
@@ -80,7 +83,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = ..., steps: int = 
          settings: Mapping[str, Any] | None = ..., body: ArrayLike | None = ...,
          mode: str = ..., initial: Any = ..., dynamics: str = ...,
          start_velocity: ArrayLike | None = ..., goal_velocity: ArrayLike | None = ..., *,
-         transform: Literal["similarity", "affine"], scale: Any = ...) -> DeformablePlan: ...
+         transform: Literal["similarity", "affine"], scale: Any = ...,
+         terrain: Iterable[Terrain] = ...) -> DeformablePlan: ...
 
 
 @overload
@@ -90,7 +94,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = ..., steps: int = 
          settings: Mapping[str, Any] | None = ..., body: ArrayLike | None = ...,
          mode: str = ..., initial: Any = ..., dynamics: str = ...,
          start_velocity: ArrayLike | None = ..., goal_velocity: ArrayLike | None = ..., *,
-         transform: str = ..., scale: Any = ...) -> Plan | DeformablePlan: ...
+         transform: str = ..., scale: Any = ...,
+         terrain: Iterable[Terrain] = ...) -> Plan | DeformablePlan: ...
 
 
 def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 100,
@@ -100,7 +105,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
          mode: str = "global", initial: Any = None, dynamics: str = "velocity",
          start_velocity: ArrayLike | None = None,
          goal_velocity: ArrayLike | None = None, *, transform: str = "rigid",
-         scale: Any = None) -> Plan | DeformablePlan:
+         scale: Any = None, terrain: Iterable[Terrain] = ()) -> Plan | DeformablePlan:
     """Plan the minimum-energy motion of a formation from ``start`` to ``goal``: rigid by
     default, or one that may scale (``transform="similarity"``) or scale and shear
     (``transform="affine"``) within ``scale``.
@@ -170,6 +175,12 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         or on both singular values of A (affine) at every instant, relative to the start
         shape; no pairwise distance then drops below ``lo`` times its start value.
         Default: no bounds.
+    terrain : iterable of Terrain
+        Ground where the energy density is multiplied by a factor, by where the
+        centroid is (:mod:`formqp.model.terrain`): the plan follows the cheapest route
+        through the ground cells (:mod:`formqp.obstacles.terrain`) and ``plan.cost``
+        is the weighted energy. Planar velocity plans of a rigid formation with
+        standard constraints (no regions, corridors or obstacles yet).
 
     Returns
     -------
@@ -198,6 +209,14 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     FormqpError
         Any other bad argument (duration, steps, winding, a constraint).
     """
+    ground = validate_terrain(terrain)
+    if ground:
+        return _plan_terrain(start, goal, duration, steps, solver, constraints, weights,
+                             winding, as_settings(str(solver), settings), ground,
+                             dict(body=body, initial=initial, dynamics=_lower(dynamics),
+                                  transform=transform, scale=scale,
+                                  start_velocity=start_velocity,
+                                  goal_velocity=goal_velocity))
     if transform != "rigid" or scale is not None:
         return _plan_deformable(start, goal, duration, steps, solver, constraints, weights,
                                 winding, as_settings(str(solver), settings), body, dynamics,
@@ -216,6 +235,32 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     qp = build(problem)
     solution = _solve(qp, problem, solver, settings, build)
     return recover(qp, solution)
+
+
+def _plan_terrain(start: ArrayLike, goal: ArrayLike, duration: float, steps: int,
+                  solver: str, constraints: Iterable[Constraint], weights: ArrayLike | None,
+                  winding: int, settings: Mapping[str, Any], terrain: tuple[Terrain, ...],
+                  others: Mapping[str, Any]) -> Plan:
+    """A plan across terrain (see :func:`plan`); what it cannot combine with is refused."""
+    defaults = {"body": None, "initial": None, "dynamics": "velocity", "transform": "rigid",
+                "scale": None, "start_velocity": None, "goal_velocity": None}
+    for key, value in others.items():
+        if (value is not None if defaults[key] is None else value != defaults[key]):
+            raise FormqpError(f"terrain: plans across terrain take no {key}={value!r} yet "
+                              f"(planar velocity plans of a rigid formation)")
+    problem = reduced_problem(any_formation(start, goal, weights), duration, steps, winding,
+                              constraints)
+    if isinstance(problem.formation, SpatialFormation):
+        raise FormqpError("terrain: plans across terrain are planar; got a 3-D formation")
+    geometric = [c.label() for c in problem.constraints if isinstance(c, GEOMETRIC)]
+    if geometric:
+        raise FormqpError(f"terrain: regions, corridors and obstacles do not combine with "
+                          f"terrain yet; got {', '.join(geometric)}")
+    if problem.constraints:
+        # No plan without the terrain: the error of a plain plan, its conflicting set.
+        _solve(assemble(problem), problem, pick(assemble(problem))
+               if str(solver).lower() == AUTO else solver, settings, assemble)
+    return plan_terrain(problem, terrain, solver, settings)
 
 
 def _lower(name: Any) -> Any:

@@ -78,10 +78,12 @@ def test_expected_costs_are_the_closed_form_where_nothing_binds(path):
     s = load_scenario(path)
     r = run_scenario(s)
     assert r.ok, r.error
-    if r.plan is not None and not r.constraints_bind:
+    if r.plan is not None and r.constraints_bind is False:
         cf = formqp.closed_form(s.start, s.goal, s.duration, s.steps, s.weights, s.winding,
                                 dynamics=s.dynamics)
         assert abs(cf.cost - s.expect.cost) <= s.expect.tolerance
+    if r.plan is not None and r.constraints_bind is None:
+        assert s.terrain  # only across terrain is the closed form no optimum at all
     if r.plan is not None and r.constraints_bind:
         # A binding constraint can only raise the cost above the unconstrained optimum.
         assert r.cost > r.unconstrained_cost + 1e-6

@@ -149,6 +149,10 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
             left_out.append((s.name, f"dynamics = {s.dynamics!r}: compared in the section "
                                      f"on smooth plans"))
             continue
+        if s.terrain:
+            left_out.append((s.name, "terrain: one QP per route through the ground cells, "
+                                     "not a single QP"))
+            continue
         if any(isinstance(c, GEOMETRIC) for c in s.constraints) or s.body is not None:
             left_out.append((s.name, "regions, corridors or obstacles: sequential convex "
                                      "programming, not a single QP"))

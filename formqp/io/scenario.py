@@ -89,6 +89,7 @@ from ..model import regions as _regions
 from ..model.constraints import Constraint
 from ..model.dynamics import DYNAMICS
 from ..model.spatial import any_formation
+from ..model.terrain import Terrain, validate_terrain
 from ..obstacles import MODES
 from ..planner import closed_form, plan
 from ..recovery.plan import Plan
@@ -141,7 +142,7 @@ _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
                     "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
                     "constraints", "expect", "body", "mode", "dynamics", "start_velocity",
-                    "goal_velocity", "map"})
+                    "goal_velocity", "map", "terrain"})
 _POSE_KEYS = ("x", "y", "heading_deg")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
 # Names become folder names: keep them portable, and short enough for any file system.
@@ -212,6 +213,7 @@ class Scenario:
     dynamics: str = "velocity"
     start_velocity: tuple[float, ...] | None = None
     goal_velocity: tuple[float, ...] | None = None
+    terrain: tuple[Terrain, ...] = ()
     source: str = "<string>"
     source_hash: str = ""
 
@@ -509,7 +511,31 @@ class _Validator:
                         description=description, steps=steps, solver=solver, weights=weights,
                         winding=winding, constraints=cons, settings=settings, expect=expect,
                         body=body, mode=mode, dynamics=dynamics, start_velocity=rates[0],
-                        goal_velocity=rates[1], source=self.source, source_hash=digest)
+                        goal_velocity=rates[1], terrain=self.terrain(table),
+                        source=self.source, source_hash=digest)
+
+    def terrain(self, table: dict[str, Any]) -> tuple[Terrain, ...]:
+        """The ``[[terrain]]`` tables: ``vertices`` and ``factor`` each."""
+        raw = table.get("terrain", [])
+        if not isinstance(raw, list):
+            raise self.fail("terrain", f"expected a list of tables ([[terrain]]), got "
+                                       f"{_show(raw)}")
+        out = []
+        for i, value in enumerate(raw):
+            field = f"terrain[{i}]"
+            spec = dict(self.table(field, value))
+            self.unknown_keys(field, spec, ["vertices", "factor"])
+            for key in ("vertices", "factor"):
+                if key not in spec:
+                    raise self.fail(f"{field}.{key}", "missing field")
+            try:
+                out.append(Terrain(spec["vertices"], spec["factor"]))
+            except FormqpError as exc:
+                raise self.fail(field, str(exc)) from None
+        try:
+            return validate_terrain(out)
+        except FormqpError as exc:
+            raise self.fail("terrain", str(exc)) from None
 
     def body(self, table: dict[str, Any]) -> NDArray[np.float64] | None:
         """The carried polygon in start-frame (world) coordinates: as given with start
@@ -699,7 +725,10 @@ class ScenarioResult:
             sol = p.solution
             lines.append(f"  cost            {p.cost:.6f}")
             label = "closed form" if s.dynamics == "velocity" else "unconstrained"
-            if self.constraints_bind:
+            if s.terrain:
+                lines.append(f"  {label:<16}n/a, across terrain (on uniform ground "
+                             f"{self.unconstrained_cost:.6f})")
+            elif self.constraints_bind:
                 lines.append(f"  {label:<16}n/a, constraints bind (unconstrained optimum "
                              f"{self.unconstrained_cost:.6f})")
             else:
@@ -822,6 +851,7 @@ class ScenarioResult:
                 "agents": s.n_agents, "winding": s.winding, "dynamics": s.dynamics,
                 "weights": None if s.weights is None else s.weights.tolist(),
                 "constraints": [c.label() for c in s.constraints],
+                "terrain": [t.label() for t in s.terrain],
                 "expect": None if s.expect is None else dataclasses.asdict(s.expect),
                 "start": s.start.tolist(), "goal": s.goal.tolist(),
                 "body": None if s.body is None else s.body.tolist(),
@@ -918,7 +948,7 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
                           solver=backend, constraints=scenario.constraints,
                           weights=scenario.weights, winding=scenario.winding,
                           settings=scenario.settings, body=scenario.body, mode=scenario.mode,
-                          **smooth)
+                          terrain=scenario.terrain, **smooth)
         status = result.solution.status.value
         f = result.formation
         if result.goal_error > f.tolerance + f.fit_error:
@@ -935,8 +965,9 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
         status, error = "invalid", str(exc)
     wall = time.perf_counter() - began
     # The optimum is unique (the energy is strictly convex in the free nodes), so the
-    # constraints bind exactly when they keep the plan from the closed-form cost.
-    bind = None if result is None else (
+    # constraints bind exactly when they keep the plan from the closed-form cost; across
+    # terrain the closed form is not the optimum, and that question has no answer.
+    bind = None if result is None or scenario.terrain else (
         bool(scenario.constraints)
         and result.cost > unconstrained + _BIND_RTOL * max(1.0, unconstrained))
     return ScenarioResult(scenario=scenario, plan=result, status=status, error=error,

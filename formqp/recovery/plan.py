@@ -63,6 +63,9 @@ class Plan(Trajectory):
     route : RouteInfo or None
         In the global mode: the cells, the route, the routes tried, the polish and
         each stage's time (see :class:`formqp.RouteInfo`).
+    ground : ndarray, shape (K,), or None
+        Across terrain (``terrain=``): the energy factor charged on each interval, by
+        the ground its centroid crosses; the cost is weighted by it. None: 1.
     """
 
     solution: Solution = field(kw_only=True)
@@ -70,6 +73,7 @@ class Plan(Trajectory):
     mode: str | None = field(default=None, kw_only=True)
     scp: SCPInfo | None = field(default=None, kw_only=True)
     route: RouteInfo | None = field(default=None, kw_only=True)
+    ground: NDArray[np.float64] | None = field(default=None, kw_only=True)
 
     @cached_property
     def cost(self) -> float:
@@ -81,6 +85,8 @@ class Plan(Trajectory):
         = ½ ∫ M |c̈|² + I (θ̈² + θ̇⁴) dt, exact for the piecewise-constant
         accelerations: ``Σ_k (M |Δv_k|² + I Δω_k²) / (2h_k)`` plus, for θ̇ linear
         from a to b on the interval, ``½ I h_k (a⁴ + a³b + a²b² + ab³ + b⁴) / 5``.
+
+        Across terrain each interval's term is multiplied by its :attr:`ground` factor.
         """
         f = self.formation
         dt = np.diff(self.times)
@@ -93,8 +99,9 @@ class Plan(Trajectory):
                          + 0.5 * f.inertia * np.sum(quartic))
         dc = np.diff(self.centroid if self.shift is None else self.shift, axis=0)
         dth = np.diff(self.heading)
-        return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
-                            / (2.0 * dt)))
+        ground = 1.0 if self.ground is None else self.ground
+        return float(np.sum(ground * (f.mass * np.einsum("ka,ka->k", dc, dc)
+                                      + f.inertia * dth**2) / (2.0 * dt)))
 
     @cached_property
     def centroid_velocity(self) -> NDArray[np.float64]:

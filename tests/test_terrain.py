@@ -1,0 +1,144 @@
+"""Plans across heterogeneous terrain, against the formula J = M (Σ √w_r L_r)² / (2T),
+Snell's law found by an independent search of the crossing point, and a check of the
+ground under every interval made from the path alone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize_scalar
+
+import formqp
+from formqp.model.terrain import Terrain, ground_factor
+
+PIPE = np.array([[0.0, -0.1], [0.0, 0.1]])  # two unit-weight agents: M = 2
+M = 2.0
+EAST = Terrain([(0, -5), (5, -5), (5, 5), (0, 5)], 4.0)   # x > 0 costs four times as much
+MUD = [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
+
+
+def _ground_of_path(p: formqp.Plan, terrain: list[Terrain]) -> np.ndarray:
+    """The factor under each interval, from its midpoint (the path alone)."""
+    mid = 0.5 * (p.centroid[1:] + p.centroid[:-1])
+    return ground_factor(terrain, mid, tol=1e-6)
+
+
+def _energy(p: formqp.Plan, ground: np.ndarray) -> float:
+    f, dt = p.formation, np.diff(p.times)
+    dc, dth = np.diff(p.centroid, axis=0), np.diff(p.heading)
+    return float(np.sum(ground * (f.mass * np.sum(dc * dc, axis=1) + f.inertia * dth**2)
+                        / (2.0 * dt)))
+
+
+def _checked(p: formqp.Plan, terrain: list[Terrain]) -> formqp.Plan:
+    """The plan charges every interval by the ground its path crosses."""
+    ground = _ground_of_path(p, terrain)
+    assert p.ground is not None
+    np.testing.assert_allclose(p.ground, ground)
+    assert p.cost == pytest.approx(_energy(p, ground), rel=1e-12)
+    assert p.distance_error < 1e-9
+    return p
+
+
+def test_a_perpendicular_crossing_costs_the_formula_and_splits_the_time():
+    p = _checked(formqp.plan(PIPE + (-1, 0), PIPE + (1, 0), 1.0, 200, terrain=[EAST]),
+                 [EAST])
+    formula = M * (1.0 * 1.0 + 2.0 * 1.0) ** 2 / 2.0    # √1·1 m, then √4·1 m, T = 1
+    assert p.cost == pytest.approx(formula, rel=1e-3)
+    assert p.cost >= formula * (1 - 1e-9)
+    # Time on each ground in proportion to √w L: one third on the cheap side.
+    crossing = p.times[np.argmax(p.ground > 1.0)]
+    assert crossing == pytest.approx(1.0 / 3.0, abs=1.0 / 200)
+
+
+def test_the_discrete_cost_converges_to_the_formula():
+    formula = M * 3.0**2 / 2.0
+    gaps = [formqp.plan(PIPE + (-1, 0), PIPE + (1, 0), 1.0, k, terrain=[EAST]).cost / formula
+            - 1.0 for k in (10, 40, 160)]
+    assert all(g >= -1e-9 for g in gaps)
+    assert gaps[0] > gaps[1] > gaps[2] and gaps[2] < 2e-4
+
+
+def test_an_oblique_crossing_refracts_by_snells_law():
+    goal = PIPE + (1, 1.5)
+    p = _checked(formqp.plan(PIPE + (-1, 0), goal, 1.0, 200, terrain=[EAST]), [EAST])
+    # Independent: the crossing point y on x = 0 that minimises the weighted length.
+    best = minimize_scalar(lambda y: math.hypot(1, y) + 2 * math.hypot(1, 1.5 - y),
+                           bounds=(0, 1.5), method="bounded", options={"xatol": 1e-10})
+    k = int(np.argmax(p.ground > 1.0))
+    assert p.centroid[k, 0] == pytest.approx(0.0, abs=1e-6)
+    assert p.centroid[k, 1] == pytest.approx(best.x, abs=1e-2)
+    y = p.centroid[k, 1]
+    sin_in, sin_out = y / math.hypot(1, y), (1.5 - y) / math.hypot(1, 1.5 - y)
+    assert sin_in == pytest.approx(2.0 * sin_out, abs=1e-2)
+    assert p.cost == pytest.approx(M * best.fun**2 / 2.0, rel=1e-3)
+
+
+@pytest.mark.parametrize("factor", [1.2, 2.0])
+def test_through_the_mud_or_round_it_whichever_the_formula_says(factor):
+    straight = 3.0 + math.sqrt(factor)              # 1.5 m, 1 m of mud, 1.5 m
+    around = 2.0 * math.hypot(1.5, 0.5) + 1.0       # round two corners
+    crossover = (around - 3.0) ** 2                 # 1.351
+    mud = [Terrain(MUD, factor)]
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 200, terrain=mud), mud)
+    assert p.ground is not None
+    if factor < crossover:
+        assert (p.ground == factor).any() and np.abs(p.centroid[:, 1]).max() < 1e-6
+    else:
+        assert not (p.ground > 1.0).any() and np.abs(p.centroid[:, 1]).max() > 0.49
+    assert p.cost == pytest.approx(M * min(straight, around) ** 2 / 2.0, rel=1e-3)
+
+
+def test_terrain_combines_with_the_standard_constraints():
+    box = formqp.CentroidBox(lower=(-5.0, -0.2), upper=(5.0, 0.2))   # no room to go round
+    mud = [Terrain(MUD, 2.0)]
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 200, terrain=mud,
+                             constraints=[box]), mud)
+    assert p.max_violation <= 1e-7
+    assert (p.ground == 2.0).any()
+    assert p.cost == pytest.approx(M * (3.0 + math.sqrt(2.0)) ** 2 / 2.0, rel=1e-3)
+
+
+def test_cheap_ground_draws_the_path():
+    road = [Terrain([(-3, 0.8), (3, 0.8), (3, 1.2), (-3, 1.2)], 0.1)]
+    free = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 100)
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 100, terrain=road), road)
+    assert p.cost < free.cost and np.abs(p.centroid[:, 1]).max() > 0.79
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"terrain": [Terrain(MUD, 2.0), Terrain([(0, 0), (1, 0), (1, 1)], 3.0)]}, "overlap"),
+    ({"terrain": [Terrain(MUD, 2.0)], "dynamics": "acceleration"}, "dynamics"),
+    ({"terrain": [Terrain(MUD, 2.0)], "body": [(0, 0), (1, 0), (0, 1)]}, "body"),
+    ({"terrain": [Terrain(MUD, 2.0)],
+      "constraints": [formqp.Obstacle([(3, 3), (4, 3), (4, 4)])]}, "obstacles"),
+    ({"terrain": [Terrain(MUD, 2.0)], "solver": "cvxpy"}, "no model of terrain"),
+    ({"terrain": ["mud"]}, r"terrain\[0\]"),
+])
+def test_what_terrain_cannot_do_is_refused(kwargs, match):
+    if kwargs.get("solver") == "cvxpy":
+        pytest.importorskip("cvxpy")
+    with pytest.raises(formqp.FormqpError, match=match):
+        formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 20, **kwargs)
+
+
+@pytest.mark.parametrize("factor", [0.0, -1.0, math.inf, "2"])
+def test_a_bad_factor_is_named(factor):
+    with pytest.raises(formqp.FormqpError, match=r"Terrain\.factor"):
+        Terrain(MUD, factor)
+
+
+def test_scenario_files_take_terrain_tables(tmp_path):
+    scene = tmp_path / "mud.toml"
+    scene.write_text('name = "mud"\nduration = 1.0\nsteps = 50\n'
+                     'start = [[-2.0, -0.1], [-2.0, 0.1]]\ngoal = [[2.0, -0.1], [2.0, 0.1]]\n'
+                     '[[terrain]]\nvertices = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5]]\n'
+                     'factor = -2\n')
+    with pytest.raises(formqp.ScenarioError, match=r"terrain\[0\].*factor"):
+        formqp.load_scenario(scene)
+    scene.write_text(scene.read_text().replace("factor = -2", "factor = 2"))
+    result = formqp.run_scenario(scene)
+    assert result.plan is not None and result.plan.ground is not None
+    assert result.cost == pytest.approx(result.plan.cost)
