@@ -142,3 +142,19 @@ def test_scenario_files_take_terrain_tables(tmp_path):
     result = formqp.run_scenario(scene)
     assert result.plan is not None and result.plan.ground is not None
     assert result.cost == pytest.approx(result.plan.cost)
+
+
+def test_the_figure_shades_the_terrain():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from formqp.io import figures
+
+    mud = [Terrain(MUD, 2.0)]
+    p = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=mud)
+    assert p.terrain == tuple(mud)
+    fig = figures.plan_figure(p)
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    labels = [t.get_text() for ax in fig.axes if ax.get_legend() for t in
+              ax.get_legend().get_texts()]
+    assert "×2" in texts and any(label.startswith("terrain") for label in labels)

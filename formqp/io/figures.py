@@ -156,6 +156,17 @@ def _draw_scene(ax: Axes, plan: Trajectory) -> list[tuple[Any, str]]:
     """The static scene: regions, corridor regions, obstacles, centroid boxes and
     waypoints. Returns one legend entry (handle, label) per kind drawn."""
     keys: dict[str, Any] = {}
+    for ground in getattr(plan, "terrain", ()):
+        # Darker brown for dearer ground, green for ground cheaper than the rest.
+        colour = (0.55, 0.35, 0.1) if ground.factor > 1 else (0.1, 0.55, 0.2)
+        alpha = min(0.45, 0.12 * abs(math.log2(ground.factor)) + 0.08)
+        ax.add_patch(Polygon(ground.array, closed=True, facecolor=colour, alpha=alpha,
+                             edgecolor=colour, zorder=0.5))
+        cx, cy = ground.array.mean(axis=0)
+        ax.annotate(f"×{ground.factor:g}", (cx, cy), ha="center", va="center", fontsize=8,
+                    color=colour)
+        keys.setdefault("terrain (energy ×factor)",
+                        Patch(facecolor=(0.55, 0.35, 0.1, 0.3), edgecolor=colour))
     for con in plan.constraints:
         for kind in _draw_areas(ax, con):
             keys.setdefault(kind, _AREA_KEYS[kind]())

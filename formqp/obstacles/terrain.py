@@ -313,4 +313,4 @@ def plan_terrain(problem: ReducedProblem, terrain: tuple[Terrain, ...], solver: 
             f"tried ({qps} QPs), though the constraints have plans without the terrain; "
             f"the constraints bind on those routes: "
             f"{', '.join(c.label() for c in problem.constraints)}")
-    return replace(recover(best.qp, best.solution), ground=best.factor)
+    return replace(recover(best.qp, best.solution), ground=best.factor, terrain=terrain)

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from ..errors import InaccurateSolutionWarning, InfeasibleError, SolverError
 from ..geometry import rotation_matrix
+from ..model.terrain import Terrain
 from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
@@ -66,6 +67,8 @@ class Plan(Trajectory):
     ground : ndarray, shape (K,), or None
         Across terrain (``terrain=``): the energy factor charged on each interval, by
         the ground its centroid crosses; the cost is weighted by it. None: 1.
+    terrain : tuple of Terrain
+        The terrains the plan was computed across (for figures and reports).
     """
 
     solution: Solution = field(kw_only=True)
@@ -74,6 +77,7 @@ class Plan(Trajectory):
     scp: SCPInfo | None = field(default=None, kw_only=True)
     route: RouteInfo | None = field(default=None, kw_only=True)
     ground: NDArray[np.float64] | None = field(default=None, kw_only=True)
+    terrain: tuple[Terrain, ...] = field(default=(), kw_only=True)
 
     @cached_property
     def cost(self) -> float:
