@@ -158,3 +158,20 @@ def test_the_figure_shades_the_terrain():
     labels = [t.get_text() for ax in fig.axes if ax.get_legend() for t in
               ax.get_legend().get_texts()]
     assert "×2" in texts and any(label.startswith("terrain") for label in labels)
+
+
+def test_a_speed_limit_the_detour_breaks_sends_the_plan_through_the_mud():
+    from scipy.optimize import minimize
+
+    mud = [Terrain(MUD, 2.0)]
+    limit = formqp.CentroidSpeed(4.05)     # round the mud is 4.16 m in 1 s: too fast
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 200, terrain=mud,
+                             constraints=[limit]), mud)
+    assert p.max_violation <= 1e-7 and (p.ground == 2.0).any()
+    # Independent: the best times on 1.5 m, 1 m of mud, 1.5 m under the limit.
+    legs, w = np.array([1.5, 1.0, 1.5]), np.array([1.0, 2.0, 1.0])
+    best = minimize(lambda t: M / 2 * np.sum(w * legs**2 / t), [0.37, 0.26, 0.37],
+                    constraints=[{"type": "eq", "fun": lambda t: t.sum() - 1.0},
+                                 {"type": "ineq", "fun": lambda t: t - legs / 4.05}])
+    # Crossings at nodes: the times are multiples of h = 1/200, a little dearer.
+    assert best.fun * (1 - 1e-9) <= p.cost <= best.fun * 1.01

@@ -216,6 +216,33 @@ def _lengths(qp: QP, x: NDArray, switches: tuple[int, ...], scale: float) -> NDA
     return np.array([step[a:b].sum() for a, b in itertools.pairwise(bounds)])
 
 
+def _crossed(cells: list[GroundCell], centroid: NDArray, heading: NDArray, scale: float
+             ) -> tuple[tuple[int, ...], NDArray[np.float64]] | None:
+    """The cells a path crosses, in order, and its scaled length in each (sampled 16
+    times per interval); None if a sample lies in no cell."""
+    t = np.linspace(0.0, 1.0, 16, endpoint=False)
+    pts = (centroid[:-1, None, :] * (1 - t)[:, None] + centroid[1:, None, :] * t[:, None])
+    pts = np.concatenate([pts.reshape(-1, 2), centroid[-1:]])
+    polys = [shapely.Polygon(c.vertices) for c in cells]
+    inside = shapely.STRtree(polys).query(shapely.points(pts), predicate="intersects")
+    owner = np.full(len(pts), -1)
+    owner[inside[0][::-1]] = inside[1][::-1]   # the first cell found for each sample
+    if (owner < 0).any():
+        return None
+    step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
+                    scale * np.diff(heading))
+    per_sample = np.repeat(step / 16.0, 16)
+    route: list[int] = []
+    lengths: list[float] = []
+    for cell, length in zip(owner[:-1], per_sample, strict=True):
+        if route and route[-1] == cell:
+            lengths[-1] += float(length)
+        else:
+            route.append(int(cell))
+            lengths.append(float(length))
+    return tuple(route), np.array(lengths)
+
+
 def _route_lengths(base: QP, polyline: NDArray[np.float64], scale: float
                    ) -> NDArray[np.float64]:
     """Scaled length of each leg of a route's polyline, the turn shared in proportion."""
@@ -245,7 +272,12 @@ def _along(base: QP, cells: list[GroundCell], route: tuple[int, ...],
         sol = solve(qp)
         qps += 1
         if sol.x is None or sol.status not in (Status.OPTIMAL, Status.INACCURATE):
-            break
+            even = _split(lengths, np.ones(len(route)), K)
+            if best is not None or even in seen:
+                break
+            # A speed limit may refuse the split by √w: constant speed suits it best.
+            switches = even
+            continue
         cost = qp.objective(sol.x)
         if best is not None and cost >= best.cost:
             break
@@ -298,11 +330,20 @@ def plan_terrain(problem: ReducedProblem, terrain: tuple[Terrain, ...], solver: 
     def solve(qp: QP) -> Solution:
         return run(qp, **dict(settings or {}))
 
+    candidates = [(route, _route_lengths(base, polyline, scale))
+                  for route, polyline in _routes(problem, cells, scale)]
+    # The cells the plan on uniform ground crosses: a route that meets the standard
+    # constraints, whatever the graph ranks first.
+    uniform = solve(base)
+    if uniform.x is not None and uniform.status in (Status.OPTIMAL, Status.INACCURATE):
+        c, th = base.unpack(uniform.x)
+        crossed = _crossed(cells, c, th, scale)
+        if crossed is not None and all(crossed[0] != r for r, _ in candidates):
+            candidates.append(crossed)
     best: _Best | None = None
-    tried = qps = 0
-    for route, polyline in _routes(problem, cells, scale):
-        got, n = _along(base, cells, route, _route_lengths(base, polyline, scale), solve,
-                        scale)
+    tried, qps = 0, 1
+    for route, lengths in candidates:
+        got, n = _along(base, cells, route, lengths, solve, scale)
         tried, qps = tried + 1, qps + n
         if got is not None and (best is None or got.cost < best.cost):
             best = got
