@@ -175,3 +175,24 @@ def test_a_speed_limit_the_detour_breaks_sends_the_plan_through_the_mud():
                                  {"type": "ineq", "fun": lambda t: t - legs / 4.05}])
     # Crossings at nodes: the times are multiples of h = 1/200, a little dearer.
     assert best.fun * (1 - 1e-9) <= p.cost <= best.fun * 1.01
+
+
+@pytest.mark.parametrize("case", ["oblique", "mud", "mud off the axis"])
+def test_ipopt_with_the_ground_free_finds_nothing_cheaper(case):
+    """IPOPT on the same weighted problem, each interval charged by a smoothed indicator
+    of the ground (no cells, routes or switch nodes), its answer charged exactly by the
+    length on each ground: from the straight line and from formqp's plan, at the same K,
+    it never beats formqp by more than the smoothing can explain."""
+    pytest.importorskip("casadi")
+    from formqp.bench.baselines.terrain_ipopt import solve_terrain_ipopt
+
+    start, goal, terrain = {
+        "oblique": (PIPE + (-1, 0), PIPE + (1, 1.5), [EAST]),
+        "mud": (PIPE + (-2, 0), PIPE + (2, 0), [Terrain(MUD, 2.0)]),
+        "mud off the axis": (PIPE + (-2, 0.1), PIPE + (2, 0.3), [Terrain(MUD, 2.0)]),
+    }[case]
+    p = formqp.plan(start, goal, 1.0, 200, terrain=terrain)
+    for initial in (None, (p.centroid, p.heading)):
+        r = solve_terrain_ipopt(start, goal, 1.0, 200, terrain, initial=initial)
+        assert r.success
+        assert p.cost <= r.cost * (1 + 1e-4)

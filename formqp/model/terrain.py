@@ -25,15 +25,17 @@ import math
 import numbers
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
 
 from ..errors import FormqpError
+from ..geometry import convex_pieces
 from .regions import polygon
 
-__all__ = ["Terrain", "ground_factor", "validate_terrain"]
+__all__ = ["Terrain", "ground_factor", "segment_factor", "validate_terrain"]
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,12 @@ class Terrain:
     @property
     def shape(self) -> shapely.Polygon:
         return shapely.Polygon(self.vertices)
+
+    @cached_property
+    def convex_pieces(self) -> tuple[NDArray[np.float64], ...]:
+        """Convex pieces whose union is the terrain (counter-clockwise)."""
+        shape = self.shape
+        return tuple(convex_pieces(shape, 1e-12 * shape.area))
 
     def label(self) -> str:
         return f"Terrain(factor={self.factor:g}, vertices={list(self.vertices)})"
@@ -107,3 +115,23 @@ def ground_factor(terrain: Iterable[Terrain], points: NDArray[np.float64],
     else:
         outside = np.ones(len(pts), bool)
     return np.where(outside, np.minimum(out, 1.0), out)
+
+
+def segment_factor(terrain: Iterable[Terrain], a: NDArray[np.float64],
+                   b: NDArray[np.float64]) -> float:
+    """The factor that charges a straight segment from ``a`` to ``b`` crossed at constant
+    speed: each ground's factor weighted by the share of the length inside it (the
+    parts on a boundary count as outside); a point's :func:`ground_factor` when the
+    segment has no length."""
+    segment = shapely.LineString([a, b])
+    total = segment.length
+    if total <= 0.0:
+        return float(ground_factor(terrain, np.asarray(a)[None])[0])
+    charged, inside = 0.0, 0.0
+    for t in terrain:
+        shape = t.shape
+        length = (segment.intersection(shape).length
+                  - segment.intersection(shape.boundary).length)
+        charged += t.factor * length
+        inside += length
+    return float((charged + (total - inside)) / total)
