@@ -198,6 +198,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     FormqpError
         Any other bad argument (duration, steps, winding, a constraint).
     """
+    transform = _lower(transform)
     if transform != "rigid" or scale is not None:
         return _plan_deformable(start, goal, duration, steps, solver, constraints, weights,
                                 winding, as_settings(str(solver), settings), body, dynamics,
