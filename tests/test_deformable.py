@@ -158,6 +158,22 @@ def test_bad_scale_and_transform() -> None:
         formqp.plan(SHAPE, SHAPE, scale=(0.5, 1))
 
 
+def test_obstacles_and_acceleration_limits_refused() -> None:
+    wall = formqp.Obstacle([[1, -5], [2, -5], [2, -1], [1, -1]])
+    with pytest.raises(FormqpError, match="Obstacle: not supported with "
+                                          "transform='similarity'"):
+        formqp.plan(SHAPE, SHAPE @ SIM.T + MOVE, transform="similarity", constraints=[wall])
+    with pytest.raises(FormqpError, match="acceleration"):
+        formqp.plan(SHAPE, SHAPE @ AFF.T, transform="affine",
+                    constraints=[formqp.CentroidAcceleration(max=1.0)])
+
+
+def test_wide_heading_range_refused() -> None:
+    with pytest.raises(FormqpError, match="at most π wide"):
+        formqp.plan(SHAPE, SHAPE @ SIM.T, transform="similarity",
+                    constraints=[HeadingRange(lower=-2.0, upper=2.0)])
+
+
 def test_turn_rate_refused_with_reason() -> None:
     with pytest.raises(FormqpError, match=r"TurnRate.*not convex"):
         formqp.plan(SHAPE, SHAPE @ SIM.T, transform="similarity",

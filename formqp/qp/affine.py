@@ -4,13 +4,13 @@ r"""Assembly of plans whose formation may scale and shear (``transform="similari
 Every agent is ``r_i = c + A d_i`` with ``A = Σ_j x_j B_j`` (see
 :mod:`formqp.model.transform`), so its position, and its velocity on an interval, is
 *linear* in the unknowns. Each constraint class is read once, through
-:data:`DEFORMABLE_METHODS`; a class without an entry is an error naming why.
+:data:`formqp.qp.canon.CANON_METHODS`, on :class:`DeformableQuantities`; a class the family
+cannot read (:data:`REFUSED`, or without an entry) is an error naming why.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,22 +18,15 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from ..errors import FormqpError, InfeasibleError
-from ..model.constraints import (
-    AgentSpeed,
-    CentroidBox,
-    CentroidSpeed,
-    Constraint,
-    HeadingRange,
-    TurnRate,
-    Waypoint,
-)
+from ..model.constraints import Constraint, TurnRate
 from ..model.problem import ReducedProblem
 from ..model.transform import DeformableFormation, DeformableProblem
 from .assembly import QP, IndexMap
-from .rows import RowBuilder
+from .canon import Quantities, read_constraints
+from .rows import Lin, RowBuilder
 
-__all__ = ["DEFORMABLE_METHODS", "DeformableIndex", "DeformableQP", "Reading",
-           "assemble_deformable"]
+__all__ = ["REFUSED", "DeformableIndex", "DeformableQP", "DeformableQuantities",
+           "assemble_deformable", "scale_label"]
 
 
 @dataclass(frozen=True)
@@ -137,52 +130,94 @@ class DeformableQP(QP):
         return z[self.index.centroid], problem.deformable.family.maps(z[self.index.maps])
 
 
-Expr = tuple[NDArray[np.int64], NDArray[np.float64]]
+#: Why plans that scale and shear refuse a class that has a reading in CANON_METHODS.
+REFUSED: dict[type[Constraint], str] = {
+    TurnRate: "not supported with a formation that scales or shears: the turn rate of a "
+              "scaling map, Im(ż / z), is not convex in the map; bound AgentSpeed instead "
+              "(exact for these plans)",
+}
 
 
-class Terms:
-    """The quantities the readings write rows on, as ``(cols (p, a), vals (p, a))``
-    expressions of the unknowns.
+class DeformableQuantities(Quantities):
+    """The quantities of a plan that scales and shears, for :mod:`formqp.qp.canon`.
 
-    Attributes
-    ----------
-    times : ndarray, shape (K+1,)
-    step : float
-    centroid : ndarray of int, shape (K+1, 2)
-    maps : ndarray of int, shape (K+1, n)
-    formation : DeformableFormation
-    transform : str
+    The centroid and the map are linear between nodes, so the pose hull is the node
+    values and rates are node differences (rate × h). The heading ``arg z`` of the map's
+    similarity part ``z = a + ib`` is not linear in the unknowns, but a heading range of
+    at most π is the wedge between two half-planes through 0 (convex, and z is linear
+    between nodes), and a heading at a time is z on a ray. Every agent's velocity is
+    linear in the unknowns: :class:`AgentSpeed` is one exact cone per agent and interval.
     """
 
     def __init__(self, problem: DeformableProblem, index: DeformableIndex) -> None:
-        self.times = problem.times
-        self.step = problem.step
+        f = problem.deformable
+        super().__init__(problem.times, 2, f.radius, True,
+                         f"not supported with transform={f.transform!r} (regions, corridors "
+                         f"and obstacles are not planned for formations that scale and "
+                         f"shear)", REFUSED)
         self.centroid = index.centroid
         self.maps = index.maps
-        self.formation = problem.deformable
-        self.transform = self.formation.transform
+        self.formation = f
 
-    def centroid_at(self, axis: int, nodes: NDArray[np.int64]) -> Expr:
-        return self.centroid[nodes, axis][:, None], np.ones((nodes.size, 1))
+    def pose_hull(self, axis: int, nodes: NDArray[np.int64],
+                  steps: NDArray[np.int64]) -> list[Lin]:
+        if axis == self.dim:
+            raise FormqpError("the heading of a scaling map is not linear in it")
+        return [Lin.of(self.centroid[nodes, axis])]
 
-    def lipman_at(self, part: int, nodes: NDArray[np.int64], weights: NDArray | None = None
-                  ) -> Expr:
+    def pose_at(self, axis: int, k: int, alpha: float) -> Lin:
+        if axis == self.dim:
+            raise FormqpError("the heading of a scaling map is not linear in it")
+        return Lin.of([[self.centroid[k, axis], self.centroid[k + 1, axis]]],
+                      [1.0 - alpha, alpha])
+
+    def rates(self, steps: NDArray[np.int64]) -> tuple[list[Lin], Lin, float]:
+        """Centroid velocities × h; the turn rate is not linear here (zero rows: its
+        constraint is refused, :data:`REFUSED`)."""
+        diff = [Lin.of(np.stack([col[steps], col[steps + 1]], axis=1), [-1.0, 1.0])
+                for col in self.centroid.T]
+        return diff, Lin.zero(steps.size), self.step
+
+    def lipman_at(self, part: int, nodes: NDArray[np.int64],
+                  weights: NDArray[np.float64] | float = 1.0) -> Lin:
         """Lipman's coordinate ``part`` (0..3: a, b, p, q) of the map at ``nodes``, times
         ``weights`` per node."""
         row = self.formation.family.lipman[part]
-        vals = np.tile(row, (nodes.size, 1))
-        if weights is not None:
-            vals = vals * np.asarray(weights)[:, None]
-        return self.maps[nodes], vals
+        w = np.broadcast_to(np.asarray(weights, float), nodes.shape)
+        return Lin(self.maps[nodes].reshape(nodes.size, -1), w[:, None] * row[None, :])
 
-    def centroid_step(self, axis: int, steps: NDArray[np.int64]) -> Expr:
-        """``c_{k+1} − c_k`` along ``axis``: h times the centroid velocity on interval k."""
-        cols = np.stack([self.centroid[steps, axis], self.centroid[steps + 1, axis]], axis=1)
-        return cols, np.tile([-1.0, 1.0], (steps.size, 1))
+    def direction(self, nodes: NDArray[np.int64], angle: float | NDArray[np.float64],
+                  part: str, weights: NDArray[np.float64] | float = 1.0) -> Lin:
+        """``Re(z e^{−i·angle})`` (part "re") or ``Im(z e^{−i·angle})`` (part "im") of
+        the similarity part z = a + ib at ``nodes`` (angle scalar or per node)."""
+        c, s = np.cos(angle), np.sin(angle)
+        ca, sa = (c, s) if part == "re" else (-s, c)
+        return (self.lipman_at(0, nodes, ca * np.asarray(weights))
+                + self.lipman_at(1, nodes, sa * np.asarray(weights)))
 
-    def agent_steps(self, axis: int, steps: NDArray[np.int64]) -> Expr:
-        """``r_i,k+1 − r_i,k`` along ``axis`` for every agent and interval, agents fastest:
-        ``Δc + Σ_j Δx_j (B_j d_i)``."""
+    def heading_bounds(self, nodes: NDArray[np.int64], steps: NDArray[np.int64],
+                       lower: float, upper: float) -> list[tuple[Lin, float, float]]:
+        if not upper - lower <= math.pi:
+            raise FormqpError(f"with transform={self.formation.transform!r} a heading range "
+                              f"must be at most π wide (the maps whose heading lies in a "
+                              f"wider range are not a convex set)")
+        return [(self.direction(nodes, lower, "im"), 0.0, math.inf),
+                (self.direction(nodes, upper, "im"), -math.inf, 0.0)]
+
+    def heading_fixed(self, k: int, alpha: float, value: float
+                      ) -> list[tuple[Lin, float, float]]:
+        # The map's heading is the value (up to whole turns): z on the ray e^{i·value}.
+        pair, weight = np.array([k, k + 1]), np.array([1.0 - alpha, alpha])
+        return [(_one_row(self.direction(pair, value, "im", weight)), 0.0, 0.0),
+                (_one_row(self.direction(pair, value, "re", weight)), 0.0, math.inf)]
+
+    def agent_velocities(self, steps: NDArray[np.int64]) -> tuple[list[Lin], list[Lin], float]:
+        """``r_i,k+1 − r_i,k = Δc + Σ_j Δx_j (B_j d_i)`` per axis for every agent and
+        interval (agents fastest): exact, with no slack."""
+        return [self._agent_steps(axis, steps) for axis in (0, 1)], \
+            [Lin.zero(steps.size * self.formation.n_agents)], self.step
+
+    def _agent_steps(self, axis: int, steps: NDArray[np.int64]) -> Lin:
         basis = self.formation.family.basis
         coef = np.einsum("jb,nb->nj", basis[:, axis, :], self.formation.offsets)  # (N, n)
         N = coef.shape[0]
@@ -192,157 +227,13 @@ class Terms:
         m1 = np.repeat(self.maps[steps + 1], N, axis=0)
         cols = np.concatenate([c0[:, None], c1[:, None], m0, m1], axis=1)
         tiled = np.tile(coef, (steps.size, 1))
-        vals = np.concatenate([-np.ones((cols.shape[0], 1)), np.ones((cols.shape[0], 1)),
-                               -tiled, tiled], axis=1)
-        return cols, vals
+        ones = np.ones((cols.shape[0], 1))
+        return Lin(cols, np.concatenate([-ones, ones, -tiled, tiled], axis=1))
 
 
-Held = tuple[NDArray[np.int64], NDArray[np.int64]]
-
-
-@dataclass(frozen=True)
-class Reading:
-    """How one constraint class becomes rows of a :class:`DeformableQP`.
-
-    Attributes
-    ----------
-    rows : callable
-        ``rows(con, held, terms, out, owner)`` writes the rows into ``out``.
-    window : {"pose", "rate", "instant"}
-        ``"pose"``: a bound at every instant of the window, imposed on the nodes of every
-        interval it overlaps (the quantity is linear between nodes); ``"rate"``: on every
-        interval it overlaps; ``"instant"``: at the constraint's own time. ``held`` is
-        ``(nodes, intervals)`` of that reading.
-    units : str
-        What the rows bound, in the user's units.
-    """
-
-    rows: Callable[[Constraint, Held, Terms, RowBuilder, int], None]
-    window: str
-    units: str
-
-
-def _held(con: Constraint, window: str, times: NDArray[np.float64]) -> Held:
-    if window == "instant":
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    steps = np.flatnonzero(con.interval_mask(times))
-    nodes = np.flatnonzero(con.bound_nodes(times)) if window == "pose" else steps
-    return nodes, steps
-
-
-def _zero_h(cols: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """A cone's right-hand side without unknowns (one column with coefficient 0)."""
-    return cols[:, :1], np.zeros((cols.shape[0], 1))
-
-
-def _centroid_box(con: Constraint, held: Held, q: Terms, out: RowBuilder, owner: int) -> None:
-    assert isinstance(con, CentroidBox)
-    nodes = held[0]
-    for axis, (lo, hi) in enumerate(zip(con.lower, con.upper, strict=True)):
-        if np.isfinite(lo) or np.isfinite(hi):
-            cols, vals = q.centroid_at(axis, nodes)
-            out.add(cols, vals, np.full(nodes.size, lo), np.full(nodes.size, hi), owner)
-
-
-def _centroid_speed(con: Constraint, held: Held, q: Terms, out: RowBuilder,
-                    owner: int) -> None:
-    assert isinstance(con, CentroidSpeed)
-    steps = held[1]
-    g = [(*q.centroid_step(axis, steps), np.zeros(steps.size)) for axis in (0, 1)]
-    out.add_cones(g, _zero_h(g[0][0]), np.full(steps.size, con.max * q.step), owner)
-
-
-def _agent_speed(con: Constraint, held: Held, q: Terms, out: RowBuilder, owner: int) -> None:
-    # Exact: every agent moves at constant velocity on an interval, one cone each.
-    assert isinstance(con, AgentSpeed)
-    steps = q.agent_steps(0, held[1]), q.agent_steps(1, held[1])
-    p = steps[0][0].shape[0]
-    g = [(cols, vals, np.zeros(p)) for cols, vals in steps]
-    out.add_cones(g, _zero_h(steps[0][0]), np.full(p, con.max * q.step), owner)
-
-
-def _direction(q: Terms, nodes: NDArray[np.int64], angle: float, part: str) -> Expr:
-    """``Re(z e^{−i·angle})`` (part "re") or ``Im(z e^{−i·angle})`` (part "im") of the
-    map's similarity part z = a + ib at ``nodes``."""
-    c, s = math.cos(angle), math.sin(angle)
-    ca, sa = (c, s) if part == "re" else (-s, c)
-    cols_a, vals_a = q.lipman_at(0, nodes, np.full(nodes.size, ca))
-    cols_b, vals_b = q.lipman_at(1, nodes, np.full(nodes.size, sa))
-    return np.concatenate([cols_a, cols_b], axis=1), np.concatenate([vals_a, vals_b], axis=1)
-
-
-def _waypoint(con: Constraint, held: Held, q: Terms, out: RowBuilder, owner: int) -> None:
-    assert isinstance(con, Waypoint)
-    duration = float(q.times[-1])
-    if not 0.0 <= con.time <= duration:
-        raise FormqpError(f"{con.label()}: time {con.time} is outside [0, {duration}]")
-    k, alpha = con.bracket(q.times)
-    pair = np.array([k, k + 1])
-    weight = np.array([1.0 - alpha, alpha])
-    for axis, value in enumerate(con.centroid or ()):
-        cols, vals = q.centroid_at(axis, pair)
-        out.add(cols.reshape(1, -1), (vals[:, 0] * weight)[None], np.array([value]),
-                np.array([value]), owner)
-    if con.heading is not None:
-        # The map's heading is θ (up to whole turns): z on the ray e^{iθ}, two rows.
-        for part, lo, hi in (("im", 0.0, 0.0), ("re", 0.0, math.inf)):
-            cols, vals = _direction(q, pair, con.heading, part)
-            out.add(cols.reshape(1, -1), (vals * weight[:, None]).reshape(1, -1),
-                    np.array([lo]), np.array([hi]), owner)
-
-
-def _heading_range(con: Constraint, held: Held, q: Terms, out: RowBuilder,
-                   owner: int) -> None:
-    # arg z in [lower, upper] up to whole turns is the wedge between two half-planes
-    # through 0: convex for a range of at most π, and z is linear between nodes.
-    assert isinstance(con, HeadingRange)
-    if not con.upper - con.lower <= math.pi:
-        raise FormqpError(f"{con.label()}: with transform={q.transform!r} a heading range "
-                          f"must be at most π wide (the maps whose heading lies in a wider "
-                          f"range are not a convex set)")
-    nodes = held[0]
-    for angle, lo, hi in ((con.lower, 0.0, math.inf), (con.upper, -math.inf, 0.0)):
-        cols, vals = _direction(q, nodes, angle, "im")
-        out.add(cols, vals, np.full(nodes.size, lo), np.full(nodes.size, hi), owner)
-
-
-#: The one reading of each constraint class for plans that scale and shear (as cvxpy's
-#: ``CANON_METHODS``). Missing on purpose: TurnRate (the turn rate of a map,
-#: ``Im(ż / z)``, is not convex in it) and the limits of smooth plans.
-DEFORMABLE_METHODS: dict[type[Constraint], Reading] = {
-    CentroidBox: Reading(_centroid_box, "pose", "length"),
-    CentroidSpeed: Reading(_centroid_speed, "rate", "length/s"),
-    AgentSpeed: Reading(_agent_speed, "rate", "length/s"),
-    Waypoint: Reading(_waypoint, "instant", "length, rad (up to whole turns)"),
-    HeadingRange: Reading(_heading_range, "pose", "rad (up to whole turns)"),
-}
-
-_WHY_NOT: dict[type[Constraint], str] = {
-    TurnRate: "the turn rate of a scaling map, Im(ż / z), is not convex in the map; "
-              "bound AgentSpeed instead (exact for these plans)",
-}
-
-
-def _refusal(con: Constraint, transform: str) -> str:
-    name = type(con).__name__
-    why = _WHY_NOT.get(type(con))
-    if why is None:
-        why = (f"plans with transform={transform!r} have no reading of it (they take "
-               f"{', '.join(c.__name__ for c in DEFORMABLE_METHODS)})")
-    return f"{name}: not supported with transform={transform!r}: {why}"
-
-
-def read_constraints(problem: DeformableProblem, q: Terms, out: RowBuilder,
-                     labels: list[str]) -> None:
-    """Write each constraint's rows into ``out``, owned by a new entry of ``labels``; a
-    class without an entry in :data:`DEFORMABLE_METHODS` is an error."""
-    for con in problem.constraints:
-        reading = DEFORMABLE_METHODS.get(type(con))
-        if reading is None:
-            raise FormqpError(_refusal(con, q.transform))
-        owner = len(labels)
-        labels.append(con.label())
-        reading.rows(con, _held(con, reading.window, q.times), q, out, owner)
+def _one_row(expr: Lin) -> Lin:
+    """The rows of ``expr`` summed into one."""
+    return Lin(expr.cols.reshape(1, -1), expr.vals.reshape(1, -1))
 
 
 def scale_label(scale: tuple[float, float]) -> str:
@@ -389,10 +280,10 @@ def _goal_sv(f: DeformableFormation) -> tuple[float, float]:
     return float(math.hypot(a, b)), float(math.hypot(p, q))
 
 
-def _scale_rows(problem: DeformableProblem, q: Terms, out: RowBuilder, owner: int,
-                n: int) -> int:
-    """The rows and cones of ``scale=(lo, hi)`` (see :class:`DeformableQP`); returns the
-    number of unknowns with the auxiliaries added."""
+def _scale_rows(problem: DeformableProblem, q: DeformableQuantities, out: RowBuilder,
+                owner: int) -> None:
+    """The rows and cones of ``scale=(lo, hi)`` (see :class:`DeformableQP`); an affine
+    upper bound adds one auxiliary per interior node (``out.n`` grows)."""
     f = problem.deformable
     lo, hi = f.scale
     K = problem.steps
@@ -401,22 +292,21 @@ def _scale_rows(problem: DeformableProblem, q: Terms, out: RowBuilder, owner: in
         _check_slices(problem)
         x0 = f.family.coordinates(np.eye(2))
         out.fix(q.maps[inner].ravel(), np.tile(x0, inner.size), owner)
-        return n
+        return
     if lo > 0.0:
         _check_slices(problem)
     affine = f.transform == "affine"
     if math.isfinite(hi) and inner.size:
-        ab = [(*q.lipman_at(part, inner), np.zeros(inner.size)) for part in (0, 1)]
+        ab = [q.lipman_at(part, inner) for part in (0, 1)]
+        limit = np.full(inner.size, hi)
         if affine:
-            aux = n + np.arange(inner.size)
-            n += inner.size
-            pq = [(*q.lipman_at(part, inner), np.zeros(inner.size)) for part in (2, 3)]
-            out.add_cones(pq, (aux[:, None], np.ones((inner.size, 1))), np.zeros(inner.size),
-                          owner)
-            out.add_cones(ab, (aux[:, None], -np.ones((inner.size, 1))),
-                          np.full(inner.size, hi), owner)
+            aux = Lin.of(out.n + np.arange(inner.size))
+            out.n += inner.size
+            out.norm_le([q.lipman_at(part, inner) for part in (2, 3)],
+                        [(aux, np.zeros(inner.size))], owner)
+            out.norm_le(ab, [(-aux, limit)], owner)
         else:
-            out.add_cones(ab, _zero_h(ab[0][0]), np.full(inner.size, hi), owner)
+            out.norm_le(ab, [(Lin.zero(inner.size), limit)], owner)
     if lo > 0.0:
         psi = problem.slice_headings()
         for end in (0, 1):
@@ -426,17 +316,12 @@ def _scale_rows(problem: DeformableProblem, q: Terms, out: RowBuilder, owner: in
             nodes, steps = nodes[keep], steps[keep]
             if not nodes.size:
                 continue
-            c, s = np.cos(psi[steps]), np.sin(psi[steps])
-            ca, va = q.lipman_at(0, nodes, c)
-            cb, vb = q.lipman_at(1, nodes, s)
-            re = (np.concatenate([ca, cb], axis=1), np.concatenate([va, vb], axis=1))
+            re = q.direction(nodes, psi[steps], "re")
             if affine:
-                pq = [(*q.lipman_at(part, nodes), np.zeros(nodes.size)) for part in (2, 3)]
-                out.add_cones(pq, re, np.full(nodes.size, -lo), owner)
+                out.norm_le([q.lipman_at(part, nodes) for part in (2, 3)],
+                            [(re, np.full(nodes.size, -lo))], owner)
             else:
-                out.add(re[0], re[1], np.full(nodes.size, lo), np.full(nodes.size, math.inf),
-                        owner)
-    return n
+                out.bound(re, lo, math.inf, owner)
 
 
 def _cost(problem: DeformableProblem, nv: int, K: int, n: int) -> tuple[
@@ -463,7 +348,8 @@ def assemble_deformable(problem: ReducedProblem) -> DeformableQP:
     Raises
     ------
     FormqpError
-        A constraint class without a reading (see :data:`DEFORMABLE_METHODS`).
+        A constraint class the family cannot read (see :data:`REFUSED`) or without a
+        reading in :data:`formqp.qp.canon.CANON_METHODS`.
     InfeasibleError
         A lower scale bound whose heading slices cannot meet (too few steps for the
         turn; the message says how many).
@@ -477,19 +363,19 @@ def assemble_deformable(problem: ReducedProblem) -> DeformableQP:
     maps = base[:, None] + 2 + np.arange(nb)
     n = nv * (K + 1)
     index = DeformableIndex(centroid=centroid, heading=np.zeros(0, np.int64), maps=maps)
-    q = Terms(problem, index)
-    out = RowBuilder()
+    q = DeformableQuantities(problem, index)
+    out = RowBuilder(n)
     labels = ["start pose", "goal pose"]
     out.fix(np.r_[centroid[0], maps[0]],
             np.r_[f.start_centroid, f.family.coordinates(np.eye(2))], 0)
     out.fix(np.r_[centroid[K], maps[K]],
             np.r_[f.goal_centroid, f.family.coordinates(f.goal_map)], 1)
     lo, hi = f.scale
-    nodes_n = n
     if lo > 0.0 or math.isfinite(hi):
         labels.append(scale_label(f.scale))
-        n = _scale_rows(problem, q, out, len(labels) - 1, n)
-    read_constraints(problem, q, out, labels)
+        _scale_rows(problem, q, out, len(labels) - 1)
+    read_constraints(problem.constraints, q, out, labels)
+    nodes_n, n = n, out.n
     mats = out.matrices(n)
     P, F, w = _cost(problem, nv, K, n)
     index = DeformableIndex(centroid=centroid, heading=np.zeros(0, np.int64), maps=maps, n=n,

@@ -8,10 +8,12 @@ how its window is read (see :mod:`formqp.model.constraints`). Every row carries 
 unit into :attr:`~formqp.qp.assembly.QP.row_unit` (and ``cone_unit``): a quantity
 states its own (rates of velocity plans are node differences, rate × h; a smooth
 plan's node rates are in the user's units), and residuals judge each row in it, for
-every kind of plan. Each kind of plan (planar or 3-D velocity plans, smooth plans) is a
-:class:`Quantities` that maps those quantities to its unknowns; an assembler hands
+every kind of plan. Each kind of plan (planar or 3-D velocity plans, smooth plans, plans
+that scale and shear) is a :class:`Quantities` that maps those quantities to its
+unknowns; an assembler hands
 its quantities to :func:`read_constraints`, and a constraint class without an entry
-is an error, never skipped.
+is an error, never skipped, as is a class a kind of plan refuses
+(:attr:`Quantities.refused`, with the reason).
 
 Quantities are :class:`~formqp.qp.rows.Lin` expressions. Axis ``a < dim`` is the
 centroid's coordinate a, axis ``dim`` the heading.
@@ -20,7 +22,7 @@ centroid's coordinate a, axis ``dim`` the heading.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,16 +62,19 @@ class Quantities(ABC):
         Whether the heading may move (else its rates are 0 and turning terms drop).
     refusal : str
         Why a constraint class without an entry cannot be read here (for the error).
+    refused : dict
+        Classes with an entry that this kind of plan cannot read, each with the reason.
     """
 
     def __init__(self, times: NDArray[np.float64], dim: int, radius: float, turns: bool,
-                 refusal: str) -> None:
+                 refusal: str, refused: Mapping[type[Constraint], str] | None = None) -> None:
         self.times = times
         self.step = float(times[1] - times[0])
         self.dim = dim
         self.radius = radius
         self.turns = turns
         self.refusal = refusal
+        self.refused = dict(refused or {})
 
     @abstractmethod
     def pose_hull(self, axis: int, nodes: NDArray[np.int64],
@@ -86,6 +91,28 @@ class Quantities(ABC):
         """``(centroid velocity per axis, turn rate, unit)`` at points whose convex hull
         holds the rates at every instant of the intervals ``steps``; each expression is
         ``unit`` times the rate (rad/s, length/s)."""
+
+    def heading_bounds(self, nodes: NDArray[np.int64], steps: NDArray[np.int64],
+                       lower: float, upper: float) -> list[tuple[Lin, float, float]]:
+        """Rows ``(expr, lo, hi)`` that hold the heading in ``[lower, upper]`` at ``nodes``
+        and on the intervals ``steps``; by default bounds on :meth:`pose_hull`."""
+        return [(e, lower, upper) for e in self.pose_hull(self.dim, nodes, steps)]
+
+    def heading_fixed(self, k: int, alpha: float, value: float
+                      ) -> list[tuple[Lin, float, float]]:
+        """Rows ``(expr, lo, hi)`` that fix the heading at ``t_k + alpha h`` to ``value``;
+        by default :meth:`pose_at` equal to it."""
+        return [(self.pose_at(self.dim, k, alpha), value, value)]
+
+    def agent_velocities(self, steps: NDArray[np.int64]) -> tuple[list[Lin], list[Lin], float]:
+        """``(axes, slack, unit)``: every agent's speed on the intervals ``steps`` is at
+        most ``max`` when ``|axes| <= unit · max + s`` row by row for each ``s`` of
+        ``slack``. By default ``|ċ| + ρ|θ̇| <= max`` (see :class:`AgentSpeed`), as
+        ``|ċ| <= max ∓ ρ θ̇``."""
+        velocity, turn, unit = self.rates(steps)
+        if not self.turns:
+            return velocity, [Lin.zero(turn.size)], unit
+        return velocity, [sign * self.radius * turn for sign in (1.0, -1.0)], unit
 
     def accelerations(self, steps: NDArray[np.int64]) -> tuple[list[Lin], Lin, float]:
         """``(centroid acceleration per axis, angular acceleration, unit)`` on the
@@ -147,7 +174,9 @@ def _centroid_box(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
 def _heading_range(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
                    owner: int) -> None:
     assert isinstance(con, HeadingRange)
-    _pose_bound(q, out, q.dim, held, con.lower, con.upper, owner)
+    if np.isfinite(con.lower) or np.isfinite(con.upper):
+        for expr, lo, hi in q.heading_bounds(*held, con.lower, con.upper):
+            out.bound(expr, lo, hi, owner)
 
 
 def _waypoint(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
@@ -157,11 +186,11 @@ def _waypoint(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
     if not 0.0 <= con.time <= duration:
         raise FormqpError(f"{con.label()}: time {con.time} is outside [0, {duration}]")
     k, alpha = con.bracket(q.times)
-    pose = dict(enumerate(con.centroid or ()))
-    if con.heading is not None:
-        pose[q.dim] = con.heading
-    for axis, value in pose.items():
+    for axis, value in enumerate(con.centroid or ()):
         out.bound(q.pose_at(axis, k, alpha), value, value, owner)
+    if con.heading is not None:
+        for expr, lo, hi in q.heading_fixed(k, alpha, con.heading):
+            out.bound(expr, lo, hi, owner)
 
 
 def _turn_rate(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
@@ -172,13 +201,15 @@ def _turn_rate(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
 
 
 def _speed(con: Constraint, held: Held, q: Quantities, out: RowBuilder, owner: int) -> None:
-    # AgentSpeed: |ċ| + ρ|θ̇| <= max, as |ċ| <= max ∓ ρ θ̇ (see its docstring).
+    # AgentSpeed: as the kind of plan bounds its agents' velocities
+    # (Quantities.agent_velocities); CentroidSpeed: |ċ| <= max.
     assert isinstance(con, CentroidSpeed | AgentSpeed)
-    velocity, turn, unit = q.rates(held[1])
-    limit = np.full(turn.size, con.max * unit)
-    signs = (1.0, -1.0) if isinstance(con, AgentSpeed) and q.turns else (0.0,)
-    out.norm_le(velocity, [(sign * q.radius * turn if sign else Lin.zero(turn.size), limit)
-                           for sign in signs], owner, unit)
+    if isinstance(con, AgentSpeed):
+        axes, slack, unit = q.agent_velocities(held[1])
+    else:
+        axes, turn, unit = q.rates(held[1])
+        slack = [Lin.zero(turn.size)]
+    out.norm_le(axes, [(s, np.full(s.size, con.max * unit)) for s in slack], owner, unit)
 
 
 def _angular_acceleration(con: Constraint, held: Held, q: Quantities, out: RowBuilder,
@@ -224,6 +255,8 @@ def read_constraints(constraints: Iterable[Constraint], q: Quantities, out: RowB
     (its label); a class without an entry in :data:`CANON_METHODS` is an error."""
     for con in constraints:
         reading = CANON_METHODS.get(type(con))
+        if type(con) in q.refused:
+            raise FormqpError(f"{type(con).__name__}: {q.refused[type(con)]}")
         if reading is None:
             raise FormqpError(f"{type(con).__name__}: {q.refusal}")
         owner = len(labels)

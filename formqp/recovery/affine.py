@@ -327,7 +327,8 @@ def _heading_range(con: Constraint, plan: DeformablePlan, dense: _Fitted,
 
 
 #: How each constraint class is checked on a plan's agent positions (the checks'
-#: reading of the classes :data:`formqp.qp.affine.DEFORMABLE_METHODS` writes as rows).
+#: own reading of the classes :data:`formqp.qp.canon.CANON_METHODS` writes as rows for
+#: these plans).
 CHECKS: dict[type[Constraint], Check] = {
     CentroidBox: _box,
     CentroidSpeed: _centroid_speed,
