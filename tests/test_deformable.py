@@ -9,6 +9,7 @@ the plan's agent positions.
 
 from __future__ import annotations
 
+import json
 import math
 
 import cvxpy as cp
@@ -19,6 +20,7 @@ from hypothesis import strategies as st
 from solved_problems import BACKENDS, rotate
 
 import formqp
+import formqp.recovery.affine
 from formqp import (
     AgentSpeed,
     CentroidBox,
@@ -27,9 +29,11 @@ from formqp import (
     FormqpError,
     HeadingRange,
     InfeasibleError,
+    ScenarioError,
     TurnRate,
     Waypoint,
 )
+from formqp.io.scenario import parse_scenario, run_scenario
 
 SHAPE = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8], [0.2, 1.5]])
 MASSES = np.array([1.0, 2.0, 0.5, 1.5])
@@ -402,3 +406,72 @@ def test_similarity_closed_form_property(s: float, angle: float, dx: float, dy: 
                        transform="similarity", solver="clarabel")
     assert plan.cost == pytest.approx(closed_form(SHAPE, goal, T, MASSES, "similarity"),
                                       rel=1e-8)
+
+
+# -- scenario files -------------------------------------------------------------------
+
+GRID = """
+name = "grid"
+duration = 4.0
+steps = 8
+shape = [[-1, -1], [1, -1], [1, 1], [-1, 1]]
+start_pose = { x = 0.0, y = 0.0, heading_deg = 0.0 }
+"""
+
+
+def _scenario_error(text: str) -> ScenarioError:
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(text, source="case.toml")
+    return info.value
+
+
+def test_scenario_transform_and_scale_keys() -> None:
+    s = parse_scenario(GRID + 'goal_pose = { x = 5.0, y = 1.0, heading_deg = 120.0, '
+                              'scale = 0.6 }\ntransform = "Similarity"\nscale = [0.5, 1]\n')
+    assert s.transform == "similarity" and s.scale == (0.5, 1.0)
+    corner = 0.6 * rotate(np.array([[1.0, 1.0]]), math.radians(120))[0] + [5.0, 1.0]
+    np.testing.assert_allclose(s.goal[2], corner, atol=1e-12)
+    r = run_scenario(s)
+    assert r.ok and isinstance(r.plan, formqp.recovery.affine.DeformablePlan)
+    # Turning 120° while shrinking to 0.6 the straight line of maps dips below 0.5 in
+    # |z|, so the lower bound binds and the cost is above the closed form.
+    assert r.constraints_bind and r.cost > r.unconstrained_cost
+    assert r.plan.min_distance_ratio >= 0.5 - 1e-7
+    files = r.files(plot=True)
+    assert sorted(files) == ["plan.json", "trajectory.csv"]
+    head, first = files["trajectory.csv"].decode().splitlines()[:2]
+    assert head.endswith(",a11,a12,a21,a22")
+    assert [float(v) for v in first.split(",")[3:5]] == s.start[0].tolist()
+    meta = json.loads(files["plan.json"])
+    assert meta["scenario"]["transform"] == "similarity" and meta["scenario"]["scale"] == [0.5, 1]
+    assert "min distance" in r.report()
+
+
+@pytest.mark.parametrize("extra, field, text", [
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "conformal"\n', "transform",
+     "expected one of 'rigid', 'similarity', 'affine', got 'conformal'"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\nscale = [0.5, 1]\n', "scale",
+     "only applies with transform"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0, scale = 2 }\n', "goal_pose.scale",
+     "only applies with transform"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "affine"\nscale = 0.5\n',
+     "scale", "expected [lo, hi], got float 0.5"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "affine"\nscale = [2, 3]\n',
+     "scale", "the lower bound must be in [0, 1]"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0, scale = 2 }\ntransform = "similarity"\n'
+     'scale = [0.5, 1.5]\n', "goal", "2× the start, above scale's upper bound 1.5"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "similarity"\n'
+     'body = [[-2, -2], [2, -2], [2, 2]]\n', "body", "a carried body cannot follow"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "similarity"\n'
+     'dynamics = "acceleration"\n', "dynamics", "minimum-velocity motions only"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "similarity"\n'
+     '[[constraints]]\ntype = "TurnRate"\nmax_deg_per_s = 10\n', "constraints[0] (TurnRate)",
+     "not convex"),
+    ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "similarity"\n'
+     '[[constraints]]\ntype = "Obstacle"\nvertices = [[3, 3], [4, 3], [4, 4]]\n',
+     "constraints[0] (Obstacle)", "not planned for formations that scale"),
+])
+def test_scenario_errors_name_the_field(extra: str, field: str, text: str) -> None:
+    err = _scenario_error(GRID + extra)
+    assert err.field == field
+    assert text in err.reason

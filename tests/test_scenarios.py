@@ -40,6 +40,17 @@ start = [[0.0, 0.0], [2.0, 0.0], [0.0, 1.0]]
 """
 
 
+def deformable_closed_form(s) -> float:
+    """(M |Δc|² + tr(ΔA D ΔAᵀ)) / (2 t_f), A the weighted least-squares linear map."""
+    m = np.ones(s.n_agents) if s.weights is None else np.asarray(s.weights)
+    c0, c1 = m @ s.start / m.sum(), m @ s.goal / m.sum()
+    d0, d1 = s.start - c0, s.goal - c1
+    D = np.einsum("n,na,nb->ab", m, d0, d0)
+    dA = np.einsum("n,na,nb->ab", m, d1, d0) @ np.linalg.inv(D) - np.eye(2)
+    return (m.sum() * float((c1 - c0) @ (c1 - c0)) + float(np.trace(dA @ D @ dA.T))) / (
+        2.0 * s.duration)
+
+
 def error_of(text: str) -> ScenarioError:
     with pytest.raises(ScenarioError) as info:
         parse_scenario(text, source="case.toml")
@@ -78,7 +89,11 @@ def test_expected_costs_are_the_closed_form_where_nothing_binds(path):
     s = load_scenario(path)
     r = run_scenario(s)
     assert r.ok, r.error
-    if r.plan is not None and not r.constraints_bind:
+    if r.plan is not None and not r.constraints_bind and s.transform != "rigid":
+        # The unconstrained optimum of a shape that scales: c and A linear in time.
+        exact = deformable_closed_form(s)
+        assert abs(exact - s.expect.cost) <= s.expect.tolerance
+    elif r.plan is not None and not r.constraints_bind:
         cf = formqp.closed_form(s.start, s.goal, s.duration, s.steps, s.weights, s.winding,
                                 dynamics=s.dynamics)
         assert abs(cf.cost - s.expect.cost) <= s.expect.tolerance

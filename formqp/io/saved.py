@@ -74,6 +74,10 @@ def load_plan(path: str | Path) -> tuple[Plan, str]:
     if result.plan is None:
         raise FormqpError(f"{where}: the scenario {scenario.name} has no plan to show "
                           f"({result.status}: {result.error})")
+    if not isinstance(result.plan, Plan):
+        raise FormqpError(f"{where}: the scenario {scenario.name} plans a formation that "
+                          f"changes shape (transform = \"{scenario.transform}\"); views "
+                          f"and exports take rigid plans only")
     if record is not None:
         recorded = record.get("result", {}).get("cost")
         cost = result.plan.cost

@@ -33,6 +33,11 @@ File format (every field but ``duration`` and the geometry is optional)::
     # dynamics = "acceleration"       # smooth plans: min ½ ∫ Σ m_i |r̈_i|² (default "velocity")
     # start_velocity = [0, 0, 0]      # (v_x, v_y, turn rate) at the ends; default at rest
     # goal_velocity = [0, 0, 0]
+    # transform = "similarity"        # or "affine": the shape may scale (and shear); the
+    #                                 # default "rigid" keeps it; a pose may then give
+    #                                 # scale = 0.5 (the shape's size at that pose)
+    # scale = [0.4, 1.0]              # bounds on the scale (affine: on both singular
+    #                                 # values) relative to the start; default unbounded
 
     [[constraints]]
     type = "CentroidSpeed"            # a key of CONSTRAINT_TYPES
@@ -89,8 +94,17 @@ from ..model import regions as _regions
 from ..model.constraints import Constraint
 from ..model.dynamics import DYNAMICS
 from ..model.spatial import any_formation
+from ..model.transform import (
+    TRANSFORMS,
+    make_deformable_formation,
+    parse_scale,
+    unconstrained_cost,
+)
 from ..obstacles import MODES
 from ..planner import closed_form, plan
+from ..qp.affine import REFUSED
+from ..qp.canon import CANON_METHODS
+from ..recovery.affine import DeformablePlan
 from ..recovery.plan import Plan
 from ..solvers import NAMES, get_solver, split_name, unknown_message
 from ..versions import package_version
@@ -141,7 +155,7 @@ _REQUIRED = ("name", "duration")
 _KNOWN = frozenset({"name", "description", "duration", "steps", "solver", "start", "goal",
                     "shape", "start_pose", "goal_pose", "weights", "winding", "settings",
                     "constraints", "expect", "body", "mode", "dynamics", "start_velocity",
-                    "goal_velocity", "map"})
+                    "goal_velocity", "map", "transform", "scale"})
 _POSE_KEYS = ("x", "y", "heading_deg")
 _EXPECT_KEYS = ("cost", "tolerance", "status")
 # Names become folder names: keep them portable, and short enough for any file system.
@@ -212,6 +226,8 @@ class Scenario:
     dynamics: str = "velocity"
     start_velocity: tuple[float, ...] | None = None
     goal_velocity: tuple[float, ...] | None = None
+    transform: str = "rigid"
+    scale: tuple[float, float] | None = None
     source: str = "<string>"
     source_hash: str = ""
 
@@ -272,6 +288,8 @@ class _Validator:
     """Field-by-field checks; every failure names ``source`` and the field."""
 
     def __init__(self, source: str) -> None:
+        self.scaling = False  # transform is "similarity" or "affine"
+        self.sizes: dict[str, float] = {}
         self.source = source
 
     def fail(self, field: str | None, message: str) -> ScenarioError:
@@ -344,7 +362,7 @@ class _Validator:
         if "heading" in pose:
             raise self.fail(f"{field}.heading", "say the unit in the key: heading_deg "
                                                 "(angles in scenario files are in degrees)")
-        self.unknown_keys(field, pose, (*_POSE_KEYS, "z"))
+        self.unknown_keys(field, pose, (*_POSE_KEYS, "z", "scale"))
         missing = [k for k in _POSE_KEYS if k not in pose]
         if missing:
             raise self.fail(field, f"missing {', '.join(missing)} (a pose is x, y and "
@@ -352,6 +370,13 @@ class _Validator:
         keys = (*_POSE_KEYS, "z") if "z" in pose else _POSE_KEYS
         out = tuple(self.number(f"{field}.{k}", pose[k]) for k in keys)
         self.degrees(f"{field}.heading_deg", out[2])
+        if "scale" in pose:
+            size = self.number(f"{field}.scale", pose["scale"], positive=True)
+            if not self.scaling:
+                raise self.fail(f"{field}.scale", "only applies with transform = "
+                                                  "\"similarity\" or \"affine\" (a rigid "
+                                                  "formation keeps its size)")
+            self.sizes[field] = size
         return out
 
     def geometry(self, table: dict[str, Any]) -> tuple[NDArray, NDArray]:
@@ -366,8 +391,10 @@ class _Validator:
                 raise self.fail(missing[0], "missing field (shape, start_pose and goal_pose "
                                             "go together)")
             shape = self.points("shape", table["shape"])
-            return (_place(shape, self.pose("start_pose", table["start_pose"])),
-                    _place(shape, self.pose("goal_pose", table["goal_pose"])))
+            start_pose = self.pose("start_pose", table["start_pose"])
+            goal_pose = self.pose("goal_pose", table["goal_pose"])
+            return (_place(shape * self.sizes.get("start_pose", 1.0), start_pose),
+                    _place(shape * self.sizes.get("goal_pose", 1.0), goal_pose))
         missing = [k for k in ("start", "goal") if k not in table]
         if missing:
             raise self.fail(missing[0], "missing field (give start and goal, or shape, "
@@ -474,12 +501,16 @@ class _Validator:
             if split_name(solver)[0] not in NAMES:
                 raise self.fail("solver", unknown_message(solver))
         settings = self.table("settings", table.get("settings", {}))
+        transform, scale = self.family(table)
         start, goal = self.geometry(table)
         weights = None
         if "weights" in table:
             weights = self.weights(table["weights"], start.shape[0])
         try:
-            any_formation(start, goal, weights)
+            if transform == "rigid":
+                any_formation(start, goal, weights)
+            else:
+                make_deformable_formation(start, goal, weights, transform, scale)
         except FormationError as exc:
             # The checks above leave only the congruence test to fail here; its
             # message starts with the field ("goal: ...") and names the agents.
@@ -505,11 +536,53 @@ class _Validator:
             raise self.fail("mode", f"expected one of {', '.join(map(repr, MODES))}, "
                                     f"got {mode!r}")
         dynamics, rates = self.dynamics(table, cons, int(start.shape[1]))
+        if transform != "rigid":
+            self.deformable(transform, cons, body, dynamics)
         return Scenario(name=name, duration=duration, start=start, goal=goal,
                         description=description, steps=steps, solver=solver, weights=weights,
                         winding=winding, constraints=cons, settings=settings, expect=expect,
                         body=body, mode=mode, dynamics=dynamics, start_velocity=rates[0],
-                        goal_velocity=rates[1], source=self.source, source_hash=digest)
+                        goal_velocity=rates[1], transform=transform, scale=scale,
+                        source=self.source, source_hash=digest)
+
+    def family(self, table: dict[str, Any]) -> tuple[str, tuple[float, float] | None]:
+        """``transform`` (any case) and ``scale = [lo, hi]`` (only with a transform that
+        scales; ``hi`` may be ``inf``)."""
+        transform = self.string("transform", table.get("transform", "rigid")).lower()
+        if transform not in TRANSFORMS:
+            raise self.fail("transform", f"expected one of {', '.join(map(repr, TRANSFORMS))},"
+                                         f" got {transform!r}")
+        self.scaling = transform != "rigid"
+        if "scale" not in table:
+            return transform, None
+        if not self.scaling:
+            raise self.fail("scale", "only applies with transform = \"similarity\" or "
+                                     "\"affine\" (a rigid formation keeps its size)")
+        value = table["scale"]
+        if not isinstance(value, list) or len(value) != 2:
+            raise self.fail("scale", f"expected [lo, hi], got {_show(value)}")
+        bounds = [self.number(f"scale[{i}]", v) for i, v in enumerate(value)]
+        try:
+            return transform, parse_scale(bounds)
+        except FormqpError as exc:
+            raise self.fail("scale", str(exc).partition(": ")[2]) from None
+
+    def deformable(self, transform: str, cons: tuple[Constraint, ...],
+                   body: NDArray | None, dynamics: str) -> None:
+        """What a plan that scales and shears refuses, named by field."""
+        if body is not None:
+            raise self.fail("body", f"a carried body cannot follow a formation that changes "
+                                    f"shape (transform = \"{transform}\")")
+        if dynamics != "velocity":
+            raise self.fail("dynamics", f"transform = \"{transform}\" plans minimum-velocity "
+                                        f"motions only")
+        for i, con in enumerate(cons):
+            why = REFUSED.get(type(con))
+            if why is None and type(con) not in CANON_METHODS:
+                why = (f"not supported with transform = \"{transform}\" (regions, corridors "
+                       f"and obstacles are not planned for formations that scale and shear)")
+            if why is not None:
+                raise self.fail(f"constraints[{i}] ({type(con).__name__})", why)
 
     def body(self, table: dict[str, Any]) -> NDArray[np.float64] | None:
         """The carried polygon in start-frame (world) coordinates: as given with start
@@ -609,8 +682,9 @@ class ScenarioResult:
     Attributes
     ----------
     scenario : Scenario
-    plan : Plan or None
-        None when the run failed.
+    plan : Plan, DeformablePlan or None
+        None when the run failed; a DeformablePlan for ``transform`` "similarity" or
+        "affine".
     status : str
         ``"optimal"``, ``"inaccurate"``, ``"infeasible"`` or ``"solver_error"``.
     error : str or None
@@ -631,7 +705,7 @@ class ScenarioResult:
     """
 
     scenario: Scenario
-    plan: Plan | None
+    plan: Plan | DeformablePlan | None
     status: str
     error: str | None
     solver: str
@@ -672,6 +746,7 @@ class ScenarioResult:
         """One line of a batch summary, as plain values."""
         p = self.plan
         exp = self.scenario.expect
+        rigid = p if isinstance(p, Plan) else None
         return {
             "name": self.scenario.name, "file": self.scenario.source, "status": self.status,
             "ok": self.ok, "agents": self.scenario.n_agents, "steps": self.steps,
@@ -680,12 +755,14 @@ class ScenarioResult:
             "cost": self.cost,
             "expected_cost": None if exp is None else exp.applying(self.approximation).cost,
             "check": self.check, "closed_form_cost": self.closed_form_cost,
-            "distance_error": None if p is None else p.distance_error,
+            "distance_error": None if rigid is None else rigid.distance_error,
             "goal_error": None if p is None else p.goal_error,
             # With obstacles a plan is many QPs: their total (setup and solve), not the last.
             "solve_time": None if p is None else (
-                p.scp.qp_time if p.scp is not None else p.solution.solve_time),
-            "setup_time": None if p is None or p.scp is not None else p.solution.setup_time,
+                rigid.scp.qp_time if rigid is not None and rigid.scp is not None
+                else p.solution.solve_time),
+            "setup_time": (None if p is None or (rigid is not None and rigid.scp is not None)
+                           else p.solution.setup_time),
             "wall_time": self.wall_time, "error": self.error or "",
         }
 
@@ -695,7 +772,9 @@ class ScenarioResult:
         lines = [f"{s.name}: {s.n_agents} agents, {self.steps} steps, t_f = {s.duration:g} s, "
                  f"{len(s.constraints)} constraint(s)"]
         p = self.plan
-        if p is not None:
+        if isinstance(p, DeformablePlan):
+            lines.extend(self._deformable_lines(p))
+        elif p is not None:
             sol = p.solution
             lines.append(f"  cost            {p.cost:.6f}")
             label = "closed form" if s.dynamics == "velocity" else "unconstrained"
@@ -754,6 +833,28 @@ class ScenarioResult:
             lines.append(f"  expect          {want}: {self.check}")
         return "\n".join(lines)
 
+    def _deformable_lines(self, p: DeformablePlan) -> list[str]:
+        """The report's lines for a plan that scales and shears."""
+        sol = p.solution
+        lo, hi = p.formation.scale
+        sv = p.singular_values
+        label = "closed form" if not self.constraints_bind else "unconstrained"
+        bind = ", constraints or scale bind" if self.constraints_bind else ""
+        what = "scale" if p.transform == "similarity" else "singular values"
+        return [
+            f"  cost            {p.cost:.6f}",
+            f"  {label:<16}{self.unconstrained_cost:.6f}{bind}",
+            f"  transform       {p.transform}, scale bounds [{lo:g}, {hi:g}], {what} "
+            f"{sv[:, 1].min():.4g} to {sv[:, 0].max():.4g}",
+            f"  min distance    {p.min_distance:.4g} ({p.min_distance_ratio:.4g} × the "
+            f"pair's start distance)",
+            f"  goal error      {p.goal_error:.3g}",
+            f"  solver          {sol.solver}, status {sol.status.value}, "
+            f"{sol.iterations} iterations",
+            f"  times           setup {sol.setup_time * 1e3:.2f} ms, solve "
+            f"{sol.solve_time * 1e3:.2f} ms, total {self.wall_time * 1e3:.1f} ms",
+        ]
+
     def files(self, *, plot: bool = True, animate: bool = False,
               options: Mapping[str, Any] | None = None, progress: bool = False,
               html: bool = False, stage: Callable[[str], None] | None = None
@@ -773,7 +874,11 @@ class ScenarioResult:
                 stage(f"writing {name}")
 
         out: dict[str, bytes] = {}
-        if self.plan is not None:
+        if isinstance(self.plan, DeformablePlan):
+            # No figures yet for a shape that changes: the trajectory and the metadata.
+            making("trajectory.csv")
+            out["trajectory.csv"] = deformable_trajectory_csv(self.plan)
+        elif self.plan is not None:
             size = trajectory_csv_size(self.plan)
             big = size > TRAJECTORY_WARN_BYTES
             if big:
@@ -825,6 +930,8 @@ class ScenarioResult:
                 "expect": None if s.expect is None else dataclasses.asdict(s.expect),
                 "start": s.start.tolist(), "goal": s.goal.tolist(),
                 "body": None if s.body is None else s.body.tolist(),
+                "transform": s.transform,
+                "scale": None if s.scale is None else list(s.scale),
             },
             "options": dict(options or {}),
             "unconstrained_cost": (self.unconstrained_cost
@@ -843,7 +950,8 @@ class ScenarioResult:
                 "settings": dict(p.solution.settings),
                 "violations": p.violations,
             })
-            if p.centroid_rate is not None and p.heading_rate is not None:
+            if (isinstance(p, Plan) and p.centroid_rate is not None
+                    and p.heading_rate is not None):
                 # What the nodes of trajectory.csv do not say: a smooth plan's node rates
                 # (formqp.io.export.load_plan reads them back), in full precision.
                 meta["plan"]["node_rates"] = {"centroid": p.centroid_rate.tolist(),
@@ -863,6 +971,10 @@ def _kept(route: Any) -> str:
 def _unconstrained(scenario: Scenario, k: int, smooth: dict[str, Any]) -> float:
     """The optimum without constraints: the closed form, or for a turning
     minimum-acceleration plan or one with end rates (no closed form) a Clarabel solve."""
+    if scenario.transform != "rigid":
+        f = make_deformable_formation(scenario.start, scenario.goal, scenario.weights,
+                                      scenario.transform, scenario.scale)
+        return unconstrained_cost(f, scenario.duration)
     try:
         if scenario.start_velocity is not None or scenario.goal_velocity is not None:
             raise FormqpError("end rates: no closed form")
@@ -903,7 +1015,7 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
                               "start_velocity": scenario.start_velocity,
                               "goal_velocity": scenario.goal_velocity}
     unconstrained = math.nan
-    result: Plan | None = None
+    result: Plan | DeformablePlan | None = None
     error: str | None = None
     began = time.perf_counter()
     try:
@@ -918,7 +1030,7 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
                           solver=backend, constraints=scenario.constraints,
                           weights=scenario.weights, winding=scenario.winding,
                           settings=scenario.settings, body=scenario.body, mode=scenario.mode,
-                          **smooth)
+                          transform=scenario.transform, scale=scenario.scale, **smooth)
         status = result.solution.status.value
         f = result.formation
         if result.goal_error > f.tolerance + f.fit_error:
@@ -937,7 +1049,7 @@ def run_scenario(scenario: Scenario | str | Path, *, solver: str | None = None,
     # The optimum is unique (the energy is strictly convex in the free nodes), so the
     # constraints bind exactly when they keep the plan from the closed-form cost.
     bind = None if result is None else (
-        bool(scenario.constraints)
+        (bool(scenario.constraints) or scenario.scale is not None)
         and result.cost > unconstrained + _BIND_RTOL * max(1.0, unconstrained))
     return ScenarioResult(scenario=scenario, plan=result, status=status, error=error,
                           solver=backend, steps=k, unconstrained_cost=unconstrained,
@@ -1015,6 +1127,27 @@ def write_trajectory_csv(p: Plan, out: BinaryIO, points: int = 1 << 16,
         written += out.write("\n".join(lines).encode())
     bar.close()
     return written
+
+
+#: Columns of ``trajectory.csv`` for a formation that scales and shears: the rigid
+#: columns, then the linear map ``A = [[a11, a12], [a21, a22]]`` at the node
+#: (``heading_rad`` is its heading, the angle of its similarity part).
+TRAJECTORY_COLUMNS_DEFORMABLE = (*TRAJECTORY_COLUMNS, "a11", "a12", "a21", "a22")
+
+
+def deformable_trajectory_csv(p: DeformablePlan) -> bytes:
+    """``trajectory.csv`` of a :class:`~formqp.recovery.affine.DeformablePlan`: one row
+    per node and agent, floats in full precision (``repr``); agents move on straight
+    segments between nodes."""
+    n = p.formation.n_agents
+    lines = [",".join(TRAJECTORY_COLUMNS_DEFORMABLE)]
+    for k, t in enumerate(p.times.tolist()):
+        tail = ",".join(map(repr, [*p.centroid[k].tolist(), float(p.heading[k]),
+                                   *p.maps[k].ravel().tolist()]))
+        lines.extend(f"{k},{t!r},{i},{x!r},{y!r},{tail}"
+                     for i, (x, y) in zip(range(n), p.positions[k].tolist(), strict=True))
+    lines.append("")
+    return "\n".join(lines).encode()
 
 
 #: Columns of ``trajectory.csv`` for a 3-D formation.

@@ -40,7 +40,7 @@ from .problem import ReducedProblem, reduced_problem
 
 __all__ = ["FAMILIES", "TRANSFORMS", "DeformableFormation", "DeformableProblem", "Family",
            "deformable_problem", "fit_map", "lipman", "make_deformable_formation",
-           "parse_scale", "singular_values"]
+           "parse_scale", "singular_values", "unconstrained_cost"]
 
 #: Every ``transform=`` name; ``"rigid"`` is the default and the rigid planner's.
 TRANSFORMS = ("rigid", "similarity", "affine")
@@ -165,6 +165,15 @@ class DeformableFormation(Formation):
         c = np.asarray(centroid, dtype=float)
         A = np.asarray(maps, dtype=float)
         return c[..., None, :] + np.einsum("...ab,nb->...na", A, self.offsets)
+
+
+def unconstrained_cost(formation: DeformableFormation, duration: float) -> float:
+    """The optimum without constraints or scale bounds, ``(M |Δc|² + tr(ΔA D ΔAᵀ)) / (2T)``
+    (c and A move linearly in time): a lower bound of every plan of ``formation``."""
+    dc = formation.goal_centroid - formation.start_centroid
+    dA = formation.goal_map - np.eye(2)
+    shape = float(np.trace(dA @ formation.second_moment @ dA.T))
+    return (formation.mass * float(dc @ dc) + shape) / (2.0 * duration)
 
 
 def fit_map(family: Family, offsets: NDArray, moved: NDArray, weights: NDArray
