@@ -19,6 +19,7 @@ from .model.spatial import SpatialFormation, any_formation
 from .model.transform import deformable_problem, make_deformable_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .obstacles.clutter import ConvexProblem, convex_problem
+from .obstacles.deformable import plan_deformable_geometric
 from .qp.acceleration import assemble_acceleration
 from .qp.affine import assemble_deformable
 from .qp.assembly import QP, assemble
@@ -242,18 +243,32 @@ def _plan_deformable(start: ArrayLike, goal: ArrayLike, duration: float, steps: 
                           f"motions only, got dynamics={dynamics!r}")
     formation = make_deformable_formation(start, goal, weights, transform, scale)
     problem = deformable_problem(formation, duration, steps, winding, constraints)
+    geometric = any(isinstance(c, GEOMETRIC) for c in problem.constraints)
+    if geometric:
+        # Every step has slack rows on agents' positions; cones may come with them.
+        name = (pick_for(frozenset({"matrices", "cones"})) if str(solver).lower() == AUTO
+                else solver)
+        _check_matrices(name, transform)
+        qp, solution, info = plan_deformable_geometric(problem, name, get_solver(name),
+                                                       settings)
+        return recover_deformable(qp, solution, constraints=problem.constraints, scp=info)
     qp = assemble_deformable(problem)
     name = pick(qp) if str(solver).lower() == AUTO else solver
-    if "matrices" not in accepts(name):
-        native = [n for n in available_solvers() if "matrices" in accepts(n)]
-        raise SolverError(f"solver: {name!r} models the rigid problem from its constraints "
-                          f"and has no model of transform={transform!r}; use a backend that "
-                          f"solves formqp's matrices: {', '.join(native) or 'none installed'}")
+    _check_matrices(name, transform)
     solve = get_solver(name)
     solution = solve(qp, **settings)
     _raise_infeasible(problem, solution,
                       lambda p: solve(assemble_deformable(p), **settings))
     return recover_deformable(qp, solution)
+
+
+def _check_matrices(name: str, transform: str) -> None:
+    """A backend that solves formqp's matrices (the cvxpy one models rigid plans only)."""
+    if "matrices" not in accepts(name):
+        native = [n for n in available_solvers() if "matrices" in accepts(n)]
+        raise SolverError(f"solver: {name!r} models the rigid problem from its constraints "
+                          f"and has no model of transform={transform!r}; use a backend that "
+                          f"solves formqp's matrices: {', '.join(native) or 'none installed'}")
 
 
 def _check_arguments(problem: ReducedProblem, body: ArrayLike | None, mode: str,

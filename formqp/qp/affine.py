@@ -11,6 +11,7 @@ cannot read (:data:`REFUSED`, or without an entry) is an error naming why.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -217,6 +218,16 @@ class DeformableQuantities(Quantities):
         return [self._agent_steps(axis, steps) for axis in (0, 1)], \
             [Lin.zero(steps.size * self.formation.n_agents)], self.step
 
+    def agent_positions(self, agents: NDArray[np.int64], nodes: NDArray[np.int64],
+                        direction: NDArray[np.float64]) -> Lin:
+        """``direction_r · r_{agents[r]}`` at ``nodes[r]``, row by row (direction (p, 2)):
+        ``n · (c_k + Σ_j x_kj B_j d_i)``."""
+        basis = self.formation.family.basis
+        coef = np.einsum("jab,nb->naj", basis, self.formation.offsets)       # (N, 2, n)
+        along = np.einsum("pa,paj->pj", direction, coef[agents])
+        cols = np.concatenate([self.centroid[nodes], self.maps[nodes]], axis=1)
+        return Lin(cols, np.concatenate([direction, along], axis=1))
+
     def _agent_steps(self, axis: int, steps: NDArray[np.int64]) -> Lin:
         basis = self.formation.family.basis
         coef = np.einsum("jb,nb->nj", basis[:, axis, :], self.formation.offsets)  # (N, n)
@@ -342,8 +353,16 @@ def _cost(problem: DeformableProblem, nv: int, K: int, n: int) -> tuple[
     return P, F, w
 
 
-def assemble_deformable(problem: ReducedProblem) -> DeformableQP:
-    """Build the :class:`DeformableQP` of a :class:`DeformableProblem` (vectorised).
+#: Rows a caller adds after the constraints' (the obstacle steps): ``extra(q, out, labels)``
+#: writes them into ``out`` (new unknowns through ``out.n``) and returns the linear cost
+#: ``(columns, weights)`` of any it added (slack penalties).
+Extra = Callable[["DeformableQuantities", RowBuilder, list[str]],
+                 tuple[NDArray[np.int64], NDArray[np.float64]]]
+
+
+def assemble_deformable(problem: ReducedProblem, extra: Extra | None = None) -> DeformableQP:
+    """Build the :class:`DeformableQP` of a :class:`DeformableProblem` (vectorised), with
+    the rows of ``extra`` (see :data:`Extra`) after the constraints'.
 
     Raises
     ------
@@ -375,13 +394,16 @@ def assemble_deformable(problem: ReducedProblem) -> DeformableQP:
         labels.append(scale_label(f.scale))
         _scale_rows(problem, q, out, len(labels) - 1)
     read_constraints(problem.constraints, q, out, labels)
+    linear = (np.zeros(0, np.int64), np.zeros(0)) if extra is None else extra(q, out, labels)
     nodes_n, n = n, out.n
     mats = out.matrices(n)
     P, F, w = _cost(problem, nv, K, n)
+    cost = np.zeros(n)
+    np.add.at(cost, linear[0], linear[1])
     index = DeformableIndex(centroid=centroid, heading=np.zeros(0, np.int64), maps=maps, n=n,
                             auxiliary=np.arange(nodes_n, n))
     return DeformableQP(
-        P=P, q=np.zeros(n), A=mats["A"], l=mats["l"], u=mats["u"], G=mats["G"], g=mats["g"],
+        P=P, q=cost, A=mats["A"], l=mats["l"], u=mats["u"], G=mats["G"], g=mats["g"],
         H=mats["H"], eta=mats["eta"], row_owner=mats["row_owner"],
         cone_owner=mats["cone_owner"], labels=tuple(labels), index=index, problem=problem,
         cost_factor=F, cost_weights=w, row_unit=mats.get("row_unit"),

@@ -14,8 +14,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import FormqpError
@@ -27,6 +29,7 @@ from ..model.constraints import (
     HeadingRange,
     Waypoint,
 )
+from ..model.regions import Obstacle, Region
 from ..model.transform import DeformableFormation, fit_map, lipman, singular_values
 from ..qp.affine import DeformableQP, scale_label
 from ..solvers.base import Solution
@@ -96,6 +99,8 @@ class DeformablePlan:
     shift : ndarray, shape (K+1, 2), or None
         The centroid minus the start centroid at the nodes to full precision, when known
         (the cost uses it).
+    scp : DeformableSCPInfo or None
+        How a plan among obstacles was found (None without obstacles or regions).
     """
 
     formation: DeformableFormation
@@ -105,6 +110,7 @@ class DeformablePlan:
     solution: Solution = field(kw_only=True)
     constraints: tuple[Constraint, ...] = field(default=(), kw_only=True)
     shift: NDArray[np.float64] | None = field(default=None, kw_only=True)
+    scp: Any = field(default=None, kw_only=True)
 
     @property
     def transform(self) -> str:
@@ -326,6 +332,31 @@ def _heading_range(con: Constraint, plan: DeformablePlan, dense: _Fitted,
     return float(out.max(initial=0.0))
 
 
+def _obstacle(con: Constraint, plan: DeformablePlan, dense: _Fitted, nodes: _Fitted
+              ) -> float:
+    assert isinstance(con, Obstacle)
+    steps = np.flatnonzero(con.interval_mask(plan.times))
+    if not steps.size:
+        return 0.0
+    pos = plan.positions
+    seg = np.stack([pos[steps], pos[steps + 1]], axis=2).reshape(-1, 2, 2)
+    gap = shapely.distance(shapely.linestrings(seg), shapely.Polygon(con.array))
+    return float(max(0.0, con.clearance - float(np.min(gap))))
+
+
+def _region(con: Constraint, plan: DeformablePlan, dense: _Fitted, nodes: _Fitted) -> float:
+    assert isinstance(con, Region)
+    pts = plan.at(dense.times[con.node_mask(dense.times)]).reshape(-1, 2)
+    if not pts.size:
+        return 0.0
+    shape = shapely.Polygon(con.array)
+    points = shapely.points(pts)
+    outside = ~shapely.covers(shape, points)
+    if not outside.any():
+        return 0.0
+    return float(np.max(shapely.distance(shape, points[outside])))
+
+
 #: How each constraint class is checked on a plan's agent positions (the checks'
 #: own reading of the classes :data:`formqp.qp.canon.CANON_METHODS` writes as rows for
 #: these plans).
@@ -335,6 +366,8 @@ CHECKS: dict[type[Constraint], Check] = {
     AgentSpeed: _agent_speed,
     Waypoint: _waypoint,
     HeadingRange: _heading_range,
+    Obstacle: _obstacle,
+    Region: _region,
 }
 
 
@@ -371,9 +404,12 @@ def deformable_violations(plan: DeformablePlan, samples: int = 8) -> dict[str, f
     return out
 
 
-def recover_deformable(qp: DeformableQP, solution: Solution) -> DeformablePlan:
+def recover_deformable(qp: DeformableQP, solution: Solution,
+                       constraints: tuple[Constraint, ...] | None = None,
+                       scp: Any = None) -> DeformablePlan:
     """The :class:`DeformablePlan` of an accepted solution; failures are errors (as
-    :func:`formqp.recovery.plan.recover`)."""
+    :func:`formqp.recovery.plan.recover`). ``constraints`` are the plan's when the QP's
+    problem holds only some of them (the obstacle steps), ``scp`` how it was found."""
     accept(qp, solution)
     assert solution.x is not None
     problem = qp.problem
@@ -384,5 +420,6 @@ def recover_deformable(qp: DeformableQP, solution: Solution) -> DeformablePlan:
     maps = maps.copy()
     maps[0], maps[-1] = np.eye(2), formation.goal_map
     return DeformablePlan(formation=formation, times=problem.times, centroid=centroid,
-                          maps=maps, solution=solution, constraints=problem.constraints,
-                          shift=_shift(qp, solution))
+                          maps=maps, solution=solution,
+                          constraints=problem.constraints if constraints is None
+                          else constraints, shift=_shift(qp, solution), scp=scp)
