@@ -15,6 +15,7 @@ import math
 import cvxpy as cp
 import numpy as np
 import pytest
+import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from solved_problems import BACKENDS, rotate
@@ -475,3 +476,57 @@ def test_scenario_errors_name_the_field(extra: str, field: str, text: str) -> No
     err = _scenario_error(GRID + extra)
     assert err.field == field
     assert text in err.reason
+
+
+# -- obstacles --------------------------------------------------------------------------
+
+SQUARE = np.array([[-0.75, -0.75], [0.75, -0.75], [0.75, 0.75], [-0.75, 0.75]])
+GAP = [formqp.Region([[-6, -5], [6, -5], [6, 5], [-6, 5]]),
+       formqp.Obstacle([[-6, -0.1], [-0.5, -0.1], [-0.5, 0.1], [-6, 0.1]], clearance=0.05),
+       formqp.Obstacle([[0.5, -0.1], [6, -0.1], [6, 0.1], [0.5, 0.1]], clearance=0.05)]
+
+
+def _gap_plan(**kw):
+    return formqp.plan(SQUARE + [0.3, -3], SQUARE + [-0.2, 3], duration=4.0, steps=24,
+                       constraints=GAP, transform="similarity", scale=(0.5, 1.0),
+                       solver="clarabel", **kw)
+
+
+def test_square_shrinks_through_a_gap_it_cannot_pass_rigidly() -> None:
+    with pytest.raises(InfeasibleError, match="no route"):
+        formqp.plan(SQUARE + [0.3, -3], SQUARE + [-0.2, 3], duration=4.0, steps=24,
+                    constraints=GAP)
+    plan = _gap_plan()
+    assert plan.scp is not None and plan.scp.converged
+    # Independent dense check: every sampled agent position keeps the clearance.
+    t = np.linspace(0.0, plan.duration, 50 * plan.steps + 1)
+    pts = shapely.points(plan.at(t).reshape(-1, 2))
+    for wall in GAP[1:]:
+        gap = shapely.distance(shapely.Polygon(wall.array), pts)
+        assert gap.min() >= wall.clearance - 1e-7
+    assert _pair_ratio(plan) >= 0.5 - 1e-7
+    assert plan.max_violation < 1e-7, plan.violations
+    # The gap is 1 m less twice the clearance: the square (1.5 m) must shrink below 0.6.
+    assert plan.scale.min() <= 0.9 / 1.5 + 1e-6
+    free = closed_form(SQUARE + [0.3, -3], SQUARE + [-0.2, 3], 4.0, np.ones(4), "similarity")
+    assert plan.cost > free
+
+
+@pytest.mark.slow
+def test_gap_plan_against_ipopt() -> None:
+    from formqp.bench.baselines.deformable_ipopt import solve_deformable_ipopt
+
+    plan = _gap_plan()
+    ref = solve_deformable_ipopt(SQUARE + [0.3, -3], SQUARE + [-0.2, 3], duration=4.0,
+                                 steps=24, transform="similarity", scale=(0.5, 1.0),
+                                 obstacles=GAP[1:], initial=plan.positions)
+    assert ref.success
+    # IPOPT's slices are free (its problem is larger): at most formqp's cost, and close.
+    assert ref.cost <= plan.cost * (1 + 1e-7)
+    assert plan.cost <= ref.cost * (1 + 1e-3)
+
+
+def test_corridor_and_non_convex_region_refused() -> None:
+    L = formqp.Region([[-9, -9], [9, -9], [9, 0], [0, 0], [0, 9], [-9, 9]])
+    with pytest.raises(FormqpError, match="convex regions"):
+        formqp.plan(SQUARE, SQUARE * 0.8 + [-2, 2], transform="similarity", constraints=[L])

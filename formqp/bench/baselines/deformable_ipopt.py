@@ -19,18 +19,31 @@ heading ψ_k per interval rather than formqp's fixed slices:
 So the similarity model is the exact continuous-time problem and its optimum is at most
 formqp's (whose slices are fixed): a local optimum found by IPOPT from the straight
 line, which is all a local method gives.
+
+Obstacles (``obstacles=``, convex pieces with a clearance) are per-agent rows with a free
+separating line per agent, interval and piece: a unit normal ``n`` (``|n|² = 1``) and an
+offset ``b`` with ``n · v <= b`` for the piece's vertices and ``n · r >= b + clearance`` at
+both ends of the agent's segment. ``initial=`` starts IPOPT from given agent positions
+(the lines start from the piece's centre towards the segment's middle).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...model.transform import DeformableFormation, deformable_problem, make_deformable_formation
+from ...model.regions import Obstacle
+from ...model.transform import (
+    DeformableFormation,
+    deformable_problem,
+    fit_map,
+    make_deformable_formation,
+)
 from ._ipopt import import_casadi, run_ipopt
 
 __all__ = ["DeformableIpoptSolution", "solve_deformable_ipopt"]
@@ -93,12 +106,36 @@ def _bounds(ca: Any, opti: Any, f: DeformableFormation, X: Any, psi0: NDArray) -
     return psi
 
 
+def _obstacle_rows(opti: Any, positions: list[Any], guess: NDArray,
+                   obstacles: Sequence[Obstacle], times: NDArray) -> None:
+    """A free separating line per agent, interval (in the window) and convex piece."""
+    for con in obstacles:
+        steps = np.flatnonzero(con.interval_mask(times))
+        for piece in (np.asarray(p, float) for p in con.plan_pieces):
+            centre = piece.mean(axis=0)
+            for i, R in enumerate(positions):
+                for k in steps:
+                    n = opti.variable(2)
+                    b = opti.variable()
+                    mid = 0.5 * (guess[k, i] + guess[k + 1, i]) - centre
+                    n0 = mid / max(float(np.linalg.norm(mid)), 1e-9)
+                    opti.set_initial(n, n0)
+                    opti.set_initial(b, float((piece @ n0).max()))
+                    opti.subject_to(n[0]**2 + n[1]**2 == 1)
+                    for v in piece:
+                        opti.subject_to(n[0] * v[0] + n[1] * v[1] <= b)
+                    for node in (k, k + 1):
+                        opti.subject_to(n[0] * R[0, node] + n[1] * R[1, node]
+                                        >= b + con.clearance)
+
+
 def solve_deformable_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
                            steps: int = 100, transform: str = "similarity", scale: Any = None,
                            weights: ArrayLike | None = None, winding: int = 0,
                            tol: float = 1e-10,
-                           ipopt_options: dict[str, Any] | None = None
-                           ) -> DeformableIpoptSolution:
+                           ipopt_options: dict[str, Any] | None = None,
+                           obstacles: Sequence[Obstacle] = (),
+                           initial: ArrayLike | None = None) -> DeformableIpoptSolution:
     """Solve the per-agent problem of a ``transform`` plan with IPOPT from the straight
     line (the unconstrained optimum), slice headings started at formqp's.
 
@@ -119,8 +156,15 @@ def solve_deformable_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 
     X = opti.variable(n, K + 1)
     x0, x1 = f.family.coordinates(np.eye(2)), f.family.coordinates(f.goal_map)
     s = np.linspace(0.0, 1.0, K + 1)
-    opti.set_initial(C, np.outer(f.start_centroid, 1 - s) + np.outer(f.goal_centroid, s))
-    opti.set_initial(X, np.outer(x0, 1 - s) + np.outer(x1, s))
+    if initial is None:
+        guess = ((1 - s)[:, None, None] * f.start + s[:, None, None] * f.goal)
+    else:
+        guess = np.asarray(initial, dtype=float)
+    c_guess = np.einsum("n,kna->ka", f.weights, guess) / f.mass
+    x_guess = np.stack([f.family.coordinates(A) for A in
+                        fit_map(f.family, f.offsets, guess - c_guess[:, None], f.weights)])
+    opti.set_initial(C, c_guess.T)
+    opti.set_initial(X, x_guess.T)
     opti.subject_to(C[:, 0] == f.start_centroid)
     opti.subject_to(C[:, K] == f.goal_centroid)
     opti.subject_to(X[:, 0] == x0)
@@ -131,13 +175,13 @@ def solve_deformable_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 
         # B_j d_i: agent i's position is C + Σ_j X_j (B_j d_i), tied to its own states.
         coef = np.einsum("jab,b->aj", f.family.basis, f.offsets[i])
         R = opti.variable(2, K + 1)
-        opti.set_initial(R, np.outer(f.start_centroid, 1 - s) + np.outer(f.goal_centroid, s)
-                         + coef @ (np.outer(x0, 1 - s) + np.outer(x1, s)))
+        opti.set_initial(R, guess[:, i].T)
         opti.subject_to(R == C + ca.DM(coef) @ X)
         d = R[:, 1:] - R[:, :-1]
         cost = cost + f.weights[i] * ca.sumsqr(d) / (2.0 * h)
         positions.append(R)
     _bounds(ca, opti, f, X, problem.slice_headings())
+    _obstacle_rows(opti, positions, guess, obstacles, problem.times)
     opti.minimize(cost)
     run = run_ipopt(opti, t0, ipopt_options, tol=tol, max_iter=3000)
     sol = run.sol
