@@ -163,11 +163,7 @@ def test_bad_scale_and_transform() -> None:
         formqp.plan(SHAPE, SHAPE, scale=(0.5, 1))
 
 
-def test_obstacles_and_acceleration_limits_refused() -> None:
-    wall = formqp.Obstacle([[1, -5], [2, -5], [2, -1], [1, -1]])
-    with pytest.raises(FormqpError, match="Obstacle: not supported with "
-                                          "transform='similarity'"):
-        formqp.plan(SHAPE, SHAPE @ SIM.T + MOVE, transform="similarity", constraints=[wall])
+def test_acceleration_limits_refused() -> None:
     with pytest.raises(FormqpError, match="acceleration"):
         formqp.plan(SHAPE, SHAPE @ AFF.T, transform="affine",
                     constraints=[formqp.CentroidAcceleration(max=1.0)])
@@ -469,8 +465,8 @@ def test_scenario_transform_and_scale_keys() -> None:
      '[[constraints]]\ntype = "TurnRate"\nmax_deg_per_s = 10\n', "constraints[0] (TurnRate)",
      "not convex"),
     ('goal_pose = { x = 1, y = 0, heading_deg = 0 }\ntransform = "similarity"\n'
-     '[[constraints]]\ntype = "Obstacle"\nvertices = [[3, 3], [4, 3], [4, 4]]\n',
-     "constraints[0] (Obstacle)", "not planned for formations that scale"),
+     '[[constraints]]\ntype = "Region"\nvertices = [[-9, -9], [9, -9], [9, 0], [0, 0], '
+     '[0, 9], [-9, 9]]\n', "constraints[0] (Region)", "take obstacles and convex regions"),
 ])
 def test_scenario_errors_name_the_field(extra: str, field: str, text: str) -> None:
     err = _scenario_error(GRID + extra)

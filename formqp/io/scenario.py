@@ -101,6 +101,7 @@ from ..model.transform import (
     unconstrained_cost,
 )
 from ..obstacles import MODES
+from ..obstacles.deformable import geometric_refusal
 from ..planner import closed_form, plan
 from ..qp.affine import REFUSED
 from ..qp.canon import CANON_METHODS
@@ -577,10 +578,10 @@ class _Validator:
             raise self.fail("dynamics", f"transform = \"{transform}\" plans minimum-velocity "
                                         f"motions only")
         for i, con in enumerate(cons):
-            why = REFUSED.get(type(con))
-            if why is None and type(con) not in CANON_METHODS:
-                why = (f"not supported with transform = \"{transform}\" (regions, corridors "
-                       f"and obstacles are not planned for formations that scale and shear)")
+            why = REFUSED.get(type(con)) or geometric_refusal(con)
+            if why is None and type(con) not in CANON_METHODS and not isinstance(
+                    con, _regions.Obstacle | _regions.Region):
+                why = f"not supported with transform = \"{transform}\""
             if why is not None:
                 raise self.fail(f"constraints[{i}] ({type(con).__name__})", why)
 
@@ -841,7 +842,10 @@ class ScenarioResult:
         label = "closed form" if not self.constraints_bind else "unconstrained"
         bind = ", constraints or scale bind" if self.constraints_bind else ""
         what = "scale" if p.transform == "similarity" else "singular values"
-        return [
+        steps = [] if p.scp is None else [
+            f"  obstacles       {p.scp.iterations} convex steps from the {p.scp.initial}, "
+            f"converged {p.scp.converged}, QP time {p.scp.qp_time * 1e3:.1f} ms in all"]
+        return [*steps,
             f"  cost            {p.cost:.6f}",
             f"  {label:<16}{self.unconstrained_cost:.6f}{bind}",
             f"  transform       {p.transform}, scale bounds [{lo:g}, {hi:g}], {what} "

@@ -38,7 +38,8 @@ from ..qp.affine import DeformableQP, DeformableQuantities, assemble_deformable
 from ..qp.rows import Lin, RowBuilder
 from ..solvers.base import Solution, Status
 
-__all__ = ["DeformableSCPInfo", "obstacle_violation", "plan_deformable_geometric"]
+__all__ = ["DeformableSCPInfo", "geometric_refusal", "obstacle_violation",
+           "plan_deformable_geometric"]
 
 #: Slacks below this (metres) count as zero.
 _SLACK_TOL = 1e-7
@@ -70,6 +71,15 @@ class DeformableSCPInfo:
     qp_time: float
     initial_time: float
     history: tuple[float, ...]
+
+
+def geometric_refusal(con: Constraint) -> str | None:
+    """Why a plan that scales and shears cannot take ``con`` (None: it can, or ``con``
+    is no region, corridor or obstacle)."""
+    if isinstance(con, Corridor) or (isinstance(con, Region) and not con.convex):
+        return ("plans that scale and shear take obstacles and convex regions (a corridor "
+                "or a non-convex region has no reading for them yet)")
+    return None
 
 
 def _pieces(con: Obstacle) -> list[NDArray[np.float64]]:
@@ -244,10 +254,9 @@ def plan_deformable_geometric(problem: DeformableProblem, solver: str,
     obstacles = [c for c in problem.constraints if isinstance(c, Obstacle)]
     regions = [c for c in problem.constraints if isinstance(c, Region)]
     for con in problem.constraints:
-        if isinstance(con, Corridor) or (isinstance(con, Region) and not con.convex):
-            raise FormqpError(f"{con.label()}: plans that scale and shear take obstacles and "
-                              f"convex regions (a corridor or a non-convex region has no "
-                              f"reading for them yet)")
+        why = geometric_refusal(con)
+        if why is not None:
+            raise FormqpError(f"{con.label()}: {why}")
     standard = tuple(c for c in problem.constraints if not isinstance(c, Obstacle | Region))
     base = replace(problem, constraints=standard)
     labels = ([f"obstacles ({len(obstacles)})"] if obstacles else []) + [

@@ -153,9 +153,9 @@ class DeformableQuantities(Quantities):
     def __init__(self, problem: DeformableProblem, index: DeformableIndex) -> None:
         f = problem.deformable
         super().__init__(problem.times, 2, f.radius, True,
-                         f"not supported with transform={f.transform!r} (regions, corridors "
-                         f"and obstacles are not planned for formations that scale and "
-                         f"shear)", REFUSED)
+                         f"not read by this assembly with transform={f.transform!r} "
+                         f"(obstacles and convex regions are planned by "
+                         f"formqp.obstacles.deformable)", REFUSED)
         self.centroid = index.centroid
         self.maps = index.maps
         self.formation = f
