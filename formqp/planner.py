@@ -250,7 +250,7 @@ def _plan_deformable(start: ArrayLike, goal: ArrayLike, duration: float, steps: 
                 else solver)
         _check_matrices(name, transform)
         qp, solution, info = plan_deformable_geometric(problem, name, get_solver(name),
-                                                       settings)
+                                                       settings, plan)
         return recover_deformable(qp, solution, constraints=problem.constraints, scp=info)
     qp = assemble_deformable(problem)
     name = pick(qp) if str(solver).lower() == AUTO else solver

@@ -77,7 +77,12 @@ def test_whole_library_passes(library_run):
         folder = out / row["name"]
         meta = json.loads((folder / "plan.json").read_text())
         assert all((folder / f).is_file() for f in meta["files"])
-        if row["status"] == "optimal":
+        if row["status"] == "optimal" and meta["scenario"].get("transform", "rigid") != "rigid":
+            # A shape that scales has no distance error; its pairs keep the lower bound.
+            lo = meta["scenario"]["scale"][0]
+            assert meta["plan"]["min_distance_ratio"] >= lo - 1e-7
+            assert "trajectory.csv" in meta["files"]
+        elif row["status"] == "optimal":
             assert float(row["distance_error"]) < 1e-9
             assert {"trajectory.csv", "plan.png"} <= set(meta["files"])
     md = (out / "summary.md").read_text()

@@ -181,12 +181,14 @@ def _extra(lines: _Lines, penalty: float, regions: list[Region], labels_of: list
     return add
 
 
+#: The rigid planner, ``formqp.plan``'s signature (passed in: this module is below it).
+RigidPlanner = Callable[..., Any]
+
+
 def _initial(problem: DeformableProblem, geometric: tuple[Constraint, ...],
-             solver: str) -> tuple[NDArray[np.float64], str]:
+             solver: str, plan: RigidPlanner) -> tuple[NDArray[np.float64], str]:
     """The first path (K+1, N, 2): the rigid plan of the formation at its lower scale
     bound (at least 0.05) among the same obstacles, else the straight line."""
-    from ..planner import plan  # the rigid planner (this module is below it)
-
     f = problem.deformable
     K = problem.steps
     s = np.linspace(0.0, 1.0, K + 1)[:, None, None]
@@ -237,9 +239,10 @@ def _solve_step(problem: DeformableProblem, lines: _Lines, penalty: float,
 
 def plan_deformable_geometric(problem: DeformableProblem, solver: str,
                               solve: Callable[..., Solution], settings: Mapping[str, Any],
-                              max_steps: int = 60, rtol: float = 1e-7
+                              rigid: RigidPlanner, max_steps: int = 60, rtol: float = 1e-7
                               ) -> tuple[DeformableQP, Solution, DeformableSCPInfo]:
-    """Plan ``problem`` with its obstacles and convex regions (see the module docstring).
+    """Plan ``problem`` with its obstacles and convex regions (see the module docstring);
+    ``rigid`` plans the shrunk formation's first path (``formqp.plan``).
 
     Raises
     ------
@@ -262,7 +265,7 @@ def plan_deformable_geometric(problem: DeformableProblem, solver: str,
     labels = ([f"obstacles ({len(obstacles)})"] if obstacles else []) + [
         r.label() for r in regions]
     began = time.perf_counter()
-    path, origin = _initial(problem, tuple(obstacles) + tuple(regions), solver)
+    path, origin = _initial(problem, tuple(obstacles) + tuple(regions), solver, rigid)
     initial_time = time.perf_counter() - began
     f = problem.deformable
     penalty = 1e3 * max(unconstrained_cost(f, problem.duration), 1.0) / max(f.radius, 1e-6)
