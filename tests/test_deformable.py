@@ -435,7 +435,8 @@ def test_scenario_transform_and_scale_keys() -> None:
     assert r.constraints_bind and r.cost > r.unconstrained_cost
     assert r.plan.min_distance_ratio >= 0.5 - 1e-7
     files = r.files(plot=True)
-    assert sorted(files) == ["plan.json", "trajectory.csv"]
+    assert sorted(files) == ["plan.json", "plan.png", "trajectory.csv"]
+    assert files["plan.png"].startswith(b"\x89PNG")
     head, first = files["trajectory.csv"].decode().splitlines()[:2]
     assert head.endswith(",a11,a12,a21,a22")
     assert [float(v) for v in first.split(",")[3:5]] == s.start[0].tolist()

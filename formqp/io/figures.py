@@ -43,9 +43,9 @@ from ..recovery.trajectory import Trajectory
 # Figures take any Trajectory (Plan.plot draws through this module, so this one cannot
 # import Plan); a plan's cost and route are read where they exist.
 
-__all__ = ["agent_colors", "draw_plan", "draw_plan_3d", "draw_route_cells", "plan_figure",
-           "plan_figure_3d", "render_animation", "render_figure", "render_figure_3d",
-           "shown_agents", "to_png"]
+__all__ = ["agent_colors", "deformable_figure", "draw_plan", "draw_plan_3d",
+           "draw_route_cells", "plan_figure", "plan_figure_3d", "render_animation",
+           "render_figure", "render_figure_3d", "shown_agents", "to_png"]
 
 # Above this many agents the picture is thinned: few snapshots, a subset of the paths.
 _MANY_AGENTS = 12
@@ -366,6 +366,60 @@ def plan_figure(plan: Trajectory, *, title: str = "", snapshots: int | None = No
     bottom = fig.add_subplot(grid[1, 1], sharex=top)
     _trajectory_panel(left, plan, _snapshots(plan, snapshots))
     _pose_panels(top, bottom, plan)
+    return fig
+
+
+def deformable_figure(plan: Any, *, title: str = "", snapshots: int | None = None,
+                      size: tuple[float, float] = (11.0, 4.8)) -> Figure:
+    """The figure of a :class:`~formqp.recovery.affine.DeformablePlan` (a formation that
+    scales and shears): the agents' straight-segment paths with the formation's hull at
+    ``snapshots`` times, so the shape is seen changing, beside its scale against time
+    (|z| for a similarity, both singular values for an affine map) with the bounds."""
+    fig = _figure(plan, title, size)
+    left, right = fig.subplots(1, 2, width_ratios=[1.25, 1.0])
+    n = plan.formation.n_agents
+    colors = _colors(n)
+    keys = _draw_scene(left, plan)
+    shown = shown_agents(n)
+    paths = plan.positions[:, shown]
+    left.add_collection(LineCollection(list(np.transpose(paths, (1, 0, 2))),
+                                       colors=colors[shown], linestyles=":",
+                                       linewidths=0.6 if n > _MANY_AGENTS else 1.2))
+    count = _snapshots(plan, snapshots)
+    for j, t in enumerate(np.linspace(0.0, plan.duration, count)):
+        pts = plan.at(t)
+        _draw_body(left, pts, alpha=0.15 + 0.35 * j / max(1, count - 1))
+        left.scatter(pts[:, 0], pts[:, 1], c=colors, s=_marker_size(n), zorder=3,
+                     edgecolors="none")
+    (centroid,) = left.plot(plan.centroid[:, 0], plan.centroid[:, 1], color="red",
+                            linewidth=1.8, zorder=4)
+    left.autoscale_view()
+    left.set_aspect("equal", adjustable="datalim")
+    left.set_xlabel("x (m)")
+    left.set_ylabel("y (m)")
+    left.set_title(f"trajectory ({count} snapshots), closest pair "
+                   f"{plan.min_distance:.3g} m", fontsize=10)
+    keys.insert(0, (centroid, "centroid"))
+    handles, labels = zip(*keys, strict=True)
+    left.legend(handles, labels, loc="best", fontsize=7, framealpha=0.8)
+    left.grid(True, alpha=0.3)
+    sv = plan.singular_values
+    if plan.transform == "similarity":
+        right.plot(plan.times, sv[:, 0], color="tab:blue", label="scale |z|")
+    else:
+        right.plot(plan.times, sv[:, 0], color="tab:blue", label="σ_max")
+        right.plot(plan.times, sv[:, 1], color="tab:green", label="σ_min")
+    lo, hi = plan.formation.scale
+    for bound, name in ((lo, "lower bound"), (hi, "upper bound")):
+        if 0.0 < bound < np.inf:
+            right.axhline(bound, color="0.4", linestyle="--", linewidth=0.9)
+            right.annotate(name, (plan.times[0], bound), xytext=(2, 3),
+                           textcoords="offset points", fontsize=7, color="0.3")
+    right.set_xlabel("t (s)")
+    right.set_ylabel("scale against the start")
+    right.set_title("the formation's scale", fontsize=10)
+    right.legend(loc="best", fontsize=7)
+    right.grid(True, alpha=0.3)
     return fig
 
 

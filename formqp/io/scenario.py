@@ -879,9 +879,16 @@ class ScenarioResult:
 
         out: dict[str, bytes] = {}
         if isinstance(self.plan, DeformablePlan):
-            # No figures yet for a shape that changes: the trajectory and the metadata.
+            # The trajectory and the figure (no GIF or HTML view yet for a shape that
+            # changes).
             making("trajectory.csv")
             out["trajectory.csv"] = deformable_trajectory_csv(self.plan)
+            if plot:
+                from . import figures
+
+                making("plan.png")
+                out["plan.png"] = figures.to_png(figures.deformable_figure(
+                    self.plan, title=self.scenario.name))
         elif self.plan is not None:
             size = trajectory_csv_size(self.plan)
             big = size > TRAJECTORY_WARN_BYTES
