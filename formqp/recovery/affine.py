@@ -246,6 +246,8 @@ class DeformablePlan:
             "max_violation": self.max_violation, "solver": s.solver, "status": s.status.value,
             "iterations": s.iterations, "setup_time": s.setup_time, "solve_time": s.solve_time,
             "primal_residual": s.primal_residual(), "approximation": s.approximation,
+            "convex_steps": None if self.scp is None else self.scp.iterations,
+            "converged": None if self.scp is None else self.scp.converged,
         }
 
     def __repr__(self) -> str:
