@@ -527,3 +527,24 @@ def test_corridor_and_non_convex_region_refused() -> None:
     L = formqp.Region([[-9, -9], [9, -9], [9, 0], [0, 0], [0, 9], [-9, 9]])
     with pytest.raises(FormqpError, match="convex regions"):
         formqp.plan(SQUARE, SQUARE * 0.8 + [-2, 2], transform="similarity", constraints=[L])
+
+
+def test_affine_rectangle_squeezes_through_a_gap() -> None:
+    # A 2 m × 1 m rectangle through a 1.2 m gap, as an affine formation.
+    rect = np.array([[-1.0, -0.5], [1.0, -0.5], [1.0, 0.5], [-1.0, 0.5]])
+    walls = [formqp.Region([[-6, -5], [6, -5], [6, 5], [-6, 5]]),
+             formqp.Obstacle([[-6, -0.1], [-0.6, -0.1], [-0.6, 0.1], [-6, 0.1]]),
+             formqp.Obstacle([[0.6, -0.1], [6, -0.1], [6, 0.1], [0.6, 0.1]])]
+    goal = rect @ np.diag([1.2, 0.8]).T + [0, 3]
+    plan = formqp.plan(rect + [0, -3], goal, duration=4.0, steps=24, constraints=walls,
+                       transform="affine", scale=(0.4, 1.5), solver="clarabel")
+    t = np.linspace(0.0, plan.duration, 50 * plan.steps + 1)
+    pts = shapely.points(plan.at(t).reshape(-1, 2))
+    for wall in walls[1:]:
+        assert shapely.distance(shapely.Polygon(wall.array), pts).min() >= -1e-9
+    # The plan narrows it to the gap's 1.2 m (σ_min 0.6) rather than turning it a
+    # quarter turn and back.
+    assert plan.singular_values[:, 1].min() <= 0.6 + 1e-6
+    assert _pair_ratio(plan) >= 0.4 - 1e-7 and plan.max_violation < 1e-7
+    ref = closed_form(rect + [0, -3], goal, 4.0, np.ones(4), "affine")
+    assert plan.cost > ref
