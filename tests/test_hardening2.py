@@ -364,3 +364,118 @@ def test_the_osqp_session_still_plans_what_a_cold_plan_does():
                            constraints=[formqp.TurnRate(0.8), formqp.CentroidSpeed(2.0)])
         assert warm.cost == pytest.approx(cold.cost, rel=1e-6)
         start = warm.at(warm.times[3])
+
+
+# 10. The checks fit the agents' poses once ------------------------------------------------
+
+def _checked_constraints() -> list[formqp.Constraint]:
+    """Constraints the straight plan below breaks, windows starting inside intervals."""
+    return [formqp.CentroidBox(upper=(1.0, np.inf), start=0.33), formqp.CentroidSpeed(0.5),
+            formqp.TurnRate(0.5, start=0.21, end=0.77), formqp.HeadingRange(upper=0.5),
+            formqp.Waypoint(time=0.5, centroid=(0.0, 3.0), heading=0.1),
+            formqp.AgentSpeed(0.5),
+            formqp.Region(vertices=((-1.0, -1.0), (1.5, -1.0), (1.5, 2.0), (-1.0, 2.0))),
+            formqp.Obstacle(vertices=((1.6, 0.1), (1.9, 0.1), (1.75, 0.4)), clearance=0.5)]
+
+
+def _straight(n: int, steps: int = 12) -> formqp.Plan:
+    rng = np.random.default_rng(3)
+    start = rng.normal(size=(n, 2))
+    weights = rng.uniform(0.5, 2.0, size=n)
+    p = formqp.closed_form(start, _moved(start, 1.3, (2.5, 1.0)), 1.0, steps, weights=weights)
+    return formqp.Plan(formation=p.formation, times=p.times, centroid=p.centroid,
+                       heading=p.heading, solution=p.solution,
+                       constraints=tuple(_checked_constraints()))
+
+
+def _old_violations(path: formqp.Plan, samples: int = 8) -> dict[str, float]:
+    """The former computation: a rigid fit of every agent at every dense time, and the
+    hull placed by a fit of the agents for each geometric constraint."""
+    from formqp.recovery import checks
+
+    times, h = path.times, float(path.times[1] - path.times[0])
+    frac = (np.arange(samples) + 0.5) / samples
+    edges = [t for c in path.constraints if not isinstance(c, formqp.Waypoint)
+             for t in c.window(path.duration)]
+    dense = np.unique(np.concatenate([times, (times[:-1, None] + h * frac).ravel(),
+                                      np.clip(edges, 0.0, path.duration)]))
+    centroid, heading = checks._poses(path, dense)
+    node_c, node_th = checks._poses(path, times)
+    at = checks._Samples(path, dense, centroid, heading, node_c, node_th, h)
+    out = {}
+    for con in path.constraints:
+        if isinstance(con, formqp.Region | formqp.Obstacle):
+            out[con.label()] = checks._geometric(con, dense, checks.shape_at(path, dense))
+        else:
+            out[con.label()] = checks.CHECKS[type(con)][0](con, at)
+    return out
+
+
+@pytest.mark.parametrize("n", [5, 80])
+def test_the_violations_are_those_of_the_fit_at_every_sample(n):
+    path = _straight(n)
+    new, old = path.violations, _old_violations(path)
+    assert new.keys() == old.keys()
+    assert all(v > 1e-3 for v in old.values()), old  # every constraint is broken
+    for key in old:
+        assert new[key] == pytest.approx(old[key], rel=1e-9, abs=1e-12), key
+
+
+def test_the_agents_are_fitted_once_for_the_distance_the_violations_and_the_summary(
+        monkeypatch):
+    from formqp.recovery import checks
+    from formqp.recovery import plan as plan_module
+
+    calls = {"fit": 0, "poses": 0, "nodes": 0}
+
+    def counted(name, fn):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(checks, "_fit_centred", counted("fit", checks._fit_centred))
+    monkeypatch.setattr(checks, "_poses", counted("poses", checks._poses))
+    monkeypatch.setattr(plan_module, "node_fit", counted("nodes", plan_module.node_fit))
+    # The agent-speed check differentiates the positions themselves: left out here.
+    path = _straight(80, steps=40)
+    path = formqp.Plan(formation=path.formation, times=path.times, centroid=path.centroid,
+                       heading=path.heading, solution=path.solution,
+                       constraints=tuple(c for c in path.constraints
+                                         if not isinstance(c, formqp.AgentSpeed)))
+    path.summary()
+    assert len(path.violations) == len(path.constraints)
+    # One fit per block of nodes (one block here), no fit at the samples: the
+    # waypoint's own two times are its only other fit.
+    blocks = -(-path.times.size // max(1, checks.BLOCK_POINTS // 80))
+    assert calls["nodes"] == 1
+    assert calls["fit"] == blocks + 1
+    assert calls["poses"] == 1
+
+
+def test_a_broken_plan_is_still_caught_by_the_node_fit():
+    good = _straight(80)
+    box = formqp.CentroidBox(lower=(-10.0, -10.0), upper=(10.0, 10.0))
+    rate = formqp.TurnRate(3.0)
+
+    def with_(centroid, heading):
+        return formqp.Plan(formation=good.formation, times=good.times, centroid=centroid,
+                           heading=heading, solution=good.solution, constraints=(box, rate))
+
+    assert with_(good.centroid, good.heading).max_violation == 0.0
+    centroid = good.centroid.copy()
+    centroid[5, 0] = 12.5  # one node outside the box by 2.5
+    broken = with_(centroid, good.heading)
+    assert broken.violations[box.label()] == pytest.approx(2.5, rel=1e-9)
+    heading = good.heading.copy()
+    heading[7] += 0.5  # a turn of 0.5 rad more in one interval of 1/12 s, and back
+    h = float(good.times[1])
+    rates = np.abs(np.diff(heading)) / h
+    assert with_(good.centroid, heading).violations[rate.label()] == pytest.approx(
+        rates.max() - 3.0, rel=1e-9)
+    # Agents off their rigid places are seen by the distance check from the same fit.
+    bent = with_(good.centroid, good.heading)
+    positions = bent.positions.copy()
+    positions[4, 10] += (0.0, 0.3)
+    object.__setattr__(bent, "positions", positions)
+    assert 0.3 <= bent.distance_error <= 0.6

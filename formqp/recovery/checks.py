@@ -8,8 +8,9 @@ solver's vector.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -32,9 +33,9 @@ from ..model.constraints import (
 from ..model.regions import Corridor, Obstacle, Region
 from .trajectory import BLOCK_POINTS, Trajectory
 
-__all__ = ["EXACT_PAIRS_LIMIT", "constraint_violations", "distance_bound", "distance_error",
-           "geometric_violation", "geometric_violations", "path_distance_error", "rigid_fit",
-           "rigid_fit_xy", "shape_at"]
+__all__ = ["EXACT_PAIRS_LIMIT", "NodeFit", "constraint_violations", "distance_bound",
+           "distance_error", "geometric_violation", "geometric_violations", "node_fit",
+           "path_distance_error", "rigid_fit", "rigid_fit_xy", "shape_at"]
 
 #: Up to this many agents distance_error compares every pair; above it, it is a bound.
 EXACT_PAIRS_LIMIT = 50
@@ -149,15 +150,80 @@ def _distance_bound_3d(start: NDArray, positions: NDArray, chunk: int) -> float:
     return 2.0 * worst
 
 
-def path_distance_error(path: Trajectory) -> float:
-    """:func:`distance_error` of a path's nodes; above the exact limit the positions are
-    computed block by block (:meth:`Trajectory.node_blocks`), never all at once, for a
-    planar formation (a 3-D one's are computed whole)."""
+@dataclass(frozen=True)
+class NodeFit:
+    """Poses re-derived from the agent positions at the nodes, in one pass over them.
+
+    Attributes
+    ----------
+    centroid : ndarray, shape (K+1, 2) or (K+1, 3)
+        Weighted centroid of the agents at each node.
+    heading : ndarray, shape (K+1,)
+        Rotation of the best rigid fit of the agents (their horizontal positions in
+        3-D) to the start, unwrapped along the nodes, 0 at t = 0.
+    residual : ndarray, shape (K+1,)
+        How far the agents at each node lie from that rigid image of the start,
+        ``max_i |r_i − (c + R(θ)(s_i − s̄))|`` (in 3-D with the vertical offsets about
+        the mean): :func:`distance_error`'s bound is twice its largest value.
+    """
+
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    residual: NDArray[np.float64]
+
+
+def node_fit(path: Trajectory) -> NodeFit:
+    """The rigid fit of the agents at every node of ``path``, vectorised and block by
+    block of nodes (:meth:`Trajectory.node_blocks`; positions are never held whole):
+    what :func:`path_distance_error` and :func:`constraint_violations` both read."""
+    f = path.formation
+    w = f.weights
+    # Equal weights: the weighted centroid is the fit's own mean.
+    weighted = None if np.all(w == w[0]) else w / w.sum()
+    ref = f.start[:, :2] - f.start[:, :2].mean(axis=0)
+    rx, ry = np.ascontiguousarray(ref[:, 0]), np.ascontiguousarray(ref[:, 1])
+    centroids, angles, residuals = [], [], []
+    for x, y, z in _node_coordinates(path):
+        c = [] if weighted is None else [np.einsum("...n,n->...", v, weighted) for v in (x, y)]
+        angle, centre, fit = _fit_centred(rx, ry, x, y, overwrite=True)
+        if z is not None:
+            dz = z - z.mean(axis=-1, keepdims=True) - (f.start[:, 2] - f.start[:, 2].mean())
+            fit = np.sqrt(fit**2 + np.abs(dz).max(axis=-1) ** 2)
+            c = [*(c or [centre[:, 0], centre[:, 1]]), np.einsum(
+                "...n,n->...", z, w / w.sum())]
+        centroids.append(np.stack(c, axis=-1) if c else centre)
+        angles.append(angle)
+        residuals.append(fit)
+    angle = np.concatenate(angles)
+    return NodeFit(np.concatenate(centroids), np.unwrap(angle) - angle[0],
+                   np.concatenate(residuals))
+
+
+def _node_coordinates(path: Trajectory) -> Iterator[tuple[NDArray, NDArray, NDArray | None]]:
+    """The agents' coordinates at the nodes, block by block: (x, y, z or None), each
+    (k, N), buffers the fit may overwrite."""
+    if "positions" in path.__dict__ or path.formation.start.shape[1] == 3:
+        step = max(1, BLOCK_POINTS // path.formation.n_agents)
+        for lo in range(0, path.times.size, step):
+            pts = (path.positions[lo:lo + step] if "positions" in path.__dict__
+                   else path.at(path.times[lo:lo + step]))
+            yield (pts[..., 0].copy(), pts[..., 1].copy(),
+                   pts[..., 2].copy() if pts.shape[-1] == 3 else None)
+        return
+    for _, x, y in path.node_blocks():
+        yield x, y, None
+
+
+def path_distance_error(path: Trajectory, fit: NodeFit | None = None) -> float:
+    """:func:`distance_error` of a path's nodes; above the exact limit the bound of the
+    rigid fit at the nodes (``fit``, else :func:`node_fit`), whose positions are computed
+    block by block, never all at once."""
     start = path.formation.start
-    if (start.shape[0] <= EXACT_PAIRS_LIMIT or "positions" in path.__dict__
-            or start.shape[1] == 3):
+    if start.shape[0] < 2:
+        return 0.0
+    if start.shape[0] <= EXACT_PAIRS_LIMIT:
         return distance_error(start, path.positions)
-    return distance_bound(start, ((x, y) for _, x, y in path.node_blocks()))
+    return 2.0 * float((fit or node_fit(path)).residual.max())
 
 
 def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:
@@ -175,7 +241,8 @@ def _poses(path: Trajectory, times: NDArray) -> tuple[NDArray, NDArray]:
     return centroid, np.unwrap(angle) - (angle[0] if times[0] == 0 else 0.0)
 
 
-def constraint_violations(path: Trajectory, samples: int = 8) -> dict[str, float]:
+def constraint_violations(path: Trajectory, samples: int = 8,
+                          fit: NodeFit | None = None) -> dict[str, float]:
     """Largest violation (>= 0, in the constraint's units) of each constraint, measured
     on its window itself.
 
@@ -184,7 +251,16 @@ def constraint_violations(path: Trajectory, samples: int = 8) -> dict[str, float
     between nodes (the centroid and heading move linearly there) for every interval
     that overlaps the window and, for AgentSpeed, on central differences of the agent
     positions at the sample points in the window.
+
+    The poses are re-derived from the agent positions once: the rigid fit at the nodes
+    (``fit``, else :func:`node_fit`). Between the nodes a velocity plan moves the
+    centroid and the heading linearly (each agent on an arc), so its poses at the
+    samples are those of the fitted nodes, interpolated; a path that moves otherwise (a
+    smooth plan) is fitted at the samples too, in one pass. Headings are unwrapped along
+    the nodes.
     """
+    if not path.constraints:
+        return {}
     times = path.times
     h = float(times[1] - times[0])
     frac = (np.arange(samples) + 0.5) / samples
@@ -192,10 +268,29 @@ def constraint_violations(path: Trajectory, samples: int = 8) -> dict[str, float
              for t in con.window(path.duration)]
     dense = np.unique(np.concatenate([times, (times[:-1, None] + h * frac).ravel(),
                                       np.clip(edges, 0.0, path.duration)]))
-    centroid, heading = _poses(path, dense)
-    node_c, node_th = _poses(path, times)
-    at = _Samples(path, dense, centroid, heading, node_c, node_th, h)
+    fit = fit or node_fit(path)
+    if _moves_linearly(path):
+        centroid, heading = _interpolated(times, fit, dense)
+    else:
+        centroid, heading = _poses(path, dense)
+    at = _Samples(path, dense, centroid, heading, fit.centroid, fit.heading, h)
     return {con.label(): _violation(path, con, at) for con in path.constraints}
+
+
+def _moves_linearly(path: Trajectory) -> bool:
+    """Whether ``path`` is a velocity plan that moves as :class:`Trajectory` does between
+    its nodes (centroid and heading linear in time)."""
+    return (path.dynamics == "velocity" and type(path).pose is Trajectory.pose
+            and type(path).at is Trajectory.at)
+
+
+def _interpolated(times: NDArray, fit: NodeFit, t: NDArray) -> tuple[NDArray, NDArray]:
+    """The poses at times ``t`` of a path whose centroid and heading are linear between
+    the fitted nodes: the formula of :meth:`Trajectory.pose` on the fit's poses."""
+    k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.size - 2)
+    a = (t - times[k]) / (times[k + 1] - times[k])
+    c = (1.0 - a)[:, None] * fit.centroid[k] + a[:, None] * fit.centroid[k + 1]
+    return c, (1.0 - a) * fit.heading[k] + a * fit.heading[k + 1]
 
 
 def shape_at(path: Trajectory, times: NDArray) -> NDArray:
@@ -294,6 +389,19 @@ class _Samples:
         """The dense times in the window."""
         return con.node_mask(self.dense)
 
+    @cached_property
+    def shapes(self) -> NDArray:
+        """The hull of the agents and the body at the dense times (T, m, 2), placed by
+        the poses (a path that does not move linearly: by the fit of its agents there,
+        :func:`shape_at`); computed once for all geometric constraints."""
+        if not _moves_linearly(self.path):
+            return shape_at(self.path, self.dense)
+        f = self.path.formation
+        pts = f.start if self.path.body is None else np.concatenate([f.start, self.path.body])
+        hull = convex_hull(pts) - f.weights @ f.start / f.mass
+        return self.centroid[:, None, :] + np.einsum(
+            "tab,mb->tma", rotation_matrix(self.heading), hull)
+
     def interval(self) -> NDArray[np.int64]:
         """The interval of each dense time."""
         times = self.path.times
@@ -380,7 +488,7 @@ CHECKS: dict[type, tuple[_Check | None, _Check]] = {
 
 def _violation(path: Trajectory, con: Constraint, samples: _Samples) -> float:
     if isinstance(con, Region | Corridor | Obstacle):
-        return _geometric(con, samples.dense, shape_at(path, samples.dense))
+        return _geometric(con, samples.dense, samples.shapes)
     # A new constraint class must get a check here, never be skipped.
     check = CHECKS.get(type(con), (None, None))[path.dynamics == "acceleration"]
     if check is None:

@@ -15,7 +15,7 @@ from ..geometry import rotation_matrix
 from ..qp.acceleration import AccelerationQP
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
-from .checks import EXACT_PAIRS_LIMIT, constraint_violations, path_distance_error
+from .checks import EXACT_PAIRS_LIMIT, NodeFit, constraint_violations, node_fit, path_distance_error
 from .info import RouteInfo, SCPInfo
 from .trajectory import Trajectory
 
@@ -129,7 +129,16 @@ class Plan(Trajectory):
         Exact for N <= :data:`formqp.recovery.checks.EXACT_PAIRS_LIMIT`; above it a rigorous
         O(N·K) upper bound (see :func:`formqp.recovery.checks.distance_error`).
         """
-        return path_distance_error(self)
+        return path_distance_error(self, self.node_fit if self.formation.n_agents
+                                   > EXACT_PAIRS_LIMIT else None)
+
+    @cached_property
+    def node_fit(self) -> NodeFit:
+        """The poses re-derived from the agent positions at the nodes, with how far the
+        agents lie from a rigid image of the start: computed once, read by
+        :attr:`distance_error` and :attr:`violations` (see
+        :func:`formqp.recovery.checks.node_fit`)."""
+        return node_fit(self)
 
     @property
     def distance_error_is_bound(self) -> bool:
@@ -156,7 +165,7 @@ class Plan(Trajectory):
         """Largest violation of each constraint, measured on the recovered agent paths
         (nodes plus 8 samples per interval); see
         :func:`formqp.recovery.checks.constraint_violations`."""
-        return constraint_violations(self)
+        return constraint_violations(self, fit=self.node_fit) if self.constraints else {}
 
     @property
     def max_violation(self) -> float:
