@@ -39,6 +39,9 @@ _BYTES_PER_STEP_CLOSED = 1500.0
 _BYTES_PER_STEP_CONSTRAINT = 2700.0
 _BYTES_PER_STEP_AGENT = 16.0
 _BYTES_PER_STEP_AGENT_3D = 500.0
+#: Plans estimated below this are not checked against the memory available: reading it
+#: costs more than a small plan's QP solve, and every process has this much to spare.
+MEMORY_CHECK_ABOVE = 64.0 * 2**20
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,7 +199,7 @@ def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 10
             f"makes the plan miss the goal)")
     need = memory_estimate(k, len(cons), formation.n_agents, formation.start.shape[1],
                            solved)
-    have = _available_memory()
+    have = _available_memory() if need > MEMORY_CHECK_ABOVE else None
     if have is not None and need > have:
         raise FormqpError(
             f"steps: {'a plan' if solved else 'the closed form'} with {k} steps needs about "

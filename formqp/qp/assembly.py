@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..model.problem import ReducedProblem
 from .canon import Quantities, read_constraints
-from .rows import Lin, PatternCache, RowBuilder
+from .rows import Lin, PatternCache, RowBuilder, with_data
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
 
@@ -326,7 +326,7 @@ def balanced(qp: QP) -> QP:
 
 def _with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
     """A CSC matrix with ``M``'s pattern (shared, read only) and ``data``."""
-    return sp.csc_matrix((data, M.indices, M.indptr), shape=M.shape)
+    return with_data(M, data)
 
 
 def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matrix:
@@ -349,7 +349,7 @@ def _pattern_key(M: sp.spmatrix) -> tuple[object, ...]:
 
 
 #: Stacking patterns by layout (see :func:`stack_rows`); a few layouts recur per run.
-STACK_PLANS: PatternCache[tuple[NDArray, NDArray, NDArray]] = PatternCache(64)
+STACK_PLANS: PatternCache[tuple[sp.csc_matrix, NDArray]] = PatternCache(64)
 
 
 def _stack_plan(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[
@@ -384,10 +384,18 @@ def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], floa
               for M, rows, sign, col in blocks]
     key = (n, m, tuple((_pattern_key(M), np.asarray(rows).tobytes(), col)
                        for M, rows, _, col in blocks))
-    indices, indptr, source = STACK_PLANS.get(key, lambda: _stack_plan(
+    template, source = STACK_PLANS.get(key, lambda: _stack_template(
         n, m, [(M, np.asarray(rows), col) for M, rows, _, col in blocks]))
     data = np.concatenate([sign * M.data for M, _, sign, _ in blocks]) if blocks else np.zeros(0)
-    return sp.csc_matrix((data[source], indices, indptr), shape=(m, n))
+    return with_data(template, data[source])
+
+
+def _stack_template(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[
+        sp.csc_matrix, NDArray]:
+    """:func:`_stack_plan` as a matrix with the pattern (its values unused) and the
+    source of each entry."""
+    indices, indptr, source = _stack_plan(n, m, blocks)
+    return sp.csc_matrix((np.zeros(source.size), indices, indptr), shape=(m, n)), source
 
 
 @functools.lru_cache(maxsize=16)

@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["Lin", "PatternCache", "RowBuilder", "csc_from_triplets", "fill_norms"]
+__all__ = ["Lin", "PatternCache", "RowBuilder", "csc_from_triplets", "fill_norms", "with_data"]
 
 T = TypeVar("T")
 
@@ -57,8 +57,49 @@ class PatternCache(Generic[T]):
             self._items.clear()
 
 
-#: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`).
-PATTERNS: PatternCache[tuple[NDArray, NDArray, NDArray] | None] = PatternCache(64)
+def _copy_with_data(M: sp.csc_matrix, data: NDArray) -> sp.csc_matrix:
+    """A matrix of ``M``'s class sharing its pattern (and what scipy knows of it: sorted,
+    canonical), with ``data``; scipy's constructor would check the pattern again, which
+    costs more than a small QP's solve."""
+    new = object.__new__(type(M))
+    new.__dict__.update(M.__dict__)
+    new.data = data
+    return new
+
+
+def _checked_copy_with_data(M: sp.csc_matrix, data: NDArray) -> sp.csc_matrix:
+    return type(M)((data, M.indices, M.indptr), shape=M.shape)
+
+
+def _fast_copy_works() -> bool:
+    """Whether this scipy's sparse matrices are plain attribute holders that
+    :func:`_copy_with_data` may copy (else the checked constructor is used)."""
+    try:
+        M = sp.csc_matrix(np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 0.0]]))
+        new = _copy_with_data(M, np.array([4.0, 5.0, 6.0]))
+        expected = np.array([[4.0, 0.0, 6.0], [0.0, 5.0, 0.0]])
+        return (isinstance(new, sp.csc_matrix) and np.array_equal(new.toarray(), expected)
+                and np.array_equal(new @ np.ones(3), expected.sum(axis=1))
+                and np.array_equal(new.T.tocsc().toarray(), expected.T)
+                and np.array_equal(M.data, [1.0, 3.0, 2.0]))
+    except Exception:  # any change of scipy's internals: use its constructor
+        return False
+
+
+_WITH_DATA = _copy_with_data if _fast_copy_works() else _checked_copy_with_data
+
+
+def with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
+    """A CSC (or CSR) matrix with ``M``'s pattern, shared and read only, and ``data``
+    (one value per stored entry of ``M``)."""
+    if data.shape != M.data.shape:
+        raise ValueError(f"with_data: {data.shape} values for {M.data.shape} entries")
+    return _WITH_DATA(M, data)
+
+
+#: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`): a
+#: matrix with the pattern, whose values are not used.
+PATTERNS: PatternCache[sp.csc_matrix | None] = PatternCache(64)
 
 
 def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
@@ -70,20 +111,23 @@ def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
     keep = v != 0.0
     r, c, v = r[keep], c[keep], v[keep]
 
-    def build() -> tuple[NDArray, NDArray, NDArray] | None:
+    def build() -> tuple[sp.csc_matrix, NDArray] | None:
         order = np.lexsort((r, c))
         rs, cs = r[order], c[order]
         if np.any((np.diff(rs) == 0) & (np.diff(cs) == 0)):
             return None  # repeated entries: no gather pattern
         indptr = np.zeros(shape[1] + 1, dtype=np.int32)
         np.cumsum(np.bincount(cs, minlength=shape[1]), out=indptr[1:])
-        return rs.astype(np.int32), indptr, order
+        template = sp.csc_matrix((np.ones(order.size), rs.astype(np.int32), indptr),
+                                 shape=shape)
+        template.has_sorted_indices = True
+        return template, order
 
     pattern = PATTERNS.get((shape, r.tobytes(), c.tobytes()), build)
     if pattern is None:
         return sp.csc_matrix((v, (r, c)), shape=shape)
-    indices, indptr, order = pattern
-    return sp.csc_matrix((v[order], indices, indptr), shape=shape)
+    template, order = pattern
+    return with_data(template, v[order])
 
 
 @dataclass(frozen=True)
