@@ -124,7 +124,12 @@ def rotation_matrix(theta: ArrayLike) -> NDArray[np.float64]:
     """Rotation matrices R(θ), shape ``theta.shape + (2, 2)``."""
     th = np.asarray(theta, dtype=float)
     c, s = np.cos(th), np.sin(th)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    out = np.empty((*th.shape, 2, 2))
+    out[..., 0, 0] = c
+    out[..., 0, 1] = -s
+    out[..., 1, 0] = s
+    out[..., 1, 1] = c
+    return out
 
 
 def body_hull(offsets: ArrayLike, body: ArrayLike | None = None,

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..model.problem import ReducedProblem
 from .canon import Quantities, read_constraints
-from .rows import Lin, PatternCache, RowBuilder, with_data
+from .rows import Lin, PatternCache, RowBuilder, copy_replace, with_data
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
 
@@ -156,8 +156,13 @@ class QP:
     @cached_property
     def polygon_rows(self) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArray[np.float64],
                                     NDArray[np.int64]]:
-        """:meth:`polyhedral` with :data:`POLYGON_SIDES`, built once per QP."""
-        return self.polyhedral()
+        """:meth:`polyhedral` with :data:`POLYGON_SIDES`, built once per QP (a QP of
+        :meth:`with_vectors` shares the matrix of the QP it came from)."""
+        source = self.__dict__.get("_polygon_source")
+        if source is None or not self.n_cones:
+            return self.polyhedral()
+        A, _, _, owner = source.polygon_rows
+        return (A, *self._polygon_bounds(POLYGON_SIDES), owner)
 
     def polyhedral(self, sides: int = POLYGON_SIDES) -> tuple[
             sp.csc_matrix, NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
@@ -194,12 +199,11 @@ class QP:
         """This QP's matrices with new bounds and cone vectors (``g``, ``eta``: these
         unless given), for another motion of the same formation, horizon and
         constraints; :attr:`polygon_rows` shares this QP's matrix (built once)."""
-        new = replace(self, problem=problem, l=l, u=u, g=self.g if g is None else g,
-                      eta=self.eta if eta is None else eta)
+        new = copy_replace(self, problem=problem, l=l, u=u, g=self.g if g is None else g,
+                           eta=self.eta if eta is None else eta)
         if self.n_cones:
-            # The cached property lives in the instance dict.
-            A, _, _, owner = self.polygon_rows
-            new.__dict__["polygon_rows"] = (A, *new._polygon_bounds(POLYGON_SIDES), owner)
+            # Its polygon rows, when asked for, take this QP's matrix.
+            new.__dict__["_polygon_source"] = self.__dict__.get("_polygon_source", self)
         return new
 
     def scaled(self, lifted: bool = True, length: float | None = None) -> tuple[

@@ -30,6 +30,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
 from .assembly import POLYGON_SIDES, QP
+from .rows import PatternCache, matvec, rmatvec
 
 __all__ = ["Multipliers", "dual_residual", "duality_gap", "estimated_residuals",
            "primal_residual", "violations"]
@@ -50,17 +51,32 @@ def _cone_unit(qp: QP) -> NDArray:
     return np.ones(qp.n_cones) if qp.cone_unit is None else qp.cone_unit
 
 
+#: The rows of each unit, by the units' layout: the same for every plan of a layout.
+_UNIT_GROUPS: PatternCache[tuple[tuple[float, NDArray[np.intp] | None], ...]] = PatternCache(64)
+
+
+def _unit_groups(unit: NDArray) -> tuple[tuple[float, NDArray[np.intp] | None], ...]:
+    """``(unit, rows)`` for each distinct unit (rows None: every row)."""
+    def build() -> tuple[tuple[float, NDArray[np.intp] | None], ...]:
+        values = np.unique(unit)
+        if values.size == 1:
+            return ((float(values[0]), None),)
+        return tuple((float(v), np.flatnonzero(unit == v)) for v in values)
+
+    return _UNIT_GROUPS.get(unit.tobytes(), build)
+
+
 def _relative(viol: NDArray, bound: NDArray, unit: NDArray) -> float:
     """Largest ``viol_i / unit_i`` over ``max(1, |bound_j / unit_j|)``, the largest bound
     among the rows of the same unit (finite bounds only)."""
     if not viol.size:
         return 0.0
     worst = 0.0
-    for value in np.unique(unit):
-        same = unit == value
-        size = np.abs(bound[same] / value)
-        scale = max(1.0, float(size[np.isfinite(size)].max(initial=0.0)))
-        worst = max(worst, float(viol[same].max(initial=0.0)) / value / scale)
+    for value, same in _unit_groups(unit):
+        b, v = (bound, viol) if same is None else (bound[same], viol[same])
+        size = np.abs(b[np.isfinite(b)]) / value
+        scale = max(1.0, float(size.max(initial=0.0)))
+        worst = max(worst, float(v.max(initial=0.0)) / value / scale)
     return worst
 
 
@@ -68,12 +84,12 @@ def violations(qp: QP, z: NDArray, polygon: bool = False) -> tuple[NDArray, NDAr
     """Absolute violations at ``z``: of each linear row, and of each cone (empty with
     ``polygon``, whose rows replace the cones)."""
     A, lower, upper, _ = _rows(qp, polygon)
-    az = A @ z
+    az = matvec(A, z)
     rows = np.maximum(0.0, np.maximum(lower - az, az - upper))
     if polygon or not qp.n_cones:
         return rows, np.zeros(0)
-    v = (qp.G @ z + qp.g).reshape(-1, 2)
-    cones = np.maximum(0.0, np.linalg.norm(v, axis=1) - (qp.H @ z + qp.eta))
+    v = (matvec(qp.G, z) + qp.g).reshape(-1, 2)
+    cones = np.maximum(0.0, np.hypot(v[:, 0], v[:, 1]) - (matvec(qp.H, z) + qp.eta))
     return rows, cones
 
 
@@ -110,18 +126,22 @@ class Multipliers:
     polygon: bool = False
 
 
-def _stationarity(qp: QP, z: NDArray, mult: Multipliers) -> NDArray:
+def _stationarity(qp: QP, z: NDArray, mult: Multipliers, pz: NDArray | None = None
+                  ) -> NDArray:
+    """``Pz + q + Aᵀy − Σ (h_j λ_j0 + G_jᵀ λ_j,1:2)`` (``pz``: P z when known), the
+    transposes applied through the matrices' patterns, never built."""
     A = _rows(qp, mult.polygon)[0]
-    r = qp.P @ z + qp.q + A.T @ mult.rows
+    r = (matvec(qp.P, z) if pz is None else pz) + qp.q + rmatvec(A, mult.rows)
     if mult.cones is not None and mult.cones.size:
-        r -= qp.H.T @ mult.cones[:, 0] + qp.G.T @ mult.cones[:, 1:].ravel()
+        r -= rmatvec(qp.H, mult.cones[:, 0]) + rmatvec(qp.G, mult.cones[:, 1:].ravel())
     return np.asarray(r)
 
 
 def dual_residual(qp: QP, z: NDArray, mult: Multipliers) -> float:
     """``‖Pz + q + Aᵀy − Σ (h_j λ_j0 + G_jᵀ λ_j,1:2)‖∞ / max(1, ‖Pz‖∞)``."""
-    scale = max(1.0, float(np.abs(qp.P @ z).max(initial=0.0)))
-    return float(np.abs(_stationarity(qp, z, mult)).max(initial=0.0)) / scale
+    pz = matvec(qp.P, z)
+    scale = max(1.0, float(np.abs(pz).max(initial=0.0)))
+    return float(np.abs(_stationarity(qp, z, mult, pz)).max(initial=0.0)) / scale
 
 
 def duality_gap(qp: QP, z: NDArray, mult: Multipliers) -> float:
@@ -131,7 +151,7 @@ def duality_gap(qp: QP, z: NDArray, mult: Multipliers) -> float:
     y = mult.rows
     up, lo = np.isfinite(upper), np.isfinite(lower)
     support = upper[up] @ np.maximum(y[up], 0.0) + lower[lo] @ np.minimum(y[lo], 0.0)
-    pz = qp.P @ z
+    pz = matvec(qp.P, z)
     gap = float(z @ pz + qp.q @ z + support)
     if mult.cones is not None and mult.cones.size:
         gap += float(qp.eta @ mult.cones[:, 0] + qp.g @ mult.cones[:, 1:].ravel())

@@ -11,14 +11,24 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Generic, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["Lin", "PatternCache", "RowBuilder", "csc_from_triplets", "fill_norms", "with_data"]
+__all__ = [
+    "Lin",
+    "PatternCache",
+    "RowBuilder",
+    "copy_replace",
+    "csc_from_triplets",
+    "fill_norms",
+    "matvec",
+    "rmatvec",
+    "with_data",
+]
 
 T = TypeVar("T")
 
@@ -95,6 +105,59 @@ def with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
     if data.shape != M.data.shape:
         raise ValueError(f"with_data: {data.shape} values for {M.data.shape} entries")
     return _WITH_DATA(M, data)
+
+
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def copy_replace(obj: T, **changes: Any) -> T:
+    """:func:`dataclasses.replace` of a frozen dataclass without ``__post_init__`` or
+    init-only fields, by copying its fields' values: the same object, in a fraction of
+    the time (a re-planning tick copies a QP twice and a Solution once). Cached
+    properties of ``obj`` are not copied."""
+    cls = type(obj)
+    names = _FIELDS.get(cls)
+    if names is None:
+        assert not hasattr(cls, "__post_init__"), cls
+        names = _FIELDS[cls] = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+    unknown = set(changes) - set(names)
+    if unknown:
+        raise TypeError(f"copy_replace: {cls.__name__} has no field {sorted(unknown)}")
+    new = object.__new__(cls)
+    state = obj.__dict__
+    new.__dict__.update({name: state[name] for name in names})
+    new.__dict__.update(changes)
+    return new
+
+
+def _columns(M: sp.csc_matrix) -> NDArray[np.intp]:
+    """The column of each stored entry of a CSC matrix, kept with its pattern (matrices
+    made by :func:`with_data` share it: the same pattern has the same columns)."""
+    cols = M.__dict__.get("_formqp_columns")
+    if cols is None or cols.size != M.indices.size:
+        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        M.__dict__["_formqp_columns"] = cols
+    return cols
+
+
+def matvec(M: sp.spmatrix, z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``M @ z`` for a CSC matrix, by one gather and one sum (no scipy dispatch)."""
+    if M.format != "csc":
+        return np.asarray(M @ z)
+    if not M.indices.size:
+        return np.zeros(M.shape[0])
+    return np.bincount(M.indices, weights=M.data * z[_columns(M)],
+                       minlength=M.shape[0]).astype(float, copy=False)
+
+
+def rmatvec(M: sp.spmatrix, y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``M.T @ y`` for a CSC matrix, without building the transpose."""
+    if M.format != "csc":
+        return np.asarray(M.T @ y)
+    if not M.indices.size:
+        return np.zeros(M.shape[1])
+    return np.bincount(_columns(M), weights=M.data * y[M.indices],
+                       minlength=M.shape[1]).astype(float, copy=False)
 
 
 #: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`): a

@@ -7,7 +7,7 @@ import enum
 import math
 import numbers
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from ..errors import SolverError
 from ..qp.assembly import QP
 from ..qp.residuals import Multipliers, dual_residual, duality_gap, primal_residual
+from ..qp.rows import copy_replace
 
 __all__ = ["RESIDUAL_TOL", "ReplanSession", "SettingsSpec", "Solution", "Status", "as_settings",
            "check_settings", "finish"]
@@ -289,7 +290,7 @@ def finish(solution: Solution, solver_ok: bool) -> Solution:
     status = solution.status
     if solver_ok and x is not None:
         status = Status.OPTIMAL if solution.is_optimal() else Status.INACCURATE
-    return replace(solution, status=status, objective=objective)
+    return copy_replace(solution, status=status, objective=objective)
 
 
 def certificate_owners(qp: QP, owners: NDArray[np.int64], certificate: NDArray | None) -> tuple[
