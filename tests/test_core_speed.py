@@ -76,3 +76,17 @@ def test_a_replanner_tick_builds_no_transpose(monkeypatch):
     # The same checks refuse a point moved off the answer.
     broken = copy_replace(p.solution, x=p.solution.x + 1e-3)
     assert not broken.is_optimal()
+
+
+def test_the_kept_pattern_follows_a_matrix_whose_pattern_changes():
+    from formqp.qp.rows import row_counts
+
+    M = sp.csc_matrix(np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 4.0]]))
+    z = np.array([1.0, 2.0, 3.0])
+    assert matvec(M, z).tolist() == [7.0, 18.0]
+    assert row_counts(M).tolist() == [2, 2]
+    M.data[2] = 0.0  # the 2 of row 0 ... now an explicit zero, then dropped
+    M.eliminate_zeros()
+    np.testing.assert_allclose(matvec(M, z), M.toarray() @ z)
+    np.testing.assert_allclose(rmatvec(M, np.ones(2)), M.toarray().sum(axis=0))
+    assert row_counts(M).tolist() == (M.toarray() != 0).sum(axis=1).tolist()

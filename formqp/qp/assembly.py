@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..model.problem import ReducedProblem
 from .canon import Quantities, read_constraints
-from .rows import Lin, PatternCache, RowBuilder, copy_replace, with_data
+from .rows import Lin, PatternCache, RowBuilder, copy_replace, row_counts, with_data
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
 
@@ -293,7 +293,7 @@ def relative_ends(qp: QP, lower: NDArray[np.float64], upper: NDArray[np.float64]
         return
     f, A = qp.problem.formation, qp.A
     move = f.weights @ (f.goal - f.start) / f.mass
-    count = np.bincount(A.indices, minlength=A.shape[0])
+    count = row_counts(A)
     last = qp.index.centroid.shape[0] - 1
     for owner, node, target in ((0, 0, np.zeros_like(move)), (1, last, move)):
         for axis, col in enumerate(qp.index.centroid[node]):
@@ -399,7 +399,9 @@ def _stack_template(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int
     """:func:`_stack_plan` as a matrix with the pattern (its values unused) and the
     source of each entry."""
     indices, indptr, source = _stack_plan(n, m, blocks)
-    return sp.csc_matrix((np.zeros(source.size), indices, indptr), shape=(m, n)), source
+    template = sp.csc_matrix((np.zeros(source.size), indices, indptr), shape=(m, n))
+    row_counts(template)  # kept with the pattern: every copy shares them
+    return template, source
 
 
 @functools.lru_cache(maxsize=16)
@@ -413,6 +415,7 @@ def _cost_pattern(steps: int) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArr
                      -np.ones(3 * steps), -np.ones(3 * steps)], [0, 3, -3], shape=(n, n),
                     format="csc")
     unit.eliminate_zeros()
+    row_counts(unit)  # kept with the pattern: every plan's P shares them
     F = sp.diags([-np.ones(3 * steps), np.ones(3 * steps)], [0, 3], shape=(3 * steps, n),
                  format="csc")
     return unit, unit.data.copy(), unit.indices % 3, F

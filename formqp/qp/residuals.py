@@ -98,8 +98,10 @@ def primal_residual(qp: QP, z: NDArray, polygon: bool = False) -> float:
     units, over the data's size in those units (see the module docstring)."""
     _, lower, upper, unit = _rows(qp, polygon)
     rows, cones = violations(qp, z, polygon)
-    bound = np.where(np.isfinite(upper), np.abs(upper), np.abs(lower))
-    bound = np.maximum(bound, np.where(np.isfinite(lower), np.abs(lower), 0.0))
+    # The larger finite bound of each row (0 for a row with none).
+    with np.errstate(invalid="ignore"):
+        bound = np.fmax(np.where(np.isfinite(lower), np.abs(lower), 0.0),
+                        np.where(np.isfinite(upper), np.abs(upper), 0.0))
     res = _relative(rows, bound, unit)
     if cones.size:
         g = np.abs(qp.g).reshape(-1, 2).max(axis=1)

@@ -130,14 +130,31 @@ def copy_replace(obj: T, **changes: Any) -> T:
     return new
 
 
-def _columns(M: sp.csc_matrix) -> NDArray[np.intp]:
-    """The column of each stored entry of a CSC matrix, kept with its pattern (matrices
-    made by :func:`with_data` share it: the same pattern has the same columns)."""
-    cols = M.__dict__.get("_formqp_columns")
-    if cols is None or cols.size != M.indices.size:
+def _pattern(M: sp.csc_matrix) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The column of each stored entry and the entries of each row of a CSC matrix, kept
+    with its pattern (matrices made by :func:`with_data` share it: the same pattern has
+    the same columns); recomputed when the matrix's index array is not the one they
+    were computed from."""
+    kept = M.__dict__.get("_formqp_pattern")
+    if kept is None or kept[0] is not M.indices or kept[1] is not M.indptr:
         cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-        M.__dict__["_formqp_columns"] = cols
-    return cols
+        kept = (M.indices, M.indptr, cols, np.bincount(M.indices, minlength=M.shape[0]))
+        M.__dict__["_formqp_pattern"] = kept
+    return kept[2], kept[3]
+
+
+def _columns(M: sp.csc_matrix) -> NDArray[np.intp]:
+    return _pattern(M)[0]
+
+
+def entry_columns(M: sp.csc_matrix) -> NDArray[np.intp]:
+    """The column of each stored entry of a CSC matrix (computed once per pattern)."""
+    return _pattern(M)[0]
+
+
+def row_counts(M: sp.csc_matrix) -> NDArray[np.intp]:
+    """The number of stored entries in each row of a CSC matrix (once per pattern)."""
+    return _pattern(M)[1]
 
 
 def matvec(M: sp.spmatrix, z: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -184,6 +201,7 @@ def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
         template = sp.csc_matrix((np.ones(order.size), rs.astype(np.int32), indptr),
                                  shape=shape)
         template.has_sorted_indices = True
+        row_counts(template)  # kept with the pattern: every plan's copy shares them
         return template, order
 
     pattern = PATTERNS.get((shape, r.tobytes(), c.tobytes()), build)

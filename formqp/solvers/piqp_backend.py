@@ -21,6 +21,7 @@ import scipy.sparse as sp
 from ..errors import SolverError
 from ..qp.assembly import POLYGON_SIDES, QP, stack_rows, upper_triangle
 from ..qp.residuals import Multipliers
+from ..qp.rows import entry_columns, row_counts
 from .base import (
     SettingsSpec,
     Solution,
@@ -73,9 +74,8 @@ def _pin(qp: QP, x: np.ndarray) -> None:
     their value, in place. PIQP meets equalities to its tolerance (about 1e-10 here);
     these values are data, and a plan should start and end exactly where it was told."""
     A = qp.A
-    count = np.bincount(A.indices, minlength=A.shape[0])
-    fixed = (count == 1) & (qp.l == qp.u)
-    col = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
+    fixed = (row_counts(A) == 1) & (qp.l == qp.u)
+    col = entry_columns(A)
     on = fixed[A.indices] & (A.data != 0.0)
     x[col[on]] = qp.u[A.indices[on]] / A.data[on]
 
