@@ -15,6 +15,14 @@
    by tick of a control loop, K = 50 and 100.
 5. One plan at N = 100 000, K = 1000 with its checks, never holding the positions array:
    time and peak memory.
+6. The checks at scale (N = 10 000 and 100 000, K = 1000, CentroidSpeed and TurnRate,
+   inactive): the plan, the distance check, the violations, and the former violations
+   (a rigid fit of every agent at every sample; at N = 100 000 only with
+   ``--old-checks-at-scale``, about a minute).
+7. formqp's own share of a Replanner tick at K = 50 (tick − backend update and solve):
+   PIQP on linear rows, Clarabel with a speed cone; the cost gap to a cold plan.
+
+``--checks-only`` and ``--ticks-only`` run sections 6 and 7 alone.
 
 Each timing is the median of R runs; runs of the things compared are
 interleaved so that machine noise hits both alike.
@@ -320,6 +328,98 @@ def bench_scale(n: int, steps: int, repeats: int) -> None:
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:.0f} MiB")
 
 
+# ---------------------------------------------------------------------------
+# The checks at scale, and formqp's share of a re-planning tick
+
+SCALE_CONSTRAINTS = (formqp.CentroidSpeed(100.0), formqp.TurnRate(6.0))
+
+
+def former_violations(path: formqp.Plan, samples: int = 8) -> dict[str, float]:
+    """The violations as they were computed before the poses were fitted once: a rigid
+    fit of every agent at every sample time (nodes, samples, window edges), and again
+    at the nodes."""
+    from formqp.recovery import checks
+
+    times, h = path.times, float(path.times[1] - path.times[0])
+    frac = (np.arange(samples) + 0.5) / samples
+    edges = [t for c in path.constraints if not isinstance(c, formqp.Waypoint)
+             for t in c.window(path.duration)]
+    dense = np.unique(np.concatenate([times, (times[:-1, None] + h * frac).ravel(),
+                                      np.clip(edges, 0.0, path.duration)]))
+    centroid, heading = checks._poses(path, dense)
+    node_c, node_th = checks._poses(path, times)
+    at = checks._Samples(path, dense, centroid, heading, node_c, node_th, h)
+    return {c.label(): checks.CHECKS[type(c)][0](c, at) for c in path.constraints}
+
+
+def bench_checks(sizes: tuple[int, ...], old_up_to: int, steps: int = 1000) -> None:
+    import dataclasses
+
+    print(f"\n## the checks at scale (K = {steps}, CentroidSpeed and TurnRate, inactive)\n")
+    print("| N | plan [s] | distance_error [s] | violations alone [s] | violations after "
+          "distance_error [s] | former violations [s] | violations / distance | "
+          "former / now |")
+    print("|---|---|---|---|---|---|---|---|")
+    for n in sizes:
+        start, goal = motion(n)
+        t0 = time.perf_counter()
+        plan = formqp.plan(start, goal, 1.0, steps, constraints=SCALE_CONSTRAINTS)
+        t_plan = time.perf_counter() - t0
+        # Fresh copies, so that nothing cached by one timing serves another.
+        a, b, c = (dataclasses.replace(plan) for _ in range(3))
+        t_dist = timed(lambda a=a: a.distance_error)
+        t_alone = timed(lambda b=b: b.violations)
+        t_after = timed(lambda a=a: a.violations)
+        now = b.violations
+        if n <= old_up_to:
+            t_old = timed(lambda c=c: former_violations(c))
+            old = former_violations(c)
+            assert all(abs(now[k] - old[k]) <= 1e-9 * max(1.0, abs(old[k])) for k in old)
+            former, ratio = f"{t_old:.2f}", f"{t_old / t_alone:.0f}x"
+        else:
+            former = ratio = "not run"
+        print(f"| {n} | {t_plan:.2f} | {t_dist:.2f} | {t_alone:.2f} | {t_after:.3f} | "
+              f"{former} | {t_alone / t_dist:.2f} | {ratio} |")
+
+
+def bench_ticks(ticks: int, steps: int = 50) -> None:
+    print(f"\n## formqp's own share of a Replanner tick (K = {steps}, {ticks} ticks)\n")
+    print("Share = (tick − the backend's update and solve, as the Solution reports them) / "
+          "tick, medians over the ticks; the cost gap is to a cold formqp.plan of the same "
+          "start and goal.\n")
+    print("| solver | rows | tick [ms] | backend [ms] | formqp's share | target | "
+          "tick target | max rel. cost gap |")
+    print("|---|---|---|---|---|---|---|---|")
+    cone = (*LOOP_CONSTRAINTS, formqp.CentroidSpeed(5.0))
+    for solver, constraints, label, target, tick_target in (
+            ("piqp", LOOP_CONSTRAINTS, "linear (box, turn rate)", 0.25, None),
+            ("clarabel", cone, "box, turn rate, speed cone", 0.20, 1e-3)):
+        rng = np.random.default_rng(7)
+        rp = formqp.Replanner(LOOP_SHAPE, duration=2.0, steps=steps, constraints=constraints,
+                              solver=solver)
+        start = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
+        rp.plan(start, loop_goal(0))
+        whole, inner, gaps = [], [], []
+        for tick in range(ticks):
+            goal = loop_goal(tick)
+            t0 = time.perf_counter()
+            warm = rp.plan(start, goal)
+            whole.append(time.perf_counter() - t0)
+            inner.append(warm.solution.setup_time + warm.solution.solve_time)
+            if tick % 10 == 0:
+                cold = formqp.plan(start, goal, 2.0, steps, solver=solver,
+                                   constraints=constraints)
+                gaps.append(abs(warm.cost - cold.cost) / cold.cost)
+            start = push(warm.at(warm.times[1]), rng)
+        w, i = statistics.median(whole), statistics.median(inner)
+        share = (w - i) / w
+        mark = f"{target:.0%} {'met' if share <= target else 'not met'}"
+        tick_mark = ("" if tick_target is None else
+                     f"{1e3 * tick_target:.0f} ms {'met' if w <= tick_target else 'not met'}")
+        print(f"| {solver} | {label} | {1e3 * w:.3f} | {1e3 * i:.3f} | {share:.0%} | {mark} | "
+              f"{tick_mark} | {max(gaps):.1e} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
@@ -328,10 +428,24 @@ def main() -> None:
                         help="only the cvxpy comparison and formqp's share")
     parser.add_argument("--replanner-only", action="store_true",
                         help="only the Replanner against cold plans (section 4)")
+    parser.add_argument("--checks-only", action="store_true",
+                        help="only the checks at scale (section 6)")
+    parser.add_argument("--ticks-only", action="store_true",
+                        help="only formqp's share of a re-planning tick (section 7)")
+    parser.add_argument("--old-checks-at-scale", action="store_true",
+                        help="also time the former violations at N = 100 000 (a minute)")
     args = parser.parse_args()
     print(f"formqp {formqp.__version__}; median of {args.repeats} interleaved runs")
     if args.replanner_only:
         bench_replanner(40 if args.quick else 300)
+        return
+    checks = ((2_000, 10_000) if args.quick else (10_000, 100_000),
+              100_000 if args.old_checks_at_scale else 10_000)
+    if args.checks_only:
+        bench_checks(*checks)
+        return
+    if args.ticks_only:
+        bench_ticks(100 if args.quick else 500)
         return
     bench_default(args.repeats)
     bench_overhead(args.repeats)
@@ -341,6 +455,8 @@ def main() -> None:
     bench_full(args.repeats, (2, 4, 10) if args.quick else (2, 4, 10, 30, 100))
     bench_replanner(40 if args.quick else 300)
     bench_scale(10_000 if args.quick else 100_000, 1000, 1 if args.quick else 3)
+    bench_checks(*checks)
+    bench_ticks(100 if args.quick else 500)
 
 
 if __name__ == "__main__":
