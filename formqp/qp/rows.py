@@ -211,6 +211,14 @@ def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
     return with_data(template, v[order])
 
 
+def _spread(value: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """``value`` broadcast to ``shape`` as a new float array (what ``np.broadcast_to(...)
+    .copy()`` gives, without its Python-level cost, paid several times per row set)."""
+    out = np.empty(shape)
+    out[...] = value
+    return out
+
+
 @dataclass(frozen=True)
 class Lin:
     """``p`` linear expressions of the unknowns: row r is ``Σ_j vals[r, j] z[cols[r, j]]``.
@@ -228,7 +236,7 @@ class Lin:
         broadcast to them."""
         c = np.asarray(cols, dtype=np.int64)
         c = c[:, None] if c.ndim == 1 else c
-        return cls(c, np.broadcast_to(np.asarray(vals, float), c.shape).copy())
+        return cls(c, _spread(vals, c.shape))
 
     @classmethod
     def zero(cls, p: int) -> Lin:
@@ -277,12 +285,11 @@ class RowBuilder:
         cols = np.atleast_2d(cols)
         if not cols.shape[0]:
             return
-        vals = np.broadcast_to(vals, cols.shape)
-        r = self.m + np.repeat(np.arange(cols.shape[0]), cols.shape[1])
-        self.rows.append((r, cols.ravel(), vals.ravel(),
-                          np.broadcast_to(lower, cols.shape[:1]).astype(float),
-                          np.broadcast_to(upper, cols.shape[:1]).astype(float),
-                          np.full(cols.shape[0], owner), np.full(cols.shape[0], unit)))
+        p = cols.shape[0]
+        r = self.m + np.repeat(np.arange(p), cols.shape[1])
+        self.rows.append((r, cols.ravel(), _spread(vals, cols.shape).ravel(),
+                          _spread(lower, (p,)), _spread(upper, (p,)),
+                          np.full(p, owner), np.full(p, float(unit))))
         self.m += cols.shape[0]
 
     def bound(self, expr: Lin, lower: NDArray | float, upper: NDArray | float, owner: int,
@@ -309,11 +316,11 @@ class RowBuilder:
             cols = np.asarray(cols).reshape(p, -1)
             gr = 2 * (self.p + np.arange(p)) + row
             parts.append((np.repeat(gr, cols.shape[1]), cols.ravel(),
-                          np.broadcast_to(vals, cols.shape).ravel(),
-                          gr, np.broadcast_to(const, (p,)).astype(float)))
+                          _spread(vals, cols.shape).ravel(),
+                          gr, _spread(const, (p,))))
         hc = np.asarray(h[0]).reshape(p, -1)
         hr = np.repeat(self.p + np.arange(p), hc.shape[1])
-        self.cones.append((parts, hr, hc.ravel(), np.broadcast_to(h[1], hc.shape).ravel(),
+        self.cones.append((parts, hr, hc.ravel(), _spread(h[1], hc.shape).ravel(),
                            eta, np.full(p, owner), np.full(p, unit)))
         self.p += p
 
