@@ -76,13 +76,21 @@ def timed(fn: Callable[[], object]) -> float:
     return time.perf_counter() - t0
 
 
-def side_by_side(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+def side_by_side(fns: dict[str, Callable[[], object]], repeats: int,
+                 cpu: dict[str, float] | None = None) -> dict[str, float]:
+    """Median wall time of each function, run in interleaved rounds; ``cpu`` receives
+    the median CPU time of the process (all its threads) for each."""
     for fn in fns.values():  # warm up imports and caches
         fn()
     samples: dict[str, list[float]] = {k: [] for k in fns}
+    cpus: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for key, fn in fns.items():
+            c0 = time.process_time()
             samples[key].append(timed(fn))
+            cpus[key].append(time.process_time() - c0)
+    if cpu is not None:
+        cpu.update({k: statistics.median(v) for k, v in cpus.items()})
     return {k: statistics.median(v) for k, v in samples.items()}
 
 
@@ -126,22 +134,26 @@ def cvxpy_model(start, goal, steps) -> float:
 
 def bench_default(repeats: int) -> None:
     print("\n## default plan vs an independent cvxpy + CLARABEL model (reference problem)\n")
-    print("| K | default plan (backend) [ms] | cvxpy + CLARABEL [ms] | ratio | target | "
-          "cost difference (relative) |")
-    print("|---|---|---|---|---|---|")
+    print("Wall time, and CPU time of the process (on a loaded machine the wall time of a "
+          "call also holds the time other jobs had the cores).\n")
+    print("| K | default plan (backend) [ms] | cvxpy + CLARABEL [ms] | ratio | CPU [ms]: plan "
+          "/ cvxpy | CPU ratio | target | cost difference (relative) |")
+    print("|---|---|---|---|---|---|---|---|")
     start, goal = motion(4)
     for steps, target in ((100, 10.0), (1000, 5.0)):
         plan = reference_plan(start, goal, steps)
         free = formqp.closed_form(start, goal, ISSUE_DURATION, steps).cost
         assert plan.cost > free * 1.001, "the constraints must bind"
         ref = cvxpy_model(start, goal, steps)
+        cpu: dict[str, float] = {}
         t = side_by_side({"plan": lambda s=steps: reference_plan(start, goal, s),
-                          "cvxpy": lambda s=steps: cvxpy_model(start, goal, s)}, repeats)
+                          "cvxpy": lambda s=steps: cvxpy_model(start, goal, s)}, repeats, cpu)
         diff = abs(plan.cost - ref) / max(1.0, abs(ref))
         ratio = t["cvxpy"] / t["plan"]
         print(f"| {steps} | {1e3 * t['plan']:.2f} ({plan.solution.solver}) | "
-              f"{1e3 * t['cvxpy']:.1f} | {ratio:.1f}x | {target:.0f}x "
-              f"{'met' if ratio >= target else 'not met'} | {diff:.1e} |")
+              f"{1e3 * t['cvxpy']:.1f} | {ratio:.1f}x | {1e3 * cpu['plan']:.2f} / "
+              f"{1e3 * cpu['cvxpy']:.1f} | {cpu['cvxpy'] / cpu['plan']:.1f}x | {target:.0f}x "
+              f"{'met' if ratio >= target else 'not met'} (wall) | {diff:.1e} |")
 
 
 def bench_overhead(repeats: int) -> None:
