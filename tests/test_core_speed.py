@@ -90,3 +90,17 @@ def test_the_kept_pattern_follows_a_matrix_whose_pattern_changes():
     np.testing.assert_allclose(matvec(M, z), M.toarray() @ z)
     np.testing.assert_allclose(rmatvec(M, np.ones(2)), M.toarray().sum(axis=0))
     assert row_counts(M).tolist() == (M.toarray() != 0).sum(axis=1).tolist()
+
+
+def test_the_upper_triangle_kept_with_a_pattern_is_the_triangle_of_the_values():
+    from formqp.qp.assembly import upper_triangle
+
+    rng = np.random.default_rng(5)
+    A = _random_csc(rng, 8, 8)
+    M = sp.csc_matrix(A + A.T)
+    M.sort_indices()
+    first = upper_triangle(M)
+    np.testing.assert_array_equal(first.toarray(), np.triu(M.toarray()))
+    N = with_data(M, rng.normal(size=M.nnz))  # same pattern, new values
+    np.testing.assert_array_equal(upper_triangle(N).toarray(), np.triu(N.toarray()))
+    np.testing.assert_array_equal(first.toarray(), np.triu(M.toarray()))  # unchanged

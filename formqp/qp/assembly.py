@@ -341,11 +341,18 @@ def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matri
 def upper_triangle(M: sp.csc_matrix) -> sp.csc_matrix:
     """The upper triangle (diagonal included) of a square CSC matrix with sorted indices,
     by one mask on its entries (what solvers that read one triangle take)."""
-    col = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-    keep = M.indices <= col
-    indptr = np.zeros(M.shape[1] + 1, dtype=M.indptr.dtype)
-    np.cumsum(np.bincount(col[keep], minlength=M.shape[1]), out=indptr[1:])
-    return sp.csc_matrix((M.data[keep], M.indices[keep], indptr), shape=M.shape)
+    kept = M.__dict__.get("_formqp_upper")
+    if kept is None or kept[0] is not M.indices or kept[1] is not M.indptr:
+        # Once per pattern (copies by with_data carry it): the mask and the triangle's
+        # pattern.
+        col = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        keep = M.indices <= col
+        indptr = np.zeros(M.shape[1] + 1, dtype=M.indptr.dtype)
+        np.cumsum(np.bincount(col[keep], minlength=M.shape[1]), out=indptr[1:])
+        template = sp.csc_matrix((M.data[keep], M.indices[keep], indptr), shape=M.shape)
+        kept = (M.indices, M.indptr, keep, template)
+        M.__dict__["_formqp_upper"] = kept
+    return with_data(kept[3], M.data[kept[2]])
 
 
 def _pattern_key(M: sp.spmatrix) -> tuple[object, ...]:
@@ -416,6 +423,7 @@ def _cost_pattern(steps: int) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArr
                     format="csc")
     unit.eliminate_zeros()
     row_counts(unit)  # kept with the pattern: every plan's P shares them
+    upper_triangle(unit)  # and the triangle a solver reads
     F = sp.diags([-np.ones(3 * steps), np.ones(3 * steps)], [0, 3], shape=(3 * steps, n),
                  format="csc")
     return unit, unit.data.copy(), unit.indices % 3, F

@@ -8,6 +8,7 @@ solver's vector.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from functools import cached_property
@@ -92,6 +93,14 @@ def _fit_centred(rx: NDArray, ry: NDArray, px: NDArray, py: NDArray, overwrite: 
     return angle, centre, np.sqrt(mx.max(axis=-1))
 
 
+@functools.lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Every pair (i < j) of ``n`` agents (read only)."""
+    i, j = np.triu_indices(n, 1)
+    i.flags.writeable = j.flags.writeable = False
+    return i, j
+
+
 def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_PAIRS_LIMIT,
                    chunk: int | None = None) -> float:
     """Largest change of any pairwise distance over all nodes.
@@ -107,7 +116,7 @@ def distance_error(start: NDArray, positions: NDArray, exact_limit: int = EXACT_
     # Blocks of about 2^18 points keep the temporaries in cache.
     chunk = chunk or max(1, (1 << 18) // n)
     if n <= exact_limit:
-        i, j = np.triu_indices(n, 1)
+        i, j = _pairs(n)
         d0 = np.linalg.norm(start[i] - start[j], axis=-1)
         worst = 0.0
         for lo in range(0, positions.shape[0], chunk):
