@@ -364,9 +364,10 @@ def _binding(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] |
                                body, mode, None)
     except (InfeasibleError, SolverError):
         return exc
+    # One fit of the agents for all the constraints (it reads the positions only).
     viol = {c.label(): v for c, v in ((c, constraint_violations(
-        replace(free, constraints=(c,))).get(c.label(), 0.0)) for c in standard)
-        if v > 1e-6 * max(1.0, _size(problem))}
+        replace(free, constraints=(c,)), fit=free.node_fit).get(c.label(), 0.0))
+        for c in standard) if v > 1e-6 * max(1.0, _size(problem))}
     if not viol:
         return free
     names = "; ".join(f"{k} (exceeded by {v:.3g})" for k, v in viol.items())

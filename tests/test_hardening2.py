@@ -479,3 +479,17 @@ def test_a_broken_plan_is_still_caught_by_the_node_fit():
     positions[4, 10] += (0.0, 0.3)
     object.__setattr__(bent, "positions", positions)
     assert 0.3 <= bent.distance_error <= 0.6
+
+
+def test_one_fit_serves_the_checks_of_each_constraint_alone():
+    """The planner checks standard constraints one at a time on one plan: the shared fit
+    gives what each check's own fit gives."""
+    import dataclasses
+
+    from formqp.recovery.checks import constraint_violations
+
+    path = _straight(80)
+    for con in path.constraints:
+        alone = dataclasses.replace(path, constraints=(con,))
+        assert constraint_violations(alone, fit=path.node_fit) == pytest.approx(
+            constraint_violations(dataclasses.replace(alone)), rel=1e-12, abs=1e-15)
