@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..model.problem import ReducedProblem
 from .canon import Quantities, read_constraints
-from .rows import Lin, PatternCache, RowBuilder
+from .rows import Lin, PatternCache, RowBuilder, copy_replace, row_counts, with_data
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
 
@@ -156,8 +156,13 @@ class QP:
     @cached_property
     def polygon_rows(self) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArray[np.float64],
                                     NDArray[np.int64]]:
-        """:meth:`polyhedral` with :data:`POLYGON_SIDES`, built once per QP."""
-        return self.polyhedral()
+        """:meth:`polyhedral` with :data:`POLYGON_SIDES`, built once per QP (a QP of
+        :meth:`with_vectors` shares the matrix of the QP it came from)."""
+        source = self.__dict__.get("_polygon_source")
+        if source is None or not self.n_cones:
+            return self.polyhedral()
+        A, _, _, owner = source.polygon_rows
+        return (A, *self._polygon_bounds(POLYGON_SIDES), owner)
 
     def polyhedral(self, sides: int = POLYGON_SIDES) -> tuple[
             sp.csc_matrix, NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
@@ -194,12 +199,11 @@ class QP:
         """This QP's matrices with new bounds and cone vectors (``g``, ``eta``: these
         unless given), for another motion of the same formation, horizon and
         constraints; :attr:`polygon_rows` shares this QP's matrix (built once)."""
-        new = replace(self, problem=problem, l=l, u=u, g=self.g if g is None else g,
-                      eta=self.eta if eta is None else eta)
+        new = copy_replace(self, problem=problem, l=l, u=u, g=self.g if g is None else g,
+                           eta=self.eta if eta is None else eta)
         if self.n_cones:
-            # The cached property lives in the instance dict.
-            A, _, _, owner = self.polygon_rows
-            new.__dict__["polygon_rows"] = (A, *new._polygon_bounds(POLYGON_SIDES), owner)
+            # Its polygon rows, when asked for, take this QP's matrix.
+            new.__dict__["_polygon_source"] = self.__dict__.get("_polygon_source", self)
         return new
 
     def scaled(self, lifted: bool = True, length: float | None = None) -> tuple[
@@ -289,7 +293,7 @@ def relative_ends(qp: QP, lower: NDArray[np.float64], upper: NDArray[np.float64]
         return
     f, A = qp.problem.formation, qp.A
     move = f.weights @ (f.goal - f.start) / f.mass
-    count = np.bincount(A.indices, minlength=A.shape[0])
+    count = row_counts(A)
     last = qp.index.centroid.shape[0] - 1
     for owner, node, target in ((0, 0, np.zeros_like(move)), (1, last, move)):
         for axis, col in enumerate(qp.index.centroid[node]):
@@ -326,7 +330,7 @@ def balanced(qp: QP) -> QP:
 
 def _with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
     """A CSC matrix with ``M``'s pattern (shared, read only) and ``data``."""
-    return sp.csc_matrix((data, M.indices, M.indptr), shape=M.shape)
+    return with_data(M, data)
 
 
 def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matrix:
@@ -337,11 +341,18 @@ def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matri
 def upper_triangle(M: sp.csc_matrix) -> sp.csc_matrix:
     """The upper triangle (diagonal included) of a square CSC matrix with sorted indices,
     by one mask on its entries (what solvers that read one triangle take)."""
-    col = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
-    keep = M.indices <= col
-    indptr = np.zeros(M.shape[1] + 1, dtype=M.indptr.dtype)
-    np.cumsum(np.bincount(col[keep], minlength=M.shape[1]), out=indptr[1:])
-    return sp.csc_matrix((M.data[keep], M.indices[keep], indptr), shape=M.shape)
+    kept = M.__dict__.get("_formqp_upper")
+    if kept is None or kept[0] is not M.indices or kept[1] is not M.indptr:
+        # Once per pattern (copies by with_data carry it): the mask and the triangle's
+        # pattern.
+        col = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        keep = M.indices <= col
+        indptr = np.zeros(M.shape[1] + 1, dtype=M.indptr.dtype)
+        np.cumsum(np.bincount(col[keep], minlength=M.shape[1]), out=indptr[1:])
+        template = sp.csc_matrix((M.data[keep], M.indices[keep], indptr), shape=M.shape)
+        kept = (M.indices, M.indptr, keep, template)
+        M.__dict__["_formqp_upper"] = kept
+    return with_data(kept[3], M.data[kept[2]])
 
 
 def _pattern_key(M: sp.spmatrix) -> tuple[object, ...]:
@@ -349,7 +360,7 @@ def _pattern_key(M: sp.spmatrix) -> tuple[object, ...]:
 
 
 #: Stacking patterns by layout (see :func:`stack_rows`); a few layouts recur per run.
-STACK_PLANS: PatternCache[tuple[NDArray, NDArray, NDArray]] = PatternCache(64)
+STACK_PLANS: PatternCache[tuple[sp.csc_matrix, NDArray]] = PatternCache(64)
 
 
 def _stack_plan(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[
@@ -384,10 +395,20 @@ def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], floa
               for M, rows, sign, col in blocks]
     key = (n, m, tuple((_pattern_key(M), np.asarray(rows).tobytes(), col)
                        for M, rows, _, col in blocks))
-    indices, indptr, source = STACK_PLANS.get(key, lambda: _stack_plan(
+    template, source = STACK_PLANS.get(key, lambda: _stack_template(
         n, m, [(M, np.asarray(rows), col) for M, rows, _, col in blocks]))
     data = np.concatenate([sign * M.data for M, _, sign, _ in blocks]) if blocks else np.zeros(0)
-    return sp.csc_matrix((data[source], indices, indptr), shape=(m, n))
+    return with_data(template, data[source])
+
+
+def _stack_template(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[
+        sp.csc_matrix, NDArray]:
+    """:func:`_stack_plan` as a matrix with the pattern (its values unused) and the
+    source of each entry."""
+    indices, indptr, source = _stack_plan(n, m, blocks)
+    template = sp.csc_matrix((np.zeros(source.size), indices, indptr), shape=(m, n))
+    row_counts(template)  # kept with the pattern: every copy shares them
+    return template, source
 
 
 @functools.lru_cache(maxsize=16)
@@ -401,6 +422,8 @@ def _cost_pattern(steps: int) -> tuple[sp.csc_matrix, NDArray[np.float64], NDArr
                      -np.ones(3 * steps), -np.ones(3 * steps)], [0, 3, -3], shape=(n, n),
                     format="csc")
     unit.eliminate_zeros()
+    row_counts(unit)  # kept with the pattern: every plan's P shares them
+    upper_triangle(unit)  # and the triangle a solver reads
     F = sp.diags([-np.ones(3 * steps), np.ones(3 * steps)], [0, 3], shape=(3 * steps, n),
                  format="csc")
     return unit, unit.data.copy(), unit.indices % 3, F

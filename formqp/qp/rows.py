@@ -11,14 +11,24 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Generic, TypeVar
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-__all__ = ["Lin", "PatternCache", "RowBuilder", "csc_from_triplets", "fill_norms"]
+__all__ = [
+    "Lin",
+    "PatternCache",
+    "RowBuilder",
+    "copy_replace",
+    "csc_from_triplets",
+    "fill_norms",
+    "matvec",
+    "rmatvec",
+    "with_data",
+]
 
 T = TypeVar("T")
 
@@ -57,8 +67,119 @@ class PatternCache(Generic[T]):
             self._items.clear()
 
 
-#: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`).
-PATTERNS: PatternCache[tuple[NDArray, NDArray, NDArray] | None] = PatternCache(64)
+def _copy_with_data(M: sp.csc_matrix, data: NDArray) -> sp.csc_matrix:
+    """A matrix of ``M``'s class sharing its pattern (and what scipy knows of it: sorted,
+    canonical), with ``data``; scipy's constructor would check the pattern again, which
+    costs more than a small QP's solve."""
+    new = object.__new__(type(M))
+    new.__dict__.update(M.__dict__)
+    new.data = data
+    return new
+
+
+def _checked_copy_with_data(M: sp.csc_matrix, data: NDArray) -> sp.csc_matrix:
+    return type(M)((data, M.indices, M.indptr), shape=M.shape)
+
+
+def _fast_copy_works() -> bool:
+    """Whether this scipy's sparse matrices are plain attribute holders that
+    :func:`_copy_with_data` may copy (else the checked constructor is used)."""
+    try:
+        M = sp.csc_matrix(np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 0.0]]))
+        new = _copy_with_data(M, np.array([4.0, 5.0, 6.0]))
+        expected = np.array([[4.0, 0.0, 6.0], [0.0, 5.0, 0.0]])
+        return (isinstance(new, sp.csc_matrix) and np.array_equal(new.toarray(), expected)
+                and np.array_equal(new @ np.ones(3), expected.sum(axis=1))
+                and np.array_equal(new.T.tocsc().toarray(), expected.T)
+                and np.array_equal(M.data, [1.0, 3.0, 2.0]))
+    except Exception:  # any change of scipy's internals: use its constructor
+        return False
+
+
+_WITH_DATA = _copy_with_data if _fast_copy_works() else _checked_copy_with_data
+
+
+def with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
+    """A CSC (or CSR) matrix with ``M``'s pattern, shared and read only, and ``data``
+    (one value per stored entry of ``M``)."""
+    if data.shape != M.data.shape:
+        raise ValueError(f"with_data: {data.shape} values for {M.data.shape} entries")
+    return _WITH_DATA(M, data)
+
+
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def copy_replace(obj: T, **changes: Any) -> T:
+    """:func:`dataclasses.replace` of a frozen dataclass without ``__post_init__`` or
+    init-only fields, by copying its fields' values: the same object, in a fraction of
+    the time (a re-planning tick copies a QP twice and a Solution once). Cached
+    properties of ``obj`` are not copied."""
+    cls = type(obj)
+    names = _FIELDS.get(cls)
+    if names is None:
+        assert not hasattr(cls, "__post_init__"), cls
+        names = _FIELDS[cls] = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+    unknown = set(changes) - set(names)
+    if unknown:
+        raise TypeError(f"copy_replace: {cls.__name__} has no field {sorted(unknown)}")
+    new = object.__new__(cls)
+    state = obj.__dict__
+    new.__dict__.update({name: state[name] for name in names})
+    new.__dict__.update(changes)
+    return new
+
+
+def _pattern(M: sp.csc_matrix) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The column of each stored entry and the entries of each row of a CSC matrix, kept
+    with its pattern (matrices made by :func:`with_data` share it: the same pattern has
+    the same columns); recomputed when the matrix's index array is not the one they
+    were computed from."""
+    kept = M.__dict__.get("_formqp_pattern")
+    if kept is None or kept[0] is not M.indices or kept[1] is not M.indptr:
+        cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+        kept = (M.indices, M.indptr, cols, np.bincount(M.indices, minlength=M.shape[0]))
+        M.__dict__["_formqp_pattern"] = kept
+    return kept[2], kept[3]
+
+
+def _columns(M: sp.csc_matrix) -> NDArray[np.intp]:
+    return _pattern(M)[0]
+
+
+def entry_columns(M: sp.csc_matrix) -> NDArray[np.intp]:
+    """The column of each stored entry of a CSC matrix (computed once per pattern)."""
+    return _pattern(M)[0]
+
+
+def row_counts(M: sp.csc_matrix) -> NDArray[np.intp]:
+    """The number of stored entries in each row of a CSC matrix (once per pattern)."""
+    return _pattern(M)[1]
+
+
+def matvec(M: sp.spmatrix, z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``M @ z`` for a CSC matrix, by one gather and one sum (no scipy dispatch)."""
+    if M.format != "csc":
+        return np.asarray(M @ z)
+    if not M.indices.size:
+        return np.zeros(M.shape[0])
+    return np.bincount(M.indices, weights=M.data * z[_columns(M)],
+                       minlength=M.shape[0]).astype(float, copy=False)
+
+
+def rmatvec(M: sp.spmatrix, y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``M.T @ y`` for a CSC matrix, without building the transpose."""
+    if M.format != "csc":
+        return np.asarray(M.T @ y)
+    if not M.indices.size:
+        return np.zeros(M.shape[1])
+    return np.bincount(_columns(M), weights=M.data * y[M.indices],
+                       minlength=M.shape[1]).astype(float, copy=False)
+
+
+#: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`): a
+#: matrix with the pattern, whose values are not used.
+PATTERNS: PatternCache[sp.csc_matrix | None] = PatternCache(64)
 
 
 def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
@@ -70,20 +191,32 @@ def csc_from_triplets(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]
     keep = v != 0.0
     r, c, v = r[keep], c[keep], v[keep]
 
-    def build() -> tuple[NDArray, NDArray, NDArray] | None:
+    def build() -> tuple[sp.csc_matrix, NDArray] | None:
         order = np.lexsort((r, c))
         rs, cs = r[order], c[order]
         if np.any((np.diff(rs) == 0) & (np.diff(cs) == 0)):
             return None  # repeated entries: no gather pattern
         indptr = np.zeros(shape[1] + 1, dtype=np.int32)
         np.cumsum(np.bincount(cs, minlength=shape[1]), out=indptr[1:])
-        return rs.astype(np.int32), indptr, order
+        template = sp.csc_matrix((np.ones(order.size), rs.astype(np.int32), indptr),
+                                 shape=shape)
+        template.has_sorted_indices = True
+        row_counts(template)  # kept with the pattern: every plan's copy shares them
+        return template, order
 
     pattern = PATTERNS.get((shape, r.tobytes(), c.tobytes()), build)
     if pattern is None:
         return sp.csc_matrix((v, (r, c)), shape=shape)
-    indices, indptr, order = pattern
-    return sp.csc_matrix((v[order], indices, indptr), shape=shape)
+    template, order = pattern
+    return with_data(template, v[order])
+
+
+def _spread(value: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """``value`` broadcast to ``shape`` as a new float array (what ``np.broadcast_to(...)
+    .copy()`` gives, without its Python-level cost, paid several times per row set)."""
+    out = np.empty(shape)
+    out[...] = value
+    return out
 
 
 @dataclass(frozen=True)
@@ -103,7 +236,7 @@ class Lin:
         broadcast to them."""
         c = np.asarray(cols, dtype=np.int64)
         c = c[:, None] if c.ndim == 1 else c
-        return cls(c, np.broadcast_to(np.asarray(vals, float), c.shape).copy())
+        return cls(c, _spread(vals, c.shape))
 
     @classmethod
     def zero(cls, p: int) -> Lin:
@@ -152,12 +285,11 @@ class RowBuilder:
         cols = np.atleast_2d(cols)
         if not cols.shape[0]:
             return
-        vals = np.broadcast_to(vals, cols.shape)
-        r = self.m + np.repeat(np.arange(cols.shape[0]), cols.shape[1])
-        self.rows.append((r, cols.ravel(), vals.ravel(),
-                          np.broadcast_to(lower, cols.shape[:1]).astype(float),
-                          np.broadcast_to(upper, cols.shape[:1]).astype(float),
-                          np.full(cols.shape[0], owner), np.full(cols.shape[0], unit)))
+        p = cols.shape[0]
+        r = self.m + np.repeat(np.arange(p), cols.shape[1])
+        self.rows.append((r, cols.ravel(), _spread(vals, cols.shape).ravel(),
+                          _spread(lower, (p,)), _spread(upper, (p,)),
+                          np.full(p, owner), np.full(p, float(unit))))
         self.m += cols.shape[0]
 
     def bound(self, expr: Lin, lower: NDArray | float, upper: NDArray | float, owner: int,
@@ -184,11 +316,11 @@ class RowBuilder:
             cols = np.asarray(cols).reshape(p, -1)
             gr = 2 * (self.p + np.arange(p)) + row
             parts.append((np.repeat(gr, cols.shape[1]), cols.ravel(),
-                          np.broadcast_to(vals, cols.shape).ravel(),
-                          gr, np.broadcast_to(const, (p,)).astype(float)))
+                          _spread(vals, cols.shape).ravel(),
+                          gr, _spread(const, (p,))))
         hc = np.asarray(h[0]).reshape(p, -1)
         hr = np.repeat(self.p + np.arange(p), hc.shape[1])
-        self.cones.append((parts, hr, hc.ravel(), np.broadcast_to(h[1], hc.shape).ravel(),
+        self.cones.append((parts, hr, hc.ravel(), _spread(h[1], hc.shape).ravel(),
                            eta, np.full(p, owner), np.full(p, unit)))
         self.p += p
 
