@@ -50,9 +50,10 @@ LEVERS = {
     "per_step": ("formqp.planner", "PER_STEP"),
     "screen_lines": ("formqp.obstacles.exact", "SCREEN_LINES"),
     "search_within": ("formqp.obstacles.global_mode", "SEARCH_WITHIN"),
+    "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
 }
 #: A lever's setting when on (off: False, or None for a threshold).
-ON = {"search_within": 5e-3}
+ON = {"search_within": 5e-3, "active_within": 1e-3}
 
 
 def _set_levers(on: set[str]) -> None:

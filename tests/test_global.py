@@ -190,25 +190,28 @@ def test_a_budget_limited_polish_is_clear_and_no_worse_than_its_route():
 def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     """The polish's speed levers (a shifted pattern's run stopped once hopeless, a
     later start's search only near the best plan, far obstacle rows screened, a
-    backend per step) on, or off as before them."""
+    backend per step, shifts only of touched obstacles) on, or off as before them."""
     from formqp import planner
     from formqp.obstacles import exact, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
     monkeypatch.setattr(global_mode, "SEARCH_WITHIN", 5e-3 if on else None)
     monkeypatch.setattr(exact, "SCREEN_LINES", on)
     monkeypatch.setattr(planner, "PER_STEP", on)
+    monkeypatch.setattr(searches, "ACTIVE_WITHIN", 1e-3 if on else None)
 
 
 @pytest.mark.parametrize("case, steps", [
     # A pipe through a door whose line-pattern search gains 0.38 % in four shifts,
-    # and a long pipe round a box just off the straight line (two starts).
-    ("door", 50), ("box", 80)])
+    # a long pipe round a box just off the straight line (two starts), and a table
+    # between eight boxes, most of them never touched.
+    ("door", 50), ("box", 80), ("warehouse", 60)])
 def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps):
     from formqp.bench.global_cases import cases, held_out
     if case == "door":
         c = next(c for c in cases(64, 0) if c.name == "door_pipe_15")
     else:
-        c = next(c for c, _ in held_out(with_slow=False) if c.name == "box_off_the_line")
+        name = "box_off_the_line" if case == "box" else "warehouse_8_boxes"
+        c = next(c for c, _ in held_out(with_slow=False) if c.name == name)
 
     def run() -> formqp.Plan:
         return _checked(formqp.plan(c.start, c.goal, c.duration, steps,

@@ -12,8 +12,8 @@ Line patterns
     Which interval's chord wraps round an obstacle's corner is a discrete choice the
     steps cannot change (the wrap is where a line through the corner is active), and
     each choice has its own local optimum, apart by a fraction of a percent. After
-    the first converged plan each obstacle's lines are shifted one interval later and
-    earlier, a run of at most ``SHIFT_STEPS`` steps starts from the plan with those
+    the first converged plan the lines of each obstacle the plan touches
+    (:data:`ACTIVE_WITHIN`) are shifted one interval later and earlier, a run of at most ``SHIFT_STEPS`` steps starts from the plan with those
     lines, and a plan cheaper by more than ``SHIFT_GAIN`` (relative) replaces the
     best; this repeats until no shift helps.
 """
@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from ..errors import InfeasibleError, SolverError
 from ..model.regions import Obstacle
 from .exact import _exact
-from .rows import _rows
+from .rows import _Lines, _Rows, _rows
 from .setup import _Setup
 from .step import _Run
 
@@ -45,6 +45,14 @@ SHIFT_STEPS, SHIFT_GAIN = 15, 1e-5
 #: on the door scenario and the held-out cases, had their cost falling by their
 #: third accepted step; the ones that ended worse took 4-13 steps each.
 HOPELESS = True
+#: Shift only the lines of obstacles the best plan touches: some row of their lines
+#: within this (relative to the length scale) of active. A row's slack bounds the
+#: shape's true gap to the obstacle from below, so an obstacle left out is clear of
+#: the plan by more than this on every interval; the plan is then a local optimum
+#: whatever that obstacle's lines, and its shifts only re-converge to the same plan
+#: (on the 8-box warehouse, 12 of the 16 shifts, each one step and a dense check).
+#: None: every obstacle.
+ACTIVE_WITHIN: float | None = 1e-3
 
 #: A run of a mode for switch nodes, from a route, with a step budget.
 Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], _Run]
@@ -91,15 +99,16 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
     run stops as soon as its cost shows it will not beat the best plan
     (:data:`HOPELESS`)."""
     n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
-    moves = [(o, d) for o in range(n_obstacles) for d in (1, -1)]
     last: tuple[int, int] | None = None
     shifts = 0
     improved = True
     while improved and setup.steps < limit:
         improved = False
-        _, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
+        rows, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
             lines = lines.turned(best.angles)
+        moves = [(o, d) for o in _touched(setup, rows, lines, best, n_obstacles)
+                 for d in (1, -1)]
         order = moves if last is None or not HOPELESS else [last, *(m for m in moves
                                                                     if m != last)]
         for obstacle, by in order:
@@ -118,6 +127,19 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
                 best, improved, last = res, True, (obstacle, by)
                 break
     return best, shifts
+
+
+def _touched(setup: _Setup, rows: _Rows, lines: _Lines, best: _Run, n_obstacles: int
+             ) -> list[int]:
+    """The obstacles whose lines have a row within :data:`ACTIVE_WITHIN` of active at
+    the best plan (every obstacle when it is None)."""
+    if ACTIVE_WITHIN is None or not lines.size:
+        return list(range(n_obstacles))
+    on = rows.line >= 0
+    value = lines.apply(rows).value(best.centroid, best.heading)[on]
+    worst = np.full(n_obstacles, -np.inf)
+    np.maximum.at(worst, lines.obstacle[rows.line[on]], value)
+    return [int(o) for o in np.flatnonzero(worst >= -ACTIVE_WITHIN * setup.length_scale)]
 
 
 def _moves(switches: list[list[int]], K: int) -> list[list[list[int]]]:
