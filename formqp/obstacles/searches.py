@@ -13,9 +13,10 @@ Line patterns
     steps cannot change (the wrap is where a line through the corner is active), and
     each choice has its own local optimum, apart by a fraction of a percent. After
     the first converged plan the lines of each obstacle the plan touches
-    (:data:`ACTIVE_WITHIN`) are shifted one interval later and earlier, a run of at most ``SHIFT_STEPS`` steps starts from the plan with those
-    lines, and a plan cheaper by more than ``SHIFT_GAIN`` (relative) replaces the
-    best; this repeats until no shift helps.
+    (:data:`ACTIVE_WITHIN`) are shifted one interval later and earlier, a run of at
+    most ``SHIFT_STEPS`` steps starts from the plan with those lines, and a plan
+    cheaper by more than ``SHIFT_GAIN`` (relative) replaces the best; this
+    repeats until no shift helps.
 """
 
 from __future__ import annotations
