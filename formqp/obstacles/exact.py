@@ -113,6 +113,15 @@ def _hopeless(history: Sequence[float], beat: float, tol: float) -> bool:
     return len(history) >= 3 and history[-1] >= beat and history[-1] > history[-3] - tol
 
 
+def _new_violation(st: _State, floor: float) -> bool:
+    """The last accepted step brought the only violation: the iterate before it met
+    its rows. A step on lines turned far (their trust region grows to half a radian)
+    can leave a linearisation error that its tiny predicted gain does not show; the
+    next step removes it, so this is no stationary point that violates. (Seen on the
+    8-box warehouse at K = 400, where it ended a polish one step from its plan.)"""
+    return len(st.slacks) >= 2 and st.slacks[-2] <= floor
+
+
 def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
            penalty: float) -> float:
     return _cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
@@ -235,7 +244,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
             viol, worst = setup.dense_violation(st.centroid, st.heading)
             if st.solution is not None and viol <= FEASIBLE_TOL * setup.length_scale:
                 return _outcome(setup, st, st.solution, True, viol, worst)
-            if trial.predicted <= tol and st.slack > floor:
+            if trial.predicted <= tol and st.slack > floor and not _new_violation(st, floor):
                 # A stationary point of the penalised problem that still violates:
                 # no nearby plan meets the constraints.
                 break
