@@ -252,15 +252,31 @@ def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
         # clearance is clear of the obstacle, and only the others need its own pieces.
         close = np.zeros(len(near), dtype=bool)
         for piece in con.plan_pieces:
-            close |= separation(near, piece)[1] < con.clearance
+            maybe = _within_reach(near, piece, con.clearance)
+            close[maybe] |= separation(near[maybe], piece)[1] < con.clearance
         near = near[close]
         if not len(near):
             return 0.0
     worst = 0.0
     for piece in con.pieces:
-        gap = separation(near, piece)[1]
+        maybe = _within_reach(near, piece, con.clearance)
+        if not maybe.any():
+            continue
+        gap = separation(near[maybe], piece)[1]
         worst = max(worst, float(np.maximum(0.0, con.clearance - gap).max()))
     return worst
+
+
+def _within_reach(shapes: NDArray, piece: NDArray, clearance: float) -> NDArray[np.bool_]:
+    """The shapes (T, m, 2) whose bounding disc comes within ``clearance`` of the
+    piece's (with a margin): the others are farther than that from the piece, since
+    the distance of two discs bounds that of what they hold from below."""
+    centre = shapes.mean(axis=1)
+    radius = np.linalg.norm(shapes - centre[:, None, :], axis=2).max(axis=1)
+    mid = piece.mean(axis=0)
+    reach = float(np.linalg.norm(piece - mid, axis=1).max())
+    apart = np.linalg.norm(centre - mid, axis=1) - radius - reach
+    return apart < clearance + 1e-9 * (1.0 + reach + radius)
 
 
 def _outside(walls: tuple[NDArray, tuple[NDArray, ...]], shapes: NDArray) -> float:
