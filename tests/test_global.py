@@ -229,3 +229,22 @@ def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps)
     f = make_formation(c.start, c.goal)
     path = Trajectory(f, fast.times, fast.centroid, fast.heading, fast.constraints, c.body)
     assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
+
+
+@pytest.mark.slow
+def test_warehouse_at_400_steps_is_polished():
+    # At K = 400 a step on lines turned far left a violation of 1e-5 m with a tiny
+    # predicted gain, which ended the polish as if stationary at a violation: the
+    # route plan (0.7 % dearer) was returned. IPOPT started from the plan judges it.
+    from formqp.bench.global_cases import held_out, run_ipopt
+    c, steps = held_out(with_slow=True)[-1]
+    assert steps == 400
+    p = _checked(formqp.plan(c.start, c.goal, c.duration, steps, constraints=c.constraints,
+                             body=c.body))
+    assert p.route.polished and p.cost <= p.route.route_cost
+    warm = run_ipopt(c, steps, initial=(p.centroid, p.heading), limit=300.0)
+    assert warm["status"] == "ok"
+    assert p.cost <= warm["cost"] * (1 + 1e-3)
+    f = make_formation(c.start, c.goal)
+    path = Trajectory(f, p.times, p.centroid, p.heading, p.constraints, c.body)
+    assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
