@@ -163,8 +163,10 @@ def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) ->
 def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], scale: float,
                 solve: Any, body: NDArray | None, tol: float
                 ) -> tuple[list[RoutePlan], RoutePlan | None, int]:
-    """The feasible route plans, cheapest first, the cheapest loose one (standard
-    constraints ignored, a start for the polish), and the QPs solved."""
+    """The feasible route plans that the polish and the outcome use (those
+    :func:`_starts` picks), cheapest first, each clear on the dense check; the
+    cheapest loose one (standard constraints ignored, a start for the polish); and
+    the QPs solved."""
     standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
     base = assemble(replace(problem, constraints=standard))
     bare = assemble(replace(problem, constraints=())) if standard else None
@@ -180,11 +182,30 @@ def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], sc
             if loose is None or rp.cost < loose.cost:
                 loose = rp
             continue
-        # Clear by construction; the dense check guards the construction itself.
-        if dense_violation(problem, body, rp.centroid, rp.heading)[0] > tol:
-            continue
         plans.append(rp)
-    return sorted(plans, key=lambda rp: rp.cost), loose, qps
+    radius = float(np.linalg.norm(protected_shape(problem, body)[1], axis=1).max())
+    return _clear(problem, body, tol, sorted(plans, key=lambda rp: rp.cost), radius), \
+        loose, qps
+
+
+def _clear(problem: ReducedProblem, body: NDArray | None, tol: float,
+           plans: list[RoutePlan], radius: float) -> list[RoutePlan]:
+    """The plans :func:`_starts` takes from ``plans`` (cheapest first) once those that
+    fail the dense check are left out, checking only the candidates: route plans are
+    clear by construction, and the check guards the construction itself."""
+
+    def clear(rp: RoutePlan) -> bool:
+        return dense_violation(problem, body, rp.centroid, rp.heading)[0] <= tol
+
+    at = next((i for i, rp in enumerate(plans) if clear(rp)), None)
+    if at is None:
+        return []
+    first = plans[at]
+    for rp in plans[at + 1:]:
+        apart = float(np.linalg.norm(rp.centroid - first.centroid, axis=1).max())
+        if rp.cost <= SECOND * first.cost and apart > radius and clear(rp):
+            return [first, rp]
+    return [first]
 
 
 def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
