@@ -51,6 +51,7 @@ LEVERS = {
     "screen_lines": ("formqp.obstacles.exact", "SCREEN_LINES"),
     "search_within": ("formqp.obstacles.global_mode", "SEARCH_WITHIN"),
     "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
+    "search_until": ("formqp.obstacles.global_mode", "SEARCH_UNTIL"),
 }
 #: A lever's setting when on (off: False, or None for a threshold).
 ON = {"search_within": 5e-3, "active_within": 1e-3}

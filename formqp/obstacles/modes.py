@@ -36,7 +36,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                    mode: str = "exact", initial: Any = None, *,
                    max_steps: int | None = None, screen: bool = False,
-                   search: bool = True, search_below: float | None = None) -> Plan:
+                   search: bool = True, search_below: float | None = None,
+                   search_until: float | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -73,6 +74,9 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         Run the line-pattern search only if the first plan costs less than this (the
         global mode's other starts, against the plan it already has: the search
         gains fractions of a percent).
+    search_until : float, optional
+        End the line-pattern search once the plan costs no more than this (the global
+        mode's other starts, once they reach the plan it already has).
 
     Returns
     -------
@@ -124,7 +128,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric) \
             and (search_below is None or best.cost < search_below):
-        best, shifts = _line_search(setup, best, switches, penalty, budget)
+        best, shifts = _line_search(setup, best, switches, penalty, budget, search_until)
     K = problem.steps
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
