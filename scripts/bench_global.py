@@ -52,9 +52,10 @@ LEVERS = {
     "search_within": ("formqp.obstacles.global_mode", "SEARCH_WITHIN"),
     "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
     "search_until": ("formqp.obstacles.global_mode", "SEARCH_UNTIL"),
+    "plan_line_trust": ("formqp.obstacles.exact", "PLAN_LINE_TRUST"),
 }
 #: A lever's setting when on (off: False, or None for a threshold).
-ON = {"search_within": 5e-3, "active_within": 1e-3}
+ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06}
 
 
 def _set_levers(on: set[str]) -> None:

@@ -191,7 +191,8 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     """The polish's speed levers (a shifted pattern's run stopped once hopeless, a
     later start's search only near the best plan, far obstacle rows screened, a
     backend per step, shifts only of touched obstacles, a later start's search ended
-    once it reaches the best plan) on, or off as before them."""
+    once it reaches the best plan, a wider first line trust region from a plan) on,
+    or off as before them."""
     from formqp import planner
     from formqp.obstacles import exact, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
@@ -200,6 +201,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(planner, "PER_STEP", on)
     monkeypatch.setattr(searches, "ACTIVE_WITHIN", 1e-3 if on else None)
     monkeypatch.setattr(global_mode, "SEARCH_UNTIL", on)
+    monkeypatch.setattr(exact, "PLAN_LINE_TRUST", 0.06 if on else None)
 
 
 @pytest.mark.parametrize("case, steps", [
