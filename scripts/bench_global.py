@@ -53,9 +53,11 @@ LEVERS = {
     "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
     "search_until": ("formqp.obstacles.global_mode", "SEARCH_UNTIL"),
     "plan_line_trust": ("formqp.obstacles.exact", "PLAN_LINE_TRUST"),
+    "reach": ("formqp.obstacles.modes", "REACH"),
 }
 #: A lever's setting when on (off: False, or None for a threshold).
-ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06}
+ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,
+      "reach": 10.0}
 
 
 def _set_levers(on: set[str]) -> None:

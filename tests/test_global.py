@@ -191,10 +191,11 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     """The polish's speed levers (a shifted pattern's run stopped once hopeless, a
     later start's search only near the best plan, far obstacle rows screened, a
     backend per step, shifts only of touched obstacles, a later start's search ended
-    once it reaches the best plan, a wider first line trust region from a plan) on,
-    or off as before them."""
+    once it reaches the best plan, a wider first line trust region from a plan, a
+    later start's first run stopped once out of reach of the best plan) on, or off as
+    before them."""
     from formqp import planner
-    from formqp.obstacles import exact, searches
+    from formqp.obstacles import exact, modes, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
     monkeypatch.setattr(global_mode, "SEARCH_WITHIN", 5e-3 if on else None)
     monkeypatch.setattr(exact, "SCREEN_LINES", on)
@@ -202,6 +203,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(searches, "ACTIVE_WITHIN", 1e-3 if on else None)
     monkeypatch.setattr(global_mode, "SEARCH_UNTIL", on)
     monkeypatch.setattr(exact, "PLAN_LINE_TRUST", 0.06 if on else None)
+    monkeypatch.setattr(modes, "REACH", 10.0 if on else None)
 
 
 @pytest.mark.parametrize("case, steps", [

@@ -130,6 +130,14 @@ def _new_violation(st: _State, floor: float) -> bool:
     return len(st.slacks) >= 2 and st.slacks[-2] <= floor
 
 
+def _out_of_reach(history: Sequence[float], beat: float, reach: float) -> bool:
+    """After four accepted steps or more, the cost is above ``beat`` by more than
+    ``reach`` times what the last three steps gained: the run's steps, which gain less
+    and less as it converges, would need that many more at that rate."""
+    return (len(history) >= 4 and history[-1] > beat
+            and history[-1] - beat > reach * (history[-4] - history[-1]))
+
+
 def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
            penalty: float) -> float:
     return _cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
@@ -225,12 +233,14 @@ def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequen
 def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
            trust: float = TRUST_START, angles: NDArray | None = None,
-           screen: bool = False, beat: float | None = None) -> _Run:
+           screen: bool = False, beat: float | None = None,
+           reach: float | None = None) -> _Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
     else from the geometry of the start; with ``screen``, far region rows are left
     out of the steps (:data:`SCREEN`); with ``beat``, the run stops unconverged once
-    it is :func:`_hopeless` of a cost below it."""
+    it is :func:`_hopeless` of a cost below it, or with ``reach`` too once it is
+    :func:`_out_of_reach` of it."""
     c, th = centroid.copy(), heading.copy()
     rows, lines = _rows(setup, c, th, switches, conservative=False)
     if angles is not None:
@@ -248,7 +258,9 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
         trial = _trial(setup, st, penalty, tol, limit)
         accepted = st.accepted
         _advance(setup, st, trial, switches, penalty)
-        if beat is not None and st.accepted > accepted and _hopeless(st.history, beat, tol):
+        if beat is not None and st.accepted > accepted and (
+                _hopeless(st.history, beat, tol)
+                or (reach is not None and _out_of_reach(st.history, beat, reach))):
             break
         if trial.predicted <= tol or st.trust < TRUST_MIN:
             viol, worst = setup.dense_violation(st.centroid, st.heading)

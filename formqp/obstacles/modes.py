@@ -30,6 +30,13 @@ LOCAL_MODES = ("exact", "conservative")
 MAX_STEPS = 150
 #: Largest heading bump (radians) of the retries from a turned route.
 TURN_BUMP = 0.2
+#: With ``search_below``, the first run stops once the cost is farther above it than
+#: this many times the last three accepted steps' gain (:func:`.exact._out_of_reach`)
+#: or no longer falls (:func:`.exact._hopeless`): a plan at or above it would get no
+#: search and lose to the plan it is measured against. (A later start of the global
+#: mode: on the box off the line the second route's run took 21 steps to converge
+#: 12 % above the first's plan.) None: every first run converges.
+REACH: float | None = 10.0
 
 
 def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
@@ -73,7 +80,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     search_below : float, optional
         Run the line-pattern search only if the first plan costs less than this (the
         global mode's other starts, against the plan it already has: the search
-        gains fractions of a percent).
+        gains fractions of a percent); the first run stops early once out of reach
+        of it (:data:`REACH`), and then raises :class:`ConvergenceError`.
     search_until : float, optional
         End the line-pattern search once the plan costs no more than this (the global
         mode's other starts, once they reach the plan it already has).
@@ -107,14 +115,17 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         switches = _corridor_route(setup)[1]
     penalty = 1e3 * setup.cost_scale / setup.length_scale
 
-    def run(sw: list[list[int]], frm: tuple[NDArray, NDArray], steps: int) -> _Run:
+    def run(sw: list[list[int]], frm: tuple[NDArray, NDArray], steps: int,
+            beat: float | None = None) -> _Run:
         if mode == "conservative":
             return _conservative(setup, start, sw)
-        return _exact(setup, *frm, sw, penalty, max_steps=steps, screen=screen)
+        return _exact(setup, *frm, sw, penalty, max_steps=steps, screen=screen, beat=beat,
+                      reach=REACH)
 
     budget = MAX_TOTAL_STEPS if max_steps is None else max_steps
     t0 = time.perf_counter()
-    best = run(switches, start, min(MAX_STEPS, budget))
+    best = run(switches, start, min(MAX_STEPS, budget),
+               search_below if REACH is not None and not setup.corridors else None)
     if mode == "exact" and initial is None and not best.converged and best.stalled:
         # The steps settled short of a plan, which is no proof that none exists.
         best = _other_starts(setup, best, switches, start, penalty, budget)
