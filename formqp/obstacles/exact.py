@@ -43,12 +43,11 @@ __all__: list[str] = []
 TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
 #: Initial and largest trust region of the obstacle lines' angles (radians).
 LINE_TRUST_START, LINE_TRUST_MAX = 0.03, 0.5
-#: Initial line trust region of a run that starts from a plan (a route plan's polish,
-#: a shifted line pattern): its lines are near their place, and the steps from it
-#: were accepted with a ratio near 1 while the trust region doubled from
-#: :data:`LINE_TRUST_START`. Twice that cut the polish QPs by 16 % over the held-out
-#: and the first generated cases (door 74 -> 40, a box on the line 63 -> 32), no
-#: cost up by more than 1e-6 (relative); four times it lost 0.24 % on one case.
+#: Initial line trust region of a run that starts from a plan with its own lines (a
+#: route plan's polish, a re-planning tick, not a shifted line pattern): its lines
+#: are near their place, and its steps were accepted with a ratio near 1 while the
+#: trust region doubled from :data:`LINE_TRUST_START`. (On shifted patterns too it
+#: missed the door's cheaper wrap, by 0.08 %; four times it lost 0.24 % on a box.)
 #: None: :data:`LINE_TRUST_START` for every run.
 PLAN_LINE_TRUST: float | None = 0.06
 #: Step acceptance and trust-region thresholds on actual / predicted decrease.
@@ -246,8 +245,8 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     if angles is not None:
         lines = lines.turned(angles)
         rows = lines.apply(rows)
-    line_trust = PLAN_LINE_TRUST if screen and PLAN_LINE_TRUST is not None \
-        else LINE_TRUST_START
+    line_trust = PLAN_LINE_TRUST if screen and angles is None \
+        and PLAN_LINE_TRUST is not None else LINE_TRUST_START
     st = _State(c, th, rows, lines, _merit(setup, rows, c, th, penalty), trust,
                 line_trust if lines.size else 0.0, screen=screen)
     tol = STATIONARY_TOL * setup.cost_scale
