@@ -190,7 +190,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS,
                         help="methods to run (the table needs all of them)")
     parser.add_argument("--only", nargs="*", default=None, metavar="PREFIX",
-                        help="run only the cases whose names start so")
+                        help="run only the cases whose names start so (--levers too)")
     parser.add_argument("--levers", action="store_true",
                         help="the held-out cases with the polish's levers on and off")
     parser.add_argument("--skip-slow", action="store_true",
@@ -205,7 +205,8 @@ def main() -> None:
                     if c.feasible and (not args.only or c.name.startswith(tuple(args.only)))],
                    each=False)
         else:
-            levers(held_out(with_slow=not args.skip_slow))
+            levers([(c, K) for c, K in held_out(with_slow=not args.skip_slow)
+                    if not args.only or c.name.startswith(tuple(args.only))])
         return
     all_cases = [c for c in cases(args.cases, args.seed)
                  if not args.only or c.name.startswith(tuple(args.only))]
