@@ -54,11 +54,16 @@ class InfeasibleError(FormqpError):
         solver named none). Where only a label was known it stands in the tuple.
     labels : tuple of str
         Their labels (``Constraint.label()``), as in the message.
+    info : formqp.recovery.info.SCPInfo or None
+        When the exact mode's steps settled at a violation: its steps, QP time and
+        statuses, as a plan's ``scp`` would have them (else None).
     """
 
-    def __init__(self, message: str, constraints: tuple[Any, ...] = ()) -> None:
+    def __init__(self, message: str, constraints: tuple[Any, ...] = (), *,
+                 info: Any = None) -> None:
         super().__init__(message)
         self.constraints = tuple(constraints)
+        self.info = info
 
     @property
     def labels(self) -> tuple[str, ...]:

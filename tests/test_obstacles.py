@@ -467,8 +467,12 @@ def test_a_symmetric_door_is_passed_from_another_start(monkeypatch):
     kw = dict(duration=4.0, steps=40, constraints=walls)
     with monkeypatch.context() as m:
         m.setattr(modes, "_alternatives", lambda *a: iter(()))  # the straight route only
-        with pytest.raises(formqp.InfeasibleError, match="settled"):
+        with pytest.raises(formqp.InfeasibleError, match="settled") as caught:
             formqp.plan(start, goal, mode="exact", **kw)
+    # The steps it took are kept, as a plan's scp would keep them.
+    info = caught.value.info
+    assert info is not None and not info.converged
+    assert info.iterations == sum(n for _, n in info.qp_statuses) > 0
     p = formqp.plan(start, goal, mode="exact", **kw)
     assert p.scp.converged
     assert _violations(p, None, _dense(p)) <= TOL

@@ -221,7 +221,7 @@ def _fail(setup: _Setup, best: _Run, mode: str, solver: str, tried: int,
             f"(summed over lines), worst violation {best.violation:.3g} m{where}"
             + ("; " + "; ".join(hints) if hints else
                "; it may help to give an initial route"),
-            constraints=(best.worst,) if best.worst else ())
+            constraints=(best.worst,) if best.worst else (), info=info)
     raise ConvergenceError(
         f"exact mode did not converge: {summary}; last violation "
         f"{best.violation:.3g} m{where}", info)
