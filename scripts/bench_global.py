@@ -51,7 +51,6 @@ LEVERS = {
     "screen_lines": ("formqp.obstacles.exact", "SCREEN_LINES"),
     "search_within": ("formqp.obstacles.global_mode", "SEARCH_WITHIN"),
     "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
-    "search_until": ("formqp.obstacles.global_mode", "SEARCH_UNTIL"),
     "plan_line_trust": ("formqp.obstacles.exact", "PLAN_LINE_TRUST"),
     "reach": ("formqp.obstacles.modes", "REACH"),
 }

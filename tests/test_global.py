@@ -190,10 +190,9 @@ def test_a_budget_limited_polish_is_clear_and_no_worse_than_its_route():
 def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     """The polish's speed levers (a shifted pattern's run stopped once hopeless, a
     later start's search only near the best plan, far obstacle rows screened, a
-    backend per step, shifts only of touched obstacles, a later start's search ended
-    once it reaches the best plan, a wider first line trust region from a plan, a
-    later start's first run stopped once out of reach of the best plan) on, or off as
-    before them."""
+    backend per step, shifts only of touched obstacles, a wider first line trust
+    region from a plan, a later start's first run stopped once out of reach of the
+    best plan) on, or off as before them."""
     from formqp import planner
     from formqp.obstacles import exact, modes, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
@@ -201,7 +200,6 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(exact, "SCREEN_LINES", on)
     monkeypatch.setattr(planner, "PER_STEP", on)
     monkeypatch.setattr(searches, "ACTIVE_WITHIN", 1e-3 if on else None)
-    monkeypatch.setattr(global_mode, "SEARCH_UNTIL", on)
     monkeypatch.setattr(exact, "PLAN_LINE_TRUST", 0.06 if on else None)
     monkeypatch.setattr(modes, "REACH", 10.0 if on else None)
 

@@ -52,7 +52,7 @@ from .cells import CellSet, build_cells, slice_edges
 from .graph import Route, cell_routes
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
-from .searches import MAX_TOTAL_STEPS, SHIFT_GAIN
+from .searches import MAX_TOTAL_STEPS
 from .setup import (
     GEOMETRIC,
     STEP_SETTINGS,
@@ -84,12 +84,6 @@ SECOND = 1.25
 #: fractions of a percent (at most 0.9 % on the held-out cases and 0.6 % on a door,
 #: from plans that the first start's polish already beat); None: always.
 SEARCH_WITHIN: float | None = 5e-3
-#: A later start's line-pattern search ends once its plan costs no more than the best
-#: polished plan so far plus the shifts' least gain (:data:`.searches.SHIFT_GAIN`): it
-#: has reached that plan (or its mirror image), from which the first search tried
-#: every shift. On the held-out door the second start's search reached the first
-#: start's cost to 4e-7 and then spent a pass of four shifts finding nothing.
-SEARCH_UNTIL = True
 #: Heading range beyond the start and goal headings, both ways (radians): a quarter
 #: turn at the first resolution (a shape symmetric under a half turn, such as a pipe
 #: or a table, takes every orientation in it), a half turn at the finer ones.
@@ -232,16 +226,15 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: Any, steps: int, below: float | None = None,
-            until: float | None = None) -> tuple[Plan | None, str, int]:
+            body: ArrayLike | None, start: Any, steps: int, below: float | None = None
+            ) -> tuple[Plan | None, str, int]:
     """The exact mode from ``start`` (its line-pattern search only if its first plan
-    costs less than ``below``, and until its plan costs no more than ``until``):
-    ``(plan or None, error or "", QPs if known)``."""
+    costs less than ``below``): ``(plan or None, error or "", QPs if known)``."""
     try:
         # A start from a plan: far region rows can be screened from the first step.
         p = plan_geometric(problem, solver, settings, body, mode="exact",
                            initial=start, max_steps=steps, screen=start is not None,
-                           search_below=below, search_until=until)
+                           search_below=below)
         return p, "", p.scp.iterations if p.scp is not None else 0
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
         info = getattr(exc, "info", None)
@@ -397,9 +390,7 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
     for rp, start in starts:
         below = None if polished is None or SEARCH_WITHIN is None \
             else polished.cost * (1.0 + SEARCH_WITHIN)
-        until = None if polished is None or not SEARCH_UNTIL \
-            else polished.cost * (1.0 + SHIFT_GAIN)
-        p, err, n = _polish(problem, solver, settings, body, start, steps, below, until)
+        p, err, n = _polish(problem, solver, settings, body, start, steps, below)
         qps += n
         if err:
             errors.append(err)

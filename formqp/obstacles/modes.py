@@ -43,8 +43,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                    mode: str = "exact", initial: Any = None, *,
                    max_steps: int | None = None, screen: bool = False,
-                   search: bool = True, search_below: float | None = None,
-                   search_until: float | None = None) -> Plan:
+                   search: bool = True, search_below: float | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -82,9 +81,6 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         global mode's other starts, against the plan it already has: the search
         gains fractions of a percent); the first run stops early once out of reach
         of it (:data:`REACH`), and then raises :class:`ConvergenceError`.
-    search_until : float, optional
-        End the line-pattern search once the plan costs no more than this (the global
-        mode's other starts, once they reach the plan it already has).
 
     Returns
     -------
@@ -139,7 +135,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric) \
             and (search_below is None or best.cost < search_below):
-        best, shifts = _line_search(setup, best, switches, penalty, budget, search_until)
+        best, shifts = _line_search(setup, best, switches, penalty, budget)
     K = problem.steps
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,

@@ -89,14 +89,11 @@ def _switch_search(setup: _Setup, run: Runner, best: _Run, switches: list[list[i
 
 
 def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
-                 penalty: float, limit: int = MAX_TOTAL_STEPS, until: float | None = None
-                 ) -> tuple[_Run, int]:
+                 penalty: float, limit: int = MAX_TOTAL_STEPS) -> tuple[_Run, int]:
     """Shift each obstacle's lines by one interval either way from the best plan and
     keep what is cheaper, until no shift helps or ``limit`` steps were taken in all
     (a shift cut short by it is not converged, so the best plan stands); the best
-    plan and the shifts tried. With ``until``, the search also ends once the best plan
-    costs no more than that (a plan found from another start, whose own search tried
-    the shifts from there).
+    plan and the shifts tried.
 
     After a shift that helped, the same shift is tried first (its reverse is still
     tried: a shift that gained little need not have left the pattern); each shift's
@@ -106,7 +103,7 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
     last: tuple[int, int] | None = None
     shifts = 0
     improved = True
-    while improved and setup.steps < limit and (until is None or best.cost > until):
+    while improved and setup.steps < limit:
         improved = False
         rows, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
