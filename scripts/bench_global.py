@@ -50,9 +50,13 @@ LEVERS = {
     "per_step": ("formqp.planner", "PER_STEP"),
     "screen_lines": ("formqp.obstacles.exact", "SCREEN_LINES"),
     "search_within": ("formqp.obstacles.global_mode", "SEARCH_WITHIN"),
+    "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
+    "plan_line_trust": ("formqp.obstacles.exact", "PLAN_LINE_TRUST"),
+    "reach": ("formqp.obstacles.modes", "REACH"),
 }
 #: A lever's setting when on (off: False, or None for a threshold).
-ON = {"search_within": 5e-3}
+ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,
+      "reach": 10.0}
 
 
 def _set_levers(on: set[str]) -> None:
@@ -185,7 +189,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS,
                         help="methods to run (the table needs all of them)")
     parser.add_argument("--only", nargs="*", default=None, metavar="PREFIX",
-                        help="run only the cases whose names start so")
+                        help="run only the cases whose names start so (--levers too)")
     parser.add_argument("--levers", action="store_true",
                         help="the held-out cases with the polish's levers on and off")
     parser.add_argument("--skip-slow", action="store_true",
@@ -200,7 +204,8 @@ def main() -> None:
                     if c.feasible and (not args.only or c.name.startswith(tuple(args.only)))],
                    each=False)
         else:
-            levers(held_out(with_slow=not args.skip_slow))
+            levers([(c, K) for c, K in held_out(with_slow=not args.skip_slow)
+                    if not args.only or c.name.startswith(tuple(args.only))])
         return
     all_cases = [c for c in cases(args.cases, args.seed)
                  if not args.only or c.name.startswith(tuple(args.only))]

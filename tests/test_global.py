@@ -190,25 +190,32 @@ def test_a_budget_limited_polish_is_clear_and_no_worse_than_its_route():
 def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     """The polish's speed levers (a shifted pattern's run stopped once hopeless, a
     later start's search only near the best plan, far obstacle rows screened, a
-    backend per step) on, or off as before them."""
+    backend per step, shifts only of touched obstacles, a wider first line trust
+    region from a plan, a later start's first run stopped once out of reach of the
+    best plan) on, or off as before them."""
     from formqp import planner
-    from formqp.obstacles import exact, searches
+    from formqp.obstacles import exact, modes, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
     monkeypatch.setattr(global_mode, "SEARCH_WITHIN", 5e-3 if on else None)
     monkeypatch.setattr(exact, "SCREEN_LINES", on)
     monkeypatch.setattr(planner, "PER_STEP", on)
+    monkeypatch.setattr(searches, "ACTIVE_WITHIN", 1e-3 if on else None)
+    monkeypatch.setattr(exact, "PLAN_LINE_TRUST", 0.06 if on else None)
+    monkeypatch.setattr(modes, "REACH", 10.0 if on else None)
 
 
 @pytest.mark.parametrize("case, steps", [
     # A pipe through a door whose line-pattern search gains 0.38 % in four shifts,
-    # and a long pipe round a box just off the straight line (two starts).
-    ("door", 50), ("box", 80)])
+    # a long pipe round a box just off the straight line (two starts), and a table
+    # between eight boxes, most of them never touched.
+    ("door", 50), ("box", 80), ("warehouse", 60)])
 def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps):
     from formqp.bench.global_cases import cases, held_out
     if case == "door":
         c = next(c for c in cases(64, 0) if c.name == "door_pipe_15")
     else:
-        c = next(c for c, _ in held_out(with_slow=False) if c.name == "box_off_the_line")
+        name = "box_off_the_line" if case == "box" else "warehouse_8_boxes"
+        c = next(c for c, _ in held_out(with_slow=False) if c.name == name)
 
     def run() -> formqp.Plan:
         return _checked(formqp.plan(c.start, c.goal, c.duration, steps,
@@ -225,4 +232,23 @@ def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps)
     # An independent dense check of the returned path.
     f = make_formation(c.start, c.goal)
     path = Trajectory(f, fast.times, fast.centroid, fast.heading, fast.constraints, c.body)
+    assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
+
+
+@pytest.mark.slow
+def test_warehouse_at_400_steps_is_polished():
+    # At K = 400 a step on lines turned far left a violation of 1e-5 m with a tiny
+    # predicted gain, which ended the polish as if stationary at a violation: the
+    # route plan (0.7 % dearer) was returned. IPOPT started from the plan judges it.
+    from formqp.bench.global_cases import held_out, run_ipopt
+    c, steps = held_out(with_slow=True)[-1]
+    assert steps == 400
+    p = _checked(formqp.plan(c.start, c.goal, c.duration, steps, constraints=c.constraints,
+                             body=c.body))
+    assert p.route.polished and p.cost <= p.route.route_cost
+    warm = run_ipopt(c, steps, initial=(p.centroid, p.heading), limit=300.0)
+    assert warm["status"] == "ok"
+    assert p.cost <= warm["cost"] * (1 + 1e-3)
+    f = make_formation(c.start, c.goal)
+    path = Trajectory(f, p.times, p.centroid, p.heading, p.constraints, c.body)
     assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9

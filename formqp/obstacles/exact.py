@@ -43,6 +43,13 @@ __all__: list[str] = []
 TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
 #: Initial and largest trust region of the obstacle lines' angles (radians).
 LINE_TRUST_START, LINE_TRUST_MAX = 0.03, 0.5
+#: Initial line trust region of a run that starts from a plan with its own lines (a
+#: route plan's polish, a re-planning tick, not a shifted line pattern): its lines
+#: are near their place, and its steps were accepted with a ratio near 1 while the
+#: trust region doubled from :data:`LINE_TRUST_START`. (On shifted patterns too it
+#: missed the door's cheaper wrap, by 0.08 %; four times it lost 0.24 % on a box.)
+#: None: :data:`LINE_TRUST_START` for every run.
+PLAN_LINE_TRUST: float | None = 0.06
 #: Step acceptance and trust-region thresholds on actual / predicted decrease.
 ACCEPT, SHRINK, GROW = 0.1, 0.25, 0.75
 #: Convergence: predicted decrease below this, relative to the cost scale.
@@ -111,6 +118,23 @@ def _hopeless(history: Sequence[float], beat: float, tol: float) -> bool:
     than ``beat``. (A shifted pattern's first steps restore its clearance and raise
     the cost; the runs that end cheaper fall again by their third step.)"""
     return len(history) >= 3 and history[-1] >= beat and history[-1] > history[-3] - tol
+
+
+def _new_violation(st: _State, floor: float) -> bool:
+    """The last accepted step brought the only violation: the iterate before it met
+    its rows. A step on lines turned far (their trust region grows to half a radian)
+    can leave a linearisation error that its tiny predicted gain does not show; the
+    next step removes it, so this is no stationary point that violates. (Seen on the
+    8-box warehouse at K = 400, where it ended a polish one step from its plan.)"""
+    return len(st.slacks) >= 2 and st.slacks[-2] <= floor
+
+
+def _out_of_reach(history: Sequence[float], beat: float, reach: float) -> bool:
+    """After four accepted steps or more, the cost is above ``beat`` by more than
+    ``reach`` times what the last three steps gained: the run's steps, which gain less
+    and less as it converges, would need that many more at that rate."""
+    return (len(history) >= 4 and history[-1] > beat
+            and history[-1] - beat > reach * (history[-4] - history[-1]))
 
 
 def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
@@ -208,19 +232,23 @@ def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequen
 def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
            trust: float = TRUST_START, angles: NDArray | None = None,
-           screen: bool = False, beat: float | None = None) -> _Run:
+           screen: bool = False, beat: float | None = None,
+           reach: float | None = None) -> _Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
     else from the geometry of the start; with ``screen``, far region rows are left
     out of the steps (:data:`SCREEN`); with ``beat``, the run stops unconverged once
-    it is :func:`_hopeless` of a cost below it."""
+    it is :func:`_hopeless` of a cost below it, or with ``reach`` too once it is
+    :func:`_out_of_reach` of it."""
     c, th = centroid.copy(), heading.copy()
     rows, lines = _rows(setup, c, th, switches, conservative=False)
     if angles is not None:
         lines = lines.turned(angles)
         rows = lines.apply(rows)
+    line_trust = PLAN_LINE_TRUST if screen and angles is None \
+        and PLAN_LINE_TRUST is not None else LINE_TRUST_START
     st = _State(c, th, rows, lines, _merit(setup, rows, c, th, penalty), trust,
-                LINE_TRUST_START if lines.size else 0.0, screen=screen)
+                line_trust if lines.size else 0.0, screen=screen)
     tol = STATIONARY_TOL * setup.cost_scale
     floor = 1e-6 * setup.length_scale
     limit = setup.steps + max_steps
@@ -229,13 +257,15 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
         trial = _trial(setup, st, penalty, tol, limit)
         accepted = st.accepted
         _advance(setup, st, trial, switches, penalty)
-        if beat is not None and st.accepted > accepted and _hopeless(st.history, beat, tol):
+        if beat is not None and st.accepted > accepted and (
+                _hopeless(st.history, beat, tol)
+                or (reach is not None and _out_of_reach(st.history, beat, reach))):
             break
         if trial.predicted <= tol or st.trust < TRUST_MIN:
             viol, worst = setup.dense_violation(st.centroid, st.heading)
             if st.solution is not None and viol <= FEASIBLE_TOL * setup.length_scale:
                 return _outcome(setup, st, st.solution, True, viol, worst)
-            if trial.predicted <= tol and st.slack > floor:
+            if trial.predicted <= tol and st.slack > floor and not _new_violation(st, floor):
                 # A stationary point of the penalised problem that still violates:
                 # no nearby plan meets the constraints.
                 break
