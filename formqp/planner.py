@@ -121,20 +121,13 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     steps : int
         Number K of time intervals, >= 1.
     solver : str
-        Backend name, see :func:`formqp.available_solvers`; ``"auto"`` (default) solves
-        each QP with the fastest installed backend that takes it exactly (PIQP for
-        linear rows, Clarabel with norm cones; see :func:`formqp.solvers.pick`), and
-        ``plan.solution.solver`` names it. With regions, corridors or obstacles it
-        picks per convex step too (a step with remainder bounds has cones); with
-        ``settings``, once for the mode, a backend with cones.
+        Backend name (:func:`formqp.available_solvers`); ``"auto"`` (default): per QP
+        (per convex step with obstacles) the fastest installed backend that takes it
+        exactly (:func:`formqp.solvers.pick`), named in ``plan.solution.solver``.
     constraints : iterable of Constraint
-        Extra constraints on the centroid, heading and agent speeds, and
-        :class:`~formqp.Region`, :class:`~formqp.Corridor` and
-        :class:`~formqp.Obstacle` constraints on the formation and its body. Regions
-        and obstacles may be non-convex (split into convex pieces); a corridor
-        means the union of its regions in the global mode (planned on its cells),
-        a chain of convex regions visited in order in the local modes (see
-        :mod:`formqp.obstacles.clutter` and docs/obstacles.md).
+        Limits on the centroid, heading and agent speeds, and regions, corridors and
+        obstacles for the formation and its body (non-convex polygons are split; a
+        corridor is the union of its regions: :mod:`formqp.obstacles.clutter`).
     weights : array_like, shape (N,), optional
         Positive energy weights m_i: J = ½ ∫ Σ m_i |u_i|² dt.
     winding : int
@@ -146,42 +139,31 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         corridors and obstacles apply to the convex hull of the body and the agents
         (without a body, of the agents: the segment of a two-agent pipe).
     mode : {"global", "exact", "conservative"}
-        With regions, corridors or obstacles: a route through configuration-space
-        cells polished by the exact mode (see :mod:`formqp.obstacles.global_mode`);
-        sequential convex programming on the true constraints from the straight
-        line (or ``initial``); or a single QP that keeps a disc of the body's radius
-        about the centroid clear (see :mod:`formqp.obstacles`). Recorded in the
-        plan. Names of modes, dynamics and solvers take any case.
+        With regions, corridors or obstacles: a route through cells then the exact
+        polish (:mod:`formqp.obstacles.global_mode`); sequential convex programming from
+        the straight line or ``initial``; one QP keeping a disc about the centroid clear.
+        Names of modes, dynamics, transforms and solvers take any case.
     initial : Plan or (centroid, heading), optional
         A route to start the exact mode from (default: the unconstrained optimum);
         in the global mode a further start for the polish.
     dynamics : {"velocity", "acceleration"}
-        ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt.
-        ``"acceleration"``: smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt
-        = ½ ∫ M |c̈|² + I (θ̈² + θ̇⁴) dt, with piecewise-constant accelerations and
-        continuous velocities (see :class:`formqp.qp.acceleration.AccelerationQP`).
-        A turning formation needs a backend with cones (clarabel, cvxpy); without
-        rotation the problem is a QP that every backend takes.
+        ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt; ``"acceleration"``:
+        smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt (:class:`~formqp.qp.acceleration.
+        AccelerationQP`; a turning formation needs a backend with cones).
     start_velocity, goal_velocity : array_like, shape (3,), optional
         ``(ċ_x, ċ_y, θ̇)``, centroid velocity and turn rate at the ends, for
         ``dynamics="acceleration"`` (default: at rest).
     transform : {"rigid", "similarity", "affine"}
-        The family of shapes: ``r_i = c + A d_i`` with A a rotation (the default),
-        a turn and a uniform scale, or any map with ``det A > 0``; the goal must be the
-        start under the family (see :mod:`formqp.model.transform` and
-        ``docs/nonrigid.md``). Planar, velocity plans without regions, corridors,
-        obstacles or a body.
+        ``r_i = c + A d_i`` with A a rotation (default), a turn and a scale, or any map
+        with ``det A > 0`` (:mod:`formqp.model.transform`, docs/plans.md).
     scale : (float, float), optional
-        ``(lo, hi)`` with ``0 <= lo <= 1 <= hi``: bounds on the scale |z| (similarity)
-        or on both singular values of A (affine) at every instant, relative to the start
-        shape; no pairwise distance then drops below ``lo`` times its start value.
-        Default: no bounds.
+        ``(lo, hi)``, ``0 <= lo <= 1 <= hi``: bounds on |z| (similarity) or both singular
+        values of A (affine) relative to the start; no pair comes closer than ``lo``
+        times its start distance. Default: no bounds.
     terrain : iterable of Terrain
-        Ground where the energy density is multiplied by a factor, by where the
-        centroid is (:mod:`formqp.model.terrain`): the plan follows the cheapest route
-        through the ground cells (:mod:`formqp.obstacles.terrain`) and ``plan.cost``
-        is the weighted energy. Planar velocity plans of a rigid formation with
-        standard constraints (no regions, corridors or obstacles yet).
+        Ground that multiplies the energy where the centroid is
+        (:mod:`formqp.model.terrain`, :mod:`formqp.obstacles.terrain`); planar rigid
+        velocity plans with standard constraints only, so far.
 
     Returns
     -------
