@@ -327,10 +327,8 @@ def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str,
 
 def _convex(problem: ReducedProblem, body: ArrayLike | None, mode: str) -> ConvexProblem:
     """The problem with convex geometric constraints: corridors are planned in the union
-    of their regions on the global mode's cells, which have no time windows."""
-    windows = any(c.start is not None or c.end is not None
-                  for c in problem.constraints if isinstance(c, GEOMETRIC))
-    return convex_problem(problem, body, union_corridors=mode == "global" and not windows)
+    of their regions on the global mode's cells (time windows have cells too)."""
+    return convex_problem(problem, body, union_corridors=mode == "global")
 
 
 def plan_tick(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,

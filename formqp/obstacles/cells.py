@@ -35,7 +35,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
 
-__all__ = ["Cell", "CellSet", "build_cells", "slice_edges", "swept_hull"]
+__all__ = ["Cell", "CellSet", "build_cells", "phased", "slice_edges", "swept_hull"]
 
 #: Segments per quarter circle of the buffered discs.
 QUAD_SEGS = 2
@@ -68,6 +68,9 @@ class Cell:
         The polygon, counter-clockwise.
     normals, offsets : ndarray, shapes (M, 2), (M,)
         Its half-planes ``normals @ c <= offsets``.
+    phase : int
+        The time phase whose active obstacles and regions it keeps clear of (0 when
+        no constraint has a time window; see :func:`phased`).
     """
 
     slice: int
@@ -76,6 +79,7 @@ class Cell:
     vertices: NDArray[np.float64]
     normals: NDArray[np.float64]
     offsets: NDArray[np.float64]
+    phase: int = 0
 
     def contains(self, centroid: NDArray[np.float64], heading: float, tol: float = 0.0) -> bool:
         """Whether the pose lies in the cell (up to ``tol`` metres and radians)."""
@@ -96,15 +100,35 @@ class CellSet:
         The largest slice width (radians).
     polygons : tuple of shapely.Polygon
         The cells' polygons, for the adjacency search.
+    phase_nodes : tuple of int
+        With time phases (see :func:`phased`): the first node of each phase, then the
+        last node ``K``; phase ``p`` spans the nodes ``phase_nodes[p] …
+        phase_nodes[p + 1]``. Empty: one phase, the whole horizon.
     """
 
     cells: tuple[Cell, ...]
     edges: NDArray[np.float64]
     width: float
     polygons: tuple[shapely.Polygon, ...]
+    phase_nodes: tuple[int, ...] = ()
 
     def __len__(self) -> int:
         return len(self.cells)
+
+    @property
+    def phases(self) -> int:
+        """Number of time phases (1 without windows)."""
+        return max(1, len(self.phase_nodes) - 1)
+
+    def phase_of(self) -> NDArray[np.int64]:
+        """Each cell's phase."""
+        return np.array([c.phase for c in self.cells], dtype=int)
+
+    def of_phase(self, phase: int) -> CellSet:
+        """The cells of one phase (the indices change)."""
+        keep = [i for i, c in enumerate(self.cells) if c.phase == phase]
+        return CellSet(tuple(self.cells[i] for i in keep), self.edges, self.width,
+                       tuple(self.polygons[i] for i in keep))
 
 
 def slice_edges(lo: float, hi: float, width: float) -> NDArray[np.float64]:
@@ -215,3 +239,21 @@ def build_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, f
             polys.append(shapely.Polygon(verts))
     width = float(np.diff(edges).max()) if edges.size > 1 else 0.0
     return CellSet(tuple(cells), edges, width, tuple(polys))
+
+
+def phased(sets: Sequence[CellSet], nodes: Sequence[int]) -> CellSet:
+    """One cell set of the time phases' cell sets, each cell marked with its phase.
+
+    Parameters
+    ----------
+    sets : sequence of CellSet
+        The cells of each phase (built on the same slice edges), in time order.
+    nodes : sequence of int
+        The first node of each phase, then ``K``.
+    """
+    if len(nodes) != len(sets) + 1:
+        raise ValueError("phased: give one more node than phases")
+    cells = tuple(replace(c, phase=p) for p, s in enumerate(sets) for c in s.cells)
+    polys = tuple(poly for s in sets for poly in s.polygons)
+    first = sets[0]
+    return CellSet(cells, first.edges, first.width, polys, tuple(int(k) for k in nodes))

@@ -48,7 +48,7 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
-from .cells import CellSet, build_cells, slice_edges
+from .cells import CellSet, build_cells, phased, slice_edges
 from .graph import Route, cell_routes
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
@@ -63,7 +63,8 @@ from .setup import (
     smallest_width,
 )
 
-__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "plan_global"]
+__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "phases",
+           "plan_global"]
 
 #: Default and finest heading slice width (radians).
 WIDTH = math.radians(10.0)
@@ -93,9 +94,44 @@ TOL = 1e-9
 
 
 def _supported(problem: ReducedProblem) -> bool:
+    """Whether the constraints have cells: convex regions and obstacles (corridors
+    come as the walls of their union), windows none or covering whole intervals."""
     geo = [c for c in problem.constraints if isinstance(c, GEOMETRIC)]
-    return all(isinstance(c, Region | Obstacle) and c.start is None and c.end is None
-               for c in geo)
+    return all(isinstance(c, Region | Obstacle) for c in geo) and not any(
+        _lone_nodes(c, problem.times) for c in geo)
+
+
+def _lone_nodes(con: Region | Obstacle, times: NDArray[np.float64]) -> bool:
+    """Whether a node of the window is an end of no interval that overlaps it (a
+    window of zero length): the phases are runs of intervals."""
+    nodes = con.node_mask(times)
+    covered = np.zeros(times.size, bool)
+    steps = con.overlap_mask(times)
+    covered[:-1] |= steps
+    covered[1:] |= steps
+    return bool((nodes & ~covered).any())
+
+
+def phases(problem: ReducedProblem) -> tuple[tuple[int, ...], list[list[Any]]]:
+    """The time phases: runs of intervals over which the same regions and obstacles
+    are active (an interval that overlaps a constraint's window is bound by it for all
+    of it, :meth:`Constraint.overlap_mask`).
+
+    Returns
+    -------
+    nodes : tuple of int
+        The first node of each phase, then ``K``.
+    active : list of list
+        The constraints active in each phase.
+    """
+    geo = [c for c in problem.constraints if isinstance(c, Region | Obstacle)]
+    K = problem.steps
+    if not geo:
+        return (0, K), [[]]
+    on = np.stack([c.overlap_mask(problem.times) for c in geo], axis=1)
+    cuts = np.flatnonzero(np.any(on[1:] != on[:-1], axis=1)) + 1
+    nodes = (0, *(int(k) for k in cuts), K)
+    return nodes, [[c for c, a in zip(geo, on[k], strict=True) if a] for k in nodes[:-1]]
 
 
 def _narrowest(obstacles: list[Obstacle], regions: list[Region]) -> tuple[float, str]:
@@ -146,12 +182,16 @@ def admissible_box(problem: ReducedProblem, shape: NDArray, length: float
 
 def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
            length: float) -> CellSet:
-    obstacles = [(c.array, c.clearance) for c in problem.constraints if isinstance(c, Obstacle)]
-    regions = [c.array for c in problem.constraints if isinstance(c, Region)]
+    """The cells of every time phase (one phase without windows), on one box and one
+    set of heading slices."""
     turn = problem.heading_change
     edges = slice_edges(min(0.0, turn) - margin, max(0.0, turn) + margin, width)
-    return build_cells(shape, obstacles, regions, admissible_box(problem, shape, length),
-                       edges, length)
+    box = admissible_box(problem, shape, length)
+    nodes, active = phases(problem)
+    sets = [build_cells(shape, [(c.array, c.clearance) for c in on if isinstance(c, Obstacle)],
+                        [c.array for c in on if isinstance(c, Region)], box, edges, length)
+            for on in active]
+    return sets[0] if len(sets) == 1 else phased(sets, nodes)
 
 
 def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:

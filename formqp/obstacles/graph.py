@@ -53,32 +53,46 @@ class Route:
     length: float
 
 
-def crossings(cells: CellSet, tol: float) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Pairs ``(i, j)``, i < j, of adjacent cells and a pose ``(x, y, θ)`` in both."""
-    polys = np.array(cells.polygons, dtype=object)
-    if not len(polys):
-        return np.zeros((0, 2), int), np.zeros((0, 3))
+def _laid(cells: CellSet, shift: int, D: float) -> NDArray:
+    """The cells' polygons with slice ``s`` moved to ``x + (s + shift)·D``."""
     slc = np.array([c.slice for c in cells.cells])
+    verts = [c.vertices for c in cells.cells]
+    ring_of = np.repeat(np.arange(len(verts)), [len(v) for v in verts])
+    moved = np.concatenate(verts) + np.stack([D * (slc[ring_of] + shift), 0 * ring_of], axis=1)
+    return shapely.polygons(shapely.linearrings(moved, indices=ring_of))
+
+
+def crossings(cells: CellSet, tol: float, other: CellSet | None = None
+              ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Pairs ``(i, j)``, i < j, of adjacent cells and a pose ``(x, y, θ)`` in both.
+
+    With ``other``: the pairs of a cell ``i`` of ``cells`` and a cell ``j`` of
+    ``other`` (indices of each set) that share a pose, by the same rule (the next
+    time phase's cells, where a route passes on at the phase's last node).
+    """
+    b = cells if other is None else other
+    if not len(cells) or not len(b):
+        return np.zeros((0, 2), int), np.zeros((0, 3))
+    polys = np.array(cells.polygons, dtype=object)
+    polys_b = np.array(b.polygons, dtype=object)
+    slc = np.array([c.slice for c in cells.cells])
+    slc_b = np.array([c.slice for c in b.cells])
     # Slice s is laid out at x + s·D, so one tree query finds the pairs within a slice,
     # and one with every polygon moved a slice on those with the next slice.
-    bounds = shapely.total_bounds(polys)
+    bounds = shapely.total_bounds(np.concatenate([polys, polys_b]))
     D = 2.0 * (bounds[2] - bounds[0]) + 1.0
-    verts = [c.vertices for c in cells.cells]
-    sizes = np.array([len(v) for v in verts])
-    coords = np.concatenate(verts)
-    ring_of = np.repeat(np.arange(len(verts)), sizes)
-
-    def laid(shift: int) -> NDArray:
-        moved = coords + np.stack([D * (slc[ring_of] + shift), 0 * ring_of], axis=1)
-        return shapely.polygons(shapely.linearrings(moved, indices=ring_of))
-
-    tree = shapely.STRtree(laid(0))
-    i, j = tree.query(laid(0), predicate="intersects")
-    keep = i < j
-    i2, j2 = tree.query(laid(1), predicate="intersects")
-    i, j = np.r_[i[keep], i2], np.r_[j[keep], j2]
-    common = shapely.intersection(polys[i], polys[j])
-    same = slc[i] == slc[j]
+    tree = shapely.STRtree(_laid(b, 0, D))
+    i, j = tree.query(_laid(cells, 0, D), predicate="intersects")
+    if other is None:
+        keep = i < j
+        i, j = i[keep], j[keep]
+    i2, j2 = tree.query(_laid(cells, 1, D), predicate="intersects")
+    i, j = np.r_[i, i2], np.r_[j, j2]
+    if other is not None:
+        i3, j3 = tree.query(_laid(cells, -1, D), predicate="intersects")
+        i, j = np.r_[i, i3], np.r_[j, j3]
+    common = shapely.intersection(polys[i], polys_b[j])
+    same = slc[i] == slc_b[j]
     size = np.where(same, shapely.length(common), shapely.area(common))
     # Within a slice a shared edge suffices; across slices the overlap must be an area,
     # so that the crossing pose is not a lone corner.
@@ -87,23 +101,52 @@ def crossings(cells: CellSet, tol: float) -> tuple[NDArray[np.int64], NDArray[np
     where = shapely.get_coordinates(shapely.point_on_surface(common))
     lo = np.array([c.lo for c in cells.cells])
     hi = np.array([c.hi for c in cells.cells])
-    theta = np.where(slc[i] == slc[j], 0.5 * (lo[i] + hi[i]),
-                     np.where(slc[i] < slc[j], hi[i], lo[i]))
+    theta = np.where(slc[i] == slc_b[j], 0.5 * (lo[i] + hi[i]),
+                     np.where(slc[i] < slc_b[j], hi[i], lo[i]))
     return np.stack([i, j], axis=1), np.column_stack([where, theta])
+
+
+def _phase_crossings(cells: CellSet, tol: float
+                     ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The crossings of every phase, and between each phase and the next (indices of
+    the whole set)."""
+    if cells.phases == 1:
+        return crossings(cells, tol)
+    phase = cells.phase_of()
+    ids = [np.flatnonzero(phase == p) for p in range(cells.phases)]
+    parts = [cells.of_phase(p) for p in range(cells.phases)]
+    pairs, points = [], []
+    for p in range(cells.phases):
+        got = [(crossings(parts[p], tol), ids[p], ids[p])]
+        if p + 1 < cells.phases:
+            got.append((crossings(parts[p], tol, parts[p + 1]), ids[p], ids[p + 1]))
+        for (pr, pt), a, b in got:
+            pairs.append(np.stack([a[pr[:, 0]], b[pr[:, 1]]], axis=1))
+            points.append(pt)
+    return np.concatenate(pairs).astype(int), np.concatenate(points)
 
 
 def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
            scale: float, tol: float) -> tuple[sp.csr_matrix, NDArray, NDArray, NDArray]:
-    """The crossing graph: its weights (scaled lengths), the cell of each edge (as a
-    matrix of the same pattern), and the vertices' poses."""
-    pairs, points = crossings(cells, tol)
+    """The crossing graph: its weights (scaled lengths), its edges ``(from, to)``, the
+    vertices' poses and the cell of each edge.
+
+    An edge runs from one vertex of a cell to another when the second is no earlier
+    in time: a vertex inside a phase is at that phase, a crossing to the next phase
+    half a phase later, the start before every phase and the goal after; so every
+    path visits the phases in order (without windows: both ways, but for the start
+    and goal)."""
+    pairs, points = _phase_crossings(cells, tol)
     ends = np.array([[*start[0], start[1]], [*goal[0], goal[1]]], dtype=float)
     pts = np.concatenate([ends, points])             # 0: start, 1: goal, then crossings
+    phase = cells.phase_of()
+    when = np.r_[-1.0, float(cells.phases),
+                 0.5 * (phase[pairs[:, 0]] + phase[pairs[:, 1]]) if len(pairs) else []]
     cell_of = np.concatenate([pairs[:, 0], pairs[:, 1]])
     vert_of = np.concatenate([np.arange(len(pairs)), np.arange(len(pairs))]) + 2
-    for v, (c, th) in enumerate((start, goal)):
+    for v, (c, th), p in zip((0, 1), (start, goal), (0, cells.phases - 1), strict=True):
         inside = [ci for ci, cell in enumerate(cells.cells)
-                  if cell.contains(np.asarray(c, float), float(th), tol)]
+                  if cell.phase == p and cell.contains(np.asarray(c, float), float(th), tol)]
         cell_of = np.concatenate([cell_of, inside]).astype(int)
         vert_of = np.concatenate([vert_of, np.full(len(inside), v)]).astype(int)
     order = np.argsort(cell_of, kind="stable")
@@ -122,7 +165,8 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     if not heads:
         return sp.csr_matrix((n, n)), np.zeros((0, 0)), pts, np.zeros(0, int)
     h, t, c = np.concatenate(heads), np.concatenate(tails), np.concatenate(owner)
-    u, v = np.minimum(h, t), np.maximum(h, t)
+    fwd, back = when[h] <= when[t], when[t] <= when[h]
+    u, v, c = np.r_[h[fwd], t[back]], np.r_[t[fwd], h[back]], np.r_[c[fwd], c[back]]
     w = np.linalg.norm((pts[u] - pts[v]) * np.array([1.0, 1.0, scale]), axis=1)
     # The shortest edge of a pair of vertices (they may share two cells) is kept.
     keep = np.lexsort((w, v, u))
@@ -167,7 +211,7 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
     for _ in range(2 * k):
         graph = sp.csr_matrix((weights.data * factor[owner], weights.indices, weights.indptr),
                               shape=weights.shape)
-        dist, pred = csgraph.dijkstra(graph, directed=False, indices=0,
+        dist, pred = csgraph.dijkstra(graph, directed=True, indices=0,
                                       return_predecessors=True)
         if not np.isfinite(dist[1]):
             break
@@ -175,7 +219,7 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         while path[-1] != 0:
             path.append(int(pred[path[-1]]))
         path.reverse()
-        seq = [cell_of[(min(a, b), max(a, b))] for a, b in itertools.pairwise(path)]
+        seq = [cell_of[(a, b)] for a, b in itertools.pairwise(path)]
         keep = [0] + [n for n in range(1, len(seq)) if seq[n] != seq[n - 1]]
         route = tuple(seq[n] for n in keep)
         via = pts[[path[n] for n in keep[1:]]] if len(keep) > 1 else np.zeros((0, 3))

@@ -58,14 +58,14 @@ class RoutePlan:
     feasible: bool = True
 
 
-def _monotone(nodes: NDArray[np.float64], K: int) -> tuple[int, ...]:
-    """Switch nodes rounded inside ``1 … K − 1``, strictly increasing when there are
-    nodes enough; else some cells get no interval of their own, and their switch node
-    has to lie in three or more cells at once (the QP says whether it can)."""
+def _monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
+    """Switch nodes rounded inside ``lo + 1 … K − 1``, strictly increasing when there
+    are nodes enough; else some cells get no interval of their own, and their switch
+    node has to lie in three or more cells at once (the QP says whether it can)."""
     m = nodes.size
-    out = np.clip(np.round(nodes).astype(int), 1, max(K - 1, 1))
-    if m > K - 1:
-        return tuple(int(x) for x in np.maximum.accumulate(out))
+    out = np.clip(np.round(nodes).astype(int), lo + 1, max(K - 1, lo + 1))
+    if m > K - 1 - lo:
+        return tuple(int(x) for x in np.maximum.accumulate(np.minimum(out, K)))
     for r in range(1, m):
         out[r] = max(out[r], out[r - 1] + 1)
     for r in range(m - 1, -1, -1):
@@ -75,12 +75,55 @@ def _monotone(nodes: NDArray[np.float64], K: int) -> tuple[int, ...]:
     return tuple(int(x) for x in out)
 
 
-def initial_switches(route: Route, scale: float, K: int) -> tuple[int, ...]:
-    """Switch nodes in proportion to the scaled length up to each crossing."""
+def _phase_spans(cells: CellSet | None, route: Route, K: int
+                 ) -> list[tuple[int, int, int, int]]:
+    """Per time phase of the route: ``(first cell, last cell, first node, last node)``
+    (one span over the whole horizon without windows); between spans the switch is
+    the phase's last node."""
+    if cells is None or not cells.phase_nodes:
+        return [(0, len(route.cells) - 1, 0, K)]
+    nodes = cells.phase_nodes
+    phase = [cells.cells[ci].phase for ci in route.cells]
+    spans = []
+    first = 0
+    for r in range(1, len(phase) + 1):
+        if r == len(phase) or phase[r] != phase[first]:
+            p = phase[first]
+            spans.append((first, r - 1, nodes[p], nodes[p + 1]))
+            first = r
+    return spans
+
+
+def _split(cells: CellSet | None, route: Route, K: int,
+           place: Callable[[int, int, int, int], NDArray[np.float64]]) -> tuple[int, ...]:
+    """Switch nodes: in each phase span ``(a, b, k0, k1)`` those between its cells at
+    ``place(a, b, k0, k1)`` (real node numbers), rounded in order inside the span; then
+    the span's last node, where the route passes on to the next phase."""
+    out: list[int] = []
+    spans = _phase_spans(cells, route, K)
+    for n, (a, b, k0, k1) in enumerate(spans):
+        if b > a:
+            out += _monotone(place(a, b, k0, k1), k1, k0)
+        if n + 1 < len(spans):
+            out.append(k1)
+    return tuple(out)
+
+
+def initial_switches(route: Route, scale: float, K: int,
+                     cells: CellSet | None = None) -> tuple[int, ...]:
+    """Switch nodes in proportion to the scaled length up to each crossing (within
+    each time phase of ``cells``, when given)."""
     seg = np.linalg.norm(np.diff(route.points * np.array([1.0, 1.0, scale]), axis=0), axis=1)
-    arc = np.cumsum(seg)
-    total = arc[-1] if arc.size and arc[-1] > 0 else 1.0
-    return _monotone(arc[:-1] / total * K, K)
+    arc = np.r_[0.0, np.cumsum(seg)]
+
+    def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
+        # Points a + 1 … b are the crossings inside the span; a and b + 1 its ends.
+        total = arc[b + 1] - arc[a]
+        frac = ((arc[a + 1:b + 1] - arc[a]) / total if total > 0
+                else np.arange(1, b - a + 1) / (b - a + 1))
+        return k0 + frac * (k1 - k0)
+
+    return _split(cells, route, K, place)
 
 
 def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...]) -> QP:
@@ -131,15 +174,26 @@ def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
 
 
 def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
-                  scale: float, K: int) -> tuple[int, ...]:
+                  scale: float, K: int, cells: CellSet | None = None,
+                  route: Route | None = None) -> tuple[int, ...]:
     """Switch nodes where the plan's own scaled arc length would put them at
-    constant speed."""
+    constant speed (within each time phase of ``cells`` along ``route``)."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
                     scale * np.diff(heading))
     arc = np.concatenate([[0.0], np.cumsum(step)])
-    if arc[-1] <= 0:
-        return switches
-    return _monotone(arc[list(switches)] / arc[-1] * K, K)
+    if cells is None or route is None or not cells.phase_nodes:
+        if arc[-1] <= 0:
+            return switches
+        return _monotone(arc[list(switches)] / arc[-1] * K, K)
+
+    def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
+        now = np.array(switches[a:b], dtype=int)
+        total = arc[k1] - arc[k0]
+        if total <= 0:
+            return now.astype(float)
+        return k0 + (arc[now] - arc[k0]) / total * (k1 - k0)
+
+    return _split(cells, route, K, place)
 
 
 def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
@@ -164,7 +218,7 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     ``feasible=False``: a start for the polish, not a plan.
     """
     K = base.problem.steps
-    switches = initial_switches(route, scale, K)
+    switches = initial_switches(route, scale, K, cells)
     qps = 1
     got = _solve(base, cells, route, switches, solve)
     if got is None and bare is not None:
@@ -172,7 +226,7 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
         qps += 1
         if loose is None:
             return None
-        mended = _arc_switches(loose[0], loose[1], switches, scale, K)
+        mended = _arc_switches(loose[0], loose[1], switches, scale, K, cells, route)
         if mended != switches:
             got = _solve(base, cells, route, mended, solve)
             qps += 1
@@ -185,7 +239,8 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     best = RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], qps)
     seen = {switches}
     for _ in range(RESPLITS):
-        switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K)
+        switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K,
+                                 cells, route)
         if switches in seen:
             break
         seen.add(switches)
