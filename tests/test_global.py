@@ -151,11 +151,16 @@ def test_route_plan_stands_when_the_polish_fails(monkeypatch):
     assert len(p.route.route_cells) == len(p.route.route) >= 2
 
 
-def test_windowed_obstacle_runs_the_exact_mode():
-    late = [Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], start=3.0)]
-    p = formqp.plan([[-2.0, 0.0], [-1.0, 0.0]], [[2.0, 0.0], [3.0, 0.0]], 4.0, 20,
-                    constraints=late)
-    assert p.mode == "exact" and p.route is None
+def test_windowed_obstacle_has_cells_but_an_instant_runs_the_exact_mode():
+    # A window from 3 s: cells per phase (tests/test_time_windows.py). A window of one
+    # instant at a node binds that node alone, no interval: the exact mode plans it.
+    box = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]
+    ends = [[-2.0, 0.0], [-1.0, 0.0]], [[2.0, 0.0], [3.0, 0.0]]
+    late = formqp.plan(*ends, 4.0, 20, constraints=[Obstacle(box, start=3.0)])
+    assert late.mode == "global" and late.route is not None
+    instant = formqp.plan(*ends, 4.0, 20, constraints=[Obstacle(box, start=2.0, end=2.0)])
+    assert instant.mode == "exact" and instant.route is None
+    assert instant.max_violation <= 1e-9
 
 
 def test_unknown_mode_lists_the_modes():
