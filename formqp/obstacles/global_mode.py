@@ -41,6 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConvergenceError, InfeasibleError, SolverError
 from ..geometry import halfplanes, separation
+from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle, Region
 from ..qp.assembly import QP, assemble
@@ -101,7 +102,7 @@ def _supported(problem: ReducedProblem) -> bool:
         _lone_nodes(c, problem.times) for c in geo)
 
 
-def _lone_nodes(con: Region | Obstacle, times: NDArray[np.float64]) -> bool:
+def _lone_nodes(con: Constraint, times: NDArray[np.float64]) -> bool:
     """Whether a node of the window is an end of no interval that overlaps it (a
     window of zero length): the phases are runs of intervals."""
     nodes = con.node_mask(times)
@@ -378,12 +379,18 @@ def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, r
         t = time.perf_counter()
         # Alternatives that go round the other way, and ones that turn otherwise.
         found: list[Route] = []
-        for spread in (True, False):
-            for route in cell_routes(cells, (f.start_centroid, 0.0),
-                                     (f.goal_centroid, problem.heading_change), scale,
-                                     routes, 1e-7 * length, spread):
-                if all(route.cells != r.cells for r in found):
-                    found.append(route)
+        # With time phases, also routes that weigh each phase's lengths by the time
+        # it has (see :func:`.graph.cell_routes`).
+        timed: list[NDArray[np.float64] | None] = [None]
+        if cells.phases > 1:
+            timed.append(np.diff(problem.times[list(cells.phase_nodes)]))
+        for durations in timed:
+            for spread in (True, False):
+                for route in cell_routes(cells, (f.start_centroid, 0.0),
+                                         (f.goal_centroid, problem.heading_change), scale,
+                                         routes, 1e-7 * length, spread, durations):
+                    if all(route.cells != r.cells for r in found):
+                        found.append(route)
         t_graph += time.perf_counter() - t
         if found or w <= MIN_WIDTH * (1 + 1e-9):
             return cells, found, w, t_cells, t_graph

@@ -177,7 +177,8 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
 
 
 def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
-                scale: float, k: int, tol: float, spread: bool = True) -> list[Route]:
+                scale: float, k: int, tol: float, spread: bool = True,
+                durations: NDArray[np.float64] | None = None) -> list[Route]:
     """Up to ``k`` routes (distinct cell sequences) from start to goal: the shortest,
     then each next one the shortest once the cells used so far, and the cells their
     centroid paths cross in other slices, cost :data:`DETOUR` times more, which
@@ -197,6 +198,11 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
     spread : bool
         Make the crossed cells of other slices dearer too (else only the route's own
         cells: the alternatives then mostly differ in heading).
+    durations : ndarray, optional
+        With time phases: each phase's duration; a length in phase ``p`` then counts
+        ``mean(durations) / durations[p]`` times (a move costs less where there is
+        more time for it), so the route moves on in the long phases and waits in the
+        short ones. Default: lengths alone.
     """
     weights, edges, pts, owner = _graph(cells, start, goal, scale, tol)
     if not edges.size:
@@ -206,6 +212,8 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
     cell_of = {(int(a), int(b)): int(c) for (a, b), c in zip(edges, owner, strict=True)}
     w = np.array([1.0, 1.0, scale])
     factor = np.ones(len(cells))
+    if durations is not None and cells.phases > 1:
+        factor = float(np.mean(durations)) / np.asarray(durations, float)[cells.phase_of()]
     routes: list[Route] = []
     seen: set[tuple[int, ...]] = set()
     for _ in range(2 * k):
