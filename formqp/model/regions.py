@@ -245,9 +245,8 @@ class Corridor(Constraint):
 
     The global mode (the default of :func:`formqp.plan`) plans in the union itself,
     on configuration-space cells of it. The local modes (``mode="exact"`` or
-    ``"conservative"``, and the global mode when a region or obstacle has a time
-    window) keep the formation inside one region at a time, in order, and choose
-    when it passes from one to the next (the plan's ``scp.corridors`` says which
+    ``"conservative"``) keep the formation inside one region at a time, in order, and
+    choose when it passes from one to the next (the plan's ``scp.corridors`` says which
     nodes went to which region): a stricter plan, inside the union too, which their
     convex regions need.
 

@@ -12,7 +12,7 @@ slightly more):
 * a non-convex :class:`Region` becomes its bounding box (a convex region) and the
   convex pieces of the box outside it as obstacles without clearance
   (:attr:`Region.walls`);
-* in the global mode (without time windows), a :class:`Corridor` becomes the same
+* in the global mode, a :class:`Corridor` becomes the same
   walls of the union of its regions, which the cells then decompose.
 
 The plan is returned with the user's own constraints: its checks
@@ -99,7 +99,7 @@ def _convex(con: Constraint, union: bool) -> list[Constraint]:
                 f"Corridor.regions[{bad[0]}]: not convex; mode='exact' and "
                 f"'conservative' keep the formation in one convex region of a corridor at "
                 f"a time: split it into convex regions, or plan in the union with "
-                f"mode='global' (without time windows)")
+                f"mode='global'")
     return [con]
 
 
@@ -135,8 +135,8 @@ def convex_problem(problem: ReducedProblem, body: object, union_corridors: bool
     body : array_like or None
         The carried body, as :func:`formqp.plan` takes it (for the checks of the ends).
     union_corridors : bool
-        Plan corridors in the union of their regions (the global mode without time
-        windows); else they stay chains of convex regions for the local modes.
+        Plan corridors in the union of their regions (the global mode); else they
+        stay chains of convex regions for the local modes.
 
     Raises
     ------

@@ -22,10 +22,17 @@ When the cell graph has no route, the slices are halved, down to
 infeasible, with the narrowest passage and the shape's smallest width. A failure of
 the QPs or of the polish is never reported as infeasibility.
 
-Regions and obstacles with a time window, and corridors kept as chains of regions
-visited in order, have no cells yet: with them the global mode runs the exact mode
-and the plan says ``mode="exact"``. :func:`formqp.plan` hands a corridor to the
-global mode as the union of its regions (:mod:`.clutter`), which has cells.
+Regions and obstacles with a time window are active in *phases*
+(:func:`phases`): the runs of intervals that overlap the same windows, since an
+interval that overlaps a window is bound by it for all of it. Each phase has its own
+cells (:func:`.cells.phased`), a route visits the phases in order, passing from a
+cell of one to an overlapping cell of the next at the phase's last node
+(:mod:`.graph`), and the route QP pins every node to a cell of its phase
+(:mod:`.routes`). A window of one instant at a node binds that node alone, not an
+interval; with one, and with corridors kept as chains of regions visited in order,
+the global mode runs the exact mode and the plan says ``mode="exact"``.
+:func:`formqp.plan` hands a corridor to the global mode as the union of its regions
+(:mod:`.clutter`), which has cells.
 """
 
 from __future__ import annotations
@@ -291,7 +298,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     Plan
         ``mode="global"`` with ``route`` (a :class:`RouteInfo`), and ``scp`` when the
         polish gave the plan; ``mode="exact"`` when the constraints have no cells
-        (windows, corridors), see the module's notes.
+        (a window of one instant, corridors as chains), see the module's notes.
 
     Raises
     ------

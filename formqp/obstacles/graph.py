@@ -12,6 +12,11 @@ constant rate is isotropic. A path's edges name the cells the route passes, in
 order. scipy's Dijkstra gives the shortest; the alternatives come from searching
 again with the cells already used made dearer (routes that pass the same cells
 are counted once).
+
+With time phases (obstacles with windows, :func:`.cells.phased`) the graph is
+time-expanded: a cell of phase ``p`` also touches the cells of phase ``p + 1`` that
+share a pose with it, and the edges are directed so that a path never goes back to
+an earlier phase (it passes on at the phase's last node, which lies in both cells).
 """
 
 from __future__ import annotations

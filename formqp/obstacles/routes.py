@@ -21,6 +21,10 @@ The switch nodes start in proportion to the route's scaled length up to each
 crossing point; after a solve they are moved to where the plan's own scaled arc
 length puts them (at the optimum of a fixed path the speed is constant), a few
 times while the cost falls.
+
+With time phases (:func:`.cells.phased`) the switch between a cell of phase ``p``
+and one of phase ``p + 1`` is fixed at phase ``p``'s last node, and the other
+switches are placed in the same way within their phase.
 """
 
 from __future__ import annotations
