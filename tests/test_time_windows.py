@@ -10,6 +10,8 @@ instants.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -177,3 +179,68 @@ def test_a_pipe_through_a_late_door_matches_ipopt():
     assert ipopt.success
     assert ipopt.cost >= p.cost * (1 - 1e-5)
     assert ipopt.cost == pytest.approx(p.cost, rel=1e-4)
+
+
+def _follow() -> Obstacle:
+    """A box across the aisle that moves on at 1 m/s for 6 s, then goes."""
+    return Obstacle([[2.0, -1.5], [3.0, -1.5], [3.0, 1.5], [2.0, 1.5]], end=6.0,
+                    velocity=(1.0, 0.0))
+
+
+def test_a_box_moving_on_ahead_is_followed():
+    """The square (1.5 m/s straight on) catches up with a box moving at 1 m/s until 6 s.
+    Held to the box's swept hull over each 0.2 s interval, its front may be at
+    2 + t_k at the end t_k + 0.2 of each interval: at most 7.5 at 6 s, a closed form
+    39; on the box's true motion (IPOPT on the unreduced problem, which holds the
+    box still and moves the square back instead) at most 7.7, a closed form 38.25."""
+    cons = [_aisle(12.0), _follow()]
+    p = formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, constraints=cons)
+    assert p.mode == "global"
+    _clear(p)
+    swept, true = _through(7.5, 6.0, 12.0, 8.0), _through(7.7, 6.0, 12.0, 8.0)
+    assert p.cost == pytest.approx(swept, rel=1e-5)
+    # Plain geometry: behind the box at every instant it is there.
+    t = np.linspace(0.0, 6.0, 1201)
+    assert np.all(_xs(p, t)[1] <= 2.0 + t + 1e-7)
+    # The plan without the box runs into it; the dense check sees it where it is.
+    free = formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, constraints=cons[:1])
+    assert formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, constraints=cons,
+                       mode="exact").cost == pytest.approx(swept, rel=1e-5)
+    seen = geometric_violations(replace(free, constraints=tuple(cons)))
+    assert seen[cons[1].label()] > 0.5
+    nonconvex = pytest.importorskip("formqp.bench.baselines.nonconvex")
+    pytest.importorskip("casadi")
+    ipopt = nonconvex.solve_nonconvex(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, cons,
+                                      initial=(p.centroid, p.heading))
+    assert ipopt.success and ipopt.cost == pytest.approx(true, rel=1e-6)
+    assert true < p.cost < true * 1.02
+
+
+def test_a_moving_obstacle_is_checked_where_it_is():
+    box = _follow()
+    assert box.moving and box.label().count("velocity=(1.0, 0.0)") == 1
+    np.testing.assert_allclose(box.displacement(np.array([0.0, 2.5, 7.0]), 8.0),
+                               [[0.0, 0.0], [2.5, 0.0], [6.0, 0.0]])
+    hull = box.swept(1.0, 1.5, 8.0)
+    assert len(hull) == 1 and np.ptp(hull[0][:, 0]) == pytest.approx(1.5)
+    for bad in ("fast", (1.0,), (1.0, float("nan")), (True, 0.0)):
+        with pytest.raises(formqp.FormqpError, match=r"Obstacle\.velocity"):
+            Obstacle(box.vertices, velocity=bad)
+
+
+@pytest.mark.slow
+def test_a_forklift_driving_across_the_aisle_matches_ipopt():
+    """A box drives across the aisle at 2 m/s from 2 to 5 s; the square slips behind
+    it. IPOPT on the unreduced problem (the box's true motion) from the straight line
+    is the reference: the plan is clear, and dearer only by the swept hulls' margin."""
+    nonconvex = pytest.importorskip("formqp.bench.baselines.nonconvex")
+    pytest.importorskip("casadi")
+    fork = Obstacle([[5.0, -3.5], [7.0, -3.5], [7.0, -1.5], [5.0, -1.5]], start=2.0,
+                    end=5.0, velocity=(0.0, 2.0))
+    cons = [_aisle(12.0), fork]
+    p = formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, constraints=cons)
+    assert p.mode == "global"
+    _clear(p)
+    ipopt = nonconvex.solve_nonconvex(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, cons)
+    assert ipopt.success
+    assert ipopt.cost <= p.cost <= ipopt.cost * 1.015

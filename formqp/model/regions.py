@@ -36,7 +36,13 @@ import shapely
 from numpy.typing import NDArray
 
 from ..errors import FormqpError
-from ..geometry import convex_pieces, is_simple_polygon, outer_simplified, self_crossing
+from ..geometry import (
+    convex_hull,
+    convex_pieces,
+    is_simple_polygon,
+    outer_simplified,
+    self_crossing,
+)
 from .constraints import Constraint
 
 __all__ = ["SIMPLIFY_TOL", "SIMPLIFY_VERTICES", "Corridor", "Obstacle", "Region", "polygon",
@@ -196,10 +202,17 @@ class Obstacle(Constraint):
         A self-crossing boundary is an error.
     clearance : float
         Minimum distance, >= 0.
+    velocity : (vx, vy), optional
+        A moving obstacle (m/s): at the window's start (0 s without one) it is at
+        ``vertices``, and it moves on a straight line at this velocity until the
+        window ends, when it goes. The planners keep the formation clear, over each
+        interval that overlaps the window, of the hull of the polygon's placements at
+        that interval's ends in the window (the set it sweeps meanwhile).
     """
 
     vertices: tuple[tuple[float, float], ...]
     clearance: float = 0.0
+    velocity: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -214,11 +227,38 @@ class Obstacle(Constraint):
             raise FormqpError(f"Obstacle.clearance: must be finite and >= 0, got "
                               f"{self.clearance!r}")
         object.__setattr__(self, "clearance", clearance)
+        if self.velocity is not None:
+            object.__setattr__(self, "velocity", _velocity(self.velocity))
 
     @property
     def array(self) -> NDArray[np.float64]:
         """Vertices, counter-clockwise, shape (M, 2)."""
         return np.array(self.vertices)
+
+    @property
+    def moving(self) -> bool:
+        """Whether the obstacle moves (a velocity other than zero)."""
+        return self.velocity is not None and any(v != 0.0 for v in self.velocity)
+
+    def displacement(self, times: NDArray[np.float64], duration: float) -> NDArray[np.float64]:
+        """Where the obstacle is at ``times`` (T,), as a shift of :attr:`vertices`
+        (T, 2): the velocity times the time since the window's start, the times clipped
+        to the window of a plan of ``duration`` seconds."""
+        t = np.asarray(times, dtype=float)
+        if not self.moving:
+            return np.zeros((t.size, 2))
+        lo, hi = self.window(duration)
+        return (np.clip(t, lo, hi) - lo)[:, None] * np.asarray(self.velocity)[None, :]
+
+    def swept(self, t0: float, t1: float, duration: float) -> tuple[NDArray[np.float64], ...]:
+        """Convex polygons that cover the obstacle at every time of ``[t0, t1]``: for
+        each of :attr:`plan_pieces`, the hull of its placements at both ends (a
+        translating convex polygon sweeps exactly that)."""
+        d = self.displacement(np.array([t0, t1]), duration)
+        if not self.moving:
+            return self.plan_pieces
+        return tuple(convex_hull(np.concatenate([piece + d[0], piece + d[1]]))
+                     for piece in self.plan_pieces)
 
     @cached_property
     def pieces(self) -> tuple[NDArray[np.float64], ...]:
@@ -296,6 +336,21 @@ class Corridor(Constraint):
     def label(self) -> str:
         return f"Corridor({len(self.regions)} regions: " + "; ".join(
             str(list(r.vertices)) for r in self.regions) + ")"
+
+
+def _velocity(value: Any) -> tuple[float, float]:
+    """An obstacle's velocity as two finite floats."""
+    try:
+        items = list(value)
+    except TypeError:
+        raise FormqpError(f"Obstacle.velocity: expected (vx, vy) in m/s, got {value!r}") from None
+    if len(items) != 2 or not all(isinstance(v, numbers.Real) and not isinstance(v, bool)
+                                  for v in items):
+        raise FormqpError(f"Obstacle.velocity: expected (vx, vy) in m/s, got {value!r}")
+    out = (float(items[0]), float(items[1]))
+    if not all(math.isfinite(v) for v in out):
+        raise FormqpError(f"Obstacle.velocity: must be finite, got {value!r}")
+    return out
 
 
 def validate_body(value: Any) -> NDArray[np.float64]:

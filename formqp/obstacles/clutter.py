@@ -9,6 +9,9 @@ slightly more):
   window; one with more than :data:`~formqp.model.regions.SIMPLIFY_VERTICES`
   vertices, the pieces of a simpler polygon that contains it
   (:attr:`Obstacle.plan_pieces`);
+* a moving :class:`Obstacle` (a ``velocity``) becomes, for each interval that
+  overlaps its window, the hulls of its pieces' placements at the interval's ends,
+  bound on that interval alone;
 * a non-convex :class:`Region` becomes its bounding box (a convex region) and the
   convex pieces of the box outside it as obstacles without clearance
   (:attr:`Region.walls`);
@@ -69,8 +72,24 @@ def _as_walls(con: Constraint, walls: tuple[NDArray, tuple[NDArray, ...]]
             *(Obstacle(_verts(p), start=con.start, end=con.end) for p in pieces)]
 
 
-def _convex(con: Constraint, union: bool) -> list[Constraint]:
+def _swept(con: Obstacle, times: NDArray[np.float64]) -> list[Constraint]:
+    """A moving obstacle as static convex ones, one set per interval that overlaps its
+    window, each bound on that interval alone: the hull of each piece's placements
+    at the interval's ends in the window."""
+    duration = float(times[-1])
+    lo, hi = con.window(duration)
+    out: list[Constraint] = []
+    for k in np.flatnonzero(con.overlap_mask(times)):
+        t0, t1 = float(times[k]), float(times[k + 1])
+        for piece in con.swept(max(t0, lo), min(t1, hi), duration):
+            out.append(Obstacle(_verts(piece), clearance=con.clearance, start=t0, end=t1))
+    return out
+
+
+def _convex(con: Constraint, union: bool, times: NDArray[np.float64]) -> list[Constraint]:
     """The convex constraints that stand for ``con``."""
+    if isinstance(con, Obstacle) and con.moving:
+        return _swept(con, times)
     if isinstance(con, Obstacle):
         pieces = con.plan_pieces
         if len(pieces) == 1 and np.array_equal(pieces[0], con.array):
@@ -150,7 +169,7 @@ def convex_problem(problem: ReducedProblem, body: object, union_corridors: bool
     origin: dict[str, Constraint] = {}
     replaced: list[Constraint] = []
     for con in problem.constraints:
-        parts = _convex(con, union_corridors)
+        parts = _convex(con, union_corridors, problem.times)
         if parts != [con]:
             replaced.append(con)
         for part in parts:

@@ -100,6 +100,9 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
         _, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
             lines = lines.turned(best.angles)
+        # An obstacle bound on one interval (a moving one's piece) has no pattern to shift.
+        spans = np.bincount(lines.obstacle[lines.interval >= 0], minlength=n_obstacles)
+        moves = [m for m in moves if spans[m[0]] > 1]
         order = moves if last is None or not HOPELESS else [last, *(m for m in moves
                                                                     if m != last)]
         for obstacle, by in order:

@@ -247,6 +247,9 @@ def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
     if not mask.any():
         return 0.0
     near = shapes[mask]
+    if con.moving:
+        # Where the obstacle is at each time: the shapes moved back by as much.
+        near = near - con.displacement(dense[mask], float(dense[-1]))[:, None, :]
     if con.plan_pieces is not con.pieces:
         # The simpler polygon contains the obstacle: a shape clear of it by the
         # clearance is clear of the obstacle, and only the others need its own pieces.

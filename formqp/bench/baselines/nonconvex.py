@@ -10,7 +10,10 @@ no linearisation, trust region or fixed line:
 * obstacle: ``a·o + clearance <= β`` for every obstacle vertex ``o``, and
   ``a·(c_k + R(θ_k) b_j) − |b_j| (1 − cos(φ_i/2)) >= β`` at both ends ``k`` of
   the interval for every vertex ``b_j`` of the protected shape (the hull of agents
-  and body), ``φ_i = θ_{i+1} − θ_i``;
+  and body), ``φ_i = θ_{i+1} − θ_i``; a moving obstacle (``velocity``) is held
+  still and ``c_k`` moved back by its displacement at ``t_k``, as if it moved on its
+  line through the whole of each interval that overlaps the window (exact between
+  nodes: the relative motion is linear);
 * region (and each interval's corridor region): ``n_e·(c_k + R(θ_k) b_j)
   + |b_j| (1 − cos(φ_i/2)) <= β_e`` for every edge ``e``;
 * the standard constraints as in formqp (the AgentSpeed bound
@@ -177,15 +180,23 @@ def _constraints(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables
     py = [C[1, :] + sin * b[0] + cos * b[1] for b in shape]
     sag = 1.0 - casadi.cos(0.5 * dTH)                                   # (1, K)
 
-    def halfplane(ids: NDArray, nx: Any, ny: Any, beta: Any, inside: bool) -> None:
-        """``n·p_j ± |b_j| sag <= β`` (inside) or ``>= β`` (outside) at both interval ends."""
+    def halfplane(ids: NDArray, nx: Any, ny: Any, beta: Any, inside: bool,
+                  moved: Obstacle | None = None) -> None:
+        """``n·p_j ± |b_j| sag <= β`` (inside) or ``>= β`` (outside) at both interval ends;
+        for a ``moved`` obstacle, ``p_j`` less its displacement at the node, on its
+        line through the whole interval (the relative motion is then linear too)."""
         if not ids.size:
             return
+        lo = moved.window(float(times[-1]))[0] if moved is not None else 0.0
         for j in range(len(shape)):
             margin = radii[j] * sag[ids.tolist()]
             for end in (0, 1):
                 nodes = (ids + end).tolist()
                 value = nx * px[j][nodes] + ny * py[j][nodes]
+                if moved is not None and moved.velocity is not None:
+                    late = (times[ids + end] - lo)[None, :]
+                    value = value - (nx * (moved.velocity[0] * late)
+                                     + ny * (moved.velocity[1] * late))
                 if inside:
                     opti.subject_to(value + margin <= beta)
                 else:
@@ -217,8 +228,10 @@ def _constraints(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables
             ax, ay = casadi.cos(psi), casadi.sin(psi)
             for o in obst:
                 opti.subject_to(ax * o[0] + ay * o[1] + con.clearance <= offset)
-            halfplane(ids, ax, ay, offset, inside=False)
+            halfplane(ids, ax, ay, offset, inside=False, moved=con if con.moving else None)
             mid = 0.5 * (c0[ids] + c0[ids + 1]) - obst.mean(axis=0)
+            if con.moving:
+                mid -= con.displacement(0.5 * (times[ids] + times[ids + 1]), float(times[-1]))
             psi0 = np.arctan2(mid[:, 1], mid[:, 0])
             opti.set_initial(psi, psi0)
             opti.set_initial(offset, (np.stack([np.cos(psi0), np.sin(psi0)], 1) @ obst.T).max(1)
