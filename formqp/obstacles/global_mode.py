@@ -57,7 +57,7 @@ from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
 from .cells import CellSet, build_cells, phased, slice_edges
-from .graph import Route, cell_routes
+from .graph import Route, cell_routes, route_graph
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
 from .searches import MAX_TOTAL_STEPS
@@ -391,11 +391,12 @@ def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, r
         timed: list[NDArray[np.float64] | None] = [None]
         if cells.phases > 1:
             timed.append(np.diff(problem.times[list(cells.phase_nodes)]))
+        ends = (f.start_centroid, 0.0), (f.goal_centroid, problem.heading_change)
+        graph = route_graph(cells, *ends, scale, 1e-7 * length)
         for durations in timed:
             for spread in (True, False):
-                for route in cell_routes(cells, (f.start_centroid, 0.0),
-                                         (f.goal_centroid, problem.heading_change), scale,
-                                         routes, 1e-7 * length, spread, durations):
+                for route in cell_routes(cells, *ends, scale, routes, 1e-7 * length, spread,
+                                         durations, graph):
                     if all(route.cells != r.cells for r in found):
                         found.append(route)
         t_graph += time.perf_counter() - t

@@ -21,7 +21,6 @@ an earlier phase (it passes on at the phase's last node, which lies in both cell
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +31,7 @@ from scipy.sparse import csgraph
 
 from .cells import CellSet
 
-__all__ = ["DETOUR", "Route", "cell_routes", "crossings"]
+__all__ = ["DETOUR", "Graph", "Route", "cell_routes", "crossings", "route_graph"]
 
 #: Weight factor on the cells of every route found, before the next search.
 DETOUR = 3.0
@@ -181,9 +180,21 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     return sp.csr_matrix((w + 1e-12, (u, v)), shape=(n, n)), np.stack([u, v], axis=1), pts, c
 
 
+#: The crossing graph of :func:`route_graph`: weights, edges, vertex poses, edge cells.
+Graph = tuple[sp.csr_matrix, NDArray, NDArray, NDArray]
+
+
+def route_graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
+                scale: float, tol: float) -> Graph:
+    """The crossing graph of ``cells`` from ``start`` to ``goal``, for
+    :func:`cell_routes` to search (several times, with other weights)."""
+    return _graph(cells, start, goal, scale, tol)
+
+
 def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
                 scale: float, k: int, tol: float, spread: bool = True,
-                durations: NDArray[np.float64] | None = None) -> list[Route]:
+                durations: NDArray[np.float64] | None = None,
+                graph: Graph | None = None) -> list[Route]:
     """Up to ``k`` routes (distinct cell sequences) from start to goal: the shortest,
     then each next one the shortest once the cells used so far, and the cells their
     centroid paths cross in other slices, cost :data:`DETOUR` times more, which
@@ -208,13 +219,18 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         ``mean(durations) / durations[p]`` times (a move costs less where there is
         more time for it), so the route moves on in the long phases and waits in the
         short ones. Default: lengths alone.
+    graph : optional
+        :func:`route_graph` of the same arguments, when it was built already.
     """
-    weights, edges, pts, owner = _graph(cells, start, goal, scale, tol)
+    weights, edges, pts, owner = (graph if graph is not None
+                                  else _graph(cells, start, goal, scale, tol))
     if not edges.size:
         return []
     polys = np.array(cells.polygons, dtype=object)
     ends = np.unique(owner[(edges[:, 0] < 2) | (edges[:, 1] < 2)])
-    cell_of = {(int(a), int(b)): int(c) for (a, b), c in zip(edges, owner, strict=True)}
+    # Edges are sorted by (from, to): an edge's cell is found by bisection.
+    n = weights.shape[0]
+    keys = edges[:, 0].astype(np.int64) * n + edges[:, 1]
     w = np.array([1.0, 1.0, scale])
     factor = np.ones(len(cells))
     if durations is not None and cells.phases > 1:
@@ -232,7 +248,8 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         while path[-1] != 0:
             path.append(int(pred[path[-1]]))
         path.reverse()
-        seq = [cell_of[(a, b)] for a, b in itertools.pairwise(path)]
+        steps = np.array(path[:-1], dtype=np.int64) * n + np.array(path[1:], dtype=np.int64)
+        seq = owner[np.searchsorted(keys, steps)].tolist()
         keep = [0] + [n for n in range(1, len(seq)) if seq[n] != seq[n - 1]]
         route = tuple(seq[n] for n in keep)
         via = pts[[path[n] for n in keep[1:]]] if len(keep) > 1 else np.zeros((0, 3))
