@@ -244,3 +244,29 @@ def test_a_forklift_driving_across_the_aisle_matches_ipopt():
     ipopt = nonconvex.solve_nonconvex(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, cons)
     assert ipopt.success
     assert ipopt.cost <= p.cost <= ipopt.cost * 1.015
+
+
+def test_scenario_files_take_windows_and_velocities():
+    from formqp.io.scenario import ScenarioError, parse_scenario
+
+    text = """
+name = "fork"
+duration = 8.0
+steps = 40
+shape = [[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]]
+start_pose = { x = 0.0, y = 0.0, heading_deg = 0.0 }
+goal_pose = { x = 12.0, y = 0.0, heading_deg = 0.0 }
+
+[[constraints]]
+type = "Obstacle"
+vertices = [[5.0, -3.5], [7.0, -3.5], [7.0, -1.5], [5.0, -1.5]]
+start = 2.0
+end = 5.0
+velocity = VELOCITY
+"""
+    s = parse_scenario(text.replace("VELOCITY", "[0.0, 2.0]"), source="fork.toml")
+    (fork,) = s.constraints
+    assert isinstance(fork, Obstacle) and fork.velocity == (0.0, 2.0) and fork.moving
+    assert (fork.start, fork.end) == (2.0, 5.0)
+    with pytest.raises(ScenarioError, match=r"constraints\[0\].*Obstacle\.velocity"):
+        parse_scenario(text.replace("VELOCITY", '"fast"'), source="fork.toml")
