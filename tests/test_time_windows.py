@@ -270,3 +270,17 @@ velocity = VELOCITY
     assert (fork.start, fork.end) == (2.0, 5.0)
     with pytest.raises(ScenarioError, match=r"constraints\[0\].*Obstacle\.velocity"):
         parse_scenario(text.replace("VELOCITY", '"fast"'), source="fork.toml")
+
+
+def test_figures_show_windows_and_where_a_moving_obstacle_ends():
+    matplotlib = pytest.importorskip("matplotlib")
+    matplotlib.use("Agg")
+    cons = [_aisle(12.0), _follow()]
+    p = formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, constraints=cons)
+    ax = p.plot()
+    assert "0–6 s" in [t.get_text() for t in ax.texts]
+    labels = ax.get_legend_handles_labels()[1] + [t.get_text() for t in ax.get_legend().texts]
+    assert "obstacle at its window's end" in labels
+    # The last place: the box moved on by 6 m.
+    ends = [patch.get_xy() for patch in ax.patches if patch.get_linestyle() == ":"]
+    assert any(np.allclose(np.sort(v[:, 0])[[0, -1]], [8.0, 9.0]) for v in ends)

@@ -118,10 +118,12 @@ def _box_edges(box: CentroidBox, view: tuple[float, float, float, float]
     return edges
 
 
-def _draw_areas(ax: Axes, con: Any) -> list[str]:
+def _draw_areas(ax: Axes, con: Any, duration: float | None = None) -> list[str]:
     """Draw ``con`` if it is an area: a region or a corridor's regions (green outlines),
     an obstacle (dark grey) and the band of its clearance (dashed: no part of the body
-    may enter it). Returns the legend kinds drawn (keys of ``_AREA_KEYS``)."""
+    may enter it); with the plan's ``duration``, an obstacle's window as a note and a
+    moving one's place at the window's end (dotted, an arrow from its start). Returns
+    the legend kinds drawn (keys of ``_AREA_KEYS``)."""
     kinds = []
     regions = con.regions if isinstance(con, Corridor) else (
         (con,) if isinstance(con, Region) else ())
@@ -138,17 +140,42 @@ def _draw_areas(ax: Axes, con: Any) -> list[str]:
         ax.add_patch(Polygon(con.array, closed=True, facecolor="0.25", edgecolor="0.1",
                              alpha=0.85, zorder=2))
         kinds.append("obstacle")
+        if duration is not None:
+            kinds += _draw_window(ax, con, duration)
     return kinds
+
+
+def _draw_window(ax: Axes, con: Any, duration: float) -> list[str]:
+    """An obstacle's window ("2–5 s") at its centre, and a moving one's place at the
+    window's end with an arrow from where it starts."""
+    if con.start is None and con.end is None and not con.moving:
+        return []
+    lo, hi = con.window(duration)
+    centre = con.array.mean(axis=0)
+    ax.annotate(f"{lo:g}–{hi:g} s", tuple(centre), ha="center", va="center", fontsize=7,
+                color="white", zorder=3)
+    if not con.moving:
+        return []
+    shift = con.displacement(np.array([hi]), duration)[0]
+    ax.add_patch(Polygon(con.array + shift, closed=True, **_MOVED_STYLE))
+    ax.annotate("", tuple(centre + shift), xytext=tuple(centre),
+                arrowprops={"arrowstyle": "->", "color": "0.25", "linewidth": 0.9})
+    return ["obstacle at its window's end"]
 
 
 _CLEARANCE_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": "0.35", "linestyle": "--",
                                     "linewidth": 0.9, "zorder": 2}
+
+_MOVED_STYLE: dict[str, Any] = {"facecolor": "none", "edgecolor": "0.25", "linestyle": ":",
+                                "linewidth": 1.2, "zorder": 2}
 
 #: Legend entries of the kinds :func:`_draw_areas` draws (made anew for each figure).
 _AREA_KEYS: dict[str, Callable[[], Any]] = {
     "safe region": lambda: Patch(facecolor=(0, 0.5, 0, 0.1), edgecolor="green"),
     "obstacle": lambda: Patch(facecolor="0.25", edgecolor="0.1"),
     "clearance": lambda: Patch(**{k: v for k, v in _CLEARANCE_STYLE.items() if k != "zorder"}),
+    "obstacle at its window's end": lambda: Patch(
+        **{k: v for k, v in _MOVED_STYLE.items() if k != "zorder"}),
 }
 
 
@@ -157,7 +184,7 @@ def _draw_scene(ax: Axes, plan: Trajectory) -> list[tuple[Any, str]]:
     waypoints. Returns one legend entry (handle, label) per kind drawn."""
     keys: dict[str, Any] = {}
     for con in plan.constraints:
-        for kind in _draw_areas(ax, con):
+        for kind in _draw_areas(ax, con, plan.duration):
             keys.setdefault(kind, _AREA_KEYS[kind]())
         if isinstance(con, Waypoint) and con.centroid is not None:
             ax.plot(*con.centroid, **_WAYPOINT_STYLE)
@@ -511,7 +538,7 @@ def _top_view(ax: Axes, plan: Trajectory, snapshots: int) -> None:
     n = plan.formation.n_agents
     colors = _colors(n)
     for con in plan.constraints:
-        _draw_areas(ax, con)
+        _draw_areas(ax, con, plan.duration)
     paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))
     shown = shown_agents(n)
     ax.add_collection(LineCollection(list(np.transpose(paths[:, shown, :2], (1, 0, 2))),
