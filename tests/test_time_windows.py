@@ -284,3 +284,31 @@ def test_figures_show_windows_and_where_a_moving_obstacle_ends():
     # The last place: the box moved on by 6 m.
     ends = [patch.get_xy() for patch in ax.patches if patch.get_linestyle() == ":"]
     assert any(np.allclose(np.sort(v[:, 0])[[0, -1]], [8.0, 9.0]) for v in ends)
+
+
+def test_a_region_with_a_window_holds_the_formation_only_then():
+    """The square must be in a lane (|y| <= 0.5) during [3, 5] s on its way to
+    (8, 4): in y a taut string through (5, 0.2), in x the straight line (inside the
+    lane's ends), so the cost separates."""
+    lane = Region([[2.0, -0.5], [6.0, -0.5], [6.0, 0.5], [2.0, 0.5]], start=3.0, end=5.0)
+    p = formqp.plan(SQUARE, SQUARE + [8.0, 4.0], 8.0, 40, constraints=[lane])
+    assert p.mode == "global"
+    _clear(p)
+    known = MASS / 2 * (64.0 / 8.0 + 0.2**2 / 5.0 + 3.8**2 / 3.0)
+    assert p.cost == pytest.approx(known, rel=1e-5)
+    t = np.linspace(3.0, 5.0, 401)
+    assert np.abs(shape_at(p, t)[..., 1]).max() <= 0.5 + 1e-7
+    assert shape_at(p, np.array([8.0]))[..., 1].min() > 3.0
+
+
+def test_a_corridor_with_a_windowed_obstacle_is_planned_in_its_union():
+    """Two overlapping rectangles make the aisle; with the forklift's window the
+    global mode still plans in their union (it used to fall back to the exact mode,
+    region by region), and the plan is the aisle's."""
+    legs = formqp.Corridor([Region([[-1.0, -1.0], [7.0, -1.0], [7.0, 1.0], [-1.0, 1.0]]),
+                            Region([[5.0, -1.0], [13.0, -1.0], [13.0, 1.0], [5.0, 1.0]])])
+    p = formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40,
+                    constraints=[legs, _box(5.0, 7.0, start=2.0, end=5.0)])
+    assert p.mode == "global" and p.route is not None
+    _clear(p)
+    assert p.cost == pytest.approx(_through(5.0 - HALF, 5.0, 12.0, 8.0), rel=1e-5)
