@@ -359,3 +359,23 @@ def test_a_long_plan_is_embedded_as_even_samples_of_its_pose(monkeypatch):
     centre, heading = p.pose(times)
     assert np.array_equal(data["centroid"], centre) and np.array_equal(data["heading"], heading)
     assert data["centroid_rate"] is None and "41 nodes" in data["note"]
+
+
+def test_an_obstacle_is_drawn_where_it_is_in_its_window(browser, tmp_path):
+    """A box that moves on at 1 m/s until 6 s: in the frame at 1 s it is 1 m on, after
+    6 s it is gone; the scene says its window and velocity."""
+    aisle = formqp.Region([[-1, -1], [13, -1], [13, 1], [-1, 1]])
+    box = formqp.Obstacle([[2, -1.5], [3, -1.5], [3, 1.5], [2, 1.5]], end=6.0,
+                          velocity=(1.0, 0.0))
+    square = [[-0.3, -0.3], [0.3, -0.3], [0.3, 0.3], [-0.3, 0.3]]
+    plan = formqp.plan(square, [[x + 12, y] for x, y in square], 8.0, 40,
+                       constraints=[aisle, box])
+    (shown,) = view.view_data(plan)["scene"]["obstacles"]
+    assert (shown["start"], shown["end"], shown["velocity"], shown["always"]) == (
+        0.0, 6.0, [1.0, 0.0], False)
+    _open(browser, plan, tmp_path / "view.html")
+    browser.execute_script("formqpView.setTime(1.0)")
+    (here,) = _last(browser)["obstacles"]
+    assert np.allclose(np.sort(np.array(here)[:, 0])[[0, -1]], [3.0, 4.0])
+    browser.execute_script("formqpView.setTime(7.0)")
+    assert _last(browser)["obstacles"] == []

@@ -73,8 +73,14 @@ def _scene(plan: Plan) -> dict[str, Any]:
             if con.clearance > 0.0:
                 grown = shapely.Polygon(con.array).buffer(con.clearance, quad_segs=8)
                 outline = np.asarray(grown.exterior.coords)[:-1].tolist()
+            # An obstacle that comes and goes is drawn in each frame of its window,
+            # where it is then (a moving one: its velocity from the window's start).
+            start, end = _window(con, plan.duration)
             obstacles.append({"vertices": con.array.tolist(), "clearance": con.clearance,
-                              "outline": outline})
+                              "outline": outline, "start": start, "end": end,
+                              "velocity": list(con.velocity) if con.moving else None,
+                              "always": con.start is None and con.end is None
+                              and not con.moving})
         elif isinstance(con, CentroidBox):
             start, end = _window(con, plan.duration)
             boxes.append({"lower": _finite_or_none(con.lower), "upper": _finite_or_none(con.upper),
