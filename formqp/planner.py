@@ -311,9 +311,11 @@ def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str,
         else:
             found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
-        # The geometric modes name constraints by label: give the caller the objects.
-        exc.constraints = tuple(by_label.get(c, c) if isinstance(c, str) else c
-                                for c in exc.constraints)
+        # The geometric modes name constraints by label: give the caller the objects,
+        # each once (a moving obstacle stands behind one piece per interval).
+        named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
+        exc.constraints = tuple(c for i, c in enumerate(named)
+                                if not any(c is d for d in named[:i]))
         raise
     except ConvergenceError as exc:
         if not standard:

@@ -312,3 +312,13 @@ def test_a_corridor_with_a_windowed_obstacle_is_planned_in_its_union():
     assert p.mode == "global" and p.route is not None
     _clear(p)
     assert p.cost == pytest.approx(_through(5.0 - HALF, 5.0, 12.0, 8.0), rel=1e-5)
+
+
+@pytest.mark.slow
+def test_a_box_that_stays_ahead_all_the_way_is_named_once():
+    """No route at any slice width: one phase per interval, each refined down to the
+    finest slices, before the error (which names the user's obstacle, not its pieces)."""
+    box = Obstacle([[2.0, -1.5], [3.0, -1.5], [3.0, 1.5], [2.0, 1.5]], velocity=(0.1, 0.0))
+    with pytest.raises(InfeasibleError, match="no route exists") as info:
+        formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 10, constraints=[_aisle(12.0), box])
+    assert [c for c in info.value.constraints if isinstance(c, Obstacle)] == [box]
