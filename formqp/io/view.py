@@ -78,7 +78,8 @@ def _scene(plan: Plan) -> dict[str, Any]:
             start, end = _window(con, plan.duration)
             obstacles.append({"vertices": con.array.tolist(), "clearance": con.clearance,
                               "outline": outline, "start": start, "end": end,
-                              "velocity": list(con.velocity) if con.moving else None,
+                              "velocity": list(con.velocity)
+                              if con.moving and con.velocity is not None else None,
                               "always": con.start is None and con.end is None
                               and not con.moving})
         elif isinstance(con, CentroidBox):
