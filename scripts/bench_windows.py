@@ -18,6 +18,7 @@ import argparse
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,6 +56,7 @@ class Case:
     steps: int
     constraints: list[Any]
     known: float | None
+    ipopt: bool = True
 
 
 def _door() -> list[Any]:
@@ -90,7 +92,23 @@ def cases(m: int) -> list[Case]:
         Case("box moving on at 1 m/s", sq, far, 8.0, 40 * m,
              [_aisle(12.0), _box(2.0, 3.0, end=6.0, velocity=(1.0, 0.0))], None),
         Case("forklift driving across", sq, far, 8.0, 40 * m, [_aisle(12.0), fork], None),
+        _warehouse(m),
     ]
+
+
+def _warehouse(m: int) -> Case:
+    """The shipped warehouse map, with a cart parked across the pipe's way (where the
+    plan without it is at 7.5 s) from 3 to 9 s; IPOPT is left out (hundreds of
+    obstacles)."""
+    from formqp.io.scenario import load_scenario
+
+    s = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "warehouse_map.toml")
+    free = formqp.plan(s.start, s.goal, s.duration, s.steps * m, constraints=s.constraints)
+    x, y = free.at(np.array([7.5])).mean(axis=1)[0]
+    cart = Obstacle([[x - 0.3, y - 0.3], [x + 0.3, y - 0.3], [x + 0.3, y + 0.3],
+                     [x - 0.3, y + 0.3]], start=3.0, end=9.0)
+    return Case("warehouse map, a cart 3-9 s", s.start, s.goal, s.duration, s.steps * m,
+                [*s.constraints, cart], None, ipopt=False)
 
 
 def _timed(run: Callable[[], Any]) -> tuple[Any, float, str]:
@@ -128,11 +146,17 @@ def main() -> None:
                                                        constraints=c.constraints))
         e, t_e, err_e = _timed(lambda c=c: formqp.plan(c.start, c.goal, c.duration, c.steps,
                                                        constraints=c.constraints, mode="exact"))
+        static = [k for k in c.constraints if not (isinstance(k, Obstacle | Region)
+                                                   and (k.start is not None or k.end is not None
+                                                        or (isinstance(k, Obstacle) and k.moving)))]
+        w, t_w, err_w = _timed(lambda c=c, static=static: formqp.plan(
+            c.start, c.goal, c.duration, c.steps, constraints=static))
         rows: list[tuple[str, float | None, float, str]] = [
             ("global", None if g is None else g.cost, t_g, err_g),
-            ("exact (straight)", None if e is None else e.cost, t_e, err_e)]
+            ("exact (straight)", None if e is None else e.cost, t_e, err_e),
+            ("global, windowed gone", None if w is None else w.cost, t_w, err_w)]
         ipopt_cost = None
-        if solve_nonconvex is not None:
+        if solve_nonconvex is not None and c.ipopt:
             kw = dict(start=c.start, goal=c.goal, duration=c.duration, steps=c.steps,
                       constraints=c.constraints)
             for label, init in (("IPOPT (straight)", None),
