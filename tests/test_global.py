@@ -151,16 +151,15 @@ def test_route_plan_stands_when_the_polish_fails(monkeypatch):
     assert len(p.route.route_cells) == len(p.route.route) >= 2
 
 
-def test_windowed_obstacle_has_cells_but_an_instant_runs_the_exact_mode():
-    # A window from 3 s: cells per phase (tests/test_time_windows.py). A window of one
-    # instant at a node binds that node alone, no interval: the exact mode plans it.
+def test_windowed_obstacles_have_cells():
+    # A window from 3 s, and one of an instant at a node (a phase of that node alone):
+    # cells per phase (tests/test_time_windows.py), the global mode plans both.
     box = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]
     ends = [[-2.0, 0.0], [-1.0, 0.0]], [[2.0, 0.0], [3.0, 0.0]]
-    late = formqp.plan(*ends, 4.0, 20, constraints=[Obstacle(box, start=3.0)])
-    assert late.mode == "global" and late.route is not None
-    instant = formqp.plan(*ends, 4.0, 20, constraints=[Obstacle(box, start=2.0, end=2.0)])
-    assert instant.mode == "exact" and instant.route is None
-    assert instant.max_violation <= 1e-9
+    for window in ({"start": 3.0}, {"start": 2.0, "end": 2.0}):
+        p = formqp.plan(*ends, 4.0, 20, constraints=[Obstacle(box, **window)])
+        assert p.mode == "global" and p.route is not None
+        assert p.max_violation <= 1e-9
 
 
 def test_unknown_mode_lists_the_modes():

@@ -322,3 +322,19 @@ def test_a_box_that_stays_ahead_all_the_way_is_named_once():
     with pytest.raises(InfeasibleError, match="no route exists") as info:
         formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 10, constraints=[_aisle(12.0), box])
     assert [c for c in info.value.constraints if isinstance(c, Obstacle)] == [box]
+
+
+def test_an_obstacle_there_for_one_instant_binds_that_node():
+    """A box across the aisle at 4 s only (a node): the square must be wholly before
+    or past it then, at x <= 4.7 or >= 7.3 where straight on it is at 6; the two cost
+    the same (the motion's mirror image)."""
+    box = _box(5.0, 7.0, start=4.0, end=4.0)
+    f = make_formation(SQUARE, SQUARE + [12.0, 0.0])
+    nodes, active = phases(reduced_problem(f, 8.0, 40, 0, [_aisle(12.0), box]))
+    assert nodes == (0, 20, 20, 40) and [len(a) for a in active] == [1, 2, 1]
+    p = formqp.plan(SQUARE, SQUARE + [12.0, 0.0], 8.0, 40, constraints=[_aisle(12.0), box])
+    assert p.mode == "global"
+    _clear(p)
+    assert p.cost == pytest.approx(_through(4.7, 4.0, 12.0, 8.0), rel=1e-5)
+    lo, hi = _xs(p, np.array([4.0]))
+    assert hi[0] <= 5.0 + 1e-7 or lo[0] >= 7.0 - 1e-7

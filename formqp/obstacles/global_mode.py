@@ -28,9 +28,9 @@ interval that overlaps a window is bound by it for all of it. Each phase has its
 cells (:func:`.cells.phased`), a route visits the phases in order, passing from a
 cell of one to an overlapping cell of the next at the phase's last node
 (:mod:`.graph`), and the route QP pins every node to a cell of its phase
-(:mod:`.routes`). A window of one instant at a node binds that node alone, not an
-interval; with one, and with corridors kept as chains of regions visited in order,
-the global mode runs the exact mode and the plan says ``mode="exact"``.
+(:mod:`.routes`). A window of one instant at a node binds that node alone: a phase of
+that one node. With corridors kept as chains of regions visited in order, the global
+mode runs the exact mode and the plan says ``mode="exact"``.
 :func:`formqp.plan` hands a corridor to the global mode as the union of its regions
 (:mod:`.clutter`), which has cells.
 """
@@ -103,32 +103,34 @@ TOL = 1e-9
 
 def _supported(problem: ReducedProblem) -> bool:
     """Whether the constraints have cells: convex regions and obstacles (corridors
-    come as the walls of their union), windows none or covering whole intervals."""
+    come as the walls of their union)."""
     geo = [c for c in problem.constraints if isinstance(c, GEOMETRIC)]
-    return all(isinstance(c, Region | Obstacle) for c in geo) and not any(
-        _lone_nodes(c, problem.times) for c in geo)
+    return all(isinstance(c, Region | Obstacle) for c in geo)
 
 
-def _lone_nodes(con: Constraint, times: NDArray[np.float64]) -> bool:
-    """Whether a node of the window is an end of no interval that overlaps it (a
-    window of zero length): the phases are runs of intervals."""
+def _lone_nodes(con: Constraint, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """The nodes of the window that are an end of no interval that overlaps it (a
+    window of one instant at a node binds that node alone)."""
     nodes = con.node_mask(times)
     covered = np.zeros(times.size, bool)
     steps = con.overlap_mask(times)
     covered[:-1] |= steps
     covered[1:] |= steps
-    return bool((nodes & ~covered).any())
+    return nodes & ~covered
 
 
 def phases(problem: ReducedProblem) -> tuple[tuple[int, ...], list[list[Any]]]:
     """The time phases: runs of intervals over which the same regions and obstacles
     are active (an interval that overlaps a constraint's window is bound by it for all
-    of it, :meth:`Constraint.overlap_mask`).
+    of it, :meth:`Constraint.overlap_mask`), and a phase of one node where a window of
+    one instant binds that node alone (with what binds the intervals beside it).
 
     Returns
     -------
     nodes : tuple of int
-        The first node of each phase, then ``K``.
+        The first node of each phase, then ``K``: phase ``p`` spans the nodes
+        ``nodes[p] … nodes[p + 1]`` (one node, ``nodes[p] == nodes[p + 1]``, for a
+        phase of one instant).
     active : list of list
         The constraints active in each phase.
     """
@@ -136,10 +138,26 @@ def phases(problem: ReducedProblem) -> tuple[tuple[int, ...], list[list[Any]]]:
     K = problem.steps
     if not geo:
         return (0, K), [[]]
-    on = np.stack([c.overlap_mask(problem.times) for c in geo], axis=1)
-    cuts = np.flatnonzero(np.any(on[1:] != on[:-1], axis=1)) + 1
-    nodes = (0, *(int(k) for k in cuts), K)
-    return nodes, [[c for c, a in zip(geo, on[k], strict=True) if a] for k in nodes[:-1]]
+    on = np.stack([c.overlap_mask(problem.times) for c in geo], axis=1)      # (K, G)
+    lone = np.stack([_lone_nodes(c, problem.times) for c in geo], axis=1)   # (K+1, G)
+    side = np.zeros((K + 2, len(geo)), bool)
+    side[1:-1] = on
+    at_node = side[:-1] | side[1:] | lone            # node k: the intervals beside it
+    cuts = set(int(k) for k in np.flatnonzero(np.any(on[1:] != on[:-1], axis=1)) + 1)
+    instants = set(int(k) for k in np.flatnonzero(lone.any(axis=1)))
+    bounds = sorted(cuts | instants | {0, K})
+    nodes: list[int] = []
+    active: list[NDArray[np.bool_]] = []
+    for k0 in bounds[:-1]:
+        if k0 in instants:
+            nodes.append(k0)
+            active.append(at_node[k0])
+        nodes.append(k0)
+        active.append(on[k0])
+    if K in instants:
+        nodes.append(K)
+        active.append(at_node[K])
+    return (*nodes, K), [[c for c, a in zip(geo, on_p, strict=True) if a] for on_p in active]
 
 
 def _narrowest(obstacles: list[Obstacle], regions: list[Region]) -> tuple[float, str]:
@@ -298,7 +316,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     Plan
         ``mode="global"`` with ``route`` (a :class:`RouteInfo`), and ``scp`` when the
         polish gave the plan; ``mode="exact"`` when the constraints have no cells
-        (a window of one instant, corridors as chains), see the module's notes.
+        (corridors as chains), see the module's notes.
 
     Raises
     ------
@@ -390,7 +408,9 @@ def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, r
         # it has (see :func:`.graph.cell_routes`).
         timed: list[NDArray[np.float64] | None] = [None]
         if cells.phases > 1:
-            timed.append(np.diff(problem.times[list(cells.phase_nodes)]))
+            # A phase of one instant has no time to move in: its lengths count most.
+            spans = np.diff(problem.times[list(cells.phase_nodes)])
+            timed.append(np.maximum(spans, 1e-3 * spans.max()))
         ends = (f.start_centroid, 0.0), (f.goal_centroid, problem.heading_change)
         graph = route_graph(cells, *ends, scale, 1e-7 * length)
         for durations in timed:
