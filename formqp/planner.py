@@ -354,9 +354,11 @@ def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str,
         else:
             found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
-        # The geometric modes name constraints by label: give the caller the objects.
-        exc.constraints = tuple(by_label.get(c, c) if isinstance(c, str) else c
-                                for c in exc.constraints)
+        # The geometric modes name constraints by label: give the caller the objects,
+        # each once (a moving obstacle stands behind one piece per interval).
+        named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
+        exc.constraints = tuple(c for i, c in enumerate(named)
+                                if not any(c is d for d in named[:i]))
         raise
     except ConvergenceError as exc:
         if not standard:
@@ -370,10 +372,8 @@ def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str,
 
 def _convex(problem: ReducedProblem, body: ArrayLike | None, mode: str) -> ConvexProblem:
     """The problem with convex geometric constraints: corridors are planned in the union
-    of their regions on the global mode's cells, which have no time windows."""
-    windows = any(c.start is not None or c.end is not None
-                  for c in problem.constraints if isinstance(c, GEOMETRIC))
-    return convex_problem(problem, body, union_corridors=mode == "global" and not windows)
+    of their regions on the global mode's cells (time windows have cells too)."""
+    return convex_problem(problem, body, union_corridors=mode == "global")
 
 
 def plan_tick(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,

@@ -151,11 +151,15 @@ def test_route_plan_stands_when_the_polish_fails(monkeypatch):
     assert len(p.route.route_cells) == len(p.route.route) >= 2
 
 
-def test_windowed_obstacle_runs_the_exact_mode():
-    late = [Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], start=3.0)]
-    p = formqp.plan([[-2.0, 0.0], [-1.0, 0.0]], [[2.0, 0.0], [3.0, 0.0]], 4.0, 20,
-                    constraints=late)
-    assert p.mode == "exact" and p.route is None
+def test_windowed_obstacles_have_cells():
+    # A window from 3 s, and one of an instant at a node (a phase of that node alone):
+    # cells per phase (tests/test_time_windows.py), the global mode plans both.
+    box = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]
+    ends = [[-2.0, 0.0], [-1.0, 0.0]], [[2.0, 0.0], [3.0, 0.0]]
+    for window in ({"start": 3.0}, {"start": 2.0, "end": 2.0}):
+        p = formqp.plan(*ends, 4.0, 20, constraints=[Obstacle(box, **window)])
+        assert p.mode == "global" and p.route is not None
+        assert p.max_violation <= 1e-9
 
 
 def test_unknown_mode_lists_the_modes():

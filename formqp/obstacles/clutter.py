@@ -9,10 +9,13 @@ slightly more):
   window; one with more than :data:`~formqp.model.regions.SIMPLIFY_VERTICES`
   vertices, the pieces of a simpler polygon that contains it
   (:attr:`Obstacle.plan_pieces`);
+* a moving :class:`Obstacle` (a ``velocity``) becomes, for each interval that
+  overlaps its window, the hulls of its pieces' placements at the interval's ends,
+  bound on that interval alone;
 * a non-convex :class:`Region` becomes its bounding box (a convex region) and the
   convex pieces of the box outside it as obstacles without clearance
   (:attr:`Region.walls`);
-* in the global mode (without time windows), a :class:`Corridor` becomes the same
+* in the global mode, a :class:`Corridor` becomes the same
   walls of the union of its regions, which the cells then decompose.
 
 The plan is returned with the user's own constraints: its checks
@@ -69,8 +72,24 @@ def _as_walls(con: Constraint, walls: tuple[NDArray, tuple[NDArray, ...]]
             *(Obstacle(_verts(p), start=con.start, end=con.end) for p in pieces)]
 
 
-def _convex(con: Constraint, union: bool) -> list[Constraint]:
+def _swept(con: Obstacle, times: NDArray[np.float64]) -> list[Constraint]:
+    """A moving obstacle as static convex ones, one set per interval that overlaps its
+    window, each bound on that interval alone: the hull of each piece's placements
+    at the interval's ends in the window."""
+    duration = float(times[-1])
+    lo, hi = con.window(duration)
+    out: list[Constraint] = []
+    for k in np.flatnonzero(con.overlap_mask(times)):
+        t0, t1 = float(times[k]), float(times[k + 1])
+        for piece in con.swept(max(t0, lo), min(t1, hi), duration):
+            out.append(Obstacle(_verts(piece), clearance=con.clearance, start=t0, end=t1))
+    return out
+
+
+def _convex(con: Constraint, union: bool, times: NDArray[np.float64]) -> list[Constraint]:
     """The convex constraints that stand for ``con``."""
+    if isinstance(con, Obstacle) and con.moving:
+        return _swept(con, times)
     if isinstance(con, Obstacle):
         pieces = con.plan_pieces
         if len(pieces) == 1 and np.array_equal(pieces[0], con.array):
@@ -99,7 +118,7 @@ def _convex(con: Constraint, union: bool) -> list[Constraint]:
                 f"Corridor.regions[{bad[0]}]: not convex; mode='exact' and "
                 f"'conservative' keep the formation in one convex region of a corridor at "
                 f"a time: split it into convex regions, or plan in the union with "
-                f"mode='global' (without time windows)")
+                f"mode='global'")
     return [con]
 
 
@@ -135,8 +154,8 @@ def convex_problem(problem: ReducedProblem, body: object, union_corridors: bool
     body : array_like or None
         The carried body, as :func:`formqp.plan` takes it (for the checks of the ends).
     union_corridors : bool
-        Plan corridors in the union of their regions (the global mode without time
-        windows); else they stay chains of convex regions for the local modes.
+        Plan corridors in the union of their regions (the global mode); else they
+        stay chains of convex regions for the local modes.
 
     Raises
     ------
@@ -150,7 +169,7 @@ def convex_problem(problem: ReducedProblem, body: object, union_corridors: bool
     origin: dict[str, Constraint] = {}
     replaced: list[Constraint] = []
     for con in problem.constraints:
-        parts = _convex(con, union_corridors)
+        parts = _convex(con, union_corridors, problem.times)
         if parts != [con]:
             replaced.append(con)
         for part in parts:

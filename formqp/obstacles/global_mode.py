@@ -22,10 +22,17 @@ When the cell graph has no route, the slices are halved, down to
 infeasible, with the narrowest passage and the shape's smallest width. A failure of
 the QPs or of the polish is never reported as infeasibility.
 
-Regions and obstacles with a time window, and corridors kept as chains of regions
-visited in order, have no cells yet: with them the global mode runs the exact mode
-and the plan says ``mode="exact"``. :func:`formqp.plan` hands a corridor to the
-global mode as the union of its regions (:mod:`.clutter`), which has cells.
+Regions and obstacles with a time window are active in *phases*
+(:func:`phases`): the runs of intervals that overlap the same windows, since an
+interval that overlaps a window is bound by it for all of it. Each phase has its own
+cells (:func:`.cells.phased`), a route visits the phases in order, passing from a
+cell of one to an overlapping cell of the next at the phase's last node
+(:mod:`.graph`), and the route QP pins every node to a cell of its phase
+(:mod:`.routes`). A window of one instant at a node binds that node alone: a phase of
+that one node. With corridors kept as chains of regions visited in order, the global
+mode runs the exact mode and the plan says ``mode="exact"``.
+:func:`formqp.plan` hands a corridor to the global mode as the union of its regions
+(:mod:`.clutter`), which has cells.
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ConvergenceError, InfeasibleError, SolverError
 from ..geometry import halfplanes, separation
+from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle, Region
 from ..qp.assembly import QP, assemble
@@ -48,8 +56,8 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
-from .cells import CellSet, build_cells, slice_edges
-from .graph import Route, cell_routes
+from .cells import CellSet, build_cells, phased, slice_edges
+from .graph import Route, cell_routes, route_graph
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
 from .searches import MAX_TOTAL_STEPS
@@ -63,7 +71,8 @@ from .setup import (
     smallest_width,
 )
 
-__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "plan_global"]
+__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "phases",
+           "plan_global"]
 
 #: Default and finest heading slice width (radians).
 WIDTH = math.radians(10.0)
@@ -93,9 +102,62 @@ TOL = 1e-9
 
 
 def _supported(problem: ReducedProblem) -> bool:
+    """Whether the constraints have cells: convex regions and obstacles (corridors
+    come as the walls of their union)."""
     geo = [c for c in problem.constraints if isinstance(c, GEOMETRIC)]
-    return all(isinstance(c, Region | Obstacle) and c.start is None and c.end is None
-               for c in geo)
+    return all(isinstance(c, Region | Obstacle) for c in geo)
+
+
+def _lone_nodes(con: Constraint, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """The nodes of the window that are an end of no interval that overlaps it (a
+    window of one instant at a node binds that node alone)."""
+    nodes = con.node_mask(times)
+    covered = np.zeros(times.size, bool)
+    steps = con.overlap_mask(times)
+    covered[:-1] |= steps
+    covered[1:] |= steps
+    return nodes & ~covered
+
+
+def phases(problem: ReducedProblem) -> tuple[tuple[int, ...], list[list[Any]]]:
+    """The time phases: runs of intervals over which the same regions and obstacles
+    are active (an interval that overlaps a constraint's window is bound by it for all
+    of it, :meth:`Constraint.overlap_mask`), and a phase of one node where a window of
+    one instant binds that node alone (with what binds the intervals beside it).
+
+    Returns
+    -------
+    nodes : tuple of int
+        The first node of each phase, then ``K``: phase ``p`` spans the nodes
+        ``nodes[p] … nodes[p + 1]`` (one node, ``nodes[p] == nodes[p + 1]``, for a
+        phase of one instant).
+    active : list of list
+        The constraints active in each phase.
+    """
+    geo = [c for c in problem.constraints if isinstance(c, Region | Obstacle)]
+    K = problem.steps
+    if not geo:
+        return (0, K), [[]]
+    on = np.stack([c.overlap_mask(problem.times) for c in geo], axis=1)      # (K, G)
+    lone = np.stack([_lone_nodes(c, problem.times) for c in geo], axis=1)   # (K+1, G)
+    side = np.zeros((K + 2, len(geo)), bool)
+    side[1:-1] = on
+    at_node = side[:-1] | side[1:] | lone            # node k: the intervals beside it
+    cuts = set(int(k) for k in np.flatnonzero(np.any(on[1:] != on[:-1], axis=1)) + 1)
+    instants = set(int(k) for k in np.flatnonzero(lone.any(axis=1)))
+    bounds = sorted(cuts | instants | {0, K})
+    nodes: list[int] = []
+    active: list[NDArray[np.bool_]] = []
+    for k0 in bounds[:-1]:
+        if k0 in instants:
+            nodes.append(k0)
+            active.append(at_node[k0])
+        nodes.append(k0)
+        active.append(on[k0])
+    if K in instants:
+        nodes.append(K)
+        active.append(at_node[K])
+    return (*nodes, K), [[c for c, a in zip(geo, on_p, strict=True) if a] for on_p in active]
 
 
 def _narrowest(obstacles: list[Obstacle], regions: list[Region]) -> tuple[float, str]:
@@ -146,12 +208,16 @@ def admissible_box(problem: ReducedProblem, shape: NDArray, length: float
 
 def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
            length: float) -> CellSet:
-    obstacles = [(c.array, c.clearance) for c in problem.constraints if isinstance(c, Obstacle)]
-    regions = [c.array for c in problem.constraints if isinstance(c, Region)]
+    """The cells of every time phase (one phase without windows), on one box and one
+    set of heading slices."""
     turn = problem.heading_change
     edges = slice_edges(min(0.0, turn) - margin, max(0.0, turn) + margin, width)
-    return build_cells(shape, obstacles, regions, admissible_box(problem, shape, length),
-                       edges, length)
+    box = admissible_box(problem, shape, length)
+    nodes, active = phases(problem)
+    sets = [build_cells(shape, [(c.array, c.clearance) for c in on if isinstance(c, Obstacle)],
+                        [c.array for c in on if isinstance(c, Region)], box, edges, length)
+            for on in active]
+    return sets[0] if len(sets) == 1 else phased(sets, nodes)
 
 
 def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:
@@ -271,7 +337,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     Plan
         ``mode="global"`` with ``route`` (a :class:`RouteInfo`), and ``scp`` when the
         polish gave the plan; ``mode="exact"`` when the constraints have no cells
-        (windows, corridors), see the module's notes.
+        (corridors as chains), see the module's notes.
 
     Raises
     ------
@@ -359,12 +425,21 @@ def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, r
         t = time.perf_counter()
         # Alternatives that go round the other way, and ones that turn otherwise.
         found: list[Route] = []
-        for spread in (True, False):
-            for route in cell_routes(cells, (f.start_centroid, 0.0),
-                                     (f.goal_centroid, problem.heading_change), scale,
-                                     routes, 1e-7 * length, spread):
-                if all(route.cells != r.cells for r in found):
-                    found.append(route)
+        # With time phases, also routes that weigh each phase's lengths by the time
+        # it has (see :func:`.graph.cell_routes`).
+        timed: list[NDArray[np.float64] | None] = [None]
+        if cells.phases > 1:
+            # A phase of one instant has no time to move in: its lengths count most.
+            spans = np.diff(problem.times[list(cells.phase_nodes)])
+            timed.append(np.maximum(spans, 1e-3 * spans.max()))
+        ends = (f.start_centroid, 0.0), (f.goal_centroid, problem.heading_change)
+        graph = route_graph(cells, *ends, scale, 1e-7 * length)
+        for durations in timed:
+            for spread in (True, False):
+                for route in cell_routes(cells, *ends, scale, routes, 1e-7 * length, spread,
+                                         durations, graph):
+                    if all(route.cells != r.cells for r in found):
+                        found.append(route)
         t_graph += time.perf_counter() - t
         if found or w <= MIN_WIDTH * (1 + 1e-9):
             return cells, found, w, t_cells, t_graph

@@ -110,6 +110,9 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
             lines = lines.turned(best.angles)
         moves = [(o, d) for o in _touched(setup, rows, lines, best, n_obstacles)
                  for d in (1, -1)]
+        # An obstacle bound on one interval (a moving one's piece) has no pattern to shift.
+        spans = np.bincount(lines.obstacle[lines.interval >= 0], minlength=n_obstacles)
+        moves = [m for m in moves if spans[m[0]] > 1]
         order = moves if last is None or not HOPELESS else [last, *(m for m in moves
                                                                     if m != last)]
         for obstacle, by in order:
