@@ -32,7 +32,7 @@ from .recovery.plan import Plan, recover
 from .solvers import AUTO, accepts, available_solvers, get_solver, pick, pick_for
 from .solvers.base import Solution, Status, as_settings
 
-__all__ = ["closed_form", "conflicting", "plan", "plan_tick"]
+__all__ = ["closed_form", "conflicting", "plan", "plan_tick", "plan_with_geometry"]
 
 #: A geometric plan holds when its dense check is within this (relative to its size).
 DENSE_TOL = 1e-6
@@ -213,7 +213,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     if dynamics == "acceleration":
         return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
-        return _plan_geometric(problem, solver, settings, body, mode, initial)
+        return plan_with_geometry(problem, solver, settings, body, mode, initial)
     spatial = isinstance(problem.formation, SpatialFormation)
     build = assemble_spatial if spatial else assemble
     qp = build(problem)
@@ -334,7 +334,7 @@ def _solve(qp: QP, problem: ReducedProblem, solver: str, settings: Mapping[str, 
     return solution
 
 
-def _plan_geometric(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
                     body: ArrayLike | None, mode: str, initial: Any) -> Plan:
     """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`)."""
     if str(solver).lower() == AUTO and (settings or not PER_STEP):
@@ -403,7 +403,7 @@ def _binding(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] |
     plan breaks none of them, it is the plan."""
     geometric = tuple(c for c in problem.constraints if isinstance(c, GEOMETRIC))
     try:
-        free = _plan_geometric(replace(problem, constraints=geometric), solver, settings,
+        free = plan_with_geometry(replace(problem, constraints=geometric), solver, settings,
                                body, mode, None)
     except (InfeasibleError, SolverError):
         return exc

@@ -40,8 +40,8 @@ from .model.formation import Formation, make_formation
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .obstacles import GEOMETRIC
-from .planner import _plan_geometric, plan_tick
 from .planner import plan as cold_plan
+from .planner import plan_tick, plan_with_geometry
 from .qp.assembly import QP, assemble
 from .recovery.plan import Plan, recover
 from .solvers import AUTO, get_session, pick, pick_for
@@ -352,7 +352,7 @@ class _Clutter:
             if found is not None and found.solution.status is Status.OPTIMAL:
                 self.last, self.warm = found, self.warm + 1
                 return found
-        found = _plan_geometric(problem, self.solver, self.settings, body, "global", None)
+        found = plan_with_geometry(problem, self.solver, self.settings, body, "global", None)
         self.last, self.cold = found, self.cold + 1
         return found
 

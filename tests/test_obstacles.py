@@ -20,9 +20,9 @@ import scipy.sparse as sp
 import formqp
 from formqp.io.scenario import load_scenario
 from formqp.obstacles import modes, searches
-from formqp.obstacles.rows import _rows
-from formqp.obstacles.setup import _setup, _straight
-from formqp.obstacles.step import BACKOFF, StepColumns, _step_qp
+from formqp.obstacles.rows import build_rows
+from formqp.obstacles.setup import make_setup, straight_route
+from formqp.obstacles.step import BACKOFF, StepColumns, step_qp
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 CASES = ("door_pipe", "table_corridor_bend", "between_obstacles")
@@ -349,11 +349,11 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
     K = 20
     f = formqp.make_formation(s.start, s.goal)
     from formqp.model.problem import reduced_problem
-    setup = _setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
+    setup = make_setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
                    None, None)
-    c, th = _straight(setup)
-    rows, lines = _rows(setup, c, th, [], conservative=False)
-    qp, cols = _step_qp(setup, rows, c, th, 0.5, 1.0, 1.0, lines, 0.5)
+    c, th = straight_route(setup)
+    rows, lines = build_rows(setup, c, th, [], conservative=False)
+    qp, cols = step_qp(setup, rows, c, th, 0.5, 1.0, 1.0, lines, 0.5)
     L, nl, R = setup.length_scale, lines.size, rows.size
     m0 = setup.base.A.shape[0]
     rng = np.random.default_rng(7)
@@ -415,14 +415,14 @@ def test_the_step_qp_keeps_the_lifted_cost_and_its_column_map(trust, remainder, 
     s = load_scenario(SCENARIOS / "door_pipe.toml")
     K = 12
     f = formqp.make_formation(s.start, s.goal)
-    setup = _setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
+    setup = make_setup(reduced_problem(f, s.duration, K, 0, s.constraints), "clarabel",
                    None, None)
     assert setup.base.cost_factor is not None and setup.base.cost_weights is not None
-    c, th = _straight(setup)
-    rows, lines = _rows(setup, c, th, [], conservative=trust is None)
-    qp, cols = _step_qp(setup, rows, c, th, trust, 1.0, remainder, lines, line_trust,
+    c, th = straight_route(setup)
+    rows, lines = build_rows(setup, c, th, [], conservative=trust is None)
+    qp, cols = step_qp(setup, rows, c, th, trust, 1.0, remainder, lines, line_trust,
                         lifted=True)
-    plain, plain_cols = _step_qp(setup, rows, c, th, trust, 1.0, remainder, lines,
+    plain, plain_cols = step_qp(setup, rows, c, th, trust, 1.0, remainder, lines,
                                  line_trust, lifted=False)
     assert plain.cost_factor is None and plain.cost_weights is None and plain_cols == cols
     assert (plain.P != qp.P).nnz == 0

@@ -17,14 +17,22 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import FormationError
 from ..geometry import rotation_matrix
 
-__all__ = ["Formation", "make_formation"]
+__all__ = [
+    "ROUNDING_ULPS",
+    "Formation",
+    "about_centroid",
+    "as_points",
+    "as_weights",
+    "fit_motion",
+    "make_formation",
+]
 
 #: Relative tolerance of the congruence check, times the formation's size (its diameter
 #: 2ρ about the centroid); the rounding of the coordinates' magnitude is added to it.
 CONGRUENCE_TOL = 1e-6
 # Rounding allowance, in units of the float spacing at the largest coordinate: the
 # centroid, the offsets and the rotation each cost a few roundings.
-_ROUNDING_ULPS = 64
+ROUNDING_ULPS = 64
 # Pairwise diagnostics take O(N^2) time but only O(N * _PAIR_BLOCK) memory; above
 # this many agents they are skipped.
 _PAIRWISE_LIMIT = 20000
@@ -127,7 +135,7 @@ def _real_array(value: Any, name: str, what: str) -> NDArray[np.float64]:
         raise FormationError(f"{name}: expected {what} ({exc})") from None
 
 
-def _as_points(value: Any, name: str, dim: int = 2) -> NDArray[np.float64]:
+def as_points(value: Any, name: str, dim: int = 2) -> NDArray[np.float64]:
     arr = _real_array(value, name, f"an (N, {dim}) array of numbers")
     if arr.ndim != 2 or arr.shape[1] != dim or arr.shape[0] < 1:
         raise FormationError(f"{name}: expected shape (N, {dim}) with N >= 1, got {arr.shape}")
@@ -138,7 +146,7 @@ def _as_points(value: Any, name: str, dim: int = 2) -> NDArray[np.float64]:
     return arr
 
 
-def _as_weights(value: Any, n: int) -> NDArray[np.float64]:
+def as_weights(value: Any, n: int) -> NDArray[np.float64]:
     if value is None:
         return np.ones(n)
     w = _real_array(value, "weights", f"{n} positive numbers")
@@ -152,7 +160,7 @@ def _as_weights(value: Any, n: int) -> NDArray[np.float64]:
     return w
 
 
-def _fit(offsets: NDArray, moved: NDArray, weights: NDArray) -> float:
+def fit_motion(offsets: NDArray, moved: NDArray, weights: NDArray) -> float:
     """Weighted least-squares rotation angle taking ``offsets`` onto ``moved``."""
     dot = float(np.sum(weights * np.einsum("na,na->n", offsets, moved)))
     cross = float(np.sum(weights * (offsets[:, 0] * moved[:, 1] - offsets[:, 1] * moved[:, 0])))
@@ -207,7 +215,7 @@ def _reordering(start: NDArray, goal: NDArray, atol: float) -> list[tuple[int, i
     renumbered[match] = goal
     a, b = start - start.mean(axis=0), renumbered - renumbered.mean(axis=0)
     one = np.ones(start.shape[0])
-    fit = np.linalg.norm(b - a @ rotation_matrix(_fit(a, b, one)).T, axis=1)
+    fit = np.linalg.norm(b - a @ rotation_matrix(fit_motion(a, b, one)).T, axis=1)
     if fit.max() > atol:
         return None
     return [(j, int(match[j])) for j in range(start.shape[0]) if match[j] != j]
@@ -235,7 +243,7 @@ def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
             return f"pairwise distances change, most for the first pair: {'; '.join(parts)}"
     # Distances agree (or N is too large to compare them all): try a reflection.
     mirrored = offsets * np.array([1.0, -1.0])
-    phi = _fit(mirrored, moved, np.ones(n))
+    phi = fit_motion(mirrored, moved, np.ones(n))
     rot = rotation_matrix(phi)
     mirror_residual = np.linalg.norm(moved - mirrored @ rot.T, axis=1)
     if mirror_residual.max() <= atol:
@@ -249,7 +257,7 @@ def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
     return f"no rigid motion maps {a} onto {b} ({text})"
 
 
-def _about_centroid(points: NDArray, weights: NDArray, mass: float) -> tuple[NDArray, NDArray]:
+def about_centroid(points: NDArray, weights: NDArray, mass: float) -> tuple[NDArray, NDArray]:
     """``(centroid, offsets)`` computed from differences to the first agent, so that
     map coordinates far from the origin keep the offsets' digits."""
     rel = points - points[0]
@@ -297,24 +305,24 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
         the start moved by a proper rigid motion (the message says which agents).
     """
     a, b = names
-    s = _as_points(start, a)
-    g = _as_points(goal, b)
+    s = as_points(start, a)
+    g = as_points(goal, b)
     if g.shape != s.shape:
         raise FormationError(f"{b}: has {g.shape[0]} agents but {a} has {s.shape[0]}")
-    w = _as_weights(weights, s.shape[0])
+    w = as_weights(weights, s.shape[0])
     mass = float(w.sum())
-    c0, offsets = _about_centroid(s, w, mass)
-    c1, moved = _about_centroid(g, w, mass)
+    c0, offsets = about_centroid(s, w, mass)
+    c1, moved = about_centroid(g, w, mass)
     radius = float(np.linalg.norm(offsets, axis=1).max())
     magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
-    atol = tol * 2.0 * radius + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    atol = tol * 2.0 * radius + ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
     check_digits(magnitude, 2.0 * radius, c0, c1, names)
     if radius < _TINY_RADIUS:
         # Too close to tell apart (ρ² underflows): the agents coincide, at the goal too.
         offsets = np.zeros_like(offsets)
         radius = 0.0
         atol += 2.0 * _TINY_RADIUS
-    phi = _fit(offsets, moved, w)
+    phi = fit_motion(offsets, moved, w)
     residual = np.linalg.norm(moved - offsets @ rotation_matrix(phi).T, axis=1)
     if residual.max() > atol:
         reason = _diagnose(s, g, offsets, moved, residual, atol, names)

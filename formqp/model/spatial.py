@@ -17,14 +17,14 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import FormationError
 from .formation import (
-    _ROUNDING_ULPS,
     CONGRUENCE_TOL,
+    ROUNDING_ULPS,
     Formation,
-    _about_centroid,
-    _as_points,
-    _as_weights,
-    _fit,
+    about_centroid,
+    as_points,
+    as_weights,
     check_digits,
+    fit_motion,
     make_formation,
 )
 
@@ -112,21 +112,21 @@ def make_spatial_formation(start: ArrayLike, goal: ArrayLike,
         moved by a translation and a yaw; a goal that needs roll or pitch names the tilt
         ("goal is tilted by 11.5° about the x axis: ...").
     """
-    s = _as_points(start, "start", dim=3)
-    g = _as_points(goal, "goal", dim=3)
+    s = as_points(start, "start", dim=3)
+    g = as_points(goal, "goal", dim=3)
     if g.shape != s.shape:
         raise FormationError(f"goal: has {g.shape[0]} agents but start has {s.shape[0]}")
-    w = _as_weights(weights, s.shape[0])
+    w = as_weights(weights, s.shape[0])
     mass = float(w.sum())
-    c0, offsets = _about_centroid(s, w, mass)
-    c1, moved = _about_centroid(g, w, mass)
-    phi = _fit(offsets[:, :2], moved[:, :2], w)
+    c0, offsets = about_centroid(s, w, mass)
+    c1, moved = about_centroid(g, w, mass)
+    phi = fit_motion(offsets[:, :2], moved[:, :2], w)
     residual = np.linalg.norm(moved - offsets @ _yaw(phi).T, axis=1)
     flat = np.linalg.norm(offsets[:, :2], axis=1)
     # As for planar formations: relative to the size, plus the coordinates' rounding.
     size = 2.0 * float(np.linalg.norm(offsets, axis=1).max())
     magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
-    atol = tol * size + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    atol = tol * size + ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
     check_digits(magnitude, size, c0, c1)
     if residual.max() > atol:
         raise FormationError("goal: not the start moved by a translation and a turn about "

@@ -29,12 +29,12 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import FormationError, FormqpError
 from .constraints import Constraint
 from .formation import (
-    _ROUNDING_ULPS,
     CONGRUENCE_TOL,
+    ROUNDING_ULPS,
     Formation,
-    _about_centroid,
-    _as_points,
-    _as_weights,
+    about_centroid,
+    as_points,
+    as_weights,
 )
 from .problem import ReducedProblem, reduced_problem
 
@@ -236,20 +236,20 @@ def make_deformable_formation(start: ArrayLike, goal: ArrayLike,
         raise FormqpError(f"transform: expected one of {', '.join(map(repr, TRANSFORMS))}, "
                           f"got {transform!r}")
     lo, hi = parse_scale(scale)
-    s = _as_points(start, "start")
-    g = _as_points(goal, "goal")
+    s = as_points(start, "start")
+    g = as_points(goal, "goal")
     if g.shape != s.shape:
         raise FormationError(f"goal: has {g.shape[0]} agents but start has {s.shape[0]}")
-    w = _as_weights(weights, s.shape[0])
+    w = as_weights(weights, s.shape[0])
     mass = float(w.sum())
-    c0, offsets = _about_centroid(s, w, mass)
-    c1, moved = _about_centroid(g, w, mass)
+    c0, offsets = about_centroid(s, w, mass)
+    c1, moved = about_centroid(g, w, mass)
     D = np.einsum("n,na,nb->ab", w, offsets, offsets)
     inertia = float(np.trace(D))
     radius = float(np.linalg.norm(offsets, axis=1).max())
     magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
     size = 2.0 * max(radius, float(np.linalg.norm(moved, axis=1).max()))
-    atol = tol * size + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    atol = tol * size + ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
     if radius <= atol:
         raise FormationError(f"start: the agents coincide: there is no shape to {transform} "
                              f"(use the default transform='rigid')")

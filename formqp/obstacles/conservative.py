@@ -17,21 +17,21 @@ from collections.abc import Sequence
 from numpy.typing import NDArray
 
 from .exact import FEASIBLE_TOL
-from .rows import _rows
-from .setup import _cost, _Setup
-from .step import _accepted, _Run, _step_qp
+from .rows import build_rows
+from .setup import Setup, path_cost
+from .step import Run, accepted_step, step_qp
 
-__all__: list[str] = []
+__all__ = ["run_conservative"]
 
 
-def _conservative(setup: _Setup, lines_from: tuple[NDArray, NDArray],
-                  switches: Sequence[Sequence[int]]) -> _Run:
-    rows, _ = _rows(setup, *lines_from, switches, conservative=True)
-    qp, _ = _step_qp(setup, rows, *lines_from, trust=None, penalty=0.0)
+def run_conservative(setup: Setup, lines_from: tuple[NDArray, NDArray],
+                  switches: Sequence[Sequence[int]]) -> Run:
+    rows, _ = build_rows(setup, *lines_from, switches, conservative=True)
+    qp, _ = step_qp(setup, rows, *lines_from, trust=None, penalty=0.0)
     solution = setup.run_qp(qp)
-    x = _accepted(setup, solution, "conservative mode (disc of the body's radius "
+    x = accepted_step(setup, solution, "conservative mode (disc of the body's radius "
                   f"{setup.radius:.4g} m about the centroid; try mode='exact')")
     c, th = qp.unpack(x)
     viol, worst = setup.dense_violation(c, th)
-    return _Run(c, th, _cost(setup, c, th), solution, viol <= FEASIBLE_TOL * setup.length_scale,
-                math.nan, 1, viol, worst, 0.0, [_cost(setup, c, th)])
+    return Run(c, th, path_cost(setup, c, th), solution, viol <= FEASIBLE_TOL * setup.length_scale,
+                math.nan, 1, viol, worst, 0.0, [path_cost(setup, c, th)])

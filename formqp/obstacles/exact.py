@@ -33,11 +33,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..solvers.base import Solution
-from .rows import _better_lines, _Lines, _Rows, _rows
-from .setup import _cost, _Setup
-from .step import _accepted, _Run, _step_qp
+from .rows import Lines, Rows, better_lines, build_rows
+from .setup import Setup, path_cost
+from .step import Run, accepted_step, step_qp
 
-__all__: list[str] = []
+__all__ = ["run_exact"]
 
 #: Initial, largest and smallest heading trust region (radians).
 TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
@@ -76,8 +76,8 @@ class _State:
 
     centroid: NDArray[np.float64]
     heading: NDArray[np.float64]
-    rows: _Rows
-    lines: _Lines
+    rows: Rows
+    lines: Lines
     merit: float
     trust: float
     line_trust: float
@@ -96,8 +96,8 @@ class _Trial:
 
     centroid: NDArray[np.float64]
     heading: NDArray[np.float64]
-    lines: _Lines
-    rows: _Rows
+    lines: Lines
+    rows: Rows
     solution: Solution
     predicted: float
     ratio: float
@@ -137,12 +137,12 @@ def _out_of_reach(history: Sequence[float], beat: float, reach: float) -> bool:
             and history[-1] - beat > reach * (history[-4] - history[-1]))
 
 
-def _merit(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
+def _merit(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
            penalty: float) -> float:
-    return _cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
+    return path_cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
 
 
-def _screened_step(setup: _Setup, st: _State, penalty: float
+def _screened_step(setup: Setup, st: _State, penalty: float
                    ) -> tuple[NDArray, Solution, NDArray, NDArray]:
     """The step QP's answer (the lines' ξ, the solution, the poses) with the rows
     farther than ``SCREEN`` inside their lines left out; when the answer comes within
@@ -155,10 +155,10 @@ def _screened_step(setup: _Setup, st: _State, penalty: float
         far &= st.rows.line < 0
     tries = (st.rows.subset(~far), st.rows) if far.any() and st.screen else (st.rows,)
     for rows in tries:
-        qp, cols = _step_qp(setup, rows, st.centroid, st.heading, st.trust, penalty,
+        qp, cols = step_qp(setup, rows, st.centroid, st.heading, st.trust, penalty,
                             st.remainder, st.lines, st.line_trust)
         step = setup.run_qp(qp)
-        c, th = qp.unpack(_accepted(setup, step, "exact mode step"))
+        c, th = qp.unpack(accepted_step(setup, step, "exact mode step"))
         xi = cols.read(step.x, "xi") if step.x is not None else np.zeros(0)
         if rows is st.rows:
             break
@@ -173,7 +173,7 @@ def _screened_step(setup: _Setup, st: _State, penalty: float
     return xi, step, c, th
 
 
-def _trial(setup: _Setup, st: _State, penalty: float, tol: float, limit: int) -> _Trial:
+def _trial(setup: Setup, st: _State, penalty: float, tol: float, limit: int) -> _Trial:
     """Solve the step QP at ``st`` and evaluate its point; a poor step on turning lines
     gets one second-order correction while fewer than ``limit`` steps were taken."""
     xi, step, c, th = _screened_step(setup, st, penalty)
@@ -189,16 +189,16 @@ def _trial(setup: _Setup, st: _State, penalty: float, tol: float, limit: int) ->
         # Second-order correction: the turned lines' linearisation error, small but
         # times the penalty, can outweigh the gain; one step on the turned lines from
         # the trial point removes it.
-        fix, _ = _step_qp(setup, rows, c, th, st.trust, penalty, 0.0)
+        fix, _ = step_qp(setup, rows, c, th, st.trust, penalty, 0.0)
         fix_step = setup.run_qp(fix)
-        c_fix, th_fix = fix.unpack(_accepted(setup, fix_step, "exact mode step"))
+        c_fix, th_fix = fix.unpack(accepted_step(setup, fix_step, "exact mode step"))
         gain = (st.merit - _merit(setup, rows, c_fix, th_fix, penalty)) / predicted
         if gain >= ACCEPT:
             c, th, step, ratio = c_fix, th_fix, fix_step, gain
     return _Trial(c, th, lines, rows, step, predicted, ratio, moved)
 
 
-def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequence[int]],
+def _advance(setup: Setup, st: _State, trial: _Trial, switches: Sequence[Sequence[int]],
              penalty: float) -> None:
     """Accept or reject ``trial`` and resize the trust regions."""
     ratio = trial.ratio
@@ -216,24 +216,24 @@ def _advance(setup: _Setup, st: _State, trial: _Trial, switches: Sequence[Sequen
     st.remainder = 0.0
     st.centroid, st.heading, st.solution = trial.centroid, trial.heading, trial.solution
     st.accepted += 1
-    st.history.append(_cost(setup, st.centroid, st.heading))
-    st.rows, st.lines = _better_lines(setup, st.centroid, st.heading, switches, trial.lines)
+    st.history.append(path_cost(setup, st.centroid, st.heading))
+    st.rows, st.lines = better_lines(setup, st.centroid, st.heading, switches, trial.lines)
     # The rows' true violation, not the step's slack: a pessimistic linearisation may
     # need slack where the iterate needs none.
     st.slack = st.rows.violation(st.centroid, st.heading)
     st.slacks.append(st.slack)
-    st.merit = _cost(setup, st.centroid, st.heading) + penalty * st.slack
+    st.merit = path_cost(setup, st.centroid, st.heading) + penalty * st.slack
     if ratio > GROW and trial.moved >= 0.9 * st.trust:
         st.trust = min(2.0 * st.trust, TRUST_MAX)
     elif ratio < SHRINK:
         st.trust *= 0.5
 
 
-def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
+def run_exact(setup: Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
            trust: float = TRUST_START, angles: NDArray | None = None,
            screen: bool = False, beat: float | None = None,
-           reach: float | None = None) -> _Run:
+           reach: float | None = None) -> Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
     else from the geometry of the start; with ``screen``, far region rows are left
@@ -241,7 +241,7 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     it is :func:`_hopeless` of a cost below it, or with ``reach`` too once it is
     :func:`_out_of_reach` of it."""
     c, th = centroid.copy(), heading.copy()
-    rows, lines = _rows(setup, c, th, switches, conservative=False)
+    rows, lines = build_rows(setup, c, th, switches, conservative=False)
     if angles is not None:
         lines = lines.turned(angles)
         rows = lines.apply(rows)
@@ -280,8 +280,8 @@ def _exact(setup: _Setup, centroid: NDArray, heading: NDArray,
     return _outcome(setup, st, st.solution or trial.solution, False, viol, worst, settled)
 
 
-def _outcome(setup: _Setup, st: _State, solution: Solution, converged: bool, viol: float,
-             worst: str, stalled: bool = False) -> _Run:
-    return _Run(st.centroid, st.heading, _cost(setup, st.centroid, st.heading), solution,
+def _outcome(setup: Setup, st: _State, solution: Solution, converged: bool, viol: float,
+             worst: str, stalled: bool = False) -> Run:
+    return Run(st.centroid, st.heading, path_cost(setup, st.centroid, st.heading), solution,
                 converged, st.trust, st.accepted, viol, worst, st.slack, st.history,
                 stalled=stalled, angles=st.lines.angle)

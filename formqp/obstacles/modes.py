@@ -14,12 +14,20 @@ from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle
 from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
-from .conservative import _conservative
-from .exact import TRUST_START, _exact
-from .rows import _rows
-from .searches import MAX_TOTAL_STEPS, _line_search, _region_of_nodes, _switch_search
-from .setup import _check_ends, _corridor_route, _initial, _narrow_gaps, _Setup, _setup, _straight
-from .step import _Run
+from .conservative import run_conservative
+from .exact import TRUST_START, run_exact
+from .rows import build_rows
+from .searches import MAX_TOTAL_STEPS, line_search, region_of_nodes, switch_search
+from .setup import (
+    Setup,
+    check_setup_ends,
+    corridor_route,
+    initial_route,
+    make_setup,
+    narrow_gaps,
+    straight_route,
+)
+from .step import Run
 
 __all__ = ["LOCAL_MODES", "plan_geometric"]
 
@@ -74,7 +82,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         plan of the global mode.
     search : bool
         After the first converged plan, search other line patterns round the
-        obstacles (:func:`.searches._line_search`); a re-planning tick from the last
+        obstacles (:func:`.searches.line_search`); a re-planning tick from the last
         plan skips it.
     search_below : float, optional
         Run the line-pattern search only if the first plan costs less than this (the
@@ -102,20 +110,20 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if mode not in LOCAL_MODES:
         raise FormqpError(f"mode: expected one of {', '.join(map(repr, LOCAL_MODES))}, "
                           f"got {mode!r}")
-    setup = _setup(problem, solver, settings, body)
-    _check_ends(setup)
+    setup = make_setup(problem, solver, settings, body)
+    check_setup_ends(setup)
     if setup.corridors and initial is None:
-        start, switches = _corridor_route(setup)
+        start, switches = corridor_route(setup)
     else:
-        start = _straight(setup) if initial is None else _initial(setup, initial)
-        switches = _corridor_route(setup)[1]
+        start = straight_route(setup) if initial is None else initial_route(setup, initial)
+        switches = corridor_route(setup)[1]
     penalty = 1e3 * setup.cost_scale / setup.length_scale
 
     def run(sw: list[list[int]], frm: tuple[NDArray, NDArray], steps: int,
-            beat: float | None = None) -> _Run:
+            beat: float | None = None) -> Run:
         if mode == "conservative":
-            return _conservative(setup, start, sw)
-        return _exact(setup, *frm, sw, penalty, max_steps=steps, screen=screen, beat=beat,
+            return run_conservative(setup, start, sw)
+        return run_exact(setup, *frm, sw, penalty, max_steps=steps, screen=screen, beat=beat,
                       reach=REACH)
 
     budget = MAX_TOTAL_STEPS if max_steps is None else max_steps
@@ -129,19 +137,19 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     t1 = time.perf_counter()
     tried = 1
     if setup.corridors and (best.converged or mode == "conservative"):
-        best, switches, tried = _switch_search(setup, run, best, switches, MAX_STEPS // 2,
+        best, switches, tried = switch_search(setup, run, best, switches, MAX_STEPS // 2,
                                                budget)
     shifts = 0
     if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric) \
             and (search_below is None or best.cost < search_below):
-        best, shifts = _line_search(setup, best, switches, penalty, budget)
+        best, shifts = line_search(setup, best, switches, penalty, budget)
     K = problem.steps
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
         trust_region=best.trust, qp_time=setup.qp_time, max_violation=best.violation,
         penalty=penalty if mode == "exact" else 0.0, history=tuple(best.history),
-        corridors=_region_of_nodes(switches, K) if setup.corridors else (),
+        corridors=region_of_nodes(switches, K) if setup.corridors else (),
         switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
         if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
         first_plan_steps=first_plan_steps, first_plan_time=t1 - t0,
@@ -152,15 +160,15 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
 
 
-def _other_starts(setup: _Setup, best: _Run, switches: list[list[int]],
-                  start: tuple[NDArray, NDArray], penalty: float, limit: int) -> _Run:
+def _other_starts(setup: Setup, best: Run, switches: list[list[int]],
+                  start: tuple[NDArray, NDArray], penalty: float, limit: int) -> Run:
     """Exact runs from the alternatives to the default start (:func:`_alternatives`),
     within ``limit`` steps in all: the first that converges, else the run that failed."""
     for (centroid, heading), angles in _alternatives(setup, switches, start):
         if setup.steps >= limit:
             break
         try:
-            res = _exact(setup, centroid, heading, switches, penalty,
+            res = run_exact(setup, centroid, heading, switches, penalty,
                          min(MAX_STEPS, limit - setup.steps),
                          angles=angles)
         except (InfeasibleError, SolverError):
@@ -170,7 +178,7 @@ def _other_starts(setup: _Setup, best: _Run, switches: list[list[int]],
     return best
 
 
-def _alternatives(setup: _Setup, switches: list[list[int]], start: tuple[NDArray, NDArray]
+def _alternatives(setup: Setup, switches: list[list[int]], start: tuple[NDArray, NDArray]
                   ) -> Iterator[tuple[tuple[NDArray, NDArray], NDArray | None]]:
     """Starts (route, line angles or None) where the default one settled short of a plan.
 
@@ -187,7 +195,7 @@ def _alternatives(setup: _Setup, switches: list[list[int]], start: tuple[NDArray
     s = setup.problem.times / setup.problem.duration
     for sign in (1.0, -1.0):
         yield (centroid, heading + sign * TURN_BUMP * np.sin(np.pi * s)), None
-    rows, lines = _rows(setup, centroid, heading, switches, conservative=False)
+    rows, lines = build_rows(setup, centroid, heading, switches, conservative=False)
     bad = lines.violation(rows, centroid, heading) > 0.0
     if not bad.any():
         return
@@ -197,7 +205,7 @@ def _alternatives(setup: _Setup, switches: list[list[int]], start: tuple[NDArray
         yield start, np.where(bad, np.arctan2(sign * side[1], sign * side[0]), lines.angle)
 
 
-def _fail(setup: _Setup, best: _Run, mode: str, solver: str, tried: int,
+def _fail(setup: Setup, best: Run, mode: str, solver: str, tried: int,
           info: SCPInfo) -> NoReturn:
     """The error for a run that found no plan: infeasible where the steps settled at a
     violation (or the conservative plan violates), else not converged."""
@@ -210,7 +218,7 @@ def _fail(setup: _Setup, best: _Run, mode: str, solver: str, tried: int,
             f"conservative mode: the plan violates a constraint by {best.violation:.3g} m"
             f"{where}; try mode='exact'", constraints=(best.worst,))
     if best.stalled and best.slack > 1e-6 * setup.length_scale:
-        hints = _narrow_gaps(setup)
+        hints = narrow_gaps(setup)
         raise InfeasibleError(
             f"exact mode found no plan that meets the constraints: {summary}; the "
             f"steps settled where the rows are still violated by {best.slack:.3g} m "

@@ -38,13 +38,13 @@ from numpy.typing import NDArray
 from ..geometry import halfplanes, hull_separation, rotation_matrix, sagitta
 from ..model.constraints import Constraint
 from ..model.regions import Corridor, Obstacle, Region
-from .setup import _Setup, _shape_at
+from .setup import Setup, setup_shape_at
 
-__all__: list[str] = []
+__all__ = ["Lines", "Rows", "better_lines", "build_rows"]
 
 
 @dataclass(frozen=True)
-class _Rows:
+class Rows:
     node: NDArray[np.int64]
     interval: NDArray[np.int64]      # −1: no sagitta margin (an isolated node)
     offset: NDArray[np.float64]      # (R, 2): b
@@ -68,10 +68,10 @@ class _Rows:
         np.maximum.at(worst, self.group, self.value(centroid, heading))
         return float(worst.sum())
 
-    def subset(self, keep: NDArray[np.bool_]) -> _Rows:
+    def subset(self, keep: NDArray[np.bool_]) -> Rows:
         """The rows where ``keep``, their groups numbered afresh."""
         _, group = np.unique(self.group[keep], return_inverse=True)
-        return _Rows(self.node[keep], self.interval[keep], self.offset[keep],
+        return Rows(self.node[keep], self.interval[keep], self.offset[keep],
                      self.normal[keep], self.bound[keep], self.owner[keep], self.line[keep],
                      group.astype(np.int64))
 
@@ -87,20 +87,20 @@ class _Rows:
         return out
 
 
-def _concat(parts: Sequence[_Rows]) -> _Rows:
+def _concat(parts: Sequence[Rows]) -> Rows:
     if not parts:
-        return _Rows(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)),
+        return Rows(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 2)),
                      np.zeros(0), np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
     first = np.cumsum([0] + [p.groups for p in parts[:-1]])
     node, interval, offset, normal, bound, owner, line = (
         np.concatenate([getattr(p, f) for p in parts])
         for f in ("node", "interval", "offset", "normal", "bound", "owner", "line"))
     group = np.concatenate([p.group + g for p, g in zip(parts, first, strict=True)])
-    return _Rows(node, interval, offset, normal, bound, owner, line, group)
+    return Rows(node, interval, offset, normal, bound, owner, line, group)
 
 
 @dataclass(frozen=True)
-class _Lines:
+class Lines:
     """The separating lines of obstacles, one per obstacle and interval (or lone node).
 
     Line ℓ has unit normal ``n(ψ_ℓ) = (cos ψ_ℓ, sin ψ_ℓ)``, pointing from the
@@ -126,8 +126,8 @@ class _Lines:
         """``max_o n·(o − ref)`` per line."""
         return np.einsum("la,lva->lv", self.normal(), self.verts).max(axis=1, initial=-np.inf)
 
-    def turned(self, angle: NDArray[np.float64]) -> _Lines:
-        return _Lines(angle, self.ref, self.verts, self.clearance, self.interval,
+    def turned(self, angle: NDArray[np.float64]) -> Lines:
+        return Lines(angle, self.ref, self.verts, self.clearance, self.interval,
                       self.obstacle)
 
     def shifted(self, obstacle: int, by: int) -> NDArray[np.float64]:
@@ -141,7 +141,7 @@ class _Lines:
         angle[order] = self.angle[order[source]]
         return angle
 
-    def apply(self, rows: _Rows) -> _Rows:
+    def apply(self, rows: Rows) -> Rows:
         """``rows`` with every obstacle row on these lines."""
         on = np.flatnonzero(rows.line >= 0)
         line = rows.line[on]
@@ -150,10 +150,10 @@ class _Lines:
         normal[on] = -n[line]
         bound[on] = -(np.einsum("la,la->l", n, self.ref) + self.support()
                       + self.clearance)[line]
-        return _Rows(rows.node, rows.interval, rows.offset, normal, bound, rows.owner,
+        return Rows(rows.node, rows.interval, rows.offset, normal, bound, rows.owner,
                      rows.line, rows.group)
 
-    def violation(self, rows: _Rows, centroid: NDArray, heading: NDArray) -> NDArray:
+    def violation(self, rows: Rows, centroid: NDArray, heading: NDArray) -> NDArray:
         """Per line, the largest true violation of its rows (as in the penalty)."""
         on = rows.line >= 0
         worst = np.zeros(self.size)
@@ -162,7 +162,7 @@ class _Lines:
 
 
 def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
-            offsets: NDArray, first_line: int = -1) -> _Rows:
+            offsets: NDArray, first_line: int = -1) -> Rows:
     """Rows for lines (one per entry of ``intervals``) at both interval ends and every
     vertex; ``intervals`` may hold −(k+1) for a line at node k alone. With
     ``first_line`` the lines are obstacle lines ``first_line, first_line + 1, …``."""
@@ -176,7 +176,7 @@ def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
     node = nodes.ravel()[keep.ravel()]
     node, line = np.repeat(node, m), np.repeat(line, m)
     vert = np.tile(np.arange(m), node.size // m)
-    return _Rows(node=node, interval=np.where(alone[line], -1, intervals[line]),
+    return Rows(node=node, interval=np.where(alone[line], -1, intervals[line]),
                  offset=offsets[vert], normal=normals[line], bound=bounds[line],
                  owner=np.full(node.size, owner),
                  line=line + first_line if first_line >= 0 else np.full(node.size, -1),
@@ -193,7 +193,7 @@ def _window(con: Constraint, times: NDArray) -> tuple[NDArray, NDArray]:
     return intervals, -(nodes[~covered[nodes]] + 1)
 
 
-def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: NDArray,
+def _obstacle_lines(setup: Setup, con: Obstacle, centroid: NDArray, heading: NDArray,
                     intervals: NDArray, conservative: bool) -> tuple[NDArray, NDArray]:
     """Per line (interval, or −(k+1) for node k alone): normal u and bound γ, with the
     line touching the obstacle and the shape required on its far side."""
@@ -208,7 +208,7 @@ def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: ND
         if conservative:
             pts = centroid[ends]                                             # (L, e, 2)
         else:
-            pts = _shape_at(setup, centroid[ends], heading[ends]).reshape(ids.size, -1, 2)
+            pts = setup_shape_at(setup, centroid[ends], heading[ends]).reshape(ids.size, -1, 2)
         normal, gap = hull_separation(pts, obst)
         inside = np.flatnonzero(gap < 0)
         if inside.size and not conservative:
@@ -224,8 +224,8 @@ def _obstacle_lines(setup: _Setup, con: Obstacle, centroid: NDArray, heading: ND
     return -normals, -(support + con.clearance)
 
 
-def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence[Sequence[int]],
-          conservative: bool) -> tuple[_Rows, _Lines]:
+def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequence[Sequence[int]],
+          conservative: bool) -> tuple[Rows, Lines]:
     """All geometric rows at the current iterate, and the obstacles' lines (picked
     from it)."""
     times = setup.problem.times
@@ -271,7 +271,7 @@ def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence
     most = max((len(v) for v, _ in verts), default=1)
     padded = [np.tile(np.concatenate([v, np.repeat(v[:1], most - len(v), axis=0)]), (m, 1, 1))
               for v, m in verts]
-    lines_of = _Lines(np.concatenate(angles) if angles else np.zeros(0),
+    lines_of = Lines(np.concatenate(angles) if angles else np.zeros(0),
                       np.concatenate(refs) if refs else np.zeros((0, 2)),
                       np.concatenate(padded) if padded else np.zeros((0, most, 2)),
                       np.concatenate(clearances) if clearances else np.zeros(0),
@@ -280,12 +280,12 @@ def _rows(setup: _Setup, centroid: NDArray, heading: NDArray, switches: Sequence
     return _concat(parts), lines_of
 
 
-def _better_lines(setup: _Setup, centroid: NDArray, heading: NDArray,
-                  switches: Sequence[Sequence[int]], kept: _Lines) -> tuple[_Rows, _Lines]:
+def better_lines(setup: Setup, centroid: NDArray, heading: NDArray,
+                  switches: Sequence[Sequence[int]], kept: Lines) -> tuple[Rows, Lines]:
     """Rows at a new iterate, each obstacle line either kept from the step or picked
     afresh from the geometry, whichever the iterate violates less (kept on a tie: a
     line the step turned is where the step wanted it)."""
-    rows, fresh = _rows(setup, centroid, heading, switches, conservative=False)
+    rows, fresh = build_rows(setup, centroid, heading, switches, conservative=False)
     if not fresh.size:
         return rows, fresh
     keep = kept.violation(rows, centroid, heading) <= fresh.violation(rows, centroid, heading)

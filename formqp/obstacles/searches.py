@@ -3,7 +3,7 @@ nodes and the obstacles' line patterns.
 
 Corridor switches
     The switch nodes start where the route through the overlaps passes each
-    overlap's centroid (:func:`formqp.obstacles.setup._corridor_route`), and are then
+    overlap's centroid (:func:`formqp.obstacles.setup.corridor_route`), and are then
     improved by a pattern search: move one switch by one node, re-solve (a few
     warm-started SCP steps, or one QP in conservative mode), keep the move while the
     cost falls.
@@ -28,12 +28,12 @@ from numpy.typing import NDArray
 
 from ..errors import InfeasibleError, SolverError
 from ..model.regions import Obstacle
-from .exact import _exact
-from .rows import _Lines, _Rows, _rows
-from .setup import _Setup
-from .step import _Run
+from .exact import run_exact
+from .rows import Lines, Rows, build_rows
+from .setup import Setup
+from .step import Run
 
-__all__: list[str] = []
+__all__ = ["line_search", "region_of_nodes", "switch_search"]
 
 #: Convex steps allowed in total, with the corridor and line-pattern searches.
 MAX_TOTAL_STEPS = 400
@@ -56,12 +56,12 @@ HOPELESS = True
 ACTIVE_WITHIN: float | None = 1e-3
 
 #: A run of a mode for switch nodes, from a route, with a step budget.
-Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], _Run]
+Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], Run]
 
 
-def _switch_search(setup: _Setup, run: Runner, best: _Run, switches: list[list[int]],
+def switch_search(setup: Setup, run: Runner, best: Run, switches: list[list[int]],
                    steps: int, limit: int = MAX_TOTAL_STEPS
-                   ) -> tuple[_Run, list[list[int]], int]:
+                   ) -> tuple[Run, list[list[int]], int]:
     """Move one switch node by one while the cost falls (each move a run of at most
     ``steps`` steps from the best plan, while fewer than ``limit`` were taken in all);
     the best plan, its switches, and how many assignments were tried (the first one
@@ -88,8 +88,8 @@ def _switch_search(setup: _Setup, run: Runner, best: _Run, switches: list[list[i
     return best, switches, tried
 
 
-def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
-                 penalty: float, limit: int = MAX_TOTAL_STEPS) -> tuple[_Run, int]:
+def line_search(setup: Setup, best: Run, switches: list[list[int]],
+                 penalty: float, limit: int = MAX_TOTAL_STEPS) -> tuple[Run, int]:
     """Shift each obstacle's lines by one interval either way from the best plan and
     keep what is cheaper, until no shift helps or ``limit`` steps were taken in all
     (a shift cut short by it is not converged, so the best plan stands); the best
@@ -105,7 +105,7 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
     improved = True
     while improved and setup.steps < limit:
         improved = False
-        rows, lines = _rows(setup, best.centroid, best.heading, switches, conservative=False)
+        rows, lines = build_rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
             lines = lines.turned(best.angles)
         moves = [(o, d) for o in _touched(setup, rows, lines, best, n_obstacles)
@@ -121,7 +121,7 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
             shifts += 1
             beat = best.cost * (1.0 - SHIFT_GAIN)
             try:
-                res = _exact(setup, best.centroid, best.heading, switches, penalty,
+                res = run_exact(setup, best.centroid, best.heading, switches, penalty,
                              max_steps=min(SHIFT_STEPS, limit - setup.steps),
                              angles=lines.shifted(obstacle, by), screen=True,
                              beat=beat if HOPELESS else None)
@@ -133,7 +133,7 @@ def _line_search(setup: _Setup, best: _Run, switches: list[list[int]],
     return best, shifts
 
 
-def _touched(setup: _Setup, rows: _Rows, lines: _Lines, best: _Run, n_obstacles: int
+def _touched(setup: Setup, rows: Rows, lines: Lines, best: Run, n_obstacles: int
              ) -> list[int]:
     """The obstacles whose lines have a row within :data:`ACTIVE_WITHIN` of active at
     the best plan (every obstacle when it is None)."""
@@ -161,7 +161,7 @@ def _moves(switches: list[list[int]], K: int) -> list[list[list[int]]]:
     return out
 
 
-def _region_of_nodes(switches: list[list[int]], K: int) -> tuple[tuple[int, ...], ...]:
+def region_of_nodes(switches: list[list[int]], K: int) -> tuple[tuple[int, ...], ...]:
     out = []
     for sw in switches:
         region = np.searchsorted(np.asarray(sw, dtype=int), np.arange(K + 1), side="right")

@@ -44,8 +44,10 @@ from ..recovery.trajectory import Trajectory
 from ..solvers import accepts, get_solver
 from ..solvers.base import Solution
 
-__all__ = ["GEOMETRIC", "STEP_SETTINGS", "check_ends", "dense_violation", "protected_shape",
-           "require_matrices", "smallest_width"]
+__all__ = ["GEOMETRIC", "STEP_SETTINGS", "Setup", "check_ends", "check_setup_ends",
+           "corridor_route", "dense_violation", "initial_route", "make_setup", "narrow_gaps",
+           "path_cost", "protected_shape", "require_matrices", "setup_shape_at", "smallest_width",
+           "straight_route"]
 
 #: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
 GEOMETRIC = (Region, Corridor, Obstacle)
@@ -59,7 +61,7 @@ LOG = logging.getLogger("formqp.obstacles")
 
 
 @dataclass
-class _Setup:
+class Setup:
     problem: ReducedProblem
     base: QP
     shape: NDArray[np.float64]          # body-frame vertices b_j of the protected shape
@@ -140,8 +142,8 @@ def dense_violation(problem: ReducedProblem, body: NDArray[np.float64] | None,
     return viol[worst], worst
 
 
-def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-           body: ArrayLike | None) -> _Setup:
+def make_setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+           body: ArrayLike | None) -> Setup:
     f = problem.formation
     solve = get_solver(solver)
     require_matrices(solver)
@@ -161,25 +163,25 @@ def _setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | N
     # Every field of the assembled QP is kept (its cost factor too); only the labels
     # and the problem gain the geometric constraints.
     base = dataclasses.replace(base, labels=tuple(all_labels), problem=problem)
-    return _Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
+    return Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
                   solve=solve, settings={**STEP_SETTINGS.get(solver, {}), **(settings or {})},
                   cost_scale=cost, length_scale=length)
 
 
-def _shape_at(setup: _Setup, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
+def setup_shape_at(setup: Setup, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
     """World vertices of the protected shape at poses: (..., m, 2)."""
     return centroid[..., None, :] + np.einsum("...ab,mb->...ma", rotation_matrix(heading),
                                               setup.shape)
 
 
-def _cost(setup: _Setup, centroid: NDArray, heading: NDArray) -> float:
+def path_cost(setup: Setup, centroid: NDArray, heading: NDArray) -> float:
     f, h = setup.problem.formation, setup.problem.step
     dc = np.diff(centroid, axis=0)
     return float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
                  / (2.0 * h))
 
 
-def _check_ends(setup: _Setup) -> None:
+def check_setup_ends(setup: Setup) -> None:
     """:func:`check_ends` of the set-up problem."""
     check_ends(setup.problem, setup.shape, setup.length_scale, setup.body)
 
@@ -258,7 +260,7 @@ def end_pose_error(name: str, what: str, bad: float, con: Constraint, offsets: N
     return InfeasibleError(f"{message}: {con.label()}", constraints=(con.label(),))
 
 
-def _narrow_gaps(setup: _Setup) -> list[str]:
+def narrow_gaps(setup: Setup) -> list[str]:
     """Pairs of obstacles closer together than the body's thinnest width (a hint for
     an infeasibility message)."""
     width = smallest_width(setup.shape)
@@ -274,13 +276,13 @@ def _narrow_gaps(setup: _Setup) -> list[str]:
     return out
 
 
-def _straight(setup: _Setup) -> tuple[NDArray, NDArray]:
+def straight_route(setup: Setup) -> tuple[NDArray, NDArray]:
     p, f = setup.problem, setup.problem.formation
     s = (p.times / p.duration)[:, None]
     return (1.0 - s) * f.start_centroid + s * f.goal_centroid, s[:, 0] * p.heading_change
 
 
-def _corridor_route(setup: _Setup) -> tuple[tuple[NDArray, NDArray], list[list[int]]]:
+def corridor_route(setup: Setup) -> tuple[tuple[NDArray, NDArray], list[list[int]]]:
     """Centroid on the polyline start → overlap centroids → goal at constant speed
     (heading at constant rate), and the switch nodes where it passes each overlap."""
     p, f = setup.problem, setup.problem.formation
@@ -310,7 +312,7 @@ def _corridor_route(setup: _Setup) -> tuple[tuple[NDArray, NDArray], list[list[i
     return (centroid, heading), switches
 
 
-def _initial(setup: _Setup, initial: Any) -> tuple[NDArray, NDArray]:
+def initial_route(setup: Setup, initial: Any) -> tuple[NDArray, NDArray]:
     K = setup.problem.steps
     if isinstance(initial, Plan):
         c, th = initial.centroid, initial.heading

@@ -29,10 +29,10 @@ from ..errors import InfeasibleError, SolverError
 from ..geometry import rotation_matrix, sagitta
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
-from .rows import _Lines, _Rows
-from .setup import _Setup
+from .rows import Lines, Rows
+from .setup import Setup
 
-__all__ = ["StepColumns"]
+__all__ = ["Run", "StepColumns", "accepted_step", "step_qp"]
 
 #: Rows are tightened by this back-off (relative to the length scale) so that the
 #: last step's linearisation error cannot show up as a violation; the dense check
@@ -126,7 +126,7 @@ class _Parts:
     squares: list[tuple[sp.csr_matrix, NDArray, NDArray]] = field(default_factory=list)
 
 
-def _columns(setup: _Setup, rows: _Rows, exact: bool, bounded: bool,
+def _columns(setup: Setup, rows: Rows, exact: bool, bounded: bool,
              turning: int) -> StepColumns:
     K = setup.problem.steps
     return StepColumns.layout(
@@ -135,7 +135,7 @@ def _columns(setup: _Setup, rows: _Rows, exact: bool, bounded: bool,
         xi=turning, beta=turning, s=rows.groups if exact else 0)
 
 
-def _linearised(setup: _Setup, rows: _Rows, heading: NDArray, cols: StepColumns,
+def _linearised(setup: Setup, rows: Rows, heading: NDArray, cols: StepColumns,
                 remainder: float) -> tuple[_Parts, NDArray]:
     """The rows linearised in the headings (rotation and sagitta), with their slack
     and, with ``remainder > 0``, their rotation and sagitta bounds; also ``R(θ̄)b``."""
@@ -167,8 +167,8 @@ def _linearised(setup: _Setup, rows: _Rows, heading: NDArray, cols: StepColumns,
     return _Parts(cols, main, rhs), rb
 
 
-def _turning(setup: _Setup, parts: _Parts, rows: _Rows, rb: NDArray, centroid: NDArray,
-             lines: _Lines, line_trust: float, remainder: float) -> None:
+def _turning(setup: Setup, parts: _Parts, rows: Rows, rb: NDArray, centroid: NDArray,
+             lines: Lines, line_trust: float, remainder: float) -> None:
     """Turn the obstacle rows with their lines: ``ψ_ℓ = ξ_ℓ / L`` within
     ``|ψ_ℓ − ψ̄_ℓ| <= line_trust``, free offset ``β_ℓ`` from the obstacle's centroid
     ``o_c``; ``n(ψ)·(o − o_c) <= β_ℓ`` for every obstacle vertex and
@@ -230,7 +230,7 @@ def _turning(setup: _Setup, parts: _Parts, rows: _Rows, rb: NDArray, centroid: N
                          f"obstacle line trust region ±{line_trust:.3g} rad"))
 
 
-def _trust_and_slack(setup: _Setup, parts: _Parts, heading: NDArray, trust: float) -> None:
+def _trust_and_slack(setup: Setup, parts: _Parts, heading: NDArray, trust: float) -> None:
     """The heading trust region on the inner nodes and the slacks' sign."""
     cols, n = parts.cols, parts.cols.n
     index, K = setup.base.index, setup.problem.steps
@@ -246,7 +246,7 @@ def _trust_and_slack(setup: _Setup, parts: _Parts, heading: NDArray, trust: floa
                          np.zeros(ns), np.full(ns, np.inf), "slack >= 0"))
 
 
-def _remainder_cones(setup: _Setup, parts: _Parts, heading: NDArray
+def _remainder_cones(setup: Setup, parts: _Parts, heading: NDArray
                      ) -> tuple[sp.csr_matrix, NDArray, sp.csr_matrix, NDArray]:
     """``(G, g, H, η)`` of the rotated cones ``v >= d²`` of the remainder bounds, as
     ``|(2d, v − 1)| <= v + 1``: the turning lines' (if any), then ``q`` and ``w``."""
@@ -283,9 +283,9 @@ def _pad(P: sp.spmatrix, n: int) -> sp.csc_matrix:
     return sp.csc_matrix((P.data, P.indices, indptr), shape=(n, n))
 
 
-def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
+def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
              trust: float | None, penalty: float, remainder: float = 1.0,
-             lines: _Lines | None = None, line_trust: float = 0.0, lifted: bool = LIFTED
+             lines: Lines | None = None, line_trust: float = 0.0, lifted: bool = LIFTED
              ) -> tuple[QP, StepColumns]:
     r"""The base QP plus the rows linearised about (centroid, heading), and its columns.
 
@@ -364,7 +364,7 @@ def _step_qp(setup: _Setup, rows: _Rows, centroid: NDArray, heading: NDArray,
     return qp, cols
 
 
-def _accepted(setup: _Setup, solution: Solution, what: str) -> NDArray[np.float64]:
+def accepted_step(setup: Setup, solution: Solution, what: str) -> NDArray[np.float64]:
     """The QP vector of a usable step, else the matching error."""
     if solution.status is Status.PRIMAL_INFEASIBLE:
         named = solution.infeasible
@@ -381,7 +381,7 @@ def _accepted(setup: _Setup, solution: Solution, what: str) -> NDArray[np.float6
 
 
 @dataclass
-class _Run:
+class Run:
     """What one run of a mode (a single QP, or an SCP run) ends with."""
 
     centroid: NDArray[np.float64]

@@ -33,7 +33,7 @@ from ..model.regions import Obstacle, Region
 from ..model.transform import DeformableFormation, fit_map, lipman, singular_values
 from ..qp.affine import DeformableQP, scale_label
 from ..solvers.base import Solution
-from .plan import _shift, accept
+from .plan import accept, recovered_shift
 
 __all__ = ["CHECKS", "DeformablePlan", "closest_approach", "recover_deformable"]
 
@@ -424,4 +424,4 @@ def recover_deformable(qp: DeformableQP, solution: Solution,
     return DeformablePlan(formation=formation, times=problem.times, centroid=centroid,
                           maps=maps, solution=solution,
                           constraints=problem.constraints if constraints is None
-                          else constraints, shift=_shift(qp, solution), scp=scp)
+                          else constraints, shift=recovered_shift(qp, solution), scp=scp)

@@ -20,7 +20,7 @@ from .checks import EXACT_PAIRS_LIMIT, NodeFit, constraint_violations, node_fit,
 from .info import RouteInfo, SCPInfo
 from .trajectory import Trajectory
 
-__all__ = ["Plan", "accept", "recover"]
+__all__ = ["Plan", "accept", "recover", "recovered_shift"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -255,7 +255,7 @@ def recover(qp: QP, solution: Solution) -> Plan:
         velocity, rate = qp.velocities(solution.x)
     return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
                 heading=heading, solution=solution, constraints=problem.constraints,
-                centroid_rate=velocity, heading_rate=rate, shift=_shift(qp, solution))
+                centroid_rate=velocity, heading_rate=rate, shift=recovered_shift(qp, solution))
 
 
 def accept(qp: QP, solution: Solution) -> None:
@@ -283,7 +283,7 @@ def accept(qp: QP, solution: Solution) -> None:
             f"the plan's status is 'inaccurate'", InaccurateSolutionWarning, stacklevel=4)
 
 
-def _shift(qp: QP, solution: Solution) -> NDArray[np.float64] | None:
+def recovered_shift(qp: QP, solution: Solution) -> NDArray[np.float64] | None:
     """The centroid relative to its start at the nodes, from the scaled point the
     backend solved: far from the origin the absolute nodes keep few digits of the
     motion. The ends are the given poses' (from the agents' own displacements)."""
