@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConvergenceError, FormationError, FormqpError, InfeasibleError, SolverError
 from .model.constraints import Constraint
-from .model.formation import Formation, make_formation
+from .model.formation import Formation, formation_of, make_formation
 from .model.problem import ReducedProblem, reduced_problem
 from .model.regions import validate_body
 from .obstacles import GEOMETRIC
@@ -214,7 +214,7 @@ class Replanner:
         """The formation of a (start, goal) pair, as :func:`formqp.plan` builds it, with the
         start checked against the shape too (the goal then is, through the start)."""
         try:
-            formation = make_formation(start, goal, self.weights)
+            formation = self._read(start, goal)
         except FormationError:
             # Name the pose at fault against the shape; a pair that only fails between
             # themselves keeps the original message.
@@ -231,6 +231,19 @@ class Replanner:
         if float(np.einsum("na,na->n", err, err).max()) > formation.tolerance ** 2:
             make_formation(self.shape, formation.start, self.weights, names=("shape", "start"))
         return formation
+
+    def _read(self, start: ArrayLike, goal: ArrayLike) -> Formation:
+        """:func:`make_formation` of the pair with this shape's weights; float arrays of
+        the shape's size that are finite (what a control loop passes) go straight to
+        its congruence and digits checks (:func:`formation_of`), anything else is read
+        in full, with its messages."""
+        n = self.shape.shape
+        if (type(start) is np.ndarray and type(goal) is np.ndarray
+                and start.dtype == np.float64 and goal.dtype == np.float64
+                and start.shape == n and goal.shape == n
+                and math.isfinite(float(start.sum() + goal.sum()))):
+            return formation_of(start, goal, self.weights)
+        return make_formation(start, goal, self.weights)
 
     def _vectors(self, formation: Formation, heading_change: float) -> tuple[
             QP, QP, NDArray[np.float64]]:

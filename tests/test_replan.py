@@ -181,6 +181,26 @@ def test_bad_poses_name_the_pose_and_the_agents():
         rp.plan(start, start, winding=0.5)
 
 
+def test_a_tick_reads_the_same_formation_as_make_formation():
+    """The tick's read of float poses (congruence and digits only) gives what
+    make_formation gives, field by field; a list or a far-off pose is read in full."""
+    rp = formqp.Replanner(SHAPE, steps=10, solver=SESSIONS[0])
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        start = pose(*rng.normal(size=2) * 5.0, rng.uniform(-3.0, 3.0))
+        goal = pose(*rng.normal(size=2) * 5.0, rng.uniform(-3.0, 3.0))
+        mine, theirs = rp._read(start, goal), formqp.make_formation(start, goal)
+        for name in ("offsets", "weights", "start_centroid", "goal_centroid"):
+            assert np.array_equal(getattr(mine, name), getattr(theirs, name)), name
+        for name in ("mass", "inertia", "radius", "rotation", "fit_error", "tolerance"):
+            assert getattr(mine, name) == pytest.approx(getattr(theirs, name), rel=1e-15,
+                                                        abs=1e-15), name
+    with pytest.raises(formqp.FormationError, match="goal: expected"):
+        rp._read(start, [[True, False]] * 5)
+    with pytest.raises(formqp.FormationError, match="magnitude 1e\\+15"):
+        rp.plan(start + 1e15, goal + 1e15)
+
+
 def test_bad_replanners():
     with pytest.raises(formqp.FormqpError, match=r"body\.vertices"):
         formqp.Replanner(SHAPE, constraints=[formqp.Obstacle([(5, 5), (6, 5), (6, 6)])],

@@ -7,6 +7,7 @@ Agents are numbered from 0 in every message, as in the arrays.
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass
 from typing import Any
@@ -17,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import FormationError
 from ..geometry import rotation_matrix
 
-__all__ = ["Formation", "make_formation"]
+__all__ = ["Formation", "formation_of", "make_formation"]
 
 #: Relative tolerance of the congruence check, times the formation's size (its diameter
 #: 2ρ about the centroid); the rounding of the coordinates' magnitude is added to it.
@@ -34,6 +35,7 @@ _PAIR_BLOCK = 256
 #: agent paths written in them would not have the motion (nor the cost) planned.
 DIGITS_TOL = 1e-5
 # A radius below this makes the inertia ρ² underflow: the agents cannot be told apart.
+_EPS = float(np.finfo(float).eps)
 _TINY_RADIUS = float(np.sqrt(np.finfo(float).tiny)) * 1e8
 
 
@@ -154,11 +156,11 @@ def _as_weights(value: Any, n: int) -> NDArray[np.float64]:
 
 def _fit(offsets: NDArray, moved: NDArray, weights: NDArray) -> float:
     """Weighted least-squares rotation angle taking ``offsets`` onto ``moved``."""
-    dot = float(np.sum(weights * np.einsum("na,na->n", offsets, moved)))
-    cross = float(np.sum(weights * (offsets[:, 0] * moved[:, 1] - offsets[:, 1] * moved[:, 0])))
+    dot = float(weights @ np.einsum("na,na->n", offsets, moved))
+    cross = float(weights @ (offsets[:, 0] * moved[:, 1] - offsets[:, 1] * moved[:, 0]))
     if dot == 0.0 and cross == 0.0:
         return 0.0
-    return float(np.arctan2(cross, dot))
+    return math.atan2(cross, dot)
 
 
 def _digits(a: float, b: float) -> tuple[str, str]:
@@ -301,30 +303,51 @@ def make_formation(start: ArrayLike, goal: ArrayLike, weights: ArrayLike | None 
     g = _as_points(goal, b)
     if g.shape != s.shape:
         raise FormationError(f"{b}: has {g.shape[0]} agents but {a} has {s.shape[0]}")
-    w = _as_weights(weights, s.shape[0])
+    return formation_of(s, g, _as_weights(weights, s.shape[0]), tol, names)
+
+
+def formation_of(s: NDArray[np.float64], g: NDArray[np.float64], w: NDArray[np.float64],
+                 tol: float = CONGRUENCE_TOL,
+                 names: tuple[str, str] = ("start", "goal")) -> Formation:
+    """:func:`make_formation` of start and goal arrays already read: float arrays of one
+    shape (N, 2), finite, and valid weights (a re-planner that has read them checks
+    only what changes per call: the congruence and the digits).
+
+    Raises
+    ------
+    FormationError
+        A goal that is not the start moved by a proper rigid motion, or coordinates
+        whose digits cannot hold the motion.
+    """
+    b = names[1]
+    a = names[0]
     mass = float(w.sum())
     c0, offsets = _about_centroid(s, w, mass)
     c1, moved = _about_centroid(g, w, mass)
-    radius = float(np.linalg.norm(offsets, axis=1).max())
+    squares = np.einsum("na,na->n", offsets, offsets)
+    radius = math.sqrt(float(squares.max()))
     magnitude = float(max(np.abs(s).max(), np.abs(g).max()))
-    atol = tol * 2.0 * radius + _ROUNDING_ULPS * float(np.finfo(float).eps) * magnitude
+    atol = tol * 2.0 * radius + _ROUNDING_ULPS * _EPS * magnitude
     check_digits(magnitude, 2.0 * radius, c0, c1, names)
     if radius < _TINY_RADIUS:
         # Too close to tell apart (ρ² underflows): the agents coincide, at the goal too.
         offsets = np.zeros_like(offsets)
+        squares = np.zeros_like(squares)
         radius = 0.0
         atol += 2.0 * _TINY_RADIUS
     phi = _fit(offsets, moved, w)
-    residual = np.linalg.norm(moved - offsets @ rotation_matrix(phi).T, axis=1)
-    if residual.max() > atol:
+    cos, sin = math.cos(phi), math.sin(phi)
+    err = moved - offsets @ np.array([[cos, sin], [-sin, cos]])
+    residual = np.sqrt(np.einsum("na,na->n", err, err))
+    worst = float(residual.max())
+    if not worst <= atol:
         reason = _diagnose(s, g, offsets, moved, residual, atol, names)
         raise FormationError(
             f"{b}: not congruent to {a} by a proper rigid motion: {reason} "
             f"(tolerance {atol:.3g})")
-    if phi <= -np.pi:
-        phi += 2.0 * np.pi
+    if phi <= -math.pi:
+        phi += 2.0 * math.pi
     return Formation(
         start=s, goal=g, weights=w, offsets=offsets, mass=mass,
-        inertia=float(np.sum(w * np.einsum("na,na->n", offsets, offsets))),
-        radius=radius, start_centroid=c0, goal_centroid=c1, rotation=phi,
-        fit_error=float(residual.max()), tolerance=atol)
+        inertia=float(w @ squares), radius=radius, start_centroid=c0, goal_centroid=c1,
+        rotation=phi, fit_error=worst, tolerance=atol)
