@@ -6,7 +6,7 @@ Everything here is vectorised and O(K) to build, whatever the number of agents.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -16,7 +16,16 @@ from numpy.typing import NDArray
 from ..errors import FormqpError
 from ..model.problem import ReducedProblem
 from .canon import Quantities, read_constraints
-from .rows import Lin, PatternCache, RowBuilder, copy_replace, row_counts, with_data
+from .rows import (
+    Lin,
+    PatternCache,
+    RowBuilder,
+    copy_replace,
+    entry_columns,
+    matvec,
+    row_counts,
+    with_data,
+)
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
 
@@ -228,7 +237,7 @@ class QP:
         offset, scale, length = self._scaling(length)
 
         def shifted(M: sp.csc_matrix, b: NDArray[np.float64]) -> tuple[sp.csc_matrix, NDArray]:
-            return _scale_columns(M, scale), M @ offset + b
+            return _scale_columns(M, scale), matvec(M, offset) + b
 
         A, shift = shifted(self.A, np.zeros(self.A.shape[0]))
         G, g = shifted(self.G, self.g)
@@ -237,21 +246,20 @@ class QP:
         # so the scaled objective is O(1) too.
         sigma = self.problem.duration / (f.mass * length**2)
         P = self.P
-        P = _with_data(P, P.data * sigma * np.repeat(scale, np.diff(P.indptr))
-                       * scale[P.indices])
+        P = _with_data(P, P.data * sigma * scale[entry_columns(P)] * scale[P.indices])
         weights = self.cost_weights if lifted else None
         factor = self.cost_factor if lifted else None
         if factor is not None and weights is not None:
             # F S = diag(r) F̃ with rows of F̃ of unit size: the weights absorb r², so the
             # lifted unknowns F̃ ẑ are as well scaled as ẑ.
-            data = np.abs(factor.data * np.repeat(scale, np.diff(factor.indptr)))
+            data = np.abs(factor.data * scale[entry_columns(factor)])
             r = np.full(factor.shape[0], np.finfo(float).tiny)
             np.maximum.at(r, factor.indices, data)
             factor = _with_data(factor, np.sign(factor.data) * data / r[factor.indices])
             weights = sigma * weights * r**2
         lower, upper = self.l - shift, self.u - shift
         relative_ends(self, lower, upper)
-        out = QP(P=P, q=sigma * scale * (self.P @ offset + self.q), A=A,
+        out = QP(P=P, q=sigma * scale * (matvec(self.P, offset) + self.q), A=A,
                  l=lower, u=upper, G=G, g=g, H=H, eta=eta,
                  row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
                  index=self.index, problem=self.problem,
@@ -293,15 +301,18 @@ def relative_ends(qp: QP, lower: NDArray[np.float64], upper: NDArray[np.float64]
         return
     f, A = qp.problem.formation, qp.A
     move = f.weights @ (f.goal - f.start) / f.mass
-    count = row_counts(A)
-    last = qp.index.centroid.shape[0] - 1
-    for owner, node, target in ((0, 0, np.zeros_like(move)), (1, last, move)):
-        for axis, col in enumerate(qp.index.centroid[node]):
-            lo, hi = A.indptr[col], A.indptr[col + 1]
-            rows = A.indices[lo:hi]
-            mine = ((qp.row_owner[rows] == owner) & (count[rows] == 1)
-                    & (lower[rows] == upper[rows]))
-            lower[rows[mine]] = upper[rows[mine]] = A.data[lo:hi][mine] * target[axis]
+    centroid = qp.index.centroid
+    # The entries of the end nodes' centroid columns (start, then goal) at once.
+    cols = np.concatenate((centroid[0], centroid[-1]))
+    lo, hi = A.indptr[cols], A.indptr[cols + 1]
+    entries = np.concatenate([np.arange(a, b) for a, b in zip(lo, hi, strict=True)])
+    dim = centroid.shape[1]
+    which = np.repeat(np.arange(2 * dim), hi - lo)
+    rows = A.indices[entries]
+    target = np.concatenate((np.zeros(dim), move))[which]
+    mine = ((qp.row_owner[rows] == which // dim) & (row_counts(A)[rows] == 1)
+            & (lower[rows] == upper[rows]))
+    lower[rows[mine]] = upper[rows[mine]] = A.data[entries][mine] * target[mine]
 
 
 def balanced(qp: QP) -> QP:
@@ -323,9 +334,9 @@ def balanced(qp: QP) -> QP:
     def rows(M: sp.csc_matrix, by: NDArray[np.float64]) -> sp.csc_matrix:
         return _with_data(M, M.data / by[M.indices])
 
-    return replace(qp, A=rows(qp.A, r), l=qp.l / r, u=qp.u / r, G=rows(qp.G, np.repeat(c, 2)),
-                   g=qp.g / np.repeat(c, 2), H=rows(qp.H, c), eta=qp.eta / c, row_scale=r,
-                   cone_scale=c)
+    return copy_replace(qp, A=rows(qp.A, r), l=qp.l / r, u=qp.u / r,
+                        G=rows(qp.G, np.repeat(c, 2)), g=qp.g / np.repeat(c, 2),
+                        H=rows(qp.H, c), eta=qp.eta / c, row_scale=r, cone_scale=c)
 
 
 def _with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
@@ -335,7 +346,7 @@ def _with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
 
 def _scale_columns(M: sp.csc_matrix, scale: NDArray[np.float64]) -> sp.csc_matrix:
     """``M @ diag(scale)`` for a CSC matrix: its pattern with new data."""
-    return _with_data(M, M.data * np.repeat(scale, np.diff(M.indptr)))
+    return _with_data(M, M.data * scale[entry_columns(M)])
 
 
 def upper_triangle(M: sp.csc_matrix) -> sp.csc_matrix:
@@ -472,9 +483,11 @@ def assemble(problem: ReducedProblem) -> QP:
     index = IndexMap.for_steps(K)
     out = RowBuilder(index.size)
     labels = ["start pose", "goal pose"]
-    out.fix(np.r_[index.centroid[0], index.heading[0]], np.r_[f.start_centroid, 0.0], 0)
-    out.fix(np.r_[index.centroid[K], index.heading[K]],
-            np.r_[f.goal_centroid, problem.heading_change], 1)
+    c0, c1 = f.start_centroid, f.goal_centroid
+    out.fix(index.centroid[0].tolist() + [int(index.heading[0])],
+            np.array([c0[0], c0[1], 0.0]), 0)
+    out.fix(index.centroid[K].tolist() + [int(index.heading[K])],
+            np.array([c1[0], c1[1], problem.heading_change]), 1)
     if problem.pins_heading:
         labels.append("heading of a point formation (pinned)")
         line = np.linspace(0.0, problem.heading_change, K + 1)[1:-1]

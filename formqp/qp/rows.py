@@ -282,14 +282,18 @@ class RowBuilder:
         """Rows ``lower[r] <= Σ_j vals[r, j] z[cols[r, j]] <= upper[r]`` (vals broadcast),
         whose value is ``unit`` times a quantity in the user's units (see
         :attr:`formqp.qp.assembly.QP.row_unit`)."""
-        cols = np.atleast_2d(cols)
-        if not cols.shape[0]:
+        cols = np.asarray(cols)
+        if cols.ndim < 2:
+            cols = cols.reshape(1, -1)
+        p, a = cols.shape
+        if not p:
             return
-        p = cols.shape[0]
-        r = self.m + np.repeat(np.arange(p), cols.shape[1])
+        r = np.arange(self.m, self.m + p)
+        if a != 1:
+            r = r.repeat(a)
         self.rows.append((r, cols.ravel(), _spread(vals, cols.shape).ravel(),
                           _spread(lower, (p,)), _spread(upper, (p,)),
-                          np.full(p, owner), np.full(p, float(unit))))
+                          np.full(p, owner), _spread(float(unit), (p,))))
         self.m += cols.shape[0]
 
     def bound(self, expr: Lin, lower: NDArray | float, upper: NDArray | float, owner: int,
@@ -300,7 +304,7 @@ class RowBuilder:
     def fix(self, cols: NDArray, values: NDArray, owner: int) -> None:
         """Equalities ``z[cols] = values``."""
         values = np.asarray(values, float).ravel()
-        self.add(np.asarray(cols).reshape(-1, 1), np.ones(1), values, values, owner)
+        self.add(np.asarray(cols, dtype=np.int64).reshape(-1, 1), 1.0, values, values, owner)
 
     def add_cones(self, g: list[tuple[NDArray, NDArray, NDArray]],
                   h: tuple[NDArray, NDArray], eta: NDArray, owner: int,
