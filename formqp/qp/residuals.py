@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from .assembly import POLYGON_SIDES, QP
 from .rows import PatternCache, matvec, rmatvec
 
-__all__ = ["Multipliers", "dual_residual", "duality_gap", "estimated_residuals",
+__all__ = ["Multipliers", "dual_checks", "dual_residual", "duality_gap", "estimated_residuals",
            "primal_residual", "violations"]
 
 
@@ -141,23 +141,30 @@ def _stationarity(qp: QP, z: NDArray, mult: Multipliers, pz: NDArray | None = No
 
 def dual_residual(qp: QP, z: NDArray, mult: Multipliers) -> float:
     """``‖Pz + q + Aᵀy − Σ (h_j λ_j0 + G_jᵀ λ_j,1:2)‖∞ / max(1, ‖Pz‖∞)``."""
-    pz = matvec(qp.P, z)
-    scale = max(1.0, float(np.abs(pz).max(initial=0.0)))
-    return float(np.abs(_stationarity(qp, z, mult, pz)).max(initial=0.0)) / scale
+    return dual_checks(qp, z, mult)[0]
 
 
 def duality_gap(qp: QP, z: NDArray, mult: Multipliers) -> float:
     """``|zᵀPz + qᵀz + σ(y) + Σ (η_j λ_j0 + g_jᵀ λ_j,1:2)| / max(1, |½zᵀPz + qᵀz|)``;
     a multiplier on an absent (infinite) bound adds nothing."""
+    return dual_checks(qp, z, mult)[1]
+
+
+def dual_checks(qp: QP, z: NDArray, mult: Multipliers) -> tuple[float, float]:
+    """:func:`dual_residual` and :func:`duality_gap` in one pass (one product P z, the
+    rows read once): what a solve's verdict asks for."""
     _, lower, upper, _ = _rows(qp, mult.polygon)
+    pz = matvec(qp.P, z)
+    scale = max(1.0, float(np.abs(pz).max(initial=0.0)))
+    dual = float(np.abs(_stationarity(qp, z, mult, pz)).max(initial=0.0)) / scale
     y = mult.rows
     up, lo = np.isfinite(upper), np.isfinite(lower)
     support = upper[up] @ np.maximum(y[up], 0.0) + lower[lo] @ np.minimum(y[lo], 0.0)
-    pz = matvec(qp.P, z)
-    gap = float(z @ pz + qp.q @ z + support)
+    zpz, qz = float(z @ pz), float(qp.q @ z)
+    gap = zpz + qz + float(support)
     if mult.cones is not None and mult.cones.size:
         gap += float(qp.eta @ mult.cones[:, 0] + qp.g @ mult.cones[:, 1:].ravel())
-    return abs(gap) / max(1.0, abs(float(0.5 * z @ pz + qp.q @ z)))
+    return dual, abs(gap) / max(1.0, abs(0.5 * zpz + qz))
 
 
 # ---------------------------------------------------------------------------

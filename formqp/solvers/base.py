@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from ..errors import SolverError
 from ..qp.assembly import QP
-from ..qp.residuals import Multipliers, dual_residual, duality_gap, primal_residual
+from ..qp.residuals import Multipliers, dual_checks, dual_residual, duality_gap, primal_residual
 from ..qp.rows import copy_replace
 
 __all__ = ["RESIDUAL_TOL", "ReplanSession", "SettingsSpec", "Solution", "Status", "as_settings",
@@ -141,7 +141,10 @@ class Solution:
         primal = self.primal_residual()
         if primal is None or not primal <= tol:
             return False
-        return all(r is None or r <= tol for r in (self.dual_residual(), self.duality_gap()))
+        if self.solved is None or self.solved_x is None or self.multipliers is None:
+            return True
+        dual, gap = dual_checks(self.solved, self.solved_x, self.multipliers)
+        return dual <= tol and gap <= tol
 
 
 class ReplanSession(Protocol):
