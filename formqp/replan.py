@@ -166,6 +166,7 @@ class Replanner:
         # The scaled form's rows and cones are divided by these (see QP.scaled).
         self._row_scale = np.ones(qp.A.shape[0]) if sqp.row_scale is None else sqp.row_scale
         self._cone_scale = np.ones(qp.n_cones) if sqp.cone_scale is None else sqp.cone_scale
+        self._cone_scale2 = np.repeat(self._cone_scale, 2)
         self._session = session(sqp, **self.settings)
         self._prepare_updates(qp)
         self._last: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -183,6 +184,12 @@ class Replanner:
             if abs(block).sum() != abs(coef).sum():
                 raise FormqpError(f"{qp.labels[owner]}: rows read more than the end node")
             self._ends.append((rows, coef))
+        # Both ends at once: the end rows and their coefficients on (start pose, goal pose).
+        (r0, k0), (r1, k1) = self._ends
+        self._end_rows = np.concatenate([r0, r1])
+        self._end_coef = np.zeros((self._end_rows.size, 6))
+        self._end_coef[:r0.size, :3] = k0
+        self._end_coef[r0.size:, 3:] = k1
         others = ~np.isin(qp.row_owner, (0, 1))
         finite = np.concatenate([qp.l[others], qp.u[others], qp.eta, qp.g])
         self._static_scale = float(np.abs(finite[np.isfinite(finite)]).max(initial=0.0))
@@ -250,13 +257,11 @@ class Replanner:
         """The QP of this motion and its scaled form (new vectors, the same matrices)."""
         qp, sqp = self._qp, self._sqp
         c0, c1 = formation.start_centroid, formation.goal_centroid
+        rows, coef = self._end_rows, self._end_coef
+        values = coef @ np.array([c0[0], c0[1], 0.0, c1[0], c1[1], heading_change])
         lower, upper = qp.l.copy(), qp.u.copy()
-        top = self._static_scale
-        for (rows, coef), pose in zip(self._ends, ((c0[0], c0[1], 0.0),
-                                                   (c1[0], c1[1], heading_change)), strict=True):
-            values = coef @ pose
-            lower[rows] = upper[rows] = values
-            top = max(top, float(np.abs(values).max(initial=0.0)))
+        lower[rows] = upper[rows] = values
+        top = max(self._static_scale, float(np.abs(values).max(initial=0.0)))
         offset = c0 @ self._unit[0]
         row_shift = c0 @ self._unit[1]
         g, eta = (qp.g + c0 @ self._unit[2], qp.eta + c0 @ self._unit[3]) if qp.n_cones \
@@ -265,11 +270,9 @@ class Replanner:
         # The end rows relative to the start from the agents' own displacements (as
         # QP.scaled writes them): far from the origin c1 − c0 keeps few digits.
         move = formation.weights @ (formation.goal - formation.start) / formation.mass
-        for (rows, coef), pose in zip(self._ends, ((0.0, 0.0, 0.0),
-                                                   (move[0], move[1], heading_change)),
-                                      strict=True):
-            low[rows] = high[rows] = coef @ pose
-        rs, cs = self._row_scale, self._cone_scale
+        low[rows] = high[rows] = coef @ np.array([0.0, 0.0, 0.0, move[0], move[1],
+                                                  heading_change])
+        rs, cs = self._row_scale, self._cone_scale2
         problem = ReducedProblem(formation=formation, times=self._problem.times,
                                  heading_change=heading_change,
                                  constraints=self._problem.constraints)
@@ -277,7 +280,7 @@ class Replanner:
         # QP.scale of the new bounds without its concatenation: only the end rows changed
         # (the cached property lives in the instance dict).
         new.__dict__["scale"] = max(1.0, top)
-        scaled = sqp.with_vectors(problem, low / rs, high / rs, g / np.repeat(cs, 2), eta / cs)
+        scaled = sqp.with_vectors(problem, low / rs, high / rs, g / cs, eta / self._cone_scale)
         return new, scaled, offset
 
     def _warm(self, z_ends: NDArray[np.float64], offset: NDArray[np.float64]
