@@ -1,6 +1,7 @@
 """Benchmark of the core planner, measured side by side in one run.
 
     python scripts/bench_core.py [--repeats R] [--quick] [--targets-only | --replanner-only]
+                                 [--before DIR [--before-only]]
 
 1. The reference problem (4 agents, T = 2, a centroid box on [0.5, 1.5] s and a turn
    limit on [0, 1] s, both binding): the default plan (``solver="auto"``: build, solve,
@@ -22,7 +23,12 @@
 7. formqp's own share of a Replanner tick at K = 50 (tick − backend update and solve):
    PIQP on linear rows, Clarabel with a speed cone; the cost gap to a cold plan.
 
-``--checks-only`` and ``--ticks-only`` run sections 6 and 7 alone.
+8. With ``--before DIR``: the default plan (K = 100, 1000) and both ticks of section 7,
+   CPU time per call, of the formqp under DIR (an earlier commit, e.g.
+   ``git archive <commit> formqp | tar -x -C DIR``) against this one, in alternating
+   child processes.
+
+``--checks-only``, ``--ticks-only`` and ``--before-only`` run sections 6, 7 and 8 alone.
 
 Each timing is the median of R runs; runs of the things compared are
 interleaved so that machine noise hits both alike.
@@ -432,6 +438,83 @@ def bench_ticks(ticks: int, steps: int = 50) -> None:
               f"{tick_mark} | {max(gaps):.1e} |")
 
 
+#: One workload of the before/after section, run in a child process: it imports formqp
+#: from the PYTHONPATH it is given and prints the CPU seconds per call.
+_WORKLOAD = r"""
+import json, sys, time
+import numpy as np
+sys.path.insert(0, sys.argv[3])
+import formqp
+from bench_core import (LOOP_CONSTRAINTS, LOOP_SHAPE, loop_goal, motion, push,
+                        reference_plan)
+kind, n = sys.argv[1], int(sys.argv[2])
+if kind.startswith("plan"):
+    steps = int(kind[4:])
+    start, goal = motion(4)
+    reference_plan(start, goal, steps)
+    c0 = time.process_time()
+    for _ in range(n):
+        reference_plan(start, goal, steps)
+    print(json.dumps([(time.process_time() - c0) / n, 0.0]))
+else:
+    cons = (LOOP_CONSTRAINTS if kind == "piqp"
+            else (*LOOP_CONSTRAINTS, formqp.CentroidSpeed(5.0)))
+    rp = formqp.Replanner(LOOP_SHAPE, duration=2.0, steps=50, constraints=cons, solver=kind)
+    start = LOOP_SHAPE - LOOP_SHAPE.mean(axis=0)
+    rp.plan(start, loop_goal(0))
+    rng = np.random.default_rng(7)
+    whole = inner = 0.0
+    for tick in range(n):
+        goal = loop_goal(tick)
+        c0 = time.process_time()
+        warm = rp.plan(start, goal)
+        whole += time.process_time() - c0
+        inner += warm.solution.setup_time + warm.solution.solve_time
+        start = push(warm.at(warm.times[1]), rng)
+    print(json.dumps([whole / n, inner / n]))
+"""
+
+
+def bench_before(before: str, rounds: int) -> None:
+    """The default plan (K = 100, 1000) and a re-planning tick (K = 50), CPU time per
+    call, of the formqp under ``before`` (a checkout of an earlier commit) and of this
+    one, in alternating child processes so that load hits both alike."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve()
+    roots = {"before": str(Path(before).resolve()), "after": str(here.parent.parent)}
+    print(f"\n## before ({roots['before']}) and after, alternating processes, {rounds} "
+          "rounds\n")
+    print("CPU time per call, medians over the rounds; a tick's backend share as its "
+          "Solution reports it.\n")
+    print("| workload | before [ms] | after [ms] | before / after | formqp's share "
+          "before → after |")
+    print("|---|---|---|---|---|")
+    for kind, n, label in (("plan100", 200, "default plan, K = 100"),
+                           ("plan1000", 30, "default plan, K = 1000"),
+                           ("piqp", 1000, "tick, PIQP, linear rows, K = 50"),
+                           ("clarabel", 400, "tick, Clarabel, speed cone, K = 50")):
+        out: dict[str, list[tuple[float, float]]] = {k: [] for k in roots}
+        for _ in range(rounds):
+            for key, root in roots.items():
+                env = {**os.environ, "PYTHONPATH": root}
+                done = subprocess.run([sys.executable, "-c", _WORKLOAD, kind, str(n),
+                                       str(here.parent)], env=env, capture_output=True,
+                                      text=True, check=True)
+                whole, inner = (float(v) for v in
+                                done.stdout.strip().splitlines()[-1][1:-1].split(","))
+                out[key].append((whole, inner))
+        med = {k: (statistics.median(w for w, _ in v), statistics.median(i for _, i in v))
+               for k, v in out.items()}
+        (wb, ib), (wa, ia) = med["before"], med["after"]
+        share = "" if kind.startswith("plan") else \
+            f"{(wb - ib) / wb:.0%} → {(wa - ia) / wa:.0%}"
+        print(f"| {label} | {1e3 * wb:.3f} | {1e3 * wa:.3f} | {wb / wa:.2f}x | {share} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
@@ -446,7 +529,15 @@ def main() -> None:
                         help="only formqp's share of a re-planning tick (section 7)")
     parser.add_argument("--old-checks-at-scale", action="store_true",
                         help="also time the former violations at N = 100 000 (a minute)")
+    parser.add_argument("--before", metavar="DIR",
+                        help="also run section 8: this formqp against the one under DIR (a "
+                             "checkout of an earlier commit, e.g. made by git archive)")
+    parser.add_argument("--before-only", action="store_true",
+                        help="only section 8 (needs --before)")
     args = parser.parse_args()
+    if args.before_only:
+        bench_before(args.before, 3 if args.quick else 7)
+        return
     print(f"formqp {formqp.__version__}; median of {args.repeats} interleaved runs")
     if args.replanner_only:
         bench_replanner(40 if args.quick else 300)
@@ -469,6 +560,8 @@ def main() -> None:
     bench_scale(10_000 if args.quick else 100_000, 1000, 1 if args.quick else 3)
     bench_checks(*checks)
     bench_ticks(100 if args.quick else 500)
+    if args.before:
+        bench_before(args.before, 3 if args.quick else 7)
 
 
 if __name__ == "__main__":
