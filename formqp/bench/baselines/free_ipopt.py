@@ -121,9 +121,9 @@ def solve_free_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
         cost = cost + m[i] * ca.sumsqr(d) / (2.0 * h)
         positions.append(R)
     if lo > 0.0:
-        for i, j in zip(*np.triu_indices(n, 1), strict=True):
-            floor = (lo * float(np.linalg.norm(p0[i] - p0[j])))**2
-            gap = positions[i][:, 1:K] - positions[j][:, 1:K]
+        for a, b in zip(*np.triu_indices(n, 1), strict=True):
+            floor = (lo * float(np.linalg.norm(p0[a] - p0[b])))**2
+            gap = positions[int(a)][:, 1:K] - positions[int(b)][:, 1:K]
             opti.subject_to(gap[0, :]**2 + gap[1, :]**2 >= floor)
     _obstacle_rows(opti, positions, guess, obstacles, duration * s)
     opti.minimize(cost)
@@ -132,10 +132,10 @@ def solve_free_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
                    axis=1)
     d = np.diff(pos, axis=0)
     energy = float(np.einsum("kna,kna,n->", d, d, m) / (2.0 * h))
-    i, j = np.triu_indices(n, 1)
-    d0 = np.linalg.norm(p0[i] - p0[j], axis=-1)
+    first, second = np.triu_indices(n, 1)
+    d0 = np.linalg.norm(p0[first] - p0[second], axis=-1)
     apart = d0 > 0
-    ratio = float((np.linalg.norm(pos[:, i[apart]] - pos[:, j[apart]], axis=-1)
+    ratio = float((np.linalg.norm(pos[:, first[apart]] - pos[:, second[apart]], axis=-1)
                    / d0[apart]).min(initial=np.inf))
     return FreeIpoptSolution(cost=energy, positions=pos, min_distance_ratio=ratio,
                              status=run.status, success=run.success,
