@@ -1,45 +1,85 @@
-"""Formations that scale: a 5 × 5 drone grid through a 2 m window, formqp next to IPOPT.
+"""Formations that scale and shear, formqp next to IPOPT, three cases (``--case``):
 
-The grid (1 m spacing, 4 m wide) flies 10 m across a room whose middle is a wall with a
-2 m window. Rigid it cannot pass: formqp reports "no route". As a similarity with
-``scale=(0.4, 1)`` it may shrink to 1.6 m, pass and spread out again. Measured side by
-side in one run:
+- ``window`` (default): a 5 × 5 drone grid (1 m spacing, 4 m wide) flies 10 m across a
+  room through a 2 m window in a wall. Rigid it cannot pass ("no route"); as a
+  similarity with ``scale=(0.4, 1)`` it may shrink to 1.6 m, pass and spread out again.
+  Also the free per-agent problem (each agent free, pairwise distances >= 0.4 × start,
+  the same walls) by IPOPT: what the family gives up.
+- ``two-windows``: 100 drones (a 10 × 10 grid, 9 m wide) through two 4 m windows in two
+  walls, 6 m apart sideways, as a similarity with ``scale=(0.3, 1)``.
+- ``shear``: a 2 × 4 grid (2 m wide, 4 m deep... 1 m × 3 m between centres) through a
+  channel slanted at atan(0.5) in a 3 m thick wall, heading kept within ±0.3 rad. A
+  similarity would have to shrink to 0.79 (the grid turned by 0.3 rad still spans 1.48 m
+  across the channel's 1.16 m), below ``lo = 0.85``; an affine map leans the columns
+  (a shear) and passes with both singular values in ``(0.85, 1/0.85)``. (A line of
+  drones would not do: its affine images are its similarities.)
 
-- rigid: the error and its time;
-- formqp, ``transform="similarity"``: cost, time, convex steps, the dense checks
-  (obstacles as exact segment-to-polygon distances, distances >= 0.4 × start);
-- IPOPT on the non-convex similarity formulation (``|z| >= lo`` in free heading
-  slices, a free separating line per agent, interval and wall piece), from formqp's
-  initial path (the shrunk rigid plan) and from formqp's answer (a local-optimality
-  check); the best IPOPT start's cost is the reference;
-- the unconstrained similarity closed form (a lower bound).
+Measured side by side in one run: formqp's cost, time, convex steps and dense checks
+(obstacles as exact segment-to-polygon distances, distances >= lo × start), IPOPT on the
+non-convex formulation of the same family (``|z| >= lo`` or ``σ_min >= lo`` in free
+heading slices, a free separating line per agent, interval and obstacle piece) from
+formqp's initial path and from formqp's answer, and the unconstrained closed form.
 
-    python scripts/bench_nonrigid.py              # K = 40
-    python scripts/bench_nonrigid.py --steps 60 --repeat 3
+    python scripts/bench_nonrigid.py                        # window, K = 40
+    python scripts/bench_nonrigid.py --case two-windows
+    python scripts/bench_nonrigid.py --case shear
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 
 import formqp
 from formqp.bench.baselines.deformable_ipopt import solve_deformable_ipopt
+from formqp.bench.baselines.free_ipopt import solve_free_ipopt
 from formqp.model.transform import make_deformable_formation, unconstrained_cost
 from formqp.obstacles.deformable import obstacle_violation
 
-LO = 0.4
+
+def _grid(nx: int, ny: int) -> np.ndarray:
+    xs, ys = np.arange(nx) - (nx - 1) / 2, np.arange(ny) - (ny - 1) / 2
+    return np.array([(x, y) for y in ys for x in xs])
 
 
-def case() -> tuple[np.ndarray, np.ndarray, list]:
-    xs = np.arange(5) - 2.0
-    grid = np.array([(x, y) for y in xs for x in xs])
+def window_case() -> dict[str, Any]:
+    grid = _grid(5, 5)
     room = formqp.Region([[-8, -9], [8, -9], [8, 9], [-8, 9]])
     walls = [formqp.Obstacle([[-8, -0.1], [-1, -0.1], [-1, 0.1], [-8, 0.1]]),
              formqp.Obstacle([[1, -0.1], [8, -0.1], [8, 0.1], [1, 0.1]])]
-    return grid + [0, -5], grid + [0, 5], [room, *walls]
+    return {"start": grid + [0, -5], "goal": grid + [0, 5], "constraints": [room, *walls],
+            "transform": "similarity", "scale": (0.4, 1.0), "duration": 10.0, "free": True}
+
+
+def two_windows_case() -> dict[str, Any]:
+    grid = _grid(10, 10)
+    room = formqp.Region([[-15, -20], [15, -20], [15, 20], [-15, 20]])
+    walls = [formqp.Obstacle([[-15, -4.1], [-5, -4.1], [-5, -3.9], [-15, -3.9]]),
+             formqp.Obstacle([[-1, -4.1], [15, -4.1], [15, -3.9], [-1, -3.9]]),
+             formqp.Obstacle([[-15, 3.9], [1, 3.9], [1, 4.1], [-15, 4.1]]),
+             formqp.Obstacle([[5, 3.9], [15, 3.9], [15, 4.1], [5, 4.1]])]
+    return {"start": grid + [0, -12], "goal": grid + [0, 12], "constraints": [room, *walls],
+            "transform": "similarity", "scale": (0.3, 1.0), "duration": 20.0, "free": False}
+
+
+def shear_case() -> dict[str, Any]:
+    grid = _grid(2, 4)
+    slope, half, width = 0.5, 1.5, 1.3          # channel x = slope·y ± width/2, |y| <= half
+    lo, hi = (slope * -half - width / 2, -half), (slope * half - width / 2, half)
+    left = formqp.Obstacle([[-8, -half], list(lo), list(hi), [-8, half]])
+    right = formqp.Obstacle([[lo[0] + width, -half], [8, -half], [8, half],
+                             [hi[0] + width, half]])
+    room = formqp.Region([[-8, -10], [8, -10], [8, 10], [-8, 10]])
+    return {"start": grid + [-3, -6], "goal": grid + [3, 6],
+            "constraints": [room, left, right, formqp.HeadingRange(-0.3, 0.3)],
+            "transform": "affine", "scale": (0.85, 1 / 0.85), "duration": 10.0,
+            "heading": (-0.3, 0.3), "free": False, "also": ("similarity", (0.85, 1.0))}
+
+
+CASES = {"window": window_case, "two-windows": two_windows_case, "shear": shear_case}
 
 
 def _timed(fn, repeat: int):
@@ -51,52 +91,83 @@ def _timed(fn, repeat: int):
     return out, best
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=40)
-    parser.add_argument("--duration", type=float, default=10.0)
-    parser.add_argument("--repeat", type=int, default=1, help="best of R timings (formqp)")
-    args = parser.parse_args()
-    start, goal, cons = case()
-    K, T = args.steps, args.duration
-    obstacles = [c for c in cons if isinstance(c, formqp.Obstacle)]
-
+def _attempt(label: str, fn) -> None:
     t = time.perf_counter()
     try:
-        formqp.plan(start, goal, duration=T, steps=K, constraints=cons)
-        rigid = "a plan (unexpected)"
-    except formqp.InfeasibleError as exc:
-        rigid = f"InfeasibleError: {str(exc)[:60]}..."
-    rigid_time = time.perf_counter() - t
-    print(f"rigid                {rigid}  ({rigid_time:.2f} s)")
+        fn()
+        out = "a plan (unexpected)"
+    except formqp.FormqpError as exc:
+        out = f"{type(exc).__name__}: {str(exc)[:70]}..."
+    print(f"{label:<20} {out}  ({time.perf_counter() - t:.2f} s)")
 
-    plan, ours = _timed(lambda: formqp.plan(start, goal, duration=T, steps=K,
-                                            constraints=cons, transform="similarity",
-                                            scale=(LO, 1.0), solver="clarabel"), args.repeat)
-    assert plan is not None
+
+def _report(plan, ours: float, obstacles, lo: float, transform: str) -> None:
     scp = plan.scp
     worst = max(obstacle_violation(c, plan.positions, plan.times) for c in obstacles)
-    print(f"formqp similarity    cost {plan.cost:.6f}  time {ours:.3f} s  ({scp.iterations} "
+    print(f"formqp {transform:<13} cost {plan.cost:.6f}  time {ours:.3f} s  ({scp.iterations} "
           f"convex steps, QPs {scp.qp_time:.3f} s, initial path {scp.initial_time:.3f} s "
           f"from the {scp.initial}, converged {scp.converged})")
+    if transform == "affine":
+        sv = plan.singular_values
+        shape = (f"singular values {sv.min():.4f}–{sv.max():.4f}, largest σ_max/σ_min "
+                 f"{(sv[:, 0] / sv[:, 1]).max():.4f}")
+    else:
+        shape = f"scale {plan.scale.min():.4f}–{plan.scale.max():.4f}"
     print(f"  checks             max violation {plan.max_violation:.2e}, obstacle "
           f"{worst:.2e}, min distance {plan.min_distance:.4f} m, ratio "
-          f"{plan.min_distance_ratio:.4f} (>= {LO}), scale {plan.scale.min():.4f}–"
-          f"{plan.scale.max():.4f}")
+          f"{plan.min_distance_ratio:.4f} (>= {lo}), {shape}")
 
-    f = make_deformable_formation(start, goal, transform="similarity", scale=(LO, 1.0))
-    free = unconstrained_cost(f, T)
-    # IPOPT's first start: formqp's own initial path (the shrunk rigid plan), rebuilt.
-    shrunk = formqp.plan(f.start_centroid + LO * f.offsets, f.goal_centroid + LO * f.offsets,
-                         duration=T, steps=K, constraints=cons)
-    guess = shrunk.positions.copy()
-    guess[0], guess[-1] = start, goal
+
+def _ipopt_starts(c: dict[str, Any], plan, K: int) -> list[tuple[str, Any]]:
+    """IPOPT's starts: formqp's own initial path (the shrunk rigid plan, rebuilt) when
+    there is one without a heading range, and formqp's answer."""
+    starts: list[tuple[str, Any]] = []
+    if "heading" not in c:
+        f = make_deformable_formation(c["start"], c["goal"], transform=c["transform"],
+                                      scale=c["scale"])
+        lo = c["scale"][0]
+        cons = c["constraints"]
+        shrunk = formqp.plan(f.start_centroid + lo * f.offsets, f.goal_centroid + lo * f.offsets,
+                             duration=c["duration"], steps=K, constraints=cons)
+        guess = shrunk.positions.copy()
+        guess[0], guess[-1] = c["start"], c["goal"]
+        starts.append(("from the shrunk rigid plan", guess))
+    else:
+        starts.append(("from the straight lines", None))
+    starts.append(("from formqp's answer", plan.positions))
+    return starts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", choices=sorted(CASES), default="window")
+    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--repeat", type=int, default=1, help="best of R timings (formqp)")
+    args = parser.parse_args()
+    c = CASES[args.case]()
+    K, T, lo = args.steps, c["duration"], c["scale"][0]
+    cons = c["constraints"]
+    obstacles = [x for x in cons if isinstance(x, formqp.Obstacle)]
+    common = {"duration": T, "steps": K, "constraints": cons, "solver": "clarabel"}
+    print(f"case {args.case}: {len(c['start'])} agents, K = {K}, T = {T} s")
+
+    _attempt("rigid", lambda: formqp.plan(c["start"], c["goal"], **common))
+    if "also" in c:
+        other, scale = c["also"]
+        _attempt(f"formqp {other}", lambda: formqp.plan(c["start"], c["goal"], **common,
+                                                        transform=other, scale=scale))
+    plan, ours = _timed(lambda: formqp.plan(c["start"], c["goal"], **common,
+                                            transform=c["transform"], scale=c["scale"]),
+                        args.repeat)
+    assert plan is not None
+    _report(plan, ours, obstacles, lo, c["transform"])
+
     runs = {}
-    for name, init in (("from the shrunk rigid plan", guess),
-                       ("from formqp's answer", plan.positions)):
-        sol = solve_deformable_ipopt(start, goal, duration=T, steps=K,
-                                     transform="similarity", scale=(LO, 1.0),
-                                     obstacles=obstacles, initial=init)
+    for name, init in _ipopt_starts(c, plan, K):
+        sol = solve_deformable_ipopt(c["start"], c["goal"], duration=T, steps=K,
+                                     transform=c["transform"], scale=c["scale"],
+                                     obstacles=obstacles, initial=init,
+                                     heading=c.get("heading"))
         runs[name] = sol
         print(f"IPOPT {name:<27} cost {sol.cost:.6f}  time {sol.setup_time + sol.solve_time:.2f} s"
               f" (setup {sol.setup_time:.2f}, solve {sol.solve_time:.2f}, {sol.iterations} "
@@ -104,12 +175,23 @@ def main() -> None:
     ok = [s for s in runs.values() if s.success]
     if ok:
         best = min(ok, key=lambda s: s.cost)
-        first = runs["from the shrunk rigid plan"]
+        first = next(iter(runs.values()))
         one = first.setup_time + first.solve_time
         print(f"ratio                formqp / best IPOPT cost {plan.cost / best.cost:.6f} "
               f"({100 * (plan.cost / best.cost - 1):+.4f} %); time formqp / one IPOPT start "
               f"{ours / one:.3f}")
-    print(f"closed form          {free:.6f} (no walls, no scale bound: a lower bound)")
+    if c["free"]:
+        for name, init in _ipopt_starts(c, plan, K):
+            sol = solve_free_ipopt(c["start"], c["goal"], duration=T, steps=K, lo=lo,
+                                   obstacles=obstacles, initial=init)
+            print(f"free IPOPT {name:<22} cost {sol.cost:.6f}  formqp / free "
+                  f"{plan.cost / sol.cost:.4f}, node distance ratio "
+                  f"{sol.min_distance_ratio:.4f}, time {sol.setup_time + sol.solve_time:.2f} s"
+                  f" ({sol.iterations} iterations, {sol.status})")
+    f = make_deformable_formation(c["start"], c["goal"], transform=c["transform"],
+                                  scale=c["scale"])
+    print(f"closed form          {unconstrained_cost(f, T):.6f} (no obstacles, no scale "
+          f"bound: a lower bound)")
 
 
 if __name__ == "__main__":

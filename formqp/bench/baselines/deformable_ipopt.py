@@ -20,6 +20,10 @@ So the similarity model is the exact continuous-time problem and its optimum is 
 formqp's (whose slices are fixed): a local optimum found by IPOPT from the straight
 line, which is all a local method gives.
 
+A heading range (``heading=(lower, upper)``, radians, ``upper − lower < π``) keeps
+``arg(a + ib)`` in the range as two half-planes on ``(a, b)`` at the nodes; ``a + ib``
+moves on a chord between nodes and the wedge is convex, so it holds at every instant.
+
 Obstacles (``obstacles=``, convex pieces with a clearance) are per-agent rows with a free
 separating line per agent, interval and piece: a unit normal ``n`` (``|n|² = 1``) and an
 offset ``b`` with ``n · v <= b`` for the piece's vertices and ``n · r >= b + clearance`` at
@@ -37,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ...errors import FormqpError
 from ...model.regions import Obstacle
 from ...model.transform import (
     DeformableFormation,
@@ -106,6 +111,19 @@ def _bounds(ca: Any, opti: Any, f: DeformableFormation, X: Any, psi0: NDArray) -
     return psi
 
 
+def _heading_rows(opti: Any, f: DeformableFormation, X: Any,
+                  heading: tuple[float, float]) -> None:
+    """``arg(a + ib)`` in ``[lower, upper]`` at every node, as two half-planes."""
+    lower, upper = (float(v) for v in heading)
+    if not (np.isfinite(lower) and np.isfinite(upper) and 0 <= upper - lower < np.pi):
+        raise FormqpError(f"heading must be finite (lower, upper) with 0 <= upper - lower "
+                          f"< π, got {heading}")
+    L = f.family.lipman
+    a, b = (sum(L[r, j] * X[j, :] for j in range(f.family.size)) for r in range(2))
+    opti.subject_to(b * np.cos(lower) - a * np.sin(lower) >= 0)
+    opti.subject_to(a * np.sin(upper) - b * np.cos(upper) >= 0)
+
+
 def _obstacle_rows(opti: Any, positions: list[Any], guess: NDArray,
                    obstacles: Sequence[Obstacle], times: NDArray) -> None:
     """A free separating line per agent, interval (in the window) and convex piece."""
@@ -135,7 +153,9 @@ def solve_deformable_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 
                            tol: float = 1e-10,
                            ipopt_options: dict[str, Any] | None = None,
                            obstacles: Sequence[Obstacle] = (),
-                           initial: ArrayLike | None = None) -> DeformableIpoptSolution:
+                           initial: ArrayLike | None = None,
+                           heading: tuple[float, float] | None = None,
+                           ) -> DeformableIpoptSolution:
     """Solve the per-agent problem of a ``transform`` plan with IPOPT from the straight
     line (the unconstrained optimum), slice headings started at formqp's.
 
@@ -181,6 +201,8 @@ def solve_deformable_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 
         cost = cost + f.weights[i] * ca.sumsqr(d) / (2.0 * h)
         positions.append(R)
     _bounds(ca, opti, f, X, problem.slice_headings())
+    if heading is not None:
+        _heading_rows(opti, f, X, heading)
     _obstacle_rows(opti, positions, guess, obstacles, problem.times)
     opti.minimize(cost)
     run = run_ipopt(opti, t0, ipopt_options, tol=tol, max_iter=3000)
