@@ -65,3 +65,42 @@ def test_agents_clear_an_obstacle() -> None:
 def test_bad_input(kw: dict, text: str) -> None:
     with pytest.raises(FormationError, match=text):
         solve_free_ipopt(PAIR0, PAIR1, **kw)
+
+
+def _slanted_channel() -> tuple[np.ndarray, list]:
+    """A 2 × 4 grid and a channel x = y/2 ± 0.65 through a 3 m wall (|y| <= 1.5)."""
+    grid = np.array([(x, y) for y in np.arange(4) - 1.5 for x in (-0.5, 0.5)])
+    walls = [formqp.Obstacle([[-8, -1.5], [-1.4, -1.5], [0.1, 1.5], [-8, 1.5]]),
+             formqp.Obstacle([[-0.1, -1.5], [8, -1.5], [8, 1.5], [1.4, 1.5]])]
+    return grid, walls
+
+
+@pytest.mark.slow
+def test_deformable_ipopt_heading_rows_bind() -> None:
+    from formqp.bench.baselines.deformable_ipopt import solve_deformable_ipopt
+    from formqp.model.transform import lipman
+
+    grid, walls = _slanted_channel()
+    kw = {"duration": 10.0, "steps": 20, "transform": "affine", "scale": (0.85, 1 / 0.85),
+          "obstacles": walls}
+    headings = []
+    for heading in (None, (-0.3, 0.3)):
+        sol = solve_deformable_ipopt(grid + [-3, -6], grid + [3, 6], heading=heading, **kw)
+        assert sol.success
+        ab = np.array([lipman(A)[:2] for A in sol.maps])
+        headings.append(float(np.abs(np.arctan2(ab[:, 1], ab[:, 0])).max()))
+    # Free, the map turns past 0.3 rad in the channel; with the rows it stays within.
+    assert headings[0] > 0.3 + 1e-3 and headings[1] <= 0.3 + 1e-7
+    plan = formqp.plan(grid + [-3, -6], grid + [3, 6], duration=10.0, steps=20,
+                       constraints=[*walls, formqp.HeadingRange(-0.3, 0.3)],
+                       transform="affine", scale=(0.85, 1 / 0.85), solver="clarabel")
+    # IPOPT's slices are free: at most formqp's cost, and close.
+    assert sol.cost <= plan.cost * (1 + 1e-7) and plan.cost <= sol.cost * (1 + 2e-3)
+
+
+def test_deformable_ipopt_bad_heading() -> None:
+    from formqp.bench.baselines.deformable_ipopt import solve_deformable_ipopt
+    from formqp.errors import FormqpError
+
+    with pytest.raises(FormqpError, match="heading must be"):
+        solve_deformable_ipopt(PAIR0, PAIR1 * 1.1, steps=4, heading=(1.0, -1.0))
