@@ -186,7 +186,8 @@ def main() -> None:
                                    obstacles=obstacles, initial=init)
             print(f"free IPOPT {name:<22} cost {sol.cost:.6f}  formqp / free "
                   f"{plan.cost / sol.cost:.4f}, node distance ratio "
-                  f"{sol.min_distance_ratio:.4f}, time {sol.setup_time + sol.solve_time:.2f} s"
+                  f"{sol.min_distance_ratio:.4f} (between nodes {sol.min_segment_ratio:.4f}),"
+                  f" time {sol.setup_time + sol.solve_time:.2f} s"
                   f" ({sol.iterations} iterations, {sol.status})")
     f = make_deformable_formation(c["start"], c["goal"], transform=c["transform"],
                                   scale=c["scale"])

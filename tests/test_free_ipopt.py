@@ -36,6 +36,12 @@ def test_two_agents_match_the_similarity_plan() -> None:
     plan = formqp.plan(PAIR0, PAIR1, duration=2.0, steps=40, transform="similarity",
                        scale=(0.6, 1.5), solver="clarabel")
     assert sol.success and sol.min_distance_ratio >= 0.6 - 1e-7
+    # Between nodes, by dense samples of the chords: the exact minimum is no larger.
+    t = np.linspace(0, 1, 201)[:, None, None]
+    rel = sol.positions[:, 0] - sol.positions[:, 1]
+    dense = np.linalg.norm(rel[:-1] * (1 - t) + rel[1:] * t, axis=-1) / 2.0
+    assert sol.min_segment_ratio <= dense.min() + 1e-12
+    assert sol.min_segment_ratio >= dense.min() - 1e-4
     # Nodes only (a relaxation of formqp's continuous bound, and free headings): at most
     # formqp's cost, and close to it.
     assert sol.cost <= plan.cost * (1 + 1e-7)

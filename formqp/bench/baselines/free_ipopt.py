@@ -46,6 +46,9 @@ class FreeIpoptSolution:
     positions : ndarray, shape (K+1, N, 2)
     min_distance_ratio : float
         The smallest pairwise distance over the nodes divided by its start value.
+    min_segment_ratio : float
+        The same over every instant (each pair's relative position moves on a straight
+        line between nodes): below ``lo`` where the nodes-only rows let a pair cut closer.
     status : str
     success : bool
     iterations : int
@@ -55,6 +58,7 @@ class FreeIpoptSolution:
     cost: float
     positions: NDArray[np.float64]
     min_distance_ratio: float
+    min_segment_ratio: float
     status: str
     success: bool
     iterations: int
@@ -77,6 +81,14 @@ def _ends(start: ArrayLike, goal: ArrayLike,
     if m.shape != (len(p0),) or not np.all(m > 0):
         raise FormationError(f"weights must be {len(p0)} positive numbers, got {m}")
     return p0, p1, m
+
+
+def _segment_minimum(rel: NDArray[np.float64]) -> float:
+    """The smallest norm over every chord between consecutive nodes of ``rel`` (K+1, P, 2)."""
+    a, d = rel[:-1], np.diff(rel, axis=0)
+    dd = np.einsum("kpa,kpa->kp", d, d)
+    t = np.clip(-np.einsum("kpa,kpa->kp", a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    return float(np.linalg.norm(a + t[..., None] * d, axis=-1).min(initial=np.inf))
 
 
 def solve_free_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
@@ -137,7 +149,9 @@ def solve_free_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
     apart = d0 > 0
     ratio = float((np.linalg.norm(pos[:, first[apart]] - pos[:, second[apart]], axis=-1)
                    / d0[apart]).min(initial=np.inf))
+    rel = (pos[:, first[apart]] - pos[:, second[apart]]) / d0[apart, None]
     return FreeIpoptSolution(cost=energy, positions=pos, min_distance_ratio=ratio,
+                             min_segment_ratio=_segment_minimum(rel),
                              status=run.status, success=run.success,
                              iterations=run.iterations, setup_time=run.setup_time,
                              solve_time=run.solve_time)
