@@ -19,6 +19,7 @@ from .model.spatial import SpatialFormation, any_formation
 from .model.terrain import Terrain, validate_terrain
 from .model.transform import deformable_problem, make_deformable_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
+from .obstacles.air import plan_air
 from .obstacles.clutter import ConvexProblem, convex_problem
 from .obstacles.deformable import plan_deformable_geometric
 from .obstacles.terrain import plan_terrain
@@ -308,10 +309,9 @@ def _check_arguments(problem: ReducedProblem, body: ArrayLike | None, mode: str,
         raise FormqpError(f"dynamics: expected 'velocity' or 'acceleration', got {dynamics!r}")
     if mode not in MODES:
         raise FormqpError(f"mode: expected one of {', '.join(map(repr, MODES))}, got {mode!r}")
-    if isinstance(problem.formation, SpatialFormation) and (
-            body is not None or any(isinstance(c, GEOMETRIC) for c in problem.constraints)):
-        raise FormqpError("constraints: regions, corridors, obstacles and bodies are planar; "
-                          "they are not supported for 3-D formations")
+    if isinstance(problem.formation, SpatialFormation) and body is not None:
+        raise FormqpError("body: a carried body is planar; it is not supported for 3-D "
+                          "formations (obstacles and regions are, with altitude ranges z)")
     if dynamics == "acceleration":
         return
     if start_velocity is not None or goal_velocity is not None:
@@ -337,6 +337,8 @@ def _solve(qp: QP, problem: ReducedProblem, solver: str, settings: Mapping[str, 
 def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
                     body: ArrayLike | None, mode: str, initial: Any) -> Plan:
     """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`)."""
+    if isinstance(problem.formation, SpatialFormation):
+        return _plan_air(problem, solver, settings, mode, initial)
     if str(solver).lower() == AUTO and (settings or not PER_STEP):
         # Settings are for one backend: that one (with cones) solves every step.
         solver = pick_for(frozenset({"matrices", "cones"}))
@@ -553,3 +555,16 @@ def closed_form(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps:
                         solve_time=0.0)
     return Plan(formation=formation, times=problem.times, centroid=centroid, heading=heading,
                 solution=solution, **extra)
+
+
+def _plan_air(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+              mode: str, initial: Any) -> Plan:
+    """A 3-D formation among obstacles and regions (:mod:`formqp.obstacles.air`); no
+    plan under the standard constraints alone is the error of a plan without them."""
+    standard = replace(problem, constraints=tuple(
+        c for c in problem.constraints if not isinstance(c, GEOMETRIC)))
+    if standard.constraints:
+        qp = assemble_spatial(standard)
+        _solve(qp, standard, pick(qp) if str(solver).lower() == AUTO else solver, settings,
+               assemble_spatial)
+    return _judged(plan_air(problem, solver, settings, mode, initial))

@@ -125,8 +125,8 @@ def test_agent_speed_uses_the_horizontal_radius():
 
 
 def test_planar_only_features_are_clear_errors():
-    with pytest.raises(formqp.FormqpError, match="planar"):
-        formqp.plan(START, GOAL, constraints=[formqp.Obstacle([(5, 5), (6, 5), (6, 6)])])
+    with pytest.raises(formqp.FormqpError, match="body: a carried body is planar"):
+        formqp.plan(START, GOAL, body=[(0, 0), (1, 0), (0, 1)])
     with pytest.raises(formqp.FormqpError, match="3 coordinates but the formation is 2-D"):
         formqp.plan(START[:, :2], START[:, :2] + 1,
                     constraints=[formqp.CentroidBox(upper=(1, 2, 3))])

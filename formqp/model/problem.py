@@ -191,6 +191,13 @@ def reduced_problem(formation: Formation, duration: float = 1.0, steps: int = 10
         if any(size != dim for size in sizes):
             raise FormqpError(f"constraints[{i}]: {con.label()} has {sizes[0]} coordinates "
                               f"but the formation is {dim}-D")
+        inner = getattr(con, "regions", None) or ()
+        if dim == 2 and any(getattr(c, "z", None) is not None for c in (con, *inner)):
+            # Dropping it would plan round an obstacle the user meant to fly over.
+            raise FormqpError(f"constraints[{i}]: {con.label()} has an altitude range z, but "
+                              f"the formation is planar (2-D) and has no altitude; drop z "
+                              f"(planar plans keep clear of obstacles at every height) or "
+                              f"give (N, 3) positions")
     heading_change = 0.0 if formation.inertia == 0.0 else formation.heading_change(w)
     if abs(heading_change) > MAX_HEADING_CHANGE:
         raise FormqpError(

@@ -21,6 +21,12 @@ constraints are imposed and checked.
 
 Polygons are given as ``(x, y)`` vertices in order, either orientation; they are
 stored counter-clockwise. Vertices are numbered from 0 in every message.
+
+For 3-D formations an obstacle or region may take an altitude range ``z=(lo, hi)``:
+the vertical prism of its polygon between those heights (``None`` for either end: no
+floor or no ceiling; ``z=None``, the default, is ground to sky). Planar formations
+have no altitude: a finite range on their constraints is refused
+(:func:`formqp.model.problem.reduced_problem`), never silently dropped.
 """
 
 from __future__ import annotations
@@ -45,8 +51,8 @@ from ..geometry import (
 )
 from .constraints import Constraint
 
-__all__ = ["SIMPLIFY_TOL", "SIMPLIFY_VERTICES", "Corridor", "Obstacle", "Region", "polygon",
-           "validate_body"]
+__all__ = ["SIMPLIFY_TOL", "SIMPLIFY_VERTICES", "Corridor", "Obstacle", "Region", "altitudes",
+           "polygon", "validate_body"]
 
 #: Obstacles with more vertices than this are planned round a simpler outer polygon.
 SIMPLIFY_VERTICES = 32
@@ -127,6 +133,51 @@ def polygon(owner: str, name: str, value: Any, convex: bool = True) -> NDArray[n
     return ccw
 
 
+def altitudes(owner: str, value: Any) -> tuple[float | None, float | None] | None:
+    """Validate an altitude range ``(lo, hi)``: two numbers or None (no floor, no
+    ceiling), ``lo < hi``; None as a whole is ground to sky.
+
+    Raises
+    ------
+    FormqpError
+        Not a pair, a value that is not a finite number or None, or ``lo >= hi``; the
+        message names ``owner.z`` and the value.
+    """
+    if value is None:
+        return None
+    where = f"{owner}.z"
+    try:
+        items = list(value)
+    except TypeError:
+        raise FormqpError(f"{where}: expected (lo, hi) heights in metres (None for no floor "
+                          f"or no ceiling), got {value!r}") from None
+    if len(items) != 2:
+        raise FormqpError(f"{where}: expected (lo, hi) heights in metres (None for no floor "
+                          f"or no ceiling), got {value!r}")
+    out: list[float | None] = []
+    for name, v in zip(("lo", "hi"), items, strict=True):
+        if v is None:
+            out.append(None)
+            continue
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            raise FormqpError(f"{where}: {name} must be a number or None, got {v!r}")
+        if not math.isfinite(float(v)):
+            raise FormqpError(f"{where}: {name} must be finite (None for no bound), got {v!r}")
+        out.append(float(v))
+    lo, hi = out
+    if lo is not None and hi is not None and not lo < hi:
+        raise FormqpError(f"{where}: lo must be below hi, got lo={lo:g}, hi={hi:g}")
+    if lo is None and hi is None:
+        return None
+    return lo, hi
+
+
+def _levels(z: tuple[float | None, float | None] | None) -> tuple[float, float]:
+    if z is None:
+        return -math.inf, math.inf
+    return (-math.inf if z[0] is None else z[0]), (math.inf if z[1] is None else z[1])
+
+
 def _is_convex(v: NDArray[np.float64]) -> bool:
     hull = shapely.Polygon(v).convex_hull
     return bool(hull.area - shapely.Polygon(v).area <= 1e-12 * hull.area)
@@ -164,14 +215,24 @@ class Region(Constraint):
     vertices : sequence of (x, y)
         Simple polygon, either orientation, convex or not (an L-shaped room); stored
         counter-clockwise. A self-crossing boundary is an error.
+    z : (lo, hi), optional
+        3-D formations: the altitudes the whole formation stays between (None for
+        either end: no bound); default no bound (see the module's notes).
     """
 
     vertices: tuple[tuple[float, float], ...]
+    z: tuple[float | None, float | None] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "vertices", _polygon_key(polygon("Region", "vertices",
                                                                   self.vertices, convex=False)))
+        object.__setattr__(self, "z", altitudes("Region", self.z))
+
+    @property
+    def levels(self) -> tuple[float, float]:
+        """``(lo, hi)`` with ±inf for no bound."""
+        return _levels(self.z)
 
     @property
     def array(self) -> NDArray[np.float64]:
@@ -208,11 +269,16 @@ class Obstacle(Constraint):
         window ends, when it goes. The planners keep the formation clear, over each
         interval that overlaps the window, of the hull of the polygon's placements at
         that interval's ends in the window (the set it sweeps meanwhile).
+    z : (lo, hi), optional
+        3-D formations: the obstacle is the vertical prism of the polygon between these
+        heights (None for either end: from the ground, or up to the sky); default
+        ground to sky. The clearance holds in 3-D (above and below the prism too).
     """
 
     vertices: tuple[tuple[float, float], ...]
     clearance: float = 0.0
     velocity: tuple[float, float] | None = None
+    z: tuple[float | None, float | None] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -222,13 +288,18 @@ class Obstacle(Constraint):
             raise FormqpError(f"Obstacle.clearance: expected a number, got "
                               f"{self.clearance!r}")
         clearance = float(self.clearance)
-        if not (math.isfinite(clearance)
-                                                    and clearance >= 0.0):
+        if not (math.isfinite(clearance) and clearance >= 0.0):
             raise FormqpError(f"Obstacle.clearance: must be finite and >= 0, got "
                               f"{self.clearance!r}")
         object.__setattr__(self, "clearance", clearance)
         if self.velocity is not None:
             object.__setattr__(self, "velocity", _velocity(self.velocity))
+        object.__setattr__(self, "z", altitudes("Obstacle", self.z))
+
+    @property
+    def levels(self) -> tuple[float, float]:
+        """``(lo, hi)`` with ±inf for no bound."""
+        return _levels(self.z)
 
     @property
     def array(self) -> NDArray[np.float64]:

@@ -71,6 +71,9 @@ class Cell:
     phase : int
         The time phase whose active obstacles and regions it keeps clear of (0 when
         no constraint has a time window; see :func:`phased`).
+    floor, ceiling : float
+        For 3-D formations: the centroid's altitude range (an altitude layer,
+        :mod:`.air`); ±inf for planar ones.
     """
 
     slice: int
@@ -80,11 +83,15 @@ class Cell:
     normals: NDArray[np.float64]
     offsets: NDArray[np.float64]
     phase: int = 0
+    floor: float = -math.inf
+    ceiling: float = math.inf
 
     def contains(self, centroid: NDArray[np.float64], heading: float, tol: float = 0.0) -> bool:
-        """Whether the pose lies in the cell (up to ``tol`` metres and radians)."""
-        return bool(self.lo - tol <= heading <= self.hi + tol
-                    and np.all(self.normals @ centroid <= self.offsets + tol))
+        """Whether the pose lies in the cell (up to ``tol`` metres and radians); a 3-D
+        centroid's altitude within the layer too."""
+        high = centroid.size < 3 or self.floor - tol <= centroid[2] <= self.ceiling + tol
+        return bool(high and self.lo - tol <= heading <= self.hi + tol
+                    and np.all(self.normals @ centroid[:2] <= self.offsets + tol))
 
 
 @dataclass(frozen=True)

@@ -196,7 +196,7 @@ def admissible_box(problem: ReducedProblem, shape: NDArray, length: float
     """Admissible centroids without a region: a box round the start, goal and
     obstacles, wide enough for the shape to pass round any of them."""
     f = problem.formation
-    pts = [f.start_centroid[None], f.goal_centroid[None]]
+    pts = [f.start_centroid[None, :2], f.goal_centroid[None, :2]]
     pts += [c.array for c in problem.constraints if isinstance(c, Obstacle)]
     clear = max((c.clearance for c in problem.constraints if isinstance(c, Obstacle)),
                 default=0.0)

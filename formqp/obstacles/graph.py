@@ -31,7 +31,7 @@ from scipy.sparse import csgraph
 
 from .cells import CellSet
 
-__all__ = ["DETOUR", "Graph", "Route", "cell_routes", "crossings", "route_graph"]
+__all__ = ["DETOUR", "Graph", "Route", "cell_routes", "crossings", "metric", "route_graph"]
 
 #: Weight factor on the cells of every route found, before the next search.
 DETOUR = 3.0
@@ -45,9 +45,9 @@ class Route:
     ----------
     cells : tuple of int
         Indices into the :class:`CellSet`, consecutive ones adjacent.
-    points : ndarray, shape (len(cells) + 1, 3)
+    points : ndarray, shape (len(cells) + 1, 3) or (len(cells) + 1, 4)
         Start, one crossing point between each pair of consecutive cells, goal, as
-        ``(x, y, θ)``.
+        ``(x, y, θ)`` (``(x, y, z, θ)`` in altitude layers).
     length : float
         Length of the polyline through ``points`` in the scaled plane.
     """
@@ -130,8 +130,15 @@ def _phase_crossings(cells: CellSet, tol: float
     return np.concatenate(pairs).astype(int), np.concatenate(points)
 
 
+def metric(width: int, scale: float) -> NDArray[np.float64]:
+    """Weights of a pose's coordinates ``(x, y[, z], θ)`` in the scaled distance."""
+    return np.r_[np.ones(width - 1), scale]
+
+
 def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
-           scale: float, tol: float) -> tuple[sp.csr_matrix, NDArray, NDArray, NDArray]:
+           scale: float, tol: float,
+           crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None
+           ) -> tuple[sp.csr_matrix, NDArray, NDArray, NDArray]:
     """The crossing graph: its weights (scaled lengths), its edges ``(from, to)``, the
     vertices' poses and the cell of each edge.
 
@@ -139,8 +146,9 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     in time: a vertex inside a phase is at that phase, a crossing to the next phase
     half a phase later, the start before every phase and the goal after; so every
     path visits the phases in order (without windows: both ways, but for the start
-    and goal)."""
-    pairs, points = _phase_crossings(cells, tol)
+    and goal). ``crossed``: the crossings found otherwise (pairs and poses: the
+    altitude layers' of :mod:`.air`, whose poses are ``(x, y, z, θ)``)."""
+    pairs, points = _phase_crossings(cells, tol) if crossed is None else crossed
     ends = np.array([[*start[0], start[1]], [*goal[0], goal[1]]], dtype=float)
     pts = np.concatenate([ends, points])             # 0: start, 1: goal, then crossings
     phase = cells.phase_of()
@@ -171,7 +179,7 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     h, t, c = np.concatenate(heads), np.concatenate(tails), np.concatenate(owner)
     fwd, back = when[h] <= when[t], when[t] <= when[h]
     u, v, c = np.r_[h[fwd], t[back]], np.r_[t[fwd], h[back]], np.r_[c[fwd], c[back]]
-    w = np.linalg.norm((pts[u] - pts[v]) * np.array([1.0, 1.0, scale]), axis=1)
+    w = np.linalg.norm((pts[u] - pts[v]) * metric(pts.shape[1], scale), axis=1)
     # The shortest edge of a pair of vertices (they may share two cells) is kept.
     keep = np.lexsort((w, v, u))
     u, v, c, w = u[keep], v[keep], c[keep], w[keep]
@@ -185,10 +193,13 @@ Graph = tuple[sp.csr_matrix, NDArray, NDArray, NDArray]
 
 
 def route_graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
-                scale: float, tol: float) -> Graph:
+                scale: float, tol: float,
+                crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None
+                ) -> Graph:
     """The crossing graph of ``cells`` from ``start`` to ``goal``, for
-    :func:`cell_routes` to search (several times, with other weights)."""
-    return _graph(cells, start, goal, scale, tol)
+    :func:`cell_routes` to search (several times, with other weights); ``crossed``:
+    the crossings, when found otherwise (see :func:`_graph`)."""
+    return _graph(cells, start, goal, scale, tol, crossed)
 
 
 def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
@@ -231,7 +242,7 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
     # Edges are sorted by (from, to): an edge's cell is found by bisection.
     n = weights.shape[0]
     keys = edges[:, 0].astype(np.int64) * n + edges[:, 1]
-    w = np.array([1.0, 1.0, scale])
+    w = metric(pts.shape[1], scale)
     factor = np.ones(len(cells))
     if durations is not None and cells.phases > 1:
         factor = float(np.mean(durations)) / np.asarray(durations, float)[cells.phase_of()]
@@ -252,7 +263,8 @@ def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArra
         seq = owner[np.searchsorted(keys, steps)].tolist()
         keep = [0] + [n for n in range(1, len(seq)) if seq[n] != seq[n - 1]]
         route = tuple(seq[n] for n in keep)
-        via = pts[[path[n] for n in keep[1:]]] if len(keep) > 1 else np.zeros((0, 3))
+        via = (pts[[path[n] for n in keep[1:]]] if len(keep) > 1
+               else np.zeros((0, pts.shape[1])))
         poly = np.concatenate([pts[:1], via, pts[1:2]])
         # Dearer: every cell the route's centroid path crosses, in any slice, but the
         # cells of the start and goal poses, which every route shares.

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from ..qp.assembly import QP
 from ..solvers.base import Solution, Status
 from .cells import CellSet
-from .graph import Route
+from .graph import Route, metric
 
 __all__ = ["RoutePlan", "energy", "initial_switches", "solve_route"]
 
@@ -117,7 +117,8 @@ def initial_switches(route: Route, scale: float, K: int,
                      cells: CellSet | None = None) -> tuple[int, ...]:
     """Switch nodes in proportion to the scaled length up to each crossing (within
     each time phase of ``cells``, when given)."""
-    seg = np.linalg.norm(np.diff(route.points * np.array([1.0, 1.0, scale]), axis=0), axis=1)
+    seg = np.linalg.norm(np.diff(route.points * metric(route.points.shape[1], scale), axis=0),
+                         axis=1)
     arc = np.r_[0.0, np.cumsum(seg)]
 
     def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
@@ -128,6 +129,25 @@ def initial_switches(route: Route, scale: float, K: int,
         return k0 + frac * (k1 - k0)
 
     return _split(cells, route, K, place)
+
+
+def _altitude_rows(base: QP, cells: CellSet, route: Route, nodes: list[NDArray],
+                   rows: list, cols: list, vals: list, upper: list, count: int) -> int:
+    """A 3-D formation's cells are altitude layers too: rows ``floor <= c_z <= ceiling``
+    (two one-sided rows each, like the polygon's) appended; the new row count."""
+    if base.index.centroid.shape[1] != 3:
+        return count
+    for ci, at in zip(route.cells, nodes, strict=True):
+        cell = cells.cells[ci]
+        for sign, bound in ((1.0, cell.ceiling), (-1.0, -cell.floor)):
+            if not np.isfinite(bound):
+                continue
+            rows.append(count + np.arange(at.size))
+            cols.append(base.index.centroid[at, 2])
+            vals.append(np.full(at.size, sign))
+            upper.append(np.full(at.size, bound))
+            count += at.size
+    return count
 
 
 def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...]) -> QP:
@@ -152,6 +172,7 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
         hlo.append(np.full(nodes.size, cell.lo))
         hhi.append(np.full(nodes.size, cell.hi))
     hn = np.concatenate(hrows)
+    count = _altitude_rows(base, cells, route, hrows, rows, cols, vals, upper, count)
     hr = count + np.arange(hn.size)
     rows.append(hr)
     cols.append(base.index.heading[hn])

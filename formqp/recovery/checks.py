@@ -35,8 +35,9 @@ from ..model.regions import Corridor, Obstacle, Region
 from .trajectory import BLOCK_POINTS, Trajectory
 
 __all__ = ["EXACT_PAIRS_LIMIT", "NodeFit", "constraint_violations", "distance_bound",
-           "distance_error", "geometric_violation", "geometric_violations", "node_fit",
-           "path_distance_error", "rigid_fit", "rigid_fit_xy", "shape_at"]
+           "distance_error", "geometric_violation", "geometric_violations", "heights_at",
+           "node_fit", "path_distance_error", "prism_distance", "rigid_fit", "rigid_fit_xy",
+           "shape_at"]
 
 #: Up to this many agents distance_error compares every pair; above it, it is a bound.
 EXACT_PAIRS_LIMIT = 50
@@ -304,12 +305,51 @@ def _interpolated(times: NDArray, fit: NodeFit, t: NDArray) -> tuple[NDArray, ND
 
 def shape_at(path: Trajectory, times: NDArray) -> NDArray:
     """World vertices (T, m, 2) of the convex hull of the agents and the body at ``times``,
-    placed by the best rigid fit of the agent positions ``path.at(times)`` to the start."""
-    start = path.formation.start
+    placed by the best rigid fit of the agent positions ``path.at(times)`` to the start
+    (in 3-D: of their horizontal positions, the footprint)."""
+    start = path.formation.start[:, :2]
     pts = start if path.body is None else np.concatenate([start, path.body])
     hull = convex_hull(pts) - start.mean(axis=0)
-    angle, centre, _ = rigid_fit(start, path.at(times))
+    angle, centre, _ = rigid_fit(start, path.at(times)[..., :2])
     return centre[:, None, :] + np.einsum("tab,mb->tma", rotation_matrix(angle), hull)
+
+
+def heights_at(path: Trajectory, times: NDArray) -> NDArray | None:
+    """The lowest and highest agent's altitude (T, 2) at ``times``; None for a planar
+    path. With :func:`shape_at` they bound the 3-D formation by a vertical prism, the
+    set the checks keep clear (a level formation's hull lies inside it)."""
+    if path.formation.start.shape[1] != 3:
+        return None
+    step = max(1, BLOCK_POINTS // path.formation.n_agents)
+    out = [np.stack([z.min(axis=-1), z.max(axis=-1)], axis=-1)
+           for z in (path.at(times[lo:lo + step])[..., 2]
+                     for lo in range(0, times.size, step))]
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _vertical(heights: NDArray | None, levels: tuple[float, float]
+              ) -> tuple[NDArray | float, NDArray | float]:
+    """``(gap, overlap)`` between the formation's altitudes (T, 2) and a prism's
+    ``levels``: the gap (>= 0) when they are apart, else how deep they overlap (both 0
+    without heights or for a prism from ground to sky: no vertical escape)."""
+    lo, hi = levels
+    if heights is None or (lo == -np.inf and hi == np.inf):
+        return 0.0, np.inf
+    gap = np.maximum(0.0, np.maximum(lo - heights[:, 1], heights[:, 0] - hi))
+    overlap = np.maximum(0.0, np.minimum(heights[:, 1] - lo, hi - heights[:, 0]))
+    return gap, overlap
+
+
+def prism_distance(gap: NDArray, heights: NDArray | None,
+                   levels: tuple[float, float]) -> NDArray:
+    """Signed distance between the formation's prism and an obstacle's, from the
+    signed horizontal ``gap`` (T,) of their footprints, the formation's ``heights``
+    (T, 2) and the obstacle's ``levels``: ``√(max(gap, 0)² + v²)`` when they are
+    apart vertically by ``v``, else the horizontal gap (a penetration no deeper than
+    the vertical overlap). Exact for a product of a polygon and an interval."""
+    v, overlap = _vertical(heights, levels)
+    apart = np.hypot(np.maximum(gap, 0.0), v)
+    return np.where(np.asarray(v) > 0.0, apart, np.maximum(gap, -np.asarray(overlap)))
 
 
 def geometric_violations(path: Trajectory, samples: int = 8) -> dict[str, float]:
@@ -330,27 +370,38 @@ def geometric_violations(path: Trajectory, samples: int = 8) -> dict[str, float]
     if not geometric:
         return {}
     shapes = shape_at(path, dense)
-    return {con.label(): _geometric(con, dense, shapes) for con in geometric}
+    heights = heights_at(path, dense)
+    return {con.label(): _geometric(con, dense, shapes, heights) for con in geometric}
 
 
-def geometric_violation(con: Constraint, times: NDArray, shapes: NDArray) -> float:
+def geometric_violation(con: Constraint, times: NDArray, shapes: NDArray,
+                        heights: NDArray | None = None) -> float:
     """Largest violation (metres) of one Region, Corridor or Obstacle by shapes (T, m, 2)
-    at ``times`` (T,), as :func:`geometric_violations` measures it."""
-    return _geometric(con, times, shapes)
+    at ``times`` (T,), as :func:`geometric_violations` measures it; ``heights`` (T, 2):
+    a 3-D formation's lowest and highest altitude (:func:`heights_at`)."""
+    return _geometric(con, times, shapes, heights)
 
 
-def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
+def _geometric(con: Constraint, dense: NDArray, shapes: NDArray,
+               heights: NDArray | None = None) -> float:
     mask = con.node_mask(dense)
     if isinstance(con, Region):
-        if not con.convex:
-            return _outside(con.walls, shapes[mask])
-        return float(containment_violation(shapes[mask], con.array).max(initial=0.0))
+        flat = (_outside(con.walls, shapes[mask]) if not con.convex else
+                float(containment_violation(shapes[mask], con.array).max(initial=0.0)))
+        if heights is None or con.z is None:
+            return flat
+        lo, hi = con.levels
+        up = heights[mask]
+        # The vertical test: how far the lowest agent sinks below the floor, or the
+        # highest rises above the ceiling.
+        return max(flat, float(np.maximum(lo - up[:, 0], up[:, 1] - hi).max(initial=0.0)))
     if isinstance(con, Corridor):
         return _outside(con.walls, shapes)
     assert isinstance(con, Obstacle)
     if not mask.any():
         return 0.0
     near = shapes[mask]
+    high = None if heights is None or con.z is None else heights[mask]
     if con.moving:
         # Where the obstacle is at each time: the shapes moved back by as much.
         near = near - con.displacement(dense[mask], float(dense[-1]))[:, None, :]
@@ -362,6 +413,7 @@ def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
             maybe = _within_reach(near, piece, con.clearance)
             close[maybe] |= separation(near[maybe], piece)[1] < con.clearance
         near = near[close]
+        high = None if high is None else high[close]
         if not len(near):
             return 0.0
     worst = 0.0
@@ -370,6 +422,8 @@ def _geometric(con: Constraint, dense: NDArray, shapes: NDArray) -> float:
         if not maybe.any():
             continue
         gap = separation(near[maybe], piece)[1]
+        if high is not None:
+            gap = prism_distance(gap, high[maybe], con.levels)
         worst = max(worst, float(np.maximum(0.0, con.clearance - gap).max()))
     return worst
 
@@ -421,14 +475,21 @@ class _Samples:
     def shapes(self) -> NDArray:
         """The hull of the agents and the body at the dense times (T, m, 2), placed by
         the poses (a path that does not move linearly: by the fit of its agents there,
-        :func:`shape_at`); computed once for all geometric constraints."""
+        :func:`shape_at`); computed once for all geometric constraints. In 3-D: the
+        footprint."""
         if not _moves_linearly(self.path):
             return shape_at(self.path, self.dense)
         f = self.path.formation
-        pts = f.start if self.path.body is None else np.concatenate([f.start, self.path.body])
-        hull = convex_hull(pts) - f.weights @ f.start / f.mass
-        return self.centroid[:, None, :] + np.einsum(
+        start = f.start[:, :2]
+        pts = start if self.path.body is None else np.concatenate([start, self.path.body])
+        hull = convex_hull(pts) - f.weights @ start / f.mass
+        return self.centroid[:, None, :2] + np.einsum(
             "tab,mb->tma", rotation_matrix(self.heading), hull)
+
+    @cached_property
+    def heights(self) -> NDArray | None:
+        """A 3-D formation's lowest and highest altitude at the dense times (T, 2)."""
+        return heights_at(self.path, self.dense)
 
     def interval(self) -> NDArray[np.int64]:
         """The interval of each dense time."""
@@ -516,7 +577,7 @@ CHECKS: dict[type, tuple[_Check | None, _Check]] = {
 
 def _violation(path: Trajectory, con: Constraint, samples: _Samples) -> float:
     if isinstance(con, Region | Corridor | Obstacle):
-        return _geometric(con, samples.dense, samples.shapes)
+        return _geometric(con, samples.dense, samples.shapes, samples.heights)
     # A new constraint class must get a check here, never be skipped.
     check = CHECKS.get(type(con), (None, None))[path.dynamics == "acceleration"]
     if check is None:

@@ -1,0 +1,350 @@
+r"""3-D formations among obstacles and regions with altitude ranges: altitude layers.
+
+A level formation (:class:`~formqp.model.spatial.SpatialFormation`) keeps its vertical
+extent: its agents lie between ``c_z − below`` and ``c_z + above`` whatever the yaw.
+The protected set is the vertical prism of its footprint (the hull of the agents'
+horizontal offsets) over that extent. An obstacle ``O × [lo, hi]`` with clearance
+``d`` then only matters to the footprint while the centroid's altitude is in
+``(lo − d − above, hi + d + below)``: outside it every agent is more than ``d`` above
+or below the prism. A region's altitude range ``[lo, hi]`` keeps ``c_z`` in
+``[lo + below, hi − above]``.
+
+Those levels (each pushed out by the cells' back-off) cut the admissible altitudes
+into **layers**. Inside a layer the same obstacles reach the footprint at every
+height, so the horizontal problem is the planar one (:func:`.cells.build_cells` on
+the yawed footprint and the obstacles that reach into the layer), and a cell is a
+polygon × a yaw slice × the layer's altitude interval: convex in ``(c, ψ)``, all of
+it clear. Cells of one layer meet as in the plane; a cell meets a cell of the layer
+above when their polygons overlap (and their slices are the same or neighbours), at
+the altitude between the layers. One route search (:mod:`.graph`) over all layers
+finds the way over a low obstacle, under an overhang or through a window, and one
+QP per route (:mod:`.routes`, with the altitude rows) gives a plan that is clear by
+construction: between nodes the centroid moves on a segment and the yaw at a
+constant rate (the agents on helices), inside one cell.
+
+The admissible altitudes are a band round the start, the goal and every obstacle's
+levels, wide enough to pass over the highest or under the lowest one. There is no
+polish: the plan is the cheapest route plan that passes the dense check
+(:func:`formqp.recovery.checks.geometric_violations`, with its vertical test). Its gap
+to an independent solve is measured by :mod:`formqp.bench.baselines.full_spatial`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConvergenceError, FormqpError, InfeasibleError
+from ..geometry import convex_hull, rotation_matrix
+from ..model.constraints import Constraint
+from ..model.problem import ReducedProblem
+from ..model.regions import Corridor, Obstacle, Region
+from ..qp.spatial import assemble_spatial
+from ..recovery.checks import geometric_violation
+from ..recovery.info import RouteInfo
+from ..recovery.plan import Plan
+from ..solvers import AUTO, get_solver, pick
+from ..solvers.base import Solution
+from .cells import BACKOFF, CellSet, build_cells, slice_edges
+from .global_mode import MIN_WIDTH, ROUTES, TOL, TURN_MARGIN, WIDTH, admissible_box
+from .graph import Route, cell_routes, crossings, route_graph
+from .routes import RoutePlan, solve_route
+from .setup import GEOMETRIC, dense_violation, require_matrices, smallest_width
+
+__all__ = ["extent", "layer_edges", "plan_air"]
+
+# One planar piece that the footprint must keep clear of, its clearance and levels.
+_Piece = tuple[NDArray[np.float64], float, tuple[float, float]]
+
+
+def extent(offsets: NDArray[np.float64]) -> tuple[float, float]:
+    """How far the agents reach ``(below, above)`` the centroid (both >= 0)."""
+    dz = offsets[:, 2]
+    return max(0.0, -float(dz.min())), max(0.0, float(dz.max()))
+
+
+def _refuse(problem: ReducedProblem, mode: str, initial: Any) -> None:
+    """What 3-D plans among obstacles do not take yet, named by field."""
+    if mode != "global":
+        raise FormqpError(f"mode: 3-D formations among obstacles are planned in the global "
+                          f"mode only (altitude layers of cells), got mode={mode!r}")
+    if initial is not None:
+        raise FormqpError("initial: 3-D plans among obstacles take no initial route (they "
+                          "are route plans, without a polish)")
+    for i, con in enumerate(problem.constraints):
+        if not isinstance(con, GEOMETRIC):
+            continue
+        why = ("corridors are planar; give their regions as one Region, or plan in 2-D"
+               if isinstance(con, Corridor) else
+               "time windows on regions and obstacles are not supported for 3-D formations"
+               if con.start is not None or con.end is not None else
+               "moving obstacles are not supported for 3-D formations"
+               if isinstance(con, Obstacle) and con.moving else None)
+        if why:
+            raise FormqpError(f"constraints[{i}]: {con.label()}: {why}")
+
+
+def _pieces(constraints: tuple[Constraint, ...]) -> tuple[list[_Piece], list[NDArray]]:
+    """Convex obstacle pieces with their levels, and the convex regions' polygons: a
+    non-convex region is its bounding box and the walls of the box outside it (walls
+    at every height, :attr:`Region.walls`)."""
+    pieces: list[_Piece] = []
+    regions: list[NDArray] = []
+    for con in constraints:
+        if isinstance(con, Obstacle):
+            pieces += [(p, con.clearance, con.levels) for p in con.plan_pieces]
+        elif isinstance(con, Region):
+            if con.convex:
+                regions.append(con.array)
+            else:
+                box, walls = con.walls
+                regions.append(box)
+                pieces += [(w, 0.0, (-math.inf, math.inf)) for w in walls]
+    return pieces, regions
+
+
+def _reach(piece: _Piece, below: float, above: float, backoff: float) -> tuple[float, float]:
+    """The centroid altitudes ``(a, b)`` at which the piece reaches the footprint."""
+    _, d, (lo, hi) = piece
+    return lo - d - above - backoff, hi + d + below + backoff
+
+
+def layer_edges(problem: ReducedProblem, pieces: list[_Piece], below: float, above: float,
+                length: float) -> NDArray[np.float64]:
+    """The layers' altitude boundaries (increasing): the admissible band, cut at every
+    level where an obstacle starts or stops reaching the footprint.
+
+    Raises
+    ------
+    InfeasibleError
+        The regions' altitude ranges leave the formation no height to fly at.
+    """
+    f = problem.formation
+    backoff = BACKOFF * length
+    reach = [_reach(p, below, above, backoff) for p in pieces]
+    finite = [v for ab in reach for v in ab if math.isfinite(v)]
+    ends = [float(f.start_centroid[2]), float(f.goal_centroid[2])]
+    margin = below + above + 0.5 * length
+    lo, hi = min(ends + finite) - margin, max(ends + finite) + margin
+    for con in problem.constraints:
+        if isinstance(con, Region) and con.z is not None:
+            lo = max(lo, con.levels[0] + below + backoff)
+            hi = min(hi, con.levels[1] - above - backoff)
+    if not lo < hi:
+        raise InfeasibleError(
+            f"the regions' altitude ranges leave no height for the formation (it reaches "
+            f"{below:.4g} m below and {above:.4g} m above its centroid)",
+            constraints=tuple(c.label() for c in problem.constraints
+                              if isinstance(c, Region) and c.z is not None))
+    cuts = sorted({lo, hi, *(v for v in finite if lo < v < hi)})
+    # Levels closer than the back-off are one level (no layer thinner than rounding).
+    edges = [cuts[0]]
+    for v in cuts[1:]:
+        if v - edges[-1] > backoff:
+            edges.append(v)
+    edges[-1] = hi
+    return np.array(edges)
+
+
+def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
+            regions: list[NDArray], edges: NDArray, width: float, margin: float,
+            length: float) -> list[CellSet]:
+    """The cells of each layer, their cells carrying the layer's altitudes."""
+    f = problem.formation
+    below, above = extent(f.offsets)
+    turn = problem.heading_change
+    slices = slice_edges(min(0.0, turn) - margin, max(0.0, turn) + margin, width)
+    flat = replace(problem, constraints=tuple(c for c in problem.constraints
+                                              if isinstance(c, Obstacle)))
+    box = admissible_box(flat, shape, length)
+    reach = [_reach(p, below, above, BACKOFF * length) for p in pieces]
+    out = []
+    for z0, z1 in itertools.pairwise(edges):
+        on = [(p[0], p[1]) for p, (a, b) in zip(pieces, reach, strict=True)
+              if a < z1 and b > z0]
+        cells = build_cells(shape, on, regions, box, slices, length)
+        out.append(CellSet(tuple(replace(c, floor=float(z0), ceiling=float(z1))
+                                 for c in cells.cells),
+                           cells.edges, cells.width, cells.polygons))
+    return out
+
+
+def _joined(layers: list[CellSet], edges: NDArray, level: float, tol: float
+            ) -> tuple[CellSet, tuple[NDArray[np.int64], NDArray[np.float64]]]:
+    """All layers' cells as one set, and their crossings as poses ``(x, y, z, θ)``:
+    within a layer at ``level`` clipped into it (the route QP chooses the height),
+    between a layer and the next at the altitude they share."""
+    first = np.cumsum([0] + [len(s) for s in layers])
+    pairs, points = [np.zeros((0, 2), int)], [np.zeros((0, 4))]
+    for j, s in enumerate(layers):
+        inside = min(max(level, float(edges[j])), float(edges[j + 1]))
+        links = [(crossings(s, tol), first[j], first[j], inside)]
+        if j + 1 < len(layers):
+            links.append((crossings(s, tol, layers[j + 1]), first[j], first[j + 1],
+                          float(edges[j + 1])))
+        for (pr, pt), a, b, z in links:
+            pairs.append(np.stack([pr[:, 0] + a, pr[:, 1] + b], axis=1))
+            points.append(np.column_stack([pt[:, :2], np.full(len(pt), z), pt[:, 2]]))
+    cells = tuple(c for s in layers for c in s.cells)
+    polys = tuple(p for s in layers for p in s.polygons)
+    joined = CellSet(cells, layers[0].edges, layers[0].width, polys)
+    return joined, (np.concatenate(pairs).astype(int), np.concatenate(points))
+
+
+def _search(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
+            regions: list[NDArray], edges: NDArray, length: float, routes: int
+            ) -> tuple[CellSet, list[Route], float, float]:
+    """Cells and routes, the yaw slices halved while none is found: ``(cells, routes,
+    slice width, seconds)``."""
+    f = problem.formation
+    scale = math.sqrt(f.inertia / f.mass)
+    tol = 1e-7 * length
+    ends = (f.start_centroid, 0.0), (f.goal_centroid, problem.heading_change)
+    level = 0.5 * float(f.start_centroid[2] + f.goal_centroid[2])
+    t = time.perf_counter()
+    w = WIDTH
+    while True:
+        layers = _layers(problem, shape, pieces, regions, edges, w, TURN_MARGIN[w < WIDTH],
+                         length)
+        cells, crossed = _joined(layers, edges, level, tol)
+        graph = route_graph(cells, *ends, scale, tol, crossed)
+        found: list[Route] = []
+        for spread in (True, False):
+            for route in cell_routes(cells, *ends, scale, routes, tol, spread, None, graph):
+                if all(route.cells != r.cells for r in found):
+                    found.append(route)
+        if found or w <= MIN_WIDTH * (1 + 1e-9):
+            return cells, found, w, time.perf_counter() - t
+        w /= 2
+
+
+def _end_violation(problem: ReducedProblem, shape: NDArray) -> tuple[float, str, str]:
+    """The worst violation at the fixed start and goal poses: ``(metres, pose, label)``."""
+    f = problem.formation
+    below, above = extent(f.offsets)
+    worst = (0.0, "", "")
+    for name, t, c, th in (("start", 0.0, f.start_centroid, 0.0),
+                           ("goal", problem.duration, f.goal_centroid, problem.heading_change)):
+        pts = c[:2] + shape @ rotation_matrix(np.asarray(th)).T
+        heights = np.array([[c[2] - below, c[2] + above]])
+        for con in problem.constraints:
+            if isinstance(con, Region | Obstacle):
+                bad = geometric_violation(con, np.array([t]), pts[None], heights)
+                if bad > worst[0]:
+                    worst = (bad, name, con.label())
+    return worst
+
+
+def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], solver: str,
+          settings: Mapping[str, Any] | None, length: float
+          ) -> tuple[RoutePlan | None, int]:
+    """The cheapest route plan that passes the dense check, and the QPs solved."""
+    f = problem.formation
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    base = assemble_spatial(replace(problem, constraints=standard))
+    bare = assemble_spatial(replace(problem, constraints=())) if standard else None
+    name = pick(base) if str(solver).lower() == AUTO else solver
+    require_matrices(name)
+    run = get_solver(name)
+    options = dict(settings or {})
+
+    def solve(qp: Any) -> Solution:
+        return run(qp, **options)
+
+    scale = math.sqrt(f.inertia / f.mass)
+    plans, qps = [], 0
+    for route in found:
+        rp = solve_route(base, cells, route, scale, solve, bare)
+        if rp is None:
+            continue
+        qps += rp.qps
+        if rp.feasible:
+            plans.append(rp)
+    for rp in sorted(plans, key=lambda p: p.cost):
+        # Clear by construction; the check guards the construction.
+        if dense_violation(problem, None, rp.centroid, rp.heading)[0] <= TOL * length:
+            return rp, qps
+    return None, qps
+
+
+def plan_air(problem: ReducedProblem, solver: str = AUTO,
+             settings: Mapping[str, Any] | None = None, mode: str = "global",
+             initial: Any = None, routes: int = ROUTES) -> Plan:
+    """Plan a 3-D formation among obstacles and regions with altitude ranges: the
+    cheapest route plan through the altitude layers' cells (see the module's notes).
+
+    Parameters
+    ----------
+    problem : ReducedProblem
+        Of a :class:`~formqp.model.spatial.SpatialFormation`, with convex or
+        non-convex regions and obstacles (no corridors, windows or moving obstacles).
+    solver, settings
+        The backend of the route QPs (``"auto"``: :func:`formqp.solvers.pick`).
+    mode, initial
+        Only ``"global"`` and None are taken (there is no polish).
+    routes : int
+        Distinct cell sequences sought by each of the two searches.
+
+    Returns
+    -------
+    Plan
+        ``mode="global"``, with ``route`` (:class:`RouteInfo`, ``polished=False``).
+
+    Raises
+    ------
+    FormqpError
+        A mode, ``initial`` or constraint that 3-D plans do not take.
+    InfeasibleError
+        The start or goal pose is not clear, or no route exists at the finest slices.
+    ConvergenceError
+        Routes exist but no route QP gave a plan that passes the dense check.
+    """
+    _refuse(problem, mode, initial)
+    f = problem.formation
+    shape = convex_hull(f.offsets[:, :2])
+    length = max(1e-3, float(np.linalg.norm(f.goal_centroid - f.start_centroid)),
+                 float(np.linalg.norm(f.offsets, axis=1).max()))
+    bad, pose, label = _end_violation(problem, shape)
+    if bad > 1e-9 * length:
+        raise InfeasibleError(f"the {pose} pose is not clear of {label} (by {bad:.4g} m): "
+                              f"the formation reaches from {extent(f.offsets)[0]:.4g} m "
+                              f"below to {extent(f.offsets)[1]:.4g} m above its centroid",
+                              constraints=(label,))
+    pieces, regions = _pieces(problem.constraints)
+    below, above = extent(f.offsets)
+    edges = layer_edges(problem, pieces, below, above, length)
+    cells, found, w, t_cells = _search(problem, shape, pieces, regions, edges, length, routes)
+    geometric = tuple(c.label() for c in problem.constraints if isinstance(c, GEOMETRIC))
+    if not found:
+        raise InfeasibleError(
+            f"no route exists: the cells of {len(edges) - 1} altitude layers (yaw slices "
+            f"down to {math.degrees(w):.3g}°) connect no path from the start pose to the "
+            f"goal pose; the footprint's smallest width is {smallest_width(shape):.4g} m "
+            f"and its height {below + above:.4g} m", constraints=geometric)
+    t = time.perf_counter()
+    best, qps = _best(problem, cells, found, solver, settings, length)
+    if best is None:
+        raise ConvergenceError(f"3-D global mode: {len(found)} route(s) through the cells "
+                               f"exist, but no route QP gave a plan that passes the dense "
+                               f"check ({qps} QPs)", None)
+    ids = best.route.cells
+    info = RouteInfo(
+        cells=len(cells), slice_width=w, route=ids,
+        route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
+                          for i in ids),
+        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
+        switch_nodes=best.switches, routes_tried=len(found), route_qps=qps,
+        route_cost=best.cost, polished=False, polish_steps=0,
+        polish_error="no polish for 3-D formations: the route plan",
+        cells_time=t_cells, graph_time=0.0, route_time=time.perf_counter() - t,
+        polish_time=0.0, polishes=0, polish_qps=0)
+    return Plan(formation=f, times=problem.times, centroid=best.centroid,
+                heading=best.heading, solution=best.solution,
+                constraints=problem.constraints, mode="global", route=info)
