@@ -55,10 +55,13 @@ from ..solvers.base import Solution
 from .cells import BACKOFF, CellSet, build_cells, slice_edges
 from .global_mode import MIN_WIDTH, ROUTES, TOL, TURN_MARGIN, WIDTH, admissible_box
 from .graph import Route, cell_routes, crossings, route_graph
-from .routes import RoutePlan, solve_route
+from .routes import RoutePlan, route_plan_at, solve_route
 from .setup import GEOMETRIC, dense_violation, require_matrices, smallest_width
 
-__all__ = ["extent", "layer_edges", "plan_air"]
+__all__ = ["SHIFT_QPS", "extent", "layer_edges", "plan_air"]
+
+#: QPs allowed to the switch-node search of each of the cheapest route plans.
+SHIFT_QPS = 80
 
 # One planar piece that the footprint must keep clear of, its clearance and levels.
 _Piece = tuple[NDArray[np.float64], float, tuple[float, float]]
@@ -242,6 +245,30 @@ def _end_violation(problem: ReducedProblem, shape: NDArray) -> tuple[float, str,
     return worst
 
 
+def _shifted(base: Any, cells: CellSet, rp: RoutePlan, solve: Any) -> RoutePlan:
+    """The route plan with its switch nodes moved one at a time, by 4, 2 then 1 nodes,
+    while that lowers the cost (within :data:`SHIFT_QPS` QPs): the constant-speed
+    re-split of :func:`.routes.solve_route` keeps where a layer is entered, which is
+    what a route over or under an obstacle most depends on."""
+    K = base.problem.steps
+    best, qps = rp, rp.qps
+    for step in (4, 2, 1):
+        moved = True
+        while moved and qps - rp.qps < SHIFT_QPS:
+            moved = False
+            for r in range(len(best.switches)):
+                for d in (-step, step):
+                    sw = list(best.switches)
+                    sw[r] += d
+                    if not 0 < sw[r] < K or sorted(sw) != sw:
+                        continue
+                    got = route_plan_at(base, cells, best.route, tuple(sw), solve)
+                    qps += 1
+                    if got is not None and got.cost < best.cost * (1.0 - 1e-9):
+                        best, moved = got, True
+    return replace(best, qps=qps)
+
+
 def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], solver: str,
           settings: Mapping[str, Any] | None, length: float
           ) -> tuple[RoutePlan | None, int]:
@@ -267,6 +294,10 @@ def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], solver: s
         qps += rp.qps
         if rp.feasible:
             plans.append(rp)
+    plans = sorted(plans, key=lambda p: p.cost)
+    for i, rp in enumerate(plans[:2]):
+        plans[i] = _shifted(base, cells, rp, solve)
+        qps += plans[i].qps - rp.qps
     for rp in sorted(plans, key=lambda p: p.cost):
         # Clear by construction; the check guards the construction.
         if dense_violation(problem, None, rp.centroid, rp.heading)[0] <= TOL * length:

@@ -41,7 +41,7 @@ from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route, metric
 
-__all__ = ["RoutePlan", "energy", "initial_switches", "solve_route"]
+__all__ = ["RoutePlan", "energy", "initial_switches", "route_plan_at", "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -229,6 +229,15 @@ def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
         return None
     c, th = qp.unpack(solution.x)
     return c, th, solution
+
+
+def route_plan_at(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
+                  solve: Callable[[QP], Solution]) -> RoutePlan | None:
+    """The plan along ``route`` with these switch nodes (None if its QP gives none)."""
+    got = _solve(base, cells, route, switches, solve)
+    if got is None:
+        return None
+    return RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], 1)
 
 
 def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
