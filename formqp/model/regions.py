@@ -147,7 +147,7 @@ def altitudes(owner: str, value: Any) -> tuple[float | None, float | None] | Non
         return None
     where = f"{owner}.z"
     try:
-        items = list(value)
+        items = list(value) if not isinstance(value, str | bytes) else [value]
     except TypeError:
         raise FormqpError(f"{where}: expected (lo, hi) heights in metres (None for no floor "
                           f"or no ceiling), got {value!r}") from None

@@ -34,11 +34,12 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Mapping
-from dataclasses import replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
 from ..errors import ConvergenceError, FormqpError, InfeasibleError
@@ -46,16 +47,18 @@ from ..geometry import convex_hull, rotation_matrix
 from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Corridor, Obstacle, Region
+from ..qp.assembly import QP
 from ..qp.spatial import assemble_spatial
 from ..recovery.checks import geometric_violation
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import AUTO, get_solver, pick
 from ..solvers.base import Solution
-from .cells import BACKOFF, CellSet, build_cells, slice_edges
+from .cells import BACKOFF, Cell, CellSet, build_cells, slice_edges
 from .global_mode import MIN_WIDTH, ROUTES, TOL, TURN_MARGIN, WIDTH, admissible_box
 from .graph import Route, cell_routes, crossings, route_graph
-from .routes import RoutePlan, route_plan_at, solve_route
+from .lift import lift
+from .routes import RoutePlan, energy, route_plan_at, solve_route
 from .setup import GEOMETRIC, dense_violation, require_matrices, smallest_width
 
 __all__ = ["SHIFT_QPS", "extent", "layer_edges", "plan_air"]
@@ -65,6 +68,8 @@ SHIFT_QPS = 80
 
 # One planar piece that the footprint must keep clear of, its clearance and levels.
 _Piece = tuple[NDArray[np.float64], float, tuple[float, float]]
+# A convex region's polygon and levels.
+_Area = tuple[NDArray[np.float64], tuple[float, float]]
 
 
 def extent(offsets: NDArray[np.float64]) -> tuple[float, float]:
@@ -94,21 +99,21 @@ def _refuse(problem: ReducedProblem, mode: str, initial: Any) -> None:
             raise FormqpError(f"constraints[{i}]: {con.label()}: {why}")
 
 
-def _pieces(constraints: tuple[Constraint, ...]) -> tuple[list[_Piece], list[NDArray]]:
-    """Convex obstacle pieces with their levels, and the convex regions' polygons: a
-    non-convex region is its bounding box and the walls of the box outside it (walls
-    at every height, :attr:`Region.walls`)."""
+def _pieces(constraints: tuple[Constraint, ...]) -> tuple[list[_Piece], list[_Area]]:
+    """Convex obstacle pieces with their levels, and the convex regions' polygons with
+    theirs: a non-convex region is its bounding box and the walls of the box outside
+    it (walls at every height, :attr:`Region.walls`)."""
     pieces: list[_Piece] = []
-    regions: list[NDArray] = []
+    regions: list[_Area] = []
     for con in constraints:
         if isinstance(con, Obstacle):
             pieces += [(p, con.clearance, con.levels) for p in con.plan_pieces]
         elif isinstance(con, Region):
             if con.convex:
-                regions.append(con.array)
+                regions.append((con.array, con.levels))
             else:
                 box, walls = con.walls
-                regions.append(box)
+                regions.append((box, con.levels))
                 pieces += [(w, 0.0, (-math.inf, math.inf)) for w in walls]
     return pieces, regions
 
@@ -157,7 +162,7 @@ def layer_edges(problem: ReducedProblem, pieces: list[_Piece], below: float, abo
 
 
 def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
-            regions: list[NDArray], edges: NDArray, width: float, margin: float,
+            regions: list[_Area], edges: NDArray, width: float, margin: float,
             length: float) -> list[CellSet]:
     """The cells of each layer, their cells carrying the layer's altitudes."""
     f = problem.formation
@@ -172,7 +177,7 @@ def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
     for z0, z1 in itertools.pairwise(edges):
         on = [(p[0], p[1]) for p, (a, b) in zip(pieces, reach, strict=True)
               if a < z1 and b > z0]
-        cells = build_cells(shape, on, regions, box, slices, length)
+        cells = build_cells(shape, on, [r for r, _ in regions], box, slices, length)
         out.append(CellSet(tuple(replace(c, floor=float(z0), ceiling=float(z1))
                                  for c in cells.cells),
                            cells.edges, cells.width, cells.polygons))
@@ -202,7 +207,7 @@ def _joined(layers: list[CellSet], edges: NDArray, level: float, tol: float
 
 
 def _search(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
-            regions: list[NDArray], edges: NDArray, length: float, routes: int
+            regions: list[_Area], edges: NDArray, length: float, routes: int
             ) -> tuple[CellSet, list[Route], float, float]:
     """Cells and routes, the yaw slices halved while none is found: ``(cells, routes,
     slice width, seconds)``."""
@@ -245,6 +250,39 @@ def _end_violation(problem: ReducedProblem, shape: NDArray) -> tuple[float, str,
     return worst
 
 
+def _meet(a: Cell, b: Cell, pa: shapely.Polygon, pb: shapely.Polygon, tol: float) -> bool:
+    """Whether two cells share a pose (the rule of :func:`.graph.crossings`, with the
+    layers: the same or next to each other)."""
+    if abs(a.slice - b.slice) > 1 or not (a.floor == b.floor or a.ceiling == b.floor
+                                          or b.ceiling == a.floor):
+        return False
+    common = pa.intersection(pb)
+    flat = a.slice == b.slice and a.floor == b.floor
+    return bool(common.length > tol if flat else common.area > tol * tol)
+
+
+def _shortcut(cells: CellSet, route: Route, tol: float) -> Route:
+    """The route without the cells it can skip (their neighbours share a pose): the
+    crossings' cells are triangles and slices, and a route through many of them ties
+    the plan to more than the obstacles do."""
+    ids, pts = list(route.cells), list(route.points)
+    r = 1
+    while r < len(ids) - 1:
+        a, b = ids[r - 1], ids[r + 1]
+        if a == b or _meet(cells.cells[a], cells.cells[b], cells.polygons[a],
+                           cells.polygons[b], tol):
+            # The two crossings round the skipped cell become one, between them.
+            pts[r:r + 2] = [0.5 * (pts[r] + pts[r + 1])]
+            del ids[r]
+            if a == b:
+                del ids[r]
+                pts[r - 1:r + 1] = [0.5 * (pts[r - 1] + pts[r])]
+            r = max(1, r - 1)
+        else:
+            r += 1
+    return Route(tuple(ids), np.array(pts), route.length)
+
+
 def _shifted(base: Any, cells: CellSet, rp: RoutePlan, solve: Any) -> RoutePlan:
     """The route plan with its switch nodes moved one at a time, by 4, 2 then 1 nodes,
     while that lowers the cost (within :data:`SHIFT_QPS` QPs): the constant-speed
@@ -269,11 +307,18 @@ def _shifted(base: Any, cells: CellSet, rp: RoutePlan, solve: Any) -> RoutePlan:
     return replace(best, qps=qps)
 
 
-def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], solver: str,
-          settings: Mapping[str, Any] | None, length: float
-          ) -> tuple[RoutePlan | None, int]:
-    """The cheapest route plan that passes the dense check, and the QPs solved."""
-    f = problem.formation
+@dataclass(frozen=True)
+class _Solve:
+    """The problem's QP without the geometry (and without any constraint, when it has
+    standard ones), and the backend that solves each route's and step's QP."""
+
+    base: QP
+    bare: QP | None
+    run: Callable[[QP], Solution]
+
+
+def _solver(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None
+            ) -> _Solve:
     standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
     base = assemble_spatial(replace(problem, constraints=standard))
     bare = assemble_spatial(replace(problem, constraints=())) if standard else None
@@ -282,12 +327,21 @@ def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], solver: s
     run = get_solver(name)
     options = dict(settings or {})
 
-    def solve(qp: Any) -> Solution:
+    def solve(qp: QP) -> Solution:
         return run(qp, **options)
 
+    return _Solve(base, bare, solve)
+
+
+def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], how: _Solve,
+          length: float) -> tuple[RoutePlan | None, int]:
+    """The cheapest route plan that passes the dense check, and the QPs solved."""
+    f = problem.formation
+    base, bare, solve = how.base, how.bare, how.run
     scale = math.sqrt(f.inertia / f.mass)
     plans, qps = [], 0
-    for route in found:
+    short = [_shortcut(cells, r, 1e-7 * length) for r in found]
+    for route in found + [r for r in short if all(r.cells != q.cells for q in found)]:
         rp = solve_route(base, cells, route, scale, solve, bare)
         if rp is None:
             continue
@@ -360,11 +414,25 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
             f"goal pose; the footprint's smallest width is {smallest_width(shape):.4g} m "
             f"and its height {below + above:.4g} m", constraints=geometric)
     t = time.perf_counter()
-    best, qps = _best(problem, cells, found, solver, settings, length)
+    how = _solver(problem, solver, settings)
+    best, qps = _best(problem, cells, found, how, length)
     if best is None:
         raise ConvergenceError(f"3-D global mode: {len(found)} route(s) through the cells "
                                f"exist, but no route QP gave a plan that passes the dense "
                                f"check ({qps} QPs)", None)
+    t_route = time.perf_counter() - t
+    t = time.perf_counter()
+    centroid, heading, step, steps = lift(problem, how.base, shape, (below, above), pieces,
+                                          regions, best.centroid, best.heading, how.run,
+                                          TOL * length)
+    # The cells' yaw slices leave their mark on the route's yaw, which the polish keeps:
+    # from the polished centroids with the unconstrained yaw (constant rate) too.
+    line = np.linspace(0.0, problem.heading_change, problem.steps + 1)
+    other = lift(problem, how.base, shape, (below, above), pieces, regions, centroid, line,
+                 how.run, TOL * length)
+    if other[2] is not None and energy(how.base, *other[:2]) < energy(how.base, centroid,
+                                                                      heading):
+        centroid, heading, step, steps = other[0], other[1], other[2], steps + other[3]
     ids = best.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
@@ -372,10 +440,10 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
                           for i in ids),
         route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
         switch_nodes=best.switches, routes_tried=len(found), route_qps=qps,
-        route_cost=best.cost, polished=False, polish_steps=0,
-        polish_error="no polish for 3-D formations: the route plan",
-        cells_time=t_cells, graph_time=0.0, route_time=time.perf_counter() - t,
-        polish_time=0.0, polishes=0, polish_qps=0)
-    return Plan(formation=f, times=problem.times, centroid=best.centroid,
-                heading=best.heading, solution=best.solution,
+        route_cost=best.cost, polished=step is not None, polish_steps=steps,
+        polish_error="" if step is not None else "no step of the polish lowered the cost",
+        cells_time=t_cells, graph_time=0.0, route_time=t_route,
+        polish_time=time.perf_counter() - t, polishes=1, polish_qps=steps)
+    return Plan(formation=f, times=problem.times, centroid=centroid, heading=heading,
+                solution=best.solution if step is None else step,
                 constraints=problem.constraints, mode="global", route=info)
