@@ -1,9 +1,10 @@
 """3-D formations among obstacles and regions with altitude ranges (formqp.obstacles.air).
 
-Known answers: a bridge the formation fits under changes nothing (the closed form);
-over a low wall or under an overhang the cost lies between the continuous shortest
-path's energy (a closed-form lower bound) and a little above it; through a window the
-plan agrees with an independent IPOPT solve of the full 3N-state problem.
+Known answers: a bridge the formation fits under changes nothing (the closed form),
+nor does a window the straight line passes; over a low wall or under an overhang the
+cost lies just above the continuous shortest path's energy (a closed-form lower
+bound); elsewhere the plan agrees with an independent IPOPT solve of the full
+3N-state problem (formqp.bench.baselines.full_spatial).
 """
 
 from __future__ import annotations
@@ -101,6 +102,15 @@ def test_through_a_window_in_a_wall():
     assert np.all((plan.centroid[inside, 2] >= 1.5) & (plan.centroid[inside, 2] <= 3.5))
 
 
+def test_through_a_window_on_the_straight_line_the_cost_is_the_closed_form():
+    start = SQUARE + [0.0, 0.0, 2.5]   # the line passes the window 5 cm under its top
+    plan = _plan(start, [10.0, 0.0, -3.0], _window())
+    _held(plan)
+    free = formqp.closed_form(start, start + [10.0, 0.0, -3.0], T, K)
+    assert plan.route.route_cost > free.cost * (1 + 1e-3)   # the cells cost more
+    assert plan.cost == pytest.approx(free.cost, rel=1e-6)    # the polish does not
+
+
 def test_window_agrees_with_the_ipopt_baseline():
     pytest.importorskip("casadi")
     from formqp.bench.baselines.full_spatial import solve_full_spatial
@@ -113,7 +123,7 @@ def test_window_agrees_with_the_ipopt_baseline():
     assert ref.distance_error <= 1e-8
     # IPOPT starts on formqp's side of each prism, with any separating plane (formqp's
     # polish keeps vertical or horizontal ones, at the route's yaw or a constant
-    # rate): never dearer, and formqp's plan is within 2 % of it (1.2 % measured).
+    # rate): never dearer, and formqp's plan is within 2 % of it (0.8 % measured).
     assert ref.cost <= plan.cost * (1 + 1e-7)
     assert plan.cost <= ref.cost * 1.02
 

@@ -426,13 +426,19 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
                                           regions, best.centroid, best.heading, how.run,
                                           TOL * length)
     # The cells' yaw slices leave their mark on the route's yaw, which the polish keeps:
-    # from the polished centroids with the unconstrained yaw (constant rate) too.
+    # from the polished centroids with the unconstrained yaw (constant rate) too, and
+    # from the unconstrained optimum itself (the planes chosen where it runs into the
+    # obstacles), the cheapest that passes the dense check kept.
     line = np.linspace(0.0, problem.heading_change, problem.steps + 1)
-    other = lift(problem, how.base, shape, (below, above), pieces, regions, centroid, line,
-                 how.run, TOL * length)
-    if other[2] is not None and energy(how.base, *other[:2]) < energy(how.base, centroid,
-                                                                      heading):
-        centroid, heading, step, steps = other[0], other[1], other[2], steps + other[3]
+    s = (problem.times / problem.duration)[:, None]
+    straight = (1.0 - s) * f.start_centroid + s * f.goal_centroid
+    for c0, th0, clear in ((centroid, line, True), (straight, line, False)):
+        other = lift(problem, how.base, shape, (below, above), pieces, regions, c0, th0,
+                     how.run, TOL * length, clear)
+        steps += other[3]
+        if other[2] is not None and (energy(how.base, *other[:2])
+                                     < energy(how.base, centroid, heading)):
+            centroid, heading, step = other[0], other[1], other[2]
     ids = best.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,

@@ -143,10 +143,12 @@ def _step_qp(base: QP, shape: NDArray, extent: tuple[float, float], pieces: Sequ
 def lift(problem: ReducedProblem, base: QP, shape: NDArray, extent: tuple[float, float],
          pieces: Sequence[Piece], regions: Sequence[tuple[NDArray, tuple[float, float]]],
          centroid: NDArray, heading: NDArray, solve: Callable[[QP], Solution],
-         tol: float) -> tuple[NDArray, NDArray, Solution | None, int]:
+         tol: float, clear: bool = True) -> tuple[NDArray, NDArray, Solution | None, int]:
     """Polish a clear plan (see the module's notes): ``(centroid, heading, the last
-    kept step's solution or None, steps)``; the plan as given when no step helps."""
-    cost = energy(base, centroid, heading)
+    kept step's solution or None, steps)``; the plan as given when no step helps.
+    ``clear=False``: a start that need not be clear (the straight line), whose first
+    step is kept if it passes the dense check, whatever it costs."""
+    cost = energy(base, centroid, heading) if clear else np.inf
     kept: Solution | None = None
     steps = 0
     while steps < LIFT_STEPS:
