@@ -253,3 +253,17 @@ z = [-1, 3]
     assert result.plan.cost == pytest.approx(direct.cost, rel=1e-9)
     with pytest.raises(ScenarioError, match=r"constraints\[0\].*Obstacle.z: lo must be below"):
         parse_scenario(text.replace("z = [-1, 3]", "z = [3, -1]"))
+
+
+def test_the_figure_draws_the_obstacles_as_prisms():
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from formqp.io.figures import plan_figure_3d, render_figure_3d
+    start = SQUARE + [0.0, 3.0, 2.5]
+    plan = _plan(start, [10.0, -6.0, -3.0], _window())
+    fig = plan_figure_3d(plan)
+    prisms = [c for c in fig.axes[0].collections if isinstance(c, Poly3DCollection)]
+    assert len(prisms) == 4
+    notes = {t.get_text() for t in fig.axes[1].texts}
+    assert {"z ≤ 1.5 m", "z ≥ 3.5 m"} <= notes
+    assert render_figure_3d(plan).startswith(b"\x89PNG")

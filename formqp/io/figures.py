@@ -32,6 +32,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 from numpy.typing import NDArray
 
 from ..geometry import convex_hull
@@ -582,6 +583,10 @@ def _view_3d(ax: Any, plan: Trajectory, snapshots: int) -> None:
                edgecolors=list(map(tuple, colors)), depthshade=False)
     ax.scatter(f.goal[:, 0], f.goal[:, 1], f.goal[:, 2], s=size, marker="x", c=colors,
                depthshade=False)
+    if _draw_prisms(ax, plan, paths):
+        keys_extra = [(Patch(facecolor="0.35", alpha=0.35), "obstacle")]
+    else:
+        keys_extra = []
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
@@ -592,10 +597,33 @@ def _view_3d(ax: Any, plan: Trajectory, snapshots: int) -> None:
             (Line2D([], [], marker="o", markerfacecolor="none", markeredgecolor="0.2",
                     linestyle="none"), "start"),
             (Line2D([], [], marker="x", color="0.2", linestyle="none"), "goal"),
-            *_agent_key(ax, n)]
+            *keys_extra, *_agent_key(ax, n)]
     handles, labels = zip(*keys, strict=True)
     ax.legend(handles, labels, loc="upper left", fontsize=7, ncols=2 if len(keys) > 6 else 1,
               framealpha=0.8)
+
+
+def _draw_prisms(ax: Any, plan: Trajectory, paths: NDArray[np.float64]) -> bool:
+    """The obstacles of a 3-D plan as prisms between their altitudes, an end at the
+    ground or the sky cut a little beyond the agents' heights; whether any was drawn."""
+    obstacles = [c for c in plan.constraints if isinstance(c, Obstacle)]
+    if not obstacles:
+        return False
+    z = paths[..., 2]
+    pad = 0.25 * max(float(np.ptp(z)), 1.0)
+    floor, ceiling = float(z.min()) - pad, float(z.max()) + pad
+    for con in obstacles:
+        lo, hi = (float(np.clip(v, floor, ceiling)) for v in con.levels)
+        if hi <= lo:
+            continue
+        v = con.array
+        low, high = np.c_[v, np.full(len(v), lo)], np.c_[v, np.full(len(v), hi)]
+        nxt = np.roll(np.arange(len(v)), -1)
+        faces = [np.array([low[i], low[j], high[j], high[i]])
+                 for i, j in zip(range(len(v)), nxt, strict=True)] + [low, high]
+        ax.add_collection3d(Poly3DCollection(faces, facecolor="0.35", edgecolor="0.15",
+                                             linewidth=0.3, alpha=0.25))
+    return True
 
 
 def _top_view(ax: Axes, plan: Trajectory, snapshots: int) -> None:
@@ -604,6 +632,15 @@ def _top_view(ax: Axes, plan: Trajectory, snapshots: int) -> None:
     colors = _colors(n)
     for con in plan.constraints:
         _draw_areas(ax, con, plan.duration)
+        z = getattr(con, "z", None)
+        if z is not None:
+            # The altitude range the top view cannot show, as a note on the polygon.
+            lo, hi = z
+            note = (f"z ≤ {hi:g} m" if lo is None else f"z ≥ {lo:g} m" if hi is None
+                    else f"z {lo:g}–{hi:g} m")
+            ax.annotate(note, tuple(con.array.mean(axis=0)), ha="center", va="center",
+                        fontsize=7, color="white" if isinstance(con, Obstacle) else "green",
+                        zorder=3)
     paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))
     shown = shown_agents(n)
     ax.add_collection(LineCollection(list(np.transpose(paths[:, shown, :2], (1, 0, 2))),
