@@ -633,7 +633,7 @@ def _top_view(ax: Axes, plan: Trajectory, snapshots: int) -> None:
     for con in plan.constraints:
         _draw_areas(ax, con, plan.duration)
         z = getattr(con, "z", None)
-        if z is not None:
+        if isinstance(con, Obstacle | Region) and z is not None:
             # The altitude range the top view cannot show, as a note on the polygon.
             lo, hi = z
             note = (f"z ≤ {hi:g} m" if lo is None else f"z ≥ {lo:g} m" if hi is None
