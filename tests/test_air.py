@@ -111,6 +111,7 @@ def test_through_a_window_on_the_straight_line_the_cost_is_the_closed_form():
     assert plan.cost == pytest.approx(free.cost, rel=1e-6)    # the polish does not
 
 
+@pytest.mark.slow
 def test_window_agrees_with_the_ipopt_baseline():
     pytest.importorskip("casadi")
     from formqp.bench.baselines.full_spatial import solve_full_spatial
@@ -152,6 +153,7 @@ def test_a_ceiling_below_the_wall_leaves_no_route():
     _held(_plan(SQUARE, [10.0, 0.0, 0.0], [Region(room, z=(0.0, 4.0)), wall]))
 
 
+@pytest.mark.slow
 def test_a_window_too_small_leaves_no_route():
     def block(y0, y1, z=None):
         return Obstacle([(4.0, y0), (6.0, y0), (6.0, y1), (4.0, y1)], z=z)
@@ -259,11 +261,26 @@ def test_the_figure_draws_the_obstacles_as_prisms():
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     from formqp.io.figures import plan_figure_3d, render_figure_3d
-    start = SQUARE + [0.0, 3.0, 2.5]
-    plan = _plan(start, [10.0, -6.0, -3.0], _window())
+    cons = [Obstacle(ACROSS, z=(None, 3.0)), Obstacle([(8, 3), (9, 3), (9, 4)], z=(1, 2))]
+    plan = _plan(SQUARE, [10.0, 0.0, 0.0], cons)
     fig = plan_figure_3d(plan)
     prisms = [c for c in fig.axes[0].collections if isinstance(c, Poly3DCollection)]
-    assert len(prisms) == 4
+    assert len(prisms) == 2
     notes = {t.get_text() for t in fig.axes[1].texts}
-    assert {"z ≤ 1.5 m", "z ≥ 3.5 m"} <= notes
+    assert {"z ≤ 3 m", "z 1–2 m"} <= notes
     assert render_figure_3d(plan).startswith(b"\x89PNG")
+
+
+def test_standard_constraints_with_obstacles():
+    start = SQUARE + [0.0, 3.0, 2.5]
+    # The route plans need about 2.47 m/s; the polish meets 2.45 (at its constant speed
+    # the polished path needs 2.43).
+    fast = _plan(start, [10.0, -6.0, -3.0], [*_window(), formqp.CentroidSpeed(2.45)])
+    _held(fast)
+    assert fast.max_violation <= 1e-6
+    speed = np.linalg.norm(np.diff(fast.centroid, axis=0), axis=1) / (T / K)
+    assert speed.max() <= 2.45 * (1 + 1e-6)
+    assert fast.cost > formqp.closed_form(start, start + [10.0, -6.0, -3.0], T, K).cost
+    # Slower than the straight line allows: the error of a plan without obstacles.
+    with pytest.raises(formqp.InfeasibleError, match=r"CentroidSpeed\(max=2\.0\) cannot hold"):
+        _plan(start, [10.0, -6.0, -3.0], [*_window(), formqp.CentroidSpeed(2.0)])

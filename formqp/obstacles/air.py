@@ -334,12 +334,14 @@ def _solver(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | 
 
 
 def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], how: _Solve,
-          length: float) -> tuple[RoutePlan | None, int]:
-    """The cheapest route plan that passes the dense check, and the QPs solved."""
+          length: float) -> tuple[RoutePlan | None, RoutePlan | None, int]:
+    """The cheapest route plan that passes the dense check, the cheapest one that
+    ignores the standard constraints (a start for the polish, when no route plan meets
+    them), and the QPs solved."""
     f = problem.formation
     base, bare, solve = how.base, how.bare, how.run
     scale = math.sqrt(f.inertia / f.mass)
-    plans, qps = [], 0
+    plans, qps, loose = [], 0, None
     short = [_shortcut(cells, r, 1e-7 * length) for r in found]
     for route in found + [r for r in short if all(r.cells != q.cells for q in found)]:
         rp = solve_route(base, cells, route, scale, solve, bare)
@@ -348,6 +350,8 @@ def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], how: _Sol
         qps += rp.qps
         if rp.feasible:
             plans.append(rp)
+        elif loose is None or rp.cost < loose.cost:
+            loose = rp
     plans = sorted(plans, key=lambda p: p.cost)
     for i, rp in enumerate(plans[:2]):
         plans[i] = _shifted(base, cells, rp, solve)
@@ -355,8 +359,8 @@ def _best(problem: ReducedProblem, cells: CellSet, found: list[Route], how: _Sol
     for rp in sorted(plans, key=lambda p: p.cost):
         # Clear by construction; the check guards the construction.
         if dense_violation(problem, None, rp.centroid, rp.heading)[0] <= TOL * length:
-            return rp, qps
-    return None, qps
+            return rp, loose, qps
+    return None, loose, qps
 
 
 def plan_air(problem: ReducedProblem, solver: str = AUTO,
@@ -415,41 +419,68 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
             f"and its height {below + above:.4g} m", constraints=geometric)
     t = time.perf_counter()
     how = _solver(problem, solver, settings)
-    best, qps = _best(problem, cells, found, how, length)
-    if best is None:
-        raise ConvergenceError(f"3-D global mode: {len(found)} route(s) through the cells "
-                               f"exist, but no route QP gave a plan that passes the dense "
-                               f"check ({qps} QPs)", None)
+    best, loose, qps = _best(problem, cells, found, how, length)
     t_route = time.perf_counter() - t
     t = time.perf_counter()
-    centroid, heading, step, steps = lift(problem, how.base, shape, (below, above), pieces,
-                                          regions, best.centroid, best.heading, how.run,
-                                          TOL * length)
-    # The cells' yaw slices leave their mark on the route's yaw, which the polish keeps:
-    # from the polished centroids with the unconstrained yaw (constant rate) too, and
-    # from the unconstrained optimum itself (the planes chosen where it runs into the
-    # obstacles), the cheapest that passes the dense check kept.
-    line = np.linspace(0.0, problem.heading_change, problem.steps + 1)
-    s = (problem.times / problem.duration)[:, None]
-    straight = (1.0 - s) * f.start_centroid + s * f.goal_centroid
-    for c0, th0, clear in ((centroid, line, True), (straight, line, False)):
-        other = lift(problem, how.base, shape, (below, above), pieces, regions, c0, th0,
-                     how.run, TOL * length, clear)
-        steps += other[3]
-        if other[2] is not None and (energy(how.base, *other[:2])
-                                     < energy(how.base, centroid, heading)):
-            centroid, heading, step = other[0], other[1], other[2]
-    ids = best.route.cells
+    start = best or loose
+    centroid, heading, step, steps = _polish(problem, how, shape, pieces, regions, best,
+                                             loose, TOL * length)
+    if start is None or (best is None and step is None):
+        raise ConvergenceError(f"3-D global mode: {len(found)} route(s) through the cells "
+                               f"exist, but no route QP gave a plan that passes the dense "
+                               f"check and meets the standard constraints ({qps} QPs), nor "
+                               f"did the polish", None)
+    ids = start.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
         route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
                           for i in ids),
         route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
-        switch_nodes=best.switches, routes_tried=len(found), route_qps=qps,
-        route_cost=best.cost, polished=step is not None, polish_steps=steps,
+        switch_nodes=start.switches, routes_tried=len(found), route_qps=qps,
+        route_cost=best.cost if best is not None else math.nan,
+        polished=step is not None, polish_steps=steps,
         polish_error="" if step is not None else "no step of the polish lowered the cost",
         cells_time=t_cells, graph_time=0.0, route_time=t_route,
         polish_time=time.perf_counter() - t, polishes=1, polish_qps=steps)
     return Plan(formation=f, times=problem.times, centroid=centroid, heading=heading,
-                solution=best.solution if step is None else step,
+                solution=start.solution if step is None else step,
                 constraints=problem.constraints, mode="global", route=info)
+
+
+def _polish(problem: ReducedProblem, how: _Solve, shape: NDArray, pieces: list[_Piece],
+            regions: list[_Area], best: RoutePlan | None, loose: RoutePlan | None,
+            tol: float) -> tuple[NDArray, NDArray, Solution | None, int]:
+    """The cheapest polish (:func:`.lift.lift`) that passes the dense check, from the
+    route plan (or, when no route plan met the standard constraints, the one that
+    ignores them), from it with the unconstrained yaw (a constant rate: the cells'
+    yaw slices leave their mark on the route's yaw, which a polish keeps) and from
+    the unconstrained optimum itself (the planes chosen where it runs into the
+    obstacles): ``(centroid, heading, its last step's solution or None, steps)``."""
+    f = problem.formation
+    extent_ = extent(f.offsets)
+    line = np.linspace(0.0, problem.heading_change, problem.steps + 1)
+    s = (problem.times / problem.duration)[:, None]
+    straight = (1.0 - s) * f.start_centroid + s * f.goal_centroid
+    start = best or loose
+    centroid = straight if start is None else start.centroid
+    heading = line if start is None else start.heading
+    if best is None and loose is not None and how.bare is not None:
+        # Planes at the loose plan may leave the standard constraints no room: first
+        # the polish without them, whose planes are chosen nearer the optimum.
+        centroid, heading = lift(problem, how.bare, shape, extent_, pieces, regions,
+                                 centroid, heading, how.run, tol)[:2]
+    step: Solution | None = None
+    steps = 0
+    cost = np.inf if best is None else best.cost
+    for c0, th0, clear in ((centroid, heading, best is not None), (None, line, True),
+                           (straight, line, False)):
+        if c0 is None:
+            # The first polish's centroids (the route's, if it gave no step).
+            c0, clear = centroid, step is not None or best is not None
+        got = lift(problem, how.base, shape, extent_, pieces, regions, c0, th0, how.run,
+                   tol, clear)
+        steps += got[3]
+        if got[2] is not None and energy(how.base, *got[:2]) < cost:
+            centroid, heading, step = got[0], got[1], got[2]
+            cost = energy(how.base, centroid, heading)
+    return centroid, heading, step, steps
