@@ -23,10 +23,11 @@ construction: between nodes the centroid moves on a segment and the yaw at a
 constant rate (the agents on helices), inside one cell.
 
 The admissible altitudes are a band round the start, the goal and every obstacle's
-levels, wide enough to pass over the highest or under the lowest one. There is no
-polish: the plan is the cheapest route plan that passes the dense check
-(:func:`formqp.recovery.checks.geometric_violations`, with its vertical test). Its gap
-to an independent solve is measured by :mod:`formqp.bench.baselines.full_spatial`.
+levels, wide enough to pass over the highest or under the lowest one. The cheapest
+route plan that passes the dense check (:func:`formqp.recovery.checks.
+geometric_violations`, with its vertical test) is polished on separating planes
+(:mod:`.lift`); its gap to an independent solve is measured by
+:mod:`formqp.bench.baselines.full_spatial` (``scripts/bench_air.py``).
 """
 
 from __future__ import annotations
@@ -84,8 +85,8 @@ def _refuse(problem: ReducedProblem, mode: str, initial: Any) -> None:
         raise FormqpError(f"mode: 3-D formations among obstacles are planned in the global "
                           f"mode only (altitude layers of cells), got mode={mode!r}")
     if initial is not None:
-        raise FormqpError("initial: 3-D plans among obstacles take no initial route (they "
-                          "are route plans, without a polish)")
+        raise FormqpError("initial: 3-D plans among obstacles take no initial route (the "
+                          "route search and its polish start from their own)")
     for i, con in enumerate(problem.constraints):
         if not isinstance(con, GEOMETRIC):
             continue
@@ -375,16 +376,18 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
         Of a :class:`~formqp.model.spatial.SpatialFormation`, with convex or
         non-convex regions and obstacles (no corridors, windows or moving obstacles).
     solver, settings
-        The backend of the route QPs (``"auto"``: :func:`formqp.solvers.pick`).
+        The backend of the route QPs and the polish's (``"auto"``:
+        :func:`formqp.solvers.pick`).
     mode, initial
-        Only ``"global"`` and None are taken (there is no polish).
+        Only ``"global"`` and None are taken.
     routes : int
         Distinct cell sequences sought by each of the two searches.
 
     Returns
     -------
     Plan
-        ``mode="global"``, with ``route`` (:class:`RouteInfo`, ``polished=False``).
+        ``mode="global"``, with ``route`` (:class:`RouteInfo`; ``polished`` when a
+        step of the polish gave the plan).
 
     Raises
     ------
@@ -393,7 +396,8 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
     InfeasibleError
         The start or goal pose is not clear, or no route exists at the finest slices.
     ConvergenceError
-        Routes exist but no route QP gave a plan that passes the dense check.
+        Routes exist but neither a route QP nor the polish gave a plan that passes the
+        dense check and meets the standard constraints.
     """
     _refuse(problem, mode, initial)
     f = problem.formation
