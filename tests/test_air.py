@@ -255,6 +255,9 @@ z = [-1, 3]
     assert result.plan.cost == pytest.approx(direct.cost, rel=1e-9)
     with pytest.raises(ScenarioError, match=r"constraints\[0\].*Obstacle.z: lo must be below"):
         parse_scenario(text.replace("z = [-1, 3]", "z = [3, -1]"))
+    # TOML has no null: -inf and inf are the open ends.
+    open_end = parse_scenario(text.replace("z = [-1, 3]", "z = [-inf, 3]"))
+    assert open_end.constraints[0].z == (None, 3.0)
 
 
 def test_the_figure_draws_the_obstacles_as_prisms():

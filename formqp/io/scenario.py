@@ -443,6 +443,11 @@ class _Validator:
                 if isinstance(value, bool) or not isinstance(value, numbers.Real):
                     raise self.fail(f"{field}.{deg}", f"expected a number, got {_show(value)}")
                 spec[rad] = math.radians(self.degrees(f"{field}.{deg}", float(value)))
+        if isinstance(spec.get("z"), list) and len(spec["z"]) == 2:
+            # TOML has no null: an altitude range's open end is written -inf or inf.
+            lo, hi = spec["z"]
+            spec["z"] = [None if isinstance(lo, float) and lo == -math.inf else lo,
+                         None if isinstance(hi, float) and hi == math.inf else hi]
         try:
             with warnings.catch_warnings():
                 # The file's angles are degrees converted here: the API's warnings about
