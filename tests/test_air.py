@@ -96,10 +96,11 @@ def test_through_a_window_in_a_wall():
     start = SQUARE + [0.0, 3.0, 2.5]
     plan = _plan(start, [10.0, -6.0, -3.0], _window())
     _held(plan)
-    inside = np.abs(plan.centroid[:, 0] - 5.0) < 1.5
-    assert inside.any()
-    assert np.all(np.abs(plan.centroid[inside, 1]) <= 0.5 + 1e-9)
-    assert np.all((plan.centroid[inside, 2] >= 1.5) & (plan.centroid[inside, 2] <= 3.5))
+    agents = plan.at(np.linspace(0.0, T, 20 * K + 1)).reshape(-1, 3)
+    inside = agents[(agents[:, 0] >= 4.0) & (agents[:, 0] <= 6.0)]
+    assert len(inside)                              # agents pass the wall's thickness,
+    assert np.all(np.abs(inside[:, 1]) <= 1.0)      # in the window only
+    assert np.all((inside[:, 2] >= 1.5) & (inside[:, 2] <= 3.5))
 
 
 def test_through_a_window_on_the_straight_line_the_cost_is_the_closed_form():
@@ -123,10 +124,10 @@ def test_window_agrees_with_the_ipopt_baseline():
     assert ref.success, ref.status
     assert ref.distance_error <= 1e-8
     # IPOPT starts on formqp's side of each prism, with any separating plane (formqp's
-    # polish keeps vertical or horizontal ones, at the route's yaw or a constant
-    # rate): never dearer, and formqp's plan is within 2 % of it (0.8 % measured).
+    # polish keeps vertical or horizontal ones): never dearer, and formqp's plan is
+    # within 0.5 % of it (0.09 % measured).
     assert ref.cost <= plan.cost * (1 + 1e-7)
-    assert plan.cost <= ref.cost * 1.02
+    assert plan.cost <= ref.cost * 1.005
 
 
 def test_over_the_wall_agrees_with_the_ipopt_baseline():

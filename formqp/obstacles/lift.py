@@ -14,11 +14,15 @@ formation's prism and the obstacle's, chosen at the current plan:
   ``c_z + above <= lo − d`` (under it) at both ends, linear in ``c_z`` between them;
 
 whichever leaves the larger gap. Convex regions keep every vertex inside with the
-same pad, and their altitude range bounds ``c_z``. The yaw stays that of the plan it
-starts from, so every row is linear and each step is a convex QP on the plan's own
-problem (energy, ends, standard constraints); the planes are chosen again at its
-answer, while the cost falls. Every row holds on the whole interval, so each step's
-plan is clear; a step is kept only if it passes the dense check and costs less.
+same pad, and their altitude range bounds ``c_z``. The yaw may move by ``δ`` within a
+trust region ``|δ| <= t`` about the current one: a vertex ``R(ψ + δ) b_j`` is taken
+linear in ``δ`` and every row padded by the rest, at most ``ρ_j t² / 2``, and the
+sagitta pad by a turn that may widen by ``2 t``. So every row is linear and each step
+is a convex QP on the plan's own problem (energy, ends, standard constraints); the
+planes are chosen again at its answer, while the cost falls. A step that does not
+help is tried again with a quarter of the trust region, last with the yaw held.
+Every row holds on the whole interval, so each step's plan is clear; a step is kept
+only if it passes the dense check and costs less.
 """
 
 from __future__ import annotations
@@ -37,10 +41,14 @@ from ..solvers.base import Solution, Status
 from .routes import energy
 from .setup import dense_violation
 
-__all__ = ["LIFT_STEPS", "lift"]
+__all__ = ["LIFT_STEPS", "MIN_TRUST", "TRUST", "lift"]
 
 #: Convex steps of the polish at most.
 LIFT_STEPS = 30
+#: The first step's yaw trust region (radians), quartered when a step does not help,
+#: down to :data:`MIN_TRUST`, then 0 (the yaw held).
+TRUST = 0.1
+MIN_TRUST = 1e-3
 #: A step that lowers the cost by less than this (relative) ends the polish.
 LIFT_RTOL = 1e-7
 
@@ -88,52 +96,69 @@ class _Rows:
 
 def _step_qp(base: QP, shape: NDArray, extent: tuple[float, float], pieces: Sequence[Piece],
              regions: Sequence[tuple[NDArray, tuple[float, float]]], centroid: NDArray,
-             heading: NDArray) -> QP:
-    """The QP of one step: the planes chosen at ``(centroid, heading)``."""
+             heading: NDArray, trust: float = 0.0) -> QP:
+    """The QP of one step: the planes chosen at ``(centroid, heading)``; the yaw within
+    ``trust`` of ``heading`` (0: held), the vertices' positions linear in it with the
+    remainder ``ρ_j trust² / 2`` as a pad."""
     below, above = extent
     cc, hh = base.index.centroid, base.index.heading
     K = centroid.shape[0] - 1
     world = np.einsum("kab,mb->kma", rotation_matrix(heading), shape)     # (K+1, m, 2)
+    turn = np.stack([-world[..., 1], world[..., 0]], axis=-1)              # d/dψ of it
     rho = np.linalg.norm(shape, axis=1)                                    # (m,)
-    sag = 1.0 - np.cos(0.5 * np.diff(heading))                             # (K,)
+    # The sagitta of a turn the step may widen by 2 trust, and the linearisation's rest.
+    sag = 1.0 - np.cos(0.5 * np.minimum(np.abs(np.diff(heading)) + 2.0 * trust, np.pi))
+    rest = 0.5 * trust**2
     rows = _Rows()
-    rows.add(hh[:, None], np.ones((K + 1, 1)), heading, heading)           # the yaw stays
+    rows.add(hh[:, None], np.ones((K + 1, 1)), heading - trust, heading + trust)
     feet = centroid[:, None, :2] + world
     hull = np.concatenate([feet[:-1], feet[1:]], axis=1)                   # (K, 2m, 2)
     top, bottom = centroid[:, 2] + above, centroid[:, 2] - below
     ks = np.arange(K)
+    m = len(shape)
+    jj_all = np.arange(m)
+
+    def vertex_rows(kk: NDArray, jj: NDArray, n: NDArray, bound: NDArray, sign: float,
+                    pad: NDArray) -> None:
+        """``sign · n·(c_k + R(ψ_k) b_j) >= bound + pad`` (sign −1: ``<= bound − pad``),
+        linear in (c, ψ) about the current yaw."""
+        slope = np.einsum("ra,ra->r", n, turn[kk, jj])
+        rhs = bound - sign * (np.einsum("ra,ra->r", n, world[kk, jj]) - slope * heading[kk])
+        lo, hi = (rhs + pad, np.full(rhs.size, np.inf)) if sign > 0 else \
+            (np.full(rhs.size, -np.inf), rhs - pad)
+        if trust > 0.0:
+            rows.add(np.stack([cc[kk, 0], cc[kk, 1], hh[kk]], axis=1),
+                     np.column_stack([n, slope]), lo, hi)
+        else:
+            rows.add(np.stack([cc[kk, 0], cc[kk, 1]], axis=1), n, lo, hi)
+
     for verts, d, (lo, hi) in pieces:
         normal, gap = hull_separation(hull, verts)
-        gaps = np.stack([gap - rho.max() * sag,
+        gaps = np.stack([gap - rho.max() * (sag + rest),
                          np.minimum(bottom[:-1], bottom[1:]) - hi,
                          lo - np.maximum(top[:-1], top[1:])])
         pick = np.argmax(np.where(np.isfinite(gaps), gaps, -np.inf), axis=0)
         flat = ks[pick == 0]
         if flat.size:
             beta = (normal[flat] @ verts.T).max(axis=1)                    # (f,)
+            jj = np.tile(jj_all, flat.size)
             for end in (0, 1):
-                k = flat + end
-                n = np.repeat(normal[flat], len(shape), axis=0)            # (f m, 2)
-                kk = np.repeat(k, len(shape))
-                jj = np.tile(np.arange(len(shape)), flat.size)
-                rhs = (np.repeat(beta + d, len(shape)) + rho[jj] * sag[np.repeat(flat,
-                       len(shape))] - np.einsum("ra,ra->r", n, world[kk, jj]))
-                rows.add(np.stack([cc[kk, 0], cc[kk, 1]], axis=1), n, rhs,
-                         np.full(rhs.size, np.inf))
+                vertex_rows(np.repeat(flat + end, m), jj, np.repeat(normal[flat], m, axis=0),
+                            np.repeat(beta + d, m), 1.0,
+                            rho[jj] * (np.repeat(sag[flat], m) + rest))
         for side, sign, bound in ((1, 1.0, hi + d + below), (2, -1.0, -(lo - d - above))):
             at = ks[pick == side]
             if at.size:
                 k = np.r_[at, at + 1]
                 rows.add(cc[k, 2][:, None], np.full((k.size, 1), sign),
                          np.full(k.size, bound), np.full(k.size, np.inf))
-    pad = np.maximum(np.r_[sag, 0.0], np.r_[0.0, sag])                     # per node
+    pad = np.maximum(np.r_[sag, 0.0], np.r_[0.0, sag]) + rest             # per node
+    kk, jj = np.repeat(np.arange(K + 1), m), np.tile(jj_all, K + 1)
     for poly, (lo, hi) in regions:
         normals, offsets = halfplanes(poly)
         for n, b in zip(normals, offsets, strict=True):
-            rhs = b - (world @ n + rho[None, :] * pad[:, None])            # (K+1, m)
-            rows.add(np.stack([cc[:, 0], cc[:, 1]], axis=1),
-                     np.broadcast_to(n, (K + 1, 2)), np.full(K + 1, -np.inf),
-                     rhs.min(axis=1))
+            vertex_rows(kk, jj, np.broadcast_to(n, (kk.size, 2)), np.full(kk.size, b), -1.0,
+                        rho[jj] * pad[kk])
         if np.isfinite(lo) or np.isfinite(hi):
             rows.add(cc[:, 2][:, None], np.ones((K + 1, 1)), np.full(K + 1, lo + below),
                      np.full(K + 1, hi - above))
@@ -150,18 +175,23 @@ def lift(problem: ReducedProblem, base: QP, shape: NDArray, extent: tuple[float,
     step is kept if it passes the dense check, whatever it costs."""
     cost = energy(base, centroid, heading) if clear else np.inf
     kept: Solution | None = None
-    steps = 0
+    steps, trust = 0, TRUST
     while steps < LIFT_STEPS:
         steps += 1
-        qp = _step_qp(base, shape, extent, pieces, regions, centroid, heading)
+        qp = _step_qp(base, shape, extent, pieces, regions, centroid, heading, trust)
         sol = solve(qp)
-        if sol.x is None or sol.status not in (Status.OPTIMAL, Status.INACCURATE):
-            break
-        c, th = qp.unpack(sol.x)
-        new = energy(base, c, th)
-        if new >= cost * (1.0 - LIFT_RTOL):
-            break
-        if dense_violation(problem, None, c, th)[0] > tol:
-            break
-        centroid, heading, cost, kept = c, th, new, sol
+        got = None
+        if sol.x is not None and sol.status in (Status.OPTIMAL, Status.INACCURATE):
+            c, th = qp.unpack(sol.x)
+            new = energy(base, c, th)
+            if new < cost * (1.0 - LIFT_RTOL) and dense_violation(problem, None, c, th)[0] \
+                    <= tol:
+                got = c, th, new
+        if got is None:
+            if trust == 0.0:
+                break
+            # A smaller turn: its pads shrink as its square; last, the yaw held.
+            trust = trust / 4.0 if trust > 4.0 * MIN_TRUST else 0.0
+            continue
+        centroid, heading, cost, kept = got[0], got[1], got[2], sol
     return centroid, heading, kept, steps
