@@ -124,8 +124,8 @@ def test_window_agrees_with_the_ipopt_baseline():
     assert ref.success, ref.status
     assert ref.distance_error <= 1e-8
     # IPOPT starts on formqp's side of each prism, with any separating plane (formqp's
-    # polish keeps vertical or horizontal ones): never dearer, and formqp's plan is
-    # within 0.5 % of it (0.09 % measured).
+    # polish tilts its planes in 15° steps): never dearer, and formqp's plan is within
+    # 0.5 % of it (0.01 % measured).
     assert ref.cost <= plan.cost * (1 + 1e-7)
     assert plan.cost <= ref.cost * 1.005
 

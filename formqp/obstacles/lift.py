@@ -3,17 +3,18 @@ r"""The polish of a 3-D route plan: separating planes at the plan, one QP per st
 The cells keep a route plan clear with room to spare: the footprint swept over a
 whole yaw slice, and every interval inside one layer. The polish drops the cells
 and keeps, for every interval and every convex obstacle piece, one plane between the
-formation's prism and the obstacle's, chosen at the current plan:
+formation's prism and the obstacle's, chosen at the current plan. Its normal is
+``(cos a · n, sin a)``, ``n`` the footprints' best horizontal separating direction
+(:func:`formqp.geometry.hull_separation`, of the hull of the footprints at both ends
+of the interval) and the tilt ``a`` one of :data:`TILTS`, the one with the largest
+gap: ``a = 0`` a vertical plane, ``a = ±π/2`` a horizontal one over or under the
+piece. At both ends of the interval and for every footprint vertex ``b_j``::
 
-* a vertical plane (the footprints' best separating line, :func:`formqp.geometry.
-  hull_separation`, of the hull of the footprints at both ends of the interval):
-  ``n·(c_k + R(ψ_k) b_j) − ρ_j (1 − cos(Δψ/2)) >= β + d`` at both ends, for every
-  footprint vertex ``b_j`` (the sagitta pad keeps the arcs between the nodes on the
-  plane's side, as in the planar exact mode);
-* or a horizontal one: ``c_z − below >= hi + d`` (over the prism) or
-  ``c_z + above <= lo − d`` (under it) at both ends, linear in ``c_z`` between them;
+    cos a · (n·(c_k + R(ψ_k) b_j) − ρ_j (1 − cos(Δψ/2))) + sin a · (c_kz + h) >= β + d
 
-whichever leaves the larger gap. Convex regions keep every vertex inside with the
+with ``h = −below`` (over) or ``+above`` (under) and ``β`` the piece's prism's
+support: the sagitta pad keeps the arcs between the nodes on the plane's side (as in
+the planar exact mode), and the rest is linear in time. Convex regions keep every vertex inside with the
 same pad, and their altitude range bounds ``c_z``. The yaw may move by ``δ`` within a
 trust region ``|δ| <= t`` about the current one: a vertex ``R(ψ + δ) b_j`` is taken
 linear in ``δ`` and every row padded by the rest, at most ``ρ_j t² / 2``, and the
@@ -27,6 +28,7 @@ only if it passes the dense check and costs less.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 
@@ -43,6 +45,10 @@ from .setup import dense_violation
 
 __all__ = ["LIFT_STEPS", "MIN_TRUST", "TRUST", "lift"]
 
+#: Tilts of the candidate planes (radians from the vertical): 0 is a vertical plane,
+#: ±π/2 a horizontal one over or under the piece; each interval takes the one with
+#: the largest gap at the current plan.
+TILTS = tuple(np.radians(np.arange(-90.0, 91.0, 15.0)))
 #: Convex steps of the polish at most.
 LIFT_STEPS = 30
 #: The first step's yaw trust region (radians), quartered when a step does not help,
@@ -119,39 +125,58 @@ def _step_qp(base: QP, shape: NDArray, extent: tuple[float, float], pieces: Sequ
     jj_all = np.arange(m)
 
     def vertex_rows(kk: NDArray, jj: NDArray, n: NDArray, bound: NDArray, sign: float,
-                    pad: NDArray) -> None:
-        """``sign · n·(c_k + R(ψ_k) b_j) >= bound + pad`` (sign −1: ``<= bound − pad``),
-        linear in (c, ψ) about the current yaw."""
+                    pad: NDArray, up: float = 0.0) -> None:
+        """``sign · n·(c_k + R(ψ_k) b_j) + up · c_kz >= bound + pad`` (sign −1: ``<=
+        bound − pad``, no ``up``), linear in (c, ψ) about the current yaw."""
         slope = np.einsum("ra,ra->r", n, turn[kk, jj])
         rhs = bound - sign * (np.einsum("ra,ra->r", n, world[kk, jj]) - slope * heading[kk])
         lo, hi = (rhs + pad, np.full(rhs.size, np.inf)) if sign > 0 else \
             (np.full(rhs.size, -np.inf), rhs - pad)
-        if trust > 0.0:
-            rows.add(np.stack([cc[kk, 0], cc[kk, 1], hh[kk]], axis=1),
-                     np.column_stack([n, slope]), lo, hi)
-        else:
-            rows.add(np.stack([cc[kk, 0], cc[kk, 1]], axis=1), n, lo, hi)
+        cols = [cc[kk, 0], cc[kk, 1]] + ([hh[kk]] if trust > 0.0 else []) \
+            + ([cc[kk, 2]] if up else [])
+        vals = [n[:, 0], n[:, 1]] + ([slope] if trust > 0.0 else []) \
+            + ([np.full(kk.size, up)] if up else [])
+        rows.add(np.stack(cols, axis=1), np.stack(vals, axis=1), lo, hi)
 
     for verts, d, (lo, hi) in pieces:
-        normal, gap = hull_separation(hull, verts)
-        gaps = np.stack([gap - rho.max() * (sag + rest),
-                         np.minimum(bottom[:-1], bottom[1:]) - hi,
-                         lo - np.maximum(top[:-1], top[1:])])
-        pick = np.argmax(np.where(np.isfinite(gaps), gaps, -np.inf), axis=0)
-        flat = ks[pick == 0]
-        if flat.size:
-            beta = (normal[flat] @ verts.T).max(axis=1)                    # (f,)
-            jj = np.tile(jj_all, flat.size)
-            for end in (0, 1):
-                vertex_rows(np.repeat(flat + end, m), jj, np.repeat(normal[flat], m, axis=0),
-                            np.repeat(beta + d, m), 1.0,
-                            rho[jj] * (np.repeat(sag[flat], m) + rest))
-        for side, sign, bound in ((1, 1.0, hi + d + below), (2, -1.0, -(lo - d - above))):
-            at = ks[pick == side]
-            if at.size:
+        normal, _ = hull_separation(hull, verts)
+        # The footprints' and the piece's extents along the horizontal normal.
+        near = np.einsum("kpa,ka->kp", feet[:-1], normal).min(axis=1), \
+            np.einsum("kpa,ka->kp", feet[1:], normal).min(axis=1)
+        far = (normal @ verts.T).max(axis=1)                               # (K,)
+        # Each candidate plane's gap, normal (cos a · n, sin a): sin a > 0 passes over
+        # the piece (the agents' lowest height counts), sin a < 0 under it.
+        gaps = []
+        for a in TILTS:
+            ca, sa = math.cos(a), math.sin(a)
+            level = hi if sa > 0 else lo if sa < 0 else 0.0
+            if not math.isfinite(level):
+                gaps.append(np.full(K, -np.inf))
+                continue
+            z = [bottom, top][sa < 0]
+            ends = [ca * near[e] + sa * z[e:e + K] for e in (0, 1)]
+            gaps.append(np.minimum(*ends) - ca * far - sa * level
+                        - ca * rho.max() * (sag + rest))
+        pick = np.argmax(np.stack(gaps), axis=0)
+        for i, a in enumerate(TILTS):
+            at = ks[pick == i]
+            if not at.size:
+                continue
+            ca, sa = math.cos(a), math.sin(a)
+            h = -below if sa > 0 else above
+            level = hi if sa > 0 else lo if sa < 0 else 0.0
+            if ca < 1e-12:
+                # A horizontal plane: the heights alone, at both ends.
                 k = np.r_[at, at + 1]
-                rows.add(cc[k, 2][:, None], np.full((k.size, 1), sign),
-                         np.full(k.size, bound), np.full(k.size, np.inf))
+                rows.add(cc[k, 2][:, None], np.full((k.size, 1), sa),
+                         np.full(k.size, sa * (level - h) + d), np.full(k.size, np.inf))
+                continue
+            jj = np.tile(jj_all, at.size)
+            bound = ca * far[at] + sa * (level - h) + d
+            for end in (0, 1):
+                vertex_rows(np.repeat(at + end, m), jj, ca * np.repeat(normal[at], m, axis=0),
+                            np.repeat(bound, m), 1.0,
+                            ca * rho[jj] * (np.repeat(sag[at], m) + rest), sa)
     pad = np.maximum(np.r_[sag, 0.0], np.r_[0.0, sag]) + rest             # per node
     kk, jj = np.repeat(np.arange(K + 1), m), np.tile(jj_all, K + 1)
     for poly, (lo, hi) in regions:
