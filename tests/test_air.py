@@ -130,17 +130,22 @@ def test_window_agrees_with_the_ipopt_baseline():
     assert plan.cost <= ref.cost * 1.005
 
 
-def test_over_the_wall_agrees_with_the_ipopt_baseline():
+@pytest.mark.parametrize("clearance, rtol", [(0.0, 1e-6), (0.5, 1e-3)])
+def test_over_the_wall_agrees_with_the_ipopt_baseline(clearance, rtol):
     pytest.importorskip("casadi")
     from formqp.bench.baselines.full_spatial import solve_full_spatial
-    wall = Obstacle(ACROSS, z=(None, 3.0))
+    wall = Obstacle(ACROSS, z=(None, 3.0), clearance=clearance)
     plan = _plan(SQUARE, [10.0, 0.0, 0.0], [wall])
+    _held(plan)
     ref = solve_full_spatial(SQUARE, SQUARE + [10.0, 0.0, 0.0], T, K, obstacles=(wall,),
                              initial=plan.positions, level=True)
     assert ref.success, ref.status
-    # Over a wall the polish's horizontal and vertical planes are the right ones.
-    assert plan.cost == pytest.approx(ref.cost, rel=1e-6)
-    # The baseline's own optimum respects the same closed-form bound.
+    # Without clearance the right planes are horizontal and vertical, which the polish
+    # has; with it the edge is rounded and the 15° tilts come within 0.1 % (0.06 %
+    # measured).
+    assert ref.cost <= plan.cost * (1 + 1e-7)
+    assert plan.cost <= ref.cost * (1 + rtol)
+    # The baseline's own optimum respects the closed-form bound (no clearance).
     assert ref.cost >= _over_bound(1.0) * (1 - 1e-6)
 
 
