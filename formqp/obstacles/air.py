@@ -209,19 +209,21 @@ def _joined(layers: list[CellSet], edges: NDArray, level: float, tol: float
 
 def _search(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
             regions: list[_Area], edges: NDArray, length: float, routes: int
-            ) -> tuple[CellSet, list[Route], float, float]:
+            ) -> tuple[CellSet, list[Route], float, tuple[float, float]]:
     """Cells and routes, the yaw slices halved while none is found: ``(cells, routes,
-    slice width, seconds)``."""
+    slice width, (seconds building cells, seconds searching))``."""
     f = problem.formation
     scale = math.sqrt(f.inertia / f.mass)
     tol = 1e-7 * length
     ends = (f.start_centroid, 0.0), (f.goal_centroid, problem.heading_change)
     level = 0.5 * float(f.start_centroid[2] + f.goal_centroid[2])
-    t = time.perf_counter()
-    w = WIDTH
+    w, t_cells, t_graph = WIDTH, 0.0, 0.0
     while True:
+        t = time.perf_counter()
         layers = _layers(problem, shape, pieces, regions, edges, w, TURN_MARGIN[w < WIDTH],
                          length)
+        t_cells += time.perf_counter() - t
+        t = time.perf_counter()
         cells, crossed = _joined(layers, edges, level, tol)
         graph = route_graph(cells, *ends, scale, tol, crossed)
         found: list[Route] = []
@@ -229,8 +231,9 @@ def _search(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
             for route in cell_routes(cells, *ends, scale, routes, tol, spread, None, graph):
                 if all(route.cells != r.cells for r in found):
                     found.append(route)
+        t_graph += time.perf_counter() - t
         if found or w <= MIN_WIDTH * (1 + 1e-9):
-            return cells, found, w, time.perf_counter() - t
+            return cells, found, w, (t_cells, t_graph)
         w /= 2
 
 
@@ -413,7 +416,8 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
     pieces, regions = _pieces(problem.constraints)
     below, above = extent(f.offsets)
     edges = layer_edges(problem, pieces, below, above, length)
-    cells, found, w, t_cells = _search(problem, shape, pieces, regions, edges, length, routes)
+    cells, found, w, (t_cells, t_graph) = _search(problem, shape, pieces, regions, edges,
+                                                  length, routes)
     geometric = tuple(c.label() for c in problem.constraints if isinstance(c, GEOMETRIC))
     if not found:
         raise InfeasibleError(
@@ -444,7 +448,7 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
         route_cost=best.cost if best is not None else math.nan,
         polished=step is not None, polish_steps=steps,
         polish_error="" if step is not None else "no step of the polish lowered the cost",
-        cells_time=t_cells, graph_time=0.0, route_time=t_route,
+        cells_time=t_cells, graph_time=t_graph, route_time=t_route,
         polish_time=time.perf_counter() - t, polishes=1, polish_qps=steps)
     return Plan(formation=f, times=problem.times, centroid=centroid, heading=heading,
                 solution=start.solution if step is None else step,

@@ -14,14 +14,15 @@ piece. At both ends of the interval and for every footprint vertex ``b_j``::
 
 with ``h = −below`` (over) or ``+above`` (under) and ``β`` the piece's prism's
 support: the sagitta pad keeps the arcs between the nodes on the plane's side (as in
-the planar exact mode), and the rest is linear in time. Convex regions keep every vertex inside with the
-same pad, and their altitude range bounds ``c_z``. The yaw may move by ``δ`` within a
-trust region ``|δ| <= t`` about the current one: a vertex ``R(ψ + δ) b_j`` is taken
-linear in ``δ`` and every row padded by the rest, at most ``ρ_j t² / 2``, and the
-sagitta pad by a turn that may widen by ``2 t``. So every row is linear and each step
-is a convex QP on the plan's own problem (energy, ends, standard constraints); the
-planes are chosen again at its answer, while the cost falls. A step that does not
-help is tried again with a quarter of the trust region, last with the yaw held.
+the planar exact mode), and the rest is linear in time. Convex regions keep every
+vertex inside with the same pad, and their altitude range bounds ``c_z``. The yaw may
+move by ``δ`` within a trust region ``|δ| <= t`` about the current one: a vertex
+``R(ψ + δ) b_j`` is taken linear in ``δ`` and every row padded by the rest, at most
+``ρ_j t² / 2``, and the sagitta pad by a turn that may widen by ``2 t``. So every row
+is linear and each step is a convex QP on the plan's own problem (energy, ends,
+standard constraints); the planes are chosen again at its answer, while the cost
+falls. A step that does not help is tried again with a quarter of the trust region,
+last with the yaw held.
 Every row holds on the whole interval, so each step's plan is clear; a step is kept
 only if it passes the dense check and costs less.
 """
