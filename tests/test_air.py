@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import formqp
 from formqp.model.regions import Obstacle, Region
@@ -293,3 +295,20 @@ def test_standard_constraints_with_obstacles():
     # Slower than the straight line allows: the error of a plan without obstacles.
     with pytest.raises(formqp.InfeasibleError, match=r"CentroidSpeed\(max=2\.0\) cannot hold"):
         _plan(start, [10.0, -6.0, -3.0], [*_window(), formqp.CentroidSpeed(2.0)])
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None)
+@given(lo=st.floats(2.3, 6.0), clearance=st.floats(0.0, 0.04), wall=st.floats(2.5, 4.0))
+def test_random_bridges_and_walls_have_their_known_answers(lo, clearance, wall):
+    # A deck anywhere above the tall square's top (2.25 m) plus its clearance: nothing
+    # changes. A wall of any height below 4 m: just above the shortest path's energy.
+    free = formqp.closed_form(TALL, TALL + [10.0, 0.0, 0.0], T, K)
+    bridge = _plan(TALL, [10.0, 0.0, 0.0], [Obstacle(ACROSS, z=(lo, lo + 2.0),
+                                                     clearance=clearance)])
+    _held(bridge)
+    assert bridge.cost == pytest.approx(free.cost, rel=1e-6)
+    over = _plan(SQUARE, [10.0, 0.0, 0.0], [Obstacle(ACROSS, z=(None, wall))])
+    _held(over)
+    bound = _over_bound(wall - 2.0)
+    assert bound * (1 - 1e-9) <= over.cost <= bound * 1.003
