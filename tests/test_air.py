@@ -279,6 +279,9 @@ def test_the_figure_draws_the_obstacles_as_prisms():
     assert len(prisms) == 2
     notes = {t.get_text() for t in fig.axes[1].texts}
     assert {"z ≤ 3 m", "z 1–2 m"} <= notes
+    # Prisms on one polygon (a window's, above and below) share one note.
+    window = plan_figure_3d(_plan(SQUARE + [0.0, 3.0, 2.5], [10.0, -6.0, -3.0], _window()))
+    assert "z ≤ 1.5 m\nz ≥ 3.5 m" in {t.get_text() for t in window.axes[1].texts}
     assert render_figure_3d(plan).startswith(b"\x89PNG")
 
 

@@ -630,17 +630,22 @@ def _top_view(ax: Axes, plan: Trajectory, snapshots: int) -> None:
     """The top view (x, y) of a 3-D plan, where the yaw shows."""
     n = plan.formation.n_agents
     colors = _colors(n)
+    notes: dict[tuple[tuple[float, float], bool], list[str]] = {}
     for con in plan.constraints:
         _draw_areas(ax, con, plan.duration)
         z = getattr(con, "z", None)
         if isinstance(con, Obstacle | Region) and z is not None:
-            # The altitude range the top view cannot show, as a note on the polygon.
+            # The altitude range the top view cannot show, as a note on the polygon
+            # (one note per polygon: a window's prisms above and below share one).
             lo, hi = z
-            note = (f"z ≤ {hi:g} m" if lo is None else f"z ≥ {lo:g} m" if hi is None
-                    else f"z {lo:g}–{hi:g} m")
-            ax.annotate(note, tuple(con.array.mean(axis=0)), ha="center", va="center",
-                        fontsize=7, color="white" if isinstance(con, Obstacle) else "green",
-                        zorder=3)
+            mid = con.array.mean(axis=0)
+            key = ((float(mid[0]), float(mid[1])), isinstance(con, Obstacle))
+            notes.setdefault(key, []).append(
+                f"z ≤ {hi:g} m" if lo is None else f"z ≥ {lo:g} m" if hi is None
+                else f"z {lo:g}–{hi:g} m")
+    for (at, solid), lines in notes.items():
+        ax.annotate("\n".join(lines), at, ha="center", va="center", fontsize=7,
+                    color="white" if solid else "green", zorder=3)
     paths = plan.at(np.linspace(0.0, plan.duration, max(2, 4 * plan.steps + 1)))
     shown = shown_agents(n)
     ax.add_collection(LineCollection(list(np.transpose(paths[:, shown, :2], (1, 0, 2))),
