@@ -20,7 +20,10 @@ side between nodes. The modules, in the order a plan passes through them:
 - :mod:`~formqp.obstacles.modes`: :func:`plan_geometric`, which runs them;
 - :mod:`~formqp.obstacles.cells`, :mod:`~formqp.obstacles.graph`,
   :mod:`~formqp.obstacles.routes` and :mod:`~formqp.obstacles.global_mode`: the global
-  mode, a route through configuration-space cells polished by the exact mode.
+  mode, a route through configuration-space cells polished by the exact mode;
+- :mod:`~formqp.obstacles.air` and :mod:`~formqp.obstacles.lift`: 3-D formations among
+  obstacles and regions with altitude ranges, the same cells in altitude layers,
+  polished on separating planes.
 """
 
 from .global_mode import plan_global
