@@ -3,6 +3,7 @@ the full 3N-state problem, side by side in one run, against the formula where kn
 
     python scripts/bench_air.py              # K = 40
     python scripts/bench_air.py --steps 80
+    python scripts/bench_air.py --scaling    # 5, 10, 20 boxes: formqp's time per stage
 
 Per case: formqp's route-plan cost, its polished cost and wall time; IPOPT
 (:func:`formqp.bench.baselines.full_spatial.solve_full_spatial`, separating planes,
@@ -56,10 +57,42 @@ def _cases() -> list[tuple[str, np.ndarray, list[float], list[formqp.Obstacle], 
     ]
 
 
+def _scaling(K: int) -> None:
+    """Random boxes (seed 1) with random altitude ranges along a 20 m flight: formqp's
+    wall time per stage and its cells, as the obstacles grow in number."""
+    rng = np.random.default_rng(1)
+    print(f"{'boxes':>5s} {'cells':>7s} {'cells s':>8s} {'graph s':>8s} {'routes s':>9s} "
+          f"{'polish s':>9s} {'total s':>8s} {'cost':>9s}")
+    for n in (5, 10, 20):
+        boxes: list[formqp.Obstacle] = []
+        while len(boxes) < n:
+            cx, cy = rng.uniform(2, 18), rng.uniform(-4, 4)
+            lo = rng.uniform(0, 4)
+            hi = lo + rng.uniform(0.5, 3)
+            if abs(cx) < 2 or abs(cx - 20) < 2:
+                continue
+            boxes.append(formqp.Obstacle([(cx - .7, cy - .7), (cx + .7, cy - .7),
+                                          (cx + .7, cy + .7), (cx - .7, cy + .7)],
+                                         z=(lo, hi)))
+        t = time.perf_counter()
+        plan = formqp.plan(SQUARE, SQUARE + [20, 0, 0], duration=8.0, steps=K,
+                           constraints=boxes)
+        r = plan.route
+        assert r is not None
+        print(f"{n:5d} {r.cells:7d} {r.cells_time:8.2f} {r.graph_time:8.2f} "
+              f"{r.route_time:9.2f} {r.polish_time:9.2f} {time.perf_counter() - t:8.2f} "
+              f"{plan.cost:9.4f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=40)
-    K = parser.parse_args().steps
+    parser.add_argument("--scaling", action="store_true")
+    args = parser.parse_args()
+    K = args.steps
+    if args.scaling:
+        _scaling(K)
+        return
     print(f"K = {K}, T = {T} s, a flat 1 m square of 4 agents (1 kg each)")
     print(f"{'case':28s} {'route':>9s} {'formqp':>9s} {'s':>6s} {'IPOPT':>9s} {'s':>6s} "
           f"{'gap':>8s} {'formula':>9s}")
