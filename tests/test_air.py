@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import formqp
@@ -302,6 +302,7 @@ def test_standard_constraints_with_obstacles():
 
 @pytest.mark.slow
 @settings(max_examples=6, deadline=None)
+@example(lo=2.3, clearance=0.04, wall=4.0)
 @given(lo=st.floats(2.3, 6.0), clearance=st.floats(0.0, 0.04), wall=st.floats(2.5, 4.0))
 def test_random_bridges_and_walls_have_their_known_answers(lo, clearance, wall):
     # A deck anywhere above the tall square's top (2.25 m) plus its clearance: nothing
@@ -313,5 +314,7 @@ def test_random_bridges_and_walls_have_their_known_answers(lo, clearance, wall):
     assert bridge.cost == pytest.approx(free.cost, rel=1e-6)
     over = _plan(SQUARE, [10.0, 0.0, 0.0], [Obstacle(ACROSS, z=(None, wall))])
     _held(over)
+    # With K = 40 the discrete optimum (IPOPT's) lies up to 0.24 % above the continuous
+    # bound for a 4 m wall, and formqp's plan up to 0.16 % above IPOPT's (measured).
     bound = _over_bound(wall - 2.0)
-    assert bound * (1 - 1e-9) <= over.cost <= bound * 1.003
+    assert bound * (1 - 1e-9) <= over.cost <= bound * 1.006
