@@ -29,57 +29,13 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Any
-
-import numpy as np
 
 import formqp
 from formqp.bench.baselines.deformable_ipopt import solve_deformable_ipopt
 from formqp.bench.baselines.free_ipopt import solve_free_ipopt
+from formqp.bench.nonrigid_cases import NONRIGID_CASES, ipopt_starts
 from formqp.model.transform import make_deformable_formation, unconstrained_cost
 from formqp.obstacles.deformable import obstacle_violation
-
-
-def _grid(nx: int, ny: int) -> np.ndarray:
-    xs, ys = np.arange(nx) - (nx - 1) / 2, np.arange(ny) - (ny - 1) / 2
-    return np.array([(x, y) for y in ys for x in xs])
-
-
-def window_case() -> dict[str, Any]:
-    grid = _grid(5, 5)
-    room = formqp.Region([[-8, -9], [8, -9], [8, 9], [-8, 9]])
-    walls = [formqp.Obstacle([[-8, -0.1], [-1, -0.1], [-1, 0.1], [-8, 0.1]]),
-             formqp.Obstacle([[1, -0.1], [8, -0.1], [8, 0.1], [1, 0.1]])]
-    return {"start": grid + [0, -5], "goal": grid + [0, 5], "constraints": [room, *walls],
-            "transform": "similarity", "scale": (0.4, 1.0), "duration": 10.0, "free": True}
-
-
-def two_windows_case() -> dict[str, Any]:
-    grid = _grid(10, 10)
-    room = formqp.Region([[-15, -20], [15, -20], [15, 20], [-15, 20]])
-    walls = [formqp.Obstacle([[-15, -4.1], [-5, -4.1], [-5, -3.9], [-15, -3.9]]),
-             formqp.Obstacle([[-1, -4.1], [15, -4.1], [15, -3.9], [-1, -3.9]]),
-             formqp.Obstacle([[-15, 3.9], [1, 3.9], [1, 4.1], [-15, 4.1]]),
-             formqp.Obstacle([[5, 3.9], [15, 3.9], [15, 4.1], [5, 4.1]])]
-    return {"start": grid + [0, -12], "goal": grid + [0, 12], "constraints": [room, *walls],
-            "transform": "similarity", "scale": (0.3, 1.0), "duration": 20.0, "free": False}
-
-
-def shear_case() -> dict[str, Any]:
-    grid = _grid(2, 4)
-    slope, half, width = 0.5, 1.5, 1.3          # channel x = slope·y ± width/2, |y| <= half
-    lo, hi = (slope * -half - width / 2, -half), (slope * half - width / 2, half)
-    left = formqp.Obstacle([[-8, -half], list(lo), list(hi), [-8, half]])
-    right = formqp.Obstacle([[lo[0] + width, -half], [8, -half], [8, half],
-                             [hi[0] + width, half]])
-    room = formqp.Region([[-8, -10], [8, -10], [8, 10], [-8, 10]])
-    return {"start": grid + [-3, -6], "goal": grid + [3, 6],
-            "constraints": [room, left, right, formqp.HeadingRange(-0.3, 0.3)],
-            "transform": "affine", "scale": (0.85, 1 / 0.85), "duration": 10.0,
-            "heading": (-0.3, 0.3), "free": False, "also": ("similarity", (0.85, 1.0))}
-
-
-CASES = {"window": window_case, "two-windows": two_windows_case, "shear": shear_case}
 
 
 def _timed(fn, repeat: int):
@@ -118,56 +74,36 @@ def _report(plan, ours: float, obstacles, lo: float, transform: str) -> None:
           f"{plan.min_distance_ratio:.4f} (>= {lo}), {shape}")
 
 
-def _ipopt_starts(c: dict[str, Any], plan, K: int) -> list[tuple[str, Any]]:
-    """IPOPT's starts: formqp's own initial path (the shrunk rigid plan, rebuilt) when
-    there is one without a heading range, and formqp's answer."""
-    starts: list[tuple[str, Any]] = []
-    if "heading" not in c:
-        f = make_deformable_formation(c["start"], c["goal"], transform=c["transform"],
-                                      scale=c["scale"])
-        lo = c["scale"][0]
-        cons = c["constraints"]
-        shrunk = formqp.plan(f.start_centroid + lo * f.offsets, f.goal_centroid + lo * f.offsets,
-                             duration=c["duration"], steps=K, constraints=cons)
-        guess = shrunk.positions.copy()
-        guess[0], guess[-1] = c["start"], c["goal"]
-        starts.append(("from the shrunk rigid plan", guess))
-    else:
-        starts.append(("from the straight lines", None))
-    starts.append(("from formqp's answer", plan.positions))
-    return starts
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--case", choices=sorted(CASES), default="window")
+    parser.add_argument("--case", choices=sorted(NONRIGID_CASES), default="window")
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--repeat", type=int, default=1, help="best of R timings (formqp)")
     args = parser.parse_args()
-    c = CASES[args.case]()
-    K, T, lo = args.steps, c["duration"], c["scale"][0]
-    cons = c["constraints"]
-    obstacles = [x for x in cons if isinstance(x, formqp.Obstacle)]
+    c = NONRIGID_CASES[args.case]()
+    K, T, lo = args.steps, c.duration, c.scale[0]
+    cons = c.constraints
+    obstacles = list(c.obstacles)
     common = {"duration": T, "steps": K, "constraints": cons, "solver": "clarabel"}
-    print(f"case {args.case}: {len(c['start'])} agents, K = {K}, T = {T} s")
+    print(f"case {args.case}: {len(c.start)} agents, K = {K}, T = {T} s")
 
-    _attempt("rigid", lambda: formqp.plan(c["start"], c["goal"], **common))
-    if "also" in c:
-        other, scale = c["also"]
-        _attempt(f"formqp {other}", lambda: formqp.plan(c["start"], c["goal"], **common,
+    _attempt("rigid", lambda: formqp.plan(c.start, c.goal, **common))
+    if c.also is not None:
+        other, scale = c.also
+        _attempt(f"formqp {other}", lambda: formqp.plan(c.start, c.goal, **common,
                                                         transform=other, scale=scale))
-    plan, ours = _timed(lambda: formqp.plan(c["start"], c["goal"], **common,
-                                            transform=c["transform"], scale=c["scale"]),
+    plan, ours = _timed(lambda: formqp.plan(c.start, c.goal, **common,
+                                            transform=c.transform, scale=c.scale),
                         args.repeat)
     assert plan is not None
-    _report(plan, ours, obstacles, lo, c["transform"])
+    _report(plan, ours, obstacles, lo, c.transform)
 
     runs = {}
-    for name, init in _ipopt_starts(c, plan, K):
-        sol = solve_deformable_ipopt(c["start"], c["goal"], duration=T, steps=K,
-                                     transform=c["transform"], scale=c["scale"],
+    for name, init in ipopt_starts(c, plan.positions, K):
+        sol = solve_deformable_ipopt(c.start, c.goal, duration=T, steps=K,
+                                     transform=c.transform, scale=c.scale,
                                      obstacles=obstacles, initial=init,
-                                     heading=c.get("heading"))
+                                     heading=c.heading)
         runs[name] = sol
         print(f"IPOPT {name:<27} cost {sol.cost:.6f}  time {sol.setup_time + sol.solve_time:.2f} s"
               f" (setup {sol.setup_time:.2f}, solve {sol.solve_time:.2f}, {sol.iterations} "
@@ -180,17 +116,17 @@ def main() -> None:
         print(f"ratio                formqp / best IPOPT cost {plan.cost / best.cost:.6f} "
               f"({100 * (plan.cost / best.cost - 1):+.4f} %); time formqp / one IPOPT start "
               f"{ours / one:.3f}")
-    if c["free"]:
-        for name, init in _ipopt_starts(c, plan, K):
-            sol = solve_free_ipopt(c["start"], c["goal"], duration=T, steps=K, lo=lo,
+    if c.free:
+        for name, init in ipopt_starts(c, plan.positions, K):
+            sol = solve_free_ipopt(c.start, c.goal, duration=T, steps=K, lo=lo,
                                    obstacles=obstacles, initial=init)
             print(f"free IPOPT {name:<22} cost {sol.cost:.6f}  formqp / free "
                   f"{plan.cost / sol.cost:.4f}, node distance ratio "
                   f"{sol.min_distance_ratio:.4f} (between nodes {sol.min_segment_ratio:.4f}),"
                   f" time {sol.setup_time + sol.solve_time:.2f} s"
                   f" ({sol.iterations} iterations, {sol.status})")
-    f = make_deformable_formation(c["start"], c["goal"], transform=c["transform"],
-                                  scale=c["scale"])
+    f = make_deformable_formation(c.start, c.goal, transform=c.transform,
+                                  scale=c.scale)
     print(f"closed form          {unconstrained_cost(f, T):.6f} (no obstacles, no scale "
           f"bound: a lower bound)")
 

@@ -46,7 +46,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str
     """One ``formqp compare --quick`` run in a fresh interpreter, as a user runs it."""
     out = tmp_path_factory.mktemp("compare")
     res = subprocess.run([sys.executable, "-m", "formqp.cli", "compare", "--quick", "--out",
-                          str(out)], cwd=ROOT, capture_output=True, text=True, timeout=150)
+                          str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     with (out / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -348,7 +348,11 @@ def test_a_broken_file_is_reported_and_the_rest_still_runs(tmp_path, capsys):
     assert "bad.toml" in (out / "report.md").read_text()
 
 
-GEOMETRIC_SCENARIOS = ("between_obstacles", "door_pipe", "table_corridor_bend", "warehouse_map")
+GEOMETRIC_SCENARIOS = ("between_obstacles", "door_opens", "door_pipe", "table_corridor_bend",
+                       "warehouse_map")
+#: A door that opens mid-way: the local exact mode and IPOPT from the straight line stop
+#: without a plan; the global mode (the default) finds it.
+GLOBAL_ONLY = ("door_opens",)
 
 
 def _obstacle_cells(md: str) -> list[list[str]]:
@@ -359,26 +363,33 @@ def _obstacle_cells(md: str) -> list[list[str]]:
 
 @pytest.mark.subprocess
 def test_obstacle_section_against_plans_made_here(quick):
-    """Every obstacle scenario planned again here, exact and conservative with Clarabel
-    and by IPOPT: the rows of obstacles.csv and the report's table must say the same."""
+    """Every obstacle scenario planned again here, exact, conservative and global with
+    Clarabel and by IPOPT: the rows of obstacles.csv and the report's table must say the
+    same."""
     out, _ = quick
     with (out / "obstacles.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert sorted({r["scenario"] for r in rows}) == list(GEOMETRIC_SCENARIOS)
     cells = {(c[0], c[3]): c for c in _obstacle_cells((out / "report.md").read_text())}
-    assert len(cells) == len(rows) == 3 * len(GEOMETRIC_SCENARIOS)
+    assert len(cells) == len(rows) == 4 * len(GEOMETRIC_SCENARIOS)
     feasible_conservative = 0
     for name in GEOMETRIC_SCENARIOS:
         s = formqp.load_scenario(SCENARIOS / f"{name}.toml")
         # --quick: the scenario's own K, the exact mode on Clarabel only.
         mine = {(r["method"], r["solver"]): r for r in rows if r["scenario"] == name}
         assert set(mine) == {("exact", "clarabel"), ("conservative", "clarabel"),
-                             ("ipopt", "ipopt")}
-        exact, cons, ipopt = (mine[k] for k in (("exact", "clarabel"),
-                                                ("conservative", "clarabel"),
-                                                ("ipopt", "ipopt")))
+                             ("global", "clarabel"), ("ipopt", "ipopt")}
+        exact, cons, glob, ipopt = (mine[k] for k in (
+            ("exact", "clarabel"), ("conservative", "clarabel"), ("global", "clarabel"),
+            ("ipopt", "ipopt")))
         assert all(int(r["K"]) == s.steps for r in mine.values())
         kw = dict(duration=s.duration, steps=s.steps, constraints=s.constraints, body=s.body)
+        g = formqp.plan(s.start, s.goal, solver="clarabel", **kw)  # the default mode
+        assert glob["success"] == "True" and _f(glob["cost"]) == pytest.approx(g.cost, rel=1e-9)
+        assert cells[(name, "global / clarabel")][7] == f"{g.cost:.6f}"
+        if name in GLOBAL_ONLY:
+            assert exact["status"] != "converged" or _f(exact["cost"]) >= g.cost * (1 - 1e-6)
+            continue
         # The rows name their backend (auto would pick one per convex step).
         p = formqp.plan(s.start, s.goal, mode="exact", solver="clarabel", **kw)
         assert exact["success"] == "True" and exact["status"] == "converged"
@@ -404,6 +415,7 @@ def test_obstacle_section_against_plans_made_here(quick):
         assert ipopt["status"] == r.status and ipopt["success"] == str(r.success)
         assert r.success and _f(ipopt["cost"]) == pytest.approx(r.cost, rel=1e-8)
         assert _f(exact["cost_ratio_ipopt"]) == pytest.approx(p.cost / r.cost, rel=1e-8)
+        assert _f(glob["cost_ratio_ipopt"]) == pytest.approx(g.cost / r.cost, rel=1e-8)
         assert row[7] == f"{p.cost:.6f}" and row[9] == f"{p.cost / r.cost:.6f}"
         assert cells[(name, "ipopt")][4] == r.status
     assert feasible_conservative == 1  # the corridor bend; the others need the exact mode
@@ -491,7 +503,7 @@ def test_obstacle_timeouts_are_rows_charged_the_limit():
                                                quick=False, time_limit=1e-6))
     assert [(r["method"], r["solver"]) for r in rows] == [
         ("exact", "clarabel"), ("exact", "osqp"), ("conservative", "clarabel"),
-        ("ipopt", "ipopt")]
+        ("global", "clarabel"), ("ipopt", "ipopt")]
     for r in rows:
         assert r["K"] == obstacle_compare.FULL_STEPS
         assert not r["success"] and r["failure"] == "time limit", r
@@ -523,3 +535,49 @@ def test_folders_are_searched_as_batch_searches_them(tmp_path):
     lib, _, broken = cases.library_cases([tmp_path, sub / "paper_example1_pipe.toml"])
     assert [c.name for c in lib] == ["paper_example1_pipe"] and not broken
     assert cli.main([str(tmp_path / "nowhere"), "--quick"]) == 2
+
+
+def _closed_form_by_hand(start: np.ndarray, goal: np.ndarray, T: float) -> float:
+    """(M|Δc|² + tr(ΔA D ΔAᵀ))/(2T) with unit masses, A fitted by least squares here."""
+    c0, c1 = start.mean(axis=0), goal.mean(axis=0)
+    d, moved = start - c0, goal - c1
+    A = np.linalg.lstsq(d, moved, rcond=None)[0].T
+    dA = A - np.eye(2)
+    D = d.T @ d
+    return (len(start) * float((c1 - c0) @ (c1 - c0)) + float(np.trace(dA @ D @ dA.T))) / (2 * T)
+
+
+@pytest.mark.subprocess
+def test_nonrigid_section_against_hand_closed_forms_and_ipopt(quick):
+    """The section on formations that scale and shear: closed forms recomputed here, the
+    window's similarity plan within 0.1 % of IPOPT's best start and at least 0.4 of its
+    start distances, rigid refused, and the report's table as many rows as the CSV."""
+    out, _ = quick
+    with (out / "nonrigid.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    closed = [r for r in rows if r["reference_kind"] == "closed form"]
+    assert {r["case"] for r in closed} == {"similarity_turn_grow", "affine_stretch_shear"}
+    assert {r["method"] for r in closed} >= {"piqp", "clarabel", "osqp"}
+    tri = np.array([[0.0, 0.0], [2.0, 0.0], [0.5, 1.5]])
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    by_hand = {
+        "similarity_turn_grow": _closed_form_by_hand(
+            tri, tri @ np.array([[0.0, -1.5], [1.5, 0.0]]).T + [5.0, 2.0], 2.0),
+        "affine_stretch_shear": _closed_form_by_hand(
+            square, square @ np.array([[1.4, 0.3], [0.0, 0.9]]).T + [3.0, -4.0], 2.0)}
+    for r in closed:
+        assert r["status"] == "optimal"
+        assert _f(r["reference"]) == pytest.approx(by_hand[r["case"]], rel=1e-12)
+        assert _f(r["cost"]) == pytest.approx(by_hand[r["case"]], rel=1e-9)
+    window = {r["transform"] + " " + r["method"]: r for r in rows if r["case"] == "window"}
+    assert window["rigid formqp (clarabel)"]["status"] == "InfeasibleError"
+    ours = window["similarity formqp (clarabel)"]
+    ipopt = [_f(r["cost"]) for k, r in window.items() if "ipopt" in k]
+    assert ipopt and all(math.isfinite(c) for c in ipopt)
+    assert _f(ours["reference"]) == pytest.approx(min(ipopt), rel=1e-12)
+    assert _f(ours["cost"]) <= min(ipopt) * 1.001
+    assert _f(ours["min_distance_ratio"]) >= 0.4 - 1e-9
+    report = (out / "report.md").read_text()
+    block = report.split("## Formations that scale and shear", 1)[1].split("\n## ", 1)[0]
+    table = [line for line in block.splitlines() if line.startswith("| ")]
+    assert len(table) == 1 + len(rows)  # header and one line per row

@@ -141,6 +141,10 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
         except ScenarioError as exc:
             broken.append((str(path), str(exc)))
             continue
+        if s.transform != "rigid":
+            left_out.append((s.name, f"transform = {s.transform!r}: compared in the section "
+                                     f"on formations that scale and shear"))
+            continue
         if s.start.shape[1] == 3:
             left_out.append((s.name, "a 3-D formation: compared in the section on smooth "
                                      "plans and 3-D formations"))

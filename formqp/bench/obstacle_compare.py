@@ -3,7 +3,8 @@
 A scenario with :class:`~formqp.Region`, :class:`~formqp.Corridor` or
 :class:`~formqp.Obstacle` constraints is not one QP: formqp solves it by sequential
 convex programming (:mod:`formqp.obstacles`). Each such scenario is planned here in the
-exact mode on every QP backend that runs it, in the conservative mode, and by
+exact mode on every QP backend that runs it, in the conservative mode, in the global
+mode (the default: cells, routes, then the exact polish), and by
 CasADi/IPOPT on the same non-convex problem
 (:func:`formqp.bench.baselines.nonconvex.solve_nonconvex`).
 Every attempt is one row of :data:`OBSTACLE_COLUMNS`, a failure or a timeout
@@ -88,9 +89,10 @@ GLOBAL_COLUMNS = (
 
 
 def obstacle_scenarios(paths: Sequence[Path]) -> list[Scenario]:
-    """The scenarios among the files under ``paths`` with a Region, Corridor or
-    Obstacle constraint; files that cannot be read are skipped (``formqp compare``
-    reports them with the QP cases).
+    """The scenarios of rigid formations among the files under ``paths`` with a Region,
+    Corridor or Obstacle constraint; files that cannot be read are skipped (``formqp
+    compare`` reports them with the QP cases), and formations that scale or shear have
+    their own section.
 
     Raises
     ------
@@ -103,7 +105,7 @@ def obstacle_scenarios(paths: Sequence[Path]) -> list[Scenario]:
             s = load_scenario(path)
         except ScenarioError:
             continue
-        if any(isinstance(c, GEOMETRIC) for c in s.constraints):
+        if s.transform == "rigid" and any(isinstance(c, GEOMETRIC) for c in s.constraints):
             found.append(s)
     return found
 
@@ -214,7 +216,8 @@ def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bo
     Returns
     -------
     list of dict
-        Rows of :data:`OBSTACLE_COLUMNS`: exact per backend, conservative, IPOPT.
+        Rows of :data:`OBSTACLE_COLUMNS`: exact per backend, conservative and global on
+        the first backend, IPOPT.
     """
     rows: list[dict[str, Any]] = []
     switch_nodes = None
@@ -226,11 +229,12 @@ def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bo
             switch_nodes = p.scp.switch_nodes
     conservative, _ = _formqp_row(s, steps, "conservative", backends[0], time_limit, {})
     rows.append(conservative)
+    rows.append(_formqp_row(s, steps, "global", backends[0], time_limit, {})[0])
     if ipopt:
         rows.append(_ipopt_row(s, steps, switch_nodes, time_limit))
     reference = rows[-1] if ipopt and rows[-1]["success"] else None
     for row in rows:
-        if row["method"] != "exact" or not row["success"]:
+        if row["method"] not in ("exact", "global") or not row["success"]:
             continue
         if reference is not None:
             row["cost_ratio_ipopt"] = row["cost"] / reference["cost"]

@@ -370,7 +370,10 @@ def _obstacles_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
     doc.p("Scenarios with Region, Corridor or Obstacle constraints are not one QP: formqp "
           "solves them by sequential convex programming. Each is planned in the **exact** "
           "mode on every QP backend (OSQP with " + osqp + "), in the **conservative** mode "
-          "(the disc round the formation kept clear of every obstacle, one QP), and by "
+          "(the disc round the formation kept clear of every obstacle, one QP), in the "
+          "**global** mode (the default: configuration-space cells and routes, then the "
+          "exact polish; a local mode that stops proves nothing, the global one says when "
+          "no route exists), and by "
           "CasADi + IPOPT on the same non-convex problem "
           "(`formqp.bench.baselines.nonconvex.solve_nonconvex`, started from the "
           "unconstrained optimum; a corridor's switch nodes are the exact plan's). One run "
@@ -382,7 +385,7 @@ def _obstacles_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
     table, fails = [], []
     for r in rows:
         ok = r["success"]
-        if r["method"] == "exact":
+        if r["method"] in ("exact", "global"):
             ratio = ("—" if math.isnan(r["cost_ratio_ipopt"])
                      else f"{r['cost_ratio_ipopt']:.6f}")
             cons = next((c for c in rows if c["scenario"] == r["scenario"]
@@ -520,11 +523,40 @@ def _acceleration_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None
                "bounds (continuous)", "time (ms)"], table)
 
 
+def _nonrigid_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
+    """The table of :mod:`formqp.bench.nonrigid_compare`'s rows."""
+    doc.h(2, "Formations that scale and shear")
+    doc.p("Closed-form rows: a similarity that turns by 90° and grows 1.5 times, and an "
+          "affine map that stretches and shears a square, without constraints, by every "
+          "backend that solves formqp's matrices, against (M|Δc|² + tr(ΔA D ΔAᵀ))/(2T). "
+          "Window rows: a 5 × 5 grid (1 m spacing) through a 2 m window in a wall, rigid "
+          "(no route) and as a similarity with scale=(0.4, 1), against IPOPT on the "
+          "non-convex similarity formulation of the same walls "
+          "(`formqp.bench.baselines.deformable_ipopt`); the reference is IPOPT's best "
+          "start. Distance ratio: the smallest pairwise distance over its start value, "
+          "checked densely (at least the lower scale bound). One run each. Rows: "
+          "`nonrigid.csv`.")
+    table = []
+    for r in rows:
+        ok = math.isfinite(r["cost"])
+        table.append([r["case"], str(r["N"]), str(r["K"]), r["transform"], r["method"],
+                      r["status"], f"{r['cost']:.9f}" if ok else "—",
+                      f"{r['reference']:.9f} ({r['reference_kind']})"
+                      if math.isfinite(r["reference"]) else "—",
+                      _fmt(r["rel_gap"], 3) if math.isfinite(r["rel_gap"]) else "—",
+                      f"{r['min_distance_ratio']:.4f}"
+                      if math.isfinite(r["min_distance_ratio"]) else "—",
+                      _ms(r["wall_time"])])
+    doc.table(["case", "N", "K", "transform", "method", "status", "cost", "reference",
+               "relative gap", "distance ratio", "time (ms)"], table)
+
+
 def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
                  left_out: Sequence[tuple[str, str]] = (),
                  obstacles: Sequence[dict[str, Any]] = (),
                  global_rows: Sequence[dict[str, Any]] = (),
-                 acceleration: Sequence[dict[str, Any]] = ()) -> None:
+                 acceleration: Sequence[dict[str, Any]] = (),
+                 nonrigid: Sequence[dict[str, Any]] = ()) -> None:
     """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``.
 
     Parameters
@@ -545,6 +577,9 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     acceleration : sequence of dict
         Rows of :data:`formqp.bench.acceleration_compare.ACCELERATION_COLUMNS`: with them,
         the section on smooth plans.
+    nonrigid : sequence of dict
+        Rows of :data:`formqp.bench.nonrigid_compare.NONRIGID_COLUMNS`: with them, the
+        section on formations that scale and shear.
     """
     import matplotlib
 
@@ -574,5 +609,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
         _global_section(doc, global_rows, figures)
     if acceleration:
         _acceleration_section(doc, acceleration)
+    if nonrigid:
+        _nonrigid_section(doc, nonrigid)
     (out / "report.md").write_text(doc.markdown())
     (out / "report.html").write_text(doc.html("formqp solver comparison"))
