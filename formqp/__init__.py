@@ -26,7 +26,8 @@ from .errors import (
 )
 from .io.export import export, load_plan
 from .io.maps import OccupancyMap, load_map
-from .io.scenario import Scenario, ScenarioResult, load_scenario, run_scenario
+from .io.run import ScenarioResult, run_scenario
+from .io.schema import Scenario, load_scenario
 from .model.constraints import (
     AgentAcceleration,
     AgentSpeed,

@@ -25,7 +25,9 @@ from .bench import cli as compare_cli
 from .errors import BatchUsageError, FormqpError, LargeOutputWarning
 from .io import progress
 from .io.batch import CONNECT_TIMEOUT, RunOptions, check_output_folder, discover, run_batch
-from .io.scenario import load_scenario, replace_outputs, run_scenario
+from .io.outputs import replace_outputs
+from .io.run import run_scenario
+from .io.schema import load_scenario
 from .solvers import (
     NAMES,
     REGISTRY,

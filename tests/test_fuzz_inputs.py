@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import formqp
-from formqp.io.scenario import _Validator
+from formqp.io.schema import Validator
 
 S = [[0.0, 0.0], [0.0, 1.0]]
 G = [[0.5, 0.0], [1.0, 3**0.5 / 2]]
@@ -74,7 +74,7 @@ def test_malformed_scenarios_name_their_field(target, value):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", formqp.UnitsWarning)
         try:
-            _Validator("fuzz.toml").scenario(table, "")
+            Validator("fuzz.toml").scenario(table, "")
         except formqp.ScenarioError as exc:
             # A start that is valid on its own may still not match the goal.
             accepted = ("start", "goal") if field == "start" else (field,)

@@ -82,14 +82,14 @@ def test_the_largest_winding_allowed_still_reaches_the_goal():
 
 def test_a_plan_that_misses_the_goal_fails_its_scenario(monkeypatch):
     # A planner that comes back 1e-3 off the goal: the run must not pass.
-    real = formqp.io.scenario.plan
+    real = formqp.io.run.plan
 
     def off(*args, **kwargs):
         p = real(*args, **kwargs)
         p.centroid[-1] += 1e-3
         return p
 
-    monkeypatch.setattr(formqp.io.scenario, "plan", off)
+    monkeypatch.setattr(formqp.io.run, "plan", off)
     r = run_scenario(formqp.load_scenario(PIPE))
     assert r.status == "goal_missed" and not r.ok
     assert "misses the goal by 0.001" in r.error

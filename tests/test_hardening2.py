@@ -291,10 +291,11 @@ def test_the_trajectory_size_estimate_is_close():
 
 
 def test_a_large_trajectory_warns_shows_progress_and_is_counted(tmp_path, capsys, monkeypatch):
-    import formqp.io.scenario as scenario
+    import formqp.io.run as run
     from formqp.cli import main
 
-    monkeypatch.setattr(scenario, "TRAJECTORY_WARN_BYTES", 100_000)
+    # The threshold as the run's files() reads it.
+    monkeypatch.setattr(run, "TRAJECTORY_WARN_BYTES", 100_000)
     assert main(["plan", str(PIPE), "--steps", "2000", "--out", str(tmp_path), "--no-plot"]) == 0
     out, err = capsys.readouterr()
     size = (tmp_path / "trajectory.csv").stat().st_size
@@ -303,7 +304,7 @@ def test_a_large_trajectory_warns_shows_progress_and_is_counted(tmp_path, capsys
     assert "trajectory.csv:" in err and "node" in err  # the progress bar
     assert re.search(r"  files +\S+ KiB in [0-9.]+ s; total with the files [0-9.]+ s", out)
     # Python callers get the warning as a warning.
-    result = scenario.run_scenario(PIPE, steps=2000)
+    result = run.run_scenario(PIPE, steps=2000)
     with pytest.warns(formqp.LargeOutputWarning, match="fewer steps give a smaller file"):
         result.files(plot=False)
 

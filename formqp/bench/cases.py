@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from ..errors import ScenarioError
 from ..geometry import rotation_matrix
 from ..io.discovery import scenario_files
-from ..io.scenario import load_scenario
+from ..io.schema import load_scenario
 from ..model.constraints import CentroidBox, CentroidSpeed, Constraint, TurnRate
 from ..obstacles import GEOMETRIC
 

@@ -29,7 +29,7 @@ from typing import Any
 
 from ..errors import InfeasibleError, ScenarioError, SolverError
 from ..io.discovery import scenario_files
-from ..io.scenario import Scenario, load_scenario
+from ..io.schema import Scenario, load_scenario
 from ..model.regions import Corridor
 from ..obstacles import GEOMETRIC, STEP_SETTINGS
 from ..planner import plan

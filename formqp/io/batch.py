@@ -36,13 +36,9 @@ from tqdm import tqdm
 from ..errors import BatchUsageError, FormqpError, ScenarioError, ScenarioPathError
 from ..solvers import get_solver
 from .discovery import scenario_files
-from .scenario import (
-    Scenario,
-    atomic_write,
-    load_scenario,
-    replace_outputs,
-    run_scenario,
-)
+from .outputs import atomic_write, replace_outputs
+from .run import run_scenario
+from .schema import Scenario, load_scenario
 
 __all__ = [
     "SUMMARY_COLUMNS",

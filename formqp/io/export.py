@@ -49,7 +49,7 @@ from ..errors import FormqpError
 from ..model.spatial import any_formation
 from ..recovery.plan import Plan
 from ..solvers.base import Solution, Status
-from .scenario import atomic_write
+from .outputs import atomic_write
 
 __all__ = ["FORMATS", "Samples", "export", "load_plan", "sample", "write_csv", "write_ros2_bag"]
 

@@ -14,7 +14,8 @@ from typing import Any
 
 from ..errors import FormqpError, InaccurateSolutionWarning, ScenarioError
 from ..recovery.plan import Plan
-from .scenario import load_scenario, run_scenario
+from .run import run_scenario
+from .schema import load_scenario
 
 __all__ = ["load_plan"]
 
