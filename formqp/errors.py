@@ -9,7 +9,7 @@ not care about the details::
     ├── InfeasibleError         the constraints admit no plan
     ├── SolverError             unknown settings, a failed solve
     │   ├── SolverUnavailableError   the backend is not installed
-    │   └── ConvergenceError         the exact mode ran out of steps
+    │   └── ConvergenceError         local steps stopped without a plan (no proof that none exists)
     ├── ScenarioError           a scenario file that cannot be read or is invalid
     └── BatchUsageError         a batch that cannot start
 """
@@ -79,8 +79,10 @@ class SolverUnavailableError(SolverError):
 
 
 class ConvergenceError(SolverError):
-    """The exact mode stopped before its steps converged to a plan that meets the
-    true constraints.
+    """Local convex steps (the exact mode, a scaling formation's steps) stopped before
+    they reached a plan that meets the true constraints: out of steps, or settled at a
+    violation. A local search that stops is no proof that no plan exists (the global
+    mode's "no route" is: an :class:`InfeasibleError`).
 
     Attributes
     ----------

@@ -236,12 +236,17 @@ def test_door_narrower_than_the_body_is_infeasible():
     walls = [formqp.Obstacle([[-3.5, -0.15], [-0.1, -0.15], [-0.1, 0.15], [-3.5, 0.15]]),
              formqp.Obstacle([[0.1, -0.15], [3.5, -0.15], [3.5, 0.15], [0.1, 0.15]])]
     thick = s.start.mean(axis=0) + np.array([[-1, -0.15], [1, -0.15], [1, 0.15], [-1, 0.15]])
-    with pytest.raises(formqp.InfeasibleError) as info:
-        formqp.plan(s.start, s.goal, duration=s.duration, steps=30,
-                    constraints=[room, *walls], body=thick, mode="exact")
+    kw = dict(duration=s.duration, steps=30, constraints=[room, *walls], body=thick)
+    # The exact mode is local: it stops, says why, and proves nothing.
+    with pytest.raises(formqp.ConvergenceError) as info:
+        formqp.plan(s.start, s.goal, mode="exact", **kw)
     text = str(info.value)
     assert "convex steps" in text and "trust region" in text
     assert "narrower than the body's thinnest width 0.3" in text
+    assert "does not show that no plan exists" in text
+    # The global mode (the default) searches every route and says there is none.
+    with pytest.raises(formqp.InfeasibleError, match="no route"):
+        formqp.plan(s.start, s.goal, **kw)
 
 
 def test_disjoint_corridor_regions_are_infeasible():
@@ -467,7 +472,8 @@ def test_a_symmetric_door_is_passed_from_another_start(monkeypatch):
     kw = dict(duration=4.0, steps=40, constraints=walls)
     with monkeypatch.context() as m:
         m.setattr(modes, "_alternatives", lambda *a: iter(()))  # the straight route only
-        with pytest.raises(formqp.InfeasibleError, match="settled") as caught:
+        # Local steps that settle are not a proof of infeasibility.
+        with pytest.raises(formqp.ConvergenceError, match="settled") as caught:
             formqp.plan(start, goal, mode="exact", **kw)
     # The steps it took are kept, as a plan's scp would keep them.
     info = caught.value.info

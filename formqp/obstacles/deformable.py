@@ -30,7 +30,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from ..errors import FormqpError, InfeasibleError, SolverError
+from ..errors import ConvergenceError, FormqpError, InfeasibleError, SolverError
 from ..model.constraints import Constraint
 from ..model.regions import Corridor, Obstacle, Region
 from ..model.transform import DeformableProblem, unconstrained_cost
@@ -249,8 +249,9 @@ def plan_deformable_geometric(problem: DeformableProblem, solver: str,
     FormqpError
         A corridor or a region that is not convex.
     InfeasibleError
-        The standard constraints and regions conflict, or no step ends with every
-        obstacle row held.
+        The standard constraints and regions conflict.
+    ConvergenceError
+        No step ends with every obstacle row held.
     SolverError
         A step's QP failed.
     """
@@ -289,12 +290,13 @@ def plan_deformable_geometric(problem: DeformableProblem, solver: str,
         if len(history) >= 2 and abs(history[-2] - cost) <= rtol * max(abs(cost), 1.0):
             converged = True
             break
-    if best is None:
-        raise InfeasibleError(f"no plan found among the obstacles in {steps} convex steps "
-                              f"from the {origin}: the formation at its lower scale bound "
-                              f"{f.scale[0]:g} may not fit through (try a lower bound, more "
-                              f"steps or a longer duration)")
     info = DeformableSCPInfo(iterations=steps, converged=converged, initial=origin,
                              qp_time=qp_time, initial_time=initial_time,
                              history=tuple(history))
+    if best is None:
+        # The steps are local: no proof that the family has no plan.
+        raise ConvergenceError(f"no plan found among the obstacles in {steps} convex steps "
+                               f"from the {origin}: the formation at its lower scale bound "
+                               f"{f.scale[0]:g} may not fit through (try a lower bound, more "
+                               f"steps or a longer duration)", info)
     return best[0], best[1], info

@@ -99,13 +99,13 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     ------
     InfeasibleError
         A start or goal pose violates a constraint, corridor regions do not
-        overlap, the conservative QP is infeasible, or the exact mode ends at a
-        point where the constraints cannot be met (the message says what was tried);
-        without ``initial``, only once the runs from the alternative starts
-        (the heading turned either way, by up to :data:`TURN_BUMP`, and the violated
-        lines pushing to either side) end so too.
+        overlap, or the conservative QP is infeasible.
     ConvergenceError
-        The exact mode ran out of steps (or of ``max_steps``) before converging.
+        The exact mode ran out of steps (or of ``max_steps``) before converging, or
+        its steps settled where the constraints are still violated (the message says
+        what was tried); without ``initial``, only once the runs from the alternative
+        starts (the heading turned either way, by up to :data:`TURN_BUMP`, and the
+        violated lines pushing to either side) end so too.
     """
     if mode not in LOCAL_MODES:
         raise FormqpError(f"mode: expected one of {', '.join(map(repr, LOCAL_MODES))}, "
@@ -218,14 +218,15 @@ def _fail(setup: Setup, best: Run, mode: str, solver: str, tried: int,
             f"conservative mode: the plan violates a constraint by {best.violation:.3g} m"
             f"{where}; try mode='exact'", constraints=(best.worst,))
     if best.stalled and best.slack > 1e-6 * setup.length_scale:
+        # Local steps that settle prove nothing about other routes: not an InfeasibleError.
         hints = narrow_gaps(setup)
-        raise InfeasibleError(
+        raise ConvergenceError(
             f"exact mode found no plan that meets the constraints: {summary}; the "
             f"steps settled where the rows are still violated by {best.slack:.3g} m "
             f"(summed over lines), worst violation {best.violation:.3g} m{where}"
-            + ("; " + "; ".join(hints) if hints else
-               "; it may help to give an initial route"),
-            constraints=(best.worst,) if best.worst else (), info=info)
+            + ("; " + "; ".join(hints) if hints else "")
+            + "; a local search that stops does not show that no plan exists: "
+              "mode='global' searches every route (or give an initial route)", info)
     raise ConvergenceError(
         f"exact mode did not converge: {summary}; last violation "
         f"{best.violation:.3g} m{where}", info)

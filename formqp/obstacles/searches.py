@@ -26,7 +26,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import InfeasibleError, SolverError
+from ..errors import ConvergenceError, InfeasibleError, SolverError
 from ..model.regions import Obstacle
 from .exact import run_exact
 from .rows import Lines, Rows, build_rows
@@ -80,7 +80,7 @@ def switch_search(setup: Setup, run: Runner, best: Run, switches: list[list[int]
             try:
                 res = run(cand, (best.centroid, best.heading),
                           min(steps, limit - setup.steps))
-            except InfeasibleError:
+            except (InfeasibleError, ConvergenceError):
                 continue
             if res.converged and res.cost < best.cost - 1e-9 * setup.cost_scale:
                 best, switches, improved = res, cand, True
