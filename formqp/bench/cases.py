@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from ..errors import ScenarioError
 from ..geometry import rotation_matrix
 from ..io.discovery import scenario_files
-from ..io.scenario import load_scenario
+from ..io.schema import load_scenario
 from ..model.constraints import CentroidBox, CentroidSpeed, Constraint, TurnRate
 from ..obstacles import GEOMETRIC
 
@@ -140,6 +140,10 @@ def library_cases(paths: Sequence[Path]) -> tuple[list[Case], list[tuple[str, st
             s = load_scenario(path)
         except ScenarioError as exc:
             broken.append((str(path), str(exc)))
+            continue
+        if s.transform != "rigid":
+            left_out.append((s.name, f"transform = {s.transform!r}: compared in the section "
+                                     f"on formations that scale and shear"))
             continue
         if s.start.shape[1] == 3:
             left_out.append((s.name, "a 3-D formation: compared in the section on smooth "
