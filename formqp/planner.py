@@ -21,6 +21,7 @@ from .model.transform import deformable_problem, make_deformable_formation
 from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .obstacles.clutter import ConvexProblem, convex_problem
 from .obstacles.deformable import plan_deformable_geometric
+from .obstacles.smooth import plan_smooth_global
 from .obstacles.terrain import plan_terrain
 from .qp.acceleration import assemble_acceleration
 from .qp.affine import assemble_deformable
@@ -211,6 +212,9 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     mode, dynamics = _lower(mode), _lower(dynamics)
     _check_arguments(problem, body, mode, dynamics, start_velocity, goal_velocity)
     if dynamics == "acceleration":
+        if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+            return _plan_smooth_geometry(problem, solver, settings, body, mode,
+                                         (start_velocity, goal_velocity))
         return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
         return plan_with_geometry(problem, solver, settings, body, mode, initial)
@@ -481,6 +485,31 @@ def _plan_acceleration(problem: ReducedProblem, solver: str,
             solution = probe
     _raise_infeasible(problem, solution, feasible)
     return recover(qp, solution)
+
+
+def _plan_smooth_geometry(problem: ReducedProblem, solver: str,
+                          settings: Mapping[str, Any] | None, body: ArrayLike | None,
+                          mode: str, rates: tuple[ArrayLike | None, ArrayLike | None]) -> Plan:
+    """A smooth plan among regions, corridors and obstacles: the cheapest route plan
+    through the global mode's cells (:mod:`formqp.obstacles.smooth`)."""
+    if mode != "global":
+        raise FormqpError(f"mode: dynamics='acceleration' with regions, corridors or "
+                          f"obstacles plans through the global mode's cells only; got "
+                          f"mode={mode!r}, use mode='global'")
+    convex = _convex(problem, body, mode)
+    by_label = {**convex.origin, **{c.label(): c for c in problem.constraints}}
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    if standard:
+        # No smooth plan without the obstacles: that error, with its conflicting set.
+        _plan_acceleration(replace(problem, constraints=standard), solver, settings, *rates)
+    try:
+        found = plan_smooth_global(convex.problem, solver, settings, body, *rates)
+    except InfeasibleError as exc:
+        named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
+        exc.constraints = tuple(c for i, c in enumerate(named)
+                                if not any(c is d for d in named[:i]))
+        raise
+    return _judged(replace(found, constraints=problem.constraints))
 
 
 def _raise_infeasible(problem: ReducedProblem, solution: Solution,

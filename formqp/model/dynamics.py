@@ -40,11 +40,15 @@ class AccelerationProblem:
     problem : ReducedProblem
     start_velocity, goal_velocity : ndarray, shape (3,) or (4,)
         ``(ċ_x, ċ_y, θ̇)`` at t = 0 and t = duration (``(ċ_x, ċ_y, ċ_z, ψ̇)`` in 3-D).
+    free_heading : bool
+        Let the heading move even when nothing else asks for it (obstacles may make
+        a turn pay: a pipe through a door); a point formation still holds it.
     """
 
     problem: ReducedProblem
     start_velocity: NDArray[np.float64]
     goal_velocity: NDArray[np.float64]
+    free_heading: bool = False
 
     @property
     def turns(self) -> bool:
@@ -58,6 +62,8 @@ class AccelerationProblem:
         p = self.problem
         if p.pins_heading:
             return False
+        if self.free_heading:
+            return True
         # A heading change at rounding level (a fit of a pure translation) is no turn.
         if (abs(p.heading_change) > HELD_HEADING or self.start_velocity[-1]
                 or self.goal_velocity[-1]):

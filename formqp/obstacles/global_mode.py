@@ -71,8 +71,8 @@ from .setup import (
     smallest_width,
 )
 
-__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "phases",
-           "plan_global"]
+__all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "no_route_error",
+           "phases", "plan_global", "search_routes"]
 
 #: Default and finest heading slice width (radians).
 WIDTH = math.radians(10.0)
@@ -177,7 +177,8 @@ def _narrowest(obstacles: list[Obstacle], regions: list[Region]) -> tuple[float,
     return best, where
 
 
-def _no_route(problem: ReducedProblem, shape: NDArray, width: float) -> InfeasibleError:
+def no_route_error(problem: ReducedProblem, shape: NDArray, width: float) -> InfeasibleError:
+    """The error when the cells at slices down to ``width`` connect no route."""
     obstacles = [c for c in problem.constraints if isinstance(c, Obstacle)]
     regions = [c for c in problem.constraints if isinstance(c, Region)]
     gap, where = _narrowest(obstacles, regions)
@@ -364,9 +365,10 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     def solve(qp: QP) -> Solution:
         return run(qp, **options)
 
-    cells, found, w, t_cells, t_graph = _search(problem, shape, width, routes, scale, length)
+    cells, found, w, t_cells, t_graph = search_routes(problem, shape, width, routes, scale,
+                                                      length)
     if not found:
-        raise _no_route(problem, shape, w)
+        raise no_route_error(problem, shape, w)
     t = time.perf_counter()
     plans, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
     t_route = time.perf_counter() - t
@@ -411,8 +413,9 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     return replace(_route_plan(problem, best, body_arr), route=info)
 
 
-def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, routes: int,
-            scale: float, length: float) -> tuple[Any, list[Route], float, float, float]:
+def search_routes(problem: ReducedProblem, shape: NDArray[np.float64], width: float,
+                  routes: int, scale: float, length: float
+                  ) -> tuple[Any, list[Route], float, float, float]:
     """Cells and routes through them, the slices halved while none is found:
     ``(cells, routes, slice width, cells time, graph time)``."""
     f = problem.formation

@@ -41,7 +41,7 @@ from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route
 
-__all__ = ["RoutePlan", "energy", "initial_switches", "solve_route"]
+__all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "monotone", "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -62,7 +62,7 @@ class RoutePlan:
     feasible: bool = True
 
 
-def _monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
+def monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
     """Switch nodes rounded inside ``lo + 1 … K − 1``, strictly increasing when there
     are nodes enough; else some cells get no interval of their own, and their switch
     node has to lie in three or more cells at once (the QP says whether it can)."""
@@ -107,7 +107,7 @@ def _split(cells: CellSet | None, route: Route, K: int,
     spans = _phase_spans(cells, route, K)
     for n, (a, b, k0, k1) in enumerate(spans):
         if b > a:
-            out += _monotone(place(a, b, k0, k1), k1, k0)
+            out += monotone(place(a, b, k0, k1), k1, k0)
         if n + 1 < len(spans):
             out.append(k1)
     return tuple(out)
@@ -177,18 +177,22 @@ def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
                         / (2.0 * dt)))
 
 
-def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
-                  scale: float, K: int, cells: CellSet | None = None,
-                  route: Route | None = None) -> tuple[int, ...]:
+def arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
+                 scale: float, K: int, cells: CellSet | None = None,
+                 route: Route | None = None,
+                 timing: Callable[[NDArray], NDArray] | None = None) -> tuple[int, ...]:
     """Switch nodes where the plan's own scaled arc length would put them at
-    constant speed (within each time phase of ``cells`` along ``route``)."""
+    constant speed (within each time phase of ``cells`` along ``route``); with
+    ``timing``, at the time fraction it gives for each arc fraction instead (one
+    phase only)."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
                     scale * np.diff(heading))
     arc = np.concatenate([[0.0], np.cumsum(step)])
     if cells is None or route is None or not cells.phase_nodes:
         if arc[-1] <= 0:
             return switches
-        return _monotone(arc[list(switches)] / arc[-1] * K, K)
+        frac = arc[list(switches)] / arc[-1]
+        return monotone((frac if timing is None else timing(frac)) * K, K)
 
     def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
         now = np.array(switches[a:b], dtype=int)
@@ -200,18 +204,31 @@ def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...]
     return _split(cells, route, K, place)
 
 
+#: Builds the QP of a route with given switch nodes from the problem's own QP.
+RouteBuilder = Callable[[QP, CellSet, Route, tuple[int, ...]], QP]
+#: The cost of a route QP's solution: ``price(qp, solution, centroid, heading)``.
+Price = Callable[[QP, Solution, NDArray, NDArray], float]
+
+
+def _energy_price(qp: QP, solution: Solution, centroid: NDArray, heading: NDArray) -> float:
+    return energy(qp, centroid, heading)
+
+
 def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
-           solve: Callable[[QP], Solution]) -> tuple[NDArray, NDArray, Solution] | None:
-    qp = _route_qp(base, cells, route, switches)
+           solve: Callable[[QP], Solution], build: RouteBuilder
+           ) -> tuple[NDArray, NDArray, Solution, QP] | None:
+    qp = build(base, cells, route, switches)
     solution = solve(qp)
     if solution.x is None or solution.status not in (Status.OPTIMAL, Status.INACCURATE):
         return None
     c, th = qp.unpack(solution.x)
-    return c, th, solution
+    return c, th, solution, qp
 
 
 def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
-                solve: Callable[[QP], Solution], bare: QP | None = None
+                solve: Callable[[QP], Solution], bare: QP | None = None, *,
+                build: RouteBuilder | None = None, price: Price | None = None,
+                timing: Callable[[NDArray], NDArray] | None = None
                 ) -> RoutePlan | None:
     """The cheapest plan found along ``route`` (None if no split gave one).
 
@@ -220,39 +237,50 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     QP is solved on it and the switches moved to that plan's constant-speed split.
     If even then no plan meets them, the bare plan is returned with
     ``feasible=False``: a start for the polish, not a plan.
+
+    ``build`` poses the route QP (default: the nodes in the cells, for velocity
+    plans), ``price`` its cost (default :func:`energy`), and ``timing`` maps arc
+    fractions to time fractions when the switches are placed and moved (default:
+    constant speed).
     """
     K = base.problem.steps
+    make = build or _route_qp
+    cost_of = price or _energy_price
     switches = initial_switches(route, scale, K, cells)
+    if timing is not None and not cells.phase_nodes:
+        switches = monotone(timing(np.asarray(switches, float) / K) * K, K)
     qps = 1
-    got = _solve(base, cells, route, switches, solve)
+    got = _solve(base, cells, route, switches, solve, make)
     if got is None and bare is not None:
-        loose = _solve(bare, cells, route, switches, solve)
+        loose = _solve(bare, cells, route, switches, solve, make)
         qps += 1
         if loose is None:
             return None
-        mended = _arc_switches(loose[0], loose[1], switches, scale, K, cells, route)
+        mended = arc_switches(loose[0], loose[1], switches, scale, K, cells, route, timing)
         if mended != switches:
-            got = _solve(base, cells, route, mended, solve)
+            got = _solve(base, cells, route, mended, solve, make)
             qps += 1
             switches = mended
         if got is None:
-            c, th, sol = loose
-            return RoutePlan(route, switches, c, th, energy(base, c, th), sol, qps, False)
+            c, th, sol, qp = loose
+            return RoutePlan(route, switches, c, th, cost_of(qp, sol, c, th), sol, qps,
+                             False)
     if got is None:
         return None
-    best = RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], qps)
+    best = RoutePlan(route, switches, got[0], got[1],
+                     cost_of(got[3], got[2], got[0], got[1]), got[2], qps)
     seen = {switches}
     for _ in range(RESPLITS):
-        switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K,
-                                 cells, route)
+        switches = arc_switches(best.centroid, best.heading, best.switches, scale, K,
+                                cells, route, timing)
         if switches in seen:
             break
         seen.add(switches)
-        got = _solve(base, cells, route, switches, solve)
+        got = _solve(base, cells, route, switches, solve, make)
         qps += 1
         if got is None:
             break
-        cost = energy(base, got[0], got[1])
+        cost = cost_of(got[3], got[2], got[0], got[1])
         if cost >= best.cost:
             break
         best = RoutePlan(route, switches, got[0], got[1], cost, got[2], qps)

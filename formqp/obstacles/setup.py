@@ -131,11 +131,15 @@ def protected_shape(problem: ReducedProblem, body: ArrayLike | None) -> tuple[
 
 
 def dense_violation(problem: ReducedProblem, body: NDArray[np.float64] | None,
-                    centroid: NDArray, heading: NDArray) -> tuple[float, str]:
+                    centroid: NDArray, heading: NDArray,
+                    rates: tuple[NDArray, NDArray] | None = None) -> tuple[float, str]:
     """Largest true violation of the geometric constraints on the recovered paths, and
-    the label of the constraint violated most ("" when none is)."""
+    the label of the constraint violated most ("" when none is); with node ``rates``
+    (centroid velocity, turn rate) the paths are a smooth plan's quadratics."""
+    velocity, turn = (None, None) if rates is None else rates
     viol = geometric_violations(Trajectory(problem.formation, problem.times, centroid,
-                                           heading, problem.constraints, body))
+                                           heading, problem.constraints, body,
+                                           velocity, turn))
     if not viol:
         return 0.0, ""
     worst = max(viol, key=lambda k: viol[k])

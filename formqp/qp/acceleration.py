@@ -9,6 +9,7 @@ agent path ``c(t) + R(θ(t)) d_i`` is exactly rigid.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -219,10 +220,12 @@ class AccelerationQP(QP):
 
 
 def _rate_scale(dp: AccelerationProblem) -> float:
-    """W: the typical turn rate, so the cone auxiliaries are O(1)."""
+    """W: the typical turn rate, so the cone auxiliaries are O(1) (a free heading may
+    turn by a quarter turn and back, round obstacles, even without a heading change)."""
     T = dp.problem.duration
+    free = math.pi / T if dp.free_heading else 0.0
     return float(max(abs(dp.problem.heading_change) / T, abs(dp.start_velocity[-1]),
-                     abs(dp.goal_velocity[-1]), 1.0 / T))
+                     abs(dp.goal_velocity[-1]), 1.0 / T, free))
 
 
 def _square_cones(out: RowBuilder, x_cols: NDArray, x_vals: NDArray, s_cols: NDArray,
@@ -243,9 +246,9 @@ class SmoothQuantities(Quantities):
                  ) -> None:
         f = dp.problem.formation
         super().__init__(dp.problem.times, int(idx.centroid.shape[1]), f.radius, dp.turns,
-                         "not supported with dynamics='acceleration' (regions, corridors "
-                         "and obstacles are planned with the paper's velocity dynamics "
-                         "only)")
+                         "not read by the smooth QP assembly (regions, corridors and "
+                         "obstacles are planned by formqp.obstacles.smooth, through the "
+                         "global mode's cells)")
         self.pos = [*idx.centroid.T, idx.heading]
         self.vel = [*idx.velocity.T, idx.rate]
         self.node_square = idx.node_square
