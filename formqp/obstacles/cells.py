@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
 
-__all__ = ["Cell", "CellSet", "build_cells", "phased", "slice_edges", "swept_hull"]
+__all__ = ["Cell", "CellSet", "build_cells", "phased", "slice_edges", "swept_hull", "widened"]
 
 #: Segments per quarter circle of the buffered discs.
 QUAD_SEGS = 2
@@ -257,3 +257,67 @@ def phased(sets: Sequence[CellSet], nodes: Sequence[int]) -> CellSet:
     polys = tuple(poly for s in sets for poly in s.polygons)
     first = sets[0]
     return CellSet(cells, first.edges, first.width, polys, tuple(int(k) for k in nodes))
+
+
+
+def widened(cells: CellSet, tol: float) -> CellSet:
+    """The cells and, beside them, a large convex cell about each one's centroid, of
+    the same slice and phase: the obstacles of the slice are the convex pieces of the
+    hull of its free set (the union of its cells) outside it, and from the centroid
+    ``x`` each piece that the polygon still meets, nearest first, is cut off by the
+    half-plane through its nearest point ``y`` normal to ``y − x`` (which holds the
+    whole convex piece on its far side). What is left is convex and free, and overlaps
+    its neighbours in areas: a convex decomposition cuts a passage into slivers, and a
+    route through large overlapping cells has fewer switches and room to time each
+    of them, which plans whose cost punishes sudden changes need. Pieces below ``tol``
+    of area are seams of the union, not obstacles.
+    """
+    groups: dict[tuple[int, int], list[int]] = {}
+    for i, c in enumerate(cells.cells):
+        groups.setdefault((c.slice, c.phase), []).append(i)
+    new_cells: list[Cell] = []
+    new_polys: list[shapely.Polygon] = []
+    for ids in groups.values():
+        free = shapely.union_all([cells.polygons[i] for i in ids])
+        hull = free.convex_hull
+        pieces = [shapely.Polygon(v) for v in convex_pieces(hull.difference(free), tol)]
+        size = 10.0 * max(float(np.ptp(np.asarray(hull.exterior.coords), axis=0).max()), 1.0)
+        made: set[tuple[float, ...]] = set()
+        for i in ids:
+            verts = _widest(cells.polygons[i].centroid, hull, pieces, size, tol)
+            if verts is None:
+                continue
+            key = tuple(np.round(verts, 9).ravel().tolist())
+            if key in made:
+                continue
+            made.add(key)
+            normals, offsets = halfplanes(verts)
+            c = cells.cells[i]
+            new_cells.append(Cell(c.slice, c.lo, c.hi, verts, normals, offsets, c.phase))
+            new_polys.append(shapely.Polygon(verts))
+    return CellSet((*cells.cells, *new_cells), cells.edges, cells.width,
+                   (*cells.polygons, *new_polys), cells.phase_nodes)
+
+
+def _widest(seed: shapely.Point, hull: shapely.Polygon, pieces: list[shapely.Polygon],
+            size: float, tol: float) -> NDArray[np.float64] | None:
+    """The hull cut by one half-plane per piece it meets, nearest first (see
+    :func:`widened`); None when the seed touches a piece or little is left."""
+    poly: shapely.Geometry = hull
+    x = np.array([seed.x, seed.y])
+    order = np.argsort(shapely.distance(seed, pieces)) if pieces else []
+    for k in order:
+        piece = pieces[int(k)]
+        if poly.intersection(piece).area <= tol:
+            continue
+        y = np.asarray(shapely.shortest_line(seed, piece).coords)[1]
+        normal = y - x
+        gap = float(np.linalg.norm(normal))
+        if gap <= 0.0:
+            return None
+        normal /= gap
+        poly = _halfplane_clip(poly, normal, float(normal @ y), size)
+    if poly.is_empty or poly.geom_type != "Polygon" or poly.area <= tol:
+        return None
+    verts = convex_hull(np.asarray(poly.exterior.coords)[:-1])
+    return verts if len(verts) >= 3 else None

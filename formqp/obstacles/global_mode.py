@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -414,16 +414,20 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
 
 
 def search_routes(problem: ReducedProblem, shape: NDArray[np.float64], width: float,
-                  routes: int, scale: float, length: float
+                  routes: int, scale: float, length: float,
+                  adapt: Callable[[CellSet], CellSet] | None = None
                   ) -> tuple[Any, list[Route], float, float, float]:
-    """Cells and routes through them, the slices halved while none is found:
-    ``(cells, routes, slice width, cells time, graph time)``."""
+    """Cells (passed through ``adapt`` when given) and routes through them, the slices
+    halved while none is found: ``(cells, routes, slice width, cells time, graph
+    time)``."""
     f = problem.formation
     t_cells = t_graph = 0.0
     w = width
     while True:
         t = time.perf_counter()
         cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
+        if adapt is not None:
+            cells = adapt(cells)
         t_cells += time.perf_counter() - t
         t = time.perf_counter()
         # Alternatives that go round the other way, and ones that turn otherwise.

@@ -41,7 +41,8 @@ from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route
 
-__all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "monotone", "solve_route"]
+__all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "monotone", "refine_switches",
+           "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -228,8 +229,8 @@ def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
 def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
                 solve: Callable[[QP], Solution], bare: QP | None = None, *,
                 build: RouteBuilder | None = None, price: Price | None = None,
-                timing: Callable[[NDArray], NDArray] | None = None
-                ) -> RoutePlan | None:
+                timing: Callable[[NDArray], NDArray] | None = None,
+                switches: tuple[int, ...] | None = None) -> RoutePlan | None:
     """The cheapest plan found along ``route`` (None if no split gave one).
 
     With ``bare`` (the same problem without its standard constraints), a split that
@@ -241,14 +242,16 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     ``build`` poses the route QP (default: the nodes in the cells, for velocity
     plans), ``price`` its cost (default :func:`energy`), and ``timing`` maps arc
     fractions to time fractions when the switches are placed and moved (default:
-    constant speed).
+    constant speed); ``switches`` are the first split (default: in proportion to the
+    route's length up to each crossing).
     """
     K = base.problem.steps
     make = build or _route_qp
     cost_of = price or _energy_price
-    switches = initial_switches(route, scale, K, cells)
-    if timing is not None and not cells.phase_nodes:
-        switches = monotone(timing(np.asarray(switches, float) / K) * K, K)
+    if switches is None:
+        switches = initial_switches(route, scale, K, cells)
+        if timing is not None and not cells.phase_nodes:
+            switches = monotone(timing(np.asarray(switches, float) / K) * K, K)
     qps = 1
     got = _solve(base, cells, route, switches, solve, make)
     if got is None and bare is not None:
@@ -285,3 +288,55 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
             break
         best = RoutePlan(route, switches, got[0], got[1], cost, got[2], qps)
     return replace(best, qps=qps)
+
+
+def _fixed_switches(cells: CellSet, route: Route) -> set[int]:
+    """The switches where the route passes on to the next time phase (fixed at the
+    phase's last node)."""
+    phase = [cells.cells[ci].phase for ci in route.cells]
+    return {j for j in range(len(phase) - 1) if phase[j] != phase[j + 1]}
+
+
+def refine_switches(base: QP, cells: CellSet, best: RoutePlan,
+                    solve: Callable[[QP], Solution], budget: int, *,
+                    build: RouteBuilder | None = None, price: Price | None = None
+                    ) -> RoutePlan:
+    """A pattern search over the switch nodes of a route plan: each switch in turn moved
+    by ``±step`` (order kept, phase crossings fixed), a move kept when the plan costs
+    less, the step halved from about K/8 to 1 once no move gains; at most ``budget``
+    QPs. Where the cost punishes sudden changes (smooth plans: a turn through several
+    heading slices bunched into consecutive nodes by the length-proportional split)
+    this finds the timing that the split misses."""
+    make = build or _route_qp
+    cost_of = price or _energy_price
+    K = base.problem.steps
+    route = best.route
+    free = [j for j in range(len(best.switches)) if j not in _fixed_switches(cells, route)]
+    seen = {best.switches}
+    qps = 0
+    step = max(1, K // 8)
+    while step >= 1 and qps < budget:
+        gained = False
+        for j in free:
+            for delta in (-step, step):
+                sw = list(best.switches)
+                sw[j] += delta
+                lo = sw[j - 1] + 1 if j > 0 else 1
+                hi = sw[j + 1] - 1 if j + 1 < len(sw) else K - 1
+                trial = tuple(sw)
+                if not lo <= sw[j] <= hi or trial in seen or qps >= budget:
+                    continue
+                seen.add(trial)
+                got = _solve(base, cells, route, trial, solve, make)
+                qps += 1
+                if got is None:
+                    continue
+                cost = cost_of(got[3], got[2], got[0], got[1])
+                if cost < best.cost:
+                    best = RoutePlan(route, trial, got[0], got[1], cost, got[2], best.qps,
+                                     best.feasible)
+                    gained = True
+                    break
+        if not gained:
+            step //= 2
+    return replace(best, qps=best.qps + qps)

@@ -47,15 +47,15 @@ from ..errors import ConvergenceError, SolverError
 from ..model.dynamics import acceleration_problem
 from ..model.problem import ReducedProblem
 from ..qp.acceleration import AccelerationQP, SmoothQuantities, assemble_acceleration
-from ..qp.assembly import QP
+from ..qp.assembly import QP, assemble
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan, recover
-from ..solvers import AUTO, accepts, get_solver, pick
+from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
 from ..solvers.base import Solution, Status
-from .cells import CellSet
-from .global_mode import ROUTES, TOL, WIDTH, no_route_error, search_routes
+from .cells import BACKOFF, CellSet, widened
+from .global_mode import ROUTE_SOLVER, ROUTES, TOL, WIDTH, no_route_error, search_routes
 from .graph import Route
-from .routes import RoutePlan, solve_route
+from .routes import RoutePlan, arc_switches, refine_switches, solve_route
 from .setup import (
     GEOMETRIC,
     STEP_SETTINGS,
@@ -65,7 +65,13 @@ from .setup import (
     require_matrices,
 )
 
-__all__ = ["plan_smooth_global", "rest_timing", "smooth_route_qp"]
+__all__ = ["REFINE_QPS", "REFINE_ROUTES", "plan_smooth_global", "rest_timing",
+           "smooth_route_qp"]
+
+#: Route plans whose switch nodes are refined (the cheapest first), and the QPs
+#: each refinement may solve (:func:`.routes.refine_switches`).
+REFINE_ROUTES = 3
+REFINE_QPS = 60
 
 
 def rest_timing(frac: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -203,6 +209,45 @@ def _backend(base: AccelerationQP, solver: str) -> str:
     return name
 
 
+def _route_plans(problem: ReducedProblem, dp: Any, cells: CellSet, found: list[Route],
+                 scale: float, solve: Any, qps: tuple[QP, QP | None]
+                 ) -> tuple[list[RoutePlan], int]:
+    """The feasible smooth plan of each route, cheapest first, and the QPs solved.
+
+    Each route's switches start from two splits, the cheaper kept: the route's length
+    up to each crossing, and the velocity route plan's own split (its QP has linear
+    rows only: cheap), both at the rest-to-rest timing when the ends are at rest. The
+    cheapest few are refined by :func:`.routes.refine_switches`."""
+    base, bare = qps
+    at_rest = not (np.any(dp.start_velocity) or np.any(dp.goal_velocity))
+    timing = rest_timing if at_rest else None
+    flat = assemble(replace(problem, constraints=()))
+    flat_run = get_solver(ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else AUTO)
+    plans: list[RoutePlan] = []
+    count = 0
+    for route in found:
+        tried = [solve_route(base, cells, route, scale, solve, bare, build=smooth_route_qp,
+                             price=_price, timing=timing)]
+        guide = solve_route(flat, cells, route, scale, flat_run)
+        if guide is not None:
+            count += guide.qps
+            sw = arc_switches(guide.centroid, guide.heading, guide.switches, scale,
+                              problem.steps, cells, route, timing)
+            tried.append(solve_route(base, cells, route, scale, solve, bare,
+                                     build=smooth_route_qp, price=_price, timing=timing,
+                                     switches=sw))
+        got = [rp for rp in tried if rp is not None]
+        count += sum(rp.qps for rp in got)
+        got = [rp for rp in got if rp.feasible]
+        if got:
+            plans.append(min(got, key=lambda rp: rp.cost))
+    plans.sort(key=lambda rp: rp.cost)
+    refined = [refine_switches(base, cells, rp, solve, REFINE_QPS, build=smooth_route_qp,
+                               price=_price) for rp in plans[:REFINE_ROUTES]]
+    count += sum(a.qps - b.qps for a, b in zip(refined, plans, strict=False))
+    return sorted(refined + plans[REFINE_ROUTES:], key=lambda rp: rp.cost), count
+
+
 def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
                        settings: Mapping[str, Any] | None = None,
                        body: ArrayLike | None = None, start_velocity: ArrayLike | None = None,
@@ -251,23 +296,13 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
         return run(qp, **options)
 
     scale = math.sqrt(f.inertia / f.mass)
-    cells, found, w, t_cells, t_graph = search_routes(problem, shape, width, routes, scale,
-                                                      length)
+    cells, found, w, t_cells, t_graph = search_routes(
+        problem, shape, width, routes, scale, length,
+        adapt=lambda cs: widened(cs, (BACKOFF * length) ** 2))
     if not found:
         raise no_route_error(problem, shape, w)
-    at_rest = not (np.any(dp.start_velocity) or np.any(dp.goal_velocity))
     t = time.perf_counter()
-    plans: list[RoutePlan] = []
-    qps = 0
-    for route in found:
-        rp = solve_route(base, cells, route, scale, solve, bare, build=smooth_route_qp,
-                         price=_price, timing=rest_timing if at_rest else None)
-        if rp is None:
-            continue
-        qps += rp.qps
-        if rp.feasible:
-            plans.append(rp)
-    plans.sort(key=lambda rp: rp.cost)
+    plans, qps = _route_plans(problem, dp, cells, found, scale, solve, (base, bare))
     chosen = None
     for rp in plans:
         # Clear by construction; the dense check guards the construction itself.
