@@ -305,7 +305,8 @@ def _widest(seed: shapely.Point, hull: shapely.Polygon, pieces: list[shapely.Pol
     :func:`widened`); None when the seed touches a piece or little is left."""
     poly: shapely.Geometry = hull
     x = np.array([seed.x, seed.y])
-    order = np.argsort(shapely.distance(seed, pieces)) if pieces else []
+    order: NDArray[np.intp] = (np.argsort(shapely.distance(seed, pieces)) if pieces
+                               else np.zeros(0, np.intp))
     for k in order:
         piece = pieces[int(k)]
         if poly.intersection(piece).area <= tol:
