@@ -212,10 +212,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     mode, dynamics = _lower(mode), _lower(dynamics)
     _check_arguments(problem, body, mode, dynamics, start_velocity, goal_velocity)
     if dynamics == "acceleration":
-        if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
-            return _plan_smooth_geometry(problem, solver, settings, body, mode,
-                                         (start_velocity, goal_velocity))
-        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+        return _plan_smooth(problem, solver, settings, body, mode, start_velocity, goal_velocity)
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
         return plan_with_geometry(problem, solver, settings, body, mode, initial)
     spatial = isinstance(problem.formation, SpatialFormation)
@@ -358,11 +355,7 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
         else:
             found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
-        # The geometric modes name constraints by label: give the caller the objects,
-        # each once (a moving obstacle stands behind one piece per interval).
-        named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
-        exc.constraints = tuple(c for i, c in enumerate(named)
-                                if not any(c is d for d in named[:i]))
+        _name_objects(exc, by_label)
         raise
     except ConvergenceError as exc:
         if not standard:
@@ -372,6 +365,13 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
             raise outcome from exc
         found = outcome
     return _judged(replace(found, constraints=problem.constraints))
+
+
+def _name_objects(exc: InfeasibleError, by_label: Mapping[str, Constraint]) -> None:
+    """The geometric modes name constraints by label: give the caller the objects, each
+    once (a moving obstacle stands behind one piece per interval)."""
+    named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
+    exc.constraints = tuple(c for i, c in enumerate(named) if not any(c is d for d in named[:i]))
 
 
 def _convex(problem: ReducedProblem, body: ArrayLike | None, mode: str) -> ConvexProblem:
@@ -487,6 +487,16 @@ def _plan_acceleration(problem: ReducedProblem, solver: str,
     return recover(qp, solution)
 
 
+def _plan_smooth(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                 body: ArrayLike | None, mode: str, start_velocity: ArrayLike | None,
+                 goal_velocity: ArrayLike | None) -> Plan:
+    """A smooth plan (see :func:`plan`), among regions, corridors and obstacles too."""
+    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        return _plan_smooth_geometry(problem, solver, settings, body, mode,
+                                     (start_velocity, goal_velocity))
+    return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+
+
 def _plan_smooth_geometry(problem: ReducedProblem, solver: str,
                           settings: Mapping[str, Any] | None, body: ArrayLike | None,
                           mode: str, rates: tuple[ArrayLike | None, ArrayLike | None]) -> Plan:
@@ -505,9 +515,7 @@ def _plan_smooth_geometry(problem: ReducedProblem, solver: str,
     try:
         found = plan_smooth_global(convex.problem, solver, settings, body, *rates)
     except InfeasibleError as exc:
-        named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
-        exc.constraints = tuple(c for i, c in enumerate(named)
-                                if not any(c is d for d in named[:i]))
+        _name_objects(exc, by_label)
         raise
     return _judged(replace(found, constraints=problem.constraints))
 

@@ -225,8 +225,12 @@ def test_point_formation_and_bad_arguments():
         formqp.plan(START, GOAL, constraints=[formqp.AgentAcceleration(3.0)])
     with pytest.raises(formqp.FormqpError, match=r"CentroidAcceleration\.max"):
         formqp.CentroidAcceleration(-1.0)
-    with pytest.raises(formqp.FormqpError, match="not supported with dynamics"):
-        _plan(START, GOAL, constraints=[formqp.Obstacle([(5, 5), (6, 5), (6, 6)])])
+    # Obstacles are planned through the global mode's cells (tests/test_smooth_clutter.py):
+    # one far from a move without a turn leaves the closed form.
+    moved = START + [2.0, 1.0]
+    far = _plan(START, moved, steps=20, constraints=[formqp.Obstacle([(5, 5), (6, 5), (6, 6)])])
+    exact = formqp.closed_form(START, moved, 1.0, 20, dynamics="acceleration").cost
+    assert far.cost == pytest.approx(exact, rel=1e-6)
 
 
 def test_full_double_integrator_problem_agrees_to_second_order():

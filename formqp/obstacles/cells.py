@@ -260,44 +260,72 @@ def phased(sets: Sequence[CellSet], nodes: Sequence[int]) -> CellSet:
 
 
 
+
 def widened(cells: CellSet, tol: float) -> CellSet:
-    """The cells and, beside them, a large convex cell about each one's centroid, of
-    the same slice and phase: the obstacles of the slice are the convex pieces of the
-    hull of its free set (the union of its cells) outside it, and from the centroid
-    ``x`` each piece that the polygon still meets, nearest first, is cut off by the
-    half-plane through its nearest point ``y`` normal to ``y − x`` (which holds the
-    whole convex piece on its far side). What is left is convex and free, and overlaps
-    its neighbours in areas: a convex decomposition cuts a passage into slivers, and a
-    route through large overlapping cells has fewer switches and room to time each
-    of them, which plans whose cost punishes sudden changes need. Pieces below ``tol``
-    of area are seams of the union, not obstacles.
+    """The cells and, beside them, large convex cells that overlap them, for routes of
+    plans whose cost punishes sudden changes (smooth plans).
+
+    * Per slice, one about each cell's centroid ``x``: the obstacles are the convex
+      pieces of the hull of the slice's free set (the union of its cells) outside it,
+      and each piece that the polygon still meets, nearest first, is cut off by the
+      half-plane through its point ``y`` nearest ``x``, normal to ``y − x`` (which holds
+      the whole convex piece beyond it). What is left is convex and free. A convex
+      decomposition cuts a passage into slivers, each of which a route must pass in a
+      node or two; these cells overlap in areas, so a route needs fewer switches and
+      has room to time them.
+    * Per pair of neighbouring slices, the same in the intersection of their free
+      sets, about the centroids of its convex pieces: such a cell is clear over both
+      slices, so it overlaps the cells of either in a range of headings, and a switch
+      to or from it leaves the heading free there (between two cells of neighbouring
+      slices it is pinned to their common boundary).
+
+    Pieces below ``tol`` of area are seams of the unions, not obstacles.
     """
     groups: dict[tuple[int, int], list[int]] = {}
     for i, c in enumerate(cells.cells):
         groups.setdefault((c.slice, c.phase), []).append(i)
-    new_cells: list[Cell] = []
-    new_polys: list[shapely.Polygon] = []
-    for ids in groups.values():
-        free = shapely.union_all([cells.polygons[i] for i in ids])
-        hull = free.convex_hull
-        pieces = [shapely.Polygon(v) for v in convex_pieces(hull.difference(free), tol)]
-        size = 10.0 * max(float(np.ptp(np.asarray(hull.exterior.coords), axis=0).max()), 1.0)
-        made: set[tuple[float, ...]] = set()
-        for i in ids:
-            verts = _widest(cells.polygons[i].centroid, hull, pieces, size, tol)
-            if verts is None:
-                continue
-            key = tuple(np.round(verts, 9).ravel().tolist())
-            if key in made:
-                continue
-            made.add(key)
-            normals, offsets = halfplanes(verts)
-            c = cells.cells[i]
-            new_cells.append(Cell(c.slice, c.lo, c.hi, verts, normals, offsets, c.phase))
-            new_polys.append(shapely.Polygon(verts))
-    return CellSet((*cells.cells, *new_cells), cells.edges, cells.width,
-                   (*cells.polygons, *new_polys), cells.phase_nodes)
+    free = {key: shapely.union_all([cells.polygons[i] for i in ids])
+            for key, ids in groups.items()}
+    made: list[tuple[Cell, shapely.Polygon]] = []
+    for (sl, phase), ids in groups.items():
+        first = cells.cells[ids[0]]
+        seeds = [cells.polygons[i].centroid for i in ids]
+        made += _widen_in(free[(sl, phase)], seeds, first, first.hi, tol)
+        if (sl + 1, phase) not in groups:
+            continue
+        both = free[(sl, phase)].intersection(free[(sl + 1, phase)])
+        if both.is_empty or both.area <= tol:
+            continue
+        seeds = [shapely.Polygon(v).centroid for v in convex_pieces(both, tol)]
+        upper = cells.cells[groups[(sl + 1, phase)][0]].hi
+        made += _widen_in(both, seeds, first, upper, tol)
+    return CellSet((*cells.cells, *(c for c, _ in made)), cells.edges, cells.width,
+                   (*cells.polygons, *(p for _, p in made)), cells.phase_nodes)
 
+
+def _widen_in(free: shapely.Geometry, seeds: list[shapely.Point], like: Cell, hi: float,
+              tol: float) -> list[tuple[Cell, shapely.Polygon]]:
+    """The distinct widened cells of ``free`` about ``seeds`` (see :func:`widened`),
+    with the slice and phase of ``like`` and headings ``like.lo … hi``."""
+    hull = free.convex_hull
+    if hull.geom_type != "Polygon":
+        return []
+    pieces = [shapely.Polygon(v) for v in convex_pieces(hull.difference(free), tol)]
+    size = 10.0 * max(float(np.ptp(np.asarray(hull.exterior.coords), axis=0).max()), 1.0)
+    out: list[tuple[Cell, shapely.Polygon]] = []
+    seen: set[tuple[float, ...]] = set()
+    for seed in seeds:
+        verts = _widest(seed, hull, pieces, size, tol)
+        if verts is None:
+            continue
+        key = tuple(np.round(verts, 9).ravel().tolist())
+        if key in seen:
+            continue
+        seen.add(key)
+        normals, offsets = halfplanes(verts)
+        out.append((Cell(like.slice, like.lo, hi, verts, normals, offsets, like.phase),
+                    shapely.Polygon(verts)))
+    return out
 
 def _widest(seed: shapely.Point, hull: shapely.Polygon, pieces: list[shapely.Polygon],
             size: float, tol: float) -> NDArray[np.float64] | None:

@@ -1,0 +1,78 @@
+"""How far smooth route plans among obstacles are from IPOPT on the same smooth problem.
+
+For each case: the route plan (``formqp.plan(..., dynamics="acceleration")``), and the
+full double-integrator problem with obstacle rows solved by IPOPT
+(:func:`formqp.bench.baselines.full_acceleration.solve_full_acceleration`), started from
+the velocity plan round the same obstacles (an independent start); the gap is
+``route / IPOPT − 1``, with both times from this one run. Each case runs once.
+
+    PYTHONPATH=$PWD python scripts/smooth_gap.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+import formqp
+from formqp import Obstacle, Region
+from formqp.bench.baselines.full_acceleration import solve_full_acceleration
+
+
+def _table(a: float, b: float, x: float, y: float = 0.0) -> np.ndarray:
+    return np.array([[x - a / 2, y - b / 2], [x + a / 2, y - b / 2], [x + a / 2, y + b / 2],
+                     [x - a / 2, y + b / 2]])
+
+
+def _wall(thick: float, gap: float, reach: float = 3.5) -> list[Obstacle]:
+    t, g = thick / 2, gap / 2
+    return [Obstacle([[-t, g], [t, g], [t, reach], [-t, reach]]),
+            Obstacle([[-t, -reach], [t, -reach], [t, -g], [-t, -g]])]
+
+
+ROOM = Region([[-3.5, -3.0], [3.5, -3.0], [3.5, 3.0], [-3.5, 3.0]])
+BOX = Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+CASES = {
+    "pipe past a box": ([[-2.5, -0.6], [-2.5, 0.6]], [[2.5, -0.6], [2.5, 0.6]], 4.0, 30,
+                        [BOX]),
+    "table through a 0.75 m door": (_table(1.2, 0.5, -2.0), _table(1.2, 0.5, 2.0, 0.3), 5.0,
+                                    30, [ROOM, *_wall(0.2, 0.75)]),
+    "triangle through a 1 m gap": ([[-2.5, 0.0], [-2.0, 0.3], [-2.0, -0.3]],
+                                   [[2.0, 0.0], [2.5, 0.3], [2.5, -0.3]], 4.0, 30,
+                                   _wall(0.3, 1.0)),
+    "1.6 m pipe through a 0.7 m door": ([[-2.0, -0.8], [-2.0, 0.8]], [[2.0, -0.8], [2.0, 0.8]],
+                                        4.0, 40, _wall(0.2, 0.7, 5.0)),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="the first two cases only")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore", formqp.InaccurateSolutionWarning)
+    names = list(CASES)[:2] if args.quick else list(CASES)
+    print(f"{'case':<34} {'K':>3} {'free':>8} {'route':>9} {'IPOPT':>9} {'gap':>8} "
+          f"{'route s':>8} {'IPOPT s':>8}")
+    for name in names:
+        start, goal, duration, steps, cons = CASES[name]
+        free = formqp.closed_form(start, goal, duration, steps, dynamics="acceleration")
+        t = time.perf_counter()
+        smooth = formqp.plan(start, goal, duration, steps, constraints=cons,
+                             dynamics="acceleration")
+        t_route = time.perf_counter() - t
+        velocity = formqp.plan(start, goal, duration, steps, constraints=cons)
+        t = time.perf_counter()
+        ref = solve_full_acceleration(start, goal, duration, steps, constraints=cons,
+                                      initial=velocity.positions)
+        t_ipopt = time.perf_counter() - t
+        gap = smooth.cost / ref.cost - 1.0
+        flag = "" if ref.success else f"  (IPOPT: {ref.status})"
+        print(f"{name:<34} {steps:>3} {free.cost:>8.4f} {smooth.cost:>9.4f} {ref.cost:>9.4f} "
+              f"{100 * gap:>7.1f}% {t_route:>8.2f} {t_ipopt:>8.2f}{flag}")
+
+
+if __name__ == "__main__":
+    main()
