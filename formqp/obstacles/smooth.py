@@ -65,9 +65,14 @@ from .setup import (
     require_matrices,
 )
 
-__all__ = ["REFINE_QPS", "REFINE_ROUTES", "plan_smooth_global", "rest_timing",
+__all__ = ["REFINE_QPS", "REFINE_ROUTES", "SMOOTH_ROUTES", "plan_smooth_global", "rest_timing",
            "smooth_route_qp"]
 
+#: Routes sought by each search for alternatives (twice the velocity mode's
+#: :data:`.global_mode.ROUTES`: a smooth plan's cost depends far more on the route,
+#: and the polish that makes up for a poor route there has no counterpart here; on the
+#: pipe through a thin door 10 gave 14.4 where 5 gave 36.0, IPOPT 6.27).
+SMOOTH_ROUTES = 2 * ROUTES
 #: Route plans whose switch nodes are refined (the cheapest first), and the QPs
 #: each refinement may solve (:func:`.routes.refine_switches`).
 REFINE_ROUTES = 3
@@ -252,7 +257,7 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
                        settings: Mapping[str, Any] | None = None,
                        body: ArrayLike | None = None, start_velocity: ArrayLike | None = None,
                        goal_velocity: ArrayLike | None = None, width: float = WIDTH,
-                       routes: int = ROUTES) -> Plan:
+                       routes: int = SMOOTH_ROUTES) -> Plan:
     """The cheapest smooth route plan under convex regions and obstacles (corridors as
     the walls of their union, :mod:`.clutter`), clear by construction.
 
@@ -263,7 +268,8 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
     solver, settings, body, start_velocity, goal_velocity
         As for :func:`formqp.plan` (the settings are the backend's, for every route QP).
     width, routes
-        As for :func:`.global_mode.plan_global`.
+        As for :func:`.global_mode.plan_global` (``routes`` default
+        :data:`SMOOTH_ROUTES`).
 
     Returns
     -------
