@@ -132,6 +132,7 @@ def test_agrees_with_ipopt_with_obstacles(door, door_velocity):
     assert r.cost * (1 - 1e-3) <= door.cost <= r.cost * 1.05
 
 
+@pytest.mark.slow
 def test_gap_wider_than_the_shape_costs_the_free_plan():
     # A triangle through a 1 m gap fits without turning: the walls bind nowhere.
     start = [[-2.5, 0.0], [-2.0, 0.3], [-2.0, -0.3]]

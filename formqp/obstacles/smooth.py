@@ -302,11 +302,18 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
         return run(qp, **options)
 
     scale = math.sqrt(f.inertia / f.mass)
-    cells, found, w, t_cells, t_graph = search_routes(
-        problem, shape, width, routes, scale, length,
-        adapt=lambda cs: widened(cs, (BACKOFF * length) ** 2))
+    # Whether a route exists, on the plain cells (the widened ones lie in the same free
+    # sets);
+    # then the routes on the widened cells of the slices that have one.
+    cells, found, w, t_cells, t_graph = search_routes(problem, shape, width, routes, scale,
+                                                      length)
     if not found:
         raise no_route_error(problem, shape, w)
+    wide = search_routes(problem, shape, w, routes, scale, length,
+                         adapt=lambda cs: widened(cs, (BACKOFF * length) ** 2))
+    if wide[1]:
+        cells, found = wide[0], wide[1]
+    t_cells, t_graph = t_cells + wide[3], t_graph + wide[4]
     t = time.perf_counter()
     plans, qps = _route_plans(problem, dp, cells, found, scale, solve, (base, bare))
     chosen = None
