@@ -159,6 +159,19 @@ def test_start_velocity_and_region():
     assert float(containment_violation(seg, ROOM.array).max()) <= 1e-9
 
 
+@pytest.mark.slow
+def test_obstacle_with_a_time_window():
+    # A box on the line between t = 1 and t = 3: clear of it then, free before and after.
+    box = Obstacle([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], start=1.0, end=3.0)
+    start, goal = [[-2.0, -0.5], [-2.0, 0.5]], [[2.0, -0.5], [2.0, 0.5]]
+    p = formqp.plan(start, goal, 4.0, 30, constraints=[box], dynamics="acceleration")
+    assert p.solution.status is formqp.Status.OPTIMAL and p.max_violation <= 1e-9
+    t = np.linspace(1.0, 3.0, 20 * 40 + 1)
+    assert float(np.min(separation(p.at(t), box.array)[1])) >= -1e-9
+    free = formqp.closed_form(start, goal, 4.0, 30, dynamics="acceleration")
+    assert p.cost > free.cost * (1 + 1e-3)
+
+
 def test_door_narrower_than_the_shape_has_no_route():
     with pytest.raises(InfeasibleError, match="no route exists"):
         formqp.plan(START, _table(1.2, 0.5, 2.0), T, 20, constraints=[ROOM, *_wall(0.2, 0.4)],

@@ -65,14 +65,19 @@ from .setup import (
     require_matrices,
 )
 
-__all__ = ["REFINE_QPS", "REFINE_ROUTES", "SMOOTH_ROUTES", "plan_smooth_global", "rest_timing",
-           "smooth_route_qp"]
+__all__ = ["REFINE_QPS", "REFINE_ROUTES", "SMOOTH_ROUTES", "WIDEN_CELLS", "plan_smooth_global",
+           "rest_timing", "smooth_route_qp"]
 
 #: Routes sought by each search for alternatives (twice the velocity mode's
 #: :data:`.global_mode.ROUTES`: a smooth plan's cost depends far more on the route,
 #: and the polish that makes up for a poor route there has no counterpart here; on the
 #: pipe through a thin door 10 gave 14.4 where 5 gave 36.0, IPOPT 6.27).
 SMOOTH_ROUTES = 2 * ROUTES
+#: Cells widened (:func:`.cells.widened`) up to this many plain cells: the crossing
+#: graph grows with the square of the overlaps (270 cells widened to 968 took 7 s to
+#: connect on a triangle through a gap; 4380, the 30 time phases of a moving obstacle,
+#: widened to 14982 and exhausted memory). Beyond it the routes use the plain cells.
+WIDEN_CELLS = 600
 #: Route plans whose switch nodes are refined (the cheapest first), and the QPs
 #: each refinement may solve (:func:`.routes.refine_switches`).
 REFINE_ROUTES = 3
@@ -303,17 +308,17 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
 
     scale = math.sqrt(f.inertia / f.mass)
     # Whether a route exists, on the plain cells (the widened ones lie in the same free
-    # sets);
-    # then the routes on the widened cells of the slices that have one.
+    # sets); then the routes on the widened cells of the slices that have one.
     cells, found, w, t_cells, t_graph = search_routes(problem, shape, width, routes, scale,
                                                       length)
     if not found:
         raise no_route_error(problem, shape, w)
-    wide = search_routes(problem, shape, w, routes, scale, length,
-                         adapt=lambda cs: widened(cs, (BACKOFF * length) ** 2))
-    if wide[1]:
-        cells, found = wide[0], wide[1]
-    t_cells, t_graph = t_cells + wide[3], t_graph + wide[4]
+    if len(cells) <= WIDEN_CELLS:
+        wide = search_routes(problem, shape, w, routes, scale, length,
+                             adapt=lambda cs: widened(cs, (BACKOFF * length) ** 2))
+        if wide[1]:
+            cells, found = wide[0], wide[1]
+        t_cells, t_graph = t_cells + wide[3], t_graph + wide[4]
     t = time.perf_counter()
     plans, qps = _route_plans(problem, dp, cells, found, scale, solve, (base, bare))
     chosen = None
