@@ -45,20 +45,28 @@ CASES = {
                                    _wall(0.3, 1.0)),
     "1.6 m pipe through a 0.7 m door": ([[-2.0, -0.8], [-2.0, 0.8]], [[2.0, -0.8], [2.0, 0.8]],
                                         4.0, 40, _wall(0.2, 0.7, 5.0)),
+    # scenarios/door_pipe.toml: a 2 m pipe through a 1 m door in a 0.3 m wall, turning 30°.
+    "door_pipe scenario": ([[-1.8, -1.5], [0.2, -1.5]],
+                           [[0.6 - np.cos(np.pi / 6), 1.6 - np.sin(np.pi / 6)],
+                            [0.6 + np.cos(np.pi / 6), 1.6 + np.sin(np.pi / 6)]], 10.0, 50,
+                           [Region([[-3.0, -3.0], [3.0, -3.0], [3.0, 3.0], [-3.0, 3.0]]),
+                            Obstacle([[-3.5, -0.15], [-0.5, -0.15], [-0.5, 0.15], [-3.5, 0.15]]),
+                            Obstacle([[0.5, -0.15], [3.5, -0.15], [3.5, 0.15], [0.5, 0.15]])]),
 }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the first two cases only")
+    parser.add_argument("--only", default="", help="the cases whose name holds this")
     args = parser.parse_args()
     warnings.simplefilter("ignore", formqp.InaccurateSolutionWarning)
-    names = list(CASES)[:2] if args.quick else list(CASES)
+    names = [n for n in (list(CASES)[:2] if args.quick else CASES) if args.only in n]
     print(f"{'case':<34} {'K':>3} {'free':>8} {'route':>9} {'IPOPT':>9} {'gap':>8} "
           f"{'route s':>8} {'IPOPT s':>8}")
     for name in names:
         start, goal, duration, steps, cons = CASES[name]
-        free = formqp.closed_form(start, goal, duration, steps, dynamics="acceleration")
+        free = formqp.plan(start, goal, duration, steps, dynamics="acceleration")
         t = time.perf_counter()
         smooth = formqp.plan(start, goal, duration, steps, constraints=cons,
                              dynamics="acceleration")
