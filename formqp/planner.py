@@ -150,7 +150,9 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     dynamics : {"velocity", "acceleration"}
         ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt; ``"acceleration"``:
         smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt (:class:`~formqp.qp.acceleration.
-        AccelerationQP`; a turning formation needs a backend with cones).
+        AccelerationQP`; a turning formation needs a backend with cones). Among regions,
+        corridors and obstacles, smooth plans take the global mode only: the cheapest
+        route plan, with no polish (:mod:`formqp.obstacles.smooth`).
     start_velocity, goal_velocity : array_like, shape (3,), optional
         ``(ċ_x, ċ_y, θ̇)``, centroid velocity and turn rate at the ends, for
         ``dynamics="acceleration"`` (default: at rest).
