@@ -22,6 +22,7 @@ from .obstacles import GEOMETRIC, MODES, plan_geometric, plan_global
 from .obstacles.air import plan_air
 from .obstacles.clutter import ConvexProblem, convex_problem
 from .obstacles.deformable import plan_deformable_geometric
+from .obstacles.smooth import plan_smooth_global
 from .obstacles.terrain import plan_terrain
 from .qp.acceleration import assemble_acceleration
 from .qp.affine import assemble_deformable
@@ -150,7 +151,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     dynamics : {"velocity", "acceleration"}
         ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt; ``"acceleration"``:
         smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt (:class:`~formqp.qp.acceleration.
-        AccelerationQP`; a turning formation needs a backend with cones).
+        AccelerationQP`; a turning formation needs cones). Among obstacles: the global
+        mode's cheapest route plan, no polish (:mod:`formqp.obstacles.smooth`).
     start_velocity, goal_velocity : array_like, shape (3,), optional
         ``(ċ_x, ċ_y, θ̇)``, centroid velocity and turn rate at the ends, for
         ``dynamics="acceleration"`` (default: at rest).
@@ -183,9 +185,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         The constraints admit no plan (with obstacles too, when the standard
         constraints alone admit none: the same error, with their conflicting set).
     ConvergenceError
-        The exact mode did not converge (a :class:`SolverError`); when both the
-        geometric and the standard constraints have plans alone, it names the
-        standard constraints that the plan round the geometric ones breaks.
+        Local steps stopped without a plan, which proves nothing (a :class:`SolverError`;
+        it names the standard constraints that the plan round the geometric ones breaks).
     SolverError
         Unknown settings, or the backend failed.
     SolverUnavailableError
@@ -212,7 +213,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     mode, dynamics = _lower(mode), _lower(dynamics)
     _check_arguments(problem, body, mode, dynamics, start_velocity, goal_velocity)
     if dynamics == "acceleration":
-        return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+        return _plan_smooth(problem, solver, settings, body, mode, start_velocity, goal_velocity)
     if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
         return plan_with_geometry(problem, solver, settings, body, mode, initial)
     spatial = isinstance(problem.formation, SpatialFormation)
@@ -356,11 +357,7 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
         else:
             found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
-        # The geometric modes name constraints by label: give the caller the objects,
-        # each once (a moving obstacle stands behind one piece per interval).
-        named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
-        exc.constraints = tuple(c for i, c in enumerate(named)
-                                if not any(c is d for d in named[:i]))
+        _name_objects(exc, by_label)
         raise
     except ConvergenceError as exc:
         if not standard:
@@ -370,6 +367,13 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
             raise outcome from exc
         found = outcome
     return _judged(replace(found, constraints=problem.constraints))
+
+
+def _name_objects(exc: InfeasibleError, by_label: Mapping[str, Constraint]) -> None:
+    """The geometric modes name constraints by label: give the caller the objects, each
+    once (a moving obstacle stands behind one piece per interval)."""
+    named = [by_label.get(c, c) if isinstance(c, str) else c for c in exc.constraints]
+    exc.constraints = tuple(c for i, c in enumerate(named) if not any(c is d for d in named[:i]))
 
 
 def _convex(problem: ReducedProblem, body: ArrayLike | None, mode: str) -> ConvexProblem:
@@ -483,6 +487,39 @@ def _plan_acceleration(problem: ReducedProblem, solver: str,
             solution = probe
     _raise_infeasible(problem, solution, feasible)
     return recover(qp, solution)
+
+
+def _plan_smooth(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                 body: ArrayLike | None, mode: str, start_velocity: ArrayLike | None,
+                 goal_velocity: ArrayLike | None) -> Plan:
+    """A smooth plan (see :func:`plan`), among regions, corridors and obstacles too."""
+    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        return _plan_smooth_geometry(problem, solver, settings, body, mode,
+                                     (start_velocity, goal_velocity))
+    return _plan_acceleration(problem, solver, settings, start_velocity, goal_velocity)
+
+
+def _plan_smooth_geometry(problem: ReducedProblem, solver: str,
+                          settings: Mapping[str, Any] | None, body: ArrayLike | None,
+                          mode: str, rates: tuple[ArrayLike | None, ArrayLike | None]) -> Plan:
+    """A smooth plan among regions, corridors and obstacles: the cheapest route plan
+    through the global mode's cells (:mod:`formqp.obstacles.smooth`)."""
+    if mode != "global":
+        raise FormqpError(f"mode: dynamics='acceleration' with regions, corridors or "
+                          f"obstacles plans through the global mode's cells only; got "
+                          f"mode={mode!r}, use mode='global'")
+    convex = _convex(problem, body, mode)
+    by_label = {**convex.origin, **{c.label(): c for c in problem.constraints}}
+    standard = tuple(c for c in problem.constraints if not isinstance(c, GEOMETRIC))
+    if standard:
+        # No smooth plan without the obstacles: that error, with its conflicting set.
+        _plan_acceleration(replace(problem, constraints=standard), solver, settings, *rates)
+    try:
+        found = plan_smooth_global(convex.problem, solver, settings, body, *rates)
+    except InfeasibleError as exc:
+        _name_objects(exc, by_label)
+        raise
+    return _judged(replace(found, constraints=problem.constraints))
 
 
 def _raise_infeasible(problem: ReducedProblem, solution: Solution,

@@ -41,7 +41,8 @@ from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route, metric
 
-__all__ = ["RoutePlan", "energy", "initial_switches", "route_plan_at", "solve_route"]
+__all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "monotone", "refine_switches",
+           "route_plan_at", "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -62,7 +63,7 @@ class RoutePlan:
     feasible: bool = True
 
 
-def _monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
+def monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
     """Switch nodes rounded inside ``lo + 1 … K − 1``, strictly increasing when there
     are nodes enough; else some cells get no interval of their own, and their switch
     node has to lie in three or more cells at once (the QP says whether it can)."""
@@ -107,7 +108,7 @@ def _split(cells: CellSet | None, route: Route, K: int,
     spans = _phase_spans(cells, route, K)
     for n, (a, b, k0, k1) in enumerate(spans):
         if b > a:
-            out += _monotone(place(a, b, k0, k1), k1, k0)
+            out += monotone(place(a, b, k0, k1), k1, k0)
         if n + 1 < len(spans):
             out.append(k1)
     return tuple(out)
@@ -198,18 +199,22 @@ def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
                         / (2.0 * dt)))
 
 
-def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
-                  scale: float, K: int, cells: CellSet | None = None,
-                  route: Route | None = None) -> tuple[int, ...]:
+def arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
+                 scale: float, K: int, cells: CellSet | None = None,
+                 route: Route | None = None,
+                 timing: Callable[[NDArray], NDArray] | None = None) -> tuple[int, ...]:
     """Switch nodes where the plan's own scaled arc length would put them at
-    constant speed (within each time phase of ``cells`` along ``route``)."""
+    constant speed (within each time phase of ``cells`` along ``route``); with
+    ``timing``, at the time fraction it gives for each arc fraction instead (one
+    phase only)."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
                     scale * np.diff(heading))
     arc = np.concatenate([[0.0], np.cumsum(step)])
     if cells is None or route is None or not cells.phase_nodes:
         if arc[-1] <= 0:
             return switches
-        return _monotone(arc[list(switches)] / arc[-1] * K, K)
+        frac = arc[list(switches)] / arc[-1]
+        return monotone((frac if timing is None else timing(frac)) * K, K)
 
     def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
         now = np.array(switches[a:b], dtype=int)
@@ -221,28 +226,41 @@ def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...]
     return _split(cells, route, K, place)
 
 
+#: Builds the QP of a route with given switch nodes from the problem's own QP.
+RouteBuilder = Callable[[QP, CellSet, Route, tuple[int, ...]], QP]
+#: The cost of a route QP's solution: ``price(qp, solution, centroid, heading)``.
+Price = Callable[[QP, Solution, NDArray, NDArray], float]
+
+
+def _energy_price(qp: QP, solution: Solution, centroid: NDArray, heading: NDArray) -> float:
+    return energy(qp, centroid, heading)
+
+
 def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
-           solve: Callable[[QP], Solution]) -> tuple[NDArray, NDArray, Solution] | None:
-    qp = _route_qp(base, cells, route, switches)
+           solve: Callable[[QP], Solution], build: RouteBuilder
+           ) -> tuple[NDArray, NDArray, Solution, QP] | None:
+    qp = build(base, cells, route, switches)
     solution = solve(qp)
     if solution.x is None or solution.status not in (Status.OPTIMAL, Status.INACCURATE):
         return None
     c, th = qp.unpack(solution.x)
-    return c, th, solution
+    return c, th, solution, qp
 
 
 def route_plan_at(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
                   solve: Callable[[QP], Solution]) -> RoutePlan | None:
     """The plan along ``route`` with these switch nodes (None if its QP gives none)."""
-    got = _solve(base, cells, route, switches, solve)
+    got = _solve(base, cells, route, switches, solve, _route_qp)
     if got is None:
         return None
     return RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], 1)
 
 
 def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
-                solve: Callable[[QP], Solution], bare: QP | None = None
-                ) -> RoutePlan | None:
+                solve: Callable[[QP], Solution], bare: QP | None = None, *,
+                build: RouteBuilder | None = None, price: Price | None = None,
+                timing: Callable[[NDArray], NDArray] | None = None,
+                switches: tuple[int, ...] | None = None) -> RoutePlan | None:
     """The cheapest plan found along ``route`` (None if no split gave one).
 
     With ``bare`` (the same problem without its standard constraints), a split that
@@ -250,40 +268,105 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     QP is solved on it and the switches moved to that plan's constant-speed split.
     If even then no plan meets them, the bare plan is returned with
     ``feasible=False``: a start for the polish, not a plan.
+
+    ``build`` poses the route QP (default: the nodes in the cells, for velocity
+    plans), ``price`` its cost (default :func:`energy`), and ``timing`` maps arc
+    fractions to time fractions when the switches are placed and moved (default:
+    constant speed); ``switches`` are the first split (default: in proportion to the
+    route's length up to each crossing).
     """
     K = base.problem.steps
-    switches = initial_switches(route, scale, K, cells)
+    make = build or _route_qp
+    cost_of = price or _energy_price
+    if switches is None:
+        switches = initial_switches(route, scale, K, cells)
+        if timing is not None and not cells.phase_nodes:
+            switches = monotone(timing(np.asarray(switches, float) / K) * K, K)
     qps = 1
-    got = _solve(base, cells, route, switches, solve)
+    got = _solve(base, cells, route, switches, solve, make)
     if got is None and bare is not None:
-        loose = _solve(bare, cells, route, switches, solve)
+        loose = _solve(bare, cells, route, switches, solve, make)
         qps += 1
         if loose is None:
             return None
-        mended = _arc_switches(loose[0], loose[1], switches, scale, K, cells, route)
+        mended = arc_switches(loose[0], loose[1], switches, scale, K, cells, route, timing)
         if mended != switches:
-            got = _solve(base, cells, route, mended, solve)
+            got = _solve(base, cells, route, mended, solve, make)
             qps += 1
             switches = mended
         if got is None:
-            c, th, sol = loose
-            return RoutePlan(route, switches, c, th, energy(base, c, th), sol, qps, False)
+            c, th, sol, qp = loose
+            return RoutePlan(route, switches, c, th, cost_of(qp, sol, c, th), sol, qps,
+                             False)
     if got is None:
         return None
-    best = RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], qps)
+    best = RoutePlan(route, switches, got[0], got[1],
+                     cost_of(got[3], got[2], got[0], got[1]), got[2], qps)
     seen = {switches}
     for _ in range(RESPLITS):
-        switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K,
-                                 cells, route)
+        switches = arc_switches(best.centroid, best.heading, best.switches, scale, K,
+                                cells, route, timing)
         if switches in seen:
             break
         seen.add(switches)
-        got = _solve(base, cells, route, switches, solve)
+        got = _solve(base, cells, route, switches, solve, make)
         qps += 1
         if got is None:
             break
-        cost = energy(base, got[0], got[1])
+        cost = cost_of(got[3], got[2], got[0], got[1])
         if cost >= best.cost:
             break
         best = RoutePlan(route, switches, got[0], got[1], cost, got[2], qps)
     return replace(best, qps=qps)
+
+
+def _fixed_switches(cells: CellSet, route: Route) -> set[int]:
+    """The switches where the route passes on to the next time phase (fixed at the
+    phase's last node)."""
+    phase = [cells.cells[ci].phase for ci in route.cells]
+    return {j for j in range(len(phase) - 1) if phase[j] != phase[j + 1]}
+
+
+def refine_switches(base: QP, cells: CellSet, best: RoutePlan,
+                    solve: Callable[[QP], Solution], budget: int, *,
+                    build: RouteBuilder | None = None, price: Price | None = None
+                    ) -> RoutePlan:
+    """A pattern search over the switch nodes of a route plan: each switch in turn moved
+    by ``±step`` (order kept, phase crossings fixed), a move kept when the plan costs
+    less, the step halved from about K/8 to 1 once no move gains; at most ``budget``
+    QPs. Where the cost punishes sudden changes (smooth plans: a turn through several
+    heading slices bunched into consecutive nodes by the length-proportional split)
+    this finds the timing that the split misses."""
+    make = build or _route_qp
+    cost_of = price or _energy_price
+    K = base.problem.steps
+    route = best.route
+    free = [j for j in range(len(best.switches)) if j not in _fixed_switches(cells, route)]
+    seen = {best.switches}
+    qps = 0
+    step = max(1, K // 8)
+    while step >= 1 and qps < budget:
+        gained = False
+        for j in free:
+            for delta in (-step, step):
+                sw = list(best.switches)
+                sw[j] += delta
+                lo = sw[j - 1] + 1 if j > 0 else 1
+                hi = sw[j + 1] - 1 if j + 1 < len(sw) else K - 1
+                trial = tuple(sw)
+                if not lo <= sw[j] <= hi or trial in seen or qps >= budget:
+                    continue
+                seen.add(trial)
+                got = _solve(base, cells, route, trial, solve, make)
+                qps += 1
+                if got is None:
+                    continue
+                cost = cost_of(got[3], got[2], got[0], got[1])
+                if cost < best.cost:
+                    best = RoutePlan(route, trial, got[0], got[1], cost, got[2], best.qps,
+                                     best.feasible)
+                    gained = True
+                    break
+        if not gained:
+            step //= 2
+    return replace(best, qps=best.qps + qps)
