@@ -350,6 +350,8 @@ def test_a_broken_file_is_reported_and_the_rest_still_runs(tmp_path, capsys):
 
 GEOMETRIC_SCENARIOS = ("between_obstacles", "door_opens", "door_pipe", "table_corridor_bend",
                        "warehouse_map")
+#: Smooth and 3-D plans among obstacles: the global mode and IPOPT on their full problem.
+OTHER_KINDS = ("drone_window_3d", "table_door_smooth")
 #: A door that opens mid-way: the local exact mode and IPOPT from the straight line stop
 #: without a plan; the global mode (the default) finds it.
 GLOBAL_ONLY = ("door_opens",)
@@ -369,9 +371,24 @@ def test_obstacle_section_against_plans_made_here(quick):
     out, _ = quick
     with (out / "obstacles.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert sorted({r["scenario"] for r in rows}) == list(GEOMETRIC_SCENARIOS)
+    assert sorted({r["scenario"] for r in rows}) == sorted(GEOMETRIC_SCENARIOS + OTHER_KINDS)
     cells = {(c[0], c[3]): c for c in _obstacle_cells((out / "report.md").read_text())}
-    assert len(cells) == len(rows) == 4 * len(GEOMETRIC_SCENARIOS)
+    assert len(cells) == len(rows) == 4 * len(GEOMETRIC_SCENARIOS) + 2 * len(OTHER_KINDS)
+    for name in OTHER_KINDS:
+        s = formqp.load_scenario(SCENARIOS / f"{name}.toml")
+        mine = {r["method"]: r for r in rows if r["scenario"] == name}
+        assert set(mine) == {"global", "ipopt"}
+        g = formqp.plan(s.start, s.goal, duration=s.duration, steps=s.steps, solver="clarabel",
+                        constraints=s.constraints, dynamics=s.dynamics)
+        assert max(g.violations.values()) <= 1e-6  # clear by the dense check, here
+        assert mine["global"]["success"] == "True"
+        assert _f(mine["global"]["cost"]) == pytest.approx(g.cost, rel=1e-9)
+        ref = _f(mine["ipopt"]["cost"])
+        assert mine["ipopt"]["success"] == "True" and math.isfinite(ref)
+        assert _f(mine["global"]["cost_ratio_ipopt"]) == pytest.approx(g.cost / ref, rel=1e-9)
+        # The smooth route plan has no polish: within 5 % of IPOPT (2.8 % measured).
+        assert g.cost <= ref * 1.05
+        assert cells[(name, "global / clarabel")][7] == f"{g.cost:.6f}"
     feasible_conservative = 0
     for name in GEOMETRIC_SCENARIOS:
         s = formqp.load_scenario(SCENARIOS / f"{name}.toml")

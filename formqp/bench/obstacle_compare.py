@@ -31,7 +31,7 @@ from typing import Any
 from ..errors import InfeasibleError, ScenarioError, SolverError
 from ..io.discovery import scenario_files
 from ..io.schema import Scenario, load_scenario
-from ..model.regions import Corridor
+from ..model.regions import Corridor, Obstacle
 from ..obstacles import GEOMETRIC, STEP_SETTINGS
 from ..planner import plan
 from ..recovery.plan import Plan
@@ -132,7 +132,9 @@ def run_plan(s: Scenario, steps: int, solver: str, mode: str,
             warnings.simplefilter("ignore")
             p = plan(s.start, s.goal, duration=s.duration, steps=steps, solver=solver,
                      constraints=s.constraints, weights=s.weights, winding=s.winding,
-                     body=s.body, mode=mode, settings=dict(settings or {}))
+                     body=s.body, mode=mode, settings=dict(settings or {}),
+                     dynamics=s.dynamics, start_velocity=s.start_velocity,
+                     goal_velocity=s.goal_velocity)
     except InfeasibleError as exc:
         return None, time.perf_counter() - began, "infeasible", str(exc)
     except Exception as exc:  # a failed plan is a result of the comparison, never a crash
@@ -189,6 +191,11 @@ def _formqp_row(s: Scenario, steps: int, method: str, solver: str, time_limit: f
                    converged=info.converged, cost=p.cost, max_violation=info.max_violation)
         if not info.converged:
             row["status"] = "not converged"
+    elif p is not None and p.route is not None:
+        # A route plan without a polish (smooth and some 3-D plans): its QPs are the
+        # steps, there is nothing to converge, and the dense check is the plan's own.
+        row.update(iterations=p.route.route_qps + p.route.polish_qps, converged=True,
+                   cost=p.cost, max_violation=max(p.violations.values(), default=0.0))
     # The conservative disc that does not fit is a correct answer, not a failure.
     ok = row["status"] == "converged" or (method == "conservative" and status == "infeasible")
     _judge(row, ok)
@@ -219,6 +226,8 @@ def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bo
         Rows of :data:`OBSTACLE_COLUMNS`: exact per backend, conservative and global on
         the first backend, IPOPT.
     """
+    if kind_of(s) != "planar":
+        return _other_kind_rows(s, steps, backends[0], ipopt, time_limit)
     rows: list[dict[str, Any]] = []
     switch_nodes = None
     for name in backends:
@@ -241,6 +250,57 @@ def compare_scenario(s: Scenario, steps: int, backends: Sequence[str], ipopt: bo
         if conservative["success"] and math.isfinite(conservative["cost"]):
             row["saving_vs_conservative"] = 1.0 - row["cost"] / conservative["cost"]
     return rows
+
+
+def kind_of(s: Scenario) -> str:
+    """``"3-D"``, ``"smooth"`` or ``"planar"`` (velocity): which plans the scenario makes."""
+    if s.start.shape[1] == 3:
+        return "3-D"
+    return "smooth" if s.dynamics == "acceleration" else "planar"
+
+
+def _other_kind_rows(s: Scenario, steps: int, solver: str, ipopt: bool, time_limit: float
+                     ) -> list[dict[str, Any]]:
+    """A smooth or 3-D scenario: the global mode (the only one such plans take among
+    obstacles) and IPOPT on the full problem of that kind from formqp's plan (IPOPT is
+    local: that start picks the same way round)."""
+    row, p = _formqp_row(s, steps, "global", solver, time_limit, {})
+    rows = [row]
+    if not ipopt:
+        return rows
+    ref = _row(s, steps, "ipopt", "ipopt", time_limit)
+    began = time.perf_counter()
+    try:
+        r = _full_ipopt(s, steps, None if p is None else p.positions, time_limit)
+    except Exception as exc:  # a crash of the baseline is a failed row
+        ref.update(status="error", native_status=f"{type(exc).__name__}: {exc}"[:200],
+                   wall_time=time.perf_counter() - began)
+        _judge(ref, ok=False)
+        return rows + [ref]
+    ref.update(status=r.status, native_status=r.status, wall_time=time.perf_counter() - began,
+               iterations=r.iterations, converged=r.success,
+               cost=r.cost if r.success else math.nan)
+    _judge(ref, ok=r.success)
+    if row["success"] and ref["success"]:
+        row["cost_ratio_ipopt"] = row["cost"] / ref["cost"]
+    return rows + [ref]
+
+
+def _full_ipopt(s: Scenario, steps: int, initial: Any, time_limit: float) -> Any:
+    """IPOPT on the full problem of a smooth or 3-D scenario, the same obstacles."""
+    options = {"max_wall_time": time_limit}
+    if s.start.shape[1] == 3:
+        from .baselines.full_spatial import solve_full_spatial
+
+        obstacles = tuple(c for c in s.constraints if isinstance(c, Obstacle))
+        return solve_full_spatial(s.start, s.goal, s.duration, steps, weights=s.weights,
+                                  ipopt_options=options, obstacles=obstacles,
+                                  initial=initial, level=True)
+    from .baselines.full_acceleration import solve_full_acceleration
+
+    return solve_full_acceleration(s.start, s.goal, s.duration, steps, weights=s.weights,
+                                   ipopt_options=options, constraints=s.constraints,
+                                   initial=initial)
 
 
 def _ipopt_row(s: Scenario, steps: int, switch_nodes: Sequence[Sequence[int]] | None,
