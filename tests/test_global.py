@@ -256,3 +256,18 @@ def test_warehouse_at_400_steps_is_polished():
     f = make_formation(c.start, c.goal)
     path = Trajectory(f, p.times, p.centroid, p.heading, p.constraints, c.body)
     assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.005, 0.01])
+def test_an_end_against_a_wall_has_a_route(gap):
+    """A pipe parked against (or 1 cm from) a room's edge, and a goal touching a box:
+    no cell of a heading slice holds such an end (turned within the slice, the pipe
+    would cross the edge), yet a plan exists, here the unconstrained one. The cells of
+    the end's own heading hold it, so the global mode plans it at the closed form
+    instead of saying that no route exists."""
+    room = formqp.Region([[0, 0], [10, 0], [10, 4], [0, 4]])
+    box = formqp.Obstacle([[6, 0], [7, 0], [7, 1], [6, 1]])
+    start, goal = [[gap, 1], [gap, 2]], [[6, 1], [6, 2]]   # the goal's agent 0 touches the box
+    p = formqp.plan(start, goal, duration=5, steps=20, constraints=[room, box])
+    assert p.cost == pytest.approx(formqp.closed_form(start, goal, 5, 20).cost, rel=1e-7)
+    assert max(p.violations.values()) <= 1e-9

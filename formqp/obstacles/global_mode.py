@@ -56,8 +56,8 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
-from .cells import CellSet, build_cells, phased, slice_edges
-from .graph import Route, cell_routes, route_graph
+from .cells import BACKOFF, Cell, CellSet, build_cells, phased, slice_edges
+from .graph import Route, cell_routes, route_graph, with_end_cells
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
 from .searches import MAX_TOTAL_STEPS
@@ -219,6 +219,28 @@ def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
                         [c.array for c in on if isinstance(c, Region)], box, edges, length)
             for on in active]
     return sets[0] if len(sets) == 1 else phased(sets, nodes)
+
+
+def _end_cells(problem: ReducedProblem, shape: NDArray, cells: CellSet,
+               ends: tuple[tuple[NDArray, float], tuple[NDArray, float]], length: float,
+               tol: float) -> list[Cell]:
+    """For an end pose that no cell of its phase holds: the convex pieces of the free
+    centroids at its own heading that hold it (see :func:`.graph.with_end_cells`)."""
+    box = admissible_box(problem, shape, length)
+    _, active = phases(problem)
+    out: list[Cell] = []
+    for (c, th), phase in zip(ends, (0, cells.phases - 1), strict=True):
+        centroid = np.asarray(c, float)
+        if any(cell.phase == phase and cell.contains(centroid, th, tol)
+               for cell in cells.cells):
+            continue
+        on = active[phase]
+        own = build_cells(shape, [(o.array, o.clearance) for o in on if isinstance(o, Obstacle)],
+                          [r.array for r in on if isinstance(r, Region)], box,
+                          np.array([th, th]), length)
+        out += [replace(e, slice=-1, phase=phase) for e in own.cells
+                if e.contains(centroid, th, tol)]
+    return out
 
 
 def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:
@@ -440,7 +462,12 @@ def search_routes(problem: ReducedProblem, shape: NDArray[np.float64], width: fl
             spans = np.diff(problem.times[list(cells.phase_nodes)])
             timed.append(np.maximum(spans, 1e-3 * spans.max()))
         ends = (f.start_centroid, 0.0), (f.goal_centroid, problem.heading_change)
-        graph = route_graph(cells, *ends, scale, 1e-7 * length)
+        # An end may touch what the backed-off cells keep away from, or lie where no
+        # slice is clear but its own heading is.
+        end_tol = (1e-7 + 2.0 * BACKOFF) * length
+        cells, crossed = with_end_cells(cells, _end_cells(problem, shape, cells, ends,
+                                                          length, end_tol), 1e-7 * length)
+        graph = route_graph(cells, *ends, scale, 1e-7 * length, crossed, end_tol)
         for durations in timed:
             for spread in (True, False):
                 for route in cell_routes(cells, *ends, scale, routes, 1e-7 * length, spread,

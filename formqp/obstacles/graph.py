@@ -21,6 +21,7 @@ an earlier phase (it passes on at the phase's last node, which lies in both cell
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,9 +30,10 @@ import shapely
 from numpy.typing import NDArray
 from scipy.sparse import csgraph
 
-from .cells import CellSet
+from .cells import Cell, CellSet
 
-__all__ = ["DETOUR", "Graph", "Route", "cell_routes", "crossings", "metric", "route_graph"]
+__all__ = ["DETOUR", "Graph", "Route", "cell_routes", "crossings", "metric", "route_graph",
+           "with_end_cells"]
 
 #: Weight factor on the cells of every route found, before the next search.
 DETOUR = 3.0
@@ -130,6 +132,36 @@ def _phase_crossings(cells: CellSet, tol: float
     return np.concatenate(pairs).astype(int), np.concatenate(points)
 
 
+def with_end_cells(cells: CellSet, ends: Sequence[Cell], tol: float
+                   ) -> tuple[CellSet, tuple[NDArray[np.int64], NDArray[np.float64]]]:
+    """``cells`` with the cells of single headings ``ends`` (an end pose's own heading,
+    ``lo == hi``) appended, and the crossings of them all for :func:`route_graph`.
+
+    A cell of a slice is clear over the slice, so an end close to an obstacle or a
+    region's edge lies in none (the shape turned within the slice would not be
+    clear). The free centroids at the end's heading alone contain it; such a cell
+    meets every cell of a slice that holds that heading, at that heading.
+    """
+    pairs, points = _phase_crossings(cells, tol)
+    polys = tuple(shapely.Polygon(e.vertices) for e in ends)
+    more_pairs, more_points = [], []
+    for j, (e, pe) in enumerate(zip(ends, polys, strict=True)):
+        for i, c in enumerate(cells.cells):
+            if c.phase != e.phase or not c.lo <= e.lo <= c.hi:
+                continue
+            common = shapely.intersection(pe, cells.polygons[i])
+            if shapely.area(common) > tol * tol:
+                x, y = shapely.get_coordinates(shapely.point_on_surface(common))[0]
+                more_pairs.append((i, len(cells) + j))
+                more_points.append((x, y, e.lo))
+    joined = CellSet((*cells.cells, *ends), cells.edges, cells.width,
+                     (*cells.polygons, *polys), cells.phase_nodes)
+    if more_pairs:
+        pairs = np.concatenate([pairs, np.array(more_pairs, dtype=int)])
+        points = np.concatenate([points, np.array(more_points, dtype=float)])
+    return joined, (pairs, points)
+
+
 def metric(width: int, scale: float) -> NDArray[np.float64]:
     """Weights of a pose's coordinates ``(x, y[, z], θ)`` in the scaled distance."""
     return np.r_[np.ones(width - 1), scale]
@@ -137,7 +169,8 @@ def metric(width: int, scale: float) -> NDArray[np.float64]:
 
 def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
            scale: float, tol: float,
-           crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None
+           crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None,
+           end_tol: float | None = None
            ) -> tuple[sp.csr_matrix, NDArray, NDArray, NDArray]:
     """The crossing graph: its weights (scaled lengths), its edges ``(from, to)``, the
     vertices' poses and the cell of each edge.
@@ -147,7 +180,10 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     half a phase later, the start before every phase and the goal after; so every
     path visits the phases in order (without windows: both ways, but for the start
     and goal). ``crossed``: the crossings found otherwise (pairs and poses: the
-    altitude layers' of :mod:`.air`, whose poses are ``(x, y, z, θ)``)."""
+    altitude layers' of :mod:`.air`, whose poses are ``(x, y, z, θ)``). ``end_tol``
+    (default ``tol``): how far outside a cell the start or goal may be and still be
+    in it; cells are backed off from the free set, so an end that touches an
+    obstacle or a region's edge lies just outside every cell."""
     pairs, points = _phase_crossings(cells, tol) if crossed is None else crossed
     ends = np.array([[*start[0], start[1]], [*goal[0], goal[1]]], dtype=float)
     pts = np.concatenate([ends, points])             # 0: start, 1: goal, then crossings
@@ -158,7 +194,8 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     vert_of = np.concatenate([np.arange(len(pairs)), np.arange(len(pairs))]) + 2
     for v, (c, th), p in zip((0, 1), (start, goal), (0, cells.phases - 1), strict=True):
         inside = [ci for ci, cell in enumerate(cells.cells)
-                  if cell.phase == p and cell.contains(np.asarray(c, float), float(th), tol)]
+                  if cell.phase == p and cell.contains(np.asarray(c, float), float(th),
+                                                       tol if end_tol is None else end_tol)]
         cell_of = np.concatenate([cell_of, inside]).astype(int)
         vert_of = np.concatenate([vert_of, np.full(len(inside), v)]).astype(int)
     order = np.argsort(cell_of, kind="stable")
@@ -194,12 +231,12 @@ Graph = tuple[sp.csr_matrix, NDArray, NDArray, NDArray]
 
 def route_graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
                 scale: float, tol: float,
-                crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None
-                ) -> Graph:
+                crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None,
+                end_tol: float | None = None) -> Graph:
     """The crossing graph of ``cells`` from ``start`` to ``goal``, for
     :func:`cell_routes` to search (several times, with other weights); ``crossed``:
-    the crossings, when found otherwise (see :func:`_graph`)."""
-    return _graph(cells, start, goal, scale, tol, crossed)
+    the crossings, when found otherwise, and ``end_tol`` (see :func:`_graph`)."""
+    return _graph(cells, start, goal, scale, tol, crossed, end_tol)
 
 
 def cell_routes(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],

@@ -160,6 +160,10 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
     for r, ci in enumerate(route.cells):
         cell = cells.cells[ci]
         nodes = np.arange(bounds[r], bounds[r + 1] + 1)
+        # The start and goal are fixed and clear: they may touch the backed-off cell's
+        # outside (the route graph's end tolerance), and a segment from there to a node
+        # inside stays within that back-off of the cell.
+        nodes = nodes[(nodes > 0) & (nodes < K)]
         e = cell.normals.shape[0]
         rr = count + np.arange(nodes.size * e)
         kk = np.repeat(nodes, e)
