@@ -163,7 +163,9 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     terrain : iterable of Terrain
         Ground that multiplies the energy where the centroid is
         (:mod:`formqp.model.terrain`, :mod:`formqp.obstacles.terrain`); planar rigid
-        velocity plans with standard constraints only, so far.
+        velocity plans, without a body. With regions, corridors or obstacles the
+        global mode's route plan on cells cut by the ground, unpolished
+        (:mod:`formqp.obstacles.global_mode`).
 
     Returns
     -------
@@ -236,10 +238,10 @@ def _plan_terrain(start: ArrayLike, goal: ArrayLike, duration: float, steps: int
                               constraints)
     if isinstance(problem.formation, SpatialFormation):
         raise FormqpError("terrain: plans across terrain are planar; got a 3-D formation")
-    geometric = [c.label() for c in problem.constraints if isinstance(c, GEOMETRIC)]
-    if geometric:
-        raise FormqpError(f"terrain: regions, corridors and obstacles do not combine with "
-                          f"terrain yet; got {', '.join(geometric)}")
+    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        # Regions, corridors and obstacles: the global mode's route plan on cells cut
+        # by the ground (formqp.obstacles.global_mode).
+        return plan_with_geometry(problem, solver, settings, None, "global", None, terrain)
     if problem.constraints:
         # No plan without the terrain: the error of a plain plan, its conflicting set.
         _solve(assemble(problem), problem, pick(assemble(problem))
@@ -335,8 +337,10 @@ def _solve(qp: QP, problem: ReducedProblem, solver: str, settings: Mapping[str, 
 
 
 def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-                    body: ArrayLike | None, mode: str, initial: Any) -> Plan:
-    """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`)."""
+                    body: ArrayLike | None, mode: str, initial: Any,
+                    terrain: tuple[Terrain, ...] = ()) -> Plan:
+    """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`;
+    across ``terrain`` only the global mode)."""
     if str(solver).lower() == AUTO and (settings or not PER_STEP):
         # Settings are for one backend: that one (with cones) solves every step.
         solver = pick_for(frozenset({"matrices", "cones"}))
@@ -350,7 +354,8 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
                replace(problem, constraints=standard), solver, settings, assemble)
     try:
         if mode == "global":
-            found = plan_global(convex.problem, solver, settings, body, initial)
+            found = plan_global(convex.problem, solver, settings, body, initial,
+                                terrain=terrain)
         else:
             found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
@@ -361,7 +366,7 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
                                 if not any(c is d for d in named[:i]))
         raise
     except ConvergenceError as exc:
-        if not standard:
+        if not standard or terrain:
             raise
         outcome = _binding(problem, solver, settings, body, mode, standard, exc)
         if isinstance(outcome, ConvergenceError):

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize_scalar
+from scipy.optimize import minimize, minimize_scalar
 
 import formqp
 from formqp.model.terrain import Terrain, ground_factor
@@ -112,8 +112,6 @@ def test_cheap_ground_draws_the_path():
     ({"terrain": [Terrain(MUD, 2.0), Terrain([(0, 0), (1, 0), (1, 1)], 3.0)]}, "overlap"),
     ({"terrain": [Terrain(MUD, 2.0)], "dynamics": "acceleration"}, "dynamics"),
     ({"terrain": [Terrain(MUD, 2.0)], "body": [(0, 0), (1, 0), (0, 1)]}, "body"),
-    ({"terrain": [Terrain(MUD, 2.0)],
-      "constraints": [formqp.Obstacle([(3, 3), (4, 3), (4, 4)])]}, "obstacles"),
     ({"terrain": [Terrain(MUD, 2.0)], "solver": "cvxpy"}, "no model of terrain"),
     ({"terrain": ["mud"]}, r"terrain\[0\]"),
 ])
@@ -196,3 +194,80 @@ def test_ipopt_with_the_ground_free_finds_nothing_cheaper(case):
         r = solve_terrain_ipopt(start, goal, 1.0, 200, terrain, initial=initial)
         assert r.success
         assert p.cost <= r.cost * (1 + 1e-4)
+
+
+# Terrain with obstacles: the global mode's cells cut by the ground, its route plan.
+WALL = [formqp.Obstacle([(-0.1, 1.5), (0.1, 1.5), (0.1, 20), (-0.1, 20)]),
+        formqp.Obstacle([(-0.1, -20), (0.1, -20), (0.1, 0.5), (-0.1, 0.5)])]  # door 0.5..1.5
+EAST_MUD = Terrain([(0.1, -20), (5, -20), (5, 20), (0.1, 20)], 4.0)
+SQUARE = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])   # M = 4
+BLOCK = formqp.Obstacle([(-0.4, -0.2), (0.4, -0.2), (0.4, 0.6), (-0.4, 0.6)])
+UNDER = [(-0.5, -3), (0.5, -3), (0.5, -0.2), (-0.5, -0.2)]   # the ground under the block
+
+
+def test_a_door_between_grass_and_mud():
+    turn = formqp.TurnRate(3.0)
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 100, terrain=[EAST_MUD],
+                             constraints=[*WALL, turn]), [EAST_MUD])
+    assert p.mode == "global" and p.route is not None and not p.route.polished
+    # The independent dense check between nodes, and the turn rate.
+    assert max(p.violations.values()) <= 1e-9 and p.max_violation <= 1e-7
+    k = int(np.argmin(np.abs(p.centroid[:, 0])))
+    assert 0.5 <= p.centroid[k, 1] <= 1.5                       # through the door
+    assert (p.ground == 4.0).any() and (p.ground == 1.0).any()
+
+    # A lower bound by the formula: the centroid crosses x = 0 in the door (y0) and the
+    # edge of the mud anywhere (y1), straight in between, the time split at its best.
+    def weighted(v: np.ndarray) -> float:
+        y0, y1 = v
+        return math.hypot(2, y0) + math.hypot(0.1, y0 - y1) + 2 * math.hypot(1.9, y1)
+
+    best = min((minimize(weighted, [y0, 0.5], bounds=[(0.5, 1.5), (-5, 5)])
+                for y0 in (0.5, 1.0, 1.5)), key=lambda r: r.fun)
+    bound = M * best.fun**2 / 2.0
+    # The route plan stays in its cells (no polish): 4.5 % above the bound here.
+    assert bound * (1 - 1e-9) <= p.cost <= 1.06 * bound
+
+
+def test_uniform_ground_plans_as_the_global_mode_route():
+    level = Terrain([(0.1, -20), (5, -20), (5, 20), (0.1, 20)], 1.0)
+    p = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[level], constraints=WALL)
+    plain = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, constraints=WALL,
+                        mode="global")
+    # Ground of factor 1 leaves the cells, the routes and their QPs as they were: the
+    # cost is the plain global mode's route plan's, which its polish only lowers.
+    assert plain.route is not None and p.route is not None
+    assert p.cost == pytest.approx(plain.route.route_cost, rel=1e-7)
+    assert plain.cost <= p.cost * (1 + 1e-9)
+    np.testing.assert_array_equal(p.ground, np.ones(40))
+
+
+@pytest.mark.parametrize("factor", [1.2, 3.0])
+def test_under_the_block_through_the_mud_or_over_it(factor):
+    # The square's centroid keeps 0.1 m from the block: round its corners (±0.5, -0.3)
+    # below, on 1 m of mud, or (±0.5, 0.7) above, on grass (J = M L² / 2T).
+    below = 2 * math.hypot(1.5, 0.3) + math.sqrt(factor) * 1.0
+    above = 2 * math.hypot(1.5, 0.7) + 1.0
+    mud = [Terrain(UNDER, factor)]
+    p = _checked(formqp.plan(SQUARE + (-2, 0), SQUARE + (2, 0), 1.0, 60, terrain=mud,
+                             constraints=[BLOCK]), mud)
+    assert max(p.violations.values()) <= 1e-9
+    formula = 4.0 * min(below, above) ** 2 / 2.0
+    if below < above:
+        assert (p.ground == factor).any() and p.centroid[:, 1].min() < -0.29
+    else:
+        assert not (p.ground > 1.0).any() and p.centroid[:, 1].max() > 0.69
+    # Turning the square at the corners gains a little (0.1 % on grass alone); the
+    # route plan's cells cost at most 4 % more here.
+    assert 0.99 * formula <= p.cost <= 1.05 * formula
+
+
+def test_a_region_with_a_door_and_without_one():
+    yard = formqp.Region([(-3, -3), (3, -3), (3, 3), (-3, 3)])
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[EAST_MUD],
+                             constraints=[yard, *WALL]), [EAST_MUD])
+    assert max(p.violations.values()) <= 1e-9
+    shut = formqp.Obstacle([(-0.1, -20), (0.1, -20), (0.1, 20), (-0.1, 20)])
+    with pytest.raises(formqp.InfeasibleError, match="no route"):
+        formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[EAST_MUD],
+                    constraints=[yard, shut])

@@ -43,8 +43,10 @@ import shapely
 from numpy.typing import NDArray
 
 from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
+from ..model.terrain import Terrain
 
-__all__ = ["Cell", "CellSet", "build_cells", "phased", "slice_edges", "swept_hull"]
+__all__ = ["Cell", "CellSet", "build_cells", "on_ground", "phased", "slice_edges",
+           "swept_hull"]
 
 #: Segments per quarter circle of the buffered discs.
 QUAD_SEGS = 2
@@ -71,6 +73,9 @@ class Cell:
     phase : int
         The time phase whose active obstacles and regions it keeps clear of (0 when
         no constraint has a time window; see :func:`phased`).
+    factor : float
+        The energy factor of the ground under it (1 without terrain; see
+        :func:`on_ground`).
     """
 
     slice: int
@@ -80,6 +85,7 @@ class Cell:
     normals: NDArray[np.float64]
     offsets: NDArray[np.float64]
     phase: int = 0
+    factor: float = 1.0
 
     def contains(self, centroid: NDArray[np.float64], heading: float, tol: float = 0.0) -> bool:
         """Whether the pose lies in the cell (up to ``tol`` metres and radians)."""
@@ -257,3 +263,47 @@ def phased(sets: Sequence[CellSet], nodes: Sequence[int]) -> CellSet:
     polys = tuple(poly for s in sets for poly in s.polygons)
     first = sets[0]
     return CellSet(cells, first.edges, first.width, polys, tuple(int(k) for k in nodes))
+
+
+def on_ground(cells: CellSet, terrain: Sequence[Terrain], length_scale: float) -> CellSet:
+    """The cells cut by the ground under them: each cell that overlaps a terrain of
+    factor other than 1 becomes the convex pieces of its parts on each kind of
+    ground, each with that ground's factor; the others stay as they are (factor 1),
+    so ground of factor 1 everywhere leaves the cells unchanged.
+
+    Parameters
+    ----------
+    cells : CellSet
+    terrain : sequence of Terrain
+        Non-overlapping terrains; outside them the factor is 1.
+    length_scale : float
+        Sets the smallest area kept.
+    """
+    by_factor: dict[float, list[shapely.Geometry]] = {}
+    for t in terrain:
+        if float(t.factor) != 1.0:
+            by_factor.setdefault(float(t.factor), []).append(t.shape)
+    if not by_factor:
+        return cells
+    grounds = [(shapely.union_all(s), w) for w, s in by_factor.items()]
+    rough = shapely.union_all([g for g, _ in grounds])
+    tol = MIN_AREA * length_scale**2
+    out: list[Cell] = []
+    polys: list[shapely.Polygon] = []
+    for cell, poly in zip(cells.cells, cells.polygons, strict=True):
+        if poly.intersection(rough).area <= tol:
+            out.append(cell)
+            polys.append(poly)
+            continue
+        # Cutting each cell (not the slice's whole free set again) measured cheaper
+        # route plans through a door: the free set's own pieces stay as they were.
+        parts = [(poly.difference(rough), 1.0), *((poly.intersection(g), w) for g, w in grounds)]
+        for part, w in parts:
+            for verts in convex_pieces(part, tol):
+                if len(verts) < 3:
+                    continue
+                normals, offsets = halfplanes(verts)
+                out.append(replace(cell, vertices=verts, normals=normals, offsets=offsets,
+                                   factor=w))
+                polys.append(shapely.Polygon(verts))
+    return replace(cells, cells=tuple(out), polygons=tuple(polys))

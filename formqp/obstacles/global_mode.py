@@ -33,6 +33,14 @@ that one node. With corridors kept as chains of regions visited in order, the gl
 mode runs the exact mode and the plan says ``mode="exact"``.
 :func:`formqp.plan` hands a corridor to the global mode as the union of its regions
 (:mod:`.clutter`), which has cells.
+
+Across terrain (``terrain=``) each cell is cut by the ground under it
+(:func:`.cells.on_ground`): a cell of free poses on one kind of ground, with its
+factor :math:`w`. Routes weigh lengths by :math:`\sqrt{w}` and each route QP charges
+every interval by its cell's factor (:mod:`.routes`). The exact polish has no model
+of terrain, so the cheapest route plan is returned as it is (``route.polished`` is
+False): it is clear by construction, and its cost is an upper bound of the optimum
+over its cells.
 """
 
 from __future__ import annotations
@@ -46,17 +54,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import ConvergenceError, InfeasibleError, SolverError
+from ..errors import ConvergenceError, FormqpError, InfeasibleError, SolverError
 from ..geometry import halfplanes, separation
 from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle, Region
+from ..model.terrain import Terrain
 from ..qp.assembly import QP, assemble
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
-from .cells import CellSet, build_cells, phased, slice_edges
+from .cells import CellSet, build_cells, on_ground, phased, slice_edges
 from .graph import Route, cell_routes, route_graph
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
@@ -220,10 +229,13 @@ def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
     return sets[0] if len(sets) == 1 else phased(sets, nodes)
 
 
-def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:
+def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None,
+                terrain: tuple[Terrain, ...] = ()) -> Plan:
     return Plan(formation=problem.formation, times=problem.times, centroid=rp.centroid,
                 heading=rp.heading, solution=rp.solution, constraints=problem.constraints,
-                body=body, mode="global")
+                body=body, mode="global", terrain=terrain,
+                ground=(None if not terrain else
+                        np.ones(problem.steps) if rp.factor is None else rp.factor))
 
 
 def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], scale: float,
@@ -310,7 +322,7 @@ def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | 
 def plan_global(problem: ReducedProblem, solver: str = "clarabel",
                 settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                 initial: Any = None, width: float = WIDTH, routes: int = ROUTES,
-                polish_steps: int | None = None) -> Plan:
+                polish_steps: int | None = None, terrain: tuple[Terrain, ...] = ()) -> Plan:
     """Plan under regions and obstacles by a global route, then the exact polish.
 
     Parameters
@@ -331,6 +343,9 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         they run out gives nothing and the route plan stands; one cut short in its
         search gives its best converged plan. Either way the plan passed the dense
         check and costs no more than the route plan.
+    terrain : tuple of Terrain
+        Ground with energy factors (see the module): the cheapest route plan is
+        returned, unpolished, with ``ground`` and ``terrain`` set.
 
     Returns
     -------
@@ -348,6 +363,10 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         straight line (a local failure, not a proof of infeasibility).
     """
     if not _supported(problem):
+        if terrain:
+            raise FormqpError("terrain: these regions have no cells for the global mode "
+                              "(corridors as chains), and the exact mode has no model of "
+                              "terrain")
         return plan_geometric(problem, solver, settings, body, mode="exact", initial=initial)
     require_matrices(solver)
     f = problem.formation
@@ -364,18 +383,24 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     def solve(qp: QP) -> Solution:
         return run(qp, **options)
 
-    cells, found, w, t_cells, t_graph = _search(problem, shape, width, routes, scale, length)
+    cells, found, w, t_cells, t_graph = _search(problem, shape, width, routes, scale, length,
+                                                terrain)
     if not found:
         raise _no_route(problem, shape, w)
     t = time.perf_counter()
     plans, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
     t_route = time.perf_counter() - t
     t = time.perf_counter()
-    polished, polished_from, errors, counts = _polish_routes(
-        problem, solver, settings, body, plans, loose, shape, initial,
-        POLISH_STEPS if polish_steps is None else polish_steps)
     best = plans[0] if plans else None
-    if best is None and polished is None:
+    errors: list[str] = []
+    polished: Plan | None = None
+    polished_from: RoutePlan | None = None
+    counts = (0, 0)
+    if not terrain:   # the polish has no model of terrain: the route plan stands
+        polished, polished_from, errors, counts = _polish_routes(
+            problem, solver, settings, body, plans, loose, shape, initial,
+            POLISH_STEPS if polish_steps is None else polish_steps)
+    if best is None and polished is None and not terrain:
         # No route plan met the standard constraints and no polish of a loose one
         # converged: the exact mode from the straight line is the last try.
         polished, err, n = _polish(problem, solver, settings, body, None, MAX_TOTAL_STEPS)
@@ -386,7 +411,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     if best is None and polished is None:
         raise ConvergenceError(
             f"global mode: {len(found)} route(s) through the cells exist, but no route QP "
-            f"gave a plan ({qps} QPs with {route_solver}), and no polish did"
+            f"gave a plan ({qps} QPs with {route_solver})"
+            + (" across the terrain" if terrain else ", and no polish did")
             + (f" ({'; '.join(errors)})" if errors else ""), None)
     use_polish = polished is not None and (best is None or polished.cost <= best.cost)
     chosen = (polished_from or best or loose) if use_polish else best
@@ -408,19 +434,22 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         assert polished is not None
         return replace(polished, mode="global", route=info)
     assert best is not None
-    return replace(_route_plan(problem, best, body_arr), route=info)
+    return replace(_route_plan(problem, best, body_arr, terrain), route=info)
 
 
 def _search(problem: ReducedProblem, shape: NDArray[np.float64], width: float, routes: int,
-            scale: float, length: float) -> tuple[Any, list[Route], float, float, float]:
-    """Cells and routes through them, the slices halved while none is found:
-    ``(cells, routes, slice width, cells time, graph time)``."""
+            scale: float, length: float, terrain: tuple[Terrain, ...] = ()
+            ) -> tuple[Any, list[Route], float, float, float]:
+    """Cells (cut by the ground of ``terrain``) and routes through them, the slices
+    halved while none is found: ``(cells, routes, slice width, cells time, graph
+    time)``."""
     f = problem.formation
     t_cells = t_graph = 0.0
     w = width
     while True:
         t = time.perf_counter()
-        cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
+        cells = on_ground(_cells(problem, shape, w, TURN_MARGIN[w < width], length),
+                          terrain, length)
         t_cells += time.perf_counter() - t
         t = time.perf_counter()
         # Alternatives that go round the other way, and ones that turn otherwise.

@@ -8,7 +8,8 @@ Routes are searched on the graph of *crossings*: one vertex per pair of adjacent
 cells, at a point of their overlap, plus the start and goal poses; two vertices are
 joined when they lie in a common cell, with the length of the segment between them
 in the plane of ``(c, s θ)``, ``s = √(I/M)``, in which the energy of a move at
-constant rate is isotropic. A path's edges name the cells the route passes, in
+constant rate is isotropic (times :math:`\sqrt{w}` in a cell on ground of factor
+:math:`w`, :func:`.cells.on_ground`). A path's edges name the cells the route passes, in
 order. scipy's Dijkstra gives the shortest; the alternatives come from searching
 again with the cells already used made dearer (routes that pass the same cells
 are counted once).
@@ -172,6 +173,9 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     fwd, back = when[h] <= when[t], when[t] <= when[h]
     u, v, c = np.r_[h[fwd], t[back]], np.r_[t[fwd], h[back]], np.r_[c[fwd], c[back]]
     w = np.linalg.norm((pts[u] - pts[v]) * np.array([1.0, 1.0, scale]), axis=1)
+    # Across terrain a length in a cell of factor w costs √w times more: at the best
+    # split of the time, the energy is M (Σ √w_r ℓ_r)² / 2T.
+    w = w * np.sqrt(np.array([cell.factor for cell in cells.cells]))[c]
     # The shortest edge of a pair of vertices (they may share two cells) is kept.
     keep = np.lexsort((w, v, u))
     u, v, c, w = u[keep], v[keep], c[keep], w[keep]

@@ -25,6 +25,12 @@ times while the cost falls.
 With time phases (:func:`.cells.phased`) the switch between a cell of phase ``p``
 and one of phase ``p + 1`` is fixed at phase ``p``'s last node, and the other
 switches are placed in the same way within their phase.
+
+Across terrain (cells with a ground factor, :func:`.cells.on_ground`) each interval
+is charged by its cell's factor :math:`w_r` (:func:`charged`, the cost of
+:mod:`.terrain`), and the lengths that place the switches count :math:`\sqrt{w_r}`
+times, since the best split of the time gives cell r a share
+:math:`\propto \sqrt{w_r} \ell_r`.
 """
 
 from __future__ import annotations
@@ -41,7 +47,8 @@ from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route
 
-__all__ = ["RoutePlan", "energy", "initial_switches", "solve_route"]
+__all__ = ["RoutePlan", "charged", "energy", "initial_switches", "interval_factor",
+           "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -50,7 +57,8 @@ RESPLITS = 3
 @dataclass(frozen=True)
 class RoutePlan:
     """The best plan found along one route (``feasible=False``: it ignores the
-    standard constraints, see :func:`solve_route`)."""
+    standard constraints, see :func:`solve_route`); ``factor``: the ground factor of
+    each interval (None: no terrain)."""
 
     route: Route
     switches: tuple[int, ...]
@@ -60,6 +68,7 @@ class RoutePlan:
     solution: Solution
     qps: int
     feasible: bool = True
+    factor: NDArray[np.float64] | None = None
 
 
 def _monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
@@ -118,6 +127,9 @@ def initial_switches(route: Route, scale: float, K: int,
     """Switch nodes in proportion to the scaled length up to each crossing (within
     each time phase of ``cells``, when given)."""
     seg = np.linalg.norm(np.diff(route.points * np.array([1.0, 1.0, scale]), axis=0), axis=1)
+    if cells is not None:
+        # Leg r of the polyline lies in the route's cell r.
+        seg = seg * np.sqrt([cells.cells[ci].factor for ci in route.cells])
     arc = np.r_[0.0, np.cumsum(seg)]
 
     def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
@@ -128,6 +140,24 @@ def initial_switches(route: Route, scale: float, K: int,
         return k0 + frac * (k1 - k0)
 
     return _split(cells, route, K, place)
+
+
+def interval_factor(cells: CellSet, route: Route, switches: tuple[int, ...], K: int
+                    ) -> NDArray[np.float64]:
+    """The ground factor of each interval: that of the route's cell that holds it."""
+    bounds = [0, *switches, K]
+    out = np.ones(K)
+    for r, ci in enumerate(route.cells):
+        out[bounds[r]:bounds[r + 1]] = cells.cells[ci].factor
+    return out
+
+
+def charged(qp: QP, factor: NDArray[np.float64]) -> QP:
+    """``qp`` with interval k's energy multiplied by ``factor[k]``."""
+    assert qp.cost_factor is not None and qp.cost_weights is not None
+    weights = qp.cost_weights * np.repeat(factor, 3)
+    F = qp.cost_factor
+    return replace(qp, P=sp.csc_matrix(F.T @ sp.diags(weights) @ F), cost_weights=weights)
 
 
 def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...]) -> QP:
@@ -159,6 +189,9 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
     extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(count + hn.size, base.n))
     label = len(base.labels)
+    factor = interval_factor(cells, route, switches, K)
+    if np.any(factor != 1.0):
+        base = charged(base, factor)
     return replace(base, A=sp.vstack([base.A, extra], format="csc"),
                    l=np.concatenate([base.l, np.full(count, -np.inf), np.concatenate(hlo)]),
                    u=np.concatenate([base.u, np.concatenate(upper), np.concatenate(hhi)]),
@@ -169,21 +202,27 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
                    labels=(*base.labels, "route cells"))
 
 
-def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
-    """``Σ_k (M |Δc_k|² + I Δθ_k²) / (2 h_k)`` at the nodes."""
+def energy(base: QP, centroid: NDArray, heading: NDArray,
+           factor: NDArray[np.float64] | None = None) -> float:
+    """``Σ_k w_k (M |Δc_k|² + I Δθ_k²) / (2 h_k)`` at the nodes (``w = factor``,
+    default 1)."""
     f, dt = base.problem.formation, np.diff(base.problem.times)
     dc, dth = np.diff(centroid, axis=0), np.diff(heading)
-    return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
+    w = 1.0 if factor is None else factor
+    return float(np.sum(w * (f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
                         / (2.0 * dt)))
 
 
 def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
                   scale: float, K: int, cells: CellSet | None = None,
                   route: Route | None = None) -> tuple[int, ...]:
-    """Switch nodes where the plan's own scaled arc length would put them at
-    constant speed (within each time phase of ``cells`` along ``route``)."""
+    """Switch nodes where the plan's own scaled arc length (each interval's times the
+    square root of its ground factor) would put them at the best split of the time
+    (within each time phase of ``cells`` along ``route``)."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
                     scale * np.diff(heading))
+    if cells is not None and route is not None:
+        step = step * np.sqrt(interval_factor(cells, route, switches, K))
     arc = np.concatenate([[0.0], np.cumsum(step)])
     if cells is None or route is None or not cells.phase_nodes:
         if arc[-1] <= 0:
@@ -208,6 +247,16 @@ def _solve(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
         return None
     c, th = qp.unpack(solution.x)
     return c, th, solution
+
+
+def _plan(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
+          got: tuple[NDArray, NDArray, Solution], qps: int) -> RoutePlan:
+    """The route plan of a solve, charged by the ground under each interval."""
+    c, th, sol = got
+    factor = interval_factor(cells, route, switches, base.problem.steps)
+    plain = bool(np.all(factor == 1.0))
+    return RoutePlan(route, switches, c, th, energy(base, c, th, None if plain else factor),
+                     sol, qps, factor=None if plain else factor)
 
 
 def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
@@ -236,11 +285,10 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
             qps += 1
             switches = mended
         if got is None:
-            c, th, sol = loose
-            return RoutePlan(route, switches, c, th, energy(base, c, th), sol, qps, False)
+            return replace(_plan(base, cells, route, switches, loose, qps), feasible=False)
     if got is None:
         return None
-    best = RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], qps)
+    best = _plan(base, cells, route, switches, got, qps)
     seen = {switches}
     for _ in range(RESPLITS):
         switches = _arc_switches(best.centroid, best.heading, best.switches, scale, K,
@@ -252,8 +300,8 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
         qps += 1
         if got is None:
             break
-        cost = energy(base, got[0], got[1])
-        if cost >= best.cost:
+        trial = _plan(base, cells, route, switches, got, qps)
+        if trial.cost >= best.cost:
             break
-        best = RoutePlan(route, switches, got[0], got[1], cost, got[2], qps)
+        best = trial
     return replace(best, qps=qps)

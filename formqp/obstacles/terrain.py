@@ -49,6 +49,7 @@ from ..qp.assembly import QP, assemble
 from ..recovery.plan import Plan, recover
 from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
 from ..solvers.base import Solution, Status
+from .routes import charged
 
 __all__ = ["ROUTES", "GroundCell", "ground_cells", "plan_terrain"]
 
@@ -184,12 +185,8 @@ def _route_qp(base: QP, cells: list[GroundCell], route: tuple[int, ...],
         count += rr.size
     extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(count, base.n))
-    assert base.cost_factor is not None and base.cost_weights is not None
-    weights = base.cost_weights * np.repeat(factor, 3)
-    F = base.cost_factor
     label = len(base.labels)
-    qp = replace(base, P=sp.csc_matrix(F.T @ sp.diags(weights) @ F), cost_weights=weights,
-                 A=sp.vstack([base.A, extra], format="csc"),
+    qp = replace(charged(base, factor), A=sp.vstack([base.A, extra], format="csc"),
                  l=np.concatenate([base.l, np.full(count, -np.inf)]),
                  u=np.concatenate([base.u, np.concatenate(upper)]),
                  row_owner=np.concatenate([base.row_owner, np.full(count, label)]),

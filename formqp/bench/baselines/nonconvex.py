@@ -50,7 +50,7 @@ from ...model.problem import reduced_problem
 from ...model.regions import Corridor, Obstacle, Region, validate_body
 from ._ipopt import import_casadi, run_ipopt
 
-__all__ = ["NonconvexSolution", "solve_nonconvex"]
+__all__ = ["NonconvexSolution", "constraint_rows", "solve_nonconvex"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,7 +152,7 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
         th0 = s[:, 0] * problem.heading_change
     else:
         c0, th0 = (np.asarray(a, dtype=float) for a in initial)
-    _constraints(opti, casadi, problem, shape, (C, TH, dC, dTH), c0, switch_nodes)
+    constraint_rows(opti, casadi, problem, shape, (C, TH, dC, dTH), c0, switch_nodes)
     opti.set_initial(C, c0.T)
     opti.set_initial(TH, th0[None, :])
     run = run_ipopt(opti, t0, ipopt_options, tol=1e-9, max_iter=3000)
@@ -167,7 +167,7 @@ def solve_nonconvex(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, st
         solve_time=run.solve_time, n_variables=int(opti.nx), n_constraints=int(opti.ng))
 
 
-def _constraints(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables: tuple,
+def constraint_rows(opti: Any, casadi: Any, problem: Any, shape: NDArray, variables: tuple,
                  c0: NDArray, switch_nodes: Sequence[Sequence[int]] | None) -> None:
     """Every constraint of ``problem`` on the Opti variables ``(C, TH, dC, dTH)``; the
     separating lines of the obstacles start from the initial centroid ``c0``."""

@@ -6,23 +6,29 @@ Each interval is charged by a smoothed indicator of the ground under its midpoin
 terrain (σ the logistic function), solved for decreasing ε from a start path; the
 answer is then charged exactly: each straight segment by the share of its length on
 each ground (:func:`formqp.model.terrain.segment_factor`). Nothing of formqp's route
-layer is used: no cells, no routes, no switch nodes.
+layer is used: no cells, no routes, no switch nodes. With ``constraints`` (obstacles,
+regions, standard constraints) their non-convex rows are those of
+:mod:`.nonconvex` (a separating line per obstacle and interval, the shape's vertices
+at both ends of each interval with the sagitta margin).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ...geometry import halfplanes
+from ...geometry import body_hull, halfplanes
+from ...model.constraints import Constraint
 from ...model.formation import make_formation
+from ...model.problem import reduced_problem
 from ...model.terrain import Terrain, segment_factor
 from ._ipopt import import_casadi, run_ipopt
+from .nonconvex import constraint_rows
 
 __all__ = ["TerrainRun", "solve_terrain_ipopt"]
 
@@ -45,12 +51,16 @@ class TerrainRun:
 def solve_terrain_ipopt(start: ArrayLike, goal: ArrayLike, duration: float, steps: int,
                         terrain: Sequence[Terrain], *, initial: tuple[ArrayLike, ArrayLike]
                         | None = None, widths: Sequence[float] = (0.05, 0.01, 0.002),
-                        ipopt_options: dict[str, Any] | None = None) -> TerrainRun:
+                        ipopt_options: dict[str, Any] | None = None,
+                        constraints: Iterable[Constraint] = ()) -> TerrainRun:
     """Minimise ``Σ_k w̃(c_{k+½}) (M|Δc_k|² + I Δθ_k²) / 2h`` by IPOPT (see the module),
     from ``initial`` (centroid (K+1, 2), heading (K+1,); default the straight line),
-    once per smoothing width in ``widths`` (metres, each from the previous answer)."""
+    once per smoothing width in ``widths`` (metres, each from the previous answer),
+    subject to ``constraints`` (no corridors: they need switch nodes)."""
     ca = import_casadi("terrain")
     f = make_formation(start, goal)
+    problem = reduced_problem(f, duration, int(steps), 0, constraints)
+    shape = body_hull(f.offsets, None, f.start_centroid)
     K, h = int(steps), float(duration) / int(steps)
     if initial is None:
         s = np.linspace(0.0, 1.0, K + 1)
@@ -81,6 +91,10 @@ def solve_terrain_ipopt(start: ArrayLike, goal: ArrayLike, duration: float, step
         dc, dth = c[1:, :] - c[:-1, :], th[1:] - th[:-1]
         energy = (f.mass * ca.sum2(dc * dc) + f.inertia * dth * dth) / (2.0 * h)
         opti.minimize(ca.sum1(weight * energy))
+        if problem.constraints:
+            C, TH = c.T, th.T
+            constraint_rows(opti, ca, problem, shape,
+                            (C, TH, C[:, 1:] - C[:, :-1], TH[1:] - TH[:-1]), centroid, None)
         opti.set_initial(c, centroid)
         opti.set_initial(th, heading)
         run = run_ipopt(opti, time.perf_counter(), ipopt_options, tol=1e-10, max_iter=3000)
