@@ -162,10 +162,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         times its start distance. Default: no bounds.
     terrain : iterable of Terrain
         Ground that multiplies the energy where the centroid is
-        (:mod:`formqp.model.terrain`, :mod:`formqp.obstacles.terrain`); planar rigid
-        velocity plans, without a body. With regions, corridors or obstacles the
-        global mode's route plan on cells cut by the ground, unpolished
-        (:mod:`formqp.obstacles.global_mode`).
+        (:mod:`formqp.model.terrain`); planar rigid velocity plans without a body; with
+        obstacles, the global mode's route plan, unpolished (:mod:`formqp.obstacles`).
 
     Returns
     -------

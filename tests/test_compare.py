@@ -581,3 +581,28 @@ def test_nonrigid_section_against_hand_closed_forms_and_ipopt(quick):
     block = report.split("## Formations that scale and shear", 1)[1].split("\n## ", 1)[0]
     table = [line for line in block.splitlines() if line.startswith("| ")]
     assert len(table) == 1 + len(rows)  # header and one line per row
+
+
+def test_terrain_section_against_the_formula_by_hand_and_ipopt(quick):
+    """The section on terrain: the perpendicular crossing's formula recomputed here
+    (M = 2, 1 m of ground ×1 then 1 m of ×4 in 1 s: J = M (1 + √4)² / 2), formqp at or
+    above it and within 0.1 %; the door's route plan no dearer than IPOPT started from
+    it by more than 5 %; the report's table as many rows as the CSV."""
+    out, _ = quick
+    with (out / "terrain.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    by = {(r["case"], r["method"]): r for r in rows}
+    formula = 2.0 * (1.0 * 1.0 + math.sqrt(4.0) * 1.0) ** 2 / 2.0
+    crossing = by[("perpendicular 1 | 4", "formqp")]
+    assert crossing["status"] == "optimal" and crossing["reference_kind"] == "formula"
+    assert _f(crossing["reference"]) == pytest.approx(formula, rel=1e-12)
+    assert formula * (1 - 1e-9) <= _f(crossing["cost"]) <= formula * 1.001
+    door = by[("door, grass | mud ×4", "formqp")]
+    ipopt = [_f(r["cost"]) for r in rows if r["case"] == door["case"] and "ipopt" in r["method"]]
+    assert door["status"] == "optimal" and ipopt and all(math.isfinite(c) for c in ipopt)
+    assert _f(door["reference"]) == pytest.approx(min(ipopt), rel=1e-12)
+    assert _f(door["cost"]) <= min(ipopt) * 1.05
+    report = (out / "report.md").read_text()
+    block = report.split("## Heterogeneous terrain", 1)[1].split("\n## ", 1)[0]
+    table = [line for line in block.splitlines() if line.startswith("| ")]
+    assert len(table) == 1 + len(rows)  # header and one line per row

@@ -146,6 +146,10 @@ def run(args: argparse.Namespace) -> int:
     native = tuple(m for m in reduced if m != "cvxpy")
     nonrigid = write_csv(out / "nonrigid.csv", run_nonrigid(args.quick, native, ipopt, progress)
                          if "clarabel" in native else iter(()), columns=NONRIGID_COLUMNS)
+    from .terrain_compare import TERRAIN_COLUMNS, run_terrain
+
+    terrain = write_csv(out / "terrain.csv", run_terrain(args.quick, ipopt, progress)
+                        if "clarabel" in native else iter(()), columns=TERRAIN_COLUMNS)
     # The scenarios of the obstacles section are no longer left out of the report.
     covered = {s.name for s in geometric}
     left_out = [(name, why) for name, why in left_out if name not in covered]
@@ -154,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
                    elapsed=time.time() - started, command=command,
                    scenarios=", ".join(map(str, paths)) or "none", warnings=warnings)
     write_report(out, rows, info, left_out=left_out + broken, obstacles=obstacles,
-                 global_rows=global_rows, acceleration=smooth, nonrigid=nonrigid)
+                 global_rows=global_rows, acceleration=smooth, nonrigid=nonrigid,
+                 terrain=terrain)
     written = _written_since(out, began)
     print(f"wrote {len(written)} files to {out} ({len(rows)} + {len(obstacles)} rows, "
           f"{time.time() - started:.0f} s):")

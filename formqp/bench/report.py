@@ -551,12 +551,38 @@ def _nonrigid_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
                "relative gap", "distance ratio", "time (ms)"], table)
 
 
+def _terrain_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
+    """The table of :mod:`formqp.bench.terrain_compare`'s rows."""
+    doc.h(2, "Heterogeneous terrain")
+    doc.p("Plans across ground whose energy factor w multiplies the cost where the "
+          "centroid is (`formqp.Terrain`). Reference: the formula J = M (Σ √w L)² / (2T) "
+          "where the case has one (a translation along a known path; under the block, "
+          "the heading held fixed), else IPOPT's best start with the ground free (a "
+          "smoothed indicator per interval, its answer charged exactly; "
+          "`formqp.bench.baselines.terrain_ipopt`, with the obstacles' non-convex rows). "
+          "With obstacles formqp returns the global mode's route plan on cells cut by the "
+          "ground, unpolished: its gap is the cells' conservatism. One run each. Rows: "
+          "`terrain.csv`.")
+    table = []
+    for r in rows:
+        ok = math.isfinite(r["cost"])
+        table.append([r["case"], str(r["K"]), r["method"], r["status"],
+                      f"{r['cost']:.9f}" if ok else "—",
+                      f"{r['reference']:.9f} ({r['reference_kind']})"
+                      if math.isfinite(r["reference"]) else "—",
+                      _fmt(r["rel_gap"], 3) if math.isfinite(r["rel_gap"]) else "—",
+                      _ms(r["wall_time"])])
+    doc.table(["case", "K", "method", "status", "cost", "reference", "relative gap",
+               "time (ms)"], table)
+
+
 def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
                  left_out: Sequence[tuple[str, str]] = (),
                  obstacles: Sequence[dict[str, Any]] = (),
                  global_rows: Sequence[dict[str, Any]] = (),
                  acceleration: Sequence[dict[str, Any]] = (),
-                 nonrigid: Sequence[dict[str, Any]] = ()) -> None:
+                 nonrigid: Sequence[dict[str, Any]] = (),
+                 terrain: Sequence[dict[str, Any]] = ()) -> None:
     """Write ``report.md``, ``report.html`` and ``figures/*.png`` to ``out``.
 
     Parameters
@@ -580,6 +606,9 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
     nonrigid : sequence of dict
         Rows of :data:`formqp.bench.nonrigid_compare.NONRIGID_COLUMNS`: with them, the
         section on formations that scale and shear.
+    terrain : sequence of dict
+        Rows of :data:`formqp.bench.terrain_compare.TERRAIN_COLUMNS`: with them, the
+        section on heterogeneous terrain.
     """
     import matplotlib
 
@@ -611,5 +640,7 @@ def write_report(out: Path, rows: Sequence[dict[str, Any]], info: RunInfo, *,
         _acceleration_section(doc, acceleration)
     if nonrigid:
         _nonrigid_section(doc, nonrigid)
+    if terrain:
+        _terrain_section(doc, terrain)
     (out / "report.md").write_text(doc.markdown())
     (out / "report.html").write_text(doc.html("formqp solver comparison"))
