@@ -27,10 +27,10 @@ and one of phase ``p + 1`` is fixed at phase ``p``'s last node, and the other
 switches are placed in the same way within their phase.
 
 Across terrain (cells with a ground factor, :func:`.cells.on_ground`) each interval
-is charged by its cell's factor :math:`w_r` (:func:`charged`, the cost of
-:mod:`.terrain`), and the lengths that place the switches count :math:`\sqrt{w_r}`
-times, since the best split of the time gives cell r a share
-:math:`\propto \sqrt{w_r} \ell_r`.
+is charged by its cell's factor :math:`w_r`
+(:func:`formqp.qp.assembly.charge_intervals`, the cost of :mod:`.terrain`), and the
+lengths that place the switches count :math:`\sqrt{w_r}` times, since the best split
+of the time gives cell r a share :math:`\propto \sqrt{w_r} \ell_r`.
 """
 
 from __future__ import annotations
@@ -42,12 +42,12 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from ..qp.assembly import QP
+from ..qp.assembly import QP, charge_intervals
 from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route
 
-__all__ = ["RoutePlan", "charged", "energy", "initial_switches", "interval_factor",
+__all__ = ["RoutePlan", "energy", "initial_switches", "interval_factor",
            "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
@@ -152,14 +152,6 @@ def interval_factor(cells: CellSet, route: Route, switches: tuple[int, ...], K: 
     return out
 
 
-def charged(qp: QP, factor: NDArray[np.float64]) -> QP:
-    """``qp`` with interval k's energy multiplied by ``factor[k]``."""
-    assert qp.cost_factor is not None and qp.cost_weights is not None
-    weights = qp.cost_weights * np.repeat(factor, 3)
-    F = qp.cost_factor
-    return replace(qp, P=sp.csc_matrix(F.T @ sp.diags(weights) @ F), cost_weights=weights)
-
-
 def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...]) -> QP:
     K = base.problem.steps
     bounds = [0, *switches, K]
@@ -191,7 +183,7 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
     label = len(base.labels)
     factor = interval_factor(cells, route, switches, K)
     if np.any(factor != 1.0):
-        base = charged(base, factor)
+        base = charge_intervals(base, factor)
     return replace(base, A=sp.vstack([base.A, extra], format="csc"),
                    l=np.concatenate([base.l, np.full(count, -np.inf), np.concatenate(hlo)]),
                    u=np.concatenate([base.u, np.concatenate(upper), np.concatenate(hhi)]),

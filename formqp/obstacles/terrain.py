@@ -36,7 +36,6 @@ from typing import Any
 
 import networkx as nx
 import numpy as np
-import scipy.sparse as sp
 import shapely
 from numpy.typing import NDArray
 
@@ -45,11 +44,10 @@ from ..geometry import convex_pieces, halfplanes
 from ..model.constraints import CentroidBox
 from ..model.problem import ReducedProblem
 from ..model.terrain import Terrain
-from ..qp.assembly import QP, assemble
+from ..qp.assembly import QP, assemble, charge_intervals, with_node_halfplanes
 from ..recovery.plan import Plan, recover
 from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
 from ..solvers.base import Solution, Status
-from .routes import charged
 
 __all__ = ["ROUTES", "GroundCell", "ground_cells", "plan_terrain"]
 
@@ -167,32 +165,13 @@ def _route_qp(base: QP, cells: list[GroundCell], route: tuple[int, ...],
     """The QP along ``route`` with ``switches``, and the factor of each interval."""
     K = base.problem.steps
     bounds = [0, *switches, K]
-    rows, cols, vals, upper = [], [], [], []
     factor = np.ones(K)
-    count = 0
     for r, ci in enumerate(route):
-        cell = cells[ci]
-        factor[bounds[r]:bounds[r + 1]] = cell.factor
-        nodes = np.arange(bounds[r], bounds[r + 1] + 1)
-        e = cell.normals.shape[0]
-        rr = count + np.arange(nodes.size * e)
-        kk = np.repeat(nodes, e)
-        nn = np.tile(cell.normals, (nodes.size, 1))
-        rows += [rr, rr]
-        cols += [base.index.centroid[kk, 0], base.index.centroid[kk, 1]]
-        vals += [nn[:, 0], nn[:, 1]]
-        upper.append(np.tile(cell.offsets, nodes.size))
-        count += rr.size
-    extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(count, base.n))
-    label = len(base.labels)
-    qp = replace(charged(base, factor), A=sp.vstack([base.A, extra], format="csc"),
-                 l=np.concatenate([base.l, np.full(count, -np.inf)]),
-                 u=np.concatenate([base.u, np.concatenate(upper)]),
-                 row_owner=np.concatenate([base.row_owner, np.full(count, label)]),
-                 row_unit=None if base.row_unit is None else
-                 np.concatenate([base.row_unit, np.ones(count)]),
-                 labels=(*base.labels, "ground cells"))
+        factor[bounds[r]:bounds[r + 1]] = cells[ci].factor
+    nodes = [np.arange(bounds[r], bounds[r + 1] + 1) for r in range(len(route))]
+    qp = with_node_halfplanes(charge_intervals(base, factor), nodes,
+                              [cells[ci].normals for ci in route],
+                              [cells[ci].offsets for ci in route], "ground cells")
     return qp, factor
 
 

@@ -5,7 +5,9 @@ Everything here is vectorised and O(K) to build, whatever the number of agents.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -27,7 +29,8 @@ from .rows import (
     with_data,
 )
 
-__all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "stack_rows"]
+__all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "charge_intervals",
+           "stack_rows", "with_node_halfplanes"]
 
 #: Sides of the inscribed polygon that replaces a 2-D norm cone for backends
 #: without cones (an inner approximation: speeds lose at most 1 − cos(π/64) ≈ 0.12 %).
@@ -501,3 +504,41 @@ def assemble(problem: ReducedProblem) -> QP:
     P, F, w = _cost(problem, index)
     return QP(P=P, q=np.zeros(n), **out.matrices(n), labels=tuple(labels), index=index,
               problem=problem, cost_factor=F, cost_weights=w)
+
+
+def charge_intervals(qp: QP, factor: NDArray[np.float64]) -> QP:
+    """``qp`` with interval k's energy multiplied by ``factor[k]`` (ground of that
+    factor under it, :mod:`formqp.model.terrain`)."""
+    assert qp.cost_factor is not None and qp.cost_weights is not None
+    weights = qp.cost_weights * np.repeat(factor, 3)
+    F = qp.cost_factor
+    return dataclasses.replace(qp, P=sp.csc_matrix(F.T @ sp.diags(weights) @ F),
+                               cost_weights=weights)
+
+
+def with_node_halfplanes(qp: QP, nodes: Sequence[NDArray[np.integer]],
+                         normals: Sequence[NDArray[np.float64]],
+                         offsets: Sequence[NDArray[np.float64]], label: str) -> QP:
+    """``qp`` with the rows ``normals[r] @ c_k <= offsets[r]`` for every node k of
+    ``nodes[r]``, owned by one new label (metres, the user's units)."""
+    rows, cols, vals, upper = [], [], [], []
+    count = 0
+    for ks, nn, oo in zip(nodes, normals, offsets, strict=True):
+        e = nn.shape[0]
+        rr = count + np.arange(len(ks) * e)
+        kk = np.repeat(ks, e)
+        tiled = np.tile(nn, (len(ks), 1))
+        rows += [rr, rr]
+        cols += [qp.index.centroid[kk, 0], qp.index.centroid[kk, 1]]
+        vals += [tiled[:, 0], tiled[:, 1]]
+        upper.append(np.tile(oo, len(ks)))
+        count += rr.size
+    extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(count, qp.n))
+    return dataclasses.replace(
+        qp, A=sp.vstack([qp.A, extra], format="csc"),
+        l=np.concatenate([qp.l, np.full(count, -np.inf)]),
+        u=np.concatenate([qp.u, np.concatenate(upper)]),
+        row_owner=np.concatenate([qp.row_owner, np.full(count, len(qp.labels))]),
+        row_unit=None if qp.row_unit is None else np.concatenate([qp.row_unit, np.ones(count)]),
+        labels=(*qp.labels, label))
