@@ -163,7 +163,7 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
     terrain : iterable of Terrain
         Ground that multiplies the energy where the centroid is
         (:mod:`formqp.model.terrain`); planar rigid velocity plans without a body; with
-        obstacles, the global mode's route plan, unpolished (:mod:`formqp.obstacles`).
+        obstacles, the global mode on cells cut by the ground (:mod:`formqp.obstacles`).
 
     Returns
     -------

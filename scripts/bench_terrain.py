@@ -9,8 +9,8 @@ one run, against the formula where it is known (the cases of
 Per case: formqp's cost and wall time; IPOPT from the straight line and from formqp's
 plan (cost charged by the length on each ground, wall time); the formula's cost for
 the cases that have one (J = M (Σ √w L)² / 2T for a translation along a known path).
-The cases with obstacles are planned by the global mode's route plan on cells cut by
-the ground (not polished), and IPOPT has the obstacles' non-convex rows too; a ``*``
+The cases with obstacles are planned by the global mode on cells cut by the ground
+(polished on the ground it chose), and IPOPT has the obstacles' non-convex rows too; a ``*``
 marks an IPOPT run that did not report success. Their formula holds the heading
 fixed (turning the square at the block's corners gains about 0.1 %).
 """

@@ -209,7 +209,7 @@ def test_a_door_between_grass_and_mud():
     turn = formqp.TurnRate(3.0)
     p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 100, terrain=[EAST_MUD],
                              constraints=[*WALL, turn]), [EAST_MUD])
-    assert p.mode == "global" and p.route is not None and not p.route.polished
+    assert p.mode == "global" and p.route is not None and p.route.polished
     # The independent dense check between nodes, and the turn rate.
     assert max(p.violations.values()) <= 1e-9 and p.max_violation <= 1e-7
     k = int(np.argmin(np.abs(p.centroid[:, 0])))
@@ -225,20 +225,21 @@ def test_a_door_between_grass_and_mud():
     best = min((minimize(weighted, [y0, 0.5], bounds=[(0.5, 1.5), (-5, 5)])
                 for y0 in (0.5, 1.0, 1.5)), key=lambda r: r.fun)
     bound = M * best.fun**2 / 2.0
-    # The route plan stays in its cells (no polish): 4.5 % above the bound here.
-    assert bound * (1 - 1e-9) <= p.cost <= 1.06 * bound
+    # The bound lets the pipe's centroid pass the door's corner: 2 % above it here.
+    assert bound * (1 - 1e-9) <= p.cost <= 1.03 * bound
+    assert p.cost < p.route.route_cost       # the polish gained on the route plan
 
 
-def test_uniform_ground_plans_as_the_global_mode_route():
+def test_uniform_ground_plans_as_the_global_mode():
     level = Terrain([(0.1, -20), (5, -20), (5, 20), (0.1, 20)], 1.0)
     p = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[level], constraints=WALL)
     plain = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, constraints=WALL,
                         mode="global")
-    # Ground of factor 1 leaves the cells, the routes and their QPs as they were: the
-    # cost is the plain global mode's route plan's, which its polish only lowers.
+    # Ground of factor 1 leaves the cells, the routes, their QPs and the polish as they
+    # were: the route plan and the plan cost what the plain global mode's do.
     assert plain.route is not None and p.route is not None
-    assert p.cost == pytest.approx(plain.route.route_cost, rel=1e-7)
-    assert plain.cost <= p.cost * (1 + 1e-9)
+    assert p.route.route_cost == pytest.approx(plain.route.route_cost, rel=1e-7)
+    assert p.cost == pytest.approx(plain.cost, rel=1e-7)
     np.testing.assert_array_equal(p.ground, np.ones(40))
 
 
@@ -257,9 +258,9 @@ def test_under_the_block_through_the_mud_or_over_it(factor):
         assert (p.ground == factor).any() and p.centroid[:, 1].min() < -0.29
     else:
         assert not (p.ground > 1.0).any() and p.centroid[:, 1].max() > 0.69
-    # Turning the square at the corners gains a little (0.1 % on grass alone); the
-    # route plan's cells cost at most 4 % more here.
-    assert 0.99 * formula <= p.cost <= 1.05 * formula
+    # Turning the square at the corners gains a little (0.3 % at most here), the
+    # crossings at nodes cost a little.
+    assert 0.99 * formula <= p.cost <= 1.01 * formula
 
 
 def test_a_region_with_a_door_and_without_one():

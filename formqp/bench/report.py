@@ -560,8 +560,8 @@ def _terrain_section(doc: Document, rows: Sequence[dict[str, Any]]) -> None:
           "the heading held fixed), else IPOPT's best start with the ground free (a "
           "smoothed indicator per interval, its answer charged exactly; "
           "`formqp.bench.baselines.terrain_ipopt`, with the obstacles' non-convex rows). "
-          "With obstacles formqp returns the global mode's route plan on cells cut by the "
-          "ground, unpolished: its gap is the cells' conservatism. One run each. Rows: "
+          "With obstacles formqp plans by the global mode on cells cut by the ground, "
+          "polished with each interval kept on the ground it chose. One run each. Rows: "
           "`terrain.csv`.")
     table = []
     for r in rows:

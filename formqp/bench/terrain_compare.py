@@ -2,7 +2,7 @@
 report's section on them.
 
 Each case is planned by formqp (:func:`formqp.plan` with ``terrain=``; with obstacles,
-the global mode's route plan on cells cut by the ground, unpolished) and by IPOPT with
+the global mode on cells cut by the ground, polished on the ground it chose) and by IPOPT with
 the ground left free (:mod:`.baselines.terrain_ipopt`, the obstacles' non-convex rows
 included), from the straight line and from formqp's plan. The reference is the formula
 ``J = M (Σ √w_r L_r)² / 2T`` where the case has one (a translation along a known path;

@@ -37,10 +37,12 @@ mode runs the exact mode and the plan says ``mode="exact"``.
 Across terrain (``terrain=``) each cell is cut by the ground under it
 (:func:`.cells.on_ground`): a cell of free poses on one kind of ground, with its
 factor :math:`w`. Routes weigh lengths by :math:`\sqrt{w}` and each route QP charges
-every interval by its cell's factor (:mod:`.routes`). The exact polish has no model
-of terrain, so the cheapest route plan is returned as it is (``route.polished`` is
-False): it is clear by construction, and its cost is an upper bound of the optimum
-over its cells.
+every interval by its cell's factor (:mod:`.routes`). The polish starts from the
+cheapest route plan with every interval kept on ground of its factor there (a convex
+piece of the ground, :func:`.terrain.ground_cells`, that holds both its nodes, else
+its route cell) and charged by it, so its cost stays exact; it removes the free
+cells' conservatism, not the choice of ground. Ground of factor 1 everywhere is no
+terrain: the plan is the plain global mode's.
 """
 
 from __future__ import annotations
@@ -73,12 +75,14 @@ from .searches import MAX_TOTAL_STEPS
 from .setup import (
     GEOMETRIC,
     STEP_SETTINGS,
+    Ground,
     check_ends,
     dense_violation,
     protected_shape,
     require_matrices,
     smallest_width,
 )
+from .terrain import ground_cells
 
 __all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "phases",
            "plan_global"]
@@ -304,15 +308,16 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: Any, steps: int, below: float | None = None
-            ) -> tuple[Plan | None, str, int]:
+            body: ArrayLike | None, start: Any, steps: int, below: float | None = None,
+            ground: Ground | None = None) -> tuple[Plan | None, str, int]:
     """The exact mode from ``start`` (its line-pattern search only if its first plan
-    costs less than ``below``): ``(plan or None, error or "", QPs if known)``."""
+    costs less than ``below``; across terrain on ``ground``): ``(plan or None, error or
+    "", QPs if known)``."""
     try:
         # A start from a plan: far region rows can be screened from the first step.
         p = plan_geometric(problem, solver, settings, body, mode="exact",
                            initial=start, max_steps=steps, screen=start is not None,
-                           search_below=below)
+                           search_below=below, ground=ground)
         return p, "", p.scp.iterations if p.scp is not None else 0
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
         info = getattr(exc, "info", None)
@@ -344,8 +349,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         search gives its best converged plan. Either way the plan passed the dense
         check and costs no more than the route plan.
     terrain : tuple of Terrain
-        Ground with energy factors (see the module): the cheapest route plan is
-        returned, unpolished, with ``ground`` and ``terrain`` set.
+        Ground with energy factors (see the module); the plan has ``ground`` and
+        ``terrain`` set.
 
     Returns
     -------
@@ -392,15 +397,14 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     t_route = time.perf_counter() - t
     t = time.perf_counter()
     best = plans[0] if plans else None
-    errors: list[str] = []
-    polished: Plan | None = None
-    polished_from: RoutePlan | None = None
-    counts = (0, 0)
-    if not terrain:   # the polish has no model of terrain: the route plan stands
-        polished, polished_from, errors, counts = _polish_routes(
-            problem, solver, settings, body, plans, loose, shape, initial,
-            POLISH_STEPS if polish_steps is None else polish_steps)
-    if best is None and polished is None and not terrain:
+    budget = POLISH_STEPS if polish_steps is None else polish_steps
+    # Ground of factor 1 everywhere is no terrain: the plain polish.
+    rough = any(float(t.factor) != 1.0 for t in terrain)
+    polished, polished_from, errors, counts = (
+        _polish_terrain(problem, solver, settings, body, best, cells, terrain, length, budget)
+        if rough else
+        _polish_routes(problem, solver, settings, body, plans, loose, shape, initial, budget))
+    if best is None and polished is None and not rough:
         # No route plan met the standard constraints and no polish of a loose one
         # converged: the exact mode from the straight line is the last try.
         polished, err, n = _polish(problem, solver, settings, body, None, MAX_TOTAL_STEPS)
@@ -432,7 +436,9 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         polishes=counts[0], polish_qps=counts[1])
     if use_polish:
         assert polished is not None
-        return replace(polished, mode="global", route=info)
+        return replace(polished, mode="global", route=info, terrain=terrain,
+                       ground=np.ones(problem.steps) if terrain and not rough
+                       else polished.ground)
     assert best is not None
     return replace(_route_plan(problem, best, body_arr, terrain), route=info)
 
@@ -501,3 +507,38 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
         elif p is not None and (polished is None or p.cost < polished.cost):
             polished, polished_from = p, rp
     return polished, polished_from, errors, (len(starts), qps)
+
+
+def _ground_of(problem: ReducedProblem, terrain: tuple[Terrain, ...], cells: CellSet,
+               rp: RoutePlan, length: float) -> Ground:
+    """Each interval's factor in the route plan and a convex set of ground of that
+    factor that holds both its nodes: a convex piece of the ground
+    (:func:`.terrain.ground_cells`) when one does, else the interval's route cell."""
+    pieces = ground_cells(problem, terrain)
+    K = problem.steps
+    factor = np.ones(K) if rp.factor is None else rp.factor
+    bounds = [0, *rp.switches, K]
+    tol = TOL * length
+    out = []
+    for r, ci in enumerate(rp.route.cells):
+        for k in range(bounds[r], bounds[r + 1]):
+            ends = rp.centroid[k:k + 2]
+            held = next((g for g in pieces if g.factor == factor[k]
+                         and np.all(ends @ g.normals.T <= g.offsets + tol)), cells.cells[ci])
+            out.append((held.normals, held.offsets))
+    return factor, out
+
+
+def _polish_terrain(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                    body: ArrayLike | None, best: RoutePlan | None, cells: CellSet,
+                    terrain: tuple[Terrain, ...], length: float, steps: int
+                    ) -> tuple[Plan | None, RoutePlan | None, list[str], tuple[int, int]]:
+    """The exact mode from the cheapest route plan with each interval kept on the
+    convex ground that holds it there and charged by its factor (the polish across
+    terrain): as :func:`_polish_routes`."""
+    if best is None:
+        return None, None, [], (0, 0)
+    p, err, n = _polish(problem, solver, settings, body, (best.centroid, best.heading), steps,
+                        ground=_ground_of(problem, terrain, cells, best, length))
+    return (None if p is None else replace(p, terrain=terrain)), best, \
+        [err] if err else [], (1, n)

@@ -19,6 +19,7 @@ from .exact import TRUST_START, run_exact
 from .rows import build_rows
 from .searches import MAX_TOTAL_STEPS, line_search, region_of_nodes, switch_search
 from .setup import (
+    Ground,
     Setup,
     check_setup_ends,
     corridor_route,
@@ -51,7 +52,8 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                    mode: str = "exact", initial: Any = None, *,
                    max_steps: int | None = None, screen: bool = False,
-                   search: bool = True, search_below: float | None = None) -> Plan:
+                   search: bool = True, search_below: float | None = None,
+                   ground: Ground | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -89,6 +91,9 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         global mode's other starts, against the plan it already has: the search
         gains fractions of a percent); the first run stops early once out of reach
         of it (:data:`REACH`), and then raises :class:`ConvergenceError`.
+    ground : optional
+        Across terrain: each interval's factor and the convex ground that holds it
+        (:data:`.setup.Ground`); the cost is charged by it and each interval kept on it.
 
     Returns
     -------
@@ -110,7 +115,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if mode not in LOCAL_MODES:
         raise FormqpError(f"mode: expected one of {', '.join(map(repr, LOCAL_MODES))}, "
                           f"got {mode!r}")
-    setup = make_setup(problem, solver, settings, body)
+    setup = make_setup(problem, solver, settings, body, ground)
     check_setup_ends(setup)
     if setup.corridors and initial is None:
         start, switches = corridor_route(setup)

@@ -36,7 +36,7 @@ from ..geometry import (
 from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Corridor, Obstacle, Region, validate_body
-from ..qp.assembly import QP, assemble
+from ..qp.assembly import QP, assemble, charge_intervals, with_node_halfplanes
 from ..recovery.checks import geometric_violations
 from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
@@ -44,7 +44,7 @@ from ..recovery.trajectory import Trajectory
 from ..solvers import accepts, get_solver
 from ..solvers.base import Solution
 
-__all__ = ["GEOMETRIC", "STEP_SETTINGS", "Setup", "check_ends", "check_setup_ends",
+__all__ = ["GEOMETRIC", "STEP_SETTINGS", "Ground", "Setup", "check_ends", "check_setup_ends",
            "corridor_route", "dense_violation", "initial_route", "make_setup", "narrow_gaps",
            "path_cost", "protected_shape", "require_matrices", "setup_shape_at", "smallest_width",
            "straight_route"]
@@ -74,6 +74,7 @@ class Setup:
     qp_time: float = 0.0
     steps: int = 0
     statuses: dict[str, int] = dataclasses.field(default_factory=dict)
+    ground: NDArray[np.float64] | None = None   # each interval's energy factor (terrain)
 
     @property
     def geometric(self) -> list[Constraint]:
@@ -103,7 +104,7 @@ class Setup:
         p = self.problem
         return Plan(formation=p.formation, times=p.times, centroid=centroid, heading=heading,
                     solution=solution, constraints=p.constraints, body=self.body, mode=mode,
-                    scp=info)
+                    scp=info, ground=self.ground)
 
     def dense_violation(self, centroid: NDArray, heading: NDArray) -> tuple[float, str]:
         """Largest true violation of the geometric constraints on the recovered paths."""
@@ -142,8 +143,13 @@ def dense_violation(problem: ReducedProblem, body: NDArray[np.float64] | None,
     return viol[worst], worst
 
 
+#: Across terrain, for :func:`make_setup`: each interval's factor and the half-planes
+#: ``(normals, offsets)`` of the convex ground that holds both its nodes.
+Ground = tuple[NDArray[np.float64], list[tuple[NDArray[np.float64], NDArray[np.float64]]]]
+
+
 def make_setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-           body: ArrayLike | None) -> Setup:
+           body: ArrayLike | None, ground: Ground | None = None) -> Setup:
     f = problem.formation
     solve = get_solver(solver)
     require_matrices(solver)
@@ -163,9 +169,16 @@ def make_setup(problem: ReducedProblem, solver: str, settings: Mapping[str, Any]
     # Every field of the assembled QP is kept (its cost factor too); only the labels
     # and the problem gain the geometric constraints.
     base = dataclasses.replace(base, labels=tuple(all_labels), problem=problem)
+    factor = None
+    if ground is not None:
+        # Each interval held on its ground and charged by it: the cost stays exact.
+        factor, pieces = ground
+        base = with_node_halfplanes(charge_intervals(base, factor),
+                                    [np.array([k, k + 1]) for k in range(problem.steps)],
+                                    [n for n, _ in pieces], [o for _, o in pieces], "ground")
     return Setup(problem=problem, base=base, shape=shape, body=body_arr, labels=labels,
                   solve=solve, settings={**STEP_SETTINGS.get(solver, {}), **(settings or {})},
-                  cost_scale=cost, length_scale=length)
+                  cost_scale=cost, length_scale=length, ground=factor)
 
 
 def setup_shape_at(setup: Setup, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
@@ -177,6 +190,9 @@ def setup_shape_at(setup: Setup, centroid: NDArray, heading: NDArray) -> NDArray
 def path_cost(setup: Setup, centroid: NDArray, heading: NDArray) -> float:
     f, h = setup.problem.formation, setup.problem.step
     dc = np.diff(centroid, axis=0)
+    if setup.ground is not None:
+        return float(np.sum(setup.ground * (f.mass * np.sum(dc * dc, axis=1)
+                                            + f.inertia * np.diff(heading) ** 2)) / (2.0 * h))
     return float((f.mass * np.sum(dc * dc) + f.inertia * np.sum(np.diff(heading) ** 2))
                  / (2.0 * h))
 
