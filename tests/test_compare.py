@@ -586,8 +586,8 @@ def test_nonrigid_section_against_hand_closed_forms_and_ipopt(quick):
 def test_terrain_section_against_the_formula_by_hand_and_ipopt(quick):
     """The section on terrain: the perpendicular crossing's formula recomputed here
     (M = 2, 1 m of ground ×1 then 1 m of ×4 in 1 s: J = M (1 + √4)² / 2), formqp at or
-    above it and within 0.1 %; the door's route plan no dearer than IPOPT started from
-    it by more than 5 %; the report's table as many rows as the CSV."""
+    above it and within 0.1 %; the door's plan no dearer than IPOPT started from it by
+    more than 5 %; the report's table as many rows as the CSV."""
     out, _ = quick
     with (out / "terrain.csv").open() as fh:
         rows = list(csv.DictReader(fh))
