@@ -272,3 +272,18 @@ def test_a_region_with_a_door_and_without_one():
     with pytest.raises(formqp.InfeasibleError, match="no route"):
         formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[EAST_MUD],
                     constraints=[yard, shut])
+
+
+def test_a_speed_limit_with_the_door_and_the_mud():
+    # At the √w split the grass is crossed at about 6 m/s: the limit moves the switches.
+    free = formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[EAST_MUD],
+                       constraints=WALL)
+    limit = formqp.CentroidSpeed(5.0)
+    p = _checked(formqp.plan(PIPE + (-2, 0), PIPE + (2, 0), 1.0, 40, terrain=[EAST_MUD],
+                             constraints=[*WALL, limit]), [EAST_MUD])
+    fast = np.linalg.norm(np.diff(free.centroid, axis=0), axis=1) / np.diff(free.times)
+    assert fast.max() > 5.5                                   # the limit binds
+    assert p.max_violation <= 1e-7 and max(p.violations.values()) <= 1e-9
+    speed = np.linalg.norm(np.diff(p.centroid, axis=0), axis=1) / np.diff(p.times)
+    assert speed.max() <= 5.0 * (1 + 1e-6)
+    assert p.cost >= free.cost * (1 - 1e-9)

@@ -401,7 +401,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     # Ground of factor 1 everywhere is no terrain: the plain polish.
     rough = any(float(t.factor) != 1.0 for t in terrain)
     polished, polished_from, errors, counts = (
-        _polish_terrain(problem, solver, settings, body, best, cells, terrain, length, budget)
+        _polish_terrain(problem, solver, settings, body, best or loose, cells, terrain,
+                        length, budget)
         if rough else
         _polish_routes(problem, solver, settings, body, plans, loose, shape, initial, budget))
     if best is None and polished is None and not rough:
@@ -533,9 +534,10 @@ def _polish_terrain(problem: ReducedProblem, solver: str, settings: Mapping[str,
                     body: ArrayLike | None, best: RoutePlan | None, cells: CellSet,
                     terrain: tuple[Terrain, ...], length: float, steps: int
                     ) -> tuple[Plan | None, RoutePlan | None, list[str], tuple[int, int]]:
-    """The exact mode from the cheapest route plan with each interval kept on the
-    convex ground that holds it there and charged by its factor (the polish across
-    terrain): as :func:`_polish_routes`."""
+    """The exact mode from the cheapest route plan (a loose one when none met the
+    standard constraints) with each interval kept on the convex ground that holds it
+    there and charged by its factor (the polish across terrain): as
+    :func:`_polish_routes`."""
     if best is None:
         return None, None, [], (0, 0)
     p, err, n = _polish(problem, solver, settings, body, (best.centroid, best.heading), steps,

@@ -207,13 +207,14 @@ def energy(base: QP, centroid: NDArray, heading: NDArray,
 
 def _arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
                   scale: float, K: int, cells: CellSet | None = None,
-                  route: Route | None = None) -> tuple[int, ...]:
+                  route: Route | None = None, weighted: bool = True) -> tuple[int, ...]:
     """Switch nodes where the plan's own scaled arc length (each interval's times the
-    square root of its ground factor) would put them at the best split of the time
-    (within each time phase of ``cells`` along ``route``)."""
+    square root of its ground factor, unless not ``weighted``: constant speed) would
+    put them at the best split of the time (within each time phase of ``cells`` along
+    ``route``)."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
                     scale * np.diff(heading))
-    if cells is not None and route is not None:
+    if cells is not None and route is not None and weighted:
         step = step * np.sqrt(interval_factor(cells, route, switches, K))
     arc = np.concatenate([[0.0], np.cumsum(step)])
     if cells is None or route is None or not cells.phase_nodes:
@@ -271,11 +272,16 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
         qps += 1
         if loose is None:
             return None
-        mended = _arc_switches(loose[0], loose[1], switches, scale, K, cells, route)
-        if mended != switches:
-            got = _solve(base, cells, route, mended, solve)
-            qps += 1
-            switches = mended
+        # Across terrain a speed limit may refuse the split by √w too: then constant
+        # speed, which suits it best.
+        first = switches
+        for weighted in (True, False):
+            mended = _arc_switches(loose[0], loose[1], first, scale, K, cells, route,
+                                   weighted)
+            if got is None and mended != switches:
+                got = _solve(base, cells, route, mended, solve)
+                qps += 1
+                switches = mended
         if got is None:
             return replace(_plan(base, cells, route, switches, loose, qps), feasible=False)
     if got is None:
