@@ -198,9 +198,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         return _plan_terrain(start, goal, duration, steps, solver, constraints, weights,
                              winding, as_settings(str(solver), settings), ground,
                              dict(body=body, initial=initial, dynamics=_lower(dynamics),
-                                  transform=transform, scale=scale,
-                                  start_velocity=start_velocity,
-                                  goal_velocity=goal_velocity))
+                                  mode=_lower(mode), transform=transform, scale=scale,
+                                  start_velocity=start_velocity, goal_velocity=goal_velocity))
     if transform != "rigid" or scale is not None:
         return _plan_deformable(start, goal, duration, steps, solver, constraints, weights,
                                 winding, as_settings(str(solver), settings), body, dynamics,
@@ -226,7 +225,8 @@ def _plan_terrain(start: ArrayLike, goal: ArrayLike, duration: float, steps: int
                   winding: int, settings: Mapping[str, Any], terrain: tuple[Terrain, ...],
                   others: Mapping[str, Any]) -> Plan:
     """A plan across terrain (see :func:`plan`); what it cannot combine with is refused."""
-    defaults = {"body": None, "initial": None, "dynamics": "velocity", "transform": "rigid",
+    defaults = {"body": None, "initial": None, "dynamics": "velocity", "mode": "global",
+                "transform": "rigid",
                 "scale": None, "start_velocity": None, "goal_velocity": None}
     for key, value in others.items():
         if (value is not None if defaults[key] is None else value != defaults[key]):

@@ -113,6 +113,7 @@ def test_cheap_ground_draws_the_path():
     ({"terrain": [Terrain(MUD, 2.0)], "dynamics": "acceleration"}, "dynamics"),
     ({"terrain": [Terrain(MUD, 2.0)], "body": [(0, 0), (1, 0), (0, 1)]}, "body"),
     ({"terrain": [Terrain(MUD, 2.0)], "solver": "cvxpy"}, "no model of terrain"),
+    ({"terrain": [Terrain(MUD, 2.0)], "mode": "exact"}, "mode"),
     ({"terrain": ["mud"]}, r"terrain\[0\]"),
 ])
 def test_what_terrain_cannot_do_is_refused(kwargs, match):
