@@ -165,8 +165,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         times its start distance. Default: no bounds.
     terrain : iterable of Terrain
         Ground that multiplies the energy where the centroid is
-        (:mod:`formqp.model.terrain`, :mod:`formqp.obstacles.terrain`); planar rigid
-        velocity plans with standard constraints only, so far.
+        (:mod:`formqp.model.terrain`); planar rigid velocity plans without a body; with
+        obstacles, the global mode on cells cut by the ground (:mod:`formqp.obstacles`).
 
     Returns
     -------
@@ -200,9 +200,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         return _plan_terrain(start, goal, duration, steps, solver, constraints, weights,
                              winding, as_settings(str(solver), settings), ground,
                              dict(body=body, initial=initial, dynamics=_lower(dynamics),
-                                  transform=transform, scale=scale,
-                                  start_velocity=start_velocity,
-                                  goal_velocity=goal_velocity))
+                                  mode=_lower(mode), transform=transform, scale=scale,
+                                  start_velocity=start_velocity, goal_velocity=goal_velocity))
     if transform != "rigid" or scale is not None:
         return _plan_deformable(start, goal, duration, steps, solver, constraints, weights,
                                 winding, as_settings(str(solver), settings), body, dynamics,
@@ -228,7 +227,8 @@ def _plan_terrain(start: ArrayLike, goal: ArrayLike, duration: float, steps: int
                   winding: int, settings: Mapping[str, Any], terrain: tuple[Terrain, ...],
                   others: Mapping[str, Any]) -> Plan:
     """A plan across terrain (see :func:`plan`); what it cannot combine with is refused."""
-    defaults = {"body": None, "initial": None, "dynamics": "velocity", "transform": "rigid",
+    defaults = {"body": None, "initial": None, "dynamics": "velocity", "mode": "global",
+                "transform": "rigid",
                 "scale": None, "start_velocity": None, "goal_velocity": None}
     for key, value in others.items():
         if (value is not None if defaults[key] is None else value != defaults[key]):
@@ -238,10 +238,10 @@ def _plan_terrain(start: ArrayLike, goal: ArrayLike, duration: float, steps: int
                               constraints)
     if isinstance(problem.formation, SpatialFormation):
         raise FormqpError("terrain: plans across terrain are planar; got a 3-D formation")
-    geometric = [c.label() for c in problem.constraints if isinstance(c, GEOMETRIC)]
-    if geometric:
-        raise FormqpError(f"terrain: regions, corridors and obstacles do not combine with "
-                          f"terrain yet; got {', '.join(geometric)}")
+    if any(isinstance(c, GEOMETRIC) for c in problem.constraints):
+        # Regions, corridors and obstacles: the global mode's route plan on cells cut
+        # by the ground (formqp.obstacles.global_mode).
+        return plan_with_geometry(problem, solver, settings, None, "global", None, terrain)
     if problem.constraints:
         # No plan without the terrain: the error of a plain plan, its conflicting set.
         _solve(assemble(problem), problem, pick(assemble(problem))
@@ -336,8 +336,10 @@ def _solve(qp: QP, problem: ReducedProblem, solver: str, settings: Mapping[str, 
 
 
 def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-                    body: ArrayLike | None, mode: str, initial: Any) -> Plan:
-    """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`)."""
+                    body: ArrayLike | None, mode: str, initial: Any,
+                    terrain: tuple[Terrain, ...] = ()) -> Plan:
+    """A plan with regions, corridors or obstacles, in ``mode`` (see :func:`plan`;
+    across ``terrain`` only the global mode)."""
     if isinstance(problem.formation, SpatialFormation):
         return _plan_air(problem, solver, settings, mode, initial)
     if str(solver).lower() == AUTO and (settings or not PER_STEP):
@@ -353,14 +355,15 @@ def plan_with_geometry(problem: ReducedProblem, solver: str, settings: Mapping[s
                replace(problem, constraints=standard), solver, settings, assemble)
     try:
         if mode == "global":
-            found = plan_global(convex.problem, solver, settings, body, initial)
+            found = plan_global(convex.problem, solver, settings, body, initial,
+                                terrain=terrain)
         else:
             found = plan_geometric(convex.problem, solver, settings, body, mode, initial)
     except InfeasibleError as exc:
         _name_objects(exc, by_label)
         raise
     except ConvergenceError as exc:
-        if not standard:
+        if not standard or terrain:
             raise
         outcome = _binding(problem, solver, settings, body, mode, standard, exc)
         if isinstance(outcome, ConvergenceError):

@@ -33,6 +33,16 @@ that one node. With corridors kept as chains of regions visited in order, the gl
 mode runs the exact mode and the plan says ``mode="exact"``.
 :func:`formqp.plan` hands a corridor to the global mode as the union of its regions
 (:mod:`.clutter`), which has cells.
+
+Across terrain (``terrain=``) each cell is cut by the ground under it
+(:func:`.cells.on_ground`): a cell of free poses on one kind of ground, with its
+factor :math:`w`. Routes weigh lengths by :math:`\sqrt{w}` and each route QP charges
+every interval by its cell's factor (:mod:`.routes`). The polish starts from the
+cheapest route plan with every interval kept on ground of its factor there (a convex
+piece of the ground, :func:`.terrain.ground_cells`, that holds both its nodes, else
+its route cell) and charged by it, so its cost stays exact; it removes the free
+cells' conservatism, not the choice of ground. Ground of factor 1 everywhere is no
+terrain: the plan is the plain global mode's.
 """
 
 from __future__ import annotations
@@ -46,17 +56,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import ConvergenceError, InfeasibleError, SolverError
+from ..errors import ConvergenceError, FormqpError, InfeasibleError, SolverError
 from ..geometry import halfplanes, separation
 from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Obstacle, Region
+from ..model.terrain import Terrain
 from ..qp.assembly import QP, assemble
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
-from .cells import BACKOFF, Cell, CellSet, build_cells, phased, slice_edges
+from .cells import BACKOFF, Cell, CellSet, build_cells, on_ground, phased, slice_edges
 from .graph import Route, cell_routes, route_graph, with_end_cells
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
@@ -64,12 +75,14 @@ from .searches import MAX_TOTAL_STEPS
 from .setup import (
     GEOMETRIC,
     STEP_SETTINGS,
+    Ground,
     check_ends,
     dense_violation,
     protected_shape,
     require_matrices,
     smallest_width,
 )
+from .terrain import ground_cells
 
 __all__ = ["MIN_WIDTH", "POLISH_STEPS", "ROUTES", "WIDTH", "admissible_box", "no_route_error",
            "phases", "plan_global", "search_routes"]
@@ -223,7 +236,7 @@ def _cells(problem: ReducedProblem, shape: NDArray, width: float, margin: float,
 
 def _end_cells(problem: ReducedProblem, shape: NDArray, cells: CellSet,
                ends: tuple[tuple[NDArray, float], tuple[NDArray, float]], length: float,
-               tol: float) -> list[Cell]:
+               tol: float, terrain: tuple[Terrain, ...] = ()) -> list[Cell]:
     """For an end pose that no cell of its phase holds: the convex pieces of the free
     centroids at its own heading that hold it (see :func:`.graph.with_end_cells`)."""
     box = admissible_box(problem, shape, length)
@@ -238,15 +251,19 @@ def _end_cells(problem: ReducedProblem, shape: NDArray, cells: CellSet,
         own = build_cells(shape, [(o.array, o.clearance) for o in on if isinstance(o, Obstacle)],
                           [r.array for r in on if isinstance(r, Region)], box,
                           np.array([th, th]), length)
+        own = on_ground(own, terrain, length)
         out += [replace(e, slice=-1, phase=phase) for e in own.cells
                 if e.contains(centroid, th, tol)]
     return out
 
 
-def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None) -> Plan:
+def _route_plan(problem: ReducedProblem, rp: RoutePlan, body: NDArray | None,
+                terrain: tuple[Terrain, ...] = ()) -> Plan:
     return Plan(formation=problem.formation, times=problem.times, centroid=rp.centroid,
                 heading=rp.heading, solution=rp.solution, constraints=problem.constraints,
-                body=body, mode="global")
+                body=body, mode="global", terrain=terrain,
+                ground=(None if not terrain else
+                        np.ones(problem.steps) if rp.factor is None else rp.factor))
 
 
 def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], scale: float,
@@ -315,15 +332,16 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: Any, steps: int, below: float | None = None
-            ) -> tuple[Plan | None, str, int]:
+            body: ArrayLike | None, start: Any, steps: int, below: float | None = None,
+            ground: Ground | None = None) -> tuple[Plan | None, str, int]:
     """The exact mode from ``start`` (its line-pattern search only if its first plan
-    costs less than ``below``): ``(plan or None, error or "", QPs if known)``."""
+    costs less than ``below``; across terrain on ``ground``): ``(plan or None, error or
+    "", QPs if known)``."""
     try:
         # A start from a plan: far region rows can be screened from the first step.
         p = plan_geometric(problem, solver, settings, body, mode="exact",
                            initial=start, max_steps=steps, screen=start is not None,
-                           search_below=below)
+                           search_below=below, ground=ground)
         return p, "", p.scp.iterations if p.scp is not None else 0
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
         info = getattr(exc, "info", None)
@@ -333,7 +351,7 @@ def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | 
 def plan_global(problem: ReducedProblem, solver: str = "clarabel",
                 settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
                 initial: Any = None, width: float = WIDTH, routes: int = ROUTES,
-                polish_steps: int | None = None) -> Plan:
+                polish_steps: int | None = None, terrain: tuple[Terrain, ...] = ()) -> Plan:
     """Plan under regions and obstacles by a global route, then the exact polish.
 
     Parameters
@@ -354,6 +372,9 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         they run out gives nothing and the route plan stands; one cut short in its
         search gives its best converged plan. Either way the plan passed the dense
         check and costs no more than the route plan.
+    terrain : tuple of Terrain
+        Ground with energy factors (see the module); the plan has ``ground`` and
+        ``terrain`` set.
 
     Returns
     -------
@@ -371,6 +392,10 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         straight line (a local failure, not a proof of infeasibility).
     """
     if not _supported(problem):
+        if terrain:
+            raise FormqpError("terrain: these regions have no cells for the global mode "
+                              "(corridors as chains), and the exact mode has no model of "
+                              "terrain")
         return plan_geometric(problem, solver, settings, body, mode="exact", initial=initial)
     require_matrices(solver)
     f = problem.formation
@@ -388,18 +413,23 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         return run(qp, **options)
 
     cells, found, w, t_cells, t_graph = search_routes(problem, shape, width, routes, scale,
-                                                      length)
+                                                      length, terrain=terrain)
     if not found:
         raise no_route_error(problem, shape, w)
     t = time.perf_counter()
     plans, loose, qps = _best_route(problem, cells, found, scale, solve, body_arr, tol)
     t_route = time.perf_counter() - t
     t = time.perf_counter()
-    polished, polished_from, errors, counts = _polish_routes(
-        problem, solver, settings, body, plans, loose, shape, initial,
-        POLISH_STEPS if polish_steps is None else polish_steps)
     best = plans[0] if plans else None
-    if best is None and polished is None:
+    budget = POLISH_STEPS if polish_steps is None else polish_steps
+    # Ground of factor 1 everywhere is no terrain: the plain polish.
+    rough = any(float(t.factor) != 1.0 for t in terrain)
+    polished, polished_from, errors, counts = (
+        _polish_terrain(problem, solver, settings, body, best or loose, cells, terrain,
+                        length, budget)
+        if rough else
+        _polish_routes(problem, solver, settings, body, plans, loose, shape, initial, budget))
+    if best is None and polished is None and not rough:
         # No route plan met the standard constraints and no polish of a loose one
         # converged: the exact mode from the straight line is the last try.
         polished, err, n = _polish(problem, solver, settings, body, None, MAX_TOTAL_STEPS)
@@ -410,7 +440,8 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     if best is None and polished is None:
         raise ConvergenceError(
             f"global mode: {len(found)} route(s) through the cells exist, but no route QP "
-            f"gave a plan ({qps} QPs with {route_solver}), and no polish did"
+            f"gave a plan ({qps} QPs with {route_solver})"
+            + (" across the terrain" if terrain else ", and no polish did")
             + (f" ({'; '.join(errors)})" if errors else ""), None)
     use_polish = polished is not None and (best is None or polished.cost <= best.cost)
     chosen = (polished_from or best or loose) if use_polish else best
@@ -430,24 +461,28 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
         polishes=counts[0], polish_qps=counts[1])
     if use_polish:
         assert polished is not None
-        return replace(polished, mode="global", route=info)
+        return replace(polished, mode="global", route=info, terrain=terrain,
+                       ground=np.ones(problem.steps) if terrain and not rough
+                       else polished.ground)
     assert best is not None
-    return replace(_route_plan(problem, best, body_arr), route=info)
+    return replace(_route_plan(problem, best, body_arr, terrain), route=info)
 
 
 def search_routes(problem: ReducedProblem, shape: NDArray[np.float64], width: float,
                   routes: int, scale: float, length: float,
-                  adapt: Callable[[CellSet], CellSet] | None = None
+                  adapt: Callable[[CellSet], CellSet] | None = None,
+                  terrain: tuple[Terrain, ...] = ()
                   ) -> tuple[Any, list[Route], float, float, float]:
-    """Cells (passed through ``adapt`` when given) and routes through them, the slices
-    halved while none is found: ``(cells, routes, slice width, cells time, graph
-    time)``."""
+    """Cells (cut by the ground of ``terrain``, then passed through ``adapt`` when
+    given) and routes through them, the slices halved while none is found: ``(cells,
+    routes, slice width, cells time, graph time)``."""
     f = problem.formation
     t_cells = t_graph = 0.0
     w = width
     while True:
         t = time.perf_counter()
-        cells = _cells(problem, shape, w, TURN_MARGIN[w < width], length)
+        cells = on_ground(_cells(problem, shape, w, TURN_MARGIN[w < width], length),
+                          terrain, length)
         if adapt is not None:
             cells = adapt(cells)
         t_cells += time.perf_counter() - t
@@ -466,7 +501,8 @@ def search_routes(problem: ReducedProblem, shape: NDArray[np.float64], width: fl
         # slice is clear but its own heading is.
         end_tol = (1e-7 + 2.0 * BACKOFF) * length
         cells, crossed = with_end_cells(cells, _end_cells(problem, shape, cells, ends,
-                                                          length, end_tol), 1e-7 * length)
+                                                          length, end_tol, terrain),
+                                        1e-7 * length)
         graph = route_graph(cells, *ends, scale, 1e-7 * length, crossed, end_tol)
         for durations in timed:
             for spread in (True, False):
@@ -506,3 +542,39 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
         elif p is not None and (polished is None or p.cost < polished.cost):
             polished, polished_from = p, rp
     return polished, polished_from, errors, (len(starts), qps)
+
+
+def _ground_of(problem: ReducedProblem, terrain: tuple[Terrain, ...], cells: CellSet,
+               rp: RoutePlan, length: float) -> Ground:
+    """Each interval's factor in the route plan and a convex set of ground of that
+    factor that holds both its nodes: a convex piece of the ground
+    (:func:`.terrain.ground_cells`) when one does, else the interval's route cell."""
+    pieces = ground_cells(problem, terrain)
+    K = problem.steps
+    factor = np.ones(K) if rp.factor is None else rp.factor
+    bounds = [0, *rp.switches, K]
+    tol = TOL * length
+    out = []
+    for r, ci in enumerate(rp.route.cells):
+        for k in range(bounds[r], bounds[r + 1]):
+            ends = rp.centroid[k:k + 2]
+            held = next((g for g in pieces if g.factor == factor[k]
+                         and np.all(ends @ g.normals.T <= g.offsets + tol)), cells.cells[ci])
+            out.append((held.normals, held.offsets))
+    return factor, out
+
+
+def _polish_terrain(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
+                    body: ArrayLike | None, best: RoutePlan | None, cells: CellSet,
+                    terrain: tuple[Terrain, ...], length: float, steps: int
+                    ) -> tuple[Plan | None, RoutePlan | None, list[str], tuple[int, int]]:
+    """The exact mode from the cheapest route plan (a loose one when none met the
+    standard constraints) with each interval kept on the convex ground that holds it
+    there and charged by its factor (the polish across terrain): as
+    :func:`_polish_routes`."""
+    if best is None:
+        return None, None, [], (0, 0)
+    p, err, n = _polish(problem, solver, settings, body, (best.centroid, best.heading), steps,
+                        ground=_ground_of(problem, terrain, cells, best, length))
+    return (None if p is None else replace(p, terrain=terrain)), best, \
+        [err] if err else [], (1, n)

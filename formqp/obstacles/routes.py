@@ -25,6 +25,12 @@ times while the cost falls.
 With time phases (:func:`.cells.phased`) the switch between a cell of phase ``p``
 and one of phase ``p + 1`` is fixed at phase ``p``'s last node, and the other
 switches are placed in the same way within their phase.
+
+Across terrain (cells with a ground factor, :func:`.cells.on_ground`) each interval
+is charged by its cell's factor :math:`w_r`
+(:func:`formqp.qp.assembly.charge_intervals`, the cost of :mod:`.terrain`), and the
+lengths that place the switches count :math:`\sqrt{w_r}` times, since the best split
+of the time gives cell r a share :math:`\propto \sqrt{w_r} \ell_r`.
 """
 
 from __future__ import annotations
@@ -36,13 +42,13 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from ..qp.assembly import QP
+from ..qp.assembly import QP, charge_intervals
 from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route, metric
 
-__all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "monotone", "refine_switches",
-           "route_plan_at", "solve_route"]
+__all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "interval_factor",
+           "monotone", "refine_switches", "route_plan_at", "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -51,7 +57,8 @@ RESPLITS = 3
 @dataclass(frozen=True)
 class RoutePlan:
     """The best plan found along one route (``feasible=False``: it ignores the
-    standard constraints, see :func:`solve_route`)."""
+    standard constraints, see :func:`solve_route`); ``factor``: the ground factor of
+    each interval (None: no terrain)."""
 
     route: Route
     switches: tuple[int, ...]
@@ -61,6 +68,7 @@ class RoutePlan:
     solution: Solution
     qps: int
     feasible: bool = True
+    factor: NDArray[np.float64] | None = None
 
 
 def monotone(nodes: NDArray[np.float64], K: int, lo: int = 0) -> tuple[int, ...]:
@@ -120,6 +128,9 @@ def initial_switches(route: Route, scale: float, K: int,
     each time phase of ``cells``, when given)."""
     seg = np.linalg.norm(np.diff(route.points * metric(route.points.shape[1], scale), axis=0),
                          axis=1)
+    if cells is not None:
+        # Leg r of the polyline lies in the route's cell r.
+        seg = seg * np.sqrt([cells.cells[ci].factor for ci in route.cells])
     arc = np.r_[0.0, np.cumsum(seg)]
 
     def place(a: int, b: int, k0: int, k1: int) -> NDArray[np.float64]:
@@ -149,6 +160,16 @@ def _altitude_rows(base: QP, cells: CellSet, route: Route, nodes: list[NDArray],
             upper.append(np.full(at.size, bound))
             count += at.size
     return count
+
+
+def interval_factor(cells: CellSet, route: Route, switches: tuple[int, ...], K: int
+                    ) -> NDArray[np.float64]:
+    """The ground factor of each interval: that of the route's cell that holds it."""
+    bounds = [0, *switches, K]
+    out = np.ones(K)
+    for r, ci in enumerate(route.cells):
+        out[bounds[r]:bounds[r + 1]] = cells.cells[ci].factor
+    return out
 
 
 def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...]) -> QP:
@@ -185,6 +206,9 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
     extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(count + hn.size, base.n))
     label = len(base.labels)
+    factor = interval_factor(cells, route, switches, K)
+    if np.any(factor != 1.0):
+        base = charge_intervals(base, factor)
     return replace(base, A=sp.vstack([base.A, extra], format="csc"),
                    l=np.concatenate([base.l, np.full(count, -np.inf), np.concatenate(hlo)]),
                    u=np.concatenate([base.u, np.concatenate(upper), np.concatenate(hhi)]),
@@ -195,24 +219,31 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
                    labels=(*base.labels, "route cells"))
 
 
-def energy(base: QP, centroid: NDArray, heading: NDArray) -> float:
-    """``Σ_k (M |Δc_k|² + I Δθ_k²) / (2 h_k)`` at the nodes."""
+def energy(base: QP, centroid: NDArray, heading: NDArray,
+           factor: NDArray[np.float64] | None = None) -> float:
+    """``Σ_k w_k (M |Δc_k|² + I Δθ_k²) / (2 h_k)`` at the nodes (``w = factor``,
+    default 1)."""
     f, dt = base.problem.formation, np.diff(base.problem.times)
     dc, dth = np.diff(centroid, axis=0), np.diff(heading)
-    return float(np.sum((f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
+    w = 1.0 if factor is None else factor
+    return float(np.sum(w * (f.mass * np.einsum("ka,ka->k", dc, dc) + f.inertia * dth**2)
                         / (2.0 * dt)))
 
 
 def arc_switches(centroid: NDArray, heading: NDArray, switches: tuple[int, ...],
                  scale: float, K: int, cells: CellSet | None = None,
                  route: Route | None = None,
-                 timing: Callable[[NDArray], NDArray] | None = None) -> tuple[int, ...]:
-    """Switch nodes where the plan's own scaled arc length would put them at
-    constant speed (within each time phase of ``cells`` along ``route``); with
-    ``timing``, at the time fraction it gives for each arc fraction instead (one
-    phase only)."""
+                 timing: Callable[[NDArray], NDArray] | None = None,
+                 weighted: bool = True) -> tuple[int, ...]:
+    """Switch nodes where the plan's own scaled arc length (each interval's times the
+    square root of its ground factor, unless not ``weighted``: constant speed) would
+    put them at the best split of the time (within each time phase of ``cells`` along
+    ``route``); with ``timing``, at the time fraction it gives for each arc fraction
+    instead (one phase only)."""
     step = np.hypot(np.linalg.norm(np.diff(centroid, axis=0), axis=1),
                     scale * np.diff(heading))
+    if cells is not None and route is not None and weighted:
+        step = step * np.sqrt(interval_factor(cells, route, switches, K))
     arc = np.concatenate([[0.0], np.cumsum(step)])
     if cells is None or route is None or not cells.phase_nodes:
         if arc[-1] <= 0:
@@ -260,6 +291,19 @@ def route_plan_at(base: QP, cells: CellSet, route: Route, switches: tuple[int, .
     return RoutePlan(route, switches, got[0], got[1], energy(base, got[0], got[1]), got[2], 1)
 
 
+def _plan(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...],
+          got: tuple[NDArray, NDArray, Solution, QP], qps: int, price: Price | None = None
+          ) -> RoutePlan:
+    """The route plan of a solve, charged by the ground under each interval (or by
+    ``price``)."""
+    c, th, sol, qp = got
+    factor = interval_factor(cells, route, switches, base.problem.steps)
+    plain = bool(np.all(factor == 1.0))
+    cost = (price(qp, sol, c, th) if price is not None
+            else energy(base, c, th, None if plain else factor))
+    return RoutePlan(route, switches, c, th, cost, sol, qps, factor=None if plain else factor)
+
+
 def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
                 solve: Callable[[QP], Solution], bare: QP | None = None, *,
                 build: RouteBuilder | None = None, price: Price | None = None,
@@ -281,7 +325,6 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     """
     K = base.problem.steps
     make = build or _route_qp
-    cost_of = price or _energy_price
     if switches is None:
         switches = initial_switches(route, scale, K, cells)
         if timing is not None and not cells.phase_nodes:
@@ -293,19 +336,22 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
         qps += 1
         if loose is None:
             return None
-        mended = arc_switches(loose[0], loose[1], switches, scale, K, cells, route, timing)
-        if mended != switches:
-            got = _solve(base, cells, route, mended, solve, make)
-            qps += 1
-            switches = mended
+        # Across terrain a speed limit may refuse the split by √w too: then constant
+        # speed, which suits it best.
+        first = switches
+        for weighted in (True, False):
+            mended = arc_switches(loose[0], loose[1], first, scale, K, cells, route, timing,
+                                  weighted)
+            if got is None and mended != switches:
+                got = _solve(base, cells, route, mended, solve, make)
+                qps += 1
+                switches = mended
         if got is None:
-            c, th, sol, qp = loose
-            return RoutePlan(route, switches, c, th, cost_of(qp, sol, c, th), sol, qps,
-                             False)
+            return replace(_plan(base, cells, route, switches, loose, qps, price),
+                           feasible=False)
     if got is None:
         return None
-    best = RoutePlan(route, switches, got[0], got[1],
-                     cost_of(got[3], got[2], got[0], got[1]), got[2], qps)
+    best = _plan(base, cells, route, switches, got, qps, price)
     seen = {switches}
     for _ in range(RESPLITS):
         switches = arc_switches(best.centroid, best.heading, best.switches, scale, K,
@@ -317,10 +363,10 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
         qps += 1
         if got is None:
             break
-        cost = cost_of(got[3], got[2], got[0], got[1])
-        if cost >= best.cost:
+        trial = _plan(base, cells, route, switches, got, qps, price)
+        if trial.cost >= best.cost:
             break
-        best = RoutePlan(route, switches, got[0], got[1], cost, got[2], qps)
+        best = trial
     return replace(best, qps=qps)
 
 
