@@ -205,3 +205,16 @@ def test_bad_combinations(kwargs, error, match):
         pytest.skip(f"{kwargs['solver']} not installed")
     with pytest.raises(error, match=match):
         formqp.plan(START, GOAL, T, 10, constraints=DOOR, dynamics="acceleration", **kwargs)
+
+
+def test_a_smooth_plan_from_against_a_wall_is_the_free_one():
+    """A pipe parked against a room's edge, at rest: the fixed start touches the outside
+    of every backed-off cell, yet the smooth plan exists and is the unconstrained one
+    (the closed form), clear by the dense check."""
+    room = formqp.Region([[0, 0], [10, 0], [10, 4], [0, 4]])
+    start, goal = [[0, 1], [0, 2]], [[5, 1], [5, 2]]
+    p = formqp.plan(start, goal, duration=5, steps=20, constraints=[room],
+                    dynamics="acceleration")
+    free = formqp.closed_form(start, goal, 5, 20, dynamics="acceleration")
+    assert p.cost == pytest.approx(free.cost, rel=1e-7)
+    assert max(p.violations.values()) <= 1e-9

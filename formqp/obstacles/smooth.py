@@ -104,10 +104,17 @@ def smooth_route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int,
     blocks: list[sp.csr_matrix] = []
     lower: list[NDArray] = []
     upper: list[NDArray] = []
+    dp = base.dynamics_problem
+    # The fixed ends are clear and may touch the outside of the backed-off cell (the
+    # route graph's end tolerance): their rows are left out, and so are the middle
+    # control points of the end intervals at rest (c_0 + h/2 v_0 = c_0, likewise at K).
+    rest = (not np.any(dp.start_velocity), not np.any(dp.goal_velocity))
     for r, ci in enumerate(route.cells):
         cell = cells.cells[ci]
         nodes = np.arange(bounds[r], bounds[r + 1] + 1)
+        nodes = nodes[(nodes > 0) & (nodes < K)]
         steps = np.arange(bounds[r], bounds[r + 1])
+        steps = steps[~(((steps == 0) & rest[0]) | ((steps == K - 1) & rest[1]))]
         hulls = [q.pose_hull(axis, nodes, steps) for axis in range(3)]
         for ex, ey, eth in zip(*hulls, strict=True):
             if not ex.size:
