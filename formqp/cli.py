@@ -293,7 +293,7 @@ def _step_log(show: bool) -> Iterator[None]:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """``formqp view``: the HTML page of a plan.json's plan (or of a scenario's)."""
-    from .io.saved import load_plan
+    from .io.saved import plan_again
     from .io.view import write_html
 
     source = Path(args.file)
@@ -302,7 +302,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     with progress.Progress(f"formqp view {source}", show=True) as bar:
         bar.stage("planning again")
-        plan, name = load_plan(source)
+        plan, name = plan_again(source)
         out = args.out
         if out is None:
             out = (source.with_name("plan.html") if source.suffix != ".toml"

@@ -17,7 +17,7 @@ from ..recovery.plan import Plan
 from .run import run_scenario
 from .schema import load_scenario
 
-__all__ = ["load_plan"]
+__all__ = ["plan_again"]
 
 # Relative difference above which a re-made plan's cost is not the recorded one.
 _COST_RTOL = 1e-6
@@ -36,7 +36,7 @@ def _scenario_path(record: dict[str, Any], where: Path) -> Path:
                         f"is not there; run `formqp plan` on the scenario again")
 
 
-def load_plan(path: str | Path) -> tuple[Plan, str]:
+def plan_again(path: str | Path) -> tuple[Plan, str]:
     """The plan of a ``plan.json`` written by ``formqp plan`` (or of a scenario file),
     and its name.
 

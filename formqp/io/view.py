@@ -16,7 +16,7 @@ the piecewise quadratics of a minimum-acceleration plan), placing every agent at
 :meth:`Plan.at`. Above :data:`MAX_NODES` nodes the page gets the pose sampled at
 that many even times instead (and says so).
 
-:func:`formqp.io.saved.load_plan` gives the plan of a ``plan.json``.
+:func:`formqp.io.saved.plan_again` makes the plan of a ``plan.json`` again.
 """
 
 from __future__ import annotations
