@@ -318,3 +318,16 @@ def test_random_bridges_and_walls_have_their_known_answers(lo, clearance, wall):
     # bound for a 4 m wall, and formqp's plan up to 0.16 % above IPOPT's (measured).
     bound = _over_bound(wall - 2.0)
     assert bound * (1 - 1e-9) <= over.cost <= bound * 1.006
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.01])
+def test_an_end_against_a_prism_has_a_route(gap):
+    """A flat square parked against (or 1 cm from) a tall box's side: no cell of a yaw
+    slice holds that start, yet the free plan away from the box is clear. The cells of
+    the start's own yaw in its layer hold it: the plan is the closed form."""
+    start = np.array([[-0.5, -0.5, 2], [0.5, -0.5, 2], [0.5, 0.5, 2], [-0.5, 0.5, 2]]) + [gap, 0, 0]
+    box = Obstacle([[-3, -0.5], [-0.5, -0.5], [-0.5, 0.5], [-3, 0.5]], z=(0, 5))
+    plan = formqp.plan(start, start + [6, 0, 0], duration=4, steps=20, constraints=[box])
+    free = formqp.closed_form(start, start + [6, 0, 0], 4, 20)
+    assert plan.cost == pytest.approx(free.cost, rel=1e-7)
+    assert max(geometric_violations(plan).values()) <= 1e-9

@@ -57,7 +57,7 @@ from ..solvers import AUTO, get_solver, pick
 from ..solvers.base import Solution
 from .cells import BACKOFF, Cell, CellSet, build_cells, slice_edges
 from .global_mode import MIN_WIDTH, ROUTES, TOL, TURN_MARGIN, WIDTH, admissible_box
-from .graph import Route, cell_routes, crossings, route_graph
+from .graph import Route, cell_routes, crossings, route_graph, with_end_cells
 from .lift import lift
 from .routes import RoutePlan, energy, route_plan_at, solve_route
 from .setup import GEOMETRIC, dense_violation, require_matrices, smallest_width
@@ -164,8 +164,9 @@ def layer_edges(problem: ReducedProblem, pieces: list[_Piece], below: float, abo
 
 def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
             regions: list[_Area], edges: NDArray, width: float, margin: float,
-            length: float) -> list[CellSet]:
-    """The cells of each layer, their cells carrying the layer's altitudes."""
+            length: float, ends: list[Cell]) -> list[CellSet]:
+    """The cells of each layer, their cells carrying the layer's altitudes; the cells
+    of an end's own yaw, for an end that none holds, are added to ``ends``."""
     f = problem.formation
     below, above = extent(f.offsets)
     turn = problem.heading_change
@@ -182,6 +183,19 @@ def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
         out.append(CellSet(tuple(replace(c, floor=float(z0), ceiling=float(z1))
                                  for c in cells.cells),
                            cells.edges, cells.width, cells.polygons))
+    # An end that no cell of a yaw slice holds (close to a prism's side): the cells of
+    # its own yaw in its layer (see :func:`.graph.with_end_cells`).
+    tol = (1e-7 + 2.0 * BACKOFF) * length
+    for c, th in ((f.start_centroid, 0.0), (f.goal_centroid, turn)):
+        j = int(np.clip(np.searchsorted(edges, c[2], side="right") - 1, 0, len(out) - 1))
+        if any(cell.contains(c, th, 1e-7 * length) for cell in out[j].cells):
+            continue
+        z0, z1 = float(edges[j]), float(edges[j + 1])
+        on = [(p[0], p[1]) for p, (a, b) in zip(pieces, reach, strict=True)
+              if a < z1 and b > z0]
+        own = build_cells(shape, on, [r for r, _ in regions], box, np.array([th, th]), length)
+        ends.extend(replace(e, slice=-1, floor=z0, ceiling=z1) for e in own.cells
+                    if replace(e, floor=z0, ceiling=z1).contains(c, th, tol))
     return out
 
 
@@ -220,12 +234,17 @@ def _search(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
     w, t_cells, t_graph = WIDTH, 0.0, 0.0
     while True:
         t = time.perf_counter()
+        own: list[Cell] = []
         layers = _layers(problem, shape, pieces, regions, edges, w, TURN_MARGIN[w < WIDTH],
-                         length)
+                         length, own)
         t_cells += time.perf_counter() - t
         t = time.perf_counter()
         cells, crossed = _joined(layers, edges, level, tol)
-        graph = route_graph(cells, *ends, scale, tol, crossed)
+        if own:
+            cells, crossed = with_end_cells(cells, own, tol, crossed)
+        # Such an end may touch what the backed-off cells keep away from.
+        graph = route_graph(cells, *ends, scale, tol, crossed,
+                            end_tol=tol + 2.0 * BACKOFF * length if own else None)
         found: list[Route] = []
         for spread in (True, False):
             for route in cell_routes(cells, *ends, scale, routes, tol, spread, None, graph):

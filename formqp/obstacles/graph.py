@@ -133,28 +133,34 @@ def _phase_crossings(cells: CellSet, tol: float
     return np.concatenate(pairs).astype(int), np.concatenate(points)
 
 
-def with_end_cells(cells: CellSet, ends: Sequence[Cell], tol: float
+def with_end_cells(cells: CellSet, ends: Sequence[Cell], tol: float,
+                   crossed: tuple[NDArray[np.int64], NDArray[np.float64]] | None = None
                    ) -> tuple[CellSet, tuple[NDArray[np.int64], NDArray[np.float64]]]:
     """``cells`` with the cells of single headings ``ends`` (an end pose's own heading,
-    ``lo == hi``) appended, and the crossings of them all for :func:`route_graph`.
+    ``lo == hi``) appended, and the crossings of them all for :func:`route_graph`
+    (``crossed``: those of ``cells`` when found otherwise, as poses ``(x, y, z, θ)`` of
+    altitude layers; an end cell then meets the cells of its own layer).
 
     A cell of a slice is clear over the slice, so an end close to an obstacle or a
     region's edge lies in none (the shape turned within the slice would not be
     clear). The free centroids at the end's heading alone contain it; such a cell
     meets every cell of a slice that holds that heading, at that heading.
     """
-    pairs, points = _phase_crossings(cells, tol)
+    pairs, points = _phase_crossings(cells, tol) if crossed is None else crossed
+    layered = points.shape[1] == 4
     polys = tuple(shapely.Polygon(e.vertices) for e in ends)
     more_pairs, more_points = [], []
     for j, (e, pe) in enumerate(zip(ends, polys, strict=True)):
         for i, c in enumerate(cells.cells):
-            if c.phase != e.phase or not c.lo <= e.lo <= c.hi:
+            if (c.phase != e.phase or not c.lo <= e.lo <= c.hi
+                    or (layered and (c.floor, c.ceiling) != (e.floor, e.ceiling))):
                 continue
             common = shapely.intersection(pe, cells.polygons[i])
             if shapely.area(common) > tol * tol:
                 x, y = shapely.get_coordinates(shapely.point_on_surface(common))[0]
                 more_pairs.append((i, len(cells) + j))
-                more_points.append((x, y, e.lo))
+                more_points.append((x, y, 0.5 * (e.floor + e.ceiling), e.lo) if layered
+                                   else (x, y, e.lo))
     joined = CellSet((*cells.cells, *ends), cells.edges, cells.width,
                      (*cells.polygons, *polys), cells.phase_nodes)
     if more_pairs:
