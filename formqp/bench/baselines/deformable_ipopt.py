@@ -51,7 +51,7 @@ from ...model.transform import (
 )
 from ._ipopt import import_casadi, run_ipopt
 
-__all__ = ["DeformableIpoptSolution", "solve_deformable_ipopt"]
+__all__ = ["DeformableIpoptSolution", "obstacle_rows", "solve_deformable_ipopt"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,7 +124,7 @@ def _heading_rows(opti: Any, f: DeformableFormation, X: Any,
     opti.subject_to(a * np.sin(upper) - b * np.cos(upper) >= 0)
 
 
-def _obstacle_rows(opti: Any, positions: list[Any], guess: NDArray,
+def obstacle_rows(opti: Any, positions: list[Any], guess: NDArray,
                    obstacles: Sequence[Obstacle], times: NDArray) -> None:
     """A free separating line per agent, interval (in the window) and convex piece."""
     for con in obstacles:
@@ -203,7 +203,7 @@ def solve_deformable_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 
     _bounds(ca, opti, f, X, problem.slice_headings())
     if heading is not None:
         _heading_rows(opti, f, X, heading)
-    _obstacle_rows(opti, positions, guess, obstacles, problem.times)
+    obstacle_rows(opti, positions, guess, obstacles, problem.times)
     opti.minimize(cost)
     run = run_ipopt(opti, t0, ipopt_options, tol=tol, max_iter=3000)
     sol = run.sol

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from ...errors import FormationError
 from ...model.regions import Obstacle
 from ._ipopt import import_casadi, run_ipopt
-from .deformable_ipopt import _obstacle_rows
+from .deformable_ipopt import obstacle_rows
 
 __all__ = ["FreeIpoptSolution", "solve_free_ipopt"]
 
@@ -137,7 +137,7 @@ def solve_free_ipopt(start: ArrayLike, goal: ArrayLike, duration: float = 1.0,
             floor = (lo * float(np.linalg.norm(p0[a] - p0[b])))**2
             gap = positions[int(a)][:, 1:K] - positions[int(b)][:, 1:K]
             opti.subject_to(gap[0, :]**2 + gap[1, :]**2 >= floor)
-    _obstacle_rows(opti, positions, guess, obstacles, duration * s)
+    obstacle_rows(opti, positions, guess, obstacles, duration * s)
     opti.minimize(cost)
     run = run_ipopt(opti, t0, ipopt_options, tol=tol, max_iter=3000)
     pos = np.stack([np.asarray(run.sol.value(R)).reshape(2, K + 1).T for R in positions],
