@@ -55,7 +55,7 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import AUTO, get_solver, pick
 from ..solvers.base import Solution
-from .cells import BACKOFF, Cell, CellSet, build_cells, slice_edges
+from .cells import BACKOFF, Cell, CellSet, build_cells, route_shapes, slice_edges
 from .global_mode import MIN_WIDTH, ROUTES, TOL, TURN_MARGIN, WIDTH, admissible_box
 from .graph import Route, cell_routes, crossings, route_graph, with_end_cells
 from .lift import lift
@@ -460,9 +460,7 @@ def plan_air(problem: ReducedProblem, solver: str = AUTO,
     ids = start.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
-        route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
-                          for i in ids),
-        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
+        **route_shapes(cells, ids),
         switch_nodes=start.switches, routes_tried=len(found), route_qps=qps,
         route_cost=best.cost if best is not None else math.nan,
         polished=step is not None, polish_steps=steps,

@@ -37,6 +37,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import TypedDict
 
 import numpy as np
 import shapely
@@ -45,8 +46,8 @@ from numpy.typing import NDArray
 from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
 from ..model.terrain import Terrain
 
-__all__ = ["Cell", "CellSet", "build_cells", "on_ground", "phased", "slice_edges",
-           "swept_hull", "widened"]
+__all__ = ["Cell", "CellSet", "build_cells", "on_ground", "phased", "route_shapes",
+           "slice_edges", "swept_hull", "widened"]
 
 #: Segments per quarter circle of the buffered discs.
 QUAD_SEGS = 2
@@ -252,6 +253,20 @@ def build_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, f
             polys.append(shapely.Polygon(verts))
     width = float(np.diff(edges).max()) if edges.size > 1 else 0.0
     return CellSet(tuple(cells), edges, width, tuple(polys))
+
+
+class RouteShapes(TypedDict):
+    """A route's cells as :class:`~formqp.recovery.info.RouteInfo` keeps them."""
+
+    route_cells: tuple[tuple[tuple[float, float], ...], ...]
+    route_slices: tuple[tuple[float, float], ...]
+
+
+def route_shapes(cells: CellSet, ids: Sequence[int]) -> RouteShapes:
+    """The polygons and heading slices of the cells ``ids`` (for figures)."""
+    return {"route_cells": tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
+                                 for i in ids),
+            "route_slices": tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids)}
 
 
 def phased(sets: Sequence[CellSet], nodes: Sequence[int]) -> CellSet:

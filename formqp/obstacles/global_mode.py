@@ -67,7 +67,16 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import available_solvers, get_solver
 from ..solvers.base import Solution
-from .cells import BACKOFF, Cell, CellSet, build_cells, on_ground, phased, slice_edges
+from .cells import (
+    BACKOFF,
+    Cell,
+    CellSet,
+    build_cells,
+    on_ground,
+    phased,
+    route_shapes,
+    slice_edges,
+)
 from .graph import Route, cell_routes, route_graph, with_end_cells
 from .modes import plan_geometric
 from .routes import RoutePlan, solve_route
@@ -448,9 +457,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     ids = chosen.route.cells if chosen is not None else ()
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
-        route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
-                          for i in ids),
-        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
+        **route_shapes(cells, ids),
         switch_nodes=chosen.switches if chosen is not None else (),
         routes_tried=len(found), route_qps=qps,
         route_cost=best.cost if best is not None else math.nan,

@@ -52,7 +52,7 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan, recover
 from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
 from ..solvers.base import Solution, Status
-from .cells import BACKOFF, CellSet, widened
+from .cells import BACKOFF, CellSet, route_shapes, widened
 from .global_mode import ROUTE_SOLVER, ROUTES, TOL, WIDTH, no_route_error, search_routes
 from .graph import Route
 from .routes import RoutePlan, arc_switches, refine_switches, solve_route
@@ -347,9 +347,7 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
     ids = chosen.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
-        route_cells=tuple(tuple((float(x), float(y)) for x, y in cells.cells[i].vertices)
-                          for i in ids),
-        route_slices=tuple((cells.cells[i].lo, cells.cells[i].hi) for i in ids),
+        **route_shapes(cells, ids),
         switch_nodes=chosen.switches, routes_tried=len(found), route_qps=qps,
         route_cost=chosen.cost, polished=False, polish_steps=0,
         polish_error="no polish for smooth plans: the route plan stands",
