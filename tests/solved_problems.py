@@ -52,3 +52,20 @@ def closed_form_cost(start: np.ndarray, goal: np.ndarray, duration: float,
     turn = float(np.arctan2(m @ (d0[:, 0] * d1[:, 1] - d0[:, 1] * d1[:, 0]),
                             m @ np.sum(d0 * d1, axis=1)))
     return (m.sum() * float(np.sum((c1 - c0) ** 2)) + inertia * turn**2) / (2.0 * duration)
+
+
+#: A 7 m × 6 m room, and the pieces of the door scenes that plan through it.
+ROOM = formqp.Region([[-3.5, -3.0], [3.5, -3.0], [3.5, 3.0], [-3.5, 3.0]])
+
+
+def table(a: float, b: float, x: float, y: float = 0.0) -> np.ndarray:
+    """The corners of an ``a`` × ``b`` table centred at ``(x, y)``: four agents."""
+    return np.array([[x - a / 2, y - b / 2], [x + a / 2, y - b / 2], [x + a / 2, y + b / 2],
+                     [x - a / 2, y + b / 2]])
+
+
+def wall(thick: float, gap: float) -> list[formqp.Obstacle]:
+    """A wall across x = 0, ``thick`` thick, with a door ``gap`` wide about y = 0."""
+    t, g = thick / 2, gap / 2
+    return [formqp.Obstacle([[-t, g], [t, g], [t, 3.5], [-t, 3.5]]),
+            formqp.Obstacle([[-t, -3.5], [t, -3.5], [t, -g], [-t, -g]])]

@@ -12,9 +12,10 @@ import math
 
 import numpy as np
 import pytest
+from solved_problems import ROOM, table, wall
 
 import formqp
-from formqp import InfeasibleError, Obstacle, Region
+from formqp import InfeasibleError, Obstacle
 from formqp.geometry import body_hull, containment_violation, rotation_matrix, separation
 from formqp.model.formation import make_formation
 from formqp.model.problem import reduced_problem
@@ -27,18 +28,6 @@ PIPE_START = [[-2.0, -0.8], [-2.0, 0.8]]
 PIPE_GOAL = [[2.0, -0.8], [2.0, 0.8]]
 THIN_DOOR = [Obstacle([[-0.1, 0.35], [0.1, 0.35], [0.1, 5.0], [-0.1, 5.0]]),
              Obstacle([[-0.1, -5.0], [0.1, -5.0], [0.1, -0.35], [-0.1, -0.35]])]
-ROOM = Region([[-3.5, -3.0], [3.5, -3.0], [3.5, 3.0], [-3.5, 3.0]])
-
-
-def _table(a: float, b: float, x: float, y: float = 0.0) -> np.ndarray:
-    return np.array([[x - a / 2, y - b / 2], [x + a / 2, y - b / 2], [x + a / 2, y + b / 2],
-                     [x - a / 2, y + b / 2]])
-
-
-def _wall(thick: float, gap: float) -> list[Obstacle]:
-    t, g = thick / 2, gap / 2
-    return [Obstacle([[-t, g], [t, g], [t, 3.5], [-t, 3.5]]),
-            Obstacle([[-t, -3.5], [t, -3.5], [t, -g], [-t, -g]])]
 
 
 def _checked(p: formqp.Plan) -> formqp.Plan:
@@ -83,8 +72,8 @@ def test_box_on_the_straight_line():
 
 
 def test_table_through_a_door():
-    start, goal = _table(1.2, 0.5, -2.0), _table(1.2, 0.5, 2.0, 0.3)
-    cons = [ROOM, *_wall(0.2, 0.75)]
+    start, goal = table(1.2, 0.5, -2.0), table(1.2, 0.5, 2.0, 0.3)
+    cons = [ROOM, *wall(0.2, 0.75)]
     p = _checked(formqp.plan(start, goal, 5.0, 30, constraints=cons))
     ipopt = _ipopt_from(p, start=start, goal=goal, duration=5.0, steps=30, constraints=cons)
     assert p.cost <= ipopt * (1 + 1e-4)
@@ -92,17 +81,17 @@ def test_table_through_a_door():
 
 def test_door_narrower_than_the_shape_has_no_route():
     # A 1.2 × 0.5 table cannot pass a 0.4 m gap in any heading.
-    start, goal = _table(1.2, 0.5, -2.0), _table(1.2, 0.5, 2.0)
+    start, goal = table(1.2, 0.5, -2.0), table(1.2, 0.5, 2.0)
     with pytest.raises(InfeasibleError, match="no route exists") as err:
-        formqp.plan(start, goal, 5.0, 20, constraints=[ROOM, *_wall(0.2, 0.4)])
+        formqp.plan(start, goal, 5.0, 20, constraints=[ROOM, *wall(0.2, 0.4)])
     assert "narrowest passage is 0.4 m" in str(err.value)
     assert "smallest width is 0.5 m" in str(err.value)
 
 
 def test_start_not_clear_names_the_constraint():
-    start, goal = _table(1.2, 0.5, -0.05, 0.5), _table(1.2, 0.5, 2.0)
+    start, goal = table(1.2, 0.5, -0.05, 0.5), table(1.2, 0.5, 2.0)
     with pytest.raises(InfeasibleError, match="start pose is not clear") as err:
-        formqp.plan(start, goal, 5.0, 20, constraints=_wall(0.2, 0.8))
+        formqp.plan(start, goal, 5.0, 20, constraints=wall(0.2, 0.8))
     assert err.value.constraints
 
 

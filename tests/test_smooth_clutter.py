@@ -14,9 +14,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from solved_problems import ROOM, table, wall
 
 import formqp
-from formqp import FormqpError, InfeasibleError, Obstacle, Region, SolverError
+from formqp import FormqpError, InfeasibleError, Obstacle, SolverError
 from formqp.geometry import containment_violation, halfplanes, separation
 from formqp.model.dynamics import acceleration_problem
 from formqp.model.problem import reduced_problem
@@ -28,22 +29,8 @@ from formqp.qp.acceleration import assemble_acceleration
 from formqp.recovery.plan import recover
 from formqp.solvers import get_solver
 
-ROOM = Region([[-3.5, -3.0], [3.5, -3.0], [3.5, 3.0], [-3.5, 3.0]])
-
-
-def _table(a: float, b: float, x: float, y: float = 0.0) -> np.ndarray:
-    return np.array([[x - a / 2, y - b / 2], [x + a / 2, y - b / 2], [x + a / 2, y + b / 2],
-                     [x - a / 2, y + b / 2]])
-
-
-def _wall(thick: float, gap: float) -> list[Obstacle]:
-    t, g = thick / 2, gap / 2
-    return [Obstacle([[-t, g], [t, g], [t, 3.5], [-t, 3.5]]),
-            Obstacle([[-t, -3.5], [t, -3.5], [t, -g], [-t, -g]])]
-
-
-START, GOAL = _table(1.2, 0.5, -2.0), _table(1.2, 0.5, 2.0, 0.3)
-DOOR = [ROOM, *_wall(0.2, 0.75)]
+START, GOAL = table(1.2, 0.5, -2.0), table(1.2, 0.5, 2.0, 0.3)
+DOOR = [ROOM, *wall(0.2, 0.75)]
 T, K = 5.0, 30
 
 
@@ -137,7 +124,7 @@ def test_gap_wider_than_the_shape_costs_the_free_plan():
     # A triangle through a 1 m gap fits without turning: the walls bind nowhere.
     start = [[-2.5, 0.0], [-2.0, 0.3], [-2.0, -0.3]]
     goal = [[2.0, 0.0], [2.5, 0.3], [2.5, -0.3]]
-    walls = _wall(0.3, 1.0)
+    walls = wall(0.3, 1.0)
     p = formqp.plan(start, goal, 4.0, 30, constraints=walls, dynamics="acceleration")
     free = formqp.closed_form(start, goal, 4.0, 30, dynamics="acceleration")
     assert p.cost == pytest.approx(free.cost, rel=1e-6)
@@ -174,13 +161,13 @@ def test_obstacle_with_a_time_window():
 
 def test_door_narrower_than_the_shape_has_no_route():
     with pytest.raises(InfeasibleError, match="no route exists"):
-        formqp.plan(START, _table(1.2, 0.5, 2.0), T, 20, constraints=[ROOM, *_wall(0.2, 0.4)],
+        formqp.plan(START, table(1.2, 0.5, 2.0), T, 20, constraints=[ROOM, *wall(0.2, 0.4)],
                     dynamics="acceleration")
 
 
 def test_start_not_clear_is_infeasible():
     with pytest.raises(InfeasibleError, match="start pose is not clear") as err:
-        formqp.plan(_table(1.2, 0.5, -0.05, 0.5), GOAL, T, 20, constraints=_wall(0.2, 0.8),
+        formqp.plan(table(1.2, 0.5, -0.05, 0.5), GOAL, T, 20, constraints=wall(0.2, 0.8),
                     dynamics="acceleration")
     assert err.value.constraints
 
