@@ -55,7 +55,15 @@ from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
 from ..solvers import AUTO, get_solver, pick
 from ..solvers.base import Solution
-from .cells import BACKOFF, Cell, CellSet, build_cells, route_shapes, slice_edges
+from .cells import (
+    BACKOFF,
+    Cell,
+    CellSet,
+    build_cells,
+    heading_cells,
+    route_shapes,
+    slice_edges,
+)
 from .global_mode import MIN_WIDTH, ROUTES, TOL, TURN_MARGIN, WIDTH, admissible_box
 from .graph import Route, cell_routes, crossings, route_graph, with_end_cells
 from .lift import lift
@@ -175,10 +183,11 @@ def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
                                               if isinstance(c, Obstacle)))
     box = admissible_box(flat, shape, length)
     reach = [_reach(p, below, above, BACKOFF * length) for p in pieces]
-    out = []
+    out, reaching = [], []
     for z0, z1 in itertools.pairwise(edges):
         on = [(p[0], p[1]) for p, (a, b) in zip(pieces, reach, strict=True)
               if a < z1 and b > z0]
+        reaching.append(on)
         cells = build_cells(shape, on, [r for r, _ in regions], box, slices, length)
         out.append(CellSet(tuple(replace(c, floor=float(z0), ceiling=float(z1))
                                  for c in cells.cells),
@@ -190,12 +199,8 @@ def _layers(problem: ReducedProblem, shape: NDArray, pieces: list[_Piece],
         j = int(np.clip(np.searchsorted(edges, c[2], side="right") - 1, 0, len(out) - 1))
         if any(cell.contains(c, th, 1e-7 * length) for cell in out[j].cells):
             continue
-        z0, z1 = float(edges[j]), float(edges[j + 1])
-        on = [(p[0], p[1]) for p, (a, b) in zip(pieces, reach, strict=True)
-              if a < z1 and b > z0]
-        own = build_cells(shape, on, [r for r, _ in regions], box, np.array([th, th]), length)
-        ends.extend(replace(e, slice=-1, floor=z0, ceiling=z1) for e in own.cells
-                    if replace(e, floor=z0, ceiling=z1).contains(c, th, tol))
+        ends += heading_cells(shape, reaching[j], [r for r, _ in regions], box, (c, th),
+                              length, tol, floor=float(edges[j]), ceiling=float(edges[j + 1]))
     return out
 
 

@@ -37,7 +37,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
-from typing import TypedDict
+from typing import Any, TypedDict
 
 import numpy as np
 import shapely
@@ -46,8 +46,8 @@ from numpy.typing import NDArray
 from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
 from ..model.terrain import Terrain
 
-__all__ = ["Cell", "CellSet", "build_cells", "on_ground", "phased", "route_shapes",
-           "slice_edges", "swept_hull", "widened"]
+__all__ = ["Cell", "CellSet", "build_cells", "heading_cells", "on_ground", "phased",
+           "route_shapes", "slice_edges", "swept_hull", "widened"]
 
 #: Segments per quarter circle of the buffered discs.
 QUAD_SEGS = 2
@@ -253,6 +253,21 @@ def build_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, f
             polys.append(shapely.Polygon(verts))
     width = float(np.diff(edges).max()) if edges.size > 1 else 0.0
     return CellSet(tuple(cells), edges, width, tuple(polys))
+
+
+def heading_cells(shape: NDArray[np.float64], obstacles: Sequence[tuple[NDArray, float]],
+                  regions: Sequence[NDArray], box: tuple[float, float, float, float],
+                  pose: tuple[NDArray[np.float64], float], length_scale: float, tol: float,
+                  terrain: Sequence[Terrain] = (), **marks: Any) -> list[Cell]:
+    """The cells of one heading alone (a slice of zero width, ``slice = -1``) that hold
+    ``pose`` within ``tol``: for an end pose that no slice's cell holds (see
+    :func:`.graph.with_end_cells`). ``terrain`` cuts them as :func:`on_ground`;
+    ``marks`` are further fields (a phase, a layer's altitudes)."""
+    centroid, heading = pose
+    own = on_ground(build_cells(shape, obstacles, regions, box, np.array([heading, heading]),
+                                length_scale), terrain, length_scale)
+    cells = [replace(e, slice=-1, **marks) for e in own.cells]
+    return [e for e in cells if e.contains(centroid, heading, tol)]
 
 
 class RouteShapes(TypedDict):

@@ -72,6 +72,7 @@ from .cells import (
     Cell,
     CellSet,
     build_cells,
+    heading_cells,
     on_ground,
     phased,
     route_shapes,
@@ -257,12 +258,10 @@ def _end_cells(problem: ReducedProblem, shape: NDArray, cells: CellSet,
                for cell in cells.cells):
             continue
         on = active[phase]
-        own = build_cells(shape, [(o.array, o.clearance) for o in on if isinstance(o, Obstacle)],
-                          [r.array for r in on if isinstance(r, Region)], box,
-                          np.array([th, th]), length)
-        own = on_ground(own, terrain, length)
-        out += [replace(e, slice=-1, phase=phase) for e in own.cells
-                if e.contains(centroid, th, tol)]
+        out += heading_cells(shape, [(o.array, o.clearance) for o in on
+                                     if isinstance(o, Obstacle)],
+                             [r.array for r in on if isinstance(r, Region)], box,
+                             (centroid, th), length, tol, terrain, phase=phase)
     return out
 
 
