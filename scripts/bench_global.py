@@ -53,15 +53,21 @@ LEVERS = {
     "active_within": ("formqp.obstacles.searches", "ACTIVE_WITHIN"),
     "plan_line_trust": ("formqp.obstacles.exact", "PLAN_LINE_TRUST"),
     "reach": ("formqp.obstacles.modes", "REACH"),
+    "resplit_within": ("formqp.obstacles.global_mode", "RESPLIT_WITHIN"),
+    "shift_reach": ("formqp.obstacles.searches", "SHIFT_REACH"),
+    "shift_tol": ("formqp.obstacles.searches", "SHIFT_TOL"),
 }
-#: A lever's setting when on (off: False, or None for a threshold).
+#: A lever's setting when on (off: False, or None for a threshold, or OFF's value).
 ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,
-      "reach": 10.0}
+      "reach": 10.0, "resplit_within": 1.5, "shift_reach": 3.0,
+      "shift_tol": 1e-5}
+OFF: dict[str, object] = {}
 
 
 def _set_levers(on: set[str]) -> None:
     for name, (module, switch) in LEVERS.items():
-        value = ON.get(name, True) if name in on else (None if name in ON else False)
+        value = ON.get(name, True) if name in on else OFF.get(
+            name, None if name in ON else False)
         setattr(importlib.import_module(module), switch, value)
 
 

@@ -80,7 +80,7 @@ from .cells import (
 )
 from .graph import Route, cell_routes, route_graph, with_end_cells
 from .modes import plan_geometric
-from .routes import RoutePlan, solve_route
+from .routes import RESPLITS, RoutePlan, resplit, solve_route
 from .searches import MAX_TOTAL_STEPS
 from .setup import (
     GEOMETRIC,
@@ -116,6 +116,11 @@ SECOND = 1.25
 #: fractions of a percent (at most 0.9 % on the held-out cases and 0.6 % on a door,
 #: from plans that the first start's polish already beat); None: always.
 SEARCH_WITHIN: float | None = 5e-3
+#: Move the switches of a route plan to its own arc length (:func:`.routes.resplit`)
+#: only when its first solve costs at most this times the cheapest route's: the others
+#: cannot be polished (:data:`SECOND`) and the moves gain a few percent. None: every
+#: route's.
+RESPLIT_WITHIN: float | None = 1.5
 #: Heading range beyond the start and goal headings, both ways (radians): a quarter
 #: turn at the first resolution (a shape symmetric under a half turn, such as a pipe
 #: or a table, takes every orientation in it), a half turn at the finer ones.
@@ -287,8 +292,9 @@ def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], sc
     plans: list[RoutePlan] = []
     loose: RoutePlan | None = None
     qps = 0
+    resplits = 0 if RESPLIT_WITHIN is not None else RESPLITS
     for route in routes:
-        rp = solve_route(base, cells, route, scale, solve, bare)
+        rp = solve_route(base, cells, route, scale, solve, bare, resplits=resplits)
         if rp is None:
             continue
         qps += rp.qps
@@ -297,6 +303,13 @@ def _best_route(problem: ReducedProblem, cells: CellSet, routes: list[Route], sc
                 loose = rp
             continue
         plans.append(rp)
+    if RESPLIT_WITHIN is not None and plans:
+        # Only the routes that may end up polished are worth moving their switches.
+        bar = RESPLIT_WITHIN * min(rp.cost for rp in plans)
+        for i, rp in enumerate(plans):
+            if rp.cost <= bar:
+                plans[i] = resplit(base, cells, rp, scale, solve)
+                qps += plans[i].qps - rp.qps
     radius = float(np.linalg.norm(protected_shape(problem, body)[1], axis=1).max())
     return _clear(problem, body, tol, sorted(plans, key=lambda rp: rp.cost), radius), \
         loose, qps

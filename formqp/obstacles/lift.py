@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from ..geometry import halfplanes, hull_separation, rotation_matrix
 from ..model.problem import ReducedProblem
-from ..qp.assembly import QP
+from ..qp.assembly import QP, stack_csc
 from ..solvers.base import Solution, Status
 from .routes import energy
 from .setup import dense_violation
@@ -92,7 +92,7 @@ class _Rows:
                                                          np.concatenate(self.c))),
                               shape=(self.n, base.n))
         owner = len(base.labels)
-        return replace(base, A=sp.vstack([base.A, extra], format="csc"),
+        return replace(base, A=stack_csc([base.A, extra]),
                        l=np.concatenate([base.l, *self.lo]),
                        u=np.concatenate([base.u, *self.hi]),
                        row_owner=np.concatenate([base.row_owner, np.full(self.n, owner)]),

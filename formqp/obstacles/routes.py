@@ -42,13 +42,13 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from ..qp.assembly import QP, charge_intervals
+from ..qp.assembly import QP, charge_intervals, stack_csc
 from ..solvers.base import Solution, Status
 from .cells import CellSet
 from .graph import Route, metric
 
 __all__ = ["RoutePlan", "arc_switches", "energy", "initial_switches", "interval_factor",
-           "monotone", "refine_switches", "route_plan_at", "solve_route"]
+           "monotone", "refine_switches", "resplit", "route_plan_at", "solve_route"]
 
 #: Re-splits of the time along a route after its first solve.
 RESPLITS = 3
@@ -209,7 +209,7 @@ def _route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int, ...])
     factor = interval_factor(cells, route, switches, K)
     if np.any(factor != 1.0):
         base = charge_intervals(base, factor)
-    return replace(base, A=sp.vstack([base.A, extra], format="csc"),
+    return replace(base, A=stack_csc([base.A, extra]),
                    l=np.concatenate([base.l, np.full(count, -np.inf), np.concatenate(hlo)]),
                    u=np.concatenate([base.u, np.concatenate(upper), np.concatenate(hhi)]),
                    row_owner=np.concatenate([base.row_owner, np.full(extra.shape[0], label)]),
@@ -308,7 +308,8 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
                 solve: Callable[[QP], Solution], bare: QP | None = None, *,
                 build: RouteBuilder | None = None, price: Price | None = None,
                 timing: Callable[[NDArray], NDArray] | None = None,
-                switches: tuple[int, ...] | None = None) -> RoutePlan | None:
+                switches: tuple[int, ...] | None = None,
+                resplits: int = RESPLITS) -> RoutePlan | None:
     """The cheapest plan found along ``route`` (None if no split gave one).
 
     With ``bare`` (the same problem without its standard constraints), a split that
@@ -321,7 +322,8 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
     plans), ``price`` its cost (default :func:`energy`), and ``timing`` maps arc
     fractions to time fractions when the switches are placed and moved (default:
     constant speed); ``switches`` are the first split (default: in proportion to the
-    route's length up to each crossing).
+    route's length up to each crossing); ``resplits``: how many times the switches
+    are moved to the plan's own arc length (:func:`resplit`).
     """
     K = base.problem.steps
     make = build or _route_qp
@@ -351,9 +353,22 @@ def solve_route(base: QP, cells: CellSet, route: Route, scale: float,
                            feasible=False)
     if got is None:
         return None
-    best = _plan(base, cells, route, switches, got, qps, price)
-    seen = {switches}
-    for _ in range(RESPLITS):
+    return resplit(base, cells, _plan(base, cells, route, switches, got, qps, price), scale,
+                   solve, resplits, build=build, price=price, timing=timing)
+
+
+def resplit(base: QP, cells: CellSet, best: RoutePlan, scale: float,
+            solve: Callable[[QP], Solution], times: int = RESPLITS, *,
+            build: RouteBuilder | None = None, price: Price | None = None,
+            timing: Callable[[NDArray], NDArray] | None = None) -> RoutePlan:
+    """``best`` with its switches moved to where its own scaled arc length puts them
+    (:func:`arc_switches`) and solved again, at most ``times`` times while the cost
+    falls; ``qps`` counts the new solves too."""
+    K = base.problem.steps
+    make = build or _route_qp
+    route, qps = best.route, best.qps
+    seen = {best.switches}
+    for _ in range(times):
         switches = arc_switches(best.centroid, best.heading, best.switches, scale, K,
                                 cells, route, timing)
         if switches in seen:

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from ..errors import InfeasibleError, SolverError
 from ..geometry import rotation_matrix, sagitta
-from ..qp.assembly import QP
+from ..qp.assembly import QP, stack_csc
 from ..solvers.base import Solution, Status
 from .rows import Lines, Rows
 from .setup import Setup
@@ -356,7 +356,7 @@ def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
     q[cols.s] = penalty
     factor = None if base.cost_factor is None or not lifted \
         else sp.csc_matrix(_widen(base.cost_factor, n))
-    qp = QP(P=P, q=q, A=sp.vstack(blocks, format="csc"), l=np.concatenate(lower),
+    qp = QP(P=P, q=q, A=stack_csc(blocks), l=np.concatenate(lower),
             u=np.concatenate(upper), G=sp.csc_matrix(G), g=g, H=sp.csc_matrix(H), eta=eta,
             row_owner=np.concatenate(owner), cone_owner=cone_owner, labels=labels,
             index=base.index, problem=setup.problem, cost_factor=factor,

@@ -30,7 +30,7 @@ from .rows import (
 )
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "charge_intervals",
-           "stack_rows", "with_node_halfplanes"]
+           "stack_csc", "stack_rows", "with_node_halfplanes"]
 
 #: Sides of the inscribed polygon that replaces a 2-D norm cone for backends
 #: without cones (an inner approximation: speeds lose at most 1 − cos(π/64) ≈ 0.12 %).
@@ -190,7 +190,7 @@ class QP:
         shrink = np.cos(np.pi / sides)
         eye = sp.identity(self.n_cones, format="csr")
         rows = sp.kron(eye, dirs) @ self.G - shrink * sp.kron(eye, np.ones((sides, 1))) @ self.H
-        A = sp.vstack([self.A, rows], format="csc")
+        A = stack_csc([self.A, rows])
         lower, upper = self._polygon_bounds(sides)
         return (A, lower, upper,
                 np.concatenate([self.row_owner, np.repeat(self.cone_owner, sides)]))
@@ -399,6 +399,13 @@ def _stack_plan(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) 
     return out.indices, out.indptr, np.rint(out.data).astype(np.int64) - 1
 
 
+def stack_csc(blocks: list[sp.spmatrix]) -> sp.csc_matrix:
+    """The blocks one above the other, as CSC. Stacked as CSR, which scipy joins by
+    concatenating arrays (about three times faster than a CSC stack, which goes
+    through triplets): the step QPs of the polish stack a new matrix every step."""
+    return sp.vstack([sp.csr_matrix(M) for M in blocks], format="csr").tocsc()
+
+
 def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], float, int]],
                m: int) -> sp.csc_matrix:
     """An (m, n) CSC matrix: for each block ``(M, rows, sign, col)``, row r of M times
@@ -536,7 +543,7 @@ def with_node_halfplanes(qp: QP, nodes: Sequence[NDArray[np.integer]],
     extra = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                           shape=(count, qp.n))
     return dataclasses.replace(
-        qp, A=sp.vstack([qp.A, extra], format="csc"),
+        qp, A=stack_csc([qp.A, extra]),
         l=np.concatenate([qp.l, np.full(count, -np.inf)]),
         u=np.concatenate([qp.u, np.concatenate(upper)]),
         row_owner=np.concatenate([qp.row_owner, np.full(count, len(qp.labels))]),
