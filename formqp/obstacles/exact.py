@@ -68,6 +68,9 @@ SCREEN = 0.3
 #: Obstacle rows far from the shape are left out too, not only region rows: in a
 #: warehouse most boxes are far from most intervals.
 SCREEN_LINES = True
+#: The second-order correction's QP is screened as the step's is: in clutter it had
+#: every row (7 285 against the step's 5 661 on a 7-obstacle case) and cost as much.
+SCREEN_FIX = True
 
 
 @dataclass
@@ -142,32 +145,39 @@ def _merit(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
     return path_cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
 
 
-def _screened_step(setup: Setup, st: _State, penalty: float
+def _screened_step(setup: Setup, st: _State, penalty: float, rows: Rows | None = None,
+                   at: tuple[NDArray, NDArray] | None = None, fixed: bool = False
                    ) -> tuple[NDArray, Solution, NDArray, NDArray]:
-    """The step QP's answer (the lines' ξ, the solution, the poses) with the rows
-    farther than ``SCREEN`` inside their lines left out; when the answer comes within
-    half that of one of them (on the lines as the step turned them), solved again
-    with every row."""
+    """The step QP's answer (the lines' ξ, the solution, the poses) from ``at``
+    on ``rows`` (default: the state's; ``fixed``: the lines held, no remainder bounds,
+    as in a second-order correction) with the rows farther than ``SCREEN`` inside
+    their lines left out; when the answer comes within half that of one of them (on
+    the lines as the step turned them), solved again with every row."""
     L = setup.length_scale
     margin = SCREEN * L
-    far = st.rows.value(st.centroid, st.heading) < -margin
+    rows = st.rows if rows is None else rows
+    centroid, heading = (st.centroid, st.heading) if at is None else at
+    lines, line_trust, remainder = (None, 0.0, 0.0) if fixed else \
+        (st.lines, st.line_trust, st.remainder)
+    far = rows.value(centroid, heading) < -margin
     if not SCREEN_LINES:
-        far &= st.rows.line < 0
-    tries = (st.rows.subset(~far), st.rows) if far.any() and st.screen else (st.rows,)
-    for rows in tries:
-        qp, cols = step_qp(setup, rows, st.centroid, st.heading, st.trust, penalty,
-                            st.remainder, st.lines, st.line_trust)
+        far &= rows.line < 0
+    screen = st.screen and (SCREEN_FIX or not fixed)
+    tries = (rows.subset(~far), rows) if far.any() and screen else (rows,)
+    for some in tries:
+        qp, cols = step_qp(setup, some, centroid, heading, st.trust, penalty, remainder,
+                            lines, line_trust)
         step = setup.run_qp(qp)
         c, th = qp.unpack(accepted_step(setup, step, "exact mode step"))
         xi = cols.read(step.x, "xi") if step.x is not None else np.zeros(0)
-        if rows is st.rows:
+        if some is rows:
             break
         if xi.size:
             # A line with every row left out is free in the QP: it keeps its angle.
             held = np.ones(xi.size, bool)
-            held[rows.line[rows.line >= 0]] = False
+            held[some.line[some.line >= 0]] = False
             xi = np.where(held, L * st.lines.angle, xi)
-        turned = st.lines.turned(xi / L).apply(st.rows) if xi.size else st.rows
+        turned = st.lines.turned(xi / L).apply(rows) if xi.size else rows
         if turned.value(c, th)[far].max() < -0.5 * margin:
             break
     return xi, step, c, th
@@ -189,9 +199,8 @@ def _trial(setup: Setup, st: _State, penalty: float, tol: float, limit: int) -> 
         # Second-order correction: the turned lines' linearisation error, small but
         # times the penalty, can outweigh the gain; one step on the turned lines from
         # the trial point removes it.
-        fix, _ = step_qp(setup, rows, c, th, st.trust, penalty, 0.0)
-        fix_step = setup.run_qp(fix)
-        c_fix, th_fix = fix.unpack(accepted_step(setup, fix_step, "exact mode step"))
+        _, fix_step, c_fix, th_fix = _screened_step(setup, st, penalty, rows, (c, th),
+                                                    fixed=True)
         gain = (st.merit - _merit(setup, rows, c_fix, th_fix, penalty)) / predicted
         if gain >= ACCEPT:
             c, th, step, ratio = c_fix, th_fix, fix_step, gain
