@@ -72,16 +72,17 @@ def _set_levers(on: set[str]) -> None:
 
 
 def _timed_plan(case: Case, steps: int) -> dict:
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     try:
         p = formqp.plan(case.start, case.goal, case.duration, steps,
                         constraints=case.constraints, body=case.body)
     except formqp.FormqpError as exc:
         return {"status": type(exc).__name__, "time": time.perf_counter() - t,
-                "cost": math.nan}
-    wall = time.perf_counter() - t
+                "cpu": time.process_time() - cpu, "cost": math.nan}
+    wall, cpu = time.perf_counter() - t, time.process_time() - cpu
     r = p.route
     return {"status": "ok" if p.max_violation <= 1e-6 else "violates", "time": wall,
+            "cpu": cpu,
             "cost": p.cost, "plan": p,
             "route_cost": r.route_cost if r else math.nan,
             "qps": (r.route_qps + r.polish_qps) if r else math.nan,
@@ -120,21 +121,25 @@ def levers(todo: list[tuple[Case, int]], each: bool = True) -> None:
               f"{ipopt['time']:.2f}s, best known {known:.6f}", flush=True)
         for name, r in res.items():
             print(f"  {name:<16} {r['status']:<10} {r['time']:7.2f}s "
-                  f"{r['time'] / ipopt['time']:6.2f}x IPOPT  cost {r['cost']:.6f} "
+                  f"{r['time'] / ipopt['time']:6.2f}x IPOPT (CPU "
+                  f"{r['cpu'] / ipopt['cpu']:.2f}x)  cost {r['cost']:.6f} "
                   f"({100 * (r['cost'] / known - 1):+.3f} % of best, route "
                   f"{100 * (r.get('route_cost', math.nan) / r['cost'] - 1):+.1f} %)  "
                   f"QPs {r.get('qps', math.nan)} (polish {r.get('polish_qps', math.nan)})  "
                   f"{r.get('stages', '')}", flush=True)
     print(f"\n{'configuration':<16}{'median t/IPOPT':>16}{'max t/IPOPT':>13}"
+          f"{'CPU median':>12}{'CPU max':>9}"
           f"{'median s':>10}{'worst % of best':>17}{'QPs':>8}{'no plan':>9}")
     for name in configs:
         got = [(r[name], ip, known) for _, _, ip, r, known in rows if name in r]
         ratio = [g["time"] / ip["time"] for g, ip, _ in got]
+        cpu = [g["cpu"] / ip["cpu"] for g, ip, _ in got]
         worst = max((100 * (g["cost"] / k - 1) for g, _, k in got
                      if k == k and g["status"] == "ok"), default=0.0)
         failed = sum(g["status"] != "ok" for g, _, k in got if k == k)
         qps = sum(g.get("qps", 0) for g, _, _ in got)
         print(f"{name:<16}{np.median(ratio):>16.2f}{max(ratio):>13.2f}"
+              f"{np.median(cpu):>12.2f}{max(cpu):>9.2f}"
               f"{np.median([g['time'] for g, _, _ in got]):>10.2f}{worst:>17.3f}{qps:>8}"
               f"{failed:>9}")
 

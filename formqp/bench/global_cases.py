@@ -235,24 +235,24 @@ def run_formqp(case: Case, steps: int, mode: str) -> dict[str, Any]:
 
 def run_ipopt(case: Case, steps: int, initial: Any = None, limit: float = 30.0
            ) -> dict[str, Any]:
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     try:
         r = solve_nonconvex(case.start, case.goal, case.duration, steps,
                             constraints=case.constraints, body=case.body, initial=initial,
                             ipopt_options={"max_wall_time": limit})
     except Exception as exc:
         return {"status": f"failed: {type(exc).__name__}", "cost": math.nan,
-                "time": time.perf_counter() - t}
-    wall = time.perf_counter() - t
+                "time": time.perf_counter() - t, "cpu": time.process_time() - cpu}
+    wall, cpu = time.perf_counter() - t, time.process_time() - cpu
     if not r.success:
-        return {"status": "failed", "cost": math.nan, "time": wall}
+        return {"status": "failed", "cost": math.nan, "time": wall, "cpu": cpu}
     f = make_formation(case.start, case.goal)
     pr = reduced_problem(f, case.duration, steps, 0, case.constraints)
     viol = geometric_violations(Trajectory(f, pr.times, r.centroid, r.heading,
                                            pr.constraints, case.body))
     ok = max(viol.values(), default=0.0) <= 1e-6
     return {"status": "ok" if ok else "violates", "cost": r.cost if ok else math.nan,
-            "time": wall}
+            "time": wall, "cpu": cpu}
 
 
 def _random_start(case: Case, steps: int, rng: np.random.Generator
