@@ -113,10 +113,12 @@ def test_agrees_with_ipopt_with_obstacles(door, door_velocity):
     r = baseline.solve_full_acceleration(START, GOAL, T, K, constraints=DOOR,
                                          initial=door_velocity.positions)
     assert r.success
-    # IPOPT samples the obstacles (5 instants per interval) and its agents move on
+    # IPOPT samples the obstacles (6 instants per interval) and its agents move on
     # their own quadratics: its cost may lie a little below any plan that is clear at
-    # every instant. The route plan is no polish: within 5 % above it (measured 2.8 %).
-    assert r.cost * (1 - 1e-3) <= door.cost <= r.cost * 1.05
+    # every instant. The polished plan is within 1 % of it (the route plan was 2.8 %
+    # above).
+    assert door.route.polished
+    assert r.cost * (1 - 1e-3) <= door.cost <= r.cost * 1.01
 
 
 @pytest.mark.slow

@@ -25,6 +25,12 @@ Obstacle lines
 Corridors
     Each interval is assigned to one region, in order; a node between two intervals
     of different regions lies in both.
+
+Smooth plans
+    With the set-up's :class:`.setup.ControlPoses` the poses are a smooth plan's
+    Bézier control points: each interval's rows stand at both ends of the three edges
+    of its control triangle (segments of consecutive control poses), and its lines
+    are picked from the shape at its three control poses.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from numpy.typing import NDArray
 from ..geometry import halfplanes, hull_separation, rotation_matrix, sagitta
 from ..model.constraints import Constraint
 from ..model.regions import Corridor, Obstacle, Region
-from .setup import Setup, setup_shape_at
+from .setup import ControlPoses, Setup, setup_shape_at
 
 __all__ = ["Lines", "Rows", "better_lines", "build_rows"]
 
@@ -162,21 +168,31 @@ class Lines:
 
 
 def _expand(intervals: NDArray, normals: NDArray, bounds: NDArray, owner: int,
-            offsets: NDArray, first_line: int = -1) -> Rows:
-    """Rows for lines (one per entry of ``intervals``) at both interval ends and every
-    vertex; ``intervals`` may hold −(k+1) for a line at node k alone. With
-    ``first_line`` the lines are obstacle lines ``first_line, first_line + 1, …``."""
+            offsets: NDArray, first_line: int = -1, poses: ControlPoses | None = None) -> Rows:
+    """Rows for lines (one per entry of ``intervals``) at both ends of each of the
+    interval's segments and every vertex; ``intervals`` may hold −(k+1) for a line at
+    node k alone. With ``first_line`` the lines are obstacle lines ``first_line,
+    first_line + 1, …``. The segments are the interval itself, or with ``poses`` the
+    three edges of its control triangle (:class:`.setup.ControlPoses`)."""
     m = offsets.shape[0]
     alone = intervals < 0
-    nodes = np.stack([np.where(alone, -intervals - 1, intervals),
-                      np.where(alone, -intervals - 1, intervals + 1)], axis=1)  # (L, 2)
-    ends = 1 + (~alone)                                                        # 1 or 2
-    keep = np.arange(2)[None, :] < ends[:, None]                               # (L, 2)
-    line = np.repeat(np.arange(intervals.size), 2)[keep.ravel()]
-    node = nodes.ravel()[keep.ravel()]
-    node, line = np.repeat(node, m), np.repeat(line, m)
+    lone = np.where(alone, -intervals - 1, 0)
+    if poses is None:
+        seg = np.where(alone, 0, intervals)[:, None]
+    else:
+        seg = poses.segments(np.where(alone, 0, intervals))
+        lone = poses.node_pose(lone)
+    S = seg.shape[1]
+    # Per line: its segments' two ends, or its lone pose once.
+    ends = np.stack([seg, seg + 1], axis=2).reshape(intervals.size, 2 * S)   # (L, 2S)
+    ends[alone] = lone[alone, None]
+    keep = np.where(alone[:, None], np.arange(2 * S)[None, :] < 1, True)      # (L, 2S)
+    line = np.repeat(np.arange(intervals.size), 2 * S)[keep.ravel()]
+    node = ends.ravel()[keep.ravel()]
+    segment = np.repeat(seg, 2, axis=1).ravel()[keep.ravel()]
+    node, line, segment = np.repeat(node, m), np.repeat(line, m), np.repeat(segment, m)
     vert = np.tile(np.arange(m), node.size // m)
-    return Rows(node=node, interval=np.where(alone[line], -1, intervals[line]),
+    return Rows(node=node, interval=np.where(alone[line], -1, segment),
                  offset=offsets[vert], normal=normals[line], bound=bounds[line],
                  owner=np.full(node.size, owner),
                  line=line + first_line if first_line >= 0 else np.full(node.size, -1),
@@ -193,6 +209,17 @@ def _window(con: Constraint, times: NDArray) -> tuple[NDArray, NDArray]:
     return intervals, -(nodes[~covered[nodes]] + 1)
 
 
+def _line_poses(setup: Setup, ids: NDArray, alone: bool) -> NDArray[np.int64]:
+    """The poses each line's shape is picked from: its lone node's, or its interval's
+    two nodes (a smooth plan's control poses, :class:`.setup.ControlPoses`)."""
+    if alone:
+        nodes = -ids - 1
+        return (nodes if setup.poses is None else setup.poses.node_pose(nodes))[:, None]
+    if setup.poses is None:
+        return np.stack([ids, ids + 1], axis=1)
+    return setup.poses.segments(ids)
+
+
 def _obstacle_lines(setup: Setup, con: Obstacle, centroid: NDArray, heading: NDArray,
                     intervals: NDArray, conservative: bool) -> tuple[NDArray, NDArray]:
     """Per line (interval, or −(k+1) for node k alone): normal u and bound γ, with the
@@ -204,7 +231,7 @@ def _obstacle_lines(setup: Setup, con: Obstacle, centroid: NDArray, heading: NDA
         if not pick.size:
             continue
         ids = intervals[pick]
-        ends = (-ids - 1)[:, None] if alone else np.stack([ids, ids + 1], axis=1)
+        ends = _line_poses(setup, ids, alone)
         if conservative:
             pts = centroid[ends]                                             # (L, e, 2)
         else:
@@ -242,7 +269,8 @@ def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequ
             lines, alone = _window(con, times)
             ids = np.concatenate([lines, alone])
             normals, bounds = _obstacle_lines(setup, con, centroid, heading, ids, conservative)
-            parts.append(_expand(ids, normals, bounds - shrink, owner, offsets, n_lines))
+            parts.append(_expand(ids, normals, bounds - shrink, owner, offsets, n_lines,
+                                 setup.poses))
             n_lines += ids.size
             ref = con.array.mean(axis=0)
             angles.append(np.arctan2(-normals[:, 1], -normals[:, 0]))
@@ -266,7 +294,8 @@ def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequ
                 continue
             n, beta = halfplanes(poly)
             parts.append(_expand(np.repeat(ids, len(beta)), np.tile(n, (ids.size, 1)),
-                                 np.tile(beta, ids.size) - shrink, owner, offsets))
+                                 np.tile(beta, ids.size) - shrink, owner, offsets,
+                                 poses=setup.poses))
     # Obstacles with fewer vertices repeat their first one, which changes no maximum.
     most = max((len(v) for v, _ in verts), default=1)
     padded = [np.tile(np.concatenate([v, np.repeat(v[:1], most - len(v), axis=0)]), (m, 1, 1))

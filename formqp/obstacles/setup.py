@@ -7,6 +7,17 @@ The protected shape
     A vertex moves as ``p_j(t) = c(t) + R(θ(t)) b_j``. Keeping every vertex on one
     side of a line keeps all of ``B`` there.
 
+Smooth plans
+    A smooth plan's pose on interval k is the quadratic Bézier curve of the control
+    points ``(c_k, θ_k)``, ``(c_k + h/2 v_k, θ_k + h/2 ω_k)``, ``(c_{k+1}, θ_{k+1})``
+    (:class:`ControlPoses`). The rows apply to the control points, in the order
+    ``a, m, b, a`` per interval and the goal node last: consecutive poses are the
+    three edges of the control triangle. A line that keeps every edge clear (with the
+    sagitta margin of :mod:`.rows`) keeps the whole triangle clear, since on it
+    ``u·c`` is linear and ``u·R(θ)b`` a function of the one linear form θ, so the
+    largest value on any line of constant θ lies on the boundary; and the curve stays
+    in the triangle.
+
 Starting routes
     Exact mode starts from the unconstrained optimum (the straight line at constant
     rate) or a given route; with a corridor, from the route through the overlaps of
@@ -36,6 +47,7 @@ from ..geometry import (
 from ..model.constraints import Constraint
 from ..model.problem import ReducedProblem
 from ..model.regions import Corridor, Obstacle, Region, validate_body
+from ..qp.acceleration import GAUSS_NODES, GAUSS_WEIGHTS
 from ..qp.assembly import QP, assemble, charge_intervals, with_node_halfplanes
 from ..recovery.checks import geometric_violations
 from ..recovery.info import SCPInfo
@@ -44,10 +56,10 @@ from ..recovery.trajectory import Trajectory
 from ..solvers import accepts, get_solver
 from ..solvers.base import Solution
 
-__all__ = ["GEOMETRIC", "STEP_SETTINGS", "Ground", "Setup", "check_ends", "check_setup_ends",
-           "corridor_route", "dense_violation", "initial_route", "make_setup", "narrow_gaps",
-           "path_cost", "protected_shape", "require_matrices", "setup_shape_at", "smallest_width",
-           "straight_route"]
+__all__ = ["GEOMETRIC", "STEP_SETTINGS", "ControlPoses", "Ground", "Setup", "check_ends",
+           "check_setup_ends", "corridor_route", "dense_violation", "initial_route",
+           "make_setup", "narrow_gaps", "path_cost", "protected_shape", "require_matrices",
+           "setup_shape_at", "smallest_width", "straight_route"]
 
 #: Constraint types handled here rather than by :func:`formqp.qp.assemble`.
 GEOMETRIC = (Region, Corridor, Obstacle)
@@ -58,6 +70,76 @@ STEP_SETTINGS: dict[str, dict[str, Any]] = {"osqp": {"max_iter": 1_000_000}}
 
 #: Logs one INFO line per convex step (``formqp plan`` shows them; ``--quiet`` hides them).
 LOG = logging.getLogger("formqp.obstacles")
+
+
+@dataclass(frozen=True)
+class ControlPoses:
+    """The poses a smooth plan's rows apply to: per interval k its control points
+    ``a = (c_k, θ_k)``, ``m = (c_k + h/2 v_k, θ_k + h/2 ω_k)``, ``b = (c_{k+1},
+    θ_{k+1})`` and ``a`` again (poses ``4k … 4k+3``), then the goal node (pose
+    ``4K``); the edges of interval k's triangle are the segments ``4k``, ``4k+1``,
+    ``4k+2`` (see the module's notes).
+
+    Attributes
+    ----------
+    steps : int
+        K.
+    step : float
+        h.
+    goal_rate : ndarray, shape (3,)
+        The goal's centroid velocity and turn rate (fixed).
+    mass, inertia : float
+        M and I, for :meth:`cost`.
+    """
+
+    steps: int
+    step: float
+    goal_rate: NDArray[np.float64]
+    mass: float
+    inertia: float
+
+    @property
+    def size(self) -> int:
+        return 4 * self.steps + 1
+
+    def segments(self, intervals: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The three edges (segment ids) of each interval's control triangle, (L, 3)."""
+        return 4 * np.asarray(intervals, dtype=np.int64)[:, None] + np.arange(3)
+
+    def node_pose(self, nodes: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The pose of each node (its interval's ``a``, the goal node last)."""
+        nodes = np.asarray(nodes, dtype=np.int64)
+        return np.where(nodes < self.steps, 4 * nodes, 4 * self.steps)
+
+    def poses(self, centroid: NDArray, heading: NDArray, velocity: NDArray,
+              rate: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Control poses ``(P, 2)``, ``(P,)`` of node poses and rates."""
+        x = np.concatenate([centroid, heading[:, None]], axis=1)
+        dx = np.concatenate([velocity, rate[:, None]], axis=1)
+        a, b = x[:-1], x[1:]
+        m = a + 0.5 * self.step * dx[:-1]
+        out = np.concatenate([np.stack([a, m, b, a], axis=1).reshape(-1, 3), x[-1:]])
+        return out[:, :2], out[:, 2]
+
+    def nodes(self, centroid: NDArray, heading: NDArray) -> tuple[NDArray, NDArray, NDArray,
+                                                                  NDArray]:
+        """Node centroids, headings, velocities and turn rates of control poses."""
+        x = np.concatenate([centroid, heading[:, None]], axis=1)
+        a, m = x[:-1:4], x[1::4]
+        nodes = np.concatenate([a, x[-1:]])
+        rates = np.concatenate([2.0 * (m - a) / self.step, self.goal_rate[None, :]])
+        return nodes[:, :2], nodes[:, 2], rates[:, :2], rates[:, 2]
+
+    def cost(self, centroid: NDArray, heading: NDArray) -> float:
+        """The smooth cost ``½ ∫ M|c̈|² + I(θ̈² + θ̇⁴) dt`` of control poses, as the
+        acceleration QP counts it (its θ̇⁴ integral by the three-point Gauss rule,
+        exact)."""
+        _, _, v, w = self.nodes(centroid, heading)
+        h = self.step
+        dv, dw = np.diff(v, axis=0), np.diff(w)
+        y = (1.0 - GAUSS_NODES) * w[:-1, None] + GAUSS_NODES * w[1:, None]
+        return float((self.mass * np.sum(dv * dv) + self.inertia * np.sum(dw * dw)) / (2 * h)
+                     + 0.5 * self.inertia * h * np.sum(GAUSS_WEIGHTS * y**4))
 
 
 @dataclass
@@ -75,6 +157,7 @@ class Setup:
     steps: int = 0
     statuses: dict[str, int] = dataclasses.field(default_factory=dict)
     ground: NDArray[np.float64] | None = None   # each interval's energy factor (terrain)
+    poses: ControlPoses | None = None   # a smooth plan's control poses (else the nodes)
 
     @property
     def geometric(self) -> list[Constraint]:
@@ -107,7 +190,11 @@ class Setup:
                     scp=info, ground=self.ground)
 
     def dense_violation(self, centroid: NDArray, heading: NDArray) -> tuple[float, str]:
-        """Largest true violation of the geometric constraints on the recovered paths."""
+        """Largest true violation of the geometric constraints on the recovered paths
+        (of control poses for a smooth plan, its quadratic pieces)."""
+        if self.poses is not None:
+            c, th, v, w = self.poses.nodes(centroid, heading)
+            return dense_violation(self.problem, self.body, c, th, (v, w))
         return dense_violation(self.problem, self.body, centroid, heading)
 
 
@@ -192,6 +279,9 @@ def setup_shape_at(setup: Setup, centroid: NDArray, heading: NDArray) -> NDArray
 
 
 def path_cost(setup: Setup, centroid: NDArray, heading: NDArray) -> float:
+    """The plan's cost at these poses (control poses for a smooth plan)."""
+    if setup.poses is not None:
+        return setup.poses.cost(centroid, heading)
     f, h = setup.problem.formation, setup.problem.step
     dc = np.diff(centroid, axis=0)
     if setup.ground is not None:

@@ -24,11 +24,14 @@ length would pass each crossing (the cubic ``3s² − 2s³`` timing, else consta
 speed) and are moved a few times while the cost falls.
 
 The heading is always free here (unless the formation is a point): even without a
-heading change a turn may pay, to fit through a door. There is no polish: the
-cheapest route plan is returned, velocities continuous. How far it is from a local
-optimum of the same smooth problem is measured against the IPOPT baseline
-(:mod:`formqp.bench.baselines.full_acceleration` with obstacles), see
-docs/plans.md.
+heading change a turn may pay, to fit through a door. The cheapest route plan that
+passes the dense check is then polished (:mod:`.smooth_polish`): the exact mode's
+sequential convex steps on the same smooth problem, its rows on the control points,
+which removes the cells' conservatism and keeps the velocities continuous. The
+polished plan is returned when it passes the dense check and costs no more, else the
+route plan (:attr:`RouteInfo.polished` says which). Both are measured against the
+IPOPT baseline (:mod:`formqp.bench.baselines.full_acceleration` with obstacles) by
+``scripts/smooth_gap.py``, see docs/plans.md.
 """
 
 from __future__ import annotations
@@ -53,7 +56,15 @@ from ..recovery.plan import Plan, recover
 from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
 from ..solvers.base import Solution, Status
 from .cells import BACKOFF, CellSet, route_shapes, widened
-from .global_mode import ROUTE_SOLVER, ROUTES, TOL, WIDTH, no_route_error, search_routes
+from .global_mode import (
+    POLISH_STEPS,
+    ROUTE_SOLVER,
+    ROUTES,
+    TOL,
+    WIDTH,
+    no_route_error,
+    search_routes,
+)
 from .graph import Route
 from .routes import RoutePlan, arc_switches, refine_switches, solve_route
 from .setup import (
@@ -64,14 +75,15 @@ from .setup import (
     protected_shape,
     require_matrices,
 )
+from .smooth_polish import polish_smooth
 
 __all__ = ["REFINE_QPS", "REFINE_ROUTES", "SMOOTH_ROUTES", "WIDEN_CELLS", "plan_smooth_global",
            "rest_timing", "smooth_route_qp"]
 
 #: Routes sought by each search for alternatives (twice the velocity mode's
 #: :data:`.global_mode.ROUTES`: a smooth plan's cost depends far more on the route,
-#: and the polish that makes up for a poor route there has no counterpart here; on the
-#: pipe through a thin door 10 gave 14.4 where 5 gave 36.0, IPOPT 6.27).
+#: and the polish starts from the cheapest route plan only; on the pipe through a thin
+#: door the route plans cost 14.4 with 10 routes and 36.0 with 5, IPOPT 6.27).
 SMOOTH_ROUTES = 2 * ROUTES
 #: Cells widened (:func:`.cells.widened`) up to this many plain cells: the crossing
 #: graph grows with the square of the overlaps (270 cells widened to 968 took 7 s to
@@ -265,11 +277,26 @@ def _route_plans(problem: ReducedProblem, dp: Any, cells: CellSet, found: list[R
     return sorted(refined + plans[REFINE_ROUTES:], key=lambda rp: rp.cost), count
 
 
+def _polish_refused(problem: ReducedProblem, body: NDArray | None, polished: Plan,
+                    route_cost: float, tol: float) -> str:
+    """Why the polished plan does not replace the route plan ("" when it does): it
+    fails the dense check, or costs more."""
+    assert polished.centroid_rate is not None and polished.heading_rate is not None
+    viol = dense_violation(problem, body, polished.centroid, polished.heading,
+                           (polished.centroid_rate, polished.heading_rate))[0]
+    if viol > tol:
+        return f"the polished plan fails the dense check by {viol:.3g} m"
+    if polished.cost > route_cost:
+        return (f"the polished plan costs {polished.cost:.10g}, no less than the route "
+                f"plan's {route_cost:.10g}")
+    return ""
+
+
 def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
                        settings: Mapping[str, Any] | None = None,
                        body: ArrayLike | None = None, start_velocity: ArrayLike | None = None,
                        goal_velocity: ArrayLike | None = None, width: float = WIDTH,
-                       routes: int = SMOOTH_ROUTES) -> Plan:
+                       routes: int = SMOOTH_ROUTES, polish_steps: int | None = None) -> Plan:
     """The cheapest smooth route plan under convex regions and obstacles (corridors as
     the walls of their union, :mod:`.clutter`), clear by construction.
 
@@ -282,12 +309,16 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
     width, routes
         As for :func:`.global_mode.plan_global` (``routes`` default
         :data:`SMOOTH_ROUTES`).
+    polish_steps : int, optional
+        Convex steps allowed to the polish (default :data:`.global_mode.POLISH_STEPS`);
+        a polish that has not converged when they run out gives nothing and the
+        route plan stands.
 
     Returns
     -------
     Plan
         ``mode="global"``, ``dynamics="acceleration"``, with ``route`` (a
-        :class:`RouteInfo`, ``polished=False``).
+        :class:`RouteInfo`) and, when the polish gave the plan, ``scp``.
 
     Raises
     ------
@@ -344,14 +375,26 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
             f"but no route QP gave a plan ({qps} QPs with {name}) that meets the standard "
             f"constraints and passes the dense check; the cells are conservative, so this "
             f"is no proof that no plan exists: allow more time or more steps", None)
+    t = time.perf_counter()
+    budget = POLISH_STEPS if polish_steps is None else polish_steps
+    assert chosen.solution.x is not None
+    polished, error, steps = polish_smooth(
+        problem, base, chosen.solution.x, (shape, body_arr, length), run, options, budget,
+        chosen.cost)
+    if polished is not None:
+        error = _polish_refused(problem, body_arr, polished, chosen.cost, TOL * length)
+        if error:
+            polished = None
+    t_polish = time.perf_counter() - t
     ids = chosen.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
         **route_shapes(cells, ids),
         switch_nodes=chosen.switches, routes_tried=len(found), route_qps=qps,
-        route_cost=chosen.cost, polished=False, polish_steps=0,
-        polish_error="no polish for smooth plans: the route plan stands",
-        cells_time=t_cells, graph_time=t_graph, route_time=t_route, polish_time=0.0)
-    plan = recover(base, chosen.solution)
+        route_cost=chosen.cost, polished=polished is not None,
+        polish_steps=steps, polish_error=error,
+        cells_time=t_cells, graph_time=t_graph, route_time=t_route, polish_time=t_polish,
+        polish_qps=steps, polishes=1 if budget > 0 else 0)
+    plan = polished if polished is not None else recover(base, chosen.solution)
     return replace(plan, constraints=problem.constraints, body=body_arr, mode="global",
                    route=info)

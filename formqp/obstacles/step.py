@@ -126,9 +126,15 @@ class _Parts:
     squares: list[tuple[sp.csr_matrix, NDArray, NDArray]] = field(default_factory=list)
 
 
+def _segments(setup: Setup) -> int:
+    """Segments between consecutive poses: the intervals, or a smooth plan's control
+    poses less one (:class:`.setup.ControlPoses`)."""
+    return int(setup.base.index.heading.size) - 1
+
+
 def _columns(setup: Setup, rows: Rows, exact: bool, bounded: bool,
              turning: int) -> StepColumns:
-    K = setup.problem.steps
+    K = _segments(setup)
     return StepColumns.layout(
         z=setup.base.n, q=K + 1 if bounded else 0, w=K if bounded else 0,
         e=turning if bounded else 0, f=2 * (K + 1) if bounded and turning else 0,
@@ -233,7 +239,7 @@ def _turning(setup: Setup, parts: _Parts, rows: Rows, rb: NDArray, centroid: NDA
 def _trust_and_slack(setup: Setup, parts: _Parts, heading: NDArray, trust: float) -> None:
     """The heading trust region on the inner nodes and the slacks' sign."""
     cols, n = parts.cols, parts.cols.n
-    index, K = setup.base.index, setup.problem.steps
+    index, K = setup.base.index, _segments(setup)
     inner = np.arange(1, K)
     ns = cols.s.stop - cols.s.start
     parts.blocks.append((sp.csr_matrix((np.ones(inner.size), (np.arange(inner.size),
@@ -251,7 +257,7 @@ def _remainder_cones(setup: Setup, parts: _Parts, heading: NDArray
     """``(G, g, H, η)`` of the rotated cones ``v >= d²`` of the remainder bounds, as
     ``|(2d, v − 1)| <= v + 1``: the turning lines' (if any), then ``q`` and ``w``."""
     cols, n = parts.cols, parts.cols.n
-    index, K = setup.base.index, setup.problem.steps
+    index, K = setup.base.index, _segments(setup)
     k, kk = np.arange(K + 1), np.arange(K)
     squares = [*parts.squares,
                (sp.csr_matrix((np.ones(K + 1), (k, index.heading)), shape=(K + 1, n)),

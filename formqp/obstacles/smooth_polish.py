@@ -1,0 +1,150 @@
+r"""The polish of smooth plans among obstacles: the exact mode on the smooth problem.
+
+The route plan (:mod:`.smooth`) holds each interval's three Bézier control points in
+one cell, which is conservative. The polish runs the exact mode's sequential convex
+steps (:func:`.exact.run_exact`, :mod:`.step`, :mod:`.rows`) on the smooth problem
+itself: the acceleration QP (:func:`~formqp.qp.acceleration.assemble_acceleration`,
+its θ̇⁴ cones and standard constraints kept), with the middle control points
+``c_k + h/2 v_k``, ``θ_k + h/2 ω_k`` as unknowns of their own (equality rows), so the
+rows can apply to the control poses as they apply to the nodes of a velocity plan
+(:class:`.setup.ControlPoses`). Per interval and obstacle one separating line, turned
+with the steps; its rows at both ends of the three edges of the interval's control
+triangle, each linearised in θ with the sagitta margin, with the remainder bounds on a
+retry and an exact penalty. A line that keeps the three edges clear keeps the triangle
+clear, and the quadratic piece stays in it: clear between nodes too, exactly (see
+:mod:`.setup`). The dense check on the quadratic pieces decides convergence.
+
+Every step is the smooth QP, so the velocities are continuous by construction. The
+caller keeps the route plan when the polish fails or costs more.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from ..model.problem import ReducedProblem
+from ..qp.acceleration import AccelerationIndex, AccelerationQP
+from ..qp.assembly import QP, IndexMap
+from ..recovery.info import SCPInfo
+from ..recovery.plan import Plan, recover
+from ..solvers.base import Solution
+from .exact import run_exact
+from .setup import GEOMETRIC, ControlPoses, Setup
+
+__all__ = ["PENALTY", "control_qp", "polish_smooth"]
+
+#: The exact penalty μ, times the cost scale (the route plan's cost) per length scale
+#: (the exact mode's choice).
+PENALTY = 1e3
+
+#: The label of the rows that define the middle control points.
+MIDDLE = "Bézier middle control points"
+
+
+def control_qp(base: AccelerationQP, problem: ReducedProblem) -> tuple[QP, ControlPoses]:
+    """``base`` with the middle control points as unknowns (``m_k = x_k + h/2 ẋ_k`` for
+    x = c, θ; equality rows) and its index on the control poses of
+    :class:`.setup.ControlPoses`; the labels of ``problem``'s geometric constraints
+    follow its own."""
+    assert base.dynamics_problem is not None
+    idx = base.index
+    assert isinstance(idx, AccelerationIndex)
+    dp = base.dynamics_problem
+    K, h, n = problem.steps, problem.step, base.n
+    pos = np.concatenate([idx.centroid, idx.heading[:, None]], axis=1)          # (K+1, 3)
+    vel = np.concatenate([idx.velocity, idx.rate[:, None]], axis=1)
+    mid = n + np.arange(3 * K).reshape(K, 3)
+    rows = np.arange(3 * K)
+    E = sp.csr_matrix((np.r_[np.ones(3 * K), -np.ones(3 * K), np.full(3 * K, -0.5 * h)],
+                       (np.r_[rows, rows, rows],
+                        np.r_[mid.ravel(), pos[:-1].ravel(), vel[:-1].ravel()])),
+                      shape=(3 * K, n + 3 * K))
+    poses = np.concatenate([np.stack([pos[:-1], mid, pos[1:], pos[:-1]], axis=1).reshape(-1, 3),
+                            pos[-1:]])
+    m = n + 3 * K
+    P = sp.csc_matrix(sp.block_diag([base.P, sp.csc_matrix((3 * K, 3 * K))]))
+    geometric = tuple(c.label() for c in problem.constraints if isinstance(c, GEOMETRIC))
+    qp = QP(P=P, q=np.r_[base.q, np.zeros(3 * K)],
+            A=sp.csc_matrix(sp.vstack([_wide(base.A, m), E])),
+            l=np.r_[base.l, np.zeros(3 * K)], u=np.r_[base.u, np.zeros(3 * K)],
+            G=sp.csc_matrix(_wide(base.G, m)), g=base.g, H=sp.csc_matrix(_wide(base.H, m)),
+            eta=base.eta,
+            row_owner=np.r_[base.row_owner, np.full(3 * K, len(base.labels))],
+            cone_owner=base.cone_owner, labels=(*base.labels, MIDDLE, *geometric),
+            index=IndexMap(centroid=poses[:, :2], heading=poses[:, 2]), problem=problem)
+    f = problem.formation
+    control = ControlPoses(K, h, np.asarray(dp.goal_velocity, dtype=float), f.mass, f.inertia)
+    return qp, control
+
+
+def _wide(M: sp.spmatrix, n: int) -> sp.csr_matrix:
+    """``M`` with zero columns up to ``n``."""
+    M = sp.csr_matrix(M)
+    return sp.csr_matrix((M.data, M.indices, M.indptr), shape=(M.shape[0], n))
+
+
+def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[np.float64],
+                  geometry: tuple[NDArray, NDArray | None, float], solve: Any,
+                  settings: dict[str, Any], budget: int, cost_scale: float
+                  ) -> tuple[Plan | None, str, int]:
+    """The exact mode on the smooth problem from the route plan's QP vector ``start``.
+
+    Parameters
+    ----------
+    problem : ReducedProblem
+        With its geometric constraints (convex regions and obstacles).
+    base : AccelerationQP
+        The smooth problem without them.
+    start : ndarray
+        A QP vector of ``base`` (the route plan's).
+    geometry : (shape, body, length)
+        The protected shape's body-frame vertices, the carried body and the length
+        scale.
+    solve, settings
+        The backend (a callable taking a QP and settings) and its settings.
+    budget : int
+        Convex steps allowed.
+    cost_scale : float
+        The cost scale of the penalty and of the stationarity test (the route plan's
+        cost).
+
+    Returns
+    -------
+    (Plan or None, str, int)
+        The polished plan (``scp`` filled in) if the run converged and passed the
+        dense check, else None and why; and the convex steps taken.
+    """
+    shape, body, length = geometry
+    qp, control = control_qp(base, problem)
+    labels = {id(c): len(base.labels) + 1 + i for i, c in enumerate(
+        c for c in problem.constraints if isinstance(c, GEOMETRIC))}
+    setup = Setup(problem=problem, base=qp, shape=shape, body=body, labels=labels,
+                  solve=solve, settings=settings, cost_scale=cost_scale,
+                  length_scale=length, poses=control)
+    velocity, rate = base.velocities(start)
+    c0, th0 = control.poses(start[base.index.centroid], start[base.index.heading], velocity,
+                            rate)
+    penalty = PENALTY * cost_scale / length
+    if budget <= 0:
+        return None, "no polish: a step budget of 0", 0
+    run = run_exact(setup, c0, th0, [], penalty, max_steps=budget, screen=True)
+    if not run.converged:
+        why = (f"the polish did not converge in {setup.steps} convex steps (violation "
+               f"{run.violation:.3g} m{', ' + run.worst if run.worst else ''})")
+        return None, why, setup.steps
+    # The step's vector starts with the smooth QP's own (the poses, rates and cone
+    # auxiliaries): the plan reads it through ``base``'s index.
+    solution: Solution = run.solution
+    plan = recover(base, solution)
+    info = SCPInfo(
+        mode="exact", converged=True, iterations=setup.steps, accepted=run.accepted,
+        trust_region=run.trust, qp_time=setup.qp_time, max_violation=run.violation,
+        penalty=penalty, history=tuple(run.history),
+        qp_status=f"{solution.solver}: {solution.status.value} ({solution.native_status})",
+        qp_statuses=tuple(sorted(setup.statuses.items())))
+    return replace(plan, scp=info), "", setup.steps
