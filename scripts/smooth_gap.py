@@ -1,10 +1,13 @@
-"""How far smooth route plans among obstacles are from IPOPT on the same smooth problem.
+"""How far smooth plans among obstacles are from IPOPT on the same smooth problem.
 
-For each case: the route plan (``formqp.plan(..., dynamics="acceleration")``), and the
-full double-integrator problem with obstacle rows solved by IPOPT
+For each case: the route plan and the polished plan (``formqp.plan(...,
+dynamics="acceleration")``, whose ``route.route_cost`` is the route plan's cost), and
+the full double-integrator problem with obstacle rows solved by IPOPT
 (:func:`formqp.bench.baselines.full_acceleration.solve_full_acceleration`), started from
-the velocity plan round the same obstacles (an independent start); the gap is
-``route / IPOPT − 1``, with both times from this one run. Each case runs once.
+the velocity plan round the same obstacles (an independent start); the gaps are
+``route / IPOPT − 1`` and ``polished / IPOPT − 1``, with every time from this one run
+(the route time is the cells, routes and route QPs; the polish time the polish's
+alone). Each case runs once.
 
     PYTHONPATH=$PWD python scripts/smooth_gap.py [--quick]
 """
@@ -62,24 +65,27 @@ def main() -> None:
     args = parser.parse_args()
     warnings.simplefilter("ignore", formqp.InaccurateSolutionWarning)
     names = [n for n in (list(CASES)[:2] if args.quick else CASES) if args.only in n]
-    print(f"{'case':<34} {'K':>3} {'free':>8} {'route':>9} {'IPOPT':>9} {'gap':>8} "
-          f"{'route s':>8} {'IPOPT s':>8}")
+    print(f"{'case':<34} {'K':>3} {'free':>8} {'route':>9} {'polished':>9} {'IPOPT':>9} "
+          f"{'route gap':>9} {'gap':>7} {'route s':>8} {'polish s':>8} {'IPOPT s':>8}")
     for name in names:
         start, goal, duration, steps, cons = CASES[name]
         free = formqp.plan(start, goal, duration, steps, dynamics="acceleration")
-        t = time.perf_counter()
         smooth = formqp.plan(start, goal, duration, steps, constraints=cons,
                              dynamics="acceleration")
-        t_route = time.perf_counter() - t
+        info = smooth.route
+        t_route = info.cells_time + info.graph_time + info.route_time
         velocity = formqp.plan(start, goal, duration, steps, constraints=cons)
         t = time.perf_counter()
         ref = solve_full_acceleration(start, goal, duration, steps, constraints=cons,
                                       initial=velocity.positions)
         t_ipopt = time.perf_counter() - t
-        gap = smooth.cost / ref.cost - 1.0
         flag = "" if ref.success else f"  (IPOPT: {ref.status})"
-        print(f"{name:<34} {steps:>3} {free.cost:>8.4f} {smooth.cost:>9.4f} {ref.cost:>9.4f} "
-              f"{100 * gap:>7.1f}% {t_route:>8.2f} {t_ipopt:>8.2f}{flag}")
+        flag += "" if info.polished else f"  (route plan kept: {info.polish_error})"
+        print(f"{name:<34} {steps:>3} {free.cost:>8.4f} {info.route_cost:>9.4f} "
+              f"{smooth.cost:>9.4f} {ref.cost:>9.4f} "
+              f"{100 * (info.route_cost / ref.cost - 1.0):>8.1f}% "
+              f"{100 * (smooth.cost / ref.cost - 1.0):>6.2f}% {t_route:>8.2f} "
+              f"{info.polish_time:>8.2f} {t_ipopt:>8.2f}{flag}")
 
 
 if __name__ == "__main__":
