@@ -386,7 +386,8 @@ def test_obstacle_section_against_plans_made_here(quick):
         ref = _f(mine["ipopt"]["cost"])
         assert mine["ipopt"]["success"] == "True" and math.isfinite(ref)
         assert _f(mine["global"]["cost_ratio_ipopt"]) == pytest.approx(g.cost / ref, rel=1e-9)
-        # The smooth route plan has no polish: within 5 % of IPOPT (2.8 % measured).
+        # Within 5 % of IPOPT (the polished smooth plan at its cost, the smooth route
+        # plan alone 2.8 % above; the 3-D plan within 0.1 %).
         assert g.cost <= ref * 1.05
         assert cells[(name, "global / clarabel")][7] == f"{g.cost:.6f}"
     feasible_conservative = 0
