@@ -152,7 +152,8 @@ def plan(start: ArrayLike, goal: ArrayLike, duration: float = 1.0, steps: int = 
         ``"velocity"``: the paper's problem, min ½ ∫ Σ m_i |ṙ_i|² dt; ``"acceleration"``:
         smooth plans, min ½ ∫ Σ m_i |r̈_i|² dt (:class:`~formqp.qp.acceleration.
         AccelerationQP`; a turning formation needs cones). Among obstacles: the global
-        mode's cheapest route plan, no polish (:mod:`formqp.obstacles.smooth`).
+        mode's cheapest route plan, polished by sequential convex steps on the same
+        smooth problem (:mod:`formqp.obstacles.smooth`).
     start_velocity, goal_velocity : array_like, shape (3,), optional
         ``(ċ_x, ċ_y, θ̇)``, centroid velocity and turn rate at the ends, for
         ``dynamics="acceleration"`` (default: at rest).
@@ -506,7 +507,7 @@ def _plan_smooth_geometry(problem: ReducedProblem, solver: str,
                           settings: Mapping[str, Any] | None, body: ArrayLike | None,
                           mode: str, rates: tuple[ArrayLike | None, ArrayLike | None]) -> Plan:
     """A smooth plan among regions, corridors and obstacles: the cheapest route plan
-    through the global mode's cells (:mod:`formqp.obstacles.smooth`)."""
+    through the global mode's cells, then its polish (:mod:`formqp.obstacles.smooth`)."""
     if mode != "global":
         raise FormqpError(f"mode: dynamics='acceleration' with regions, corridors or "
                           f"obstacles plans through the global mode's cells only; got "

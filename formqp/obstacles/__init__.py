@@ -21,6 +21,9 @@ side between nodes. The modules, in the order a plan passes through them:
 - :mod:`~formqp.obstacles.cells`, :mod:`~formqp.obstacles.graph`,
   :mod:`~formqp.obstacles.routes` and :mod:`~formqp.obstacles.global_mode`: the global
   mode, a route through configuration-space cells polished by the exact mode;
+- :mod:`~formqp.obstacles.smooth` and :mod:`~formqp.obstacles.smooth_polish`: smooth
+  plans, each interval's Bézier control points in a cell, then the exact mode's steps
+  on the smooth problem with the rows on the control points;
 - :mod:`~formqp.obstacles.air` and :mod:`~formqp.obstacles.lift`: 3-D formations among
   obstacles and regions with altitude ranges, the same cells in altitude layers,
   polished on separating planes.

@@ -298,7 +298,8 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
                        goal_velocity: ArrayLike | None = None, width: float = WIDTH,
                        routes: int = SMOOTH_ROUTES, polish_steps: int | None = None) -> Plan:
     """The cheapest smooth route plan under convex regions and obstacles (corridors as
-    the walls of their union, :mod:`.clutter`), clear by construction.
+    the walls of their union, :mod:`.clutter`), clear by construction, then its polish
+    (:mod:`.smooth_polish`) when that passes the dense check and costs no more.
 
     Parameters
     ----------

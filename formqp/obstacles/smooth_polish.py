@@ -27,11 +27,12 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from ..errors import InfeasibleError, SolverError
 from ..model.problem import ReducedProblem
 from ..qp.acceleration import AccelerationIndex, AccelerationQP
 from ..qp.assembly import QP, IndexMap
 from ..recovery.info import SCPInfo
-from ..recovery.plan import Plan, recover
+from ..recovery.plan import Plan
 from ..solvers.base import Solution
 from .exact import run_exact
 from .setup import GEOMETRIC, ControlPoses, Setup
@@ -117,7 +118,8 @@ def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[
     -------
     (Plan or None, str, int)
         The polished plan (``scp`` filled in) if the run converged and passed the
-        dense check, else None and why; and the convex steps taken.
+        dense check, else None and why (a step QP without a usable answer too); and
+        the convex steps taken.
     """
     shape, body, length = geometry
     qp, control = control_qp(base, problem)
@@ -132,15 +134,26 @@ def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[
     penalty = PENALTY * cost_scale / length
     if budget <= 0:
         return None, "no polish: a step budget of 0", 0
-    run = run_exact(setup, c0, th0, [], penalty, max_steps=budget, screen=True)
+    try:
+        run = run_exact(setup, c0, th0, [], penalty, max_steps=budget, screen=True)
+    except (InfeasibleError, SolverError) as exc:
+        # A step QP without a usable answer: a failure of the polish, never a verdict
+        # on the problem (the route plan is a plan).
+        return None, f"{type(exc).__name__}: {exc}", setup.steps
     if not run.converged:
         why = (f"the polish did not converge in {setup.steps} convex steps (violation "
                f"{run.violation:.3g} m{', ' + run.worst if run.worst else ''})")
         return None, why, setup.steps
     # The step's vector starts with the smooth QP's own (the poses, rates and cone
-    # auxiliaries): the plan reads it through ``base``'s index.
+    # auxiliaries): the plan reads it through ``base``'s index. Not recover(): the dense
+    # check, not the last step's QP status, says whether the plan holds.
     solution: Solution = run.solution
-    plan = recover(base, solution)
+    assert solution.x is not None
+    centroid, heading = base.unpack(solution.x)
+    velocity, rate = base.velocities(solution.x)
+    plan = Plan(formation=problem.formation, times=problem.times, centroid=centroid,
+                heading=heading, solution=solution, constraints=problem.constraints,
+                centroid_rate=velocity, heading_rate=rate)
     info = SCPInfo(
         mode="exact", converged=True, iterations=setup.steps, accepted=run.accepted,
         trust_region=run.trust, qp_time=setup.qp_time, max_violation=run.violation,
