@@ -56,15 +56,21 @@ CASES = {
                             Obstacle([[-3.5, -0.15], [-0.5, -0.15], [-0.5, 0.15], [-3.5, 0.15]]),
                             Obstacle([[0.5, -0.15], [3.5, -0.15], [3.5, 0.15], [0.5, 0.15]])]),
 }
+# The same at K = 100: there the cheapest route plan's polish alone stops 0.7 % above
+# IPOPT; the other route plans' and the line-pattern search reach it.
+CASES["door_pipe scenario, K = 100"] = (*CASES["door_pipe scenario"][:3], 100,
+                                        CASES["door_pipe scenario"][4])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the first two cases only")
     parser.add_argument("--only", default="", help="the cases whose name holds this")
+    parser.add_argument("--skip-slow", action="store_true", help="leave out the K = 100 case")
     args = parser.parse_args()
     warnings.simplefilter("ignore", formqp.InaccurateSolutionWarning)
-    names = [n for n in (list(CASES)[:2] if args.quick else CASES) if args.only in n]
+    names = [n for n in (list(CASES)[:2] if args.quick else CASES) if args.only in n
+             and not (args.skip_slow and "K = 100" in n)]
     print(f"{'case':<34} {'K':>3} {'free':>8} {'route':>9} {'polished':>9} {'IPOPT':>9} "
           f"{'route gap':>9} {'gap':>7} {'route s':>8} {'polish s':>8} {'IPOPT s':>8}")
     for name in names:

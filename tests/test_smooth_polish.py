@@ -100,18 +100,23 @@ def _door_problem(steps: int) -> formqp.model.problem.ReducedProblem:
     return replace(problem, constraints=tuple(DOOR))
 
 
+@pytest.fixture(scope="module")
+def door20() -> formqp.Plan:
+    return plan_smooth_global(_door_problem(20))
+
+
 @pytest.mark.parametrize("budget", [0, 1])
-def test_failed_polish_keeps_the_route_plan(budget):
+def test_failed_polish_keeps_the_route_plan(budget, door20):
     # Too few steps to converge: the route plan stands, clear and no dearer.
-    problem = _door_problem(20)
-    p = plan_smooth_global(problem, polish_steps=budget)
+    p = plan_smooth_global(_door_problem(20), polish_steps=budget)
     assert not p.route.polished and p.route.polish_error
-    assert p.route.polish_steps == budget and p.scp is None
+    # One step from each route plan polished, or none at all.
+    assert p.route.polish_steps == budget * p.route.polishes and p.scp is None
     assert p.cost == pytest.approx(p.route.route_cost, rel=1e-12)
     assert _clearance(replace(p, constraints=tuple(DOOR)), DOOR) <= 1e-9
-    full = plan_smooth_global(problem)
-    assert full.route.polished and full.route.route_cost == pytest.approx(p.cost, rel=1e-9)
-    assert full.cost <= p.cost
+    assert door20.route.polished
+    assert door20.route.route_cost == pytest.approx(p.cost, rel=1e-9)
+    assert door20.cost <= p.cost
 
 
 def test_control_pose_cost_is_the_plans_cost():

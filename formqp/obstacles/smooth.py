@@ -77,8 +77,8 @@ from .setup import (
 )
 from .smooth_polish import polish_smooth
 
-__all__ = ["REFINE_QPS", "REFINE_ROUTES", "SMOOTH_ROUTES", "WIDEN_CELLS", "plan_smooth_global",
-           "rest_timing", "smooth_route_qp"]
+__all__ = ["POLISH_ROUTES", "POLISH_WITHIN", "REFINE_QPS", "REFINE_ROUTES", "SMOOTH_ROUTES",
+           "WIDEN_CELLS", "plan_smooth_global", "rest_timing", "smooth_route_qp"]
 
 #: Routes sought by each search for alternatives (twice the velocity mode's
 #: :data:`.global_mode.ROUTES`: a smooth plan's cost depends far more on the route,
@@ -90,6 +90,13 @@ SMOOTH_ROUTES = 2 * ROUTES
 #: connect on a triangle through a gap; 4380, the 30 time phases of a moving obstacle,
 #: widened to 14982 and exhausted memory). Beyond it the routes use the plain cells.
 WIDEN_CELLS = 600
+#: Route plans polished (:func:`_polish_starts`): the cheapest, and the next cheapest
+#: that cost at most ``POLISH_WITHIN`` times as much. Each polish takes about a second
+#: where the cells and routes take ten or more; from door_pipe's cheapest route plan at
+#: K = 100 the polish stopped at 0.19622, from the second (1.10 times dearer) at
+#: 0.194806, IPOPT's cost.
+POLISH_ROUTES = 3
+POLISH_WITHIN = 1.25
 #: Route plans whose switch nodes are refined (the cheapest first), and the QPs
 #: each refinement may solve (:func:`.routes.refine_switches`).
 REFINE_ROUTES = 3
@@ -277,6 +284,14 @@ def _route_plans(problem: ReducedProblem, dp: Any, cells: CellSet, found: list[R
     return sorted(refined + plans[REFINE_ROUTES:], key=lambda rp: rp.cost), count
 
 
+def _polish_starts(plans: list[RoutePlan], chosen: RoutePlan) -> list[RoutePlan]:
+    """The route plans the polish starts from: ``chosen`` (the cheapest that passed the
+    dense check), then up to :data:`POLISH_ROUTES` − 1 more among the next cheapest that
+    cost at most :data:`POLISH_WITHIN` times as much."""
+    rest = [rp for rp in plans if rp is not chosen and rp.cost <= POLISH_WITHIN * chosen.cost]
+    return [chosen, *rest[:POLISH_ROUTES - 1]]
+
+
 def _polish_refused(problem: ReducedProblem, body: NDArray | None, polished: Plan,
                     route_cost: float, tol: float) -> str:
     """Why the polished plan does not replace the route plan ("" when it does): it
@@ -378,10 +393,10 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
             f"is no proof that no plan exists: allow more time or more steps", None)
     t = time.perf_counter()
     budget = POLISH_STEPS if polish_steps is None else polish_steps
-    assert chosen.solution.x is not None
+    starts = _polish_starts(plans, chosen)
     polished, error, steps = polish_smooth(
-        problem, base, chosen.solution.x, (shape, body_arr, length), run, options, budget,
-        chosen.cost)
+        problem, base, [rp.solution.x for rp in starts if rp.solution.x is not None],
+        (shape, body_arr, length), run, options, budget, chosen.cost)
     if polished is not None:
         error = _polish_refused(problem, body_arr, polished, chosen.cost, TOL * length)
         if error:
@@ -395,7 +410,7 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
         route_cost=chosen.cost, polished=polished is not None,
         polish_steps=steps, polish_error=error,
         cells_time=t_cells, graph_time=t_graph, route_time=t_route, polish_time=t_polish,
-        polish_qps=steps, polishes=1 if budget > 0 else 0)
+        polish_qps=steps, polishes=len(starts) if budget > 0 else 0)
     plan = polished if polished is not None else recover(base, chosen.solution)
     return replace(plan, constraints=problem.constraints, body=body_arr, mode="global",
                    route=info)

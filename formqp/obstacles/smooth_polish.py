@@ -20,7 +20,6 @@ caller keeps the route plan when the polish fails or costs more.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -29,19 +28,27 @@ from numpy.typing import NDArray
 
 from ..errors import InfeasibleError, SolverError
 from ..model.problem import ReducedProblem
+from ..model.regions import Obstacle
 from ..qp.acceleration import AccelerationIndex, AccelerationQP
 from ..qp.assembly import QP, IndexMap
 from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
 from ..solvers.base import Solution
 from .exact import run_exact
+from .searches import line_search
 from .setup import GEOMETRIC, ControlPoses, Setup
+from .step import Run
 
-__all__ = ["PENALTY", "control_qp", "polish_smooth"]
+__all__ = ["PENALTY", "SEARCH", "control_qp", "polish_smooth"]
 
 #: The exact penalty μ, times the cost scale (the route plan's cost) per length scale
 #: (the exact mode's choice).
 PENALTY = 1e3
+#: Whether the cheapest converged run is followed by the line-pattern search: each
+#: obstacle's lines shifted one interval either way (on door_pipe at K = 100 the
+#: polish of the cheapest route plan stopped at 0.19622, its search reached 0.19478,
+#: IPOPT 0.19481).
+SEARCH = True
 
 #: The label of the rows that define the middle control points.
 MIDDLE = "Bézier middle control points"
@@ -89,11 +96,14 @@ def _wide(M: sp.spmatrix, n: int) -> sp.csr_matrix:
     return sp.csr_matrix((M.data, M.indices, M.indptr), shape=(M.shape[0], n))
 
 
-def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[np.float64],
+def polish_smooth(problem: ReducedProblem, base: AccelerationQP,
+                  starts: list[NDArray[np.float64]],
                   geometry: tuple[NDArray, NDArray | None, float], solve: Any,
-                  settings: dict[str, Any], budget: int, cost_scale: float
-                  ) -> tuple[Plan | None, str, int]:
-    """The exact mode on the smooth problem from the route plan's QP vector ``start``.
+                  settings: dict[str, Any], budget: int, cost_scale: float,
+                  search: bool = SEARCH) -> tuple[Plan | None, str, int]:
+    """The exact mode on the smooth problem from route plans' QP vectors ``starts``;
+    from the cheapest plan it converges to, the line-pattern search
+    (:func:`.searches.line_search`) when ``search``.
 
     Parameters
     ----------
@@ -101,26 +111,30 @@ def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[
         With its geometric constraints (convex regions and obstacles).
     base : AccelerationQP
         The smooth problem without them.
-    start : ndarray
-        A QP vector of ``base`` (the route plan's).
+    starts : list of ndarray
+        QP vectors of ``base`` (route plans').
     geometry : (shape, body, length)
         The protected shape's body-frame vertices, the carried body and the length
         scale.
     solve, settings
         The backend (a callable taking a QP and settings) and its settings.
     budget : int
-        Convex steps allowed.
+        Convex steps allowed to the run from each start, and to the search.
     cost_scale : float
         The cost scale of the penalty and of the stationarity test (the route plan's
         cost).
+    search : bool
+        Whether to run the line-pattern search.
 
     Returns
     -------
     (Plan or None, str, int)
-        The polished plan (``scp`` filled in) if the run converged and passed the
+        The polished plan (``scp`` filled in) if a run converged and passed the
         dense check, else None and why (a step QP without a usable answer too); and
-        the convex steps taken.
+        the convex steps taken in all.
     """
+    if budget <= 0:
+        return None, "no polish: a step budget of 0", 0
     shape, body, length = geometry
     qp, control = control_qp(base, problem)
     labels = {id(c): len(base.labels) + 1 + i for i, c in enumerate(
@@ -128,22 +142,36 @@ def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[
     setup = Setup(problem=problem, base=qp, shape=shape, body=body, labels=labels,
                   solve=solve, settings=settings, cost_scale=cost_scale,
                   length_scale=length, poses=control)
-    velocity, rate = base.velocities(start)
-    c0, th0 = control.poses(start[base.index.centroid], start[base.index.heading], velocity,
-                            rate)
     penalty = PENALTY * cost_scale / length
-    if budget <= 0:
-        return None, "no polish: a step budget of 0", 0
-    try:
-        run = run_exact(setup, c0, th0, [], penalty, max_steps=budget, screen=True)
-    except (InfeasibleError, SolverError) as exc:
-        # A step QP without a usable answer: a failure of the polish, never a verdict
-        # on the problem (the route plan is a plan).
-        return None, f"{type(exc).__name__}: {exc}", setup.steps
-    if not run.converged:
-        why = (f"the polish did not converge in {setup.steps} convex steps (violation "
-               f"{run.violation:.3g} m{', ' + run.worst if run.worst else ''})")
-        return None, why, setup.steps
+    best: Run | None = None
+    errors: list[str] = []
+    for start in starts:
+        velocity, rate = base.velocities(start)
+        c0, th0 = control.poses(start[base.index.centroid], start[base.index.heading],
+                                velocity, rate)
+        try:
+            run = run_exact(setup, c0, th0, [], penalty, max_steps=budget, screen=True)
+        except (InfeasibleError, SolverError) as exc:
+            # A step QP without a usable answer: a failure of the polish, never a
+            # verdict on the problem (the route plan is a plan).
+            errors.append(f"{type(exc).__name__}: {exc}")
+            continue
+        if not run.converged:
+            errors.append(f"a polish did not converge in {budget} convex steps (violation "
+                          f"{run.violation:.3g} m{', ' + run.worst if run.worst else ''})")
+        elif best is None or run.cost < best.cost:
+            best = run
+    if best is None:
+        return None, "; ".join(errors), setup.steps
+    shifts = 0
+    if search and any(isinstance(c, Obstacle) for c in problem.constraints):
+        best, shifts = line_search(setup, best, [], penalty, setup.steps + budget)
+    return _plan_of(problem, base, setup, best, penalty, shifts), "", setup.steps
+
+
+def _plan_of(problem: ReducedProblem, base: AccelerationQP, setup: Setup, run: Run,
+             penalty: float, shifts: int) -> Plan:
+    """The plan of a converged run, with its :class:`SCPInfo`."""
     # The step's vector starts with the smooth QP's own (the poses, rates and cone
     # auxiliaries): the plan reads it through ``base``'s index. Not recover(): the dense
     # check, not the last step's QP status, says whether the plan holds.
@@ -151,13 +179,12 @@ def polish_smooth(problem: ReducedProblem, base: AccelerationQP, start: NDArray[
     assert solution.x is not None
     centroid, heading = base.unpack(solution.x)
     velocity, rate = base.velocities(solution.x)
-    plan = Plan(formation=problem.formation, times=problem.times, centroid=centroid,
-                heading=heading, solution=solution, constraints=problem.constraints,
-                centroid_rate=velocity, heading_rate=rate)
     info = SCPInfo(
         mode="exact", converged=True, iterations=setup.steps, accepted=run.accepted,
         trust_region=run.trust, qp_time=setup.qp_time, max_violation=run.violation,
-        penalty=penalty, history=tuple(run.history),
+        penalty=penalty, history=tuple(run.history), line_shifts_tried=shifts,
         qp_status=f"{solution.solver}: {solution.status.value} ({solution.native_status})",
         qp_statuses=tuple(sorted(setup.statuses.items())))
-    return replace(plan, scp=info), "", setup.steps
+    return Plan(formation=problem.formation, times=problem.times, centroid=centroid,
+                heading=heading, solution=solution, constraints=problem.constraints,
+                centroid_rate=velocity, heading_rate=rate, scp=info)
