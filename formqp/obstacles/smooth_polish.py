@@ -12,7 +12,9 @@ with the steps; its rows at both ends of the three edges of the interval's contr
 triangle, each linearised in θ with the sagitta margin, with the remainder bounds on a
 retry and an exact penalty. A line that keeps the three edges clear keeps the triangle
 clear, and the quadratic piece stays in it: clear between nodes too, exactly (see
-:mod:`.setup`). The dense check on the quadratic pieces decides convergence.
+:mod:`.setup`). The dense check on the quadratic pieces decides convergence. The runs
+start from one or more route plans; the cheapest converged one is followed by the
+line-pattern search of :mod:`.searches`, as in the velocity mode.
 
 Every step is the smooth QP, so the velocities are continuous by construction. The
 caller keeps the route plan when the polish fails or costs more.
