@@ -7,7 +7,9 @@ the full double-integrator problem with obstacle rows solved by IPOPT
 the velocity plan round the same obstacles (an independent start); the gaps are
 ``route / IPOPT − 1`` and ``polished / IPOPT − 1``, with every time from this one run
 (the route time is the cells, routes and route QPs; the polish time the polish's
-alone). Each case runs once.
+alone). ``IPOPT+`` is IPOPT started from the polished plan's agent paths: where it
+agrees with the polished plan, that is a local optimum of the same problem. Each case
+runs once.
 
     PYTHONPATH=$PWD python scripts/smooth_gap.py [--quick]
 """
@@ -72,7 +74,8 @@ def main() -> None:
     names = [n for n in (list(CASES)[:2] if args.quick else CASES) if args.only in n
              and not (args.skip_slow and "K = 100" in n)]
     print(f"{'case':<34} {'K':>3} {'free':>8} {'route':>9} {'polished':>9} {'IPOPT':>9} "
-          f"{'route gap':>9} {'gap':>7} {'route s':>8} {'polish s':>8} {'IPOPT s':>8}")
+          f"{'route gap':>9} {'gap':>7} {'route s':>8} {'polish s':>8} {'IPOPT s':>8} "
+          f"{'IPOPT+':>9}")
     for name in names:
         start, goal, duration, steps, cons = CASES[name]
         free = formqp.plan(start, goal, duration, steps, dynamics="acceleration")
@@ -85,13 +88,19 @@ def main() -> None:
         ref = solve_full_acceleration(start, goal, duration, steps, constraints=cons,
                                       initial=velocity.positions)
         t_ipopt = time.perf_counter() - t
-        flag = "" if ref.success else f"  (IPOPT: {ref.status})"
+        # IPOPT again from the polished plan: a local optimum of the same problem stays
+        # put, so a polished plan below the first IPOPT run is a better local optimum
+        # (not a constraint the polish missed) when this one agrees with it.
+        again = solve_full_acceleration(start, goal, duration, steps, constraints=cons,
+                                        initial=smooth.positions)
+        flag = "" if ref.success and again.success else \
+            f"  (IPOPT: {ref.status}, from the polished plan: {again.status})"
         flag += "" if info.polished else f"  (route plan kept: {info.polish_error})"
         print(f"{name:<34} {steps:>3} {free.cost:>8.4f} {info.route_cost:>9.4f} "
               f"{smooth.cost:>9.4f} {ref.cost:>9.4f} "
               f"{100 * (info.route_cost / ref.cost - 1.0):>8.1f}% "
               f"{100 * (smooth.cost / ref.cost - 1.0):>6.2f}% {t_route:>8.2f} "
-              f"{info.polish_time:>8.2f} {t_ipopt:>8.2f}{flag}")
+              f"{info.polish_time:>8.2f} {t_ipopt:>8.2f} {again.cost:>9.4f}{flag}")
 
 
 if __name__ == "__main__":
