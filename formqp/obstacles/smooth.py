@@ -82,7 +82,7 @@ __all__ = ["POLISH_ROUTES", "POLISH_WITHIN", "REFINE_QPS", "REFINE_ROUTES", "SMO
 
 #: Routes sought by each search for alternatives (twice the velocity mode's
 #: :data:`.global_mode.ROUTES`: a smooth plan's cost depends far more on the route,
-#: and the polish starts from the cheapest route plan only; on the pipe through a thin
+#: and the polish starts from the cheapest few route plans; on the pipe through a thin
 #: door the route plans cost 14.4 with 10 routes and 36.0 with 5, IPOPT 6.27).
 SMOOTH_ROUTES = 2 * ROUTES
 #: Cells widened (:func:`.cells.widened`) up to this many plain cells: the crossing
@@ -326,9 +326,10 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
         As for :func:`.global_mode.plan_global` (``routes`` default
         :data:`SMOOTH_ROUTES`).
     polish_steps : int, optional
-        Convex steps allowed to the polish (default :data:`.global_mode.POLISH_STEPS`);
-        a polish that has not converged when they run out gives nothing and the
-        route plan stands.
+        Convex steps allowed to each run of the polish (one per route plan it starts
+        from, :func:`_polish_starts`) and to its line-pattern search (default
+        :data:`.global_mode.POLISH_STEPS`); a run that has not converged when they run
+        out gives nothing, and when none converged the route plan stands.
 
     Returns
     -------
