@@ -115,7 +115,9 @@ def test_failed_polish_keeps_the_route_plan(budget, door20):
     assert p.cost == pytest.approx(p.route.route_cost, rel=1e-12)
     assert _clearance(replace(p, constraints=tuple(DOOR)), DOOR) <= 1e-9
     assert door20.route.polished
-    assert door20.route.route_cost == pytest.approx(p.cost, rel=1e-9)
+    # The route plan that stands has its switches refined: no dearer than the one the
+    # polish started from.
+    assert p.cost <= door20.route.route_cost * (1 + 1e-9)
     assert door20.cost <= p.cost
 
 

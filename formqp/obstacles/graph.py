@@ -169,9 +169,34 @@ def with_end_cells(cells: CellSet, ends: Sequence[Cell], tol: float,
     return joined, (pairs, points)
 
 
+#: A cell with at most this many vertices (crossings, start, goal) joins every pair;
+#: beyond it each vertex joins its NEAREST nearest (see :func:`_pairs`).
+DENSE_UP_TO, NEAREST = 48, 12
+
+
 def metric(width: int, scale: float) -> NDArray[np.float64]:
     """Weights of a pose's coordinates ``(x, y[, z], θ)`` in the scaled distance."""
     return np.r_[np.ones(width - 1), scale]
+
+
+def _pairs(pts: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The pairs ``a < b`` of a cell's vertices that get an edge: all of them, or with
+    more than :data:`DENSE_UP_TO` vertices each one's :data:`NEAREST` nearest and the
+    vertex nearest their mean (which keeps the cell's vertices connected). A path
+    between two far vertices then hops through others of the same convex cell: it stays
+    in the cell and is a little longer, where all pairs would be quadratic in the
+    vertices (widened cells overlap many others: 6.7 million edges for 968 cells)."""
+    g = pts.shape[0]
+    if g <= DENSE_UP_TO:
+        return np.triu_indices(g, 1)
+    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+    near = np.argpartition(d, NEAREST, axis=1)[:, :NEAREST + 1]
+    hub = int(np.argmin(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))
+    a = np.r_[np.repeat(np.arange(g), NEAREST + 1), np.full(g, hub)]
+    b = np.r_[near.ravel(), np.arange(g)]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = np.unique(lo[lo < hi].astype(np.int64) * g + hi[lo < hi])
+    return key // g, key % g
 
 
 def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, float],
@@ -209,11 +234,12 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
     cell_of, vert_of = cell_of[order], vert_of[order]
     cuts = np.flatnonzero(np.diff(cell_of)) + 1
     heads, tails, owner = [], [], []
+    weigh = metric(pts.shape[1], scale)
     for group, ci in zip(np.split(vert_of, cuts), cell_of[np.r_[0, cuts]] if cell_of.size
                          else [], strict=True):
         if group.size < 2:
             continue
-        a, b = np.triu_indices(group.size, 1)
+        a, b = _pairs(pts[group] * weigh)
         heads.append(group[a])
         tails.append(group[b])
         owner.append(np.full(a.size, ci))

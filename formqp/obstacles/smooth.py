@@ -252,8 +252,7 @@ def _route_plans(problem: ReducedProblem, dp: Any, cells: CellSet, found: list[R
 
     Each route's switches start from two splits, the cheaper kept: the route's length
     up to each crossing, and the velocity route plan's own split (its QP has linear
-    rows only: cheap), both at the rest-to-rest timing when the ends are at rest. The
-    cheapest few are refined by :func:`.routes.refine_switches`."""
+    rows only: cheap), both at the rest-to-rest timing when the ends are at rest."""
     base, bare = qps
     at_rest = not (np.any(dp.start_velocity) or np.any(dp.goal_velocity))
     timing = rest_timing if at_rest else None
@@ -277,11 +276,32 @@ def _route_plans(problem: ReducedProblem, dp: Any, cells: CellSet, found: list[R
         got = [rp for rp in got if rp.feasible]
         if got:
             plans.append(min(got, key=lambda rp: rp.cost))
-    plans.sort(key=lambda rp: rp.cost)
+    return sorted(plans, key=lambda rp: rp.cost), count
+
+
+def _refined(plans: list[RoutePlan], base: QP, cells: CellSet, solve: Any
+             ) -> tuple[list[RoutePlan], int]:
+    """The cheapest few route plans with their switch nodes refined by
+    :func:`.routes.refine_switches`, all cheapest first, and the QPs that took. Only
+    for a route plan that is returned as it is: a polished plan does not depend on
+    the switches (on the smooth-gap cases the same polished costs without it, in half
+    the route time)."""
     refined = [refine_switches(base, cells, rp, solve, REFINE_QPS, build=smooth_route_qp,
                                price=_price) for rp in plans[:REFINE_ROUTES]]
-    count += sum(a.qps - b.qps for a, b in zip(refined, plans, strict=False))
-    return sorted(refined + plans[REFINE_ROUTES:], key=lambda rp: rp.cost), count
+    extra = sum(a.qps - b.qps for a, b in zip(refined, plans, strict=False))
+    return sorted(refined + plans[REFINE_ROUTES:], key=lambda rp: rp.cost), extra
+
+
+def _clear_plan(problem: ReducedProblem, base: AccelerationQP, body: NDArray | None,
+                plans: list[RoutePlan], tol: float) -> RoutePlan | None:
+    """The cheapest route plan that passes the dense check (clear by construction; the
+    check guards the construction itself)."""
+    for rp in plans:
+        assert rp.solution.x is not None
+        rates = base.velocities(rp.solution.x)
+        if dense_violation(problem, body, rp.centroid, rp.heading, rates)[0] <= tol:
+            return rp
+    return None
 
 
 def _polish_starts(plans: list[RoutePlan], chosen: RoutePlan) -> list[RoutePlan]:
@@ -376,15 +396,7 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
         t_cells, t_graph = t_cells + wide[3], t_graph + wide[4]
     t = time.perf_counter()
     plans, qps = _route_plans(problem, dp, cells, found, scale, solve, (base, bare))
-    chosen = None
-    for rp in plans:
-        # Clear by construction; the dense check guards the construction itself.
-        assert rp.solution.x is not None
-        rates = base.velocities(rp.solution.x)
-        if dense_violation(problem, body_arr, rp.centroid, rp.heading, rates)[0] \
-                <= TOL * length:
-            chosen = rp
-            break
+    chosen = _clear_plan(problem, base, body_arr, plans, TOL * length)
     t_route = time.perf_counter() - t
     if chosen is None:
         raise ConvergenceError(
@@ -403,6 +415,13 @@ def plan_smooth_global(problem: ReducedProblem, solver: str = AUTO,
         if error:
             polished = None
     t_polish = time.perf_counter() - t
+    if polished is None:
+        # The route plan stands: its switch nodes are worth refining now.
+        t = time.perf_counter()
+        plans, extra = _refined(plans, base, cells, solve)
+        qps += extra
+        chosen = _clear_plan(problem, base, body_arr, plans, TOL * length) or chosen
+        t_route += time.perf_counter() - t
     ids = chosen.route.cells
     info = RouteInfo(
         cells=len(cells), slice_width=w, route=ids,
