@@ -171,7 +171,7 @@ def with_end_cells(cells: CellSet, ends: Sequence[Cell], tol: float,
 
 #: A cell with at most this many vertices (crossings, start, goal) joins every pair;
 #: beyond it each vertex joins its NEAREST nearest (see :func:`_pairs`).
-DENSE_UP_TO, NEAREST = 48, 12
+DENSE_UP_TO, NEAREST = 16, 8
 
 
 def metric(width: int, scale: float) -> NDArray[np.float64]:
