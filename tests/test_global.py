@@ -265,3 +265,30 @@ def test_an_end_against_a_wall_has_a_route(gap):
     p = formqp.plan(start, goal, duration=5, steps=20, constraints=[room, box])
     assert p.cost == pytest.approx(formqp.closed_form(start, goal, 5, 20).cost, rel=1e-7)
     assert max(p.violations.values()) <= 1e-9
+
+
+@pytest.mark.parametrize("count, apart", [(5, 0.0), (16, 0.0), (17, 0.0), (400, 0.0),
+                                          (60, 100.0)])
+def test_a_cells_vertices_stay_connected_and_keep_their_nearest(count, apart):
+    """Beyond DENSE_UP_TO vertices a cell joins each to its nearest ones and a hub, not
+    every pair: the vertices must stay connected (a path hops through the same convex
+    cell; two far clusters have nearest neighbours only among themselves) and each
+    keeps its edge to its nearest neighbour."""
+    from scipy.sparse import csgraph, csr_matrix
+
+    from formqp.obstacles import graph
+    pts = np.random.default_rng(count).normal(size=(count, 3))
+    pts[count // 2:] += apart
+    a, b = graph.cell_pairs(pts)
+    assert np.all(a < b) and len(set(zip(a.tolist(), b.tolist(), strict=True))) == a.size
+    if count <= graph.DENSE_UP_TO:
+        assert a.size == count * (count - 1) // 2
+    else:
+        assert a.size < count * (count - 1) // 2
+    adj = csr_matrix((np.ones(a.size), (a, b)), shape=(count, count))
+    assert csgraph.connected_components(adj, directed=False)[0] == 1
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=2) + np.diag(np.full(count, np.inf))
+    nearest = d.argmin(axis=1)
+    pairs = set(zip(a.tolist(), b.tolist(), strict=True))
+    assert all((min(i, j), max(i, j)) in pairs for i, j in enumerate(nearest.tolist()))
+

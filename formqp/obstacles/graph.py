@@ -33,8 +33,8 @@ from scipy.sparse import csgraph
 
 from .cells import Cell, CellSet
 
-__all__ = ["DETOUR", "Graph", "Route", "cell_routes", "crossings", "metric", "route_graph",
-           "with_end_cells"]
+__all__ = ["DENSE_UP_TO", "DETOUR", "NEAREST", "Graph", "Route", "cell_pairs", "cell_routes",
+           "crossings", "metric", "route_graph", "with_end_cells"]
 
 #: Weight factor on the cells of every route found, before the next search.
 DETOUR = 3.0
@@ -170,7 +170,7 @@ def with_end_cells(cells: CellSet, ends: Sequence[Cell], tol: float,
 
 
 #: A cell with at most this many vertices (crossings, start, goal) joins every pair;
-#: beyond it each vertex joins its NEAREST nearest (see :func:`_pairs`).
+#: beyond it each vertex joins its NEAREST nearest (see :func:`cell_pairs`).
 DENSE_UP_TO, NEAREST = 16, 8
 
 
@@ -179,7 +179,7 @@ def metric(width: int, scale: float) -> NDArray[np.float64]:
     return np.r_[np.ones(width - 1), scale]
 
 
-def _pairs(pts: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+def cell_pairs(pts: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The pairs ``a < b`` of a cell's vertices that get an edge: all of them, or with
     more than :data:`DENSE_UP_TO` vertices each one's :data:`NEAREST` nearest and the
     vertex nearest their mean (which keeps the cell's vertices connected). A path
@@ -239,7 +239,7 @@ def _graph(cells: CellSet, start: tuple[NDArray, float], goal: tuple[NDArray, fl
                          else [], strict=True):
         if group.size < 2:
             continue
-        a, b = _pairs(pts[group] * weigh)
+        a, b = cell_pairs(pts[group] * weigh)
         heads.append(group[a])
         tails.append(group[b])
         owner.append(np.full(a.size, ci))
