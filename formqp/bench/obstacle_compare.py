@@ -192,7 +192,7 @@ def _formqp_row(s: Scenario, steps: int, method: str, solver: str, time_limit: f
         if not info.converged:
             row["status"] = "not converged"
     elif p is not None and p.route is not None:
-        # A route plan without a polish (smooth and some 3-D plans): its QPs are the
+        # A route plan that no polish replaced (smooth or 3-D plans): its QPs are the
         # steps, there is nothing to converge, and the dense check is the plan's own.
         row.update(iterations=p.route.route_qps + p.route.polish_qps, converged=True,
                    cost=p.cost, max_violation=max(p.violations.values(), default=0.0))
