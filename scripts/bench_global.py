@@ -55,12 +55,10 @@ LEVERS = {
     "reach": ("formqp.obstacles.modes", "REACH"),
     "resplit_within": ("formqp.obstacles.global_mode", "RESPLIT_WITHIN"),
     "shift_reach": ("formqp.obstacles.searches", "SHIFT_REACH"),
-    "shift_tol": ("formqp.obstacles.searches", "SHIFT_TOL"),
 }
 #: A lever's setting when on (off: False, or None for a threshold, or OFF's value).
 ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,
-      "reach": 10.0, "resplit_within": 1.5, "shift_reach": 3.0,
-      "shift_tol": 1e-5}
+      "reach": 10.0, "resplit_within": 1.5, "shift_reach": 3.0}
 OFF: dict[str, object] = {}
 
 

@@ -186,7 +186,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     backend per step, shifts only of touched obstacles, a wider first line trust
     region from a plan, a later start's first run stopped once out of reach of the
     best plan, switches moved only on routes near the cheapest, a shifted pattern's
-    run stopped once out of reach and converged loosely)
+    run stopped once out of reach)
     on, or off as before them."""
     from formqp import planner
     from formqp.obstacles import exact, modes, searches
@@ -199,7 +199,6 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(modes, "REACH", 10.0 if on else None)
     monkeypatch.setattr(global_mode, "RESPLIT_WITHIN", 1.5 if on else None)
     monkeypatch.setattr(searches, "SHIFT_REACH", 3.0 if on else None)
-    monkeypatch.setattr(searches, "SHIFT_TOL", 1e-5 if on else None)
 
 
 @pytest.mark.parametrize("case, steps", [

@@ -242,15 +242,13 @@ def run_exact(setup: Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
            trust: float = TRUST_START, angles: NDArray | None = None,
            screen: bool = False, beat: float | None = None,
-           reach: float | None = None, stationary: float = STATIONARY_TOL) -> Run:
+           reach: float | None = None) -> Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
     else from the geometry of the start; with ``screen``, far region rows are left
     out of the steps (:data:`SCREEN`); with ``beat``, the run stops unconverged once
     it is :func:`_hopeless` of a cost below it, or with ``reach`` too once it is
-    :func:`_out_of_reach` of it; it has
-    converged once a step predicts less than ``stationary`` (relative to the cost
-    scale) and the plan is clear."""
+    :func:`_out_of_reach` of it."""
     c, th = centroid.copy(), heading.copy()
     rows, lines = build_rows(setup, c, th, switches, conservative=False)
     if angles is not None:
@@ -260,7 +258,7 @@ def run_exact(setup: Setup, centroid: NDArray, heading: NDArray,
         and PLAN_LINE_TRUST is not None else LINE_TRUST_START
     st = _State(c, th, rows, lines, _merit(setup, rows, c, th, penalty), trust,
                 line_trust if lines.size else 0.0, screen=screen)
-    tol = stationary * setup.cost_scale
+    tol = STATIONARY_TOL * setup.cost_scale
     floor = 1e-6 * setup.length_scale
     limit = setup.steps + max_steps
     trial: _Trial | None = None

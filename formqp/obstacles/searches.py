@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from ..errors import ConvergenceError, InfeasibleError, SolverError
 from ..model.regions import Obstacle
-from .exact import STATIONARY_TOL, run_exact
+from .exact import run_exact
 from .rows import Lines, Rows, build_rows
 from .setup import Setup
 from .step import Run
@@ -58,11 +58,6 @@ ACTIVE_WITHIN: float | None = 1e-3
 #: this times what its last three accepted steps gained (:func:`.exact._out_of_reach`):
 #: its steps gain less and less as it converges. None: only :data:`HOPELESS`.
 SHIFT_REACH: float | None = 3.0
-#: A shifted pattern's run converges at this predicted decrease (relative to the cost
-#: scale), looser than a plan's own; the best plan the search ends on, if it came
-#: from such a run, is then converged at the usual tolerance. None: the usual one.
-SHIFT_TOL: float | None = 1e-5
-
 #: A run of a mode for switch nodes, from a route, with a step budget.
 Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], Run]
 
@@ -133,29 +128,13 @@ def line_search(setup: Setup, best: Run, switches: list[list[int]],
                              max_steps=min(SHIFT_STEPS, limit - setup.steps),
                              angles=lines.shifted(obstacle, by), screen=True,
                              beat=beat if HOPELESS else None,
-                             reach=SHIFT_REACH if HOPELESS else None,
-                             stationary=SHIFT_TOL or STATIONARY_TOL)
+                             reach=SHIFT_REACH if HOPELESS else None)
             except (InfeasibleError, SolverError):
                 continue  # a pattern that does not work out; the best plan stands
             if res.converged and res.cost < beat:
                 best, improved, last = res, True, (obstacle, by)
                 break
-    if last is not None and SHIFT_TOL is not None and setup.steps < limit:
-        best = _finish(setup, best, switches, penalty, limit)
     return best, shifts
-
-
-def _finish(setup: Setup, best: Run, switches: list[list[int]], penalty: float,
-            limit: int) -> Run:
-    """``best`` (from a shifted pattern's run, converged at :data:`SHIFT_TOL`) run on
-    from its poses and lines to the usual tolerance; ``best`` if that fails or costs
-    more."""
-    try:
-        res = run_exact(setup, best.centroid, best.heading, switches, penalty,
-                        max_steps=limit - setup.steps, angles=best.angles, screen=True)
-    except (InfeasibleError, SolverError):
-        return best
-    return res if res.converged and res.cost <= best.cost else best
 
 
 def _touched(setup: Setup, rows: Rows, lines: Lines, best: Run, n_obstacles: int
