@@ -58,6 +58,7 @@ ACTIVE_WITHIN: float | None = 1e-3
 #: this times what its last three accepted steps gained (:func:`.exact._out_of_reach`):
 #: its steps gain less and less as it converges. None: only :data:`HOPELESS`.
 SHIFT_REACH: float | None = 3.0
+
 #: A run of a mode for switch nodes, from a route, with a step budget.
 Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], Run]
 

@@ -50,7 +50,7 @@ from ..errors import ConvergenceError, SolverError
 from ..model.dynamics import acceleration_problem
 from ..model.problem import ReducedProblem
 from ..qp.acceleration import AccelerationQP, SmoothQuantities, assemble_acceleration
-from ..qp.assembly import QP, assemble
+from ..qp.assembly import QP, assemble, stack_csc
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan, recover
 from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
@@ -147,7 +147,7 @@ def smooth_route_qp(base: QP, cells: CellSet, route: Route, switches: tuple[int,
     extra, lo, hi = _merged(sp.vstack(blocks, format="csr"), np.concatenate(lower),
                             np.concatenate(upper), TOL * _length(base))
     label = len(base.labels)
-    return replace(base, A=sp.vstack([base.A, extra], format="csc"),
+    return replace(base, A=stack_csc([base.A, extra]),
                    l=np.concatenate([base.l, lo]), u=np.concatenate([base.u, hi]),
                    row_owner=np.concatenate([base.row_owner, np.full(extra.shape[0], label)]),
                    # Metres and radians: the user's units.
