@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -27,7 +26,8 @@ from numpy.typing import NDArray
 
 from ..errors import InfeasibleError, SolverError
 from ..geometry import rotation_matrix, sagitta
-from ..qp.assembly import QP, stack_csc
+from ..qp.assembly import QP
+from ..qp.rows import entry_columns
 from ..solvers.base import Solution, Status
 from .rows import Lines, Rows
 from .setup import Setup
@@ -95,23 +95,49 @@ class StepColumns:
 
 
 class _Triplets:
-    """Sparse entries of a block of rows, gathered part by part."""
+    """Sparse entries of a block of ``m`` rows, gathered part by part. A step's blocks
+    are joined by :func:`_join` into one matrix: one scipy construction per matrix
+    and step, since a construction costs more than the arithmetic of a block."""
 
-    def __init__(self) -> None:
+    def __init__(self, m: int) -> None:
+        self.m = m
         self.r: list[NDArray] = []
         self.c: list[NDArray] = []
         self.v: list[NDArray] = []
+
+    @classmethod
+    def of(cls, M: sp.spmatrix) -> _Triplets:
+        """The entries of a sparse matrix."""
+        out = cls(M.shape[0])
+        if M.format == "csc":
+            out.add(M.indices, entry_columns(M), M.data)
+        else:
+            coo = M.tocoo()
+            out.add(coo.row, coo.col, coo.data)
+        return out
 
     def add(self, rows: NDArray, cols: NDArray, vals: NDArray | float) -> None:
         self.r.append(np.asarray(rows))
         self.c.append(np.asarray(cols))
         self.v.append(np.broadcast_to(vals, np.shape(rows)).astype(float))
 
-    def matrix(self, shape: tuple[int, int]) -> sp.csr_matrix:
-        if not self.r:
-            return sp.csr_matrix(shape)
-        return sp.csr_matrix((np.concatenate(self.v), (np.concatenate(self.r),
-                                                       np.concatenate(self.c))), shape=shape)
+
+def _join(blocks: list[_Triplets], n: int) -> sp.csc_matrix:
+    """The blocks one above the other, ``n`` columns wide, as one CSC matrix (entries
+    on one place add up)."""
+    r: list[NDArray] = []
+    c: list[NDArray] = []
+    v: list[NDArray] = []
+    start = 0
+    for block in blocks:
+        r.extend(x + start for x in block.r)
+        c.extend(block.c)
+        v.extend(block.v)
+        start += block.m
+    if not r:
+        return sp.csc_matrix((start, n))
+    return sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
+                         shape=(start, n))
 
 
 @dataclass
@@ -121,9 +147,9 @@ class _Parts:
     cols: StepColumns
     main: _Triplets                   # the geometric rows, one per entry of ``rows``
     rhs: NDArray[np.float64]          # their upper bounds
-    blocks: list[tuple[sp.csr_matrix, NDArray, NDArray, str]] = field(default_factory=list)
+    blocks: list[tuple[_Triplets, NDArray, NDArray, str]] = field(default_factory=list)
     # Rotated cones v >= d², d = d_rows x + d_off, for the remainder bounds.
-    squares: list[tuple[sp.csr_matrix, NDArray, NDArray]] = field(default_factory=list)
+    squares: list[tuple[_Triplets, NDArray, NDArray]] = field(default_factory=list)
 
 
 def _segments(setup: Setup) -> int:
@@ -153,7 +179,7 @@ def _linearised(setup: Setup, rows: Rows, heading: NDArray, cols: StepColumns,
     grad = np.einsum("ra,ra->r", rows.normal, np.stack([-rb[:, 1], rb[:, 0]], axis=1))
     rhs = rows.bound - np.einsum("ra,ra->r", rows.normal, rb) + grad * th
     rhs -= BACKOFF * setup.length_scale
-    main = _Triplets()
+    main = _Triplets(R)
     every = np.arange(R)
     main.add(every, index.centroid[rows.node, 0], rows.normal[:, 0])
     main.add(every, index.centroid[rows.node, 1], rows.normal[:, 1])
@@ -185,7 +211,7 @@ def _turning(setup: Setup, parts: _Parts, rows: Rows, rb: NDArray, centroid: NDA
     for the product of the two moves, ``|b| (q_k + e_ℓ)`` for the rotation (a function
     of ``θ − ψ``), and ``+ |o − o_c| e_ℓ / 2`` on the obstacle's rows.
     """
-    cols, n, nl = parts.cols, parts.cols.n, lines.size
+    cols, nl = parts.cols, lines.size
     L = setup.length_scale
     xi, beta, e, f = cols.xi.start, cols.beta.start, cols.e.start, cols.f.start
     on = np.flatnonzero(rows.line >= 0)
@@ -204,7 +230,7 @@ def _turning(setup: Setup, parts: _Parts, rows: Rows, rb: NDArray, centroid: NDA
     ell = np.repeat(np.arange(nl), V)
     v = lines.verts.reshape(-1, 2)
     dv = np.einsum("ra,ra->r", perp[ell], v)
-    tilt = _Triplets()
+    tilt = _Triplets(ell.size)
     tilt.add(np.arange(ell.size), xi + ell, dv / L)
     tilt.add(np.arange(ell.size), beta + ell, -1.0)
     if remainder > 0.0:
@@ -222,64 +248,64 @@ def _turning(setup: Setup, parts: _Parts, rows: Rows, rb: NDArray, centroid: NDA
         parts.main.add(on, f + 2 * node + 1, 0.5 * remainder / L)
         tilt.add(np.arange(ell.size), e + ell, 0.5 * remainder * np.linalg.norm(v, axis=1))
         lk = np.arange(nl)
-        parts.squares.append((sp.csr_matrix((np.full(nl, 1.0 / L), (lk, xi + lk)),
-                                            shape=(nl, n)), -lines.angle, e + lk))
+        psi = _Triplets(nl)
+        psi.add(lk, xi + lk, 1.0 / L)
+        parts.squares.append((psi, -lines.angle, e + lk))
         k2 = np.arange(cols.f.stop - f)
-        index = setup.base.index
-        parts.squares.append((sp.csr_matrix((np.ones(k2.size), (k2, index.centroid.ravel())),
-                                            shape=(k2.size, n)), -centroid.ravel(), f + k2))
-    parts.blocks.append((tilt.matrix((ell.size, n)), np.full(ell.size, -np.inf),
+        moved = _Triplets(k2.size)
+        moved.add(k2, setup.base.index.centroid.ravel(), 1.0)
+        parts.squares.append((moved, -centroid.ravel(), f + k2))
+    parts.blocks.append((tilt, np.full(ell.size, -np.inf),
                          dv * lines.angle[ell] - np.einsum("ra,ra->r", nbar[ell], v),
                          "obstacle lines (linearised)"))
-    turn = sp.csr_matrix((np.ones(nl), (np.arange(nl), xi + np.arange(nl))), shape=(nl, n))
+    turn = _Triplets(nl)
+    turn.add(np.arange(nl), xi + np.arange(nl), 1.0)
     parts.blocks.append((turn, L * (lines.angle - line_trust), L * (lines.angle + line_trust),
                          f"obstacle line trust region ±{line_trust:.3g} rad"))
 
 
 def _trust_and_slack(setup: Setup, parts: _Parts, heading: NDArray, trust: float) -> None:
     """The heading trust region on the inner nodes and the slacks' sign."""
-    cols, n = parts.cols, parts.cols.n
+    cols = parts.cols
     index, K = setup.base.index, _segments(setup)
     inner = np.arange(1, K)
     ns = cols.s.stop - cols.s.start
-    parts.blocks.append((sp.csr_matrix((np.ones(inner.size), (np.arange(inner.size),
-                                                              index.heading[inner])),
-                                       shape=(inner.size, n)),
-                         heading[inner] - trust, heading[inner] + trust,
+    region = _Triplets(inner.size)
+    region.add(np.arange(inner.size), index.heading[inner], 1.0)
+    parts.blocks.append((region, heading[inner] - trust, heading[inner] + trust,
                          f"heading trust region ±{trust:.3g} rad"))
-    parts.blocks.append((sp.csr_matrix((np.ones(ns), (np.arange(ns), cols.s.start
-                                                      + np.arange(ns))), shape=(ns, n)),
-                         np.zeros(ns), np.full(ns, np.inf), "slack >= 0"))
+    sign = _Triplets(ns)
+    sign.add(np.arange(ns), cols.s.start + np.arange(ns), 1.0)
+    parts.blocks.append((sign, np.zeros(ns), np.full(ns, np.inf), "slack >= 0"))
 
 
 def _remainder_cones(setup: Setup, parts: _Parts, heading: NDArray
-                     ) -> tuple[sp.csr_matrix, NDArray, sp.csr_matrix, NDArray]:
+                     ) -> tuple[_Triplets, NDArray, _Triplets, NDArray]:
     """``(G, g, H, η)`` of the rotated cones ``v >= d²`` of the remainder bounds, as
     ``|(2d, v − 1)| <= v + 1``: the turning lines' (if any), then ``q`` and ``w``."""
-    cols, n = parts.cols, parts.cols.n
+    cols = parts.cols
     index, K = setup.base.index, _segments(setup)
     k, kk = np.arange(K + 1), np.arange(K)
-    squares = [*parts.squares,
-               (sp.csr_matrix((np.ones(K + 1), (k, index.heading)), shape=(K + 1, n)),
-                -heading, cols.q.start + k),
-               (sp.csr_matrix((np.r_[np.ones(K), -np.ones(K)],
-                               (np.r_[kk, kk], np.r_[index.heading[1:], index.heading[:-1]])),
-                              shape=(K, n)), -np.diff(heading), cols.w.start + kk)]
-    d_rows = sp.vstack([d for d, _, _ in squares], format="csr")
+    node = _Triplets(K + 1)
+    node.add(k, index.heading, 1.0)
+    turn = _Triplets(K)
+    turn.add(kk, index.heading[1:], 1.0)
+    turn.add(kk, index.heading[:-1], -1.0)
+    squares = [*parts.squares, (node, -heading, cols.q.start + k),
+               (turn, -np.diff(heading), cols.w.start + kk)]
     d_off = np.concatenate([o for _, o, _ in squares])
     v_col = np.concatenate([c for _, _, c in squares])
     m = v_col.size
-    v_rows = sp.csr_matrix((np.ones(m), (np.arange(m), v_col)), shape=(m, n))
-    order = np.stack([np.arange(m), m + np.arange(m)], axis=1).ravel()
-    G = sp.vstack([2.0 * d_rows, v_rows], format="csr")[order]
-    return G, np.r_[2.0 * d_off, np.full(m, -1.0)][order], v_rows, np.ones(m)
-
-
-def _widen(M: sp.spmatrix, n: int) -> sp.csr_matrix:
-    """``M`` with zero columns up to ``n``: the step's extra unknowns (CSR keeps its
-    arrays, only the shape grows; this runs for every step)."""
-    M = sp.csr_matrix(M)
-    return sp.csr_matrix((M.data, M.indices, M.indptr), shape=(M.shape[0], n))
+    # Cone j's rows are 2j (2d_j) and 2j + 1 (v_j − 1).
+    G, start = _Triplets(2 * m), 0
+    for d, _, _ in squares:
+        for r, c, v in zip(d.r, d.c, d.v, strict=True):
+            G.add(2 * (r + start), c, 2.0 * v)
+        start += d.m
+    G.add(2 * np.arange(m) + 1, v_col, 1.0)
+    H = _Triplets(m)
+    H.add(np.arange(m), v_col, 1.0)
+    return G, np.stack([2.0 * d_off, np.full(m, -1.0)], axis=1).ravel(), H, np.ones(m)
 
 
 def _pad(P: sp.spmatrix, n: int) -> sp.csc_matrix:
@@ -341,29 +367,30 @@ def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
         # After the trust region and the slacks, whether or not its cones are there.
         names.insert(2, "remainder bounds of the linearisation")
     labels = (*base.labels, *names)
-    blocks: list[Any] = [_widen(base.A, n), parts.main.matrix((rows.size, n))]
+    blocks = [_Triplets.of(base.A), parts.main]
     lower, upper = [base.l, np.full(rows.size, -np.inf)], [base.u, parts.rhs]
     owner = [base.row_owner, rows.owner]
     for i, (block, lo, hi, _) in enumerate(parts.blocks):
         blocks.append(block)
         lower.append(lo)
         upper.append(hi)
-        owner.append(np.full(block.shape[0], len(base.labels) + i + (exact and i >= 2)))
-    G, g, H, eta, cone_owner = _widen(base.G, n), base.g, _widen(base.H, n), base.eta, \
-        base.cone_owner
+        owner.append(np.full(block.m, len(base.labels) + i + (exact and i >= 2)))
+    G, g, H, eta, cone_owner = [_Triplets.of(base.G)], base.g, [_Triplets.of(base.H)], \
+        base.eta, base.cone_owner
     if bounded:
         G2, g2, H2, eta2 = _remainder_cones(setup, parts, heading)
-        G, g, H = sp.vstack([G, G2]), np.r_[g, g2], sp.vstack([H, H2])
-        eta = np.r_[eta, eta2]
+        G.append(G2)
+        H.append(H2)
+        g, eta = np.r_[g, g2], np.r_[eta, eta2]
         cone_owner = np.r_[cone_owner, np.full(eta2.size, len(base.labels) + 2)]
     P = _pad(base.P, n)
     q = np.zeros(n)
     q[cols.z] = base.q
     q[cols.s] = penalty
     factor = None if base.cost_factor is None or not lifted \
-        else sp.csc_matrix(_widen(base.cost_factor, n))
-    qp = QP(P=P, q=q, A=stack_csc(blocks), l=np.concatenate(lower),
-            u=np.concatenate(upper), G=sp.csc_matrix(G), g=g, H=sp.csc_matrix(H), eta=eta,
+        else _join([_Triplets.of(base.cost_factor)], n)
+    qp = QP(P=P, q=q, A=_join(blocks, n), l=np.concatenate(lower),
+            u=np.concatenate(upper), G=_join(G, n), g=g, H=_join(H, n), eta=eta,
             row_owner=np.concatenate(owner), cone_owner=cone_owner, labels=labels,
             index=base.index, problem=setup.problem, cost_factor=factor,
             cost_weights=None if factor is None else base.cost_weights)

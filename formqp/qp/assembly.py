@@ -30,7 +30,7 @@ from .rows import (
 )
 
 __all__ = ["POLYGON_SIDES", "QP", "IndexMap", "VelocityQuantities", "assemble", "charge_intervals",
-           "stack_csc", "stack_rows", "with_node_halfplanes"]
+           "select_rows", "stack_csc", "stack_rows", "with_node_halfplanes"]
 
 #: Sides of the inscribed polygon that replaces a 2-D norm cone for backends
 #: without cones (an inner approximation: speeds lose at most 1 − cos(π/64) ≈ 0.12 %).
@@ -420,6 +420,19 @@ def stack_rows(n: int, blocks: list[tuple[sp.spmatrix, NDArray[np.integer], floa
         n, m, [(M, np.asarray(rows), col) for M, rows, _, col in blocks]))
     data = np.concatenate([sign * M.data for M, _, sign, _ in blocks]) if blocks else np.zeros(0)
     return with_data(template, data[source])
+
+
+def select_rows(A: sp.csc_matrix, mask: NDArray[np.bool_]) -> sp.csc_matrix:
+    """The rows of a CSC matrix where ``mask`` holds, in their order. One pass over the
+    entries, no pattern to look up: the rows kept keep their order, so each column's
+    entries stay sorted."""
+    keep = mask[A.indices]
+    kept = np.zeros(A.nnz + 1, dtype=A.indptr.dtype)
+    np.cumsum(keep, out=kept[1:])
+    number = np.cumsum(mask) - 1
+    return sp.csc_matrix((A.data[keep], number[A.indices[keep]].astype(A.indices.dtype),
+                          kept[A.indptr]), shape=(int(number[-1]) + 1 if mask.size else 0,
+                                                  A.shape[1]))
 
 
 def _stack_template(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[

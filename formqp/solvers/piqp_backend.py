@@ -19,7 +19,7 @@ import piqp
 import scipy.sparse as sp
 
 from ..errors import SolverError
-from ..qp.assembly import POLYGON_SIDES, QP, stack_rows, upper_triangle
+from ..qp.assembly import POLYGON_SIDES, QP, select_rows, upper_triangle
 from ..qp.residuals import Multipliers
 from ..qp.rows import entry_columns, row_counts
 from .base import (
@@ -57,15 +57,7 @@ def split_rows(A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[
     ``ineq`` are the row masks."""
     eq = np.isfinite(lower) & (lower == upper)
     ineq = ~eq & (np.isfinite(lower) | np.isfinite(upper))
-    n = A.shape[1]
-
-    def place(mask: np.ndarray) -> np.ndarray:
-        rows = np.full(mask.size, -1)
-        rows[mask] = np.arange(int(mask.sum()))
-        return rows
-
-    A_eq = stack_rows(n, [(A, place(eq), 1.0, 0)], int(eq.sum()))
-    G = stack_rows(n, [(A, place(ineq), 1.0, 0)], int(ineq.sum()))
+    A_eq, G = select_rows(A, eq), select_rows(A, ineq)
     return A_eq, upper[eq], G, lower[ineq], upper[ineq], eq, ineq
 
 
