@@ -276,17 +276,38 @@ def separation(shapes: ArrayLike, obstacle: NDArray[np.float64]
 def hull_separation(points: ArrayLike, obstacle: NDArray[np.float64]
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """:func:`separation` between the convex hulls of point sets (T, P, 2) and a convex
-    polygon, without forming the hulls.
+    polygon.
 
-    Every segment between two points of a set lies in its hull and the hull's edges
-    are among them, so their normals (with the obstacle's) are enough axes for the
-    separating-axis test, and the closest points of hull and obstacle are among
-    those of the segments and the obstacle's edges.
+    Hulls apart from the polygon get the direction of their closest points (shapely's
+    shortest line, vectorised over the sets: the difference of two disjoint convex
+    sets' closest points is unique). For the others the separating-axis test runs
+    without forming the hulls: every segment between two points of a set lies in its
+    hull and the hull's edges are among them, so their normals (with the obstacle's)
+    are enough axes.
     """
     P = np.asarray(points, dtype=float)
+    T = P.shape[0]
+    direction, distance = np.empty((T, 2)), np.empty(T)
+    hulls, polygon = shapely.convex_hull(shapely.multipoints(P)), shapely.Polygon(obstacle)
+    apart = ~shapely.intersects(hulls, polygon)
+    if np.any(apart):
+        ends = shapely.get_coordinates(
+            shapely.shortest_line(hulls[apart], polygon)).reshape(-1, 2, 2)
+        diff = ends[:, 0] - ends[:, 1]
+        distance[apart] = np.linalg.norm(diff, axis=1)
+        direction[apart] = diff / distance[apart][:, None]
+    if not np.all(apart):
+        direction[~apart], distance[~apart] = _axis_of_least_overlap(P[~apart], obstacle)
+    return direction, distance
+
+
+def _axis_of_least_overlap(P: NDArray[np.float64], obstacle: NDArray[np.float64]
+                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The separating-axis test between the hulls of point sets (T, P, 2) and a convex
+    polygon: per set, the axis of largest gap and the gap (<= 0 when they overlap)."""
     T, n = P.shape[0], P.shape[1]
     i, j = np.triu_indices(n, 1)
-    seg_start, seg_vec = P[:, i], P[:, j] - P[:, i]                    # (T, S, 2)
+    seg_vec = P[:, j] - P[:, i]                                        # (T, S, 2)
     length = np.linalg.norm(seg_vec, axis=-1, keepdims=True)
     real = length[..., 0] > 1e-12 * (1.0 + np.abs(P).max())
     normal = np.stack([-seg_vec[..., 1], seg_vec[..., 0]], axis=-1) / np.maximum(length, 1e-300)
@@ -299,27 +320,7 @@ def hull_separation(points: ArrayLike, obstacle: NDArray[np.float64]
     gap = np.where(valid, gap, -np.inf)
     best = np.argmax(gap, axis=1)
     rows = np.arange(T)
-    direction = ax[rows, best].copy()
-    distance = gap[rows, best].copy()
-    apart = distance > 0
-    if np.any(apart):
-        Pa = P[apart]
-        m = len(Pa)
-        o_vec = np.roll(obstacle, -1, axis=0) - obstacle
-        near_o = _closest(Pa, np.broadcast_to(obstacle, (m, *obstacle.shape)),
-                          np.broadcast_to(o_vec, (m, *o_vec.shape)))
-        diffs = [(Pa[:, :, None, :] - near_o).reshape(m, -1, 2)]
-        if i.size:
-            obs = np.broadcast_to(obstacle, (m, *obstacle.shape))
-            near_s = _closest(obs, seg_start[apart], seg_vec[apart])
-            diffs.append((near_s - obs[:, :, None, :]).reshape(m, -1, 2))
-        diff = np.concatenate(diffs, axis=1)
-        dist = np.linalg.norm(diff, axis=-1)
-        k = np.argmin(dist, axis=1)
-        d = dist[np.arange(m), k]
-        direction[apart] = diff[np.arange(m), k] / d[:, None]
-        distance[apart] = d
-    return direction, distance
+    return ax[rows, best], gap[rows, best]
 
 
 def intersect_polygons(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:

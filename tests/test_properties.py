@@ -148,3 +148,36 @@ def test_mirror_and_perturbed_goals_are_rejected(motion, data):
 @given(motions())
 def test_cvxpy_osqp_matches_closed_form(motion):
     _check_against_closed_form(*BACKENDS["cvxpy-osqp"], motion)
+
+
+@st.composite
+def point_sets_and_boxes(draw):
+    """Point sets (their hulls: points, segments, polygons) near a rotated rectangle."""
+    n = draw(st.integers(1, 8))
+    coords = st.floats(-3.0, 3.0, allow_nan=False, allow_infinity=False)
+    pts = np.array(draw(st.lists(st.tuples(coords, coords), min_size=n, max_size=n)))
+    w, h = draw(st.floats(0.1, 2.0)), draw(st.floats(0.1, 2.0))
+    a = draw(st.floats(0.0, np.pi))
+    box = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2
+    return pts, box @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+
+
+@settings(max_examples=200, deadline=None)
+@given(point_sets_and_boxes())
+def test_hull_separation_is_the_largest_gap_over_all_directions(case):
+    # A certificate and a bound, independent of how the separation is computed: the
+    # returned line has exactly the returned gap, and no direction of a fine fan
+    # separates the hull from the obstacle by more.
+    from formqp.geometry import hull_separation
+
+    pts, box = case
+    normal, gap = hull_separation(pts[None], box)
+    u, g = normal[0], float(gap[0])
+    assert abs(np.linalg.norm(u) - 1.0) < 1e-9
+    assert abs((pts @ u).min() - (box @ u).max() - g) < 1e-9
+    fan = np.linspace(0.0, 2.0 * np.pi, 7200, endpoint=False)
+    dirs = np.stack([np.cos(fan), np.sin(fan)], axis=1)
+    widest = float(((pts @ dirs.T).min(axis=0) - (box @ dirs.T).max(axis=0)).max())
+    assert g >= widest - 1e-9
+    # The fan's best direction is within 2.6e-5 rad of the best one.
+    assert g <= widest + 1e-3 * (1.0 + np.abs(pts).max())
