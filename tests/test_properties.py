@@ -181,3 +181,23 @@ def test_hull_separation_is_the_largest_gap_over_all_directions(case):
     assert g >= widest - 1e-9
     # The fan's best direction is within 2.6e-5 rad of the best one.
     assert g <= widest + 1e-3 * (1.0 + np.abs(pts).max())
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 9), st.integers(0, 9), st.integers(0, 2**32 - 1))
+def test_select_rows_is_the_dense_selection(m, n, seed):
+    # The split of rows PIQP takes is built without scipy's checks: its arrays must
+    # still be what scipy would accept and what dense indexing gives.
+    import scipy.sparse as sp
+
+    from formqp.qp.assembly import select_rows
+
+    rng = np.random.default_rng(seed)
+    A = sp.random(m, n, 0.4, format="csc", random_state=rng)
+    mask = rng.random(m) < 0.5
+    B = select_rows(A, mask)
+    B.check_format(full_check=True)
+    assert B.shape == (int(mask.sum()), n)
+    assert np.array_equal(B.toarray(), A.toarray()[mask])
+    z = rng.normal(size=n)
+    assert np.allclose(B @ z, A.toarray()[mask] @ z)

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..geometry import halfplanes, hull_separation, rotation_matrix, sagitta
+from ..geometry import halfplanes, hull_separation, sagitta
 from ..model.constraints import Constraint
 from ..model.regions import Corridor, Obstacle, Region
 from .setup import ControlPoses, Setup, setup_shape_at
@@ -83,13 +83,15 @@ class Rows:
 
     def value(self, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
         """True left side minus γ (> 0: violated)."""
-        rot = rotation_matrix(heading[self.node])
-        p = centroid[self.node] + np.einsum("rab,rb->ra", rot, self.offset)
-        out = np.einsum("ra,ra->r", self.normal, p) - self.bound
-        has = self.interval >= 0
+        # u·(c + R(θ)b) = u·c + cos θ (u·b) + sin θ (u × b), without forming R(θ) per row.
+        th, c = heading[self.node], centroid[self.node]
+        ux, uy, bx, by = self.normal[:, 0], self.normal[:, 1], self.offset[:, 0], \
+            self.offset[:, 1]
+        out = (ux * c[:, 0] + uy * c[:, 1] + np.cos(th) * (ux * bx + uy * by)
+               + np.sin(th) * (uy * bx - ux * by) - self.bound)
+        has = np.flatnonzero(self.interval >= 0)
         i = self.interval[has]
-        out[has] += np.linalg.norm(self.offset[has], axis=1) * sagitta(heading[i + 1]
-                                                                       - heading[i])
+        out[has] += np.hypot(bx[has], by[has]) * sagitta(heading[i + 1] - heading[i])
         return out
 
 

@@ -26,6 +26,7 @@ from .rows import (
     entry_columns,
     matvec,
     row_counts,
+    sorted_csc,
     with_data,
 )
 
@@ -430,9 +431,8 @@ def select_rows(A: sp.csc_matrix, mask: NDArray[np.bool_]) -> sp.csc_matrix:
     kept = np.zeros(A.nnz + 1, dtype=A.indptr.dtype)
     np.cumsum(keep, out=kept[1:])
     number = np.cumsum(mask) - 1
-    return sp.csc_matrix((A.data[keep], number[A.indices[keep]].astype(A.indices.dtype),
-                          kept[A.indptr]), shape=(int(number[-1]) + 1 if mask.size else 0,
-                                                  A.shape[1]))
+    return sorted_csc(A.data[keep], number[A.indices[keep]].astype(A.indices.dtype),
+                      kept[A.indptr], (int(number[-1]) + 1 if mask.size else 0, A.shape[1]))
 
 
 def _stack_template(n: int, m: int, blocks: list[tuple[sp.spmatrix, NDArray, int]]) -> tuple[

@@ -27,6 +27,7 @@ __all__ = [
     "fill_norms",
     "matvec",
     "rmatvec",
+    "sorted_csc",
     "with_data",
 ]
 
@@ -105,6 +106,52 @@ def with_data(M: sp.csc_matrix, data: NDArray[np.float64]) -> sp.csc_matrix:
     if data.shape != M.data.shape:
         raise ValueError(f"with_data: {data.shape} values for {M.data.shape} entries")
     return _WITH_DATA(M, data)
+
+
+def _sorted_csc(data: NDArray, indices: NDArray, indptr: NDArray,
+                shape: tuple[int, int]) -> sp.csc_matrix:
+    """A CSC matrix of arrays known to be canonical (sorted row indices, no repeats),
+    without scipy's check of them."""
+    new = object.__new__(sp.csc_matrix)
+    new.__dict__.update(maxprint=_BLANK.maxprint, _shape=shape, data=data, indices=indices,
+                        indptr=indptr, _has_sorted_indices=True,
+                        _has_canonical_format=True)
+    return new
+
+
+def _checked_sorted_csc(data: NDArray, indices: NDArray, indptr: NDArray,
+                        shape: tuple[int, int]) -> sp.csc_matrix:
+    return sp.csc_matrix((data, indices, indptr), shape=shape)
+
+
+_BLANK = sp.csc_matrix((1, 1))
+
+
+def _trusted_works() -> bool:
+    """Whether :func:`_sorted_csc` gives this scipy a working matrix."""
+    try:
+        dense = np.array([[1.0, 0.0, 2.0], [0.0, 3.0, 0.0]])
+        ref = sp.csc_matrix(dense)
+        new = _sorted_csc(ref.data.copy(), ref.indices.copy(), ref.indptr.copy(), (2, 3))
+        return (set(new.__dict__) >= set(ref.__dict__)
+                and np.array_equal(new.toarray(), dense)
+                and np.array_equal(new @ np.ones(3), dense.sum(axis=1))
+                and np.array_equal(new.T.tocsc().toarray(), dense.T)
+                and np.array_equal((new + new).toarray(), 2 * dense))
+    except Exception:  # any change of scipy's internals: use its constructor
+        return False
+
+
+_SORTED_CSC = _sorted_csc if _trusted_works() else _checked_sorted_csc
+
+
+def sorted_csc(data: NDArray, indices: NDArray, indptr: NDArray,
+               shape: tuple[int, int]) -> sp.csc_matrix:
+    """The CSC matrix ``(data, indices, indptr)`` of the given shape, whose arrays the
+    caller built canonical (each column's row indices sorted, none repeated, one
+    ``indptr`` entry per column and one more); scipy's checking constructor costs more
+    than the selections and splits that build them."""
+    return _SORTED_CSC(data, indices, indptr, shape)
 
 
 _FIELDS: dict[type, tuple[str, ...]] = {}
