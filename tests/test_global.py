@@ -186,7 +186,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     backend per step, shifts only of touched obstacles, a wider first line trust
     region from a plan, a later start's first run stopped once out of reach of the
     best plan, switches moved only on routes near the cheapest, a shifted pattern's
-    run stopped once out of reach)
+    run stopped once out of reach, a plan searched once)
     on, or off as before them."""
     from formqp import planner
     from formqp.obstacles import exact, modes, searches
@@ -199,6 +199,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(modes, "REACH", 10.0 if on else None)
     monkeypatch.setattr(global_mode, "RESPLIT_WITHIN", 1.5 if on else None)
     monkeypatch.setattr(searches, "SHIFT_REACH", 3.0 if on else None)
+    monkeypatch.setattr(modes, "SEARCH_ONCE", on)
 
 
 @pytest.mark.parametrize("case, steps", [
@@ -230,6 +231,24 @@ def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps)
     f = make_formation(c.start, c.goal)
     path = Trajectory(f, fast.times, fast.centroid, fast.heading, fast.constraints, c.body)
     assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
+
+
+def test_a_plan_two_routes_reach_is_searched_once(monkeypatch):
+    # Both routes of this L passage polish to one first plan; its line-pattern search,
+    # run again from the second, would repeat the first step for step.
+    from formqp.bench.global_cases import cases
+    from formqp.obstacles import modes
+    c = next(c for c in cases(64, 0) if c.name == "passage_L_0")
+
+    def run(once: bool) -> formqp.Plan:
+        monkeypatch.setattr(modes, "SEARCH_ONCE", once)
+        return _checked(formqp.plan(c.start, c.goal, c.duration, 50,
+                                    constraints=c.constraints))
+
+    again, once = run(False), run(True)
+    assert again.route.polishes == once.route.polishes == 2
+    assert once.route.polish_qps < again.route.polish_qps
+    assert once.cost == pytest.approx(again.cost, rel=1e-9)
 
 
 @pytest.mark.slow

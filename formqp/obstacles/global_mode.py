@@ -354,15 +354,16 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
             body: ArrayLike | None, start: Any, steps: int, below: float | None = None,
-            ground: Ground | None = None) -> tuple[Plan | None, str, int]:
+            ground: Ground | None = None, searched: list[Any] | None = None
+            ) -> tuple[Plan | None, str, int]:
     """The exact mode from ``start`` (its line-pattern search only if its first plan
-    costs less than ``below``; across terrain on ``ground``): ``(plan or None, error or
-    "", QPs if known)``."""
+    costs less than ``below`` and ``searched`` does not hold it; across terrain on
+    ``ground``): ``(plan or None, error or "", QPs if known)``."""
     try:
         # A start from a plan: far region rows can be screened from the first step.
         p = plan_geometric(problem, solver, settings, body, mode="exact",
                            initial=start, max_steps=steps, screen=start is not None,
-                           search_below=below, ground=ground)
+                           search_below=below, searched=searched, ground=ground)
         return p, "", p.scp.iterations if p.scp is not None else 0
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
         info = getattr(exc, "info", None)
@@ -551,10 +552,12 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
     polished_from: RoutePlan | None = None
     errors: list[str] = []
     qps = 0
+    searched: list[Any] = []  # the first plans whose line-pattern search has run
     for rp, start in starts:
         below = None if polished is None or SEARCH_WITHIN is None \
             else polished.cost * (1.0 + SEARCH_WITHIN)
-        p, err, n = _polish(problem, solver, settings, body, start, steps, below)
+        p, err, n = _polish(problem, solver, settings, body, start, steps, below,
+                            searched=searched)
         qps += n
         if err:
             errors.append(err)

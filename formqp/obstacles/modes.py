@@ -46,6 +46,17 @@ TURN_BUMP = 0.2
 #: mode: on the box off the line the second route's run took 21 steps to converge
 #: 12 % above the first's plan.) None: every first run converges.
 REACH: float | None = 10.0
+#: Two first plans are one when their costs agree to this (relative) and their poses to
+#: :data:`SAME_POSE`: converged runs from different routes that end at one local
+#: optimum agree far closer (a passage: the two routes' first plans to 1e-7 in cost),
+#: while distinct optima differ in cost by a fraction of a percent and in poses by
+#: the length of a wrap.
+SAME_COST, SAME_POSE = 1e-6, 1e-3
+#: Whether a first plan that a line-pattern search already started from or ended at
+#: gets no second search (``searched``). On passage_L_0 of ``scripts/bench_global.py``
+#: (K = 50) the second route's first plan is the first route's, whose search was then
+#: run again step for step. False: every first plan is searched.
+SEARCH_ONCE = True
 
 
 def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
@@ -53,7 +64,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    mode: str = "exact", initial: Any = None, *,
                    max_steps: int | None = None, screen: bool = False,
                    search: bool = True, search_below: float | None = None,
-                   ground: Ground | None = None) -> Plan:
+                   searched: list[Run] | None = None, ground: Ground | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -91,6 +102,12 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         global mode's other starts, against the plan it already has: the search
         gains fractions of a percent); the first run stops early once out of reach
         of it (:data:`REACH`), and then raises :class:`ConvergenceError`.
+    searched : list, optional
+        The plans a line-pattern search has started from or ended at (the global
+        mode's earlier starts). A first plan that is one of them (:func:`_same_plan`)
+        gets no search: from a start it would repeat that search, and from an end it
+        would try the shifts that already failed there. A search run here appends its
+        start and end.
     ground : optional
         Across terrain: each interval's factor and the convex ground that holds it
         (:data:`.setup.Ground`); the cost is charged by it and each interval kept on it.
@@ -147,8 +164,13 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     shifts = 0
     if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric) \
-            and (search_below is None or best.cost < search_below):
+            and (search_below is None or best.cost < search_below) \
+            and not (SEARCH_ONCE and any(_same_plan(setup, best, other)
+                                         for other in searched or ())):
+        first = best
         best, shifts = line_search(setup, best, switches, penalty, budget)
+        if searched is not None:
+            searched.extend((first, best))
     K = problem.steps
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
@@ -163,6 +185,17 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if not best.converged:
         _fail(setup, best, mode, solver, tried, info)
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
+
+
+def _same_plan(setup: Setup, a: Run, b: Run) -> bool:
+    """Whether two converged runs ended at one plan: costs equal to
+    :data:`SAME_COST` (relative) and poses within :data:`SAME_POSE` (of the length
+    scale, radians for the heading)."""
+    if a.centroid.shape != b.centroid.shape \
+            or abs(a.cost - b.cost) > SAME_COST * max(abs(a.cost), setup.cost_scale):
+        return False
+    return bool(np.abs(a.centroid - b.centroid).max() <= SAME_POSE * setup.length_scale
+                and np.abs(a.heading - b.heading).max() <= SAME_POSE)
 
 
 def _other_starts(setup: Setup, best: Run, switches: list[list[int]],
