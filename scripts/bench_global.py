@@ -56,6 +56,7 @@ LEVERS = {
     "resplit_within": ("formqp.obstacles.global_mode", "RESPLIT_WITHIN"),
     "shift_reach": ("formqp.obstacles.searches", "SHIFT_REACH"),
     "search_once": ("formqp.obstacles.modes", "SEARCH_ONCE"),
+    "shift_finish": ("formqp.obstacles.searches", "SHIFT_FINISH"),
 }
 #: A lever's setting when on (off: False, or None for a threshold, or OFF's value).
 ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,

@@ -133,7 +133,10 @@ def test_route_plan_stands_when_the_polish_fails(monkeypatch):
     def fail(*args: object, **kwargs: object) -> None:
         raise formqp.ConvergenceError("no polish here", None)
 
-    monkeypatch.setattr(global_mode, "plan_geometric", fail)
+    # Every polish: from the route plans (their first runs, then their searches) and the
+    # last resort from the straight line.
+    for name in ("first_plan", "finish_plan", "plan_geometric"):
+        monkeypatch.setattr(global_mode, name, fail)
     p = _checked(formqp.plan(PIPE_START, PIPE_GOAL, 4.0, 30, constraints=THIN_DOOR))
     assert not p.route.polished and "no polish here" in p.route.polish_error
     assert p.cost == pytest.approx(p.route.route_cost)
@@ -186,8 +189,8 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     backend per step, shifts only of touched obstacles, a wider first line trust
     region from a plan, a later start's first run stopped once out of reach of the
     best plan, switches moved only on routes near the cheapest, a shifted pattern's
-    run stopped once out of reach, a plan searched once)
-    on, or off as before them."""
+    run stopped once out of reach, a plan searched once, a cheaper shifted run that ran
+    out of steps finished) on, or off as before them."""
     from formqp import planner
     from formqp.obstacles import exact, modes, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
@@ -200,6 +203,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(global_mode, "RESPLIT_WITHIN", 1.5 if on else None)
     monkeypatch.setattr(searches, "SHIFT_REACH", 3.0 if on else None)
     monkeypatch.setattr(modes, "SEARCH_ONCE", on)
+    monkeypatch.setattr(searches, "SHIFT_FINISH", on)
 
 
 @pytest.mark.parametrize("case, steps", [
@@ -249,6 +253,27 @@ def test_a_plan_two_routes_reach_is_searched_once(monkeypatch):
     assert again.route.polishes == once.route.polishes == 2
     assert once.route.polish_qps < again.route.polish_qps
     assert once.cost == pytest.approx(again.cost, rel=1e-9)
+
+
+def test_a_cheaper_shift_that_ran_out_of_steps_is_finished(monkeypatch):
+    # Two boxes on the line: the search's run for the wrap that pays was cheaper than
+    # the best plan when its steps ran out, and dropping it left the plan 1.7 % above
+    # the local optimum that finishing it reaches.
+    from formqp.bench.global_cases import cases
+    from formqp.obstacles import searches
+    c = next(c for c in cases(64, 0) if c.name == "box_on_line_7")
+
+    def run(finish: bool) -> formqp.Plan:
+        monkeypatch.setattr(searches, "SHIFT_FINISH", finish)
+        return _checked(formqp.plan(c.start, c.goal, c.duration, 50,
+                                    constraints=c.constraints))
+
+    dropped, finished = run(False), run(True)
+    assert finished.cost < dropped.cost * (1 - 1e-2)
+    # IPOPT on the joint problem, started from the plan, finds nothing cheaper nearby.
+    ipopt = _ipopt_from(finished, start=c.start, goal=c.goal, duration=c.duration,
+                        steps=50, constraints=c.constraints)
+    assert finished.cost <= ipopt * (1 + 1e-5)
 
 
 @pytest.mark.slow

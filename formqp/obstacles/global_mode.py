@@ -16,6 +16,8 @@ r"""The global mode: a route through configuration-space cells, then the exact p
    standard constraints (a speed limit with too little time in some cell), the
    polish starts from a route plan without them, and last from the straight line.
    Each polish from a route plan has a budget of :data:`POLISH_STEPS` convex steps.
+   Each start's first run comes first, then the line-pattern searches from the
+   cheapest first plan up.
 
 When the cell graph has no route, the slices are halved, down to
 :data:`MIN_WIDTH`; only when even the finest has no route is the problem reported
@@ -79,7 +81,7 @@ from .cells import (
     slice_edges,
 )
 from .graph import Route, cell_routes, route_graph, with_end_cells
-from .modes import plan_geometric
+from .modes import FirstPlan, finish_plan, first_plan, plan_geometric
 from .routes import RESPLITS, RoutePlan, resplit, solve_route
 from .searches import MAX_TOTAL_STEPS
 from .setup import (
@@ -111,10 +113,11 @@ POLISH_STEPS = 150
 ROUTE_SOLVER = "piqp"
 #: A second route is polished too when its plan costs at most this times the first's.
 SECOND = 1.25
-#: A later start's polish runs its line-pattern search only when its first plan is
-#: within this (relative) of the best polished plan so far, since the search gains
-#: fractions of a percent (at most 0.9 % on the held-out cases and 0.6 % on a door,
-#: from plans that the first start's polish already beat); None: always.
+#: The line-pattern search from a dearer start's first plan (the searches run from the
+#: cheapest first plan up) runs only when that plan is within this (relative) of the
+#: best polished plan so far, since the search gains fractions of a percent (at most
+#: 0.9 % on the held-out cases and 0.6 % on a door, from plans that the first start's
+#: polish already beat); None: always.
 SEARCH_WITHIN: float | None = 5e-3
 #: Move the switches of a route plan to its own arc length (:func:`.routes.resplit`)
 #: only when its first solve costs at most this times the cheapest route's: the others
@@ -353,17 +356,15 @@ def _starts(plans: list[RoutePlan], loose: RoutePlan | None, radius: float
 
 
 def _polish(problem: ReducedProblem, solver: str, settings: Mapping[str, Any] | None,
-            body: ArrayLike | None, start: Any, steps: int, below: float | None = None,
-            ground: Ground | None = None, searched: list[Any] | None = None
+            body: ArrayLike | None, start: Any, steps: int, ground: Ground | None = None
             ) -> tuple[Plan | None, str, int]:
-    """The exact mode from ``start`` (its line-pattern search only if its first plan
-    costs less than ``below`` and ``searched`` does not hold it; across terrain on
-    ``ground``): ``(plan or None, error or "", QPs if known)``."""
+    """The exact mode from ``start`` (across terrain on ``ground``): ``(plan or None,
+    error or "", QPs if known)``."""
     try:
         # A start from a plan: far region rows can be screened from the first step.
         p = plan_geometric(problem, solver, settings, body, mode="exact",
                            initial=start, max_steps=steps, screen=start is not None,
-                           search_below=below, searched=searched, ground=ground)
+                           ground=ground)
         return p, "", p.scp.iterations if p.scp is not None else 0
     except (InfeasibleError, ConvergenceError, SolverError) as exc:
         info = getattr(exc, "info", None)
@@ -542,26 +543,45 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
                    ) -> tuple[Plan | None, RoutePlan | None, list[str], tuple[int, int]]:
     """The cheapest polish of the route plans worth polishing (and of ``initial``):
     ``(plan or None, the route plan it came from, the polishes' errors, (polishes,
-    their QPs))``."""
+    their QPs))``.
+
+    Every start's first run comes first; the line-pattern searches then run from the
+    cheapest first plan up, each later one only within :data:`SEARCH_WITHIN` of the
+    best plan so far: the route that ranks first need not reach the cheaper first
+    plan, and the search from the cheaper one gains as much."""
     radius = float(np.linalg.norm(shape, axis=1).max())
     starts: list[Any] = [(rp, (rp.centroid, rp.heading))
                          for rp in _starts(plans, loose, radius)]
     if initial is not None:
         starts.append((None, initial))
+    errors: list[str] = []
+    firsts: list[tuple[RoutePlan | None, FirstPlan]] = []
+    qps = 0
+    for rp, start in starts:
+        converged = [st.best.cost for _, st in firsts if st.best.converged]
+        below = None if not converged or SEARCH_WITHIN is None \
+            else min(converged) * (1.0 + SEARCH_WITHIN)
+        try:
+            # A start from a plan: far region rows can be screened from the first step.
+            firsts.append((rp, first_plan(problem, solver, settings, body, "exact", start,
+                                          max_steps=steps, screen=True, search_below=below)))
+        except (InfeasibleError, ConvergenceError, SolverError) as exc:
+            errors.append(f"{type(exc).__name__}: {exc}")
+    firsts.sort(key=lambda f: f[1].best.cost if f[1].best.converged else math.inf)
     polished: Plan | None = None
     polished_from: RoutePlan | None = None
-    errors: list[str] = []
-    qps = 0
-    searched: list[Any] = []  # the first plans whose line-pattern search has run
-    for rp, start in starts:
+    searched: list[Any] = []  # the plans a line-pattern search started from or ended at
+    for rp, stage in firsts:
         below = None if polished is None or SEARCH_WITHIN is None \
             else polished.cost * (1.0 + SEARCH_WITHIN)
-        p, err, n = _polish(problem, solver, settings, body, start, steps, below,
-                            searched=searched)
-        qps += n
-        if err:
-            errors.append(err)
-        elif p is not None and (polished is None or p.cost < polished.cost):
+        try:
+            p = finish_plan(stage, search_below=below, searched=searched)
+        except (InfeasibleError, ConvergenceError, SolverError) as exc:
+            errors.append(f"{type(exc).__name__}: {exc}")
+            qps += stage.setup.steps
+            continue
+        qps += stage.setup.steps
+        if polished is None or p.cost < polished.cost:
             polished, polished_from = p, rp
     return polished, polished_from, errors, (len(starts), qps)
 

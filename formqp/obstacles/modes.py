@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from typing import Any, NoReturn
 
 import numpy as np
@@ -30,7 +31,7 @@ from .setup import (
 )
 from .step import Run
 
-__all__ = ["LOCAL_MODES", "plan_geometric"]
+__all__ = ["LOCAL_MODES", "FirstPlan", "finish_plan", "first_plan", "plan_geometric"]
 
 #: The modes :func:`plan_geometric` runs (the global mode is :func:`~formqp.obstacles.plan_global`;
 #: every mode: :data:`formqp.obstacles.MODES`).
@@ -129,6 +130,36 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         starts (the heading turned either way, by up to :data:`TURN_BUMP`, and the
         violated lines pushing to either side) end so too.
     """
+    stage = first_plan(problem, solver, settings, body, mode, initial, max_steps=max_steps,
+                       screen=screen, search_below=search_below, ground=ground)
+    return finish_plan(stage, search=search, search_below=search_below, searched=searched)
+
+
+@dataclass
+class FirstPlan:
+    """A geometric mode's first plan (:func:`first_plan`) and what the line-pattern
+    search and the outcome need of it (:func:`finish_plan`)."""
+
+    setup: Setup
+    mode: str
+    solver: str
+    best: Run
+    switches: list[list[int]]
+    penalty: float
+    budget: int
+    tried: int
+    first_plan_steps: int
+    first_plan_time: float
+    corridor_time: float
+
+
+def first_plan(problem: ReducedProblem, solver: str = "clarabel",
+               settings: Mapping[str, Any] | None = None, body: ArrayLike | None = None,
+               mode: str = "exact", initial: Any = None, *, max_steps: int | None = None,
+               screen: bool = False, search_below: float | None = None,
+               ground: Ground | None = None) -> FirstPlan:
+    """The first run of :func:`plan_geometric` (with its other starts) and the corridor
+    search: the parameters are its own."""
     if mode not in LOCAL_MODES:
         raise FormqpError(f"mode: expected one of {', '.join(map(repr, LOCAL_MODES))}, "
                           f"got {mode!r}")
@@ -161,6 +192,17 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     if setup.corridors and (best.converged or mode == "conservative"):
         best, switches, tried = switch_search(setup, run, best, switches, MAX_STEPS // 2,
                                                budget)
+    return FirstPlan(setup, mode, solver, best, switches, penalty, budget, tried,
+                     first_plan_steps, t1 - t0, time.perf_counter() - t1)
+
+
+def finish_plan(stage: FirstPlan, search: bool = True, search_below: float | None = None,
+                searched: list[Run] | None = None) -> Plan:
+    """The line-pattern search from a first plan (as :func:`plan_geometric` runs it, with
+    its ``search``, ``search_below`` and ``searched``) and the outcome: the plan, or
+    the error of a first run that found none."""
+    setup, mode, best = stage.setup, stage.mode, stage.best
+    t1 = time.perf_counter()
     shifts = 0
     if mode == "exact" and best.converged and search \
             and any(isinstance(c, Obstacle) for c in setup.geometric) \
@@ -168,22 +210,23 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
             and not (SEARCH_ONCE and any(_same_plan(setup, best, other)
                                          for other in searched or ())):
         first = best
-        best, shifts = line_search(setup, best, switches, penalty, budget)
+        best, shifts = line_search(setup, best, stage.switches, stage.penalty, stage.budget)
         if searched is not None:
             searched.extend((first, best))
-    K = problem.steps
+    K = setup.problem.steps
+    switches = stage.switches
     info = SCPInfo(
         mode=mode, converged=best.converged, iterations=setup.steps, accepted=best.accepted,
         trust_region=best.trust, qp_time=setup.qp_time, max_violation=best.violation,
-        penalty=penalty if mode == "exact" else 0.0, history=tuple(best.history),
+        penalty=stage.penalty if mode == "exact" else 0.0, history=tuple(best.history),
         corridors=region_of_nodes(switches, K) if setup.corridors else (),
         switch_nodes=tuple(tuple(int(s) for s in sw) for sw in switches)
-        if setup.corridors else (), assignments_tried=tried, line_shifts_tried=shifts,
-        first_plan_steps=first_plan_steps, first_plan_time=t1 - t0,
-        search_time=time.perf_counter() - t1,
+        if setup.corridors else (), assignments_tried=stage.tried, line_shifts_tried=shifts,
+        first_plan_steps=stage.first_plan_steps, first_plan_time=stage.first_plan_time,
+        search_time=stage.corridor_time + time.perf_counter() - t1,
         qp_statuses=tuple(sorted(setup.statuses.items())))
     if not best.converged:
-        _fail(setup, best, mode, solver, tried, info)
+        _fail(setup, best, mode, stage.solver, stage.tried, info)
     return setup.plan_of(best.centroid, best.heading, best.solution, mode, info)
 
 

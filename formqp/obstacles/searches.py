@@ -16,7 +16,8 @@ Line patterns
     (:data:`ACTIVE_WITHIN`) are shifted one interval later and earlier, a run of at
     most ``SHIFT_STEPS`` steps starts from the plan with those lines, and a plan
     cheaper by more than ``SHIFT_GAIN`` (relative) replaces the best; this
-    repeats until no shift helps.
+    repeats until no shift helps. A run that is cheaper but out of its steps is
+    finished once the other shifts are spent.
 """
 
 from __future__ import annotations
@@ -58,6 +59,12 @@ ACTIVE_WITHIN: float | None = 1e-3
 #: this times what its last three accepted steps gained (:func:`.exact._out_of_reach`):
 #: its steps gain less and less as it converges. None: only :data:`HOPELESS`.
 SHIFT_REACH: float | None = 3.0
+#: Once no shift from the best plan helps, a shifted pattern's run that ran out of its
+#: :data:`SHIFT_STEPS` while cheaper than the bar is finished (as many steps again,
+#: from where it stopped) and the search goes on from it if it ends cheaper: on
+#: box_on_line_7 of ``scripts/bench_global.py`` (K = 50) such a run was dropped and
+#: the search ended 1.7 % above the best known plan. False: dropped.
+SHIFT_FINISH = True
 
 #: A run of a mode for switch nodes, from a route, with a step budget.
 Runner = Callable[[list[list[int]], tuple[NDArray, NDArray], int], Run]
@@ -102,13 +109,15 @@ def line_search(setup: Setup, best: Run, switches: list[list[int]],
     After a shift that helped, the same shift is tried first (its reverse is still
     tried: a shift that gained little need not have left the pattern); each shift's
     run stops as soon as its cost shows it will not beat the best plan
-    (:data:`HOPELESS`)."""
+    (:data:`HOPELESS`). Once no shift helps, the runs that ran out of their steps while
+    cheaper than the bar are finished (:data:`SHIFT_FINISH`)."""
     n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
     last: tuple[int, int] | None = None
     shifts = 0
     improved = True
     while improved and setup.steps < limit:
         improved = False
+        short: list[Run] = []  # runs cut short by SHIFT_STEPS while cheaper than the bar
         rows, lines = build_rows(setup, best.centroid, best.heading, switches, conservative=False)
         if best.angles is not None:
             lines = lines.turned(best.angles)
@@ -135,7 +144,31 @@ def line_search(setup: Setup, best: Run, switches: list[list[int]],
             if res.converged and res.cost < beat:
                 best, improved, last = res, True, (obstacle, by)
                 break
+            if not res.converged and not res.stalled and res.cost < beat:
+                short.append(res)
+        if not improved and SHIFT_FINISH:
+            best, improved = _finish_short(setup, best, short, switches, penalty, limit)
+            last = None if improved else last
     return best, shifts
+
+
+def _finish_short(setup: Setup, best: Run, short: list[Run], switches: list[list[int]],
+                  penalty: float, limit: int) -> tuple[Run, bool]:
+    """Finish the runs that ran out of :data:`SHIFT_STEPS` while cheaper than the bar,
+    cheapest first (as many steps again, from where each stopped), until one ends
+    converged and cheaper than ``best``: that plan and True, else ``best`` and False."""
+    for run in sorted(short, key=lambda r: r.cost):
+        if setup.steps >= limit:
+            break
+        try:
+            res = run_exact(setup, run.centroid, run.heading, switches, penalty,
+                         max_steps=min(SHIFT_STEPS, limit - setup.steps),
+                         trust=run.trust, angles=run.angles, screen=True)
+        except (InfeasibleError, SolverError):
+            continue
+        if res.converged and res.cost < best.cost * (1.0 - SHIFT_GAIN):
+            return res, True
+    return best, False
 
 
 def _touched(setup: Setup, rows: Rows, lines: Lines, best: Run, n_obstacles: int
