@@ -237,19 +237,21 @@ def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps)
     assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
 
 
+def _generated_with(monkeypatch: pytest.MonkeyPatch, name: str, module: object,
+                    switch: str, value: bool) -> formqp.Plan:
+    """The global plan of a generated case at K = 50 with one lever set."""
+    from formqp.bench.global_cases import cases
+    c = next(c for c in cases(64, 0) if c.name == name)
+    monkeypatch.setattr(module, switch, value)
+    return _checked(formqp.plan(c.start, c.goal, c.duration, 50, constraints=c.constraints))
+
+
 def test_a_plan_two_routes_reach_is_searched_once(monkeypatch):
     # Both routes of this L passage polish to one first plan; its line-pattern search,
     # run again from the second, would repeat the first step for step.
-    from formqp.bench.global_cases import cases
     from formqp.obstacles import modes
-    c = next(c for c in cases(64, 0) if c.name == "passage_L_0")
-
-    def run(once: bool) -> formqp.Plan:
-        monkeypatch.setattr(modes, "SEARCH_ONCE", once)
-        return _checked(formqp.plan(c.start, c.goal, c.duration, 50,
-                                    constraints=c.constraints))
-
-    again, once = run(False), run(True)
+    again, once = (_generated_with(monkeypatch, "passage_L_0", modes, "SEARCH_ONCE", on)
+                   for on in (False, True))
     assert again.route.polishes == once.route.polishes == 2
     assert once.route.polish_qps < again.route.polish_qps
     assert once.cost == pytest.approx(again.cost, rel=1e-9)
@@ -261,16 +263,11 @@ def test_a_cheaper_shift_that_ran_out_of_steps_is_finished(monkeypatch):
     # the local optimum that finishing it reaches.
     from formqp.bench.global_cases import cases
     from formqp.obstacles import searches
-    c = next(c for c in cases(64, 0) if c.name == "box_on_line_7")
-
-    def run(finish: bool) -> formqp.Plan:
-        monkeypatch.setattr(searches, "SHIFT_FINISH", finish)
-        return _checked(formqp.plan(c.start, c.goal, c.duration, 50,
-                                    constraints=c.constraints))
-
-    dropped, finished = run(False), run(True)
+    dropped, finished = (_generated_with(monkeypatch, "box_on_line_7", searches,
+                                         "SHIFT_FINISH", on) for on in (False, True))
     assert finished.cost < dropped.cost * (1 - 1e-2)
     # IPOPT on the joint problem, started from the plan, finds nothing cheaper nearby.
+    c = next(c for c in cases(64, 0) if c.name == "box_on_line_7")
     ipopt = _ipopt_from(finished, start=c.start, goal=c.goal, duration=c.duration,
                         steps=50, constraints=c.constraints)
     assert finished.cost <= ipopt * (1 + 1e-5)
