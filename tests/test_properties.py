@@ -100,7 +100,9 @@ def test_piqp_keeps_windows_that_end_between_nodes(motion):
     ref = formqp.plan(start, goal, duration, steps, solver="cvxpy", constraints=cons,
                       settings={"solver": "CLARABEL"})
     assert plan.solution.status is ref.solution.status is formqp.Status.OPTIMAL
-    assert abs(plan.cost - ref.cost) <= 1e-6 * ref.cost
+    # The reference stops at CLARABEL's absolute gap of 1e-8 (its default), a relative
+    # 6e-6 on a cost of 1.6e-3 (a short move far from the origin that hypothesis found).
+    assert abs(plan.cost - ref.cost) <= 1e-6 * ref.cost + 1e-8
     size = max(1.0, float(np.abs(goal - start).max()))
     assert plan.violations[cons[0].label()] <= 1e-7 * size
     assert plan.violations[cons[1].label()] <= 1e-7 * cons[1].max

@@ -547,8 +547,8 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
 
     Every start's first run comes first; the line-pattern searches then run from the
     cheapest first plan up, each later one only within :data:`SEARCH_WITHIN` of the
-    best plan so far: the route that ranks first need not reach the cheaper first
-    plan, and the search from the cheaper one gains as much."""
+    best plan so far: the route that ranks first need not give the cheaper first
+    plan."""
     radius = float(np.linalg.norm(shape, axis=1).max())
     starts: list[Any] = [(rp, (rp.centroid, rp.heading))
                          for rp in _starts(plans, loose, radius)]
