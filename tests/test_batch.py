@@ -268,6 +268,12 @@ def test_a_dying_dask_worker_costs_only_its_scenario(tmp_path):
                for n in names if n != "waypoints")
 
 
+def _ctrl_c_default() -> None:
+    # A suite started in the background inherits Ctrl-C ignored, and a Python child
+    # keeps ignoring it: the batch under test must see Ctrl-C as a terminal sends it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.subprocess
 def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
     src = tmp_path / "many"
@@ -279,7 +285,8 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "formqp.cli", "batch", str(src), "--out",
                              str(out), "--workers", "2", "--no-plot"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_ctrl_c_default)
     deadline = time.monotonic() + 60
     while len(list(out.glob("*/plan.json"))) < 5 and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -184,15 +184,20 @@ def test_serial_ctrl_c_lets_the_running_scenario_finish(monkeypatch):
         return real(scenario, options)
 
     monkeypatch.setattr(batch, "run_job", interrupted_job)
+    # As a terminal runs it (a suite started in the background inherits Ctrl-C ignored).
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
     s = formqp.load_scenario(SCENARIOS / "paper_example1_pipe.toml")
     finished: list[int] = []
-    with pytest.raises(KeyboardInterrupt):
-        batch._serial([(0, s), (1, s)], batch.RunOptions(plot=False),
-                      lambda i, outcome, error, status: finished.append(i)
-                      if outcome is not None and outcome.row["ok"] else None)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            batch._serial([(0, s), (1, s)], batch.RunOptions(plot=False),
+                          lambda i, outcome, error, status: finished.append(i)
+                          if outcome is not None and outcome.row["ok"] else None)
+        # Ctrl-C behaves as before once the batch is over.
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, outer)
     assert finished == [0] and started == [s.name]
-    # Ctrl-C behaves as before once the batch is over.
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_infeasible_error_keeps_the_objects():
