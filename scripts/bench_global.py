@@ -57,10 +57,11 @@ LEVERS = {
     "shift_reach": ("formqp.obstacles.searches", "SHIFT_REACH"),
     "search_once": ("formqp.obstacles.modes", "SEARCH_ONCE"),
     "shift_finish": ("formqp.obstacles.searches", "SHIFT_FINISH"),
+    "return_within": ("formqp.obstacles.searches", "RETURN_WITHIN"),
 }
 #: A lever's setting when on (off: False, or None for a threshold, or OFF's value).
 ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,
-      "reach": 10.0, "resplit_within": 1.5, "shift_reach": 3.0}
+      "reach": 10.0, "resplit_within": 1.5, "shift_reach": 3.0, "return_within": 1e-3}
 OFF: dict[str, object] = {}
 
 

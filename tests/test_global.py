@@ -238,7 +238,7 @@ def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps)
 
 
 def _generated_with(monkeypatch: pytest.MonkeyPatch, name: str, module: object,
-                    switch: str, value: bool) -> formqp.Plan:
+                    switch: str, value: object) -> formqp.Plan:
     """The global plan of a generated case at K = 50 with one lever set."""
     from formqp.bench.global_cases import cases
     c = next(c for c in cases(64, 0) if c.name == name)
@@ -255,6 +255,18 @@ def test_a_plan_two_routes_reach_is_searched_once(monkeypatch):
     assert again.route.polishes == once.route.polishes == 2
     assert once.route.polish_qps < again.route.polish_qps
     assert once.cost == pytest.approx(again.cost, rel=1e-9)
+
+
+def test_a_shift_that_returns_to_the_plan_stops(monkeypatch):
+    # A pipe through a door: shifted patterns whose lines go back to the plan's were
+    # run until they converged to it again; stopped once back near it, the search
+    # ends at the same plan in fewer steps.
+    from formqp.obstacles import searches
+    converged, stopped = (_generated_with(monkeypatch, "door_pipe_7", searches,
+                                          "RETURN_WITHIN", value) for value in (None, 1e-3))
+    assert stopped.route.polish_qps < converged.route.polish_qps
+    assert stopped.cost == pytest.approx(converged.cost, rel=1e-9)
+    assert np.abs(stopped.centroid - converged.centroid).max() <= 1e-6
 
 
 def test_a_cheaper_shift_that_ran_out_of_steps_is_finished(monkeypatch):

@@ -140,6 +140,17 @@ def _out_of_reach(history: Sequence[float], beat: float, reach: float) -> bool:
             and history[-1] - beat > reach * (history[-4] - history[-1]))
 
 
+def _returning(setup: Setup, st: _State, start: tuple[NDArray, NDArray], beat: float,
+               back: float) -> bool:
+    """The cost is at or above ``beat`` and the poses are back within ``back`` (of the
+    length scale, radians for the heading) of the run's start: a run from a plan on a
+    shifted line pattern whose lines went back to the plan's is returning to it."""
+    centroid, heading = start
+    return bool(st.history[-1] >= beat
+                and np.abs(st.centroid - centroid).max() <= back * setup.length_scale
+                and np.abs(st.heading - heading).max() <= back)
+
+
 def _merit(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
            penalty: float) -> float:
     return path_cost(setup, centroid, heading) + penalty * rows.violation(centroid, heading)
@@ -242,13 +253,14 @@ def run_exact(setup: Setup, centroid: NDArray, heading: NDArray,
            switches: Sequence[Sequence[int]], penalty: float, max_steps: int,
            trust: float = TRUST_START, angles: NDArray | None = None,
            screen: bool = False, beat: float | None = None,
-           reach: float | None = None) -> Run:
+           reach: float | None = None, back: float | None = None) -> Run:
     """SCP from (centroid, heading) for a fixed corridor assignment, for at most
     ``max_steps`` convex steps; the obstacle lines start from ``angles`` if given,
     else from the geometry of the start; with ``screen``, far region rows are left
     out of the steps (:data:`SCREEN`); with ``beat``, the run stops unconverged once
-    it is :func:`_hopeless` of a cost below it, or with ``reach`` too once it is
-    :func:`_out_of_reach` of it."""
+    it is :func:`_hopeless` of a cost below it, with ``reach`` too once it is
+    :func:`_out_of_reach` of it, and with ``back`` once it is :func:`_returning` to
+    its start."""
     c, th = centroid.copy(), heading.copy()
     rows, lines = build_rows(setup, c, th, switches, conservative=False)
     if angles is not None:
@@ -268,7 +280,9 @@ def run_exact(setup: Setup, centroid: NDArray, heading: NDArray,
         _advance(setup, st, trial, switches, penalty)
         if beat is not None and st.accepted > accepted and (
                 _hopeless(st.history, beat, tol)
-                or (reach is not None and _out_of_reach(st.history, beat, reach))):
+                or (reach is not None and _out_of_reach(st.history, beat, reach))
+                or (back is not None and _returning(setup, st, (centroid, heading), beat,
+                                                    back))):
             break
         if trial.predicted <= tol or st.trust < TRUST_MIN:
             viol, worst = setup.dense_violation(st.centroid, st.heading)

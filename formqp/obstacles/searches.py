@@ -16,8 +16,9 @@ Line patterns
     (:data:`ACTIVE_WITHIN`) are shifted one interval later and earlier, a run of at
     most ``SHIFT_STEPS`` steps starts from the plan with those lines, and a plan
     cheaper by more than ``SHIFT_GAIN`` (relative) replaces the best; this
-    repeats until no shift helps. A run that is cheaper but out of its steps is
-    finished once the other shifts are spent.
+    repeats until no shift helps. A run stops early once it cannot beat the best
+    plan or is back near it (its lines returned to the plan's), and a run that is
+    cheaper but out of its steps is finished once the other shifts are spent.
 """
 
 from __future__ import annotations
@@ -59,6 +60,16 @@ ACTIVE_WITHIN: float | None = 1e-3
 #: this times what its last three accepted steps gained (:func:`.exact._out_of_reach`):
 #: its steps gain less and less as it converges. None: only :data:`HOPELESS`.
 SHIFT_REACH: float | None = 3.0
+#: Stop a shifted pattern's run once an accepted step is back within this of the best
+#: plan's poses (relative to the length scale; radians for the heading) while its
+#: cost is still at or above the bar (:func:`.exact._returning`): its lines went back
+#: to the plan's pattern, and it would converge to the plan again. Such runs were a
+#: fifth of the search's steps on the held-out and 64 generated cases of
+#: ``scripts/bench_global.py``. The bound is the pose tolerance by which two plans are
+#: one (``modes.SAME_POSE``): a run that ended 2.2e-5 cheaper (a clutter at K = 50)
+#: had come within 2e-3 of the plan; at 5e-3 the search took 12 % fewer steps and
+#: lost that. None: they converge.
+RETURN_WITHIN: float | None = 1e-3
 #: Once no shift from the best plan helps, a shifted pattern's run that ran out of its
 #: :data:`SHIFT_STEPS` while cheaper than the bar is finished (as many steps again,
 #: from where it stopped) and the search goes on from it if it ends cheaper: on
@@ -109,8 +120,9 @@ def line_search(setup: Setup, best: Run, switches: list[list[int]],
     After a shift that helped, the same shift is tried first (its reverse is still
     tried: a shift that gained little need not have left the pattern); each shift's
     run stops as soon as its cost shows it will not beat the best plan
-    (:data:`HOPELESS`). Once no shift helps, the runs that ran out of their steps while
-    cheaper than the bar are finished (:data:`SHIFT_FINISH`)."""
+    (:data:`HOPELESS`) or it is back near that plan (:data:`RETURN_WITHIN`). Once no
+    shift helps, the runs that ran out of their steps while cheaper than the bar are
+    finished (:data:`SHIFT_FINISH`)."""
     n_obstacles = sum(isinstance(c, Obstacle) for c in setup.geometric)
     last: tuple[int, int] | None = None
     shifts = 0
@@ -138,7 +150,8 @@ def line_search(setup: Setup, best: Run, switches: list[list[int]],
                              max_steps=min(SHIFT_STEPS, limit - setup.steps),
                              angles=lines.shifted(obstacle, by), screen=True,
                              beat=beat if HOPELESS else None,
-                             reach=SHIFT_REACH if HOPELESS else None)
+                             reach=SHIFT_REACH if HOPELESS else None,
+                             back=RETURN_WITHIN if HOPELESS else None)
             except (InfeasibleError, SolverError):
                 continue  # a pattern that does not work out; the best plan stands
             if res.converged and res.cost < beat:
