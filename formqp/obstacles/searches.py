@@ -63,8 +63,8 @@ SHIFT_REACH: float | None = 3.0
 #: Stop a shifted pattern's run once an accepted step is back within this of the best
 #: plan's poses (relative to the length scale; radians for the heading) while its
 #: cost is still at or above the bar (:func:`.exact._returning`): its lines went back
-#: to the plan's pattern, and it would converge to the plan again. Such runs were a
-#: fifth of the search's steps on the held-out and 64 generated cases of
+#: to the plan's pattern, and it would converge to the plan again. Such runs took 358
+#: of the polish's 1 420 QPs on the held-out and 27 generated cases of
 #: ``scripts/bench_global.py``. The bound is the pose tolerance by which two plans are
 #: one (``modes.SAME_POSE``): a run that ended 2.2e-5 cheaper (a clutter at K = 50)
 #: had come within 2e-3 of the plan; at 5e-3 the search took 12 % fewer steps and
