@@ -37,7 +37,7 @@ from .rows import Lines, Rows, better_lines, build_rows
 from .setup import Setup, path_cost
 from .step import Run, accepted_step, step_qp
 
-__all__ = ["run_exact"]
+__all__ = ["SAME_POSE", "near_poses", "run_exact"]
 
 #: Initial, largest and smallest heading trust region (radians).
 TRUST_START, TRUST_MAX, TRUST_MIN = 0.5, math.pi / 2, 1e-7
@@ -52,6 +52,10 @@ LINE_TRUST_START, LINE_TRUST_MAX = 0.03, 0.5
 PLAN_LINE_TRUST: float | None = 0.06
 #: Step acceptance and trust-region thresholds on actual / predicted decrease.
 ACCEPT, SHRINK, GROW = 0.1, 0.25, 0.75
+#: Two converged plans are one when their poses agree to this (relative to the length
+#: scale; radians for the heading; :func:`near_poses`): distinct local optima differ in
+#: poses by the length of a wrap.
+SAME_POSE = 1e-3
 #: Convergence: predicted decrease below this, relative to the cost scale.
 STATIONARY_TOL = 1e-6
 #: The dense check accepts violations up to this (relative to the length scale).
@@ -140,15 +144,21 @@ def _out_of_reach(history: Sequence[float], beat: float, reach: float) -> bool:
             and history[-1] - beat > reach * (history[-4] - history[-1]))
 
 
+def near_poses(setup: Setup, a: tuple[NDArray, NDArray], b: tuple[NDArray, NDArray],
+               tol: float) -> bool:
+    """Whether the poses ``a`` and ``b`` (centroids, headings) agree to ``tol``: of the
+    length scale for the centroids, radians for the headings."""
+    return bool(np.abs(a[0] - b[0]).max() <= tol * setup.length_scale
+                and np.abs(a[1] - b[1]).max() <= tol)
+
+
 def _returning(setup: Setup, st: _State, start: tuple[NDArray, NDArray], beat: float,
                back: float) -> bool:
-    """The cost is at or above ``beat`` and the poses are back within ``back`` (of the
-    length scale, radians for the heading) of the run's start: a run from a plan on a
-    shifted line pattern whose lines went back to the plan's is returning to it."""
-    centroid, heading = start
-    return bool(st.history[-1] >= beat
-                and np.abs(st.centroid - centroid).max() <= back * setup.length_scale
-                and np.abs(st.heading - heading).max() <= back)
+    """The cost is at or above ``beat`` and the poses are back within ``back``
+    (:func:`near_poses`) of the run's start: a run from a plan on a shifted line
+    pattern whose lines went back to the plan's is returning to it."""
+    return st.history[-1] >= beat and near_poses(setup, (st.centroid, st.heading), start,
+                                                 back)
 
 
 def _merit(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,

@@ -578,9 +578,9 @@ def _polish_routes(problem: ReducedProblem, solver: str, settings: Mapping[str, 
             p = finish_plan(stage, search_below=below, searched=searched)
         except (InfeasibleError, ConvergenceError, SolverError) as exc:
             errors.append(f"{type(exc).__name__}: {exc}")
-            qps += stage.setup.steps
             continue
-        qps += stage.setup.steps
+        finally:
+            qps += stage.setup.steps
         if polished is None or p.cost < polished.cost:
             polished, polished_from = p, rp
     return polished, polished_from, errors, (len(starts), qps)

@@ -16,7 +16,7 @@ from ..model.regions import Obstacle
 from ..recovery.info import SCPInfo
 from ..recovery.plan import Plan
 from .conservative import run_conservative
-from .exact import TRUST_START, run_exact
+from .exact import SAME_POSE, TRUST_START, near_poses, run_exact
 from .rows import build_rows
 from .searches import MAX_TOTAL_STEPS, line_search, region_of_nodes, switch_search
 from .setup import (
@@ -48,11 +48,10 @@ TURN_BUMP = 0.2
 #: 12 % above the first's plan.) None: every first run converges.
 REACH: float | None = 10.0
 #: Two first plans are one when their costs agree to this (relative) and their poses to
-#: :data:`SAME_POSE`: converged runs from different routes that end at one local
+#: :data:`.exact.SAME_POSE`: converged runs from different routes that end at one local
 #: optimum agree far closer (a passage: the two routes' first plans to 1e-7 in cost),
-#: while distinct optima differ in cost by a fraction of a percent and in poses by
-#: the length of a wrap.
-SAME_COST, SAME_POSE = 1e-6, 1e-3
+#: while distinct optima differ in cost by a fraction of a percent.
+SAME_COST = 1e-6
 #: Whether a first plan that a line-pattern search already started from or ended at
 #: gets no second search (``searched``). On passage_L_0 of ``scripts/bench_global.py``
 #: (K = 50) the second route's first plan is the first route's, whose search was then
@@ -65,7 +64,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
                    mode: str = "exact", initial: Any = None, *,
                    max_steps: int | None = None, screen: bool = False,
                    search: bool = True, search_below: float | None = None,
-                   searched: list[Run] | None = None, ground: Ground | None = None) -> Plan:
+                   ground: Ground | None = None) -> Plan:
     """Plan under :class:`Region`, :class:`Corridor` and :class:`Obstacle` constraints.
 
     Parameters
@@ -103,12 +102,6 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
         global mode's other starts, against the plan it already has: the search
         gains fractions of a percent); the first run stops early once out of reach
         of it (:data:`REACH`), and then raises :class:`ConvergenceError`.
-    searched : list, optional
-        The plans a line-pattern search has started from or ended at (the global
-        mode's earlier starts). A first plan that is one of them (:func:`_same_plan`)
-        gets no search: from a start it would repeat that search, and from an end it
-        would try the shifts that already failed there. A search run here appends its
-        start and end.
     ground : optional
         Across terrain: each interval's factor and the convex ground that holds it
         (:data:`.setup.Ground`); the cost is charged by it and each interval kept on it.
@@ -132,7 +125,7 @@ def plan_geometric(problem: ReducedProblem, solver: str = "clarabel",
     """
     stage = first_plan(problem, solver, settings, body, mode, initial, max_steps=max_steps,
                        screen=screen, search_below=search_below, ground=ground)
-    return finish_plan(stage, search=search, search_below=search_below, searched=searched)
+    return finish_plan(stage, search=search, search_below=search_below)
 
 
 @dataclass
@@ -199,8 +192,14 @@ def first_plan(problem: ReducedProblem, solver: str = "clarabel",
 def finish_plan(stage: FirstPlan, search: bool = True, search_below: float | None = None,
                 searched: list[Run] | None = None) -> Plan:
     """The line-pattern search from a first plan (as :func:`plan_geometric` runs it, with
-    its ``search``, ``search_below`` and ``searched``) and the outcome: the plan, or
-    the error of a first run that found none."""
+    its ``search`` and ``search_below``) and the outcome: the plan, or the error of a
+    first run that found none.
+
+    ``searched`` holds the plans a line-pattern search has started from or ended at
+    (the global mode's earlier starts). A first plan that is one of them
+    (:func:`_same_plan`) gets no search: from a start it would repeat that search, and
+    from an end it would try the shifts that already failed there. A search run here
+    appends its start and end."""
     setup, mode, best = stage.setup, stage.mode, stage.best
     t1 = time.perf_counter()
     shifts = 0
@@ -232,13 +231,11 @@ def finish_plan(stage: FirstPlan, search: bool = True, search_below: float | Non
 
 def _same_plan(setup: Setup, a: Run, b: Run) -> bool:
     """Whether two converged runs ended at one plan: costs equal to
-    :data:`SAME_COST` (relative) and poses within :data:`SAME_POSE` (of the length
-    scale, radians for the heading)."""
+    :data:`SAME_COST` (relative) and poses within :data:`.exact.SAME_POSE`."""
     if a.centroid.shape != b.centroid.shape \
             or abs(a.cost - b.cost) > SAME_COST * max(abs(a.cost), setup.cost_scale):
         return False
-    return bool(np.abs(a.centroid - b.centroid).max() <= SAME_POSE * setup.length_scale
-                and np.abs(a.heading - b.heading).max() <= SAME_POSE)
+    return near_poses(setup, (a.centroid, a.heading), (b.centroid, b.heading), SAME_POSE)
 
 
 def _other_starts(setup: Setup, best: Run, switches: list[list[int]],

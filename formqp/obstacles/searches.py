@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from ..errors import ConvergenceError, InfeasibleError, SolverError
 from ..model.regions import Obstacle
-from .exact import run_exact
+from .exact import SAME_POSE, run_exact
 from .rows import Lines, Rows, build_rows
 from .setup import Setup
 from .step import Run
@@ -66,10 +66,10 @@ SHIFT_REACH: float | None = 3.0
 #: to the plan's pattern, and it would converge to the plan again. Such runs took 358
 #: of the polish's 1 420 QPs on the held-out and 27 generated cases of
 #: ``scripts/bench_global.py``. The bound is the pose tolerance by which two plans are
-#: one (``modes.SAME_POSE``): a run that ended 2.2e-5 cheaper (a clutter at K = 50)
-#: had come within 2e-3 of the plan; at 5e-3 the search took 12 % fewer steps and
-#: lost that. None: they converge.
-RETURN_WITHIN: float | None = 1e-3
+#: one (:data:`.exact.SAME_POSE`, 1e-3): a run that ended 2.2e-5 cheaper (a clutter at
+#: K = 50) had come within 2e-3 of the plan; at 5e-3 the search took 12 % fewer steps
+#: and lost that. None: they converge.
+RETURN_WITHIN: float | None = SAME_POSE
 #: Once no shift from the best plan helps, a shifted pattern's run that ran out of its
 #: :data:`SHIFT_STEPS` while cheaper than the bar is finished (as many steps again,
 #: from where it stopped) and the search goes on from it if it ends cheaper: on
