@@ -190,7 +190,8 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     region from a plan, a later start's first run stopped once out of reach of the
     best plan, switches moved only on routes near the cheapest, a shifted pattern's
     run stopped once out of reach, a plan searched once, a cheaper shifted run that ran
-    out of steps finished) on, or off as before them."""
+    out of steps finished, a shifted run stopped once back at the plan) on, or off as
+    before them."""
     from formqp import planner
     from formqp.obstacles import exact, modes, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
@@ -204,6 +205,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(searches, "SHIFT_REACH", 3.0 if on else None)
     monkeypatch.setattr(modes, "SEARCH_ONCE", on)
     monkeypatch.setattr(searches, "SHIFT_FINISH", on)
+    monkeypatch.setattr(searches, "RETURN_WITHIN", exact.SAME_POSE if on else None)
 
 
 @pytest.mark.parametrize("case, steps", [
@@ -261,9 +263,10 @@ def test_a_shift_that_returns_to_the_plan_stops(monkeypatch):
     # A pipe through a door: shifted patterns whose lines go back to the plan's were
     # run until they converged to it again; stopped once back near it, the search
     # ends at the same plan in fewer steps.
-    from formqp.obstacles import searches
+    from formqp.obstacles import exact, searches
     converged, stopped = (_generated_with(monkeypatch, "door_pipe_7", searches,
-                                          "RETURN_WITHIN", value) for value in (None, 1e-3))
+                                          "RETURN_WITHIN", value)
+                          for value in (None, exact.SAME_POSE))
     assert stopped.route.polish_qps < converged.route.polish_qps
     assert stopped.cost == pytest.approx(converged.cost, rel=1e-9)
     assert np.abs(stopped.centroid - converged.centroid).max() <= 1e-6
