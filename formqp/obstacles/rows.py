@@ -257,12 +257,86 @@ def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequ
           conservative: bool) -> tuple[Rows, Lines]:
     """All geometric rows at the current iterate, and the obstacles' lines (picked
     from it)."""
+    layout, skeleton = _layout(setup, switches, conservative)
+    if not skeleton.size:
+        return layout, skeleton
+    normals, bounds = np.empty((skeleton.size, 2)), np.empty(skeleton.size)
+    for con, pick in _by_obstacle(setup, skeleton, np.arange(skeleton.size)):
+        normals[pick], bounds[pick] = _obstacle_lines(setup, con, centroid, heading,
+                                                      skeleton.interval[pick], conservative)
+    on = np.flatnonzero(layout.line >= 0)
+    normal, bound = layout.normal.copy(), layout.bound.copy()
+    normal[on] = normals[layout.line[on]]
+    bound[on] = bounds[layout.line[on]] - (setup.radius if conservative else 0.0)
+    rows = Rows(layout.node, layout.interval, layout.offset, normal, bound, layout.owner,
+                layout.line, layout.group)
+    return rows, skeleton.turned(np.arctan2(-normals[:, 1], -normals[:, 0]))
+
+
+def better_lines(setup: Setup, centroid: NDArray, heading: NDArray,
+                  switches: Sequence[Sequence[int]], kept: Lines) -> tuple[Rows, Lines]:
+    """Rows at a new iterate, each obstacle line either kept from the step or picked
+    afresh from the geometry, whichever the iterate violates less (kept on a tie: a
+    line the step turned is where the step wanted it). A kept line the iterate does
+    not violate is kept without picking its fresh one, which could only tie."""
+    layout, skeleton = _layout(setup, switches, False)
+    if not skeleton.size:
+        return layout, skeleton
+    violated = kept.violation(layout, centroid, heading)
+    angle = kept.angle.copy()
+    need = np.flatnonzero(~(violated <= 0.0))
+    if need.size:
+        fresh = angle.copy()
+        for con, pick in _by_obstacle(setup, skeleton, need):
+            normal, _ = _obstacle_lines(setup, con, centroid, heading,
+                                        skeleton.interval[pick], False)
+            fresh[pick] = np.arctan2(-normal[:, 1], -normal[:, 0])
+        better = skeleton.turned(fresh).violation(layout, centroid, heading)
+        take = need[~(violated[need] <= better[need])]
+        angle[take] = fresh[take]
+    lines = skeleton.turned(angle)
+    return lines.apply(layout), lines
+
+
+def _by_obstacle(setup: Setup, skeleton: Lines, lines: NDArray[np.int64]
+                 ) -> list[tuple[Obstacle, NDArray[np.int64]]]:
+    """``lines`` (numbers of the skeleton's lines) grouped by their obstacle."""
+    obstacles = [c for c in setup.geometric if isinstance(c, Obstacle)]
+    of = skeleton.obstacle[lines]
+    return [(obstacles[o], lines[of == o]) for o in np.unique(of)]
+
+
+#: Layouts kept per set-up (a polish meets a few corridor assignments; the switch
+#: search may try many, and the oldest go first).
+LAYOUTS = 32
+
+
+def _layout(setup: Setup, switches: Sequence[Sequence[int]], conservative: bool
+            ) -> tuple[Rows, Lines]:
+    """The rows and lines of a set-up and corridor assignment, whatever the iterate:
+    region rows in full, obstacle rows and lines with their angles still to pick (the
+    obstacle rows' normals and bounds are zero until a set of lines is applied). Built
+    once per assignment and kept with the set-up, read only."""
+    key = (conservative, tuple(tuple(int(k) for k in sw) for sw in switches))
+    kept = setup.layouts.get(key)
+    if kept is None:
+        kept = _build_layout(setup, switches, conservative)
+        for array in (*vars(kept[0]).values(), *vars(kept[1]).values()):
+            array.flags.writeable = False
+        while len(setup.layouts) >= LAYOUTS:
+            setup.layouts.pop(next(iter(setup.layouts)))
+        setup.layouts[key] = kept
+    return kept
+
+
+def _build_layout(setup: Setup, switches: Sequence[Sequence[int]], conservative: bool
+                  ) -> tuple[Rows, Lines]:
     times = setup.problem.times
     K = setup.problem.steps
     offsets = np.zeros((1, 2)) if conservative else setup.shape
     shrink = setup.radius if conservative else 0.0
     parts = []
-    angles, refs, verts, clearances, where, which = [], [], [], [], [], []
+    refs, verts, clearances, where, which = [], [], [], [], []
     n_lines = 0
     corridor_no = 0
     for con in setup.geometric:
@@ -270,12 +344,10 @@ def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequ
         if isinstance(con, Obstacle):
             lines, alone = _window(con, times)
             ids = np.concatenate([lines, alone])
-            normals, bounds = _obstacle_lines(setup, con, centroid, heading, ids, conservative)
-            parts.append(_expand(ids, normals, bounds - shrink, owner, offsets, n_lines,
-                                 setup.poses))
+            parts.append(_expand(ids, np.zeros((ids.size, 2)), np.zeros(ids.size), owner,
+                                 offsets, n_lines, setup.poses))
             n_lines += ids.size
             ref = con.array.mean(axis=0)
-            angles.append(np.arctan2(-normals[:, 1], -normals[:, 0]))
             refs.append(np.tile(ref, (ids.size, 1)))
             verts.append((con.array - ref, ids.size))
             clearances.append(np.full(ids.size, con.clearance))
@@ -302,25 +374,12 @@ def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequ
     most = max((len(v) for v, _ in verts), default=1)
     padded = [np.tile(np.concatenate([v, np.repeat(v[:1], most - len(v), axis=0)]), (m, 1, 1))
               for v, m in verts]
-    lines_of = Lines(np.concatenate(angles) if angles else np.zeros(0),
-                      np.concatenate(refs) if refs else np.zeros((0, 2)),
-                      np.concatenate(padded) if padded else np.zeros((0, most, 2)),
-                      np.concatenate(clearances) if clearances else np.zeros(0),
-                      np.concatenate(where) if where else np.zeros(0, int),
-                      np.concatenate(which) if which else np.zeros(0, int))
-    return _concat(parts), lines_of
-
-
-def better_lines(setup: Setup, centroid: NDArray, heading: NDArray,
-                  switches: Sequence[Sequence[int]], kept: Lines) -> tuple[Rows, Lines]:
-    """Rows at a new iterate, each obstacle line either kept from the step or picked
-    afresh from the geometry, whichever the iterate violates less (kept on a tie: a
-    line the step turned is where the step wanted it)."""
-    rows, fresh = build_rows(setup, centroid, heading, switches, conservative=False)
-    if not fresh.size:
-        return rows, fresh
-    keep = kept.violation(rows, centroid, heading) <= fresh.violation(rows, centroid, heading)
-    lines = fresh.turned(np.where(keep, kept.angle, fresh.angle))
-    return lines.apply(rows), lines
+    skeleton = Lines(np.zeros(n_lines),
+                     np.concatenate(refs) if refs else np.zeros((0, 2)),
+                     np.concatenate(padded) if padded else np.zeros((0, most, 2)),
+                     np.concatenate(clearances) if clearances else np.zeros(0),
+                     np.concatenate(where) if where else np.zeros(0, int),
+                     np.concatenate(which) if which else np.zeros(0, int))
+    return _concat(parts), skeleton
 
 

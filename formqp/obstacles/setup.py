@@ -158,6 +158,8 @@ class Setup:
     statuses: dict[str, int] = dataclasses.field(default_factory=dict)
     ground: NDArray[np.float64] | None = None   # each interval's energy factor (terrain)
     poses: ControlPoses | None = None   # a smooth plan's control poses (else the nodes)
+    #: Row layouts by corridor assignment (:func:`.rows.build_rows`), built once each.
+    layouts: dict[Any, Any] = dataclasses.field(default_factory=dict, repr=False)
 
     @property
     def geometric(self) -> list[Constraint]:
