@@ -445,6 +445,10 @@ import json, sys, time
 import numpy as np
 sys.path.insert(0, sys.argv[3])
 import formqp
+from pathlib import Path
+# The tree under test, not one found on the way (such as the current directory's).
+assert Path(formqp.__file__).resolve().is_relative_to(Path(sys.argv[4]).resolve()), \
+    formqp.__file__
 from bench_core import (LOOP_CONSTRAINTS, LOOP_SHAPE, loop_goal, motion, push,
                         reference_plan)
 kind, n = sys.argv[1], int(sys.argv[2])
@@ -501,8 +505,10 @@ def bench_before(before: str, rounds: int) -> None:
         for _ in range(rounds):
             for key, root in roots.items():
                 env = {**os.environ, "PYTHONPATH": root}
-                done = subprocess.run([sys.executable, "-c", _WORKLOAD, kind, str(n),
-                                       str(here.parent)], env=env, capture_output=True,
+                # -P: no current directory on sys.path, which would shadow ``root``
+                # when run from a source tree.
+                done = subprocess.run([sys.executable, "-P", "-c", _WORKLOAD, kind, str(n),
+                                       str(here.parent), root], env=env, capture_output=True,
                                       text=True, check=True)
                 whole, inner = (float(v) for v in
                                 done.stdout.strip().splitlines()[-1][1:-1].split(","))

@@ -54,14 +54,23 @@ class IndexMap:
     centroid: NDArray[np.int64]
     heading: NDArray[np.int64]
 
-    @classmethod
-    def for_steps(cls, steps: int) -> IndexMap:
-        base = 3 * np.arange(steps + 1)
-        return cls(centroid=np.stack([base, base + 1], axis=1), heading=base + 2)
+    @staticmethod
+    def for_steps(steps: int) -> IndexMap:
+        return _index_map(steps)
 
     @property
     def size(self) -> int:
         return int(3 * self.heading.size)
+
+
+@functools.lru_cache(maxsize=64)
+def _index_map(steps: int) -> IndexMap:
+    """The interleaved map of ``steps`` intervals, built once per K (read only: every QP
+    of that K shares it)."""
+    base = 3 * np.arange(steps + 1)
+    centroid, heading = np.stack([base, base + 1], axis=1), base + 2
+    centroid.flags.writeable = heading.flags.writeable = False
+    return IndexMap(centroid=centroid, heading=heading)
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,9 +164,9 @@ class QP:
         """½ zᵀPz + qᵀz; from the node differences F z when the factor is known, so that
         large map coordinates do not cancel each other's digits in P z."""
         if self.cost_factor is not None and self.cost_weights is not None:
-            v = self.cost_factor @ z
+            v = matvec(self.cost_factor, z)
             return float(0.5 * (self.cost_weights @ (v * v)) + self.q @ z)
-        return float(0.5 * z @ (self.P @ z) + self.q @ z)
+        return float(0.5 * z @ matvec(self.P, z) + self.q @ z)
 
     def cone_violation(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per-cone violation ``max(0, |G_j z + g_j| − (h_j·z + η_j))``."""
