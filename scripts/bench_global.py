@@ -43,6 +43,7 @@ from formqp.bench.global_cases import (
     run_formqp,
     run_ipopt,
 )
+from formqp.obstacles import cells
 from formqp.obstacles.exact import SAME_POSE
 
 #: The polish's speed levers: name -> (module, switch).
@@ -74,6 +75,9 @@ def _set_levers(on: set[str]) -> None:
 
 
 def _timed_plan(case: Case, steps: int) -> dict:
+    # Cold, as the first configuration's plan was: the free sets of the cells are kept
+    # between plans of the same scene.
+    cells.clear_cache()
     t, cpu = time.perf_counter(), time.process_time()
     try:
         p = formqp.plan(case.start, case.goal, case.duration, steps,

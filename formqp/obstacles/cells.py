@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from ..geometry import convex_hull, convex_pieces, halfplanes, rotation_matrix
 from ..model.terrain import Terrain
 
-__all__ = ["Cell", "CellSet", "build_cells", "heading_cells", "on_ground", "phased",
+__all__ = ["Cell", "CellSet", "build_cells", "clear_cache", "heading_cells", "on_ground", "phased",
            "route_shapes", "slice_edges", "swept_hull", "widened"]
 
 #: Segments per quarter circle of the buffered discs.
@@ -211,6 +211,12 @@ def _free_set(shape: Key, lo: float, hi: float, obstacles: tuple[tuple[Key, floa
     if not sums:
         return admissible
     return admissible.difference(shapely.union_all(sums))
+
+
+def clear_cache() -> None:
+    """Forget the free sets kept between plans (:func:`_free_set`): a benchmark of cold
+    plans starts each one without them."""
+    _free_set.cache_clear()
 
 
 def _key(poly: NDArray[np.float64]) -> Key:
