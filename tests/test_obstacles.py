@@ -389,6 +389,59 @@ def test_bounded_rows_are_majorants_of_the_true_rows():
     assert worst <= 1e-12
 
 
+def test_better_lines_keeps_per_line_the_less_violated_of_kept_and_fresh():
+    """After a step, each line is the kept one or the one picked afresh at the iterate
+    (build_rows), whichever the iterate violates less, kept on a tie; the fresh one is
+    only picked for lines the iterate violates, so check every line against it."""
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    from formqp.model.problem import reduced_problem
+    from formqp.obstacles.rows import better_lines
+    setup = make_setup(reduced_problem(formqp.make_formation(s.start, s.goal), s.duration,
+                                       20, 0, s.constraints), "clarabel", None, None)
+    c, th = straight_route(setup)
+    _, kept = build_rows(setup, c, th, [], conservative=False)
+    rng = np.random.default_rng(3)
+    picked_fresh = kept_violated = 0
+    for size in (0.0, 0.05, 0.3):
+        step_c = c + size * rng.standard_normal(c.shape)
+        step_th = th + size * rng.standard_normal(th.shape)
+        turned = kept.turned(kept.angle + size * rng.standard_normal(kept.size))
+        rows_f, fresh = build_rows(setup, step_c, step_th, [], conservative=False)
+        rows, lines = better_lines(setup, step_c, step_th, [], turned)
+        v_kept = turned.violation(rows_f, step_c, step_th)
+        v_fresh = fresh.violation(rows_f, step_c, step_th)
+        expect = np.where(v_kept <= v_fresh, turned.angle, fresh.angle)
+        assert np.array_equal(lines.angle, expect)
+        # The rows are the chosen lines' own, the region rows as build_rows has them.
+        np.testing.assert_array_equal(rows.bound, lines.apply(rows_f).bound)
+        np.testing.assert_array_equal(rows.normal, lines.apply(rows_f).normal)
+        picked_fresh += int(np.sum(v_fresh < v_kept))
+        kept_violated += int(np.sum(v_kept > 0))
+    assert picked_fresh > 0 and kept_violated > picked_fresh  # both branches were taken
+
+
+def test_summed_csc_is_scipys_conversion():
+    """Step matrices come from COO triplets with repeated entries (a row's heading
+    column from the rotation and the sagitta): the same pattern, values and explicit
+    zeros as scipy's conversion."""
+    from formqp.qp.rows import summed_csc
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        m, n = int(rng.integers(1, 30)), int(rng.integers(1, 30))
+        cells = rng.choice(m * n, size=min(m * n, int(rng.integers(0, 100))), replace=False)
+        where = np.concatenate([cells, cells[rng.random(cells.size) < 0.4]])
+        rng.shuffle(where)
+        v = rng.normal(size=where.size)
+        v[rng.random(where.size) < 0.2] = 0.0
+        ours = summed_csc(where // n, where % n, v, (m, n))
+        ref = sp.csc_matrix((v, (where // n, where % n)), shape=(m, n))
+        ref.sort_indices()
+        assert ours.shape == ref.shape
+        np.testing.assert_array_equal(ours.indptr, ref.indptr)
+        np.testing.assert_array_equal(ours.indices, ref.indices)
+        np.testing.assert_array_equal(ours.data, ref.data)
+
+
 def test_the_line_pattern_search_finds_the_cheaper_wrap(solved, monkeypatch):
     """On the door, which interval's chord wraps round each jamb is a discrete choice;
     the first converged plan is a local optimum for its choice, and shifting the

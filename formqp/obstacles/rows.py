@@ -83,15 +83,16 @@ class Rows:
 
     def value(self, centroid: NDArray, heading: NDArray) -> NDArray[np.float64]:
         """True left side minus γ (> 0: violated)."""
-        # u·(c + R(θ)b) = u·c + cos θ (u·b) + sin θ (u × b), without forming R(θ) per row.
-        th, c = heading[self.node], centroid[self.node]
+        # u·(c + R(θ)b) = u·c + cos θ (u·b) + sin θ (u × b), without forming R(θ) per row;
+        # the trigonometry once per node and interval, not per row.
+        c = centroid[self.node]
         ux, uy, bx, by = self.normal[:, 0], self.normal[:, 1], self.offset[:, 0], \
             self.offset[:, 1]
-        out = (ux * c[:, 0] + uy * c[:, 1] + np.cos(th) * (ux * bx + uy * by)
-               + np.sin(th) * (uy * bx - ux * by) - self.bound)
+        out = (ux * c[:, 0] + uy * c[:, 1] + np.cos(heading)[self.node] * (ux * bx + uy * by)
+               + np.sin(heading)[self.node] * (uy * bx - ux * by) - self.bound)
         has = np.flatnonzero(self.interval >= 0)
-        i = self.interval[has]
-        out[has] += np.hypot(bx[has], by[has]) * sagitta(heading[i + 1] - heading[i])
+        out[has] += (np.hypot(bx[has], by[has])
+                     * sagitta(np.diff(heading))[self.interval[has]])
         return out
 
 

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from ..errors import InfeasibleError, SolverError
 from ..geometry import rotation_matrix, sagitta
 from ..qp.assembly import QP
-from ..qp.rows import entry_columns
+from ..qp.rows import entry_columns, summed_csc
 from ..solvers.base import Solution, Status
 from .rows import Lines, Rows
 from .setup import Setup
@@ -136,8 +136,7 @@ def _join(blocks: list[_Triplets], n: int) -> sp.csc_matrix:
         start += block.m
     if not r:
         return sp.csc_matrix((start, n))
-    return sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
-                         shape=(start, n))
+    return summed_csc(np.concatenate(r), np.concatenate(c), np.concatenate(v), (start, n))
 
 
 @dataclass

@@ -224,6 +224,22 @@ def rmatvec(M: sp.spmatrix, y: NDArray[np.float64]) -> NDArray[np.float64]:
                        minlength=M.shape[1]).astype(float, copy=False)
 
 
+def summed_csc(r: NDArray, c: NDArray, v: NDArray, shape: tuple[int, int]) -> sp.csc_matrix:
+    """The CSC matrix of COO triplets, repeated entries added up in their order and
+    explicit zeros kept (as scipy's COO conversion does), by one sort and one segmented
+    sum: scipy's constructor checks and converts more than a step's rows need."""
+    order = np.lexsort((r, c))
+    rs, cs, vs = r[order], c[order], v[order]
+    first = np.ones(rs.size, bool)
+    first[1:] = (rs[1:] != rs[:-1]) | (cs[1:] != cs[:-1])
+    starts = np.flatnonzero(first)
+    data = np.add.reduceat(vs, starts) if vs.size else vs.astype(float)
+    indptr = np.zeros(shape[1] + 1, dtype=np.int32)
+    np.cumsum(np.bincount(cs[starts], minlength=shape[1]), out=indptr[1:])
+    return sorted_csc(data.astype(float, copy=False), rs[starts].astype(np.int32), indptr,
+                      shape)
+
+
 #: CSC patterns of assembled matrices by layout (see :func:`csc_from_triplets`): a
 #: matrix with the pattern, whose values are not used.
 PATTERNS: PatternCache[sp.csc_matrix | None] = PatternCache(64)
