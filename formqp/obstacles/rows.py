@@ -261,17 +261,15 @@ def build_rows(setup: Setup, centroid: NDArray, heading: NDArray, switches: Sequ
     layout, skeleton = _layout(setup, switches, conservative)
     if not skeleton.size:
         return layout, skeleton
-    normals, bounds = np.empty((skeleton.size, 2)), np.empty(skeleton.size)
-    for con, pick in _by_obstacle(setup, skeleton, np.arange(skeleton.size)):
-        normals[pick], bounds[pick] = _obstacle_lines(setup, con, centroid, heading,
-                                                      skeleton.interval[pick], conservative)
+    normals, bounds = _picked(setup, skeleton, np.arange(skeleton.size), centroid, heading,
+                              conservative)
     on = np.flatnonzero(layout.line >= 0)
     normal, bound = layout.normal.copy(), layout.bound.copy()
     normal[on] = normals[layout.line[on]]
     bound[on] = bounds[layout.line[on]] - (setup.radius if conservative else 0.0)
     rows = Rows(layout.node, layout.interval, layout.offset, normal, bound, layout.owner,
                 layout.line, layout.group)
-    return rows, skeleton.turned(np.arctan2(-normals[:, 1], -normals[:, 0]))
+    return rows, skeleton.turned(_angle(normals))
 
 
 def better_lines(setup: Setup, centroid: NDArray, heading: NDArray,
@@ -288,10 +286,7 @@ def better_lines(setup: Setup, centroid: NDArray, heading: NDArray,
     need = np.flatnonzero(~(violated <= 0.0))
     if need.size:
         fresh = angle.copy()
-        for con, pick in _by_obstacle(setup, skeleton, need):
-            normal, _ = _obstacle_lines(setup, con, centroid, heading,
-                                        skeleton.interval[pick], False)
-            fresh[pick] = np.arctan2(-normal[:, 1], -normal[:, 0])
+        fresh[need] = _angle(_picked(setup, skeleton, need, centroid, heading, False)[0])
         better = skeleton.turned(fresh).violation(layout, centroid, heading)
         take = need[~(violated[need] <= better[need])]
         angle[take] = fresh[take]
@@ -299,12 +294,23 @@ def better_lines(setup: Setup, centroid: NDArray, heading: NDArray,
     return lines.apply(layout), lines
 
 
-def _by_obstacle(setup: Setup, skeleton: Lines, lines: NDArray[np.int64]
-                 ) -> list[tuple[Obstacle, NDArray[np.int64]]]:
-    """``lines`` (numbers of the skeleton's lines) grouped by their obstacle."""
+def _picked(setup: Setup, skeleton: Lines, lines: NDArray[np.int64], centroid: NDArray,
+            heading: NDArray, conservative: bool) -> tuple[NDArray, NDArray]:
+    """Normals and bounds (:func:`_obstacle_lines`) of the skeleton's ``lines`` picked
+    from the geometry at the iterate, in the order of ``lines``."""
     obstacles = [c for c in setup.geometric if isinstance(c, Obstacle)]
+    normals, bounds = np.empty((lines.size, 2)), np.empty(lines.size)
     of = skeleton.obstacle[lines]
-    return [(obstacles[o], lines[of == o]) for o in np.unique(of)]
+    for o in np.unique(of):
+        at = np.flatnonzero(of == o)
+        normals[at], bounds[at] = _obstacle_lines(setup, obstacles[o], centroid, heading,
+                                                  skeleton.interval[lines[at]], conservative)
+    return normals, bounds
+
+
+def _angle(normals: NDArray) -> NDArray[np.float64]:
+    """The lines' angles ψ of the rows' normals u (which point the other way, n = −u)."""
+    return np.arctan2(-normals[:, 1], -normals[:, 0])
 
 
 #: Layouts kept per set-up (a polish meets a few corridor assignments; the switch
