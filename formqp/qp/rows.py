@@ -28,6 +28,7 @@ __all__ = [
     "matvec",
     "rmatvec",
     "sorted_csc",
+    "summed_csc",
     "with_data",
 ]
 
