@@ -23,7 +23,8 @@
 7. formqp's own share of a Replanner tick at K = 50 (tick − backend update and solve):
    PIQP on linear rows, Clarabel with a speed cone; the cost gap to a cold plan.
 
-8. With ``--before DIR``: the default plan (K = 100, 1000) and both ticks of section 7,
+8. With ``--before DIR``: import and a first plan in a new process, the default plan (K = 100,
+   1000) and both ticks of section 7,
    CPU time per call, of the formqp under DIR (an earlier commit, e.g.
    ``git archive <commit> formqp | tar -x -C DIR``) against this one, in alternating
    child processes.
@@ -442,6 +443,7 @@ def bench_ticks(ticks: int, steps: int = 50) -> None:
 #: from the PYTHONPATH it is given and prints the CPU seconds per call.
 _WORKLOAD = r"""
 import json, sys, time
+T0, C0 = time.perf_counter(), time.process_time()
 import numpy as np
 sys.path.insert(0, sys.argv[3])
 import formqp
@@ -449,9 +451,15 @@ from pathlib import Path
 # The tree under test, not one found on the way (such as the current directory's).
 assert Path(formqp.__file__).resolve().is_relative_to(Path(sys.argv[4]).resolve()), \
     formqp.__file__
+kind, n = sys.argv[1], int(sys.argv[2])
+if kind == "first":
+    # A new process: import formqp and make its first plan (what a script pays once).
+    formqp.plan([(0, 0), (0, 1)], [(0.5, 0), (1, 3 ** 0.5 / 2)], 1.0, 100,
+                constraints=[formqp.TurnRate(1.0)])
+    print(json.dumps([time.process_time() - C0, 0.0]))
+    sys.exit()
 from bench_core import (LOOP_CONSTRAINTS, LOOP_SHAPE, loop_goal, motion, push,
                         reference_plan)
-kind, n = sys.argv[1], int(sys.argv[2])
 if kind.startswith("plan"):
     steps = int(kind[4:])
     start, goal = motion(4)
@@ -497,7 +505,8 @@ def bench_before(before: str, rounds: int) -> None:
     print("| workload | before [ms] | after [ms] | before / after | formqp's share "
           "before → after |")
     print("|---|---|---|---|---|")
-    for kind, n, label in (("plan100", 200, "default plan, K = 100"),
+    for kind, n, label in (("first", 1, "import formqp and a first plan, new process"),
+                           ("plan100", 200, "default plan, K = 100"),
                            ("plan1000", 30, "default plan, K = 1000"),
                            ("piqp", 1000, "tick, PIQP, linear rows, K = 50"),
                            ("clarabel", 400, "tick, Clarabel, speed cone, K = 50")):
@@ -516,7 +525,7 @@ def bench_before(before: str, rounds: int) -> None:
         med = {k: (statistics.median(w for w, _ in v), statistics.median(i for _, i in v))
                for k, v in out.items()}
         (wb, ib), (wa, ia) = med["before"], med["after"]
-        share = "" if kind.startswith("plan") else \
+        share = "" if kind in ("first", "plan100", "plan1000") else \
             f"{(wb - ib) / wb:.0%} → {(wa - ia) / wa:.0%}"
         print(f"| {label} | {1e3 * wb:.3f} | {1e3 * wa:.3f} | {wb / wa:.2f}x | {share} |")
 

@@ -272,7 +272,7 @@ def check_digits(magnitude: float, size: float, c0: NDArray, c1: NDArray,
                  names: tuple[str, str] = ("start", "goal")) -> None:
     """Refuse coordinates of ``magnitude`` whose float spacing exceeds :data:`DIGITS_TOL`
     of the larger of the formation's ``size`` and its motion ``|c1 − c0|``."""
-    length = max(size, float(np.linalg.norm(c1 - c0)))
+    length = max(size, math.dist(c0, c1))
     spacing = float(np.spacing(magnitude))
     if length > 0.0 and spacing > DIGITS_TOL * length:
         raise FormationError(

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from ..errors import FormationError
 from .formation import (
@@ -88,6 +87,9 @@ def _diagnose(start: NDArray, goal: NDArray, offsets: NDArray, moved: NDArray,
             return (f"pairwise distances change: agents {min(i, j)} and {max(i, j)} are "
                     f"{d0[i, j]:.6g} apart at the start but {d1[i, j]:.6g} at the goal")
     if n > 1:
+        # Imported here: only this diagnosis needs it, and it is a third of formqp's import.
+        from scipy.spatial.transform import Rotation
+
         with warnings.catch_warnings():
             # A line of agents leaves the turn about itself free: any fit will do.
             warnings.simplefilter("ignore", UserWarning)

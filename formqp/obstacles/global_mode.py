@@ -67,7 +67,7 @@ from ..model.terrain import Terrain
 from ..qp.assembly import QP, assemble
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan
-from ..solvers import available_solvers, get_solver
+from ..solvers import get_solver, is_installed
 from ..solvers.base import Solution
 from .cells import (
     BACKOFF,
@@ -426,7 +426,7 @@ def plan_global(problem: ReducedProblem, solver: str = "clarabel",
     tol = TOL * length
     check_ends(problem, shape, length, body_arr)
     scale = math.sqrt(f.inertia / f.mass)
-    route_solver = ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else solver
+    route_solver = ROUTE_SOLVER if is_installed(ROUTE_SOLVER) else solver
     run = get_solver(route_solver)
     # The user's settings are for their backend, the polish's.
     options = ({**STEP_SETTINGS.get(solver, {}), **(settings or {})}

@@ -53,7 +53,7 @@ from ..qp.acceleration import AccelerationQP, SmoothQuantities, assemble_acceler
 from ..qp.assembly import QP, assemble, stack_csc
 from ..recovery.info import RouteInfo
 from ..recovery.plan import Plan, recover
-from ..solvers import AUTO, accepts, available_solvers, get_solver, pick
+from ..solvers import AUTO, accepts, get_solver, is_installed, pick
 from ..solvers.base import Solution, Status
 from .cells import BACKOFF, CellSet, route_shapes, widened
 from .global_mode import (
@@ -257,7 +257,7 @@ def _route_plans(problem: ReducedProblem, dp: Any, cells: CellSet, found: list[R
     at_rest = not (np.any(dp.start_velocity) or np.any(dp.goal_velocity))
     timing = rest_timing if at_rest else None
     flat = assemble(replace(problem, constraints=()))
-    flat_run = get_solver(ROUTE_SOLVER if ROUTE_SOLVER in available_solvers() else AUTO)
+    flat_run = get_solver(ROUTE_SOLVER if is_installed(ROUTE_SOLVER) else AUTO)
     plans: list[RoutePlan] = []
     count = 0
     for route in found:

@@ -34,7 +34,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
-import networkx as nx
 import numpy as np
 import shapely
 from numpy.typing import NDArray
@@ -125,6 +124,10 @@ def _routes(problem: ReducedProblem, cells: list[GroundCell], scale: float
                       distance=1e-9 * size)
     for k, ci in near.T:
         members[int(ci)].append(int(k))
+    # Imported here: only plans across terrain need it, and it is a fifth of formqp's
+    # import time.
+    import networkx as nx
+
     g = nx.Graph()
     for ci, pts in enumerate(members):
         weight = math.sqrt(cells[ci].factor)

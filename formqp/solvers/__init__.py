@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import functools
 import importlib
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from types import ModuleType
 from typing import Any
@@ -22,8 +23,8 @@ from ..qp.assembly import QP
 from .base import RESIDUAL_TOL, ReplanSession, Solution, Status
 
 __all__ = ["AUTO", "FEATURES", "NAMES", "REGISTRY", "RESIDUAL_TOL", "Solution", "Status",
-           "accepts", "auto_choices", "available_solvers", "get_session", "get_solver", "pick",
-           "pick_for", "split_name", "unknown_message"]
+           "accepts", "auto_choices", "available_solvers", "get_session", "get_solver",
+           "is_installed", "pick", "pick_for", "split_name", "unknown_message"]
 
 #: What a backend may declare in its ``ACCEPTS``:
 #: ``"matrices"``: it solves the assembled :class:`~formqp.qp.assembly.QP` as given, so any
@@ -47,16 +48,36 @@ AUTO = "auto"
 NAMES = (AUTO, *REGISTRY)
 
 
+#: Backends whose import failed: a missing package is not looked for again on every plan.
+_MISSING: set[str] = set()
+
+
 def _load(name: str) -> ModuleType | None:
+    path = REGISTRY[name][0]
+    module = sys.modules.get(path)
+    if module is not None or name in _MISSING:
+        return module
     try:
-        return importlib.import_module(REGISTRY[name][0])
+        return importlib.import_module(path)
     except ImportError:
+        _MISSING.add(name)
         return None
+
+
+def _installed() -> Iterator[str]:
+    """The installed backends in registry order, each imported only when reached (a pick
+    that stops at the first need not import cvxpy)."""
+    return (name for name in REGISTRY if _load(name) is not None)
 
 
 def available_solvers() -> list[str]:
     """Names of the installed backends, in registry order."""
-    return [name for name in REGISTRY if _load(name) is not None]
+    return list(_installed())
+
+
+def is_installed(name: str) -> bool:
+    """Whether backend ``name`` (a :data:`REGISTRY` key) is installed, importing no other."""
+    return name in REGISTRY and _load(name) is not None
 
 
 def split_name(name: str) -> tuple[str, str | None]:
@@ -162,7 +183,7 @@ def pick(qp: QP) -> str:
 def pick_for(needs: frozenset[str]) -> str:
     """The first installed backend in registry order that accepts all of ``needs``
     (:data:`FEATURES` names); raises as :func:`pick`."""
-    for name in available_solvers():
+    for name in _installed():
         if needs <= accepts(name):
             return name
     raise SolverUnavailableError(
@@ -196,7 +217,7 @@ def _auto_solve(qp: QP, **settings: Any) -> Solution:
         return solution
     needs = _needs(qp)
     why = f"{first}: {solution.status.value} ({solution.native_status})"
-    for name in available_solvers():
+    for name in _installed():
         if name == first or not needs <= accepts(name):
             continue
         other = get_solver(name)(qp)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -129,11 +130,15 @@ def conic_form(qp: QP, lifted: bool = True) -> tuple[
     cones += [clarabel.SecondOrderConeT(3) for _ in range(p)]
     owner = np.concatenate([np.full(m, -1), qp.row_owner[eq], qp.row_owner[up],
                             qp.row_owner[lo], np.repeat(qp.cone_owner, 3)])
+    # Where each row's multipliers sit in z: picked once, read at every solve of a session.
+    i_eq, i_up, i_lo = np.flatnonzero(eq), np.flatnonzero(up), np.flatnonzero(lo)
+    z_eq, z_up, z_lo = at_eq[i_eq], at_up[i_up], at_lo[i_lo]
+
     def multipliers(z: np.ndarray) -> Multipliers:
         y = np.zeros(qp.A.shape[0])
-        y[eq] = z[at_eq[eq]]
-        y[up] += z[at_up[up]]
-        y[lo] -= z[at_lo[lo]]
+        y[i_eq] = z[z_eq]
+        y[i_up] += z[z_up]
+        y[i_lo] -= z[z_lo]
         return Multipliers(rows=y, cones=z[base:].reshape(-1, 3))
 
     return P, q, A, b, cones, owner, multipliers
@@ -173,7 +178,8 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, result: An
              else None)
     z = np.asarray(result.z, dtype=float)
     x = xs = mult = None
-    if point is not None and np.all(np.isfinite(point)) and np.all(np.isfinite(z)):
+    # A sum is finite only if every term is (and overflows only for a meaningless point).
+    if point is not None and math.isfinite(float(point.sum() + z.sum())):
         xs = point[:sqp.n]
         x = offset + scale * xs
         # Multipliers of the plain problem (the lifting rows only define v = F z).

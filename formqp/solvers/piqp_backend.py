@@ -11,6 +11,7 @@ cones. Every answer is re-judged by formqp's residuals, with PIQP's multipliers.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -111,7 +112,9 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, native_sta
     # A copy: a session's next solve writes into the solver's result.
     point = np.array(result.x, dtype=float)
     if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
-            and np.all(np.isfinite(point)) and np.all(np.isfinite(y))):
+            # A sum is finite only if every term is (and overflows only for a
+            # meaningless point).
+            and math.isfinite(float(point.sum() + y.sum()))):
         xs, x = point, offset + scale * point
         _pin(qp, x)
         mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
