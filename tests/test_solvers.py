@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from solved_problems import EXAMPLE_COST, EXAMPLE_GOAL, EXAMPLE_START
@@ -88,6 +92,46 @@ def test_a_speed_limit_is_judged_in_speed_units():
     assert cones.max() / qp.scale < 1e-6  # the old, displacement-unit verdict: passes
     assert residuals.primal_residual(qp, z) == pytest.approx(2e-6, rel=0.01)
     assert residuals.primal_residual(qp, sol.x) < 1e-9
+
+
+def test_a_default_plan_imports_no_backend_it_does_not_use():
+    """auto stops at the first backend that takes the QP: plans whose first pick answers
+    never import the cvxpy backend (its import takes longer than many plans)."""
+    code = ("import sys, formqp\n"
+            "for extra in ([], [formqp.CentroidSpeed(2.0)]):\n"
+            "    p = formqp.plan([(0, 0), (0, 1)], [(0.5, 0), (1, 3 ** 0.5 / 2)], 1.0, 50,"
+            " constraints=[formqp.TurnRate(2.0), *extra])\n"
+            "    assert p.solution.fallback is None and p.solution.ok\n"
+            "print(sorted(m for m in ('cvxpy', 'formqp.solvers.cvxpy_backend')"
+            " if m in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True, cwd=Path(__file__).parent.parent)
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+    assert solvers.is_installed("clarabel") and not solvers.is_installed("gurobi")
+
+
+def test_the_primal_residual_is_per_unit_as_defined():
+    """Rows of three units: the verdict is the largest violation over its unit, over
+    max(1, the largest finite bound of its unit over that unit), written out row by
+    row here."""
+    qp = _qp((*LINEAR, formqp.CentroidSpeed(0.8), formqp.HeadingRange(-1.0, 2.0)), steps=25)
+    rng = np.random.default_rng(3)
+    z = get_solver("clarabel")(qp).x + rng.normal(scale=1e-3, size=qp.n)
+    rows, cones = residuals.violations(qp, z)
+    unit = qp.row_unit if qp.row_unit is not None else np.ones(qp.A.shape[0])
+    assert np.unique(unit).size >= 2 and rows.max() > 0.0
+    worst = 0.0
+    for viol, bound, units in (
+            (rows, [max([abs(b) for b in (lo, up) if np.isfinite(b)], default=0.0)
+                            for lo, up in zip(qp.l, qp.u, strict=True)], unit),
+            (cones, np.maximum(np.abs(qp.eta),
+                                        np.abs(qp.g).reshape(-1, 2).max(axis=1)),
+             qp.cone_unit if qp.cone_unit is not None else np.ones(qp.n_cones))):
+        for u in set(units.tolist()):
+            same = [i for i in range(len(units)) if units[i] == u]
+            size = max(1.0, max(abs(bound[i]) / u for i in same))
+            worst = max(worst, max(viol[i] / u for i in same) / size)
+    assert residuals.primal_residual(qp, z) == pytest.approx(worst, rel=1e-12)
 
 
 @pytest.mark.skipif("SCS" not in __import__("cvxpy").installed_solvers(),

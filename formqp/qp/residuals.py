@@ -52,16 +52,17 @@ def _cone_unit(qp: QP) -> NDArray:
 
 
 #: The rows of each unit, by the units' layout: the same for every plan of a layout.
-_UNIT_GROUPS: PatternCache[tuple[tuple[float, NDArray[np.intp] | None], ...]] = PatternCache(64)
+_UNIT_GROUPS: PatternCache[tuple[NDArray[np.intp], NDArray[np.intp]] | None] = PatternCache(64)
 
 
-def _unit_groups(unit: NDArray) -> tuple[tuple[float, NDArray[np.intp] | None], ...]:
-    """``(unit, rows)`` for each distinct unit (rows None: every row)."""
-    def build() -> tuple[tuple[float, NDArray[np.intp] | None], ...]:
-        values = np.unique(unit)
-        if values.size == 1:
-            return ((float(values[0]), None),)
-        return tuple((float(v), np.flatnonzero(unit == v)) for v in values)
+def _unit_groups(unit: NDArray) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
+    """``(order, starts)``: the rows sorted by unit and where each unit's run begins in
+    that order; None when every row has the same unit."""
+    def build() -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
+        order = np.argsort(unit, kind="stable")
+        ordered = unit[order]
+        starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+        return None if starts.size == 1 else (order, starts)
 
     return _UNIT_GROUPS.get(unit.tobytes(), build)
 
@@ -71,13 +72,16 @@ def _relative(viol: NDArray, bound: NDArray, unit: NDArray) -> float:
     among the rows of the same unit (finite bounds only)."""
     if not viol.size:
         return 0.0
-    worst = 0.0
-    for value, same in _unit_groups(unit):
-        b, v = (bound, viol) if same is None else (bound[same], viol[same])
-        size = np.abs(b[np.isfinite(b)]) / value
-        scale = max(1.0, float(size.max(initial=0.0)))
-        worst = max(worst, float(v.max(initial=0.0)) / value / scale)
-    return worst
+    # Dividing by a positive unit keeps the order of a unit's values, so each unit's
+    # largest ratio is its largest value over the unit, as the definition reads.
+    v = viol / unit
+    size = np.where(np.isfinite(bound), np.abs(bound), 0.0) / unit
+    groups = _unit_groups(unit)
+    if groups is None:
+        return float(v.max()) / max(1.0, float(size.max()))
+    order, starts = groups
+    worst = np.maximum.reduceat(v[order], starts)
+    return float((worst / np.maximum(1.0, np.maximum.reduceat(size[order], starts))).max())
 
 
 def violations(qp: QP, z: NDArray, polygon: bool = False) -> tuple[NDArray, NDArray]:
@@ -99,9 +103,8 @@ def primal_residual(qp: QP, z: NDArray, polygon: bool = False) -> float:
     _, lower, upper, unit = _rows(qp, polygon)
     rows, cones = violations(qp, z, polygon)
     # The larger finite bound of each row (0 for a row with none).
-    with np.errstate(invalid="ignore"):
-        bound = np.fmax(np.where(np.isfinite(lower), np.abs(lower), 0.0),
-                        np.where(np.isfinite(upper), np.abs(upper), 0.0))
+    bound = np.maximum(np.where(np.isfinite(lower), np.abs(lower), 0.0),
+                       np.where(np.isfinite(upper), np.abs(upper), 0.0))
     res = _relative(rows, bound, unit)
     if cones.size:
         g = np.abs(qp.g).reshape(-1, 2).max(axis=1)
