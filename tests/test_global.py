@@ -206,6 +206,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(modes, "SEARCH_ONCE", on)
     monkeypatch.setattr(searches, "SHIFT_FINISH", on)
     monkeypatch.setattr(searches, "RETURN_WITHIN", exact.SAME_POSE if on else None)
+    monkeypatch.setattr(exact, "TRUST_FIRST", on)
 
 
 @pytest.mark.parametrize("case, steps", [
@@ -237,6 +238,37 @@ def test_the_cheaper_polish_keeps_the_full_search_cost(monkeypatch, case, steps)
     f = make_formation(c.start, c.goal)
     path = Trajectory(f, fast.times, fast.centroid, fast.heading, fast.constraints, c.body)
     assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
+
+
+def test_a_rejected_step_shrinks_its_trust_regions_without_cones(monkeypatch):
+    """With TRUST_FIRST no step QP of a plan without speed limits has a cone (a rejected
+    step is not retried with the remainder bounds' cones), so PIQP solves every step;
+    without it the box's polish retries some steps with cones. Both plans are clear."""
+    from formqp.bench.global_cases import held_out
+    from formqp.obstacles import exact
+    from formqp.obstacles import setup as obstacle_setup
+    c = next(c for c, _ in held_out(with_slow=False) if c.name == "box_off_the_line")
+    real = obstacle_setup.get_solver
+    cones: list[int] = []
+
+    def spying(name):
+        solve = real(name)
+
+        def run(qp, **settings):
+            cones.append(qp.n_cones)
+            return solve(qp, **settings)
+        return run
+
+    monkeypatch.setattr(obstacle_setup, "get_solver", spying)
+    plans = {}
+    for first in (True, False):
+        monkeypatch.setattr(exact, "TRUST_FIRST", first)
+        cones.clear()
+        plans[first] = _checked(formqp.plan(c.start, c.goal, c.duration, 80,
+                                            constraints=c.constraints))
+        assert cones and (max(cones) == 0) == first, (first, max(cones))
+    assert plans[True].scp.qp_status.startswith("piqp")
+    assert plans[True].cost <= plans[False].cost * (1 + 1e-5)
 
 
 def _generated_with(monkeypatch: pytest.MonkeyPatch, name: str, module: object,

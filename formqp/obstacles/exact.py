@@ -9,13 +9,13 @@ penalty ``μ Σ s`` (the true penalty is then the sum over lines of their larges
 violation). The step is accepted when the true penalised cost falls by at least a
 tenth of what the QP predicted. A rejected step is tried once more through a
 second-order correction (one step on the turned lines from the trial point, since
-their small linearisation error times μ can outweigh the gain), then with the
-linearisation's remainder bounds added to every row, which make each row a majorant
-of the true one, so a retry with zero slack is truly feasible. In the runs that start
-from a plan, region rows far inside their edges are left out of a step, and put back
-when the step comes near them. The lines' trust
-region halves at each rejection, the headings' only when the bounded retry fails
-too; both grow on good steps that reach them. After each step every line is kept as
+their small linearisation error times μ can outweigh the gain); then both trust
+regions halve (with :data:`TRUST_FIRST` off, a retry with the linearisation's
+remainder bounds added to every row comes first: they make each row a majorant of
+the true one, so a retry with zero slack is truly feasible, but they are cones). In
+the runs that start from a plan, region rows far inside their edges are left out of a
+step, and put back when the step comes near them. Both trust regions grow on good
+steps that reach them. After each step every line is kept as
 turned or picked afresh from the geometry, whichever the iterate violates less. A
 run ends once the steps have converged *and* the true constraints hold on the
 recovered paths, checked densely between nodes by :mod:`formqp.recovery.checks`.
@@ -75,6 +75,13 @@ SCREEN_LINES = True
 #: The second-order correction's QP is screened as the step's is: in clutter it had
 #: every row (7 285 against the step's 5 661 on a 7-obstacle case) and cost as much.
 SCREEN_FIX = True
+#: A rejected step shrinks the trust regions at once instead of being tried again with
+#: the remainder bounds first. Those bounds are second-order cones: the retry went to
+#: Clarabel, 8× a linear step's time (25 ms against 3 ms on the box off the line, where
+#: two retries were a quarter of the polish's QP time), and came back inaccurate.
+#: Measured on the 6 held-out and 55 generated feasible cases: median 0.95× the time,
+#: 2.6 % more QPs, seven costs lower (up to 0.16 %) and two higher by 3e-7 at most.
+TRUST_FIRST = True
 
 
 @dataclass
@@ -233,8 +240,9 @@ def _advance(setup: Setup, st: _State, trial: _Trial, switches: Sequence[Sequenc
     """Accept or reject ``trial`` and resize the trust regions."""
     ratio = trial.ratio
     if ratio < ACCEPT:
-        # Rejected: first retry with the remainder bounds, then with smaller steps.
-        if st.remainder == 0.0:
+        # Rejected: smaller steps (without TRUST_FIRST, first a retry with the
+        # remainder bounds).
+        if st.remainder == 0.0 and not TRUST_FIRST:
             st.remainder = 1.0
         else:
             st.trust *= 0.5

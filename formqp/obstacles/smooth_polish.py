@@ -9,9 +9,9 @@ its θ̇⁴ cones and standard constraints kept), with the middle control points
 rows can apply to the control poses as they apply to the nodes of a velocity plan
 (:class:`.setup.ControlPoses`). Per interval and obstacle one separating line, turned
 with the steps; its rows at both ends of the three edges of the interval's control
-triangle, each linearised in θ with the sagitta margin, with the remainder bounds on a
-retry and an exact penalty. A line that keeps the three edges clear keeps the triangle
-clear, and the quadratic piece stays in it: clear between nodes too, exactly (see
+triangle, each linearised in θ with the sagitta margin, under an exact penalty. A line
+that keeps the three edges clear keeps the triangle clear, and the quadratic piece
+stays in it: clear between nodes too, exactly (see
 :mod:`.setup`). The dense check on the quadratic pieces decides convergence. The runs
 start from one or more route plans; the cheapest converged one is followed by the
 line-pattern search of :mod:`.searches`, as in the velocity mode.
