@@ -13,6 +13,7 @@ the global mode's wall time to IPOPT's single start (measured side by side).
     python scripts/bench_global.py                 # 64 cases, K = 50
     python scripts/bench_global.py --cases 20 --steps 40 --starts 5 --csv out.csv
     python scripts/bench_global.py --levers        # held-out cases, polish levers on/off
+    python scripts/bench_global.py --levers --skip-slow --repeats 3   # median of 3 rounds
 
 ``--levers`` runs the held-out cases (:func:`formqp.bench.global_cases.held_out`: a
 pipe through a narrow door, a table, a sofa with its body, an 8-box warehouse at
@@ -28,6 +29,7 @@ import argparse
 import csv
 import importlib
 import math
+import statistics
 import time
 import warnings
 
@@ -99,23 +101,36 @@ def _timed_plan(case: Case, steps: int) -> dict:
             f"polish {r.polish_time:.2f}"}
 
 
-def levers(todo: list[tuple[Case, int]], each: bool = True) -> None:
+def _median_of(runs: list[dict]) -> dict:
+    """The first run's outcome with the median wall and CPU time of all of them."""
+    out = dict(runs[0])
+    out["time"] = statistics.median(r["time"] for r in runs)
+    out["cpu"] = statistics.median(r["cpu"] for r in runs)
+    return out
+
+
+def levers(todo: list[tuple[Case, int]], each: bool = True, repeats: int = 1) -> None:
     """The cases under each lever configuration (with ``each``, all on but one too;
-    else only before and after), side by side."""
+    else only before and after), side by side; with ``repeats``, each plan and IPOPT's
+    run that many times in interleaved rounds, their median times kept."""
     warnings.simplefilter("ignore")
     configs = {"before": set(), "after": set(LEVERS)}
     if each:
         configs.update({f"no {n}": set(LEVERS) - {n} for n in LEVERS})
     rows = []
     for case, K in todo:
-        ipopt = run_ipopt(case, K, limit=300.0)
-        res = {}
-        for name, on in configs.items():
-            if K >= 300 and name != "after":
-                continue   # only the final configuration on the K = 400 warehouse
-            _set_levers(on)
-            res[name] = _timed_plan(case, K)
+        # Only the final configuration on the K = 400 warehouse.
+        todo_configs = {n: on for n, on in configs.items() if K < 300 or n == "after"}
+        ipopts: list[dict] = []
+        runs: dict[str, list[dict]] = {name: [] for name in todo_configs}
+        for _ in range(repeats):
+            ipopts.append(run_ipopt(case, K, limit=300.0))
+            for name, on in todo_configs.items():
+                _set_levers(on)
+                runs[name].append(_timed_plan(case, K))
         _set_levers(set(LEVERS))
+        ipopt = _median_of(ipopts)
+        res = {name: _median_of(r) for name, r in runs.items()}
         after = res["after"]
         best = [ipopt["cost"]] + [r["cost"] for r in res.values()]
         if after["status"] == "ok":
@@ -212,6 +227,9 @@ def main() -> None:
                         help="the held-out cases with the polish's levers on and off")
     parser.add_argument("--skip-slow", action="store_true",
                         help="with --levers: leave out the K = 400 warehouse")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="with --levers: run each plan and IPOPT this many times, "
+                        "interleaved, and keep the median times")
     parser.add_argument("--generated", action="store_true",
                         help="with --levers: the generated cases at --steps instead, "
                         "before and after only")
@@ -220,10 +238,11 @@ def main() -> None:
         if args.generated:
             levers([(c, args.steps) for c in cases(args.cases, args.seed)
                     if c.feasible and (not args.only or c.name.startswith(tuple(args.only)))],
-                   each=False)
+                   each=False, repeats=args.repeats)
         else:
             levers([(c, K) for c, K in held_out(with_slow=not args.skip_slow)
-                    if not args.only or c.name.startswith(tuple(args.only))])
+                    if not args.only or c.name.startswith(tuple(args.only))],
+                   repeats=args.repeats)
         return
     all_cases = [c for c in cases(args.cases, args.seed)
                  if not args.only or c.name.startswith(tuple(args.only))]
