@@ -110,6 +110,23 @@ def test_a_default_plan_imports_no_backend_it_does_not_use():
     assert solvers.is_installed("clarabel") and not solvers.is_installed("gurobi")
 
 
+@pytest.mark.parametrize("solver", [s for s in ("clarabel", "piqp")
+                                    if s in formqp.available_solvers()])
+def test_interior_point_plans_start_and_end_exactly_where_told(solver):
+    """The end poses are data: pinned to the bits after the solve, though an interior
+    point meets its equality rows only to its tolerance (Clarabel without iterative
+    refinement to about 1e-13), far from the origin too."""
+    far = np.array([1234.5, -678.25])
+    start, goal = np.asarray(EXAMPLE_START) + far, np.asarray(EXAMPLE_GOAL) + far
+    p = formqp.plan(start, goal, 1.0, 40, solver=solver,
+                    constraints=(formqp.TurnRate(0.8), *CONES))
+    f = formqp.make_formation(start, goal)
+    assert p.solution.ok and p.cost > EXAMPLE_COST * 1.001
+    assert np.array_equal(p.centroid[0], f.start_centroid) and p.heading[0] == 0.0
+    assert np.array_equal(p.centroid[-1], f.goal_centroid)
+    assert p.heading[-1] == f.heading_change()
+
+
 def test_the_primal_residual_is_per_unit_as_defined():
     """Rows of three units: the verdict is the largest violation over its unit, over
     max(1, the largest finite bound of its unit over that unit), written out row by

@@ -156,7 +156,7 @@ def _defaults(backend: str) -> str:
     if backend == "clarabel":
         from ..solvers import clarabel_backend
 
-        return _show(clarabel_backend.DEFAULTS)
+        return _show(clarabel_backend.NATIVE_DEFAULTS)
     if backend == "osqp":
         from ..solvers import osqp_backend
 

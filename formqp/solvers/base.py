@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from ..errors import SolverError
 from ..qp.assembly import QP
 from ..qp.residuals import Multipliers, dual_checks, dual_residual, duality_gap, primal_residual
-from ..qp.rows import copy_replace
+from ..qp.rows import copy_replace, entry_columns, row_counts
 
 __all__ = ["RESIDUAL_TOL", "ReplanSession", "SettingsSpec", "Solution", "Status", "as_settings",
            "check_settings", "finish"]
@@ -294,6 +294,18 @@ def finish(solution: Solution, solver_ok: bool) -> Solution:
     if solver_ok and x is not None:
         status = Status.OPTIMAL if solution.is_optimal() else Status.INACCURATE
     return copy_replace(solution, status=status, objective=objective)
+
+
+def pin_fixed(qp: QP, x: NDArray[np.float64]) -> None:
+    """Set the unknowns that an equality row fixes alone (the start and goal poses) to
+    their value, in place. An interior point meets equalities to its tolerance (about
+    1e-10 to 1e-13 here); these values are data, and a plan should start and end
+    exactly where it was told."""
+    A = qp.A
+    fixed = (row_counts(A) == 1) & (qp.l == qp.u)
+    col = entry_columns(A)
+    on = fixed[A.indices] & (A.data != 0.0)
+    x[col[on]] = qp.u[A.indices[on]] / A.data[on]
 
 
 def certificate_owners(qp: QP, owners: NDArray[np.int64], certificate: NDArray | None) -> tuple[

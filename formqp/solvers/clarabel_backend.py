@@ -22,11 +22,19 @@ from .base import (
     check_settings,
     finish,
     kinds_of,
+    pin_fixed,
 )
 
 NAME = "clarabel"
 ACCEPTS = frozenset({"matrices", "cones"})
+#: Settings of every Clarabel solve formqp makes, cvxpy's CLARABEL too.
 DEFAULTS: dict[str, Any] = {"verbose": False}
+#: And of the native ones, on the QPs formqp scales itself (:meth:`QP.scaled`): there
+#: the iterative refinement of each KKT solve took about a third of Clarabel's time for
+#: the same iterations and answers (a re-planning tick through a speed cone, 1.29 →
+#: 0.88 ms; ``formqp compare --quick``, whose cases pass the same tiers either way), so
+#: it is off. The end poses are pinned after the solve (:func:`.base.pin_fixed`).
+NATIVE_DEFAULTS: dict[str, Any] = {**DEFAULTS, "iterative_refinement_enable": False}
 
 
 def _probe(options: dict[str, Any]) -> str | None:
@@ -146,7 +154,7 @@ def conic_form(qp: QP, lifted: bool = True) -> tuple[
 
 def solve(qp: QP, **settings: Any) -> Solution:
     """Solve ``qp`` with Clarabel; ``settings`` are Clarabel's own (``tol_gap_rel``, ...)."""
-    options = check_settings(NAME, settings, DEFAULTS, VALID)
+    options = check_settings(NAME, settings, NATIVE_DEFAULTS, VALID)
     # Solve in well-scaled variables z = offset + scale * ẑ; residuals are then judged
     # on the original problem.
     sqp, offset, scale = qp.scaled(lifted=LIFTED)
@@ -182,6 +190,7 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, result: An
     if point is not None and math.isfinite(float(point.sum() + z.sum())):
         xs = point[:sqp.n]
         x = offset + scale * xs
+        pin_fixed(qp, x)
         # Multipliers of the plain problem (the lifting rows only define v = F z).
         mult = multipliers(z)
     return finish(Solution(
@@ -241,7 +250,7 @@ class Session:
     warm_start = False
 
     def __init__(self, template: QP, **settings: Any) -> None:
-        self.options = check_settings(NAME, settings, DEFAULTS, VALID)
+        self.options = check_settings(NAME, settings, NATIVE_DEFAULTS, VALID)
         P, q, A, b, cones, self.owner, self._multipliers = conic_form(template, self.lifted)
         self._eq, self._up, self._lo = _row_kinds(template)
         # The lifted form's extra unknowns v = F z, one per lifting row (none if plain).

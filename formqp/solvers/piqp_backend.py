@@ -22,7 +22,6 @@ import scipy.sparse as sp
 from ..errors import SolverError
 from ..qp.assembly import POLYGON_SIDES, QP, select_rows, upper_triangle
 from ..qp.residuals import Multipliers
-from ..qp.rows import entry_columns, row_counts
 from .base import (
     SettingsSpec,
     Solution,
@@ -31,6 +30,7 @@ from .base import (
     check_settings,
     finish,
     kinds_of,
+    pin_fixed,
 )
 from .clarabel_backend import certify_infeasible
 
@@ -60,17 +60,6 @@ def split_rows(A: sp.csc_matrix, lower: np.ndarray, upper: np.ndarray) -> tuple[
     ineq = ~eq & (np.isfinite(lower) | np.isfinite(upper))
     A_eq, G = select_rows(A, eq), select_rows(A, ineq)
     return A_eq, upper[eq], G, lower[ineq], upper[ineq], eq, ineq
-
-
-def _pin(qp: QP, x: np.ndarray) -> None:
-    """Set the unknowns that an equality row fixes alone (the start and goal poses) to
-    their value, in place. PIQP meets equalities to its tolerance (about 1e-10 here);
-    these values are data, and a plan should start and end exactly where it was told."""
-    A = qp.A
-    fixed = (row_counts(A) == 1) & (qp.l == qp.u)
-    col = entry_columns(A)
-    on = fixed[A.indices] & (A.data != 0.0)
-    x[col[on]] = qp.u[A.indices[on]] / A.data[on]
 
 
 def solve(qp: QP, **settings: Any) -> Solution:
@@ -116,7 +105,7 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, native_sta
             # meaningless point).
             and math.isfinite(float(point.sum() + y.sum()))):
         xs, x = point, offset + scale * point
-        _pin(qp, x)
+        pin_fixed(qp, x)
         mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
     infeasible = (certificate_owners(sqp, owner, y) if status is Status.PRIMAL_INFEASIBLE
                   else ())
