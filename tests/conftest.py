@@ -6,8 +6,17 @@ them from there.
 
 from __future__ import annotations
 
+import os
+
 import pytest
+from hypothesis import settings
 from solved_problems import BACKENDS, installed_backends
+
+# The property tests draw the same examples on every run (seeded by each test), so that
+# a clean clone's run is repeatable; HYPOTHESIS_PROFILE=explore draws new ones.
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 #: Markers of tests that leave the process or the interpreter; each makes a test slow,
 #: so that ``python -m pytest -m "not slow"`` runs the fast suite alone.
