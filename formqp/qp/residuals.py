@@ -68,14 +68,15 @@ def _unit_groups(unit: NDArray) -> tuple[NDArray[np.intp], NDArray[np.intp]] | N
 
 
 def _relative(viol: NDArray, bound: NDArray, unit: NDArray) -> float:
-    """Largest ``viol_i / unit_i`` over ``max(1, |bound_j / unit_j|)``, the largest bound
-    among the rows of the same unit (finite bounds only)."""
+    """Largest ``viol_i / unit_i`` over ``max(1, bound_j / unit_j)``, the largest bound
+    among the rows of the same unit (``bound``: each row's size, finite and >= 0, 0 for
+    a row without a finite bound)."""
     if not viol.size:
         return 0.0
     # Dividing by a positive unit keeps the order of a unit's values, so each unit's
     # largest ratio is its largest value over the unit, as the definition reads.
     v = viol / unit
-    size = np.where(np.isfinite(bound), np.abs(bound), 0.0) / unit
+    size = bound / unit
     groups = _unit_groups(unit)
     if groups is None:
         return float(v.max()) / max(1.0, float(size.max()))
@@ -108,7 +109,9 @@ def primal_residual(qp: QP, z: NDArray, polygon: bool = False) -> float:
     res = _relative(rows, bound, unit)
     if cones.size:
         g = np.abs(qp.g).reshape(-1, 2).max(axis=1)
-        res = max(res, _relative(cones, np.maximum(np.abs(qp.eta), g), _cone_unit(qp)))
+        size = np.maximum(np.abs(qp.eta), g)
+        res = max(res, _relative(cones, np.where(np.isfinite(size), size, 0.0),
+                                 _cone_unit(qp)))
     return res
 
 

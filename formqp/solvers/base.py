@@ -296,6 +296,12 @@ def finish(solution: Solution, solver_ok: bool) -> Solution:
     return copy_replace(solution, status=status, objective=objective)
 
 
+def all_finite(*arrays: NDArray[np.float64]) -> bool:
+    """Whether every entry of ``arrays`` is finite, in one sum each: a sum is finite only
+    if every term is (it overflows only for a point too large to mean anything)."""
+    return math.isfinite(float(sum(float(a.sum()) for a in arrays)))
+
+
 def pin_fixed(qp: QP, x: NDArray[np.float64]) -> None:
     """Set the unknowns that an equality row fixes alone (the start and goal poses) to
     their value, in place. An interior point meets equalities to its tolerance (about

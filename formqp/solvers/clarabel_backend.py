@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -18,6 +17,7 @@ from .base import (
     SettingsSpec,
     Solution,
     Status,
+    all_finite,
     certificate_owners,
     check_settings,
     finish,
@@ -186,8 +186,7 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, result: An
              else None)
     z = np.asarray(result.z, dtype=float)
     x = xs = mult = None
-    # A sum is finite only if every term is (and overflows only for a meaningless point).
-    if point is not None and math.isfinite(float(point.sum() + z.sum())):
+    if point is not None and all_finite(point, z):
         xs = point[:sqp.n]
         x = offset + scale * xs
         pin_fixed(qp, x)

@@ -11,7 +11,6 @@ cones. Every answer is re-judged by formqp's residuals, with PIQP's multipliers.
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -26,6 +25,7 @@ from .base import (
     SettingsSpec,
     Solution,
     Status,
+    all_finite,
     certificate_owners,
     check_settings,
     finish,
@@ -101,9 +101,7 @@ def _solution(qp: QP, sqp: QP, offset: np.ndarray, scale: np.ndarray, native_sta
     # A copy: a session's next solve writes into the solver's result.
     point = np.array(result.x, dtype=float)
     if (status not in (Status.PRIMAL_INFEASIBLE, Status.DUAL_INFEASIBLE)
-            # A sum is finite only if every term is (and overflows only for a
-            # meaningless point).
-            and math.isfinite(float(point.sum() + y.sum()))):
+            and all_finite(point, y)):
         xs, x = point, offset + scale * point
         pin_fixed(qp, x)
         mult = Multipliers(rows=y, polygon=sqp.n_cones > 0)
