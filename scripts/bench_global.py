@@ -63,6 +63,7 @@ LEVERS = {
     "shift_finish": ("formqp.obstacles.searches", "SHIFT_FINISH"),
     "return_within": ("formqp.obstacles.searches", "RETURN_WITHIN"),
     "trust_first": ("formqp.obstacles.exact", "TRUST_FIRST"),
+    "curvature": ("formqp.obstacles.exact", "CURVATURE"),
 }
 #: A lever's setting when on (off: False, or None for a threshold, or OFF's value).
 ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,

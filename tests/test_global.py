@@ -190,8 +190,9 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     region from a plan, a later start's first run stopped once out of reach of the
     best plan, switches moved only on routes near the cheapest, a shifted pattern's
     run stopped once out of reach, a plan searched once, a cheaper shifted run that ran
-    out of steps finished, a shifted run stopped once back at the plan) on, or off as
-    before them."""
+    out of steps finished, a shifted run stopped once back at the plan, a rejected step
+    shrinking its trust regions at once, the rows' curvature in the steps) on, or off
+    as before them."""
     from formqp import planner
     from formqp.obstacles import exact, modes, searches
     monkeypatch.setattr(searches, "HOPELESS", on)
@@ -207,6 +208,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(searches, "SHIFT_FINISH", on)
     monkeypatch.setattr(searches, "RETURN_WITHIN", exact.SAME_POSE if on else None)
     monkeypatch.setattr(exact, "TRUST_FIRST", on)
+    monkeypatch.setattr(exact, "CURVATURE", on)
 
 
 @pytest.mark.parametrize("case, steps", [
@@ -307,12 +309,18 @@ def test_a_shift_that_returns_to_the_plan_stops(monkeypatch):
 def test_a_cheaper_shift_that_ran_out_of_steps_is_finished(monkeypatch):
     # Two boxes on the line: the search's run for the wrap that pays was cheaper than
     # the best plan when its steps ran out, and dropping it left the plan 1.7 % above
-    # the local optimum that finishing it reaches.
+    # the local optimum that finishing it reaches. That was with plain steps: with the
+    # rows' curvature in them the run converges within its steps, and reaches that
+    # optimum without being finished.
     from formqp.bench.global_cases import cases
-    from formqp.obstacles import searches
+    from formqp.obstacles import exact, searches
+    monkeypatch.setattr(exact, "CURVATURE", False)
     dropped, finished = (_generated_with(monkeypatch, "box_on_line_7", searches,
                                          "SHIFT_FINISH", on) for on in (False, True))
     assert finished.cost < dropped.cost * (1 - 1e-2)
+    monkeypatch.setattr(exact, "CURVATURE", True)
+    curved = _generated_with(monkeypatch, "box_on_line_7", searches, "SHIFT_FINISH", False)
+    assert curved.cost <= finished.cost * (1 + 1e-6)
     # IPOPT on the joint problem, started from the plan, finds nothing cheaper nearby.
     c = next(c for c in cases(64, 0) if c.name == "box_on_line_7")
     ipopt = _ipopt_from(finished, start=c.start, goal=c.goal, duration=c.duration,

@@ -346,6 +346,97 @@ def test_a_given_route_is_the_starting_point(solved):
                     constraints=s.constraints, initial=(p.centroid[:-1], p.heading))
 
 
+def _door_rows(K: int = 20, turn: float = 0.3):
+    """A door's set-up at K intervals, its rows at the straight route with the heading
+    bent by up to ``turn`` (so the sagittas are not flat)."""
+    from formqp.model.problem import reduced_problem
+    s = load_scenario(SCENARIOS / "door_pipe.toml")
+    f = formqp.make_formation(s.start, s.goal)
+    setup = make_setup(reduced_problem(f, s.duration, K, 0, s.constraints), "piqp",
+                       None, None)
+    c, th = straight_route(setup)
+    th = th + turn * np.sin(np.linspace(0.0, np.pi, th.size))
+    rows, _ = build_rows(setup, c, th, [], conservative=False)
+    return setup, rows, c, th
+
+
+def test_the_rows_curvature_is_their_second_derivative():
+    """:func:`row_curvature` is the Hessian in the headings of ``Σ λ_r g_r``, checked
+    against central second differences of the true rows (:meth:`Rows.value`)."""
+    from formqp.obstacles.step import row_curvature
+    _, rows, c, th = _door_rows()
+    lam = np.random.default_rng(5).uniform(0.0, 2.0, rows.size)
+    lam[::3] = 0.0
+    rotation, sag = row_curvature(rows, lam, th)
+    # Both signs of the rotation's curvature, and the sagittas', are exercised.
+    assert rotation.min() < 0.0 < rotation.max() and sag.min() > 0.0
+    W = np.diag(rotation)
+    for i, v in enumerate(sag):
+        W[i:i + 2, i:i + 2] += v * np.array([[1.0, -1.0], [-1.0, 1.0]])
+
+    def total(t):
+        return float(lam @ rows.value(c, t))
+
+    h, n = 1e-4, th.size
+    fd = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            e, f = np.eye(n)[i] * h, np.eye(n)[j] * h
+            fd[i, j] = (total(th + e + f) - total(th + e - f) - total(th - e + f)
+                        + total(th - e - f)) / (4 * h * h)
+    assert np.abs(fd - W).max() <= 1e-5 * np.abs(W).max()
+
+
+def test_the_damped_curvature_keeps_the_step_convex():
+    """Multipliers large enough that the rows' negative curvature would make the step
+    QP non-convex: the cost's heading block plus the curvature stays positive
+    definite on the inner poses, and the weight of the negative part is the largest
+    that does, to the bisection's width (times the margin)."""
+    from formqp.obstacles import step as step_mod
+    setup, rows, _, th = _door_rows()
+    lam = 1e3 * setup.cost_scale * np.random.default_rng(6).uniform(0.0, 1.0, rows.size)
+    rotation, sag = step_mod.row_curvature(rows, lam, th)
+    assert rotation.min() < 0.0
+    curv = step_mod.heading_curvature(setup, rows, lam, th)
+    assert curv is not None
+    idx = setup.base.index.heading
+    block = setup.base.P.toarray()[np.ix_(idx, idx)]
+
+    def inner(diag):
+        W = np.diag(diag) + np.diag(-sag, 1) + np.diag(-sag, -1)
+        return np.linalg.eigvalsh((block + W)[1:-1, 1:-1]).min()
+
+    assert np.allclose(curv.off, -sag)
+    firm = np.maximum(rotation, 0.0) + np.r_[sag, 0.0] + np.r_[0.0, sag]
+    soft = np.minimum(rotation, 0.0)
+    weight = float(np.median((curv.diag - firm)[soft < 0] / soft[soft < 0]))
+    assert np.allclose(curv.diag, firm + weight * soft)
+    assert 0.0 < weight < 1.0 and inner(curv.diag) > 0.0
+    over = weight / step_mod.CURVATURE_MARGIN + 2.0 ** -step_mod.CURVATURE_BISECTIONS
+    assert inner(firm + over * soft) <= 1e-9 * np.abs(block).max()
+
+
+def test_the_rows_curvature_reaches_the_same_plan_in_fewer_steps(monkeypatch):
+    """The box off the line, whose shifted patterns' runs slide along the box: with the
+    rows' curvature in the step QPs the polish ends at the plan of the plain steps
+    (to 1e-6) in fewer steps, both plans clear by an independent dense check."""
+    from formqp.bench.global_cases import held_out
+    from formqp.obstacles import exact
+    from formqp.recovery.checks import geometric_violations
+    from formqp.recovery.trajectory import Trajectory
+    c = next(c for c, _ in held_out(with_slow=False) if c.name == "box_off_the_line")
+    plans = {}
+    for on in (True, False):
+        monkeypatch.setattr(exact, "CURVATURE", on)
+        p = formqp.plan(c.start, c.goal, c.duration, 80, constraints=c.constraints)
+        path = Trajectory(formqp.make_formation(c.start, c.goal), p.times, p.centroid,
+                          p.heading, p.constraints, c.body)
+        assert max(geometric_violations(path, samples=64).values(), default=0.0) <= 1e-9
+        plans[on] = p
+    assert plans[True].cost == pytest.approx(plans[False].cost, rel=1e-6)
+    assert plans[True].route.polish_steps < plans[False].route.polish_steps
+
+
 def test_bounded_rows_are_majorants_of_the_true_rows():
     """With the remainder bounds on, a linearised obstacle row is at least the true
     row for any step of the poses and the lines, large ones included: the premise

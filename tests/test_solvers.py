@@ -177,6 +177,26 @@ def test_solution_judges_itself(backend, constraints):
     assert not sol.is_optimal(-1.0)
 
 
+def test_row_multipliers_are_in_the_problems_own_units(backend):
+    """The rows' multipliers, turned back from the scaled form a backend solved, make
+    the original QP stationary, ``Pz + q + Aᵀy = 0`` (no cones here), and are the
+    size of its cost's gradient (the end poses and the turn-rate rows bind): a wrong
+    scale would leave a residual of that size."""
+    solver, settings, _ = backend
+    qp = _qp(LINEAR)
+    sol = get_solver(solver)(qp, **(settings or {}))
+    y = sol.row_multipliers()
+    if y is None:
+        # Only a backend without multipliers, or one that solved other unknowns.
+        assert sol.multipliers is None or sol.solved is None or sol.solved.n != qp.n
+        return
+    assert sol.x is not None
+    pz = qp.P @ sol.x
+    scale = max(1.0, float(np.abs(pz).max()))
+    assert np.abs(pz + qp.q + qp.A.T @ y).max() <= 1e-5 * scale
+    assert np.abs(y).max() >= 0.1 * scale
+
+
 def test_multipliers_of_a_perturbed_point_fail():
     """The dual residual is from the solver's multipliers: moving the point off the
     optimum (keeping them) shows up, so the check can fail."""

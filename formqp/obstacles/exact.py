@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,7 +36,7 @@ from numpy.typing import NDArray
 from ..solvers.base import Solution
 from .rows import Lines, Rows, better_lines, build_rows
 from .setup import Setup, path_cost
-from .step import Run, accepted_step, step_qp
+from .step import Run, accepted_step, heading_curvature, step_qp
 
 __all__ = ["SAME_POSE", "near_poses", "run_exact"]
 
@@ -82,6 +83,12 @@ SCREEN_FIX = True
 #: Measured on the 6 held-out and 55 generated feasible cases: median 0.95× the time,
 #: 2.6 % more QPs, seven costs lower (up to 0.16 %) and two higher by 3e-7 at most.
 TRUST_FIRST = True
+#: Each step QP carries the heading block of the Lagrangian's Hessian, from the
+#: multipliers of the last accepted step (:func:`.step.heading_curvature`): an SQP
+#: step in the headings instead of a plain linearisation. Where a plan slides along an
+#: obstacle the plain steps converged linearly (on the box off the line each 0.65 of
+#: the one before, along one direction; the shifted patterns' runs took 9-15 steps).
+CURVATURE = True
 
 
 @dataclass
@@ -102,6 +109,20 @@ class _State:
     history: list[float] = field(default_factory=list)
     slacks: list[float] = field(default_factory=list)
     screen: bool = False
+    multipliers: NDArray[np.float64] | None = None   # per row of ``rows``, at the iterate
+
+
+class _Answer(NamedTuple):
+    """A step QP's answer: the lines' angles, the solution and poses, the rows'
+    multipliers (one per row asked for; zero on rows left out) and the model's value
+    (the QP's objective with the curvature's constant)."""
+
+    angles: NDArray[np.float64]
+    solution: Solution
+    centroid: NDArray[np.float64]
+    heading: NDArray[np.float64]
+    multipliers: NDArray[np.float64]
+    model: float
 
 
 @dataclass
@@ -116,6 +137,7 @@ class _Trial:
     predicted: float
     ratio: float
     moved: float
+    multipliers: NDArray[np.float64]
 
 
 def _stalled(violations: Sequence[float], floor: float) -> bool:
@@ -174,52 +196,64 @@ def _merit(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
 
 
 def _screened_step(setup: Setup, st: _State, penalty: float, rows: Rows | None = None,
-                   at: tuple[NDArray, NDArray] | None = None, fixed: bool = False
-                   ) -> tuple[NDArray, Solution, NDArray, NDArray]:
-    """The step QP's answer (the lines' ξ, the solution, the poses) from ``at``
-    on ``rows`` (default: the state's; ``fixed``: the lines held, no remainder bounds,
-    as in a second-order correction) with the rows farther than ``SCREEN`` inside
-    their lines left out; when the answer comes within half that of one of them (on
-    the lines as the step turned them), solved again with every row."""
+                   at: tuple[NDArray, NDArray] | None = None, fixed: bool = False) -> _Answer:
+    """The step QP's answer from ``at`` on ``rows`` (default: the state's; ``fixed``:
+    the lines held, no remainder bounds or curvature, as in a second-order
+    correction) with the rows farther than ``SCREEN`` inside their lines left out;
+    when the answer comes within half that of one of them (on the lines as the step
+    turned them), solved again with every row."""
     L = setup.length_scale
     margin = SCREEN * L
     rows = st.rows if rows is None else rows
     centroid, heading = (st.centroid, st.heading) if at is None else at
     lines, line_trust, remainder = (None, 0.0, 0.0) if fixed else \
         (st.lines, st.line_trust, st.remainder)
+    known = None if fixed or not CURVATURE else st.multipliers
     far = rows.value(centroid, heading) < -margin
     if not SCREEN_LINES:
         far &= rows.line < 0
     screen = st.screen and (SCREEN_FIX or not fixed)
-    tries = (rows.subset(~far), rows) if far.any() and screen else (rows,)
-    for some in tries:
+    tries = ((rows.subset(~far), np.flatnonzero(~far)), (rows, np.arange(rows.size))) \
+        if far.any() and screen else ((rows, np.arange(rows.size)),)
+    for some, where in tries:
+        curvature = None if known is None else \
+            heading_curvature(setup, some, known[where], heading)
         qp, cols = step_qp(setup, some, centroid, heading, st.trust, penalty, remainder,
-                            lines, line_trust)
+                            lines, line_trust, curvature=curvature)
         step = setup.run_qp(qp)
-        c, th = qp.unpack(accepted_step(setup, step, "exact mode step"))
-        xi = cols.read(step.x, "xi") if step.x is not None else np.zeros(0)
-        if some is rows:
-            break
+        x = accepted_step(setup, step, "exact mode step")
+        c, th = qp.unpack(x)
+        xi = cols.read(x, "xi")
+        angles = st.lines.angle
         if xi.size:
             # A line with every row left out is free in the QP: it keeps its angle.
             held = np.ones(xi.size, bool)
             held[some.line[some.line >= 0]] = False
-            xi = np.where(held, L * st.lines.angle, xi)
-        turned = st.lines.turned(xi / L).apply(rows) if xi.size else rows
+            angles = np.where(held, st.lines.angle, xi / L)
+        if some is rows:
+            break
+        turned = st.lines.turned(angles).apply(rows) if xi.size else rows
         if turned.value(c, th)[far].max() < -0.5 * margin:
             break
-    return xi, step, c, th
+    multipliers = np.zeros(rows.size)
+    y = step.row_multipliers()
+    if y is not None:
+        first = setup.base.A.shape[0]
+        multipliers[where] = np.maximum(y[first:first + some.size], 0.0)
+    model = step.objective + (0.0 if curvature is None else curvature.quadratic(heading))
+    return _Answer(angles, step, c, th, multipliers, model)
 
 
 def _trial(setup: Setup, st: _State, penalty: float, tol: float, limit: int) -> _Trial:
     """Solve the step QP at ``st`` and evaluate its point; a poor step on turning lines
     gets one second-order correction while fewer than ``limit`` steps were taken."""
-    xi, step, c, th = _screened_step(setup, st, penalty)
+    answer = _screened_step(setup, st, penalty)
+    c, th, step = answer.centroid, answer.heading, answer.solution
     lines, rows = st.lines, st.rows
     if st.line_trust > 0.0:
-        lines = st.lines.turned(xi / setup.length_scale)
+        lines = st.lines.turned(answer.angles)
         rows = lines.apply(st.rows)
-    predicted = st.merit - step.objective
+    predicted = st.merit - answer.model
     moved = float(np.abs(th - st.heading).max(initial=0.0))
     merit = _merit(setup, rows, c, th, penalty)
     ratio = (st.merit - merit) / predicted if predicted > tol else 1.0
@@ -227,12 +261,11 @@ def _trial(setup: Setup, st: _State, penalty: float, tol: float, limit: int) -> 
         # Second-order correction: the turned lines' linearisation error, small but
         # times the penalty, can outweigh the gain; one step on the turned lines from
         # the trial point removes it.
-        _, fix_step, c_fix, th_fix = _screened_step(setup, st, penalty, rows, (c, th),
-                                                    fixed=True)
-        gain = (st.merit - _merit(setup, rows, c_fix, th_fix, penalty)) / predicted
+        fix = _screened_step(setup, st, penalty, rows, (c, th), fixed=True)
+        gain = (st.merit - _merit(setup, rows, fix.centroid, fix.heading, penalty)) / predicted
         if gain >= ACCEPT:
-            c, th, step, ratio = c_fix, th_fix, fix_step, gain
-    return _Trial(c, th, lines, rows, step, predicted, ratio, moved)
+            c, th, step, ratio = fix.centroid, fix.heading, fix.solution, gain
+    return _Trial(c, th, lines, rows, step, predicted, ratio, moved, answer.multipliers)
 
 
 def _advance(setup: Setup, st: _State, trial: _Trial, switches: Sequence[Sequence[int]],
@@ -253,6 +286,7 @@ def _advance(setup: Setup, st: _State, trial: _Trial, switches: Sequence[Sequenc
         st.line_trust = min(2.0 * st.line_trust, LINE_TRUST_MAX)
     st.remainder = 0.0
     st.centroid, st.heading, st.solution = trial.centroid, trial.heading, trial.solution
+    st.multipliers = trial.multipliers
     st.accepted += 1
     st.history.append(path_cost(setup, st.centroid, st.heading))
     st.rows, st.lines = better_lines(setup, st.centroid, st.heading, switches, trial.lines)

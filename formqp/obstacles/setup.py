@@ -27,6 +27,7 @@ Starting routes
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -172,6 +173,27 @@ class Setup:
     @property
     def radius(self) -> float:
         return float(np.linalg.norm(self.shape, axis=1).max())
+
+    @functools.cached_property
+    def heading_band(self) -> NDArray[np.float64] | None:
+        """The base cost's block on the headings of the inner poses (the end poses are
+        pinned), in LAPACK's upper band storage (``scipy.linalg.cholesky_banded``);
+        None when the cost couples the headings with other unknowns, so that the
+        step's curvature (:class:`.step.HeadingCurvature`) would not be its own
+        block."""
+        P = self.base.P.tocsr()
+        idx = np.asarray(self.base.index.heading)
+        inner = idx[1:-1]
+        rest = np.setdiff1d(np.arange(P.shape[0]), idx)
+        if not inner.size or P[idx][:, rest].count_nonzero():
+            return None
+        block = P[inner][:, inner].toarray()
+        i, j = np.nonzero(block)
+        width = max(1, int(np.abs(i - j).max(initial=0)))
+        band = np.zeros((width + 1, inner.size))
+        for d in range(width + 1):
+            band[width - d, d:] = np.diagonal(block, d)
+        return band
 
     def run_qp(self, qp: QP) -> Solution:
         solution = self.solve(qp, **self.settings)

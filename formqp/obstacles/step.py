@@ -21,6 +21,7 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
@@ -32,7 +33,8 @@ from ..solvers.base import Solution, Status
 from .rows import Lines, Rows
 from .setup import Setup
 
-__all__ = ["Run", "StepColumns", "accepted_step", "step_qp"]
+__all__ = ["HeadingCurvature", "Run", "StepColumns", "accepted_step", "heading_curvature",
+           "row_curvature", "step_qp"]
 
 #: Rows are tightened by this back-off (relative to the length scale) so that the
 #: last step's linearisation error cannot show up as a violation; the dense check
@@ -44,6 +46,13 @@ BACKOFF = 1e-7
 #: Clarabel on door_pipe at K = 50 to 400: the same iterations, 4-36 % more time per
 #: step, since the geometric rows, not the cost, decide the work; so steps are plain.
 LIFTED = False
+
+#: The share of the largest admissible weight of the rows' negative curvature that a
+#: step uses (:func:`heading_curvature`): at the largest itself the step's cost would
+#: be flat along one direction.
+CURVATURE_MARGIN = 0.9
+#: Halvings of the bisection for that weight.
+CURVATURE_BISECTIONS = 8
 
 #: The blocks of a step QP's vector, in order.
 BLOCKS = ("z", "q", "w", "e", "f", "xi", "beta", "s")
@@ -307,6 +316,108 @@ def _remainder_cones(setup: Setup, parts: _Parts, heading: NDArray
     return G, np.stack([2.0 * d_off, np.full(m, -1.0)], axis=1).ravel(), H, np.ones(m)
 
 
+@dataclass(frozen=True)
+class HeadingCurvature:
+    r"""The heading block of a step's Lagrangian Hessian, ``W = Σ_r λ_r ∇²_θθ g_r``
+    over the geometric rows ``g_r <= 0`` at the current headings, with their
+    multipliers ``λ_r`` from the last accepted step: a symmetric tridiagonal matrix
+    over the poses, ``diag`` (K + 1) and ``off`` (K), built by
+    :func:`heading_curvature`.
+
+    The step QP adds ``½ (θ − θ̄)ᵀ W (θ − θ̄)`` to its cost, which makes it the SQP
+    step in the headings. (Without it the rows' curvature is missing from the model:
+    where a plan slides along an obstacle, as the pipe under the box off the line,
+    each step was 0.65 of the one before, along one direction.)
+    """
+
+    diag: NDArray[np.float64]
+    off: NDArray[np.float64]
+
+    def times(self, d: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``W d``."""
+        out = self.diag * d
+        out[:-1] += self.off * d[1:]
+        out[1:] += self.off * d[:-1]
+        return out
+
+    def quadratic(self, d: NDArray[np.float64]) -> float:
+        """``½ dᵀ W d``."""
+        return float(0.5 * (d @ self.times(d)))
+
+    def matrix(self, columns: NDArray[np.int64], n: int) -> sp.csc_matrix:
+        """``W`` on ``columns`` (the headings' place in the QP vector) of an n × n
+        matrix."""
+        r = np.concatenate([columns, columns[:-1], columns[1:]])
+        c = np.concatenate([columns, columns[1:], columns[:-1]])
+        v = np.concatenate([self.diag, self.off, self.off])
+        return summed_csc(r, c, v, (n, n))
+
+
+def row_curvature(rows: Rows, multipliers: NDArray[np.float64], heading: NDArray[np.float64]
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The second derivatives in the headings of ``Σ_r λ_r g_r``: per pose, the rows'
+    rotation ``Σ λ_r (−u_r·R(θ_k) b_r)``, and per interval, the sagittas'
+    ``Σ λ_r |b_r| cos(φ_i / 2) / 4`` (its Hessian block is that times
+    ``[[1, −1], [−1, 1]]`` on the interval's two poses)."""
+    active = multipliers > 0.0
+    lam, node = multipliers[active], rows.node[active]
+    rb = np.einsum("rab,rb->ra", rotation_matrix(heading[node]), rows.offset[active])
+    rotation = np.bincount(node, lam * -np.einsum("ra,ra->r", rows.normal[active], rb),
+                           minlength=heading.size).astype(float)
+    interval = rows.interval[active]
+    has = interval >= 0
+    i = interval[has]
+    bend = lam[has] * np.linalg.norm(rows.offset[active][has], axis=1) \
+        * 0.25 * np.cos(0.5 * (heading[i + 1] - heading[i]))
+    return rotation, np.bincount(i, bend, minlength=heading.size - 1).astype(float)
+
+
+def heading_curvature(setup: Setup, rows: Rows, multipliers: NDArray[np.float64],
+                      heading: NDArray[np.float64]) -> HeadingCurvature | None:
+    """The curvature of ``rows`` (:class:`HeadingCurvature`) at ``heading``, with
+    ``multipliers`` one per row; None when the base cost's heading block is not its
+    own (:attr:`.setup.Setup.heading_band`) or no row is active.
+
+    Row r's rotation ``u·R(θ_k) b`` has second derivative ``−u·R(θ̄_k) b`` in
+    ``θ_k``; its sagitta ``|b| (1 − cos(φ/2))`` has ``|b| cos(φ/2) / 4`` in
+    ``φ = θ_{i+1} − θ_i`` (:func:`row_curvature`). The sagitta's part and the
+    rotation's positive part are
+    positive semidefinite; the rotation's negative part (a row that bends away from
+    its line) is weighted by :data:`CURVATURE_MARGIN` times the largest weight in
+    [0, 1] that keeps the base cost plus ``W`` positive definite on the inner
+    headings (a bisection, each trial a banded Cholesky factorisation), so that the
+    step QP stays convex.
+    """
+    band = setup.heading_band
+    if band is None or not (multipliers > 0.0).any():
+        return None
+    rotation, sag = row_curvature(rows, multipliers, heading)
+    firm = np.maximum(rotation, 0.0)
+    firm[:-1] += sag
+    firm[1:] += sag
+    soft = np.minimum(rotation, 0.0)
+    width = band.shape[0] - 1
+
+    def definite(weight: float) -> bool:
+        ab = band.copy()
+        ab[width] += (firm + weight * soft)[1:-1]
+        ab[width - 1, 1:] -= sag[1:-1]
+        try:
+            scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
+    weight = 1.0
+    if soft[1:-1].any() and not definite(1.0):
+        lo, hi = 0.0, 1.0
+        for _ in range(CURVATURE_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if definite(mid) else (lo, mid)
+        weight = CURVATURE_MARGIN * lo
+    return HeadingCurvature(firm + weight * soft, -sag)
+
+
 def _pad(P: sp.spmatrix, n: int) -> sp.csc_matrix:
     """Square ``P`` with zero rows and columns up to ``n``."""
     P = sp.csc_matrix(P)
@@ -316,13 +427,14 @@ def _pad(P: sp.spmatrix, n: int) -> sp.csc_matrix:
 
 def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
              trust: float | None, penalty: float, remainder: float = 1.0,
-             lines: Lines | None = None, line_trust: float = 0.0, lifted: bool = LIFTED
-             ) -> tuple[QP, StepColumns]:
+             lines: Lines | None = None, line_trust: float = 0.0, lifted: bool = LIFTED,
+             curvature: HeadingCurvature | None = None) -> tuple[QP, StepColumns]:
     r"""The base QP plus the rows linearised about (centroid, heading), and its columns.
 
     .. math::
 
-        \min_x \; \tfrac12 z^\top P z + μ \textstyle\sum_g s_g \quad \text{s.t.} \quad
+        \min_x \; \tfrac12 z^\top P z + \tfrac12 (θ − θ̄)^\top W (θ − θ̄)
+        + μ \textstyle\sum_g s_g \quad \text{s.t.} \quad
         \text{the base rows and cones}, \quad
         a_r^\top x \le γ_r - \text{back-off} \;\; (\text{one per geometric row } r), \\
         |θ_k − θ̄_k| \le Δ, \quad s \ge 0, \quad
@@ -343,7 +455,9 @@ def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
     so a step with zero slack meets the true rows, not only their linearisation, and
     the bounds vanish as the steps shrink. With ``lifted`` the QP carries the base
     QP's cost factor ``P = Fᵀ diag(w) F``, widened by zero columns, so a backend can
-    solve its lifted form (see :data:`LIFTED`).
+    solve its lifted form (see :data:`LIFTED`). ``W`` is ``curvature``
+    (:class:`HeadingCurvature`; zero without it), written without its constant
+    ``½ θ̄ᵀ W θ̄``; with it the QP carries no cost factor.
     """
     base = setup.base
     exact = trust is not None
@@ -386,7 +500,11 @@ def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
     q = np.zeros(n)
     q[cols.z] = base.q
     q[cols.s] = penalty
-    factor = None if base.cost_factor is None or not lifted \
+    if curvature is not None:
+        P = sp.csc_matrix(P + curvature.matrix(base.index.heading, n))
+        P.sum_duplicates()
+        q[base.index.heading] -= curvature.times(heading)
+    factor = None if base.cost_factor is None or not lifted or curvature is not None \
         else _join([_Triplets.of(base.cost_factor)], n)
     qp = QP(P=P, q=q, A=_join(blocks, n), l=np.concatenate(lower),
             u=np.concatenate(upper), G=_join(G, n), g=g, H=_join(H, n), eta=eta,

@@ -215,7 +215,7 @@ class AccelerationQP(QP):
             problem=self.problem, cost_factor=factor, cost_weights=weights,
             row_unit=self.row_unit, cone_unit=self.cone_unit,
             dynamics_problem=self.dynamics_problem, rate_scale=self.rate_scale,
-            quartic=self.quartic)
+            quartic=self.quartic, objective_scale=sigma)
         return balanced(out), offset, scale
 
 

@@ -122,6 +122,13 @@ class QP:
         for rate rows and speed cones (they bound a displacement, rate × h), 1 for
         positions and headings; None means 1 everywhere. Residuals judge each row in
         its own units (:mod:`formqp.qp.residuals`).
+    row_scale, cone_scale : ndarray or None
+        Set on a scaled form (:meth:`scaled`, :func:`balanced`): what each row and cone
+        was divided by.
+    objective_scale : float
+        Set on a scaled form: its objective is the original one times this (1 on an
+        original QP). With ``row_scale`` it turns the scaled form's multipliers into
+        the original's (:meth:`formqp.solvers.base.Solution.row_multipliers`).
     """
 
     P: sp.csc_matrix
@@ -144,6 +151,7 @@ class QP:
     cone_unit: NDArray[np.float64] | None = None
     row_scale: NDArray[np.float64] | None = None
     cone_scale: NDArray[np.float64] | None = None
+    objective_scale: float = 1.0
 
     @property
     def n(self) -> int:
@@ -277,7 +285,7 @@ class QP:
                  row_owner=self.row_owner, cone_owner=self.cone_owner, labels=self.labels,
                  index=self.index, problem=self.problem,
                  cost_factor=factor, cost_weights=weights, row_unit=self.row_unit,
-                 cone_unit=self.cone_unit)
+                 cone_unit=self.cone_unit, objective_scale=sigma)
         return balanced(out), offset, scale
 
     def complete(self, z: NDArray[np.float64]) -> None:

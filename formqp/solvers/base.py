@@ -135,6 +135,19 @@ class Solution:
             return None
         return duality_gap(self.solved, self.solved_x, self.multipliers)
 
+    def row_multipliers(self) -> NDArray[np.float64] | None:
+        """The multipliers of the rows of :attr:`qp`, in its own units (``Pz + q + Aᵀy``
+        and the cones' terms vanish at the optimum; positive on an active upper
+        bound), from the solver's multipliers of :attr:`solved`; None without them or
+        when the backend solved another set of unknowns (a lifted form)."""
+        if self.qp is None or self.solved is None or self.multipliers is None \
+                or self.solved.n != self.qp.n:
+            return None
+        m = self.qp.A.shape[0]
+        y = self.multipliers.rows[:m]
+        r = self.solved.row_scale
+        return y / ((1.0 if r is None else r[:m]) * self.solved.objective_scale)
+
     def is_optimal(self, tol: float = RESIDUAL_TOL) -> bool:
         """Whether the point passes formqp's residuals at ``tol``: primal, and dual
         residual and gap where the backend gives multipliers."""
