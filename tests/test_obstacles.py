@@ -393,7 +393,7 @@ def test_the_damped_curvature_keeps_the_step_convex():
     definite on the inner poses, and the weight of the negative part is the largest
     that does, to the bisection's width (times the margin)."""
     from formqp.obstacles import step as step_mod
-    setup, rows, _, th = _door_rows()
+    setup, rows, c, th = _door_rows()
     lam = 1e3 * setup.cost_scale * np.random.default_rng(6).uniform(0.0, 1.0, rows.size)
     rotation, sag = step_mod.row_curvature(rows, lam, th)
     assert rotation.min() < 0.0
@@ -414,6 +414,16 @@ def test_the_damped_curvature_keeps_the_step_convex():
     assert 0.0 < weight < 1.0 and inner(curv.diag) > 0.0
     over = weight / step_mod.CURVATURE_MARGIN + 2.0 ** -step_mod.CURVATURE_BISECTIONS
     assert inner(firm + over * soft) <= 1e-9 * np.abs(block).max()
+    # The step QP's cost is the base cost plus ½ (θ − θ̄)ᵀ W (θ − θ̄), less its
+    # constant: P gains W on the headings, and the objectives agree at any point.
+    qp, cols = step_mod.step_qp(setup, rows, c, th, 0.5, 1.0, 0.0, curvature=curv)
+    W = np.diag(curv.diag) + np.diag(curv.off, 1) + np.diag(curv.off, -1)
+    assert np.allclose(qp.P.toarray()[np.ix_(idx, idx)], block + W, rtol=0, atol=1e-12)
+    z = np.zeros(qp.n)
+    z[cols.z] = np.random.default_rng(8).standard_normal(setup.base.n)
+    d = z[idx] - th
+    assert qp.objective(z) + curv.quadratic(th) == pytest.approx(
+        setup.base.objective(z[cols.z]) + 0.5 * d @ W @ d, rel=1e-10)
 
 
 def test_the_rows_curvature_reaches_the_same_plan_in_fewer_steps(monkeypatch):

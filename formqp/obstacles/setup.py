@@ -31,9 +31,10 @@ import functools
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import FormqpError, InfeasibleError, SolverError
@@ -143,6 +144,19 @@ class ControlPoses:
                      + 0.5 * self.inertia * h * np.sum(GAUSS_WEIGHTS * y**4))
 
 
+class HeadingBlock(NamedTuple):
+    """The base cost's block on the headings: on the inner poses (the end poses are
+    pinned) in LAPACK's upper band storage (``band``, for a Cholesky factorisation),
+    and the places in ``P.data`` of its diagonal and its two off-diagonals
+    (``diag``, ``up``: (k, k+1), ``lo``: (k+1, k)), where a step adds its
+    curvature."""
+
+    band: NDArray[np.float64]
+    diag: NDArray[np.int64]
+    up: NDArray[np.int64]
+    lo: NDArray[np.int64]
+
+
 @dataclass
 class Setup:
     problem: ReducedProblem
@@ -175,25 +189,43 @@ class Setup:
         return float(np.linalg.norm(self.shape, axis=1).max())
 
     @functools.cached_property
-    def heading_band(self) -> NDArray[np.float64] | None:
-        """The base cost's block on the headings of the inner poses (the end poses are
-        pinned), in LAPACK's upper band storage (``scipy.linalg.cholesky_banded``);
-        None when the cost couples the headings with other unknowns, so that the
-        step's curvature (:class:`.step.HeadingCurvature`) would not be its own
-        block."""
-        P = self.base.P.tocsr()
+    def heading_block(self) -> HeadingBlock | None:
+        """The base cost's block on the headings (:class:`HeadingBlock`); None when the
+        cost couples the headings with other unknowns or lacks an entry of the
+        tridiagonal, so that the step's curvature (:class:`.step.HeadingCurvature`)
+        would not be its own block."""
+        P = sp.csc_matrix(self.base.P)
         idx = np.asarray(self.base.index.heading)
-        inner = idx[1:-1]
-        rest = np.setdiff1d(np.arange(P.shape[0]), idx)
-        if not inner.size or P[idx][:, rest].count_nonzero():
+        K1 = idx.size
+        where = np.full(P.shape[0], -1)
+        where[idx] = np.arange(K1)
+        if K1 < 3 or (where[idx] < 0).any() or np.unique(idx).size < K1:
             return None
-        block = P[inner][:, inner].toarray()
-        i, j = np.nonzero(block)
-        width = max(1, int(np.abs(i - j).max(initial=0)))
-        band = np.zeros((width + 1, inner.size))
-        for d in range(width + 1):
-            band[width - d, d:] = np.diagonal(block, d)
-        return band
+        # The entries of the heading columns: (row pose, column pose, place in P.data).
+        lo_ptr, hi_ptr = P.indptr[idx], P.indptr[idx + 1]
+        count = hi_ptr - lo_ptr
+        col = np.repeat(np.arange(K1), count)
+        place = lo_ptr[col] + np.arange(col.size) - np.repeat(np.cumsum(count) - count, count)
+        row = where[P.indices[place]]
+        if (row < 0).any():
+            return None  # the cost couples a heading with another unknown
+        slots = []
+        for shift, size in ((0, K1), (-1, K1 - 1), (1, K1 - 1)):
+            # diag (k, k), up (k, k+1) and lo (k+1, k), by their column's pose.
+            out = np.full(size, -1)
+            at = row - col == shift
+            out[col[at] - (1 if shift < 0 else 0)] = place[at]
+            slots.append(out)
+        diag, up, lo = slots
+        if min(diag.min(), up.min(), lo.min()) < 0:
+            return None
+        inner = (row >= 1) & (row <= K1 - 2) & (col >= 1) & (col <= K1 - 2)
+        width = max(1, int(np.abs(row - col)[inner].max(initial=0)))
+        band = np.zeros((width + 1, K1 - 2))
+        upper = inner & (row <= col)
+        # Upper band storage: a[i, j] at band[width + i − j, j] (inner poses from 0).
+        band[width + row[upper] - col[upper], col[upper] - 1] = P.data[place[upper]]
+        return HeadingBlock(band, diag, up, lo)
 
     def run_qp(self, qp: QP) -> Solution:
         solution = self.solve(qp, **self.settings)

@@ -21,9 +21,9 @@ import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from ..errors import InfeasibleError, SolverError
 from ..geometry import rotation_matrix, sagitta
@@ -31,7 +31,7 @@ from ..qp.assembly import QP
 from ..qp.rows import entry_columns, summed_csc
 from ..solvers.base import Solution, Status
 from .rows import Lines, Rows
-from .setup import Setup
+from .setup import HeadingBlock, Setup
 
 __all__ = ["HeadingCurvature", "Run", "StepColumns", "accepted_step", "heading_curvature",
            "row_curvature", "step_qp"]
@@ -344,13 +344,14 @@ class HeadingCurvature:
         """``½ dᵀ W d``."""
         return float(0.5 * (d @ self.times(d)))
 
-    def matrix(self, columns: NDArray[np.int64], n: int) -> sp.csc_matrix:
-        """``W`` on ``columns`` (the headings' place in the QP vector) of an n × n
-        matrix."""
-        r = np.concatenate([columns, columns[:-1], columns[1:]])
-        c = np.concatenate([columns, columns[1:], columns[:-1]])
-        v = np.concatenate([self.diag, self.off, self.off])
-        return summed_csc(r, c, v, (n, n))
+    def added(self, block: HeadingBlock, data: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The data of the base cost plus ``W`` (``data``: the base cost's, whose
+        pattern holds the heading tridiagonal, :class:`.setup.HeadingBlock`)."""
+        out = data.copy()
+        out[block.diag] += self.diag
+        out[block.up] += self.off
+        out[block.lo] += self.off
+        return out
 
 
 def row_curvature(rows: Rows, multipliers: NDArray[np.float64], heading: NDArray[np.float64]
@@ -376,7 +377,7 @@ def heading_curvature(setup: Setup, rows: Rows, multipliers: NDArray[np.float64]
                       heading: NDArray[np.float64]) -> HeadingCurvature | None:
     """The curvature of ``rows`` (:class:`HeadingCurvature`) at ``heading``, with
     ``multipliers`` one per row; None when the base cost's heading block is not its
-    own (:attr:`.setup.Setup.heading_band`) or no row is active.
+    own (:attr:`.setup.Setup.heading_block`) or no row is active.
 
     Row r's rotation ``u·R(θ_k) b`` has second derivative ``−u·R(θ̄_k) b`` in
     ``θ_k``; its sagitta ``|b| (1 − cos(φ/2))`` has ``|b| cos(φ/2) / 4`` in
@@ -388,9 +389,10 @@ def heading_curvature(setup: Setup, rows: Rows, multipliers: NDArray[np.float64]
     headings (a bisection, each trial a banded Cholesky factorisation), so that the
     step QP stays convex.
     """
-    band = setup.heading_band
-    if band is None or not (multipliers > 0.0).any():
+    block = setup.heading_block
+    if block is None or not (multipliers > 0.0).any():
         return None
+    band = block.band
     rotation, sag = row_curvature(rows, multipliers, heading)
     firm = np.maximum(rotation, 0.0)
     firm[:-1] += sag
@@ -402,11 +404,7 @@ def heading_curvature(setup: Setup, rows: Rows, multipliers: NDArray[np.float64]
         ab = band.copy()
         ab[width] += (firm + weight * soft)[1:-1]
         ab[width - 1, 1:] -= sag[1:-1]
-        try:
-            scipy.linalg.cholesky_banded(ab, lower=False, check_finite=False)
-        except np.linalg.LinAlgError:
-            return False
-        return True
+        return int(lapack.dpbtrf(ab, lower=0, overwrite_ab=1)[1]) == 0
 
     weight = 1.0
     if soft[1:-1].any() and not definite(1.0):
@@ -418,11 +416,12 @@ def heading_curvature(setup: Setup, rows: Rows, multipliers: NDArray[np.float64]
     return HeadingCurvature(firm + weight * soft, -sag)
 
 
-def _pad(P: sp.spmatrix, n: int) -> sp.csc_matrix:
-    """Square ``P`` with zero rows and columns up to ``n``."""
+def _pad(P: sp.spmatrix, n: int, data: NDArray[np.float64] | None = None) -> sp.csc_matrix:
+    """Square ``P`` (with ``data`` instead of its own, if given) with zero rows and
+    columns up to ``n``."""
     P = sp.csc_matrix(P)
     indptr = np.concatenate([P.indptr, np.full(n - P.shape[1], P.indptr[-1])])
-    return sp.csc_matrix((P.data, P.indices, indptr), shape=(n, n))
+    return sp.csc_matrix((P.data if data is None else data, P.indices, indptr), shape=(n, n))
 
 
 def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
@@ -496,14 +495,16 @@ def step_qp(setup: Setup, rows: Rows, centroid: NDArray, heading: NDArray,
         H.append(H2)
         g, eta = np.r_[g, g2], np.r_[eta, eta2]
         cone_owner = np.r_[cone_owner, np.full(eta2.size, len(base.labels) + 2)]
-    P = _pad(base.P, n)
     q = np.zeros(n)
     q[cols.z] = base.q
     q[cols.s] = penalty
+    data = None
     if curvature is not None:
-        P = sp.csc_matrix(P + curvature.matrix(base.index.heading, n))
-        P.sum_duplicates()
+        heading_block = setup.heading_block
+        assert heading_block is not None, "a step's curvature comes with its block"
+        data = curvature.added(heading_block, sp.csc_matrix(base.P).data)
         q[base.index.heading] -= curvature.times(heading)
+    P = _pad(base.P, n, data)
     factor = None if base.cost_factor is None or not lifted or curvature is not None \
         else _join([_Triplets.of(base.cost_factor)], n)
     qp = QP(P=P, q=q, A=_join(blocks, n), l=np.concatenate(lower),
