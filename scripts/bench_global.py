@@ -67,7 +67,7 @@ LEVERS = {
 }
 #: A lever's setting when on (off: False, or None for a threshold, or OFF's value).
 ON = {"search_within": 5e-3, "active_within": 1e-3, "plan_line_trust": 0.06,
-      "reach": 10.0, "resplit_within": 1.5, "shift_reach": 3.0, "return_within": SAME_POSE}
+      "reach": 3.0, "resplit_within": 1.5, "shift_reach": 3.0, "return_within": SAME_POSE}
 OFF: dict[str, object] = {}
 
 

@@ -201,7 +201,7 @@ def _levers(monkeypatch: pytest.MonkeyPatch, on: bool) -> None:
     monkeypatch.setattr(planner, "PER_STEP", on)
     monkeypatch.setattr(searches, "ACTIVE_WITHIN", 1e-3 if on else None)
     monkeypatch.setattr(exact, "PLAN_LINE_TRUST", 0.06 if on else None)
-    monkeypatch.setattr(modes, "REACH", 10.0 if on else None)
+    monkeypatch.setattr(modes, "REACH", 3.0 if on else None)
     monkeypatch.setattr(global_mode, "RESPLIT_WITHIN", 1.5 if on else None)
     monkeypatch.setattr(searches, "SHIFT_REACH", 3.0 if on else None)
     monkeypatch.setattr(modes, "SEARCH_ONCE", on)
@@ -262,6 +262,10 @@ def test_a_rejected_step_shrinks_its_trust_regions_without_cones(monkeypatch):
         return run
 
     monkeypatch.setattr(obstacle_setup, "get_solver", spying)
+    # The second start's run rejects a step after its fifth accepted one: let it run
+    # on (stopped once out of reach at 10 times its last steps' gain, not 3).
+    from formqp.obstacles import modes
+    monkeypatch.setattr(modes, "REACH", 10.0)
     plans = {}
     for first in (True, False):
         monkeypatch.setattr(exact, "TRUST_FIRST", first)

@@ -45,8 +45,12 @@ TURN_BUMP = 0.2
 #: or no longer falls (:func:`.exact._hopeless`): a plan at or above it would get no
 #: search and lose to the plan it is measured against. (A later start of the global
 #: mode: on the box off the line the second route's run took 21 steps to converge
-#: 12 % above the first's plan.) None: every first run converges.
-REACH: float | None = 10.0
+#: 12 % above the first's plan.) None: every first run converges. 3, as for a shifted
+#: pattern's run (:data:`.searches.SHIFT_REACH`), since the steps carry the rows'
+#: curvature (:data:`.exact.CURVATURE`): on the 55 generated and 6 held-out cases of
+#: ``scripts/bench_global.py`` the same plans as at 10, with 27 of 4 024 QPs fewer (the
+#: box off the line 66 against 71: the later start stops after 4 steps, not 6).
+REACH: float | None = 3.0
 #: Two first plans are one when their costs agree to this (relative) and their poses to
 #: :data:`.exact.SAME_POSE`: converged runs from different routes that end at one local
 #: optimum agree far closer (a passage: the two routes' first plans to 1e-7 in cost),
