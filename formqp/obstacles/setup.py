@@ -199,7 +199,7 @@ class Setup:
         K1 = idx.size
         where = np.full(P.shape[0], -1)
         where[idx] = np.arange(K1)
-        if K1 < 3 or (where[idx] < 0).any() or np.unique(idx).size < K1:
+        if K1 < 3 or np.unique(idx).size < K1:
             return None
         # The entries of the heading columns: (row pose, column pose, place in P.data).
         lo_ptr, hi_ptr = P.indptr[idx], P.indptr[idx + 1]

@@ -364,13 +364,13 @@ def row_curvature(rows: Rows, multipliers: NDArray[np.float64], heading: NDArray
     lam, node = multipliers[active], rows.node[active]
     rb = np.einsum("rab,rb->ra", rotation_matrix(heading[node]), rows.offset[active])
     rotation = np.bincount(node, lam * -np.einsum("ra,ra->r", rows.normal[active], rb),
-                           minlength=heading.size).astype(float)
+                           minlength=heading.size).astype(float, copy=False)
     interval = rows.interval[active]
     has = interval >= 0
     i = interval[has]
     bend = lam[has] * np.linalg.norm(rows.offset[active][has], axis=1) \
         * 0.25 * np.cos(0.5 * (heading[i + 1] - heading[i]))
-    return rotation, np.bincount(i, bend, minlength=heading.size - 1).astype(float)
+    return rotation, np.bincount(i, bend, minlength=heading.size - 1).astype(float, copy=False)
 
 
 def heading_curvature(setup: Setup, rows: Rows, multipliers: NDArray[np.float64],
